@@ -1,0 +1,61 @@
+// The diffusion process of paper §III-D/§IV-E: linear β schedule, q(y_η | y_0), the DDPM step
+// (eq. 14), the DDIM step (eq. 15, stride γ, optional η_DDIM) and a sampler that records a trace
+// of every step for all M samples. Shapes: M samples × T steps × 2, row-major, model units.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+namespace dice {
+
+struct Schedule {
+  int H = 0;
+  // Index 0..H; index 0 is the clean data (β_0 = 0, ᾱ_0 = 1); real steps are 1..H.
+  std::vector<double> beta, alpha, alpha_bar;
+  static Schedule linear(int H, double beta_1, double beta_H);
+};
+
+// y_η = √ᾱ_η y_0 + √(1−ᾱ_η) ε, elementwise over n values.
+void q_sample(float* y_eta, const float* y0, const float* eps, size_t n, const Schedule& s, int eta);
+
+enum class SamplerKind { ddim, ddpm };
+SamplerKind parse_sampler(const std::string& name);  // "ddim" | "ddpm", throws otherwise
+
+struct SamplerConfig {
+  SamplerKind kind = SamplerKind::ddim;
+  int gamma = 20;          // DDIM stride; must divide H. DDPM always walks every step.
+  double eta_ddim = 0.0;   // DDIM stochasticity (0 = deterministic)
+  uint64_t seed = 0;
+  int M = 20;              // samples
+  int T = 12;              // future steps
+  bool record_trace = true;
+};
+
+// ε̂ for all M samples at step η: y is M×T×2, eps_out M×T×2.
+using EpsFn = std::function<void(const float* y, int M, int eta, float* eps_out)>;
+
+struct TraceStep {
+  int eta = 0;              // the step the denoiser was called at
+  int eta_next = 0;         // the step this update moved to (0 = clean)
+  double alpha_bar = 0;     // ᾱ_η
+  double alpha_bar_next = 0;
+  std::vector<float> y;     // y_η, M×T×2 (input of this step)
+  std::vector<float> eps;   // ε̂(y_η, η, C)
+  std::vector<float> x0;    // predicted x̂_0 = (y_η − √(1−ᾱ_η) ε̂)/√ᾱ_η
+};
+
+struct SampleResult {
+  std::vector<TraceStep> steps;  // in sampling order (η decreasing); empty without a trace
+  std::vector<float> y0;         // the final samples, M×T×2
+};
+
+// The steps a sampler visits: DDIM H, H−γ, …, γ; DDPM H, H−1, …, 1. Throws if γ does not divide H.
+std::vector<int> sampler_steps(const Schedule& s, const SamplerConfig& c);
+
+// Initial noise of sample j is stream j of the seed; DDPM/DDIM step noise uses stream
+// (j, step), so sample j never depends on M or on the other samples.
+SampleResult run_sampler(const Schedule& s, const SamplerConfig& c, const EpsFn& eps_fn);
+
+}  // namespace dice

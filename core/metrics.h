@@ -1,0 +1,34 @@
+// Displacement metrics against ground truth. Trajectories are T×2 positions, metres.
+// minADE_K and minFDE_K are minimised independently over the K kept, then averaged over agents.
+#pragma once
+
+#include <vector>
+
+namespace dice {
+
+double ade(const float* pred, const float* gt, int T);
+double fde(const float* pred, const float* gt, int T);
+double max_pointwise(const float* pred, const float* gt, int T);
+// ψ = ADE + λ·FDE (eq. 12)
+double psi(const float* pred, const float* gt, int T, double lambda);
+
+// Spearman rank correlation with average ranks for ties; NaN when either side is constant.
+double spearman(const std::vector<double>& a, const std::vector<double>& b);
+
+struct AgentMetrics {
+  double min_ade = 0, min_fde = 0;   // over the kept set
+  bool miss = false;                 // every kept final point > threshold from the truth
+  bool miss_max = false;             // every kept one has a max pointwise error > threshold
+  double oracle_ade = 0, oracle_fde = 0;  // best of all M
+  double rank_corr = 0;              // Spearman(scores, −ψ); NaN when undefined
+  double regret = 0;                 // minFDE_K(kept) − minFDE_M(all)
+  int oracle_index = -1;             // argmin ψ over all M
+  std::vector<double> ade_all, fde_all, psi_all;  // per candidate
+};
+
+// traj: M×T×2; kept: indices; scores may be empty (then rank_corr = NaN).
+AgentMetrics agent_metrics(const float* traj, int M, int T, const float* gt,
+                           const std::vector<int>& kept, const std::vector<float>& scores,
+                           double lambda = 1.5, double miss_threshold = 2.0);
+
+}  // namespace dice

@@ -1,0 +1,100 @@
+// The DICE network (docs/model.md): a HiVT-style encoder f_ξ giving the context C, a MID-style
+// transformer denoiser ε_θ(y_η, η, C), and the attention scorer g_φ. Forward only here; each
+// op in core/nn.h has its backward beside it for training.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "core/common.h"
+#include "core/frames.h"
+#include "core/safetensors.h"
+
+namespace dice {
+
+struct ModelConfig {
+  // data
+  int T_p = 8, T_f = 12;
+  double dt = 0.4;
+  double data_scale = 1.0;         // y (metres per step) is divided by this before diffusion
+  double neighbour_radius = 10.0;  // metres, at the current step
+  // encoder
+  int d_context = 128;             // d_c
+  int enc_heads = 4;
+  int enc_ffn = 512;
+  int enc_temporal_layers = 2;
+  bool use_map = false;            // one agent–lane attention layer
+  // denoiser
+  int d_model = 128;
+  int heads = 4;
+  int ffn = 512;
+  int layers = 5;
+  std::vector<int> head_widths = {64, 32};  // CSL heads d_model → 64 → 32 → 2
+  // scorer
+  int scorer_d = 128;
+  int scorer_heads = 4;
+  int scorer_ffn = 512;
+  // diffusion
+  int H = 200;
+  double beta_1 = 1e-4, beta_H = 0.05;
+  // training
+  double dropout = 0.1;
+  double lambda = 1.5;   // ψ = ADE + λ·FDE
+  double tau = 1.0;      // scorer target softmax(−ψ/τ)
+  std::string name = "dice";
+
+  std::string to_json_text() const;
+  // Throws Error naming the field when a value is missing, of the wrong type or out of range.
+  static ModelConfig from_json_text(const std::string& text, const std::string& source_name);
+  static ModelConfig paper();  // d 128, 5 layers, FFN 512 (the paper's size)
+  static ModelConfig tiny();   // small widths for tests and the bundled default
+};
+
+// One parameter tensor: PyTorch-style name, shape ([out, in] for Linear weights), meaning.
+struct ParamSpec {
+  std::string name;
+  std::vector<int64_t> shape;
+  std::string meaning;
+  enum class Init { xavier, zeros, ones, normal002 } init = Init::xavier;
+};
+
+std::vector<ParamSpec> param_specs(const ModelConfig& config);
+
+// Scratch buffers for one agent's denoiser call, sized once for up to max_M samples so the
+// step loop allocates nothing.
+struct DenoiserWorkspace;
+
+class DiceModel {
+ public:
+  DiceModel(const ModelConfig& config, TensorFile weights);  // strict validation of every tensor
+  ~DiceModel();
+  DiceModel(DiceModel&&) noexcept;
+  DiceModel& operator=(DiceModel&&) noexcept;
+
+  static DiceModel load(const std::string& path);  // errors say which file and what to re-run
+  static DiceModel random(const ModelConfig& config, uint64_t seed);
+  void save(const std::string& path) const;
+
+  const ModelConfig& config() const { return config_; }
+  const TensorFile& weights() const { return weights_; }
+
+  // Context C (d_context floats) for one agent.
+  void encode(const ModelInput& input, float* context_out) const;
+  // ε̂ for M samples at step η: y and eps_out are M×T_f×2 in model units (y / data_scale).
+  // `threads` splits the samples; results do not depend on it.
+  void denoise(const float* y, int M, int eta, const float* context, float* eps_out,
+               int threads = 1) const;
+  // Raw scores Ŝ (M floats, softmax not applied) for M candidates; traj is M×T_f×2 agent-frame
+  // positions in metres.
+  void score(const float* traj, int M, const float* context, float* scores_out) const;
+
+ private:
+  ModelConfig config_;
+  TensorFile weights_;
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace dice

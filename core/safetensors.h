@@ -1,0 +1,32 @@
+// safetensors: 8-byte little-endian header length, a JSON header, raw little-endian data.
+// We write F32; we read F32, F16 and BF16 (converted to float). `__metadata__` holds strings;
+// the model config is stored there as JSON text under the key "dice_config".
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <string>
+#include <vector>
+
+namespace dice {
+
+struct Tensor {
+  std::vector<int64_t> shape;
+  std::vector<float> data;  // row-major, product(shape) values
+  int64_t numel() const;
+};
+
+struct TensorFile {
+  std::map<std::string, std::string> metadata;
+  std::map<std::string, Tensor> tensors;  // sorted by name
+};
+
+// Strict: rejects a short file, a header length past the end, bad JSON, unknown dtype, shape
+// and byte-size mismatch, offsets out of range or overlapping, NaN/Inf values. Errors name the
+// file and the tensor.
+TensorFile read_safetensors(const std::string& path);
+TensorFile parse_safetensors(const std::string& bytes, const std::string& source_name);
+std::string serialize_safetensors(const TensorFile& file);
+void write_safetensors(const TensorFile& file, const std::string& path);  // atomic
+
+}  // namespace dice

@@ -1,0 +1,44 @@
+// Selecting K of M candidates: NMS over score order (paper §IV-E), random K, and greedy
+// coverage clustering (paper §V-E). Every selector returns a decision per candidate.
+// Trajectories are M×T×2 positions (agent or world frame, metres), row-major.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace dice {
+
+enum class SelectorKind { nms, random, clustering };
+SelectorKind parse_selector(const std::string& name);  // throws on anything else
+const char* selector_name(SelectorKind kind);
+
+enum class TrajDistance { endpoint, ade };
+TrajDistance parse_distance(const std::string& name);  // "endpoint" | "ade"
+
+struct Decision {
+  int rank = -1;            // 0 = highest score (NMS); order of consideration for the others
+  bool kept = false;
+  bool filled = false;      // kept only by the fill rule (fewer than K passed the threshold)
+  int suppressed_by = -1;   // the kept candidate that suppressed (or covers) this one
+  double distance = -1;     // distance to that candidate, metres (−1 when none)
+  int kept_order = -1;      // position in the kept list
+};
+
+struct Selection {
+  std::vector<int> kept;             // candidate indices in the order they were kept (size K)
+  std::vector<Decision> decisions;   // indexed by candidate
+};
+
+double traj_distance(const float* a, const float* b, int T, TrajDistance d);
+
+// NMS: walk candidates by descending score; keep one if its distance to every kept one is > ω.
+// When fewer than K pass, fill by score among the suppressed (fill = true).
+Selection select_nms(const float* traj, int M, int T, const float* scores, int K, double omega,
+                     TrajDistance distance = TrajDistance::endpoint, bool fill = true);
+Selection select_random(int M, int K, uint64_t seed);
+// Greedy coverage: add the candidate that most increases the number of candidates within ADE
+// radius r of the kept set, K times (ties to the lower index).
+Selection select_clustering(const float* traj, int M, int T, int K, double radius);
+
+}  // namespace dice
