@@ -1,6 +1,48 @@
+// `dice`: the command line over the shared core.
 #include <cstdio>
+#include <cstring>
+#include <exception>
+#include <string>
+#include <vector>
+
+#include "app/dice/commands.h"
+#include "core/common.h"
+
+namespace {
+
+const char* kUsage =
+    "usage: dice COMMAND [flags]   (dice COMMAND --help lists the flags)\n"
+    "  data     split sizes of an ETH/UCY fold\n"
+    "  predict  one prediction with its full trace (JSON)\n"
+    "  bench    per-agent latency, time shares, GFLOP/s against the FMA peak\n"
+    "  model    create (init) or describe (info) a weights file\n"
+    "  synth    write a synthetic scene (pedestrian groups or a road with lanes)\n";
+
+}  // namespace
 
 int main(int argc, char** argv) {
-  std::fprintf(stderr, "dice: no commands yet\n");
-  return 2;
+  if (argc < 2 || !std::strcmp(argv[1], "--help") || !std::strcmp(argv[1], "-h")) {
+    std::fputs(kUsage, argc < 2 ? stderr : stdout);
+    return argc < 2 ? 2 : 0;
+  }
+  const std::string command = argv[1];
+  const std::vector<std::string> tokens(argv + 2, argv + argc);
+  try {
+    if (command == "data") return dice::cli::cmd_data(tokens);
+    if (command == "predict") return dice::cli::cmd_predict(tokens);
+    if (command == "bench") return dice::cli::cmd_bench(tokens);
+    if (command == "model") return dice::cli::cmd_model(tokens);
+    if (command == "synth") return dice::cli::cmd_synth(tokens);
+    std::fprintf(stderr, "dice: unknown command '%s'\n%s", command.c_str(), kUsage);
+    return 2;
+  } catch (const dice::Error& e) {
+    std::fprintf(stderr, "dice %s: %s\n", command.c_str(), e.what());
+    return 1;
+  } catch (const std::bad_alloc&) {
+    std::fprintf(stderr, "dice %s: out of memory\n", command.c_str());
+    return 1;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "dice %s: internal error: %s\n", command.c_str(), e.what());
+    return 3;
+  }
 }

@@ -1,0 +1,128 @@
+#include "app/dice/args.h"
+
+#include <cerrno>
+#include <cmath>
+#include <cstdlib>
+#include <sstream>
+
+#include "core/common.h"
+
+namespace dice::cli {
+
+Args::Args(const std::string& command, const std::vector<std::string>& tokens,
+           const std::vector<FlagSpec>& specs)
+    : command_(command) {
+  for (size_t i = 0; i < tokens.size(); ++i) {
+    const std::string& tok = tokens[i];
+    if (tok.rfind("--", 0) != 0 || tok.size() < 3)
+      fail("dice " + command + ": unexpected argument '" + tok + "' (flags look like --name value)");
+    std::string name = tok.substr(2), val;
+    bool inline_value = false;
+    if (const size_t eq = name.find('='); eq != std::string::npos) {
+      val = name.substr(eq + 1);
+      name = name.substr(0, eq);
+      inline_value = true;
+    }
+    const FlagSpec* spec = nullptr;
+    for (const FlagSpec& s : specs)
+      if (s.name == name) spec = &s;
+    if (!spec) {
+      std::string known;
+      for (const FlagSpec& s : specs) known += (known.empty() ? "--" : ", --") + s.name;
+      fail("dice " + command + ": unknown flag --" + name + " (known: " + known + ")");
+    }
+    if (values_.count(name)) fail("dice " + command + ": --" + name + " given twice");
+    if (spec->takes_value) {
+      if (!inline_value) {
+        if (i + 1 >= tokens.size() || tokens[i + 1].rfind("--", 0) == 0)
+          fail("--" + name + ": expected a value");
+        val = tokens[++i];
+      }
+      values_[name] = val;
+    } else {
+      if (inline_value) fail("--" + name + ": is a switch and takes no value");
+      values_[name] = "1";
+    }
+  }
+}
+
+bool Args::has(const std::string& name) const { return values_.count(name) > 0; }
+
+std::optional<std::string> Args::value(const std::string& name) const {
+  auto it = values_.find(name);
+  if (it == values_.end()) return std::nullopt;
+  return it->second;
+}
+
+std::string Args::str(const std::string& name, const std::string& fallback) const {
+  return value(name).value_or(fallback);
+}
+
+std::string Args::required(const std::string& name) const {
+  auto v = value(name);
+  if (!v || v->empty()) fail("dice " + command_ + ": --" + name + " is required");
+  return *v;
+}
+
+namespace {
+int64_t parse_int(const std::string& flag, const std::string& text, int64_t min, int64_t max) {
+  errno = 0;
+  char* end = nullptr;
+  const long long v = std::strtoll(text.c_str(), &end, 10);
+  if (text.empty() || *end != '\0' || errno == ERANGE)
+    fail("--" + flag + ": expected an integer, got '" + text + "'");
+  if (v < min || v > max)
+    fail("--" + flag + ": " + text + " is out of range [" + std::to_string(min) + ", " +
+         std::to_string(max) + "]");
+  return v;
+}
+}  // namespace
+
+int64_t Args::integer(const std::string& name, int64_t fallback, int64_t min, int64_t max) const {
+  auto v = value(name);
+  if (!v) return fallback;
+  return parse_int(name, *v, min, max);
+}
+
+uint64_t Args::seed(const std::string& name, uint64_t fallback) const {
+  auto v = value(name);
+  if (!v) return fallback;
+  errno = 0;
+  char* end = nullptr;
+  const unsigned long long s = std::strtoull(v->c_str(), &end, 10);
+  if (v->empty() || (*v)[0] == '-' || *end != '\0' || errno == ERANGE)
+    fail("--" + name + ": expected a non-negative integer, got '" + *v + "'");
+  return s;
+}
+
+double Args::number(const std::string& name, double fallback) const {
+  auto v = value(name);
+  if (!v) return fallback;
+  errno = 0;
+  char* end = nullptr;
+  const double d = std::strtod(v->c_str(), &end);
+  if (v->empty() || *end != '\0' || errno == ERANGE || !std::isfinite(d))
+    fail("--" + name + ": expected a finite number, got '" + *v + "'");
+  return d;
+}
+
+std::vector<int64_t> Args::integer_list(const std::string& name,
+                                        const std::vector<int64_t>& fallback, int64_t min,
+                                        int64_t max) const {
+  auto v = value(name);
+  if (!v) return fallback;
+  std::vector<int64_t> out;
+  std::stringstream ss(*v);
+  std::string item;
+  while (std::getline(ss, item, ',')) out.push_back(parse_int(name, item, min, max));
+  if (out.empty()) fail("--" + name + ": expected a comma-separated list of integers");
+  return out;
+}
+
+std::string Args::usage(const std::string& command, const std::vector<FlagSpec>& specs) {
+  std::string u = "usage: dice " + command;
+  for (const FlagSpec& s : specs) u += "\n  --" + s.name + (s.takes_value ? " V" : "") + "  " + s.help;
+  return u;
+}
+
+}  // namespace dice::cli

@@ -1,0 +1,152 @@
+// `dice bench`: per-agent latency (median of repeated runs), the share of each stage, and the
+// achieved GFLOP/s against the FMA peak measured in the same run.
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <nlohmann/json.hpp>
+
+#include "app/dice/commands.h"
+#include "core/peak.h"
+#include "core/predict.h"
+
+namespace dice::cli {
+namespace {
+
+// A walking pedestrian with neighbours around it: the latency does not depend on the values,
+// only on the counts, but realistic values keep the softmaxes and gates honest.
+AgentSample bench_sample(const ModelConfig& config, int neighbours) {
+  AgentSample s;
+  s.scene_name = "bench";
+  s.agent_id = 0;
+  s.dt = config.dt;
+  for (int t = 0; t < config.T_p; ++t) s.history.emplace_back(0.45 * t, 0.05 * t);
+  for (int t = 1; t <= config.T_f; ++t) s.future.emplace_back(0.45 * (config.T_p - 1 + t), 0.1 * t);
+  for (int n = 0; n < neighbours; ++n) {
+    Neighbour nb;
+    nb.id = n + 1;
+    const double a = 0.7 * n;
+    for (int t = 0; t < config.T_p; ++t) {
+      nb.history.emplace_back(2.0 * std::cos(a) + 0.3 * t, 2.0 * std::sin(a) - 0.1 * t);
+      nb.valid.push_back(t >= n % 3 ? 1 : 0);
+    }
+    s.neighbours.push_back(nb);
+  }
+  return s;
+}
+
+double median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  const size_t n = v.size();
+  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+}  // namespace
+
+int cmd_bench(const Tokens& tokens) {
+  const std::vector<FlagSpec> flags = {
+      {"model", true, "weights file (default: the paper's size with random weights)"},
+      {"json", true, "write the results here"},
+      {"threads", true, "comma-separated thread counts (default 1,2)"},
+      {"samples", true, "comma-separated M for DDIM 10 (default 20,50,100,200,500)"},
+      {"ddpm-samples", true, "comma-separated M for DDPM (default 20,100; 0 = none)"},
+      {"repeats", true, "timed runs per row (default 5; DDPM rows use 3)"},
+      {"neighbours", true, "neighbours of the bench agent (default 8)"},
+      {"help", false, "this text"}};
+  Args args("bench", tokens, flags);
+  if (args.has("help")) {
+    std::puts(Args::usage("bench", flags).c_str());
+    return 0;
+  }
+  std::string model_source = "random weights, paper size";
+  DiceModel model = args.has("model") ? DiceModel::load(args.required("model"))
+                                      : DiceModel::random(ModelConfig::paper(), 1);
+  if (args.has("model")) model_source = args.required("model");
+  const ModelConfig& config = model.config();
+  const auto thread_list = args.integer_list("threads", {1, 2}, 1, 256);
+  const auto ddim_list = args.integer_list("samples", {20, 50, 100, 200, 500}, 1, 100000);
+  const auto ddpm_list = args.integer_list("ddpm-samples", {20, 100}, 0, 100000);
+  const int repeats = static_cast<int>(args.integer("repeats", 5, 1, 1000));
+  const AgentSample sample =
+      bench_sample(config, static_cast<int>(args.integer("neighbours", 8, 0, 1000)));
+
+  struct Row {
+    std::string sampler;
+    int steps, M, threads;
+  };
+  std::vector<Row> rows;
+  for (int64_t th : thread_list) {
+    for (int64_t M : ddim_list) rows.push_back({"ddim", 10, int(M), int(th)});
+    for (int64_t M : ddpm_list)
+      if (M > 0) rows.push_back({"ddpm", config.H, int(M), int(th)});
+  }
+
+  nlohmann::ordered_json out;
+  out["machine"] = {{"cpu", cpu_model_name()}};
+  nlohmann::ordered_json peaks;
+  std::printf("machine: %s\n", cpu_model_name().c_str());
+  for (int64_t th : thread_list) {
+    const double peak = measure_fma_peak_gflops(int(th));
+    peaks[std::to_string(th)] = peak;
+    std::printf("fp32 FMA peak, %lld thread(s): %.1f GFLOP/s\n", static_cast<long long>(th), peak);
+  }
+  out["machine"]["fma_peak_gflops"] = peaks;
+  out["model"] = {{"source", model_source}, {"config", nlohmann::json::parse(config.to_json_text())}};
+  std::printf("model: %s (d_model %d, %d layers, FFN %d)\n\n", model_source.c_str(), config.d_model,
+              config.layers, config.ffn);
+  std::printf("%-6s %5s %5s %3s | %9s | %7s %7s %7s %7s | %7s %7s %6s\n", "sampler", "steps", "M",
+              "thr", "median ms", "enc %", "den %", "score %", "sel %", "GFLOP", "GFLOP/s",
+              "peak%");
+  nlohmann::ordered_json table = nlohmann::ordered_json::array();
+  for (const Row& r : rows) {
+    PredictOptions o;
+    o.M = r.M;
+    o.sampler = parse_sampler(r.sampler);
+    o.steps = r.steps;
+    o.threads = r.threads;
+    o.record_trace = false;
+    o.select.K = std::min(20, r.M);
+    const int reps = r.sampler == "ddpm" ? std::min(repeats, 3) : repeats;
+    predict(model, sample, o);  // warm-up: sizes the workspaces, faults in the pages
+    std::vector<double> total, enc, den, sco, sel;
+    for (int i = 0; i < reps; ++i) {
+      o.seed = static_cast<uint64_t>(i);
+      const Prediction p = predict(model, sample, o);
+      total.push_back(p.timing.total_ms);
+      enc.push_back(p.timing.encoder_ms);
+      den.push_back(p.timing.denoiser_ms);
+      sco.push_back(p.timing.scorer_ms);
+      sel.push_back(p.timing.selection_ms);
+    }
+    const double t = median(total);
+    const int n = int(sample.neighbours.size());
+    const double gflop = (encoder_flops(config, n, 0) + r.steps * denoiser_flops(config, r.M) +
+                          scorer_flops(config, r.M)) * 1e-9;
+    const double gflops = gflop / (t * 1e-3);
+    const double peak = peaks[std::to_string(r.threads)].get<double>();
+    auto share = [&](const std::vector<double>& v) { return 100.0 * median(v) / t; };
+    std::printf("%-7s %5d %5d %3d | %9.2f | %7.1f %7.1f %7.1f %7.1f | %7.2f %7.1f %6.1f\n",
+                r.sampler.c_str(), r.steps, r.M, r.threads, t, share(enc), share(den), share(sco),
+                share(sel), gflop, gflops, 100.0 * gflops / peak);
+    table.push_back({{"sampler", r.sampler},
+                     {"steps", r.steps},
+                     {"M", r.M},
+                     {"threads", r.threads},
+                     {"repeats", reps},
+                     {"median_ms", t},
+                     {"encoder_ms", median(enc)},
+                     {"denoiser_ms", median(den)},
+                     {"scorer_ms", median(sco)},
+                     {"selection_ms", median(sel)},
+                     {"gflop", gflop},
+                     {"gflops", gflops},
+                     {"fraction_of_peak", gflops / peak}});
+  }
+  out["rows"] = table;
+  if (auto path = args.value("json")) {
+    write_file_atomic(*path, out.dump(2) + "\n");
+    std::printf("\nwritten to %s\n", path->c_str());
+  }
+  return 0;
+}
+
+}  // namespace dice::cli

@@ -1,0 +1,39 @@
+#include "app/dice/options.h"
+
+namespace dice::cli {
+
+const std::vector<FlagSpec> kPredictFlags = {
+    {"samples", true, "M, samples drawn (default 100)"},
+    {"steps", true, "S, DDIM steps; γ = H/S must be an integer (default 10; DDPM: H)"},
+    {"sampler", true, "ddim | ddpm (default ddim)"},
+    {"eta-ddim", true, "DDIM stochasticity η ≥ 0 (default 0)"},
+    {"k", true, "K, trajectories kept (default 20)"},
+    {"select", true, "nms | random | clustering (default nms)"},
+    {"omega", true, "NMS threshold ω in metres (default 1.0)"},
+    {"distance", true, "NMS distance: endpoint | ade (default endpoint)"},
+    {"radius", true, "clustering ADE radius r in metres (default 1.0)"},
+    {"seed", true, "noise seed (default 0)"},
+    {"select-seed", true, "seed of the random selector (default: --seed)"},
+    {"threads", true, "threads for the denoiser (default 1)"},
+};
+
+PredictOptions predict_options_from(const Args& args, const ModelConfig& config) {
+  PredictOptions o;
+  o.M = static_cast<int>(args.integer("samples", 100, 1, 100000));
+  o.sampler = parse_sampler(args.str("sampler", "ddim"));
+  o.steps = static_cast<int>(
+      args.integer("steps", o.sampler == SamplerKind::ddim ? 10 : config.H, 1, 1000000));
+  o.eta_ddim = args.number("eta-ddim", 0.0);
+  o.seed = args.seed("seed", 0);
+  o.threads = static_cast<int>(args.integer("threads", 1, 1, 256));
+  o.select.K = static_cast<int>(args.integer("k", 20, 1, 100000));
+  o.select.selector = parse_selector(args.str("select", "nms"));
+  o.select.omega = args.number("omega", 1.0);
+  o.select.distance = parse_distance(args.str("distance", "endpoint"));
+  o.select.cluster_radius = args.number("radius", 1.0);
+  o.select.seed = args.seed("select-seed", o.seed);
+  validate_options(o, config);
+  return o;
+}
+
+}  // namespace dice::cli

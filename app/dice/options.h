@@ -1,0 +1,12 @@
+#pragma once
+
+#include "app/dice/args.h"
+#include "core/predict.h"
+
+namespace dice::cli {
+
+// The sampling and selection flags shared by predict, render and eval.
+extern const std::vector<FlagSpec> kPredictFlags;
+PredictOptions predict_options_from(const Args& args, const ModelConfig& config);
+
+}  // namespace dice::cli
