@@ -1,0 +1,38 @@
+// Runs the `dice` binary built beside the tests and captures its output and exit status.
+#pragma once
+
+#include <array>
+#include <cstdio>
+#include <cstdlib>
+#include <string>
+#include <sys/wait.h>
+
+struct CliResult {
+  int status = -1;
+  std::string output;  // stdout and stderr together
+};
+
+inline CliResult run_dice(const std::string& arguments) {
+  const std::string command = std::string(DICE_CLI_PATH) + " " + arguments + " 2>&1";
+  CliResult r;
+  FILE* pipe = popen(command.c_str(), "r");
+  if (!pipe) return r;
+  std::array<char, 4096> buf;
+  size_t n;
+  while ((n = fread(buf.data(), 1, buf.size(), pipe)) > 0) r.output.append(buf.data(), n);
+  const int raw = pclose(pipe);
+  r.status = WIFEXITED(raw) ? WEXITSTATUS(raw) : 128 + WTERMSIG(raw);
+  return r;
+}
+
+inline std::string source_path(const std::string& relative) {
+  return std::string(DICE_SOURCE_DIR) + "/" + relative;
+}
+
+inline std::string data_dir_or_empty() {
+  if (const char* env = std::getenv("DICE_DATA")) return env;
+  FILE* f = std::fopen((std::string(DICE_TEST_DATA_DIR) + "/README.md").c_str(), "r");
+  if (!f) return "";
+  std::fclose(f);
+  return DICE_TEST_DATA_DIR;
+}
