@@ -1,0 +1,61 @@
+#include <catch2/catch.hpp>
+
+#include <cmath>
+
+#include "core/optim.h"
+
+using namespace dice;
+
+TEST_CASE("AdamW minimises a quadratic and decays only what it should") {
+  std::vector<float> w = {3.f, -2.f}, gw(2), b = {1.5f}, gb(1);
+  AdamWConfig c;
+  c.lr = 0.05;
+  c.weight_decay = 0.0;
+  AdamW opt(c, {{"w", w.data(), gw.data(), 2, true}, {"b", b.data(), gb.data(), 1, false}});
+  for (int i = 0; i < 500; ++i) {
+    // f = (w0 − 1)² + (w1 + 1)² + b²
+    gw[0] = 2 * (w[0] - 1);
+    gw[1] = 2 * (w[1] + 1);
+    gb[0] = 2 * b[0];
+    opt.step(c.lr);
+  }
+  REQUIRE(std::abs(w[0] - 1) < 1e-2);
+  REQUIRE(std::abs(w[1] + 1) < 1e-2);
+  REQUIRE(std::abs(b[0]) < 1e-2);
+}
+
+TEST_CASE("decoupled weight decay shrinks weights with zero gradient, not biases") {
+  std::vector<float> w = {1.f}, gw = {0.f}, b = {1.f}, gb = {0.f};
+  AdamWConfig c;
+  c.weight_decay = 0.1;
+  AdamW opt(c, {{"w", w.data(), gw.data(), 1, true}, {"b", b.data(), gb.data(), 1, false}});
+  opt.step(0.5);
+  REQUIRE(w[0] == Approx(1.0 - 0.5 * 0.1));
+  REQUIRE(b[0] == 1.f);
+}
+
+TEST_CASE("clipping bounds the global norm; state round-trips") {
+  std::vector<float> w = {0.f, 0.f}, g = {3.f, 4.f};
+  AdamWConfig c;
+  c.clip_norm = 1.0;
+  AdamW opt(c, {{"w", w.data(), g.data(), 2, true}});
+  REQUIRE(opt.clip_gradients() == Approx(5.0));
+  REQUIRE(std::hypot(g[0], g[1]) == Approx(1.0));
+  opt.step(0.01);
+  TensorFile f;
+  opt.save_state(f);
+  std::vector<float> w2 = w, g2 = g;
+  AdamW restored(c, {{"w", w2.data(), g2.data(), 2, true}});
+  restored.load_state(f, "mem");
+  REQUIRE(restored.steps_taken() == 1);
+  opt.step(0.01);
+  restored.step(0.01);
+  REQUIRE(w == w2);
+}
+
+TEST_CASE("learning-rate schedule warms up then follows a cosine") {
+  REQUIRE(scheduled_lr(1.0, 0, 10, 110) == Approx(0.1));
+  REQUIRE(scheduled_lr(1.0, 9, 10, 110) == Approx(1.0));
+  REQUIRE(scheduled_lr(1.0, 60, 10, 110) == Approx(0.01 + 0.99 * 0.5));
+  REQUIRE(scheduled_lr(1.0, 110, 10, 110) == Approx(0.01));
+}
