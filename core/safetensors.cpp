@@ -5,6 +5,7 @@
 #include <cstring>
 #include <limits>
 #include <nlohmann/json.hpp>
+#include <set>
 
 #include "core/common.h"
 
@@ -216,13 +217,25 @@ TensorFile parse_safetensors(const std::string& bytes, const std::string& source
     fail_here("header length " + std::to_string(header_bytes) + " is past the end of the file (" +
               std::to_string(bytes.size() - 8) + " bytes follow the length)");
 
+  // JSON objects keep the last of repeated keys; a repeated tensor name would silently drop a
+  // tensor, so the parser callback records it and the file is refused.
+  std::set<std::string> top_level_keys;
+  std::string repeated_key;
+  const json::parser_callback_t watch_keys = [&](int depth, json::parse_event_t event,
+                                                 json& parsed) {
+    if (event == json::parse_event_t::key && depth == 1 && repeated_key.empty() &&
+        !top_level_keys.insert(parsed.get<std::string>()).second)
+      repeated_key = parsed.get<std::string>();
+    return true;
+  };
   json header;
   try {
-    header =
-        json::parse(bytes.begin() + 8, bytes.begin() + 8 + static_cast<ptrdiff_t>(header_bytes));
+    header = json::parse(bytes.begin() + 8,
+                         bytes.begin() + 8 + static_cast<ptrdiff_t>(header_bytes), watch_keys);
   } catch (const json::exception& e) {
     fail_here("header is not valid JSON (" + one_line(e.what()) + ")");
   }
+  if (!repeated_key.empty()) fail_here("header names '" + one_line(repeated_key) + "' twice");
   if (!header.is_object()) fail_here("header must be a JSON object");
 
   const uint64_t data_start = 8 + header_bytes;

@@ -171,6 +171,10 @@ TEST_CASE("safetensors rejects a broken container") {
   require_error(make_file("{\"a\":"), {"not valid JSON"});
   require_error(make_file(""), {"not valid JSON"});
   require_error(make_file("[1, 2]  "), {"must be a JSON object"});
+  require_error(make_file(R"({"a":{"dtype":"F32","shape":[1],"data_offsets":[0,4]},)"
+                          R"("a":{"dtype":"F32","shape":[1],"data_offsets":[4,8]}})",
+                          f32_bytes({1.0f, 2.0f})),
+                {"'a' twice"});
   require_error(make_file("{}", "x"), {"trailing bytes", "cover the data buffer exactly"});
 }
 
