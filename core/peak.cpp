@@ -17,9 +17,20 @@ namespace dice {
 
 namespace {
 
-// 16 chains: with two FMA pipes of latency 4 a core needs at least 8 in flight; twice that
-// also covers wider or slower cores, and 16 zmm registers still leave room for the operands.
+// The chains must stay in registers, two of which hold the operands. AVX-512 has 32 vector
+// registers, so 16 chains fit; AVX2 and SSE have 16, so 12. Both are above the 8 that two FMA
+// pipes of latency 4 need in flight, leaving room for wider or slower cores.
+#if defined(__AVX512F__)
+#define DICE_EXTRA_CHAINS(X) X(12) X(13) X(14) X(15)
 constexpr int kChains = 16;
+#else
+#define DICE_EXTRA_CHAINS(X)
+constexpr int kChains = 12;
+#endif
+// Spelled out by macro rather than looped over an array: an array of vectors may be kept in
+// memory at low optimisation levels, and then the kernel measures loads and stores instead.
+#define DICE_CHAINS(X) \
+  X(0) X(1) X(2) X(3) X(4) X(5) X(6) X(7) X(8) X(9) X(10) X(11) DICE_EXTRA_CHAINS(X)
 constexpr long kIterationsPerBurst = 1 << 14;
 
 // Multiplier and addend are read from volatiles so the compiler can neither fold the chains
@@ -42,6 +53,7 @@ inline float sum_lanes(Vector v) {
   for (float x : lanes) total += x;
   return total;
 }
+inline void clear_upper_state() {}
 constexpr const char* kKernelName = "avx512";
 #elif defined(__FMA__)
 constexpr int kLanes = 8;
@@ -56,6 +68,9 @@ inline float sum_lanes(Vector v) {
   for (float x : lanes) total += x;
   return total;
 }
+// Dirty upper halves of zmm registers left by earlier AVX-512 code (the C library's, say) can
+// give VEX-encoded instructions false dependencies; clear them before the timed loop.
+inline void clear_upper_state() { _mm256_zeroupper(); }
 constexpr const char* kKernelName = "avx2-fma";
 #else
 constexpr int kLanes = 1;
@@ -64,6 +79,7 @@ inline Vector broadcast(float v) { return v; }
 inline Vector fma(Vector acc, Vector a, Vector b) { return acc * a + b; }
 inline Vector add(Vector x, Vector y) { return x + y; }
 inline float sum_lanes(Vector v) { return v; }
+inline void clear_upper_state() {}
 constexpr const char* kKernelName = "scalar";
 #endif
 
@@ -72,17 +88,14 @@ struct ThreadResult {
   double seconds = 0;
 };
 
-// Spelled out rather than looped over an array: an array of vectors may be kept in memory at
-// low optimisation levels, and then the kernel measures load/store throughput instead.
 ThreadResult run_chains(double seconds, const std::atomic<bool>& start) {
+  while (!start.load(std::memory_order_acquire)) std::this_thread::yield();
+  clear_upper_state();
   const Vector a = broadcast(g_multiplier);
   const Vector b = broadcast(g_addend);
-  Vector c0 = broadcast(0.0f), c1 = broadcast(0.1f), c2 = broadcast(0.2f), c3 = broadcast(0.3f);
-  Vector c4 = broadcast(0.4f), c5 = broadcast(0.5f), c6 = broadcast(0.6f), c7 = broadcast(0.7f);
-  Vector c8 = broadcast(0.8f), c9 = broadcast(0.9f), c10 = broadcast(1.0f), c11 = broadcast(1.1f);
-  Vector c12 = broadcast(1.2f), c13 = broadcast(1.3f), c14 = broadcast(1.4f);
-  Vector c15 = broadcast(1.5f);
-  while (!start.load(std::memory_order_acquire)) std::this_thread::yield();
+#define DICE_DECLARE_CHAIN(i) Vector c##i = broadcast(0.1f * i);
+  DICE_CHAINS(DICE_DECLARE_CHAIN)
+#undef DICE_DECLARE_CHAIN
 
   using Clock = std::chrono::steady_clock;
   const auto begin = Clock::now();
@@ -91,17 +104,18 @@ ThreadResult run_chains(double seconds, const std::atomic<bool>& start) {
   Clock::time_point now;
   do {
     for (long i = 0; i < kIterationsPerBurst; ++i) {
-      c0 = fma(c0, a, b), c1 = fma(c1, a, b), c2 = fma(c2, a, b), c3 = fma(c3, a, b);
-      c4 = fma(c4, a, b), c5 = fma(c5, a, b), c6 = fma(c6, a, b), c7 = fma(c7, a, b);
-      c8 = fma(c8, a, b), c9 = fma(c9, a, b), c10 = fma(c10, a, b), c11 = fma(c11, a, b);
-      c12 = fma(c12, a, b), c13 = fma(c13, a, b), c14 = fma(c14, a, b), c15 = fma(c15, a, b);
+#define DICE_STEP_CHAIN(i) c##i = fma(c##i, a, b);
+      DICE_CHAINS(DICE_STEP_CHAIN)
+#undef DICE_STEP_CHAIN
     }
     ++bursts;
     now = Clock::now();
   } while (now < deadline);
 
-  const Vector total = add(add(add(add(c0, c1), add(c2, c3)), add(add(c4, c5), add(c6, c7))),
-                           add(add(add(c8, c9), add(c10, c11)), add(add(c12, c13), add(c14, c15))));
+  Vector total = broadcast(0.0f);
+#define DICE_ADD_CHAIN(i) total = add(total, c##i);
+  DICE_CHAINS(DICE_ADD_CHAIN)
+#undef DICE_ADD_CHAIN
   g_sink = g_sink + sum_lanes(total);
 
   ThreadResult result;
