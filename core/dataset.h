@@ -45,10 +45,15 @@ struct AgentSample {
 };
 
 // Windows in a deterministic order: scene, then agent (in scene.agents order), then time.
+// A window needs T_p (+ T_f when require_future) points whose frames step by frame_step.
+// With require_future = false every complete history counts; build_sample then fills
+// `future` only when all T_f steps exist. build_sample throws on a ref that does not fit.
 std::vector<SampleRef> enumerate_windows(const std::vector<Scene>& scenes, const WindowSpec& spec);
-AgentSample build_sample(const std::vector<Scene>& scenes, const SampleRef& ref, const WindowSpec& spec);
+AgentSample build_sample(const std::vector<Scene>& scenes, const SampleRef& ref,
+                         const WindowSpec& spec);
 
-// ETH/UCY text: `frame agent x y` per line, whitespace separated.
+// ETH/UCY text: `frame agent x y` per line, whitespace separated (rules: docs/scene.md).
+// Agents come sorted by id; frame_step = gcd of frame differences within tracks; dt = 0.4 s.
 Scene read_eth_ucy(const std::string& path);
 
 enum class Split { train, val, test };
