@@ -151,6 +151,10 @@ const std::vector<RecordingFiles>& fold_table() {
 }  // namespace
 
 Scene read_eth_ucy(const std::string& path) {
+  std::error_code ec;
+  // An ifstream "opens" a directory and reads nothing, which would pass for an empty file.
+  if (std::filesystem::is_directory(path, ec))
+    fail(path + ": is a directory, expected an ETH/UCY text file");
   const std::string text = read_file(path);
   std::vector<EthUcyRow> rows = parse_eth_ucy_rows(text, path);
   if (rows.empty()) fail(path + ": no observations (expected lines `frame agent x y`)");

@@ -223,7 +223,12 @@ Scene parse_scene_json(const std::string& text, const std::string& source_name) 
   return SceneJsonReader(source_name).read(text);
 }
 
-Scene read_scene_json(const std::string& path) { return parse_scene_json(read_file(path), path); }
+Scene read_scene_json(const std::string& path) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec))
+    fail(path + ": is a directory, expected a scene JSON file");
+  return parse_scene_json(read_file(path), path);
+}
 
 // One agent or lane per line: diffable, and far smaller than nlohmann's indented dump.
 std::string scene_to_json_text(const Scene& scene) {

@@ -271,6 +271,8 @@ TEST_CASE("read_eth_ucy rejects bad input with file:line") {
     REQUIRE_THAT(message, Contains(path + c.line) && Contains(c.expected));
     REQUIRE(message.find('\n') == std::string::npos);
   }
+  REQUIRE_THAT(error_of([&] { dice::read_eth_ucy(dir.path.string()); }),
+               Contains(dir.path.string() + ": is a directory"));
   const std::string missing = (dir.path / "missing.txt").string();
   REQUIRE_THAT(error_of([&] { dice::read_eth_ucy(missing); }), Contains(missing));
 }

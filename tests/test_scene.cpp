@@ -205,4 +205,7 @@ TEST_CASE("scene JSON writing refuses what could not be read back") {
 
   REQUIRE_THAT(error_of([] { dice::read_scene_json("/nonexistent/scene.json"); }),
                Contains("/nonexistent/scene.json"));
+  const std::string folder = fs::temp_directory_path().string();
+  REQUIRE_THAT(error_of([&] { dice::read_scene_json(folder); }),
+               Contains(folder + ": is a directory"));
 }
