@@ -14,6 +14,7 @@ struct Schedule {
   int H = 0;
   // Index 0..H; index 0 is the clean data (β_0 = 0, ᾱ_0 = 1); real steps are 1..H.
   std::vector<double> beta, alpha, alpha_bar;
+  // β_η linear in η from β_1 to β_H; throws unless H ≥ 1 and 0 < β < 1 at both ends.
   static Schedule linear(int H, double beta_1, double beta_H);
 };
 
@@ -22,6 +23,7 @@ void q_sample(float* y_eta, const float* y0, const float* eps, size_t n, const S
 
 enum class SamplerKind { ddim, ddpm };
 SamplerKind parse_sampler(const std::string& name);  // "ddim" | "ddpm", throws otherwise
+const char* sampler_name(SamplerKind kind);
 
 struct SamplerConfig {
   SamplerKind kind = SamplerKind::ddim;
@@ -31,6 +33,9 @@ struct SamplerConfig {
   int M = 20;              // samples
   int T = 12;              // future steps
   bool record_trace = true;
+  // DDPM noise scale: false = √β_η (eq. 14, the paper's choice); true = the posterior
+  // σ̃_η = √((1−ᾱ_{η−1})/(1−ᾱ_η)·β_η) of Ho et al. (MID's default, flexibility 0).
+  bool ddpm_posterior_sigma = false;
 };
 
 // ε̂ for all M samples at step η: y is M×T×2, eps_out M×T×2.
@@ -51,11 +56,16 @@ struct SampleResult {
   std::vector<float> y0;         // the final samples, M×T×2
 };
 
+// Salt xor-ed into the seed for per-step noise, so step noise never reuses the initial noise.
+constexpr uint64_t kStepNoiseSalt = 0xD1CE5A17C0FFEE01ull;
+
 // The steps a sampler visits: DDIM H, H−γ, …, γ; DDPM H, H−1, …, 1. Throws if γ does not divide H.
 std::vector<int> sampler_steps(const Schedule& s, const SamplerConfig& c);
 
 // Initial noise of sample j is stream j of the seed; DDPM/DDIM step noise uses stream
 // (j, step), so sample j never depends on M or on the other samples.
+// Initial noise: normal_fill(y + j·T·2, T·2, seed, stream = j). Step noise at step η:
+// normal_fill(z + j·T·2, T·2, seed ^ kStepNoiseSalt, stream = j·(H+1) + η).
 SampleResult run_sampler(const Schedule& s, const SamplerConfig& c, const EpsFn& eps_fn);
 
 }  // namespace dice
