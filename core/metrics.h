@@ -6,13 +6,15 @@
 
 namespace dice {
 
+// All throw dice::Error when T < 1.
 double ade(const float* pred, const float* gt, int T);
 double fde(const float* pred, const float* gt, int T);
 double max_pointwise(const float* pred, const float* gt, int T);
 // ψ = ADE + λ·FDE (eq. 12)
 double psi(const float* pred, const float* gt, int T, double lambda);
 
-// Spearman rank correlation with average ranks for ties; NaN when either side is constant.
+// Spearman rank correlation with average ranks for ties; NaN when either side is constant, has
+// fewer than 2 values or contains a NaN. Throws when the sizes differ.
 double spearman(const std::vector<double>& a, const std::vector<double>& b);
 
 struct AgentMetrics {
@@ -26,7 +28,10 @@ struct AgentMetrics {
   std::vector<double> ade_all, fde_all, psi_all;  // per candidate
 };
 
-// traj: M×T×2; kept: indices; scores may be empty (then rank_corr = NaN).
+// traj: M×T×2; kept: indices; scores may be empty (then rank_corr = NaN). A miss is a final
+// (or max pointwise) error strictly greater than the threshold. Oracle ADE and FDE are minimised
+// independently over all M; oracle_index is the argmin of ψ (ties to the lower index). Throws on
+// an empty kept set, an index outside 0..M−1, or scores whose size is neither 0 nor M.
 AgentMetrics agent_metrics(const float* traj, int M, int T, const float* gt,
                            const std::vector<int>& kept, const std::vector<float>& scores,
                            double lambda = 1.5, double miss_threshold = 2.0);

@@ -30,15 +30,27 @@ struct Selection {
   std::vector<Decision> decisions;   // indexed by candidate
 };
 
+const char* distance_name(TrajDistance d);
+
+// endpoint: L2 between the final points; ade: mean over the T steps of the pointwise L2.
 double traj_distance(const float* a, const float* b, int T, TrajDistance d);
 
-// NMS: walk candidates by descending score; keep one if its distance to every kept one is > ω.
-// When fewer than K pass, fill by score among the suppressed (fill = true).
+// NMS: walk candidates by descending score (ties to the lower index); keep one if its distance
+// to every kept one is > ω, until K are kept. When fewer than K pass, fill by score among the
+// suppressed (fill = true; those are marked `filled`); with fill = false fewer than K may be kept.
+// Decisions: rank = position in score order. A suppressed candidate records the FIRST kept one
+// (in kept order, i.e. the best-scored) within ω and the distance to it; a filled one keeps that
+// record. Candidates that would have passed after K were kept have suppressed_by = −1.
+// Throws on K ≤ 0, K > M, ω < 0 or a NaN score.
 Selection select_nms(const float* traj, int M, int T, const float* scores, int K, double omega,
                      TrajDistance distance = TrajDistance::endpoint, bool fill = true);
+// K distinct candidates by a seeded Fisher–Yates shuffle (dice::Rng); the shuffle runs to the end
+// so every candidate gets a rank (the order drawn); the first K drawn are kept.
 Selection select_random(int M, int K, uint64_t seed);
 // Greedy coverage: add the candidate that most increases the number of candidates within ADE
-// radius r of the kept set, K times (ties to the lower index).
+// radius r of the kept set, K times (ties to the lower index). "Within" is ≤ r, as for NMS, so a
+// candidate always covers itself. rank = kept_order for the kept, −1 for the others; a non-kept
+// one records the nearest kept within r (its coverer; ties to the earlier kept) and the distance.
 Selection select_clustering(const float* traj, int M, int T, int K, double radius);
 
 }  // namespace dice

@@ -1,0 +1,111 @@
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <vector>
+
+#include "core/common.h"
+#include "core/metrics.h"
+
+using namespace dice;
+
+TEST_CASE("ADE, FDE, max pointwise and psi by hand") {
+  // Errors per step: 0, 1, 5 (a 3-4-5 triangle at the end).
+  const std::vector<float> gt = {0, 0, 1, 0, 2, 0};
+  const std::vector<float> pred = {0, 0, 1, 1, 5, 4};
+  REQUIRE(ade(pred.data(), gt.data(), 3) == Approx(2.0));
+  REQUIRE(fde(pred.data(), gt.data(), 3) == Approx(5.0));
+  REQUIRE(max_pointwise(pred.data(), gt.data(), 3) == Approx(5.0));
+  REQUIRE(psi(pred.data(), gt.data(), 3, 1.5) == Approx(2.0 + 7.5));
+  // The worst point need not be the last one.
+  const std::vector<float> loop = {0, 3, 1, 0, 2, 0};
+  REQUIRE(max_pointwise(loop.data(), gt.data(), 3) == Approx(3.0));
+  REQUIRE(fde(loop.data(), gt.data(), 3) == 0.0);
+  REQUIRE(ade(gt.data(), gt.data(), 3) == 0.0);
+  REQUIRE_THROWS_AS(ade(gt.data(), gt.data(), 0), Error);
+  REQUIRE_THROWS_AS(fde(gt.data(), gt.data(), 0), Error);
+}
+
+TEST_CASE("spearman: perfect, reversed, ties and undefined cases") {
+  REQUIRE(spearman({1, 2, 3, 4}, {10, 20, 30, 40}) == Approx(1.0));
+  REQUIRE(spearman({1, 2, 3, 4}, {1, 4, 9, 100}) == Approx(1.0));  // any monotone map
+  REQUIRE(spearman({1, 2, 3, 4}, {4, 3, 2, 1}) == Approx(-1.0));
+  // Hand-computed with average ranks: a = {1, 2, 2, 3} → ranks {1, 2.5, 2.5, 4};
+  // b = {1, 3, 2, 4} → ranks {1, 3, 2, 4}. Centred: {−1.5, 0, 0, 1.5}, {−1.5, .5, −.5, 1.5};
+  // Σab = 4.5, Σa² = 4.5, Σb² = 5 → ρ = 4.5/√22.5 = 0.948683.
+  REQUIRE(spearman({1, 2, 2, 3}, {1, 3, 2, 4}) == Approx(4.5 / std::sqrt(22.5)));
+  // Ties on both sides in the same places are still a perfect correlation.
+  REQUIRE(spearman({5, 5, 1, 7}, {2, 2, 0, 9}) == Approx(1.0));
+  // No association: ranks {1,2,3,4} vs {2,4,1,3}: Σd² = 1+4+4+1 = 10, ρ = 1 − 6·10/60 = 0.
+  REQUIRE(spearman({1, 2, 3, 4}, {2, 4, 1, 3}) == Approx(0.0).margin(1e-12));
+  REQUIRE(std::isnan(spearman({1, 1, 1}, {1, 2, 3})));
+  REQUIRE(std::isnan(spearman({1, 2, 3}, {4, 4, 4})));
+  REQUIRE(std::isnan(spearman({1}, {2})));
+  REQUIRE(std::isnan(spearman({}, {})));
+  REQUIRE(std::isnan(spearman({1, NAN, 3}, {1, 2, 3})));
+  REQUIRE_THROWS_AS(spearman({1, 2}, {1, 2, 3}), Error);
+}
+
+namespace {
+
+// Four candidates of T = 2 steps against a truth that walks along x: (1, 0), (2, 0).
+const std::vector<float> kTruth = {1, 0, 2, 0};
+const std::vector<float> kCandidates = {
+    1, 0, 2, 0,    // 0: perfect (ADE 0, FDE 0)
+    1, 3, 2, 0,    // 1: ends right, 3 m off midway (ADE 1.5, FDE 0, max 3)
+    1, 0, 2, 2.5f, // 2: ends 2.5 m off (ADE 1.25, FDE 2.5)
+    1, 1, 2, 1,    // 3: 1 m off throughout (ADE 1, FDE 1)
+};
+
+}  // namespace
+
+TEST_CASE("agent metrics by hand") {
+  const std::vector<float> scores = {0.1f, 0.2f, 0.3f, 0.4f};
+  const AgentMetrics m = agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {2, 3}, scores);
+  REQUIRE(m.ade_all == std::vector<double>{0, 1.5, 1.25, 1});
+  REQUIRE(m.fde_all == std::vector<double>{0, 0, 2.5, 1});
+  REQUIRE(m.psi_all[2] == Approx(1.25 + 1.5 * 2.5));
+  REQUIRE(m.min_ade == Approx(1.0));
+  REQUIRE(m.min_fde == Approx(1.0));
+  REQUIRE_FALSE(m.miss);      // 3 ends within 2 m
+  REQUIRE_FALSE(m.miss_max);  // 3 is never more than 1 m off
+  REQUIRE(m.oracle_ade == 0.0);
+  REQUIRE(m.oracle_fde == 0.0);
+  REQUIRE(m.oracle_index == 0);
+  REQUIRE(m.regret == Approx(1.0));
+  // ψ = {0, 1.5, 5, 2.5}: −ψ ranks {4, 3, 1, 2}; scores ranks {1, 2, 3, 4} → Σd² = 9+1+4+4 = 18,
+  // ρ = 1 − 6·18/60 = −0.8.
+  REQUIRE(m.rank_corr == Approx(-0.8));
+}
+
+TEST_CASE("agent metrics: min ADE and min FDE come from different candidates") {
+  // Kept {1, 3}: the best ADE is 3's (1.0), the best FDE is 1's (0).
+  const AgentMetrics m = agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {1, 3}, {});
+  REQUIRE(m.min_ade == Approx(1.0));
+  REQUIRE(m.min_fde == 0.0);
+  REQUIRE(m.regret == 0.0);
+  REQUIRE(std::isnan(m.rank_corr));
+}
+
+TEST_CASE("agent metrics: miss by final point and miss by max pointwise error") {
+  // Kept {1}: ends on the truth (no miss) but is 3 m off midway (a devkit-style miss).
+  const AgentMetrics one = agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {1}, {});
+  REQUIRE_FALSE(one.miss);
+  REQUIRE(one.miss_max);
+  // Kept {2}: 2.5 m off at the end → both.
+  const AgentMetrics two = agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {2}, {});
+  REQUIRE(two.miss);
+  REQUIRE(two.miss_max);
+  // A threshold above 2.5 makes it a hit; exactly at the threshold is not a miss.
+  REQUIRE_FALSE(agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {2}, {}, 1.5, 2.5).miss);
+  // Perfect scores: the ranking of scores equals that of −ψ.
+  const std::vector<float> perfect = {9, 7, 1, 5};
+  REQUIRE(agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {0}, perfect).rank_corr ==
+          Approx(1.0));
+}
+
+TEST_CASE("agent metrics refuse bad input") {
+  REQUIRE_THROWS_AS(agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {}, {}), Error);
+  REQUIRE_THROWS_AS(agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {4}, {}), Error);
+  REQUIRE_THROWS_AS(agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {-1}, {}), Error);
+  REQUIRE_THROWS_AS(agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {0}, {1, 2}), Error);
+}

@@ -1,0 +1,204 @@
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <functional>
+#include <limits>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "core/common.h"
+#include "core/select.h"
+
+using namespace dice;
+
+namespace {
+
+// Straight trajectories of T = 2 steps ending at (x, y): the first point is halfway there, so
+// the endpoint distance between two of them is the distance of their ends, and ADE is 3/4 of it.
+std::vector<float> straight_lines(const std::vector<std::pair<float, float>>& ends) {
+  std::vector<float> traj;
+  for (auto [x, y] : ends) {
+    traj.insert(traj.end(), {0.5f * x, 0.5f * y, x, y});
+  }
+  return traj;
+}
+
+std::string error_of(const std::function<void()>& f) {
+  try {
+    f();
+  } catch (const Error& e) {
+    return e.what();
+  }
+  return "";
+}
+
+}  // namespace
+
+TEST_CASE("trajectory distances: endpoint and ADE") {
+  const std::vector<float> a = {0, 0, 1, 0, 2, 0}, b = {0, 1, 1, 2, 5, 4};
+  REQUIRE(traj_distance(a.data(), b.data(), 3, TrajDistance::endpoint) == Approx(5.0));
+  REQUIRE(traj_distance(a.data(), b.data(), 3, TrajDistance::ade) == Approx((1 + 2 + 5) / 3.0));
+  REQUIRE(traj_distance(a.data(), a.data(), 3, TrajDistance::ade) == 0.0);
+  REQUIRE_THROWS_AS(traj_distance(a.data(), b.data(), 0, TrajDistance::ade), Error);
+}
+
+TEST_CASE("NMS walks by score and suppresses within omega") {
+  // Ends on the x-axis at 0, 1, 5, 5.5, 10; scores put candidate 1 first.
+  const std::vector<float> traj = straight_lines({{0, 0}, {1, 0}, {5, 0}, {5.5f, 0}, {10, 0}});
+  const std::vector<float> scores = {0.5f, 0.9f, 0.1f, 0.7f, 0.2f};
+  const Selection sel = select_nms(traj.data(), 5, 2, scores.data(), 3, 2.0);
+  // Score order: 1, 3, 0, 4, 2. Keep 1; keep 3 (4.5 away); 0 is 1 from 1 → suppressed;
+  // keep 4 (4.5 from 3); 2 would be suppressed by 3 anyway.
+  REQUIRE(sel.kept == std::vector<int>{1, 3, 4});
+  REQUIRE(sel.decisions[1].rank == 0);
+  REQUIRE(sel.decisions[3].rank == 1);
+  REQUIRE(sel.decisions[0].rank == 2);
+  REQUIRE(sel.decisions[4].rank == 3);
+  REQUIRE(sel.decisions[2].rank == 4);
+  REQUIRE(sel.decisions[0].kept == false);
+  REQUIRE(sel.decisions[0].suppressed_by == 1);
+  REQUIRE(sel.decisions[0].distance == Approx(1.0));
+  REQUIRE(sel.decisions[2].suppressed_by == 3);
+  REQUIRE(sel.decisions[2].distance == Approx(0.5));
+  for (int k = 0; k < 3; ++k) {
+    const Decision& d = sel.decisions[sel.kept[k]];
+    REQUIRE(d.kept);
+    REQUIRE_FALSE(d.filled);
+    REQUIRE(d.kept_order == k);
+    REQUIRE(d.suppressed_by == -1);
+    REQUIRE(d.distance == -1);
+  }
+}
+
+TEST_CASE("NMS: exactly omega apart suppresses; the first kept in kept order is recorded") {
+  // 0 at x=0 kept, 1 at x=4 kept (> ω = 3), 2 at x=2 is within ω of both: recorded is 0,
+  // the first kept, even though 1 is equally near.
+  const std::vector<float> traj = straight_lines({{0, 0}, {4, 0}, {2, 0}, {3, 0}});
+  const std::vector<float> scores = {3, 2, 1, 0};
+  const Selection sel = select_nms(traj.data(), 4, 2, scores.data(), 2, 3.0, TrajDistance::endpoint,
+                                   false);
+  REQUIRE(sel.kept == std::vector<int>{0, 1});
+  REQUIRE(sel.decisions[2].suppressed_by == 0);
+  REQUIRE(sel.decisions[2].distance == Approx(2.0));
+  REQUIRE(sel.decisions[3].suppressed_by == 0);  // exactly ω = 3 from 0: suppressed
+  REQUIRE(sel.decisions[3].distance == Approx(3.0));
+}
+
+TEST_CASE("NMS fills by score among the suppressed when too few pass") {
+  // All within 1 m; ω = 2: only the best passes, the rest fill in score order.
+  const std::vector<float> traj = straight_lines({{0, 0}, {0.5f, 0}, {0, 0.5f}, {0.2f, 0.2f}});
+  const std::vector<float> scores = {0.1f, 0.4f, 0.3f, 0.2f};
+  const Selection filled = select_nms(traj.data(), 4, 2, scores.data(), 3, 2.0);
+  REQUIRE(filled.kept == std::vector<int>{1, 2, 3});
+  REQUIRE_FALSE(filled.decisions[1].filled);
+  REQUIRE(filled.decisions[2].filled);
+  REQUIRE(filled.decisions[3].filled);
+  REQUIRE(filled.decisions[2].kept);
+  REQUIRE(filled.decisions[2].kept_order == 1);
+  REQUIRE(filled.decisions[2].suppressed_by == 1);  // who suppressed it in the threshold pass
+  REQUIRE_FALSE(filled.decisions[0].kept);
+  const Selection strict = select_nms(traj.data(), 4, 2, scores.data(), 3, 2.0,
+                                      TrajDistance::endpoint, false);
+  REQUIRE(strict.kept == std::vector<int>{1});
+}
+
+TEST_CASE("NMS: ties in score go to the lower index; omega = 0 keeps the top K by score") {
+  const std::vector<float> traj = straight_lines({{0, 0}, {1, 0}, {2, 0}, {3, 0}});
+  const std::vector<float> scores = {1, 2, 2, 2};
+  const Selection sel = select_nms(traj.data(), 4, 2, scores.data(), 3, 0.0);
+  REQUIRE(sel.kept == std::vector<int>{1, 2, 3});
+  REQUIRE(sel.decisions[0].rank == 3);
+  REQUIRE(sel.decisions[0].suppressed_by == -1);  // passed the threshold but K were kept
+}
+
+TEST_CASE("NMS with the ADE distance differs from the endpoint distance") {
+  // Same end, different middles: endpoint distance 0, ADE distance 2 (middle 4 apart).
+  const std::vector<float> traj = {0, 0, 10, 0, 0, 4, 10, 0};
+  const std::vector<float> scores = {1, 0};
+  REQUIRE(select_nms(traj.data(), 2, 2, scores.data(), 2, 1.0, TrajDistance::endpoint, false)
+              .kept.size() == 1);
+  REQUIRE(select_nms(traj.data(), 2, 2, scores.data(), 2, 1.0, TrajDistance::ade, false)
+              .kept.size() == 2);
+}
+
+TEST_CASE("NMS refuses bad K, omega and scores") {
+  const std::vector<float> traj(20 * 4, 0.0f), scores(20, 0.0f);
+  REQUIRE(error_of([&] { select_nms(traj.data(), 20, 2, scores.data(), 30, 1.0); }) ==
+          "K = 30 exceeds M = 20 samples");
+  REQUIRE_THROWS_AS(select_nms(traj.data(), 20, 2, scores.data(), 0, 1.0), Error);
+  REQUIRE_THROWS_AS(select_nms(traj.data(), 20, 2, scores.data(), -1, 1.0), Error);
+  REQUIRE_THROWS_AS(select_nms(traj.data(), 20, 2, scores.data(), 5, -0.1), Error);
+  std::vector<float> bad = scores;
+  bad[7] = std::numeric_limits<float>::quiet_NaN();
+  REQUIRE(error_of([&] { select_nms(traj.data(), 20, 2, bad.data(), 5, 1.0); }).find("7") !=
+          std::string::npos);
+}
+
+TEST_CASE("random selection draws K distinct candidates, seeded") {
+  const Selection a = select_random(20, 5, 42);
+  REQUIRE(a.kept.size() == 5);
+  REQUIRE(std::set<int>(a.kept.begin(), a.kept.end()).size() == 5);
+  std::set<int> ranks;
+  for (int j = 0; j < 20; ++j) ranks.insert(a.decisions[j].rank);
+  REQUIRE(ranks.size() == 20);  // every candidate has a distinct draw position
+  for (int k = 0; k < 5; ++k) {
+    REQUIRE(a.decisions[a.kept[k]].rank == k);
+    REQUIRE(a.decisions[a.kept[k]].kept_order == k);
+  }
+  REQUIRE(select_random(20, 5, 42).kept == a.kept);
+  REQUIRE(select_random(20, 5, 43).kept != a.kept);
+  REQUIRE(select_random(20, 8, 42).kept[4] == a.kept[4]);  // a larger K extends the draw
+  REQUIRE(select_random(20, 20, 1).kept.size() == 20);
+  // Every candidate gets drawn first about equally often.
+  std::vector<int> first(4, 0);
+  for (uint64_t seed = 0; seed < 4000; ++seed) ++first[select_random(4, 1, seed).kept[0]];
+  for (int c : first) REQUIRE(std::abs(c - 1000) < 5 * 27);  // binomial sd √(4000·¼·¾) ≈ 27
+  REQUIRE_THROWS_AS(select_random(5, 6, 0), Error);
+  REQUIRE_THROWS_AS(select_random(5, 0, 0), Error);
+}
+
+TEST_CASE("clustering covers the most candidates greedily") {
+  // Three groups on the x-axis: 4 around x=0, 2 around x=10, 1 at x=20 (ADE = 3/4 · end distance
+  // for these straight lines, so r = 1 covers ends within 4/3).
+  const std::vector<float> traj =
+      straight_lines({{20, 0}, {0, 0}, {10, 0}, {0.5f, 0}, {-0.5f, 0}, {11, 0}, {0, 1}});
+  const Selection sel = select_clustering(traj.data(), 7, 2, 3, 1.0);
+  // Candidate 1 (x=0) covers 1, 3, 4, 6 (4); then 2 (x=10) covers 2, 5 (5 is 1 away: ADE 0.75);
+  // then 0 covers itself.
+  REQUIRE(sel.kept == std::vector<int>{1, 2, 0});
+  REQUIRE(sel.decisions[3].suppressed_by == 1);
+  REQUIRE(sel.decisions[3].distance == Approx(0.375));
+  REQUIRE(sel.decisions[5].suppressed_by == 2);
+  REQUIRE(sel.decisions[5].distance == Approx(0.75));
+  REQUIRE(sel.decisions[0].rank == 2);
+  REQUIRE(sel.decisions[6].rank == -1);
+  // With K = 1 and a tie in coverage the lower index wins.
+  const std::vector<float> pair = straight_lines({{0, 0}, {100, 0}});
+  REQUIRE(select_clustering(pair.data(), 2, 2, 1, 1.0).kept == std::vector<int>{0});
+  // Once everything is covered, further picks go to the lowest index not yet kept.
+  const Selection all = select_clustering(traj.data(), 7, 2, 5, 100.0);
+  REQUIRE(all.kept == std::vector<int>{0, 1, 2, 3, 4});
+  REQUIRE(all.decisions[5].suppressed_by == 2);  // the nearest kept
+  REQUIRE_THROWS_AS(select_clustering(traj.data(), 7, 2, 8, 1.0), Error);
+  REQUIRE_THROWS_AS(select_clustering(traj.data(), 7, 2, 2, -1.0), Error);
+}
+
+TEST_CASE("clustering: a candidate outside every kept radius records no coverer") {
+  const std::vector<float> traj = straight_lines({{0, 0}, {0.1f, 0}, {50, 0}});
+  const Selection sel = select_clustering(traj.data(), 3, 2, 1, 1.0);
+  REQUIRE(sel.kept == std::vector<int>{0});
+  REQUIRE(sel.decisions[1].suppressed_by == 0);
+  REQUIRE(sel.decisions[2].suppressed_by == -1);
+  REQUIRE(sel.decisions[2].distance == -1);
+}
+
+TEST_CASE("selector and distance names parse and print") {
+  for (SelectorKind k : {SelectorKind::nms, SelectorKind::random, SelectorKind::clustering})
+    REQUIRE(parse_selector(selector_name(k)) == k);
+  REQUIRE(parse_distance("ade") == TrajDistance::ade);
+  REQUIRE(parse_distance(distance_name(TrajDistance::endpoint)) == TrajDistance::endpoint);
+  REQUIRE(error_of([] { parse_selector("kmeans"); }) ==
+          "unknown selector 'kmeans' (valid: nms, random, clustering)");
+  REQUIRE(error_of([] { parse_distance("fde"); }).find("endpoint, ade") != std::string::npos);
+}
