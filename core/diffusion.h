@@ -3,6 +3,7 @@
 // of every step for all M samples. Shapes: M samples × T steps × 2, row-major, model units.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <functional>
 #include <string>
@@ -19,7 +20,8 @@ struct Schedule {
 };
 
 // y_η = √ᾱ_η y_0 + √(1−ᾱ_η) ε, elementwise over n values.
-void q_sample(float* y_eta, const float* y0, const float* eps, size_t n, const Schedule& s, int eta);
+void q_sample(float* y_eta, const float* y0, const float* eps, size_t n, const Schedule& s,
+              int eta);
 
 enum class SamplerKind { ddim, ddpm };
 SamplerKind parse_sampler(const std::string& name);  // "ddim" | "ddpm", throws otherwise

@@ -1,9 +1,10 @@
 #include <catch2/catch.hpp>
 
-// GCC 12 reports a false -Wmaybe-uninitialized inside its own AVX-512 intrinsics when Eigen's
-// GEMM kernels are inlined with -march=native (GCC bug 105593); nothing in this file is affected.
+// GCC 12 reports false (maybe-)uninitialized warnings inside its own AVX-512 intrinsics when
+// Eigen's kernels are inlined with -march=native (GCC bug 105593); this file is not affected.
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"
 #include <Eigen/Dense>
 #pragma GCC diagnostic pop
 #include <cmath>
@@ -181,7 +182,8 @@ void require_matches_target(const GaussianRun& r, const GaussianTarget& g, int M
     CAPTURE(i, r.sample.mean(i), g.mu(i));
     REQUIRE(std::abs(r.sample.mean(i) - g.mu(i)) <= 5 * std::sqrt(g.sigma(i, i) / M) + mean_bias);
     for (int j = 0; j < kD; ++j) {
-      const double se = std::sqrt((g.sigma(i, i) * g.sigma(j, j) + g.sigma(i, j) * g.sigma(i, j)) / M);
+      const double sij = g.sigma(i, j);
+      const double se = std::sqrt((g.sigma(i, i) * g.sigma(j, j) + sij * sij) / M);
       CAPTURE(j, r.sample.cov(i, j), g.sigma(i, j));
       REQUIRE(std::abs(r.sample.cov(i, j) - g.sigma(i, j)) <= 5 * se + cov_bias);
     }
@@ -244,7 +246,8 @@ TEST_CASE("samplers with the optimal predictor reproduce a Gaussian target") {
 
 // An independent derivation of DDIM's discretisation error. For a diagonal target each
 // coordinate is a 1-D Gaussian N(m, s²); in x̄ = y/√ᾱ and λ = √((1−ᾱ)/ᾱ) the optimal predictor is
-// ε̂ = λ(x̄ − m)/(s² + λ²) and a DDIM step is one Euler step x̄' − m = (x̄ − m)(1 − (λ − λ')λ/(s² + λ²)).
+// ε̂ = λ(x̄ − m)/(s² + λ²) and a DDIM step is one Euler step
+// x̄' − m = (x̄ − m)(1 − (λ − λ')λ/(s² + λ²)).
 // From y_H ~ N(0, 1), x̄_H ~ N(0, 1/ᾱ_H), so the output is N(m(1 − r), r²/ᾱ_H) with r the product
 // of the step factors. This checks the sampler against a formula with no matrices in it.
 TEST_CASE("10-step DDIM variance shrinkage matches the scalar Euler analysis") {
@@ -437,7 +440,8 @@ TEST_CASE("the trace records every step with full shapes") {
     toy_eps(st.y.data(), 5, st.eta, eps.data());
     REQUIRE(st.eps == eps);
     for (size_t i = 0; i < n; ++i) {
-      const double x0 = (st.y[i] - std::sqrt(1 - st.alpha_bar) * st.eps[i]) / std::sqrt(st.alpha_bar);
+      const double x0 =
+          (st.y[i] - std::sqrt(1 - st.alpha_bar) * st.eps[i]) / std::sqrt(st.alpha_bar);
       REQUIRE(st.x0[i] == Approx(x0).margin(1e-4));
     }
     if (k + 1 < r.steps.size()) {
