@@ -36,6 +36,7 @@ struct ModelConfig {
   int scorer_d = 128;
   int scorer_heads = 4;
   int scorer_ffn = 512;
+  double scorer_scale = 5.0;       // scorer inputs: agent-frame positions (metres) / this
   // diffusion
   int H = 200;
   double beta_1 = 1e-4, beta_H = 0.05;
@@ -62,13 +63,23 @@ struct ParamSpec {
 
 std::vector<ParamSpec> param_specs(const ModelConfig& config);
 
+// β_η of the linear schedule, η in 1..H, computed in double (the denoiser's time input).
+double schedule_beta(const ModelConfig& config, int eta);
+
+// Analytic cost (2 × multiply-adds of the GEMMs and the attention) of one call, for benchmarks.
+double denoiser_flops(const ModelConfig& config, int M);
+double encoder_flops(const ModelConfig& config, int N, int L);  // N neighbours, L lane segments
+double scorer_flops(const ModelConfig& config, int M);
+
 // Scratch buffers for one agent's denoiser call, sized once for up to max_M samples so the
 // step loop allocates nothing.
 struct DenoiserWorkspace;
 
 class DiceModel {
  public:
-  DiceModel(const ModelConfig& config, TensorFile weights);  // strict validation of every tensor
+  // Strict validation of every tensor; errors start with source_name (the file, when loaded).
+  DiceModel(const ModelConfig& config, TensorFile weights,
+            const std::string& source_name = "weights");
   ~DiceModel();
   DiceModel(DiceModel&&) noexcept;
   DiceModel& operator=(DiceModel&&) noexcept;
