@@ -675,6 +675,9 @@ void DiceModel::denoise(const float* y, int M, int eta, const float* context, fl
   csl_gates(g.gate4, g.shift4, m.concat4, g.ctx);
   csl_gates(g.gate_out, g.shift_out, m.out, g.ctx);
 
+  // Inside the parallel region `g` would name each worker's own thread_local copy: pass the
+  // caller's through a pointer.
+  const CslContext* gates = &g;
   const int tiles = (M + kTileSamples - 1) / kTileSamples;
   const int team = std::min(threads, tiles);
   const size_t per_sample = static_cast<size_t>(c.T_f) * 2;
@@ -689,7 +692,7 @@ void DiceModel::denoise(const float* y, int M, int eta, const float* context, fl
     const int last = static_cast<int>(static_cast<int64_t>(tiles) * (id + 1) / n);
     for (int t = first; t < last; ++t) {
       const int s0 = t * kTileSamples, S = std::min(kTileSamples, M - s0);
-      run_tile(eps_out + s0 * per_sample, y + s0 * per_sample, S, c, m, g, ws);
+      run_tile(eps_out + s0 * per_sample, y + s0 * per_sample, S, c, m, *gates, ws);
     }
   }
 }
