@@ -347,3 +347,23 @@ TEST_CASE("flop counts grow linearly in M for the denoiser") {
   REQUIRE(encoder_flops(c, 5, 0) > encoder_flops(c, 0, 0));
   REQUIRE(scorer_flops(c, 20) > 0);
 }
+
+// Hidden ([.doc]): prints the tensor table of docs/model.md, `dice_tests "[doc]"` to refresh it.
+TEST_CASE("print the parameter table of the paper config", "[.doc]") {
+  ModelConfig c = ModelConfig::paper();
+  c.use_map = true;
+  int64_t total = 0;
+  for (const auto& s : param_specs(c)) {
+    std::string shape = "[";
+    int64_t n = 1;
+    for (size_t i = 0; i < s.shape.size(); ++i) {
+      shape += (i ? ", " : "") + std::to_string(s.shape[i]);
+      n *= s.shape[i];
+    }
+    total += n;
+    const char* init[] = {"xavier", "0", "1", "N(0, 0.02)"};
+    std::printf("| `%s` | %s] | %s | %s |\n", s.name.c_str(), shape.c_str(), s.meaning.c_str(),
+                init[static_cast<int>(s.init)]);
+  }
+  std::printf("total %lld\n", static_cast<long long>(total));
+}
