@@ -39,10 +39,10 @@ TEST_CASE("dice predict on the bundled default writes a trace and a summary") {
 
 TEST_CASE("the same seed and flags give a byte-identical trace") {
   const std::string flags = " --model " + kTiny + " --scene " + kScene +
-                            " --index 3 --samples 24 --k 6 --seed 11 --omega 0.5 --json ";
-  REQUIRE(run_dice("predict" + flags + "cli_trace_b1.json").status == 0);
-  REQUIRE(run_dice("predict" + flags + "cli_trace_b2.json").status == 0);
-  REQUIRE(run_dice("predict" + flags + "cli_trace_b3.json --threads 2").status == 0);
+                            " --index 3 --samples 24 --k 6 --omega 0.5 --json ";
+  REQUIRE(run_dice("predict" + flags + "cli_trace_b1.json --seed 11").status == 0);
+  REQUIRE(run_dice("predict" + flags + "cli_trace_b2.json --seed 11").status == 0);
+  REQUIRE(run_dice("predict" + flags + "cli_trace_b3.json --seed 11 --threads 2").status == 0);
   const std::string a = dice::read_file("cli_trace_b1.json");
   REQUIRE(a == dice::read_file("cli_trace_b2.json"));
   REQUIRE(a == dice::read_file("cli_trace_b3.json"));

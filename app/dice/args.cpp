@@ -15,7 +15,7 @@ Args::Args(const std::string& command, const std::vector<std::string>& tokens,
   for (size_t i = 0; i < tokens.size(); ++i) {
     const std::string& tok = tokens[i];
     if (tok.rfind("--", 0) != 0 || tok.size() < 3)
-      fail("dice " + command + ": unexpected argument '" + tok + "' (flags look like --name value)");
+      fail("unexpected argument '" + tok + "' (flags look like --name value)");
     std::string name = tok.substr(2), val;
     bool inline_value = false;
     if (const size_t eq = name.find('='); eq != std::string::npos) {
@@ -29,9 +29,9 @@ Args::Args(const std::string& command, const std::vector<std::string>& tokens,
     if (!spec) {
       std::string known;
       for (const FlagSpec& s : specs) known += (known.empty() ? "--" : ", --") + s.name;
-      fail("dice " + command + ": unknown flag --" + name + " (known: " + known + ")");
+      fail("unknown flag --" + name + " (known: " + known + ")");
     }
-    if (values_.count(name)) fail("dice " + command + ": --" + name + " given twice");
+    if (values_.count(name)) fail("--" + name + " given twice");
     if (spec->takes_value) {
       if (!inline_value) {
         if (i + 1 >= tokens.size() || tokens[i + 1].rfind("--", 0) == 0)
@@ -60,7 +60,7 @@ std::string Args::str(const std::string& name, const std::string& fallback) cons
 
 std::string Args::required(const std::string& name) const {
   auto v = value(name);
-  if (!v || v->empty()) fail("dice " + command_ + ": --" + name + " is required");
+  if (!v || v->empty()) fail("--" + name + " is required");
   return *v;
 }
 
