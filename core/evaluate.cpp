@@ -1,0 +1,98 @@
+#include "core/evaluate.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+
+namespace dice {
+
+EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
+                    const std::vector<SampleRef>& windows, const EvalOptions& options,
+                    const ProgressFn& progress) {
+  const auto start = std::chrono::steady_clock::now();
+  const ModelConfig& config = model.config();
+  if (options.Ks.empty()) fail("eval: no K given");
+  for (int K : options.Ks)
+    if (K < 1 || K > options.predict.M)
+      fail("--k: K = " + std::to_string(K) + " must be between 1 and M = " +
+           std::to_string(options.predict.M));
+  if (options.stride < 1) fail("--stride: must be at least 1");
+  PredictOptions po = options.predict;
+  po.record_trace = false;
+  po.select.K = *std::max_element(options.Ks.begin(), options.Ks.end());
+  validate_options(po, config);
+
+  WindowSpec spec;
+  spec.T_p = config.T_p;
+  spec.T_f = config.T_f;
+  spec.neighbour_radius = config.neighbour_radius;
+  std::vector<int> chosen;
+  for (int i = 0; i < static_cast<int>(windows.size()); i += options.stride) {
+    chosen.push_back(i);
+    if (options.limit > 0 && static_cast<int>(chosen.size()) >= options.limit) break;
+  }
+
+  EvalResult r;
+  const size_t nK = options.Ks.size();
+  r.at_k.resize(nK);
+  for (size_t k = 0; k < nK; ++k) r.at_k[k].K = options.Ks[k];
+  double corr_sum = 0;
+  for (size_t n = 0; n < chosen.size(); ++n) {
+    const AgentSample sample = build_sample(scenes, windows[chosen[n]], spec);
+    if (static_cast<int>(sample.future.size()) != config.T_f) continue;
+    Prediction p = predict(model, sample, po);
+    AgentEval a;
+    a.index = chosen[n];
+    a.scene = sample.scene_name;
+    a.agent = sample.agent_id;
+    a.frame = sample.frame;
+    for (size_t k = 0; k < nK; ++k) {
+      SelectOptions so = po.select;
+      so.K = options.Ks[k];
+      reselect(p, so);
+      const AgentMetrics& m = p.metrics;
+      a.min_ade.push_back(m.min_ade);
+      a.min_fde.push_back(m.min_fde);
+      r.at_k[k].min_ade += m.min_ade;
+      r.at_k[k].min_fde += m.min_fde;
+      r.at_k[k].miss_rate += m.miss ? 1 : 0;
+      r.at_k[k].miss_rate_max += m.miss_max ? 1 : 0;
+      r.at_k[k].regret += m.regret;
+      if (k == 0) {
+        a.oracle_ade = m.oracle_ade;
+        a.oracle_fde = m.oracle_fde;
+        a.rank_corr = m.rank_corr;
+        a.oracle_rank = 0;
+        const float oracle_score = p.scores[m.oracle_index];
+        for (float s : p.scores) a.oracle_rank += s > oracle_score ? 1 : 0;
+      }
+    }
+    r.oracle_ade += a.oracle_ade;
+    r.oracle_fde += a.oracle_fde;
+    if (std::isfinite(a.rank_corr)) {
+      corr_sum += a.rank_corr;
+      ++r.rank_corr_agents;
+    }
+    r.per_agent.push_back(std::move(a));
+    if (progress) progress(static_cast<int>(n + 1), static_cast<int>(chosen.size()));
+  }
+  r.agents = static_cast<int>(r.per_agent.size());
+  if (r.agents > 0) {
+    const double inv = 1.0 / r.agents;
+    for (EvalAtK& e : r.at_k) {
+      e.min_ade *= inv;
+      e.min_fde *= inv;
+      e.miss_rate *= inv;
+      e.miss_rate_max *= inv;
+      e.regret *= inv;
+    }
+    r.oracle_ade *= inv;
+    r.oracle_fde *= inv;
+  }
+  r.mean_rank_corr = r.rank_corr_agents > 0 ? corr_sum / r.rank_corr_agents : NAN;
+  r.wall_seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return r;
+}
+
+}  // namespace dice
