@@ -54,5 +54,21 @@ int main(int argc, char** argv) {
                   dice::denoiser_flops(config, M) / med * 1e-6, allocs);
     }
   }
+  // The packed linear alone on one tile (120 rows), best of many runs.
+  for (auto [I, O] : {std::pair{128, 384}, std::pair{128, 128}, std::pair{128, 512},
+                      std::pair{512, 128}}) {
+    const int R = 120;
+    std::vector<float> w(static_cast<size_t>(O) * I), x(static_cast<size_t>(R) * I), out(R * O);
+    dice::normal_fill(w.data(), w.size(), 1, 1);
+    dice::normal_fill(x.data(), x.size(), 1, 2);
+    const dice::PackedLinear layer = dice::pack_linear(w.data(), nullptr, I, O);
+    double best = 1e9;
+    for (int r = 0; r < 2000; ++r) {
+      const auto t0 = std::chrono::steady_clock::now();
+      dice::linear_packed(out.data(), O, x.data(), I, R, layer);
+      best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    }
+    std::printf("linear_packed %d×%d·%d×%d: best %.1f GFLOP/s\n", R, I, I, O, 2.0 * R * I * O / best * 1e-9);
+  }
   std::printf("GFLOP per call at M=100: %.3f\n", dice::denoiser_flops(config, 100) * 1e-9);
 }

@@ -3,6 +3,7 @@
 // Eigen's GEMM packing) as "may be used uninitialized", a known false positive (GCC bug 105593).
 // It must be silenced before the intrinsic headers are first included.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"
 
 #include "core/nn.h"
 
@@ -119,56 +120,67 @@ inline __m512 exp512(__m512 x) {
   return _mm512_maskz_mov_ps(static_cast<__mmask16>(~underflow), _mm512_scalef_ps(p, n));
 }
 
-// Attention for short groups (Tk ≤ 16, head width a multiple of 16), the denoiser's 12×12 case:
-// the scores of one query against all keys fill one vector, so softmax needs no scalar loop.
+// Attention for short groups (Tq, Tk ≤ 16, head width a multiple of 16), the denoiser's 12×12
+// case. Queries sit in the vector lanes: the scores against key j are one vector over the
+// queries, so the softmax over keys is elementwise across Tk vectors and needs no horizontal
+// reduction, and the Tk score vectors are independent (no FMA latency chain).
 void attention_small(float* out, int ldo, float* probs, const float* q, int ldq, const float* k,
                      int ldk, const float* v, int ldv, const uint8_t* key_mask, int B, int Tq,
                      int Tk, int D, int heads) {
   const int dh = D / heads;
-  const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
-  alignas(64) float kt[512 * 16];  // one head of keys transposed: kt[d·16 + j] = k_j[d]
-  alignas(64) float p[16];
-  const __mmask16 valid_lanes = static_cast<__mmask16>((1u << Tk) - 1);
+  const __m512 scale = _mm512_set1_ps(1.0f / std::sqrt(static_cast<float>(dh)));
+  alignas(64) float qt[512 * 16];  // one head of queries transposed: qt[d·16 + i] = q_i[d]
+  alignas(64) float pt[16 * 16];   // softmax weights transposed: pt[j·16 + i] = p_ij
+  const __mmask16 query_lanes = static_cast<__mmask16>((1u << Tq) - 1);
   for (int b = 0; b < B; ++b) {
-    __mmask16 keys = valid_lanes;
-    if (key_mask)
-      for (int j = 0; j < Tk; ++j)
-        if (!key_mask[static_cast<size_t>(b) * Tk + j]) keys &= static_cast<__mmask16>(~(1u << j));
+    const uint8_t* mask = key_mask ? key_mask + static_cast<size_t>(b) * Tk : nullptr;
+    bool any_key = !mask;
+    for (int j = 0; mask && j < Tk; ++j) any_key |= mask[j] != 0;
     for (int hh = 0; hh < heads; ++hh) {
-      for (int j = 0; j < Tk; ++j) {
-        const float* kj = k + static_cast<size_t>(b * Tk + j) * ldk + hh * dh;
-        for (int d = 0; d < dh; ++d) kt[d * 16 + j] = kj[d];
+      if (!any_key) {  // every key masked: no information flows, the output stays 0
+        for (int i = 0; i < Tq; ++i) {
+          float* oi = out + static_cast<size_t>(b * Tq + i) * ldo + hh * dh;
+          std::fill(oi, oi + dh, 0.0f);
+          if (probs)
+            std::fill_n(probs + ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk, Tk, 0.0f);
+        }
+        continue;
       }
       for (int i = 0; i < Tq; ++i) {
         const float* qi = q + static_cast<size_t>(b * Tq + i) * ldq + hh * dh;
+        for (int d = 0; d < dh; ++d) qt[d * 16 + i] = qi[d];
+      }
+      __m512 s[16];
+      for (int j = 0; j < Tk; ++j) s[j] = _mm512_setzero_ps();
+      for (int d = 0; d < dh; ++d) {
+        const __m512 qd = _mm512_maskz_load_ps(query_lanes, qt + d * 16);
+        for (int j = 0; j < Tk; ++j)
+          s[j] = _mm512_fmadd_ps(
+              _mm512_set1_ps(k[static_cast<size_t>(b * Tk + j) * ldk + hh * dh + d]), qd, s[j]);
+      }
+      __m512 mx = _mm512_set1_ps(-INFINITY);
+      for (int j = 0; j < Tk; ++j) {
+        if (mask && !mask[j]) continue;
+        s[j] = _mm512_mul_ps(s[j], scale);
+        mx = _mm512_max_ps(mx, s[j]);
+      }
+      __m512 sum = _mm512_setzero_ps();
+      for (int j = 0; j < Tk; ++j) {
+        s[j] = (mask && !mask[j]) ? _mm512_setzero_ps() : exp512(_mm512_sub_ps(s[j], mx));
+        sum = _mm512_add_ps(sum, s[j]);
+      }
+      const __m512 inv = _mm512_div_ps(_mm512_set1_ps(1.0f), sum);
+      for (int j = 0; j < Tk; ++j) _mm512_store_ps(pt + j * 16, _mm512_mul_ps(s[j], inv));
+      for (int i = 0; i < Tq; ++i) {
         float* oi = out + static_cast<size_t>(b * Tq + i) * ldo + hh * dh;
-        float* pi = probs ? probs + ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk : nullptr;
-        if (!keys) {
-          for (int d = 0; d < dh; ++d) oi[d] = 0;
-          if (pi) std::fill(pi, pi + Tk, 0.0f);
-          continue;
+        if (probs) {
+          float* pi = probs + ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk;
+          for (int j = 0; j < Tk; ++j) pi[j] = pt[j * 16 + i];
         }
-        // Four partial sums break the FMA latency chain over d.
-        __m512 s0 = _mm512_setzero_ps(), s1 = s0, s2 = s0, s3 = s0;
-        int d = 0;
-        for (; d + 4 <= dh; d += 4) {
-          s0 = _mm512_fmadd_ps(_mm512_set1_ps(qi[d]), _mm512_load_ps(kt + d * 16), s0);
-          s1 = _mm512_fmadd_ps(_mm512_set1_ps(qi[d + 1]), _mm512_load_ps(kt + (d + 1) * 16), s1);
-          s2 = _mm512_fmadd_ps(_mm512_set1_ps(qi[d + 2]), _mm512_load_ps(kt + (d + 2) * 16), s2);
-          s3 = _mm512_fmadd_ps(_mm512_set1_ps(qi[d + 3]), _mm512_load_ps(kt + (d + 3) * 16), s3);
-        }
-        __m512 s = _mm512_add_ps(_mm512_add_ps(s0, s1), _mm512_add_ps(s2, s3));
-        s = _mm512_mask_mov_ps(_mm512_set1_ps(-INFINITY), keys,
-                               _mm512_mul_ps(s, _mm512_set1_ps(scale)));
-        const float mx = _mm512_reduce_max_ps(s);
-        const __m512 e = _mm512_maskz_mov_ps(keys, exp512(_mm512_sub_ps(s, _mm512_set1_ps(mx))));
-        const __m512 pv = _mm512_mul_ps(e, _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(e)));
-        _mm512_store_ps(p, pv);
-        if (pi) std::copy(p, p + Tk, pi);
         for (int c = 0; c < dh; c += 16) {
           __m512 acc = _mm512_setzero_ps();
           for (int j = 0; j < Tk; ++j)
-            acc = _mm512_fmadd_ps(_mm512_set1_ps(p[j]),
+            acc = _mm512_fmadd_ps(_mm512_set1_ps(pt[j * 16 + i]),
                                   _mm512_loadu_ps(v + static_cast<size_t>(b * Tk + j) * ldv +
                                                   hh * dh + c),
                                   acc);
@@ -186,7 +198,7 @@ void attention_forward(float* out, int ldo, float* probs, const float* q, int ld
                        int Tk, int D, int heads) {
   const int dh = D / heads;
 #ifdef __AVX512F__
-  if (Tk >= 1 && Tk <= 16 && dh % 16 == 0 && dh <= 512)
+  if (Tk >= 1 && Tk <= 16 && Tq <= 16 && dh % 16 == 0 && dh <= 512)
     return attention_small(out, ldo, probs, q, ldq, k, ldk, v, ldv, key_mask, B, Tq, Tk, D, heads);
 #endif
   const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
