@@ -124,9 +124,11 @@ inline __m512 exp512(__m512 x) {
 // case. Queries sit in the vector lanes: the scores against key j are one vector over the
 // queries, so the softmax over keys is elementwise across Tk vectors and needs no horizontal
 // reduction, and the Tk score vectors are independent (no FMA latency chain).
+// Tk is a template parameter so the Tk score vectors live in registers.
+template <int Tk>
 void attention_small(float* out, int ldo, float* probs, const float* q, int ldq, const float* k,
                      int ldk, const float* v, int ldv, const uint8_t* key_mask, int B, int Tq,
-                     int Tk, int D, int heads) {
+                     int D, int heads) {
   const int dh = D / heads;
   const __m512 scale = _mm512_set1_ps(1.0f / std::sqrt(static_cast<float>(dh)));
   alignas(64) float qt[512 * 16];  // one head of queries transposed: qt[d·16 + i] = q_i[d]
@@ -150,26 +152,31 @@ void attention_small(float* out, int ldo, float* probs, const float* q, int ldq,
         const float* qi = q + static_cast<size_t>(b * Tq + i) * ldq + hh * dh;
         for (int d = 0; d < dh; ++d) qt[d * 16 + i] = qi[d];
       }
-      __m512 s[16];
+      __m512 s[Tk];
+#pragma GCC unroll 16
       for (int j = 0; j < Tk; ++j) s[j] = _mm512_setzero_ps();
       for (int d = 0; d < dh; ++d) {
         const __m512 qd = _mm512_maskz_load_ps(query_lanes, qt + d * 16);
+#pragma GCC unroll 16
         for (int j = 0; j < Tk; ++j)
           s[j] = _mm512_fmadd_ps(
               _mm512_set1_ps(k[static_cast<size_t>(b * Tk + j) * ldk + hh * dh + d]), qd, s[j]);
       }
       __m512 mx = _mm512_set1_ps(-INFINITY);
+#pragma GCC unroll 16
       for (int j = 0; j < Tk; ++j) {
         if (mask && !mask[j]) continue;
         s[j] = _mm512_mul_ps(s[j], scale);
         mx = _mm512_max_ps(mx, s[j]);
       }
       __m512 sum = _mm512_setzero_ps();
+#pragma GCC unroll 16
       for (int j = 0; j < Tk; ++j) {
         s[j] = (mask && !mask[j]) ? _mm512_setzero_ps() : exp512(_mm512_sub_ps(s[j], mx));
         sum = _mm512_add_ps(sum, s[j]);
       }
       const __m512 inv = _mm512_div_ps(_mm512_set1_ps(1.0f), sum);
+#pragma GCC unroll 16
       for (int j = 0; j < Tk; ++j) _mm512_store_ps(pt + j * 16, _mm512_mul_ps(s[j], inv));
       for (int i = 0; i < Tq; ++i) {
         float* oi = out + static_cast<size_t>(b * Tq + i) * ldo + hh * dh;
@@ -179,6 +186,7 @@ void attention_small(float* out, int ldo, float* probs, const float* q, int ldq,
         }
         for (int c = 0; c < dh; c += 16) {
           __m512 acc = _mm512_setzero_ps();
+#pragma GCC unroll 16
           for (int j = 0; j < Tk; ++j)
             acc = _mm512_fmadd_ps(_mm512_set1_ps(pt[j * 16 + i]),
                                   _mm512_loadu_ps(v + static_cast<size_t>(b * Tk + j) * ldv +
@@ -190,6 +198,13 @@ void attention_small(float* out, int ldo, float* probs, const float* q, int ldq,
     }
   }
 }
+using AttentionKernel = void (*)(float*, int, float*, const float*, int, const float*, int,
+                                const float*, int, const uint8_t*, int, int, int, int);
+template <int... T>
+constexpr std::array<AttentionKernel, sizeof...(T)> make_attention(std::integer_sequence<int, T...>) {
+  return {&attention_small<T + 1>...};
+}
+constexpr auto kAttention = make_attention(std::make_integer_sequence<int, 16>{});
 }  // namespace
 #endif
 
@@ -199,7 +214,7 @@ void attention_forward(float* out, int ldo, float* probs, const float* q, int ld
   const int dh = D / heads;
 #ifdef __AVX512F__
   if (Tk >= 1 && Tk <= 16 && Tq <= 16 && dh % 16 == 0 && dh <= 512)
-    return attention_small(out, ldo, probs, q, ldq, k, ldk, v, ldv, key_mask, B, Tq, Tk, D, heads);
+    return kAttention[Tk - 1](out, ldo, probs, q, ldq, k, ldk, v, ldv, key_mask, B, Tq, D, heads);
 #endif
   const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
   // The denoiser calls this with Tk = T_f (12): a stack buffer keeps its loop allocation-free.
