@@ -682,15 +682,15 @@ void DiceModel::denoise(const float* y, int M, int eta, const float* context, fl
   const int team = std::min(threads, tiles);
   const size_t per_sample = static_cast<size_t>(c.T_f) * 2;
   // Every worker (also with one thread, so Eigen's fallback GEMM never spawns its own threads)
-  // runs whole tiles from one contiguous range with its own workspace.
+  // runs the whole network on one tile at a time with its own workspace. Tiles are handed out
+  // dynamically: a tile's result does not depend on which thread computes it, and a thread
+  // slowed by another process on its core then simply takes fewer tiles.
 #pragma omp parallel num_threads(team)
   {
     thread_local DenoiserWorkspace ws;
     ws.reserve(c);
-    const int id = omp_get_thread_num(), n = omp_get_num_threads();
-    const int first = static_cast<int>(static_cast<int64_t>(tiles) * id / n);
-    const int last = static_cast<int>(static_cast<int64_t>(tiles) * (id + 1) / n);
-    for (int t = first; t < last; ++t) {
+#pragma omp for schedule(dynamic, 1)
+    for (int t = 0; t < tiles; ++t) {
       const int s0 = t * kTileSamples, S = std::min(kTileSamples, M - s0);
       run_tile(eps_out + s0 * per_sample, y + s0 * per_sample, S, c, m, *gates, ws);
     }
