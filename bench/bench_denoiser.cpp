@@ -37,7 +37,8 @@ int main(int argc, char** argv) {
     std::vector<float> y(static_cast<size_t>(M) * config.T_f * 2), eps(y.size());
     dice::normal_fill(y.data(), y.size(), 3, 0);
     for (int threads : {1, 2}) {
-      for (int w = 0; w < 3; ++w) model.denoise(y.data(), M, 100, context.data(), eps.data(), threads);
+      for (int w = 0; w < 3; ++w)
+        model.denoise(y.data(), M, 100, context.data(), eps.data(), threads);
 
       std::vector<double> ms;
       ms.reserve(repeats);
@@ -45,7 +46,9 @@ int main(int argc, char** argv) {
       for (int r = 0; r < repeats; ++r) {
         const auto t0 = std::chrono::steady_clock::now();
         model.denoise(y.data(), M, 1 + r % config.H, context.data(), eps.data(), threads);
-        ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+        ms.push_back(
+            std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
+                .count());
       }
       const double allocs = double(g_allocations.load() - before) / repeats;
       std::sort(ms.begin(), ms.end());
@@ -55,8 +58,8 @@ int main(int argc, char** argv) {
     }
   }
   // The packed linear alone on one tile (120 rows), best of many runs.
-  for (auto [I, O] : {std::pair{128, 384}, std::pair{128, 128}, std::pair{128, 512},
-                      std::pair{512, 128}}) {
+  for (auto [I, O] :
+       {std::pair{128, 384}, std::pair{128, 128}, std::pair{128, 512}, std::pair{512, 128}}) {
     const int R = 120;
     std::vector<float> w(static_cast<size_t>(O) * I), x(static_cast<size_t>(R) * I), out(R * O);
     dice::normal_fill(w.data(), w.size(), 1, 1);
@@ -66,9 +69,11 @@ int main(int argc, char** argv) {
     for (int r = 0; r < 2000; ++r) {
       const auto t0 = std::chrono::steady_clock::now();
       dice::linear_packed(out.data(), O, x.data(), I, R, layer);
-      best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+      best = std::min(best,
+                      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     }
-    std::printf("linear_packed %d×%d·%d×%d: best %.1f GFLOP/s\n", R, I, I, O, 2.0 * R * I * O / best * 1e-9);
+    std::printf("linear_packed %d×%d·%d×%d: best %.1f GFLOP/s\n", R, I, I, O,
+                2.0 * R * I * O / best * 1e-9);
   }
   std::printf("GFLOP per call at M=100: %.3f\n", dice::denoiser_flops(config, 100) * 1e-9);
 }

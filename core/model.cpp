@@ -127,9 +127,9 @@ ModelConfig ModelConfig::from_json_text(const std::string& text, const std::stri
   c.layers = get_int("layers", 0);
   {
     const json& v = field("head_widths");
-    if (!v.is_array() || v.size() != 2 || !v[0].is_number_integer() ||
-        !v[1].is_number_integer() || v[0].get<int64_t>() < 1 || v[1].get<int64_t>() < 1 ||
-        v[0].get<int64_t>() > 1000000 || v[1].get<int64_t>() > 1000000)
+    if (!v.is_array() || v.size() != 2 || !v[0].is_number_integer() || !v[1].is_number_integer() ||
+        v[0].get<int64_t>() < 1 || v[1].get<int64_t>() < 1 || v[0].get<int64_t>() > 1000000 ||
+        v[1].get<int64_t>() > 1000000)
       bad("head_widths", "two positive integers (widths of concat3 and concat4)");
     c.head_widths = {v[0].get<int>(), v[1].get<int>()};
   }
@@ -294,12 +294,13 @@ double denoiser_flops(const ModelConfig& c, int M) {
 double encoder_flops(const ModelConfig& c, int N, int L) {
   const double dc = c.d_context, F = c.enc_ffn, Tp = c.T_p;
   const double embed = (Tp + N * Tp) * (2 * dc + dc * dc) + N * Tp * 2 * dc;
-  const double aa = Tp * (dc * dc + 2 * dc * dc + 2 * N * dc + dc * dc + 2 * dc * F) +
-                    N * Tp * 2 * dc * dc;
+  const double aa =
+      Tp * (dc * dc + 2 * dc * dc + 2 * N * dc + dc * dc + 2 * dc * F) + N * Tp * 2 * dc * dc;
   const double T = Tp + 1;
   const double temporal = c.enc_temporal_layers * (T * (4 * dc * dc + 2 * dc * F) + 2 * T * T * dc);
   double lanes = 0;
-  if (c.use_map) lanes = L * (2 * 2 * dc + dc * dc + 2 * dc * dc) + 4 * dc * dc + 2 * L * dc + 2 * dc * F;
+  if (c.use_map)
+    lanes = L * (2 * 2 * dc + dc * dc + 2 * dc * dc) + 4 * dc * dc + 2 * L * dc + 2 * dc * F;
   return 2 * (embed + aa + temporal + lanes);
 }
 
@@ -410,8 +411,8 @@ DiceModel::DiceModel(const ModelConfig& config, TensorFile weights, const std::s
     const std::string p = "denoiser.transformer.layers." + std::to_string(i);
     DenoiserLayer l;
     const int D = config_.d_model;
-    l.qkv = pack_linear(m.p(p + ".self_attn.in_proj_weight"), m.p(p + ".self_attn.in_proj_bias"),
-                        D, 3 * D);
+    l.qkv = pack_linear(m.p(p + ".self_attn.in_proj_weight"), m.p(p + ".self_attn.in_proj_bias"), D,
+                        3 * D);
     l.out = pack_named(weights_, p + ".self_attn.out_proj", true);
     l.lin1 = pack_named(weights_, p + ".linear1", true);
     l.lin2 = pack_named(weights_, p + ".linear2", true);
@@ -451,8 +452,12 @@ DiceModel DiceModel::random(const ModelConfig& config, uint64_t seed) {
     for (int64_t d : s.shape) n *= d;
     t.data.resize(n);
     switch (s.init) {
-      case ParamSpec::Init::zeros: std::fill(t.data.begin(), t.data.end(), 0.0f); break;
-      case ParamSpec::Init::ones: std::fill(t.data.begin(), t.data.end(), 1.0f); break;
+      case ParamSpec::Init::zeros:
+        std::fill(t.data.begin(), t.data.end(), 0.0f);
+        break;
+      case ParamSpec::Init::ones:
+        std::fill(t.data.begin(), t.data.end(), 1.0f);
+        break;
       case ParamSpec::Init::normal002:
         for (float& v : t.data) v = static_cast<float>(0.02 * rng.normal());
         break;
@@ -495,9 +500,8 @@ void pre_ln_block(float* x, const float* kv, const uint8_t* mask, int B, int Tq,
 }
 
 // Linear(2,dc)(a) + Linear(2,dc)(b) → LN → ReLU → Linear(dc,dc) → LN over R rows.
-void two_input_embed(float* out, const float* a, const float* b, int R, int dc,
-                     const Network& m, const std::string& p, const std::string& na,
-                     const std::string& nb) {
+void two_input_embed(float* out, const float* a, const float* b, int R, int dc, const Network& m,
+                     const std::string& p, const std::string& na, const std::string& nb) {
   std::vector<float> h(static_cast<size_t>(R) * dc), g(static_cast<size_t>(R) * dc);
   linear_forward(h.data(), a, m.p(p + "." + na + ".weight"), m.p(p + "." + na + ".bias"), R, 2, dc);
   linear_forward(g.data(), b, m.p(p + "." + nb + ".weight"), m.p(p + "." + nb + ".bias"), R, 2, dc);
@@ -602,8 +606,8 @@ struct CslContext {
   std::vector<float> ctx, gate1, shift1, gate3, shift3, gate4, shift4, gate_out, shift_out;
 };
 
-void run_tile(float* eps_out, const float* y, int S, const ModelConfig& c,
-              const Network& m, const CslContext& g, DenoiserWorkspace& ws) {
+void run_tile(float* eps_out, const float* y, int S, const ModelConfig& c, const Network& m,
+              const CslContext& g, DenoiserWorkspace& ws) {
   const int R = S * c.T_f, D = c.d_model;
   float* x = ws.x.data();
   Epilogue e1;
@@ -709,21 +713,26 @@ void DiceModel::score(const float* traj, int M, const float* context, float* sco
   const float inv_scale = static_cast<float>(1.0 / c.scorer_scale);
   for (int j = 0; j < M; ++j) {
     float* row = S.data() + static_cast<size_t>(j) * in;
-    for (int i = 0; i < 2 * c.T_f; ++i) row[i] = traj[static_cast<size_t>(j) * 2 * c.T_f + i] * inv_scale;
+    for (int i = 0; i < 2 * c.T_f; ++i)
+      row[i] = traj[static_cast<size_t>(j) * 2 * c.T_f + i] * inv_scale;
     std::copy_n(context, dc, row + 2 * c.T_f);
   }
   const size_t Md = static_cast<size_t>(M) * d;
-  std::vector<float> q(Md), k(Md), v(Md), a(Md), A(Md), hidden(static_cast<size_t>(M) * c.scorer_ffn),
-      H(Md);
-  linear_forward(q.data(), S.data(), m.p("scorer.attn.q_proj.weight"), m.p("scorer.attn.q_proj.bias"), M, in, d);
-  linear_forward(k.data(), S.data(), m.p("scorer.attn.k_proj.weight"), m.p("scorer.attn.k_proj.bias"), M, in, d);
-  linear_forward(v.data(), S.data(), m.p("scorer.attn.v_proj.weight"), m.p("scorer.attn.v_proj.bias"), M, in, d);
+  std::vector<float> q(Md), k(Md), v(Md), a(Md), A(Md),
+      hidden(static_cast<size_t>(M) * c.scorer_ffn), H(Md);
+  linear_forward(q.data(), S.data(), m.p("scorer.attn.q_proj.weight"),
+                 m.p("scorer.attn.q_proj.bias"), M, in, d);
+  linear_forward(k.data(), S.data(), m.p("scorer.attn.k_proj.weight"),
+                 m.p("scorer.attn.k_proj.bias"), M, in, d);
+  linear_forward(v.data(), S.data(), m.p("scorer.attn.v_proj.weight"),
+                 m.p("scorer.attn.v_proj.bias"), M, in, d);
   attention_forward(a.data(), d, nullptr, q.data(), d, k.data(), d, v.data(), d, nullptr, 1, M, M,
                     d, c.scorer_heads);
   linear_forward(A.data(), a.data(), m.p("scorer.attn.out_proj.weight"),
                  m.p("scorer.attn.out_proj.bias"), M, d, d);
-  ffn_forward(H.data(), hidden.data(), A.data(), m.p("scorer.mlp.0.weight"), m.p("scorer.mlp.0.bias"),
-              m.p("scorer.mlp.2.weight"), m.p("scorer.mlp.2.bias"), M, d, c.scorer_ffn);
+  ffn_forward(H.data(), hidden.data(), A.data(), m.p("scorer.mlp.0.weight"),
+              m.p("scorer.mlp.0.bias"), m.p("scorer.mlp.2.weight"), m.p("scorer.mlp.2.bias"), M, d,
+              c.scorer_ffn);
   for (size_t i = 0; i < Md; ++i) H[i] += A[i];
   linear_forward(scores_out, H.data(), m.p("scorer.down.weight"), m.p("scorer.down.bias"), M, d, 1);
 }

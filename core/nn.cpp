@@ -188,10 +188,9 @@ void attention_small(float* out, int ldo, float* probs, const float* q, int ldq,
           __m512 acc = _mm512_setzero_ps();
 #pragma GCC unroll 16
           for (int j = 0; j < Tk; ++j)
-            acc = _mm512_fmadd_ps(_mm512_set1_ps(pt[j * 16 + i]),
-                                  _mm512_loadu_ps(v + static_cast<size_t>(b * Tk + j) * ldv +
-                                                  hh * dh + c),
-                                  acc);
+            acc = _mm512_fmadd_ps(
+                _mm512_set1_ps(pt[j * 16 + i]),
+                _mm512_loadu_ps(v + static_cast<size_t>(b * Tk + j) * ldv + hh * dh + c), acc);
           _mm512_storeu_ps(oi + c, acc);
         }
       }
@@ -199,9 +198,10 @@ void attention_small(float* out, int ldo, float* probs, const float* q, int ldq,
   }
 }
 using AttentionKernel = void (*)(float*, int, float*, const float*, int, const float*, int,
-                                const float*, int, const uint8_t*, int, int, int, int);
+                                 const float*, int, const uint8_t*, int, int, int, int);
 template <int... T>
-constexpr std::array<AttentionKernel, sizeof...(T)> make_attention(std::integer_sequence<int, T...>) {
+constexpr std::array<AttentionKernel, sizeof...(T)> make_attention(
+    std::integer_sequence<int, T...>) {
   return {&attention_small<T + 1>...};
 }
 constexpr auto kAttention = make_attention(std::make_integer_sequence<int, 16>{});
@@ -406,7 +406,7 @@ inline void microkernel(float* out, int ldo, const float* in, int ldi, const flo
     }
   }
   const __mmask16 m0 = cols >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << cols) - 1);
-  const __mmask16 m1 = cols >= 32 ? __mmask16(0xFFFF)
+  const __mmask16 m1 = cols >= 32   ? __mmask16(0xFFFF)
                        : cols <= 16 ? __mmask16(0)
                                     : __mmask16((1u << (cols - 16)) - 1);
   const float* bias = layer.bias.data() + col0;
@@ -467,16 +467,17 @@ void linear_avx512(float* out, int ldo, const float* in, int ldi, int R, const P
     // weights (≤ 256 KiB at the paper size) stream from L2.
     for (int p = 0; p < panels; ++p) {
       const int col0 = p * kPanel;
-      kKernels[rows - 1](out + static_cast<size_t>(r0) * ldo, ldo, in + static_cast<size_t>(r0) * ldi,
-                         ldi, layer.panels.data() + static_cast<size_t>(p) * layer.I * kPanel,
-                         layer.I, col0, std::min(kPanel, layer.O - col0), layer, e);
+      kKernels[rows - 1](out + static_cast<size_t>(r0) * ldo, ldo,
+                         in + static_cast<size_t>(r0) * ldi, ldi,
+                         layer.panels.data() + static_cast<size_t>(p) * layer.I * kPanel, layer.I,
+                         col0, std::min(kPanel, layer.O - col0), layer, e);
     }
   }
 }
 #endif
 
-[[maybe_unused]] void linear_eigen(float* out, int ldo, const float* in, int ldi, int R, const PackedLinear& layer,
-                  const Epilogue& ep) {
+[[maybe_unused]] void linear_eigen(float* out, int ldo, const float* in, int ldi, int R,
+                                   const PackedLinear& layer, const Epilogue& ep) {
   Strided y(out, R, layer.O, Eigen::OuterStride<>(ldo));
   CStrided x(in, R, layer.I, Eigen::OuterStride<>(ldi));
   CMatMap w(layer.weight.data(), layer.O, layer.I);

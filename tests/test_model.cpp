@@ -2,7 +2,6 @@
 // (reference equality, determinism, thread-count, batching and permutation invariance).
 // Letters: M samples, T_p / T_f steps, N neighbours, D width, dc context width.
 #include <catch2/catch.hpp>
-
 #include <cmath>
 #include <set>
 #include <string>
@@ -164,9 +163,10 @@ TEST_CASE("the constructor rejects a missing, misshapen, extra or non-finite ten
     f.tensors["denoiser.concat1._layer.weight"].shape = {64, 2};
     f.tensors["denoiser.concat1._layer.weight"].data.resize(128);
     const std::string e = error_of([&] { DiceModel(c, f, "w.safetensors"); });
-    REQUIRE(e == "w.safetensors: tensor denoiser.concat1._layer.weight has shape [64, 2], config "
-                 "expects [32, 2]; the file does not fit this config — re-run `dice train` or "
-                 "pass the matching --model");
+    REQUIRE(e ==
+            "w.safetensors: tensor denoiser.concat1._layer.weight has shape [64, 2], config "
+            "expects [32, 2]; the file does not fit this config — re-run `dice train` or "
+            "pass the matching --model");
   }
   {
     TensorFile f = good;
@@ -263,7 +263,8 @@ TEST_CASE("denoise is deterministic and independent of the thread count and of b
   for (int j = 0; j < M; ++j) {
     std::vector<float> alone(c.T_f * 2);
     model.denoise(y.data() + j * c.T_f * 2, 1, 5, ctx.data(), alone.data());
-    for (int i = 0; i < c.T_f * 2; ++i) REQUIRE(alone[i] == Approx(one[j * c.T_f * 2 + i]).margin(1e-5));
+    for (int i = 0; i < c.T_f * 2; ++i)
+      REQUIRE(alone[i] == Approx(one[j * c.T_f * 2 + i]).margin(1e-5));
   }
   std::vector<float> other(y.size());
   model.denoise(y.data(), M, 150, ctx.data(), other.data());
@@ -322,7 +323,8 @@ TEST_CASE("encode is invariant to neighbour order and changes when neighbours ch
     for (float v : b) REQUIRE(std::isfinite(v));
     ModelInput wrong = in;
     wrong.nbr_valid.pop_back();
-    REQUIRE(error_of([&] { model.encode(wrong, b.data()); }).find("nbr_valid") != std::string::npos);
+    REQUIRE(error_of([&] { model.encode(wrong, b.data()); }).find("nbr_valid") !=
+            std::string::npos);
   }
 }
 

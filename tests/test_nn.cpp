@@ -1,7 +1,6 @@
 // Each nn op against a naive double-precision reference on odd sizes.
 // Letters: R rows, I in, O out, D width, B groups, Tq/Tk tokens per group, h heads.
 #include <catch2/catch.hpp>
-
 #include <cmath>
 #include <vector>
 
@@ -133,9 +132,9 @@ TEST_CASE("relu, sigmoid and softmax are elementwise / row-wise as defined") {
 TEST_CASE("attention_forward matches the reference with masks, incl. fully masked groups") {
   // (B, Tq, Tk, D, h): short groups with head width 16/32 take the vector path, the others the
   // generic one; both must agree with the reference.
-  for (auto [B, Tq, Tk, D, h] : {std::tuple{3, 5, 7, 32, 2}, std::tuple{4, 12, 12, 64, 2},
-                                 std::tuple{3, 4, 19, 12, 3}, std::tuple{2, 1, 16, 16, 1},
-                                 std::tuple{3, 3, 5, 15, 5}}) {
+  for (auto [B, Tq, Tk, D, h] :
+       {std::tuple{3, 5, 7, 32, 2}, std::tuple{4, 12, 12, 64, 2}, std::tuple{3, 4, 19, 12, 3},
+        std::tuple{2, 1, 16, 16, 1}, std::tuple{3, 3, 5, 15, 5}}) {
     INFO("B " << B << " Tq " << Tq << " Tk " << Tk << " D " << D << " h " << h);
     const auto q = randn(B * Tq * D, 10), k = randn(B * Tk * D, 11), v = randn(B * Tk * D, 12);
     std::vector<uint8_t> mask(B * Tk);
@@ -148,8 +147,8 @@ TEST_CASE("attention_forward matches the reference with masks, incl. fully maske
     require_close(out, naive_attention(q, k, v, &mask, B, Tq, Tk, D, h, &want_probs), 1e-5);
     require_close(probs, want_probs, 1e-5);
     for (int i = 0; i < Tq * D; ++i) REQUIRE(out[Tq * D + i] == 0.0f);
-    attention_forward(out.data(), D, nullptr, q.data(), D, k.data(), D, v.data(), D, nullptr, B,
-                      Tq, Tk, D, h);
+    attention_forward(out.data(), D, nullptr, q.data(), D, k.data(), D, v.data(), D, nullptr, B, Tq,
+                      Tk, D, h);
     require_close(out, naive_attention(q, k, v, nullptr, B, Tq, Tk, D, h), 1e-5);
   }
 }
@@ -169,7 +168,8 @@ TEST_CASE("attention_forward reads strided q/k/v (one QKV buffer) and writes a s
                     qkv.data() + 2 * D, ld, nullptr, B, T, T, D, h);
   const auto want = naive_attention(q, k, v, nullptr, B, T, T, D, h);
   for (int r = 0; r < B * T; ++r)
-    for (int c = 0; c < D; ++c) REQUIRE(out[r * (D + 5) + c] == Approx(want[r * D + c]).margin(1e-5));
+    for (int c = 0; c < D; ++c)
+      REQUIRE(out[r * (D + 5) + c] == Approx(want[r * D + c]).margin(1e-5));
 }
 
 TEST_CASE("mha_forward is in_proj, attention, out_proj") {
@@ -190,8 +190,8 @@ TEST_CASE("mha_forward is in_proj, attention, out_proj") {
   };
   const auto a = naive_attention(part(0, query, B * Tq), part(1, kv, B * Tk), part(2, kv, B * Tk),
                                  &mask, B, Tq, Tk, D, h);
-  const auto want = naive_linear(std::vector<float>(a.begin(), a.end()), w_out, b_out.data(),
-                                 B * Tq, D, D);
+  const auto want =
+      naive_linear(std::vector<float>(a.begin(), a.end()), w_out, b_out.data(), B * Tq, D, D);
   require_close(out, want, 1e-4);
   for (int i = 0; i < Tq * D; ++i) REQUIRE(out[2 * Tq * D + i] == Approx(b_out[i % D]));
 }
@@ -201,8 +201,8 @@ TEST_CASE("ffn_forward is linear, relu, linear") {
   const auto x = randn(R * D, 30), w1 = randn(F * D, 31), b1 = randn(F, 32), w2 = randn(D * F, 33),
              b2 = randn(D, 34);
   std::vector<float> out(R * D), hidden(R * F);
-  ffn_forward(out.data(), hidden.data(), x.data(), w1.data(), b1.data(), w2.data(), b2.data(), R,
-              D, F);
+  ffn_forward(out.data(), hidden.data(), x.data(), w1.data(), b1.data(), w2.data(), b2.data(), R, D,
+              F);
   auto h = naive_linear(x, w1, b1.data(), R, D, F);
   for (double& v : h) v = std::max(v, 0.0);
   require_close(hidden, h, 1e-5);
