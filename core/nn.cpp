@@ -59,6 +59,17 @@ inline float sq_dev16(const float* x, float mu, int n) {
   for (int l = 0; l < 16; ++l) s += acc[l];
   return s;
 }
+// Dot product with 16 partial sums (vectorised, see sum16).
+inline float dot16(const float* a, const float* b, int n) {
+  float acc[16] = {0};
+  int i = 0;
+  for (; i + 16 <= n; i += 16)
+    for (int l = 0; l < 16; ++l) acc[l] += a[i + l] * b[i + l];
+  float s = 0;
+  for (; i < n; ++i) s += a[i] * b[i];
+  for (int l = 0; l < 16; ++l) s += acc[l];
+  return s;
+}
 }  // namespace
 
 void layernorm_forward(float* out, float* mean, float* rstd, const float* in, const float* gamma,
@@ -237,9 +248,7 @@ void attention_forward(float* out, int ldo, float* probs, const float* q, int ld
         for (int j = 0; j < Tk; ++j) {
           if (mask && !mask[j]) continue;
           const float* kj = k + static_cast<size_t>(b * Tk + j) * ldk + hh * dh;
-          float s = 0;
-          for (int d = 0; d < dh; ++d) s += qi[d] * kj[d];
-          scores[j] = s * scale;
+          scores[j] = dot16(qi, kj, dh) * scale;
           mx = std::max(mx, scores[j]);
         }
         for (int d = 0; d < dh; ++d) oi[d] = 0;
