@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <new>
 #include <vector>
 
@@ -16,6 +17,15 @@
 #include "core/rng.h"
 
 static std::atomic<long> g_allocations{0};
+
+// Process CPU time (all threads): on a shared machine it counts only the time this process
+// actually ran, so CPU-ms / threads estimates the wall time on a quiet machine (with
+// OMP_WAIT_POLICY=passive, so idle workers do not spin it up).
+static double cpu_ms() {
+  timespec t;
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  return t.tv_sec * 1e3 + t.tv_nsec * 1e-6;
+}
 void* operator new(std::size_t n) {
   g_allocations.fetch_add(1, std::memory_order_relaxed);
   if (void* p = std::malloc(n ? n : 1)) return p;
@@ -31,8 +41,9 @@ int main(int argc, char** argv) {
   std::vector<float> context(config.d_context);
   dice::normal_fill(context.data(), context.size(), 7, 0);
   std::printf("avx512 kernel: %s\n", dice::linear_packed_uses_avx512() ? "yes" : "no");
-  std::printf("%6s %8s %10s %10s %10s %12s\n", "M", "threads", "ms median", "ms min", "GFLOP/s",
-              "allocs/call");
+  // quiet-ms = CPU-ms / threads and quiet-GFLOP/s from it: the estimate for an idle machine.
+  std::printf("%6s %8s %10s %10s %10s %12s %12s %10s %12s\n", "M", "threads", "ms median", "ms min",
+              "GFLOP/s", "allocs/call", "cpu-ms/call", "quiet-ms", "quiet-GFLOP/s");
   for (int M : {20, 100, 500}) {
     std::vector<float> y(static_cast<size_t>(M) * config.T_f * 2), eps(y.size());
     dice::normal_fill(y.data(), y.size(), 3, 0);
@@ -40,21 +51,27 @@ int main(int argc, char** argv) {
       for (int w = 0; w < 3; ++w)
         model.denoise(y.data(), M, 100, context.data(), eps.data(), threads);
 
-      std::vector<double> ms;
+      std::vector<double> ms, cpu;
       ms.reserve(repeats);
+      cpu.reserve(repeats);
       const long before = g_allocations.load();
       for (int r = 0; r < repeats; ++r) {
         const auto t0 = std::chrono::steady_clock::now();
+        const double c0 = cpu_ms();
         model.denoise(y.data(), M, 1 + r % config.H, context.data(), eps.data(), threads);
+        cpu.push_back(cpu_ms() - c0);
         ms.push_back(
             std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
                 .count());
       }
       const double allocs = double(g_allocations.load() - before) / repeats;
       std::sort(ms.begin(), ms.end());
-      const double med = ms[ms.size() / 2];
-      std::printf("%6d %8d %10.3f %10.3f %10.1f %12.2f\n", M, threads, med, ms[0],
-                  dice::denoiser_flops(config, M) / med * 1e-6, allocs);
+      std::sort(cpu.begin(), cpu.end());
+      const double med = ms[ms.size() / 2], cpu_med = cpu[cpu.size() / 2];
+      const double flops = dice::denoiser_flops(config, M);
+      std::printf("%6d %8d %10.3f %10.3f %10.1f %12.2f %12.3f %10.3f %12.1f\n", M, threads, med,
+                  ms[0], flops / med * 1e-6, allocs, cpu_med, cpu_med / threads,
+                  flops / cpu_med * 1e-6 * threads);
     }
   }
   // The packed linear alone on one tile (120 rows), best of many runs.
