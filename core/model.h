@@ -71,8 +71,9 @@ double denoiser_flops(const ModelConfig& config, int M);
 double encoder_flops(const ModelConfig& config, int N, int L);  // N neighbours, L lane segments
 double scorer_flops(const ModelConfig& config, int M);
 
-// Scratch buffers for one agent's denoiser call, sized once for up to max_M samples so the
-// step loop allocates nothing.
+// Scratch buffers of one denoiser thread, sized for one tile of samples (so never by M); each
+// thread keeps its own (thread_local in model.cpp), so the step loop allocates nothing after
+// the first call.
 struct DenoiserWorkspace;
 
 class DiceModel {
