@@ -247,6 +247,29 @@ TEST_CASE("denoise equals a plain per-sample reference of the MID transformer") 
   }
 }
 
+TEST_CASE("denoise handles odd widths and a single future step (generic paths)") {
+  ModelConfig c = ModelConfig::tiny();
+  c.d_model = 30;
+  c.heads = 3;  // head width 10: the generic attention path
+  c.ffn = 23;
+  c.head_widths = {7, 5};
+  c.d_context = 9;
+  c.enc_heads = 3;
+  for (int T_f : {1, 5}) {
+    c.T_f = T_f;
+    const TensorFile w = perturbed_weights(c, 8);
+    const DiceModel model(c, w);
+    const int M = 23;
+    const auto y = randn(M * c.T_f * 2, 30), ctx = randn(c.d_context, 31);
+    std::vector<float> eps(y.size()), eps2(y.size());
+    model.denoise(y.data(), M, 200, ctx.data(), eps.data(), 1);
+    model.denoise(y.data(), M, 200, ctx.data(), eps2.data(), 2);
+    REQUIRE(eps == eps2);
+    const auto want = reference_denoise(c, w, y.data(), M, 200, ctx.data());
+    for (size_t i = 0; i < eps.size(); ++i) REQUIRE(eps[i] == Approx(want[i]).margin(2e-4));
+  }
+}
+
 TEST_CASE("denoise is deterministic and independent of the thread count and of batching") {
   const ModelConfig c = ModelConfig::tiny();
   const DiceModel model(c, perturbed_weights(c, 4));
