@@ -2,7 +2,6 @@
 // (reference equality, determinism, thread-count, batching and permutation invariance).
 // Letters: M samples, T_p / T_f steps, N neighbours, D width, dc context width.
 #include <catch2/catch.hpp>
-
 #include <cmath>
 #include <set>
 #include <string>
@@ -164,9 +163,10 @@ TEST_CASE("the constructor rejects a missing, misshapen, extra or non-finite ten
     f.tensors["denoiser.concat1._layer.weight"].shape = {64, 2};
     f.tensors["denoiser.concat1._layer.weight"].data.resize(128);
     const std::string e = error_of([&] { DiceModel(c, f, "w.safetensors"); });
-    REQUIRE(e == "w.safetensors: tensor denoiser.concat1._layer.weight has shape [64, 2], config "
-                 "expects [32, 2]; the file does not fit this config — re-run `dice train` or "
-                 "pass the matching --model");
+    REQUIRE(e ==
+            "w.safetensors: tensor denoiser.concat1._layer.weight has shape [64, 2], config "
+            "expects [32, 2]; the file does not fit this config — re-run `dice train` or "
+            "pass the matching --model");
   }
   {
     TensorFile f = good;
@@ -247,6 +247,29 @@ TEST_CASE("denoise equals a plain per-sample reference of the MID transformer") 
   }
 }
 
+TEST_CASE("denoise handles odd widths and a single future step (generic paths)") {
+  ModelConfig c = ModelConfig::tiny();
+  c.d_model = 30;
+  c.heads = 3;  // head width 10: the generic attention path
+  c.ffn = 23;
+  c.head_widths = {7, 5};
+  c.d_context = 9;
+  c.enc_heads = 3;
+  for (int T_f : {1, 5}) {
+    c.T_f = T_f;
+    const TensorFile w = perturbed_weights(c, 8);
+    const DiceModel model(c, w);
+    const int M = 23;
+    const auto y = randn(M * c.T_f * 2, 30), ctx = randn(c.d_context, 31);
+    std::vector<float> eps(y.size()), eps2(y.size());
+    model.denoise(y.data(), M, 200, ctx.data(), eps.data(), 1);
+    model.denoise(y.data(), M, 200, ctx.data(), eps2.data(), 2);
+    REQUIRE(eps == eps2);
+    const auto want = reference_denoise(c, w, y.data(), M, 200, ctx.data());
+    for (size_t i = 0; i < eps.size(); ++i) REQUIRE(eps[i] == Approx(want[i]).margin(2e-4));
+  }
+}
+
 TEST_CASE("denoise is deterministic and independent of the thread count and of batching") {
   const ModelConfig c = ModelConfig::tiny();
   const DiceModel model(c, perturbed_weights(c, 4));
@@ -263,7 +286,8 @@ TEST_CASE("denoise is deterministic and independent of the thread count and of b
   for (int j = 0; j < M; ++j) {
     std::vector<float> alone(c.T_f * 2);
     model.denoise(y.data() + j * c.T_f * 2, 1, 5, ctx.data(), alone.data());
-    for (int i = 0; i < c.T_f * 2; ++i) REQUIRE(alone[i] == Approx(one[j * c.T_f * 2 + i]).margin(1e-5));
+    for (int i = 0; i < c.T_f * 2; ++i)
+      REQUIRE(alone[i] == Approx(one[j * c.T_f * 2 + i]).margin(1e-5));
   }
   std::vector<float> other(y.size());
   model.denoise(y.data(), M, 150, ctx.data(), other.data());
@@ -322,7 +346,8 @@ TEST_CASE("encode is invariant to neighbour order and changes when neighbours ch
     for (float v : b) REQUIRE(std::isfinite(v));
     ModelInput wrong = in;
     wrong.nbr_valid.pop_back();
-    REQUIRE(error_of([&] { model.encode(wrong, b.data()); }).find("nbr_valid") != std::string::npos);
+    REQUIRE(error_of([&] { model.encode(wrong, b.data()); }).find("nbr_valid") !=
+            std::string::npos);
   }
 }
 
