@@ -28,6 +28,7 @@ find_package(nlohmann_json 3 REQUIRED)
 find_package(OpenMP REQUIRED COMPONENTS CXX)
 
 add_subdirectory(core)
+add_subdirectory(render)
 add_subdirectory(app)
 
 if(DICE_BUILD_TESTS)
