@@ -1,0 +1,98 @@
+// The GL backend headless: the gallery (every primitive) against a committed golden image.
+// DICE_UPDATE_GOLDEN=1 rewrites tests/golden/gallery.png and screenshots/gallery.png instead.
+#include <catch2/catch.hpp>
+#include <cstdlib>
+#include <string>
+
+#include "core/common.h"
+#include "render/gallery.h"
+#include "render/gl_backend.h"
+#include "render/gl_context.h"
+#include "render/image_io.h"
+
+using namespace dice::render;
+
+namespace {
+
+GlContext& shared_context() {
+  static std::unique_ptr<GlContext> context = create_osmesa_context();
+  return *context;
+}
+
+}  // namespace
+
+TEST_CASE("OSMesa gives a 3.3+ core context and names it", "[render][gl]") {
+  GlContext& c = shared_context();
+  int major = 0, minor = 0;
+  REQUIRE(parse_gl_version(c.version(), major, minor));
+  CHECK(major * 10 + minor >= 33);
+  CHECK_FALSE(c.renderer().empty());
+  CHECK(c.name() == "OSMesa");
+  int a = 0, b = 0;
+  CHECK_FALSE(parse_gl_version("OpenGL ES", a, b));
+}
+
+TEST_CASE("rendering is top-down, sized by scale, and draws the background", "[render][gl]") {
+  GlRenderer renderer(shared_context());
+  DrawList list;
+  list.width = 40;
+  list.height = 30;
+  list.background = {0, 0, 1, 1};
+  list.add(FilledRect{{0, 0, 40, 10}, {1, 0, 0, 1}, {}, 0, -1});  // a red band at the top
+  const Image image = renderer.render(list, 2.0);
+  REQUIRE(image.width == 80);
+  REQUIRE(image.height == 60);
+  const uint8_t* top = image.pixel(40, 5);
+  const uint8_t* bottom = image.pixel(40, 55);
+  CHECK(int(top[0]) == 255);
+  CHECK(int(top[2]) == 0);
+  CHECK(int(bottom[0]) == 0);
+  CHECK(int(bottom[2]) == 255);
+  CHECK(int(bottom[3]) == 255);
+}
+
+TEST_CASE("the panel clip rect bounds what is drawn in it", "[render][gl]") {
+  GlRenderer renderer(shared_context());
+  DrawList list;
+  list.width = 100;
+  list.height = 100;
+  Panel p;
+  p.viewport = {20, 20, 40, 40};
+  const int id = list.add_panel(p);
+  list.add(Polyline{{{0, 50}, {100, 50}}, 6, {0, 0, 0, 1}, {}, Cap::butt, Join::miter, false, id});
+  const Image image = renderer.render(list);
+  CHECK(int(image.pixel(40, 50)[0]) < 10);   // inside the panel: drawn
+  CHECK(int(image.pixel(10, 50)[0]) == 255);  // outside: clipped away
+  CHECK(int(image.pixel(80, 50)[0]) == 255);
+}
+
+TEST_CASE("the gallery matches its golden image", "[render][gl][golden]") {
+  GlRenderer renderer(shared_context());
+  const Image image = renderer.render(gallery_draw_list(), 1.0);
+  const std::string golden = std::string(DICE_GOLDEN_DIR) + "/gallery.png";
+  const char* update = std::getenv("DICE_UPDATE_GOLDEN");
+  if (update && std::string(update) == "1") {
+    write_png(image, golden);
+    write_png(renderer.render(gallery_draw_list(), 2.0),
+              std::string(DICE_SCREENSHOT_DIR) + "/gallery.png");
+    WARN("golden image rewritten: " << golden);
+    return;
+  }
+  Image reference;
+  try {
+    reference = read_png(golden);
+  } catch (const dice::Error& e) {
+    FAIL(e.what() << " (run with DICE_UPDATE_GOLDEN=1 to create it)");
+  }
+  // Mesa/LLVM versions rasterise edges a little differently: allow small per-pixel noise and
+  // a handful of outliers, never a shifted or missing primitive.
+  const ImageDiff diff = compare_images(image, reference, 24);
+  REQUIRE(diff.same_size);
+  const long allowed = image.width * image.height / 500;  // 0.2 % of the pixels
+  if (diff.pixels_over_tolerance > allowed) {
+    write_png(image, "gallery.actual.png");
+    write_png(diff.visual, "gallery.diff.png");
+  }
+  INFO("max channel difference " << diff.max_channel_difference << "; see gallery.diff.png");
+  CHECK(diff.pixels_over_tolerance <= allowed);
+}
