@@ -13,6 +13,7 @@ inline dice::Prediction hand_made_prediction() {
   p.config.T_f = 3;
   p.config.data_scale = 2.0;
   p.config.H = 20;
+  p.config.d_context = 3;
   p.model_source = "hand-made";
   p.options.M = 6;
   p.options.steps = 2;

@@ -16,6 +16,7 @@ int cmd_predict(const Tokens& tokens);
 int cmd_bench(const Tokens& tokens);
 int cmd_model(const Tokens& tokens);
 int cmd_synth(const Tokens& tokens);
+int cmd_render(const Tokens& tokens);
 int cmd_eval(const Tokens& tokens);
 
 // --scene FILE | --data DIR --fold F --split S, then --index I [--agent ID].

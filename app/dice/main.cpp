@@ -17,7 +17,8 @@ const char* kUsage =
     "  bench    per-agent latency, time shares, GFLOP/s against the FMA peak\n"
     "  model    create (init) or describe (info) a weights file\n"
     "  eval     minADE/minFDE/MR at K = 1, 5, 10, 20 over a split\n"
-    "  synth    write a synthetic scene (pedestrian groups or a road with lanes)\n";
+    "  synth    write a synthetic scene (pedestrian groups or a road with lanes)\n"
+    "  render   a figure (steps grid, panel, video) as PNG, SVG, .avi or .mp4, headless\n";
 
 }  // namespace
 
@@ -34,6 +35,7 @@ int main(int argc, char** argv) {
     if (command == "bench") return dice::cli::cmd_bench(tokens);
     if (command == "model") return dice::cli::cmd_model(tokens);
     if (command == "synth") return dice::cli::cmd_synth(tokens);
+    if (command == "render") return dice::cli::cmd_render(tokens);
     if (command == "eval") return dice::cli::cmd_eval(tokens);
     std::fprintf(stderr, "dice: unknown command '%s'\n%s", command.c_str(), kUsage);
     return 2;

@@ -1,0 +1,77 @@
+// `dice render` end to end, with DISPLAY unset: from a saved trace and from a model run, to PNG,
+// SVG and video; bad flags are one-line errors.
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <fstream>
+
+#include "cli_util.h"
+#include "core/common.h"
+
+namespace {
+const std::string kTinyModel = source_path("assets/models/tiny.safetensors");
+const std::string kDemoScene = source_path("assets/scenes/pedestrians.json");
+
+CliResult run_headless(const std::string& arguments) {
+  return run_dice("render " + arguments);  // the test command itself runs under env -u DISPLAY
+}
+
+bool png_signature(const std::string& path) {
+  const std::string bytes = dice::read_file(path);
+  return bytes.size() > 8 && bytes.compare(1, 3, "PNG") == 0;
+}
+}  // namespace
+
+TEST_CASE("dice render draws a trace as PNG, SVG and video without a display") {
+  unsetenv("DISPLAY");
+  const CliResult p = run_dice("predict --model " + kTinyModel + " --scene " + kDemoScene +
+                               " --samples 24 --k 4 --json cli_render_trace.json");
+  INFO(p.output);
+  REQUIRE(p.status == 0);
+
+  const CliResult steps = run_headless("--trace cli_render_trace.json --layout steps --width 1200 "
+                                       "--out cli_render_steps.png");
+  INFO(steps.output);
+  REQUIRE(steps.status == 0);
+  CHECK(steps.output.find("12 panels") != std::string::npos);  // 10 steps + scored + selected
+  CHECK(png_signature("cli_render_steps.png"));
+
+  const CliResult svg = run_headless("--trace cli_render_trace.json --layout panel --view agent "
+                                     "--out cli_render_panel.svg");
+  INFO(svg.output);
+  REQUIRE(svg.status == 0);
+  CHECK(dice::read_file("cli_render_panel.svg").find("</svg>") != std::string::npos);
+
+  const CliResult step = run_headless("--trace cli_render_trace.json --layout panel --step 3 --x0 "
+                                      "--width 640 --scale 2 --out cli_render_step.png");
+  INFO(step.output);
+  REQUIRE(step.status == 0);
+  CHECK(step.output.find("1280×960") != std::string::npos);
+
+  const CliResult video = run_headless("--trace cli_render_trace.json --layout video --width 480 "
+                                       "--fps 4 --hold 3 --out cli_render.avi");
+  INFO(video.output);
+  REQUIRE(video.status == 0);
+  CHECK(video.output.find("13 frames") != std::string::npos);  // 10 steps + final × 3
+  CHECK(dice::read_file("cli_render.avi").size() > 1000);
+
+  const CliResult direct = run_headless("--model " + kTinyModel + " --scene " + kDemoScene +
+                                        " --samples 16 --k 3 --layout panel --out cli_render_direct.png");
+  INFO(direct.output);
+  REQUIRE(direct.status == 0);
+  CHECK(png_signature("cli_render_direct.png"));
+}
+
+TEST_CASE("dice render refuses impossible requests in one line") {
+  auto one_line_error = [](const CliResult& r, const std::string& needle) {
+    INFO(r.output);
+    CHECK(r.status == 1);
+    CHECK(r.output.find(needle) != std::string::npos);
+    CHECK(std::count(r.output.begin(), r.output.end(), '\n') == 1);
+  };
+  one_line_error(run_headless("--trace x.json --layout pie --out a.png"), "--layout");
+  one_line_error(run_headless("--trace x.json --layout video --out a.png"), ".avi or .mp4");
+  one_line_error(run_headless("--trace /nonexistent.json --out a.png"), "/nonexistent.json");
+  std::ofstream("cli_render_bad.json") << "{\"format\": \"dice-trace\", \"version\": 1}";
+  one_line_error(run_headless("--trace cli_render_bad.json --out a.png"), "cli_render_bad.json: model");
+}
