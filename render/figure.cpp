@@ -309,12 +309,22 @@ DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOp
   const double key = o.legend ? 180 : 0;
   const double cell_w = (o.width - 2 * margin - key - (C - 1) * gap) / C;
   if (cell_w < 16) fail("--width: " + format("%.0f", o.width) + " px is too narrow for the grid");
-  double cell_h = cell_w, height = o.height;
+  double cell_h = cell_w, height = o.height, grid_offset = 0;
   if (height > 0) {
     cell_h = (height - 2 * margin - header - R * (caption + gap)) / R;
     if (cell_h < 16) fail("--height: " + format("%.0f", height) + " px is too short for the grid");
+    // Cells stay square (tall thin cells show mostly empty metres); the grid is centred
+    // vertically in whatever height is left.
+    if (cell_h > cell_w) {
+      grid_offset = 0.5 * R * (cell_h - cell_w);
+      cell_h = cell_w;
+    }
   } else {
     height = 2 * margin + header + R * (caption + cell_h + gap);
+    if (o.legend) {  // one short row still needs room for the legend and the colour bar
+      const double legend_h = 12 + 1.5 * s.label_size * legend_entries(s, false, true).size();
+      height = std::max(height, margin + header + caption + legend_h + 2.2 * s.label_size + 80);
+    }
   }
   DrawList list;
   list.width = o.width;
@@ -330,12 +340,12 @@ DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOp
     } else {
       title = c == C - 2 ? "scored" : "selected";
     }
-    list.add(Text{title, {margin + c * (cell_w + gap) + 0.5 * cell_w, margin + 0.5 * header},
-                  s.title_size, Anchor::center, s.text, -1});
+    const Point at{margin + c * (cell_w + gap) + 0.5 * cell_w, grid_offset + margin + 0.5 * header};
+    list.add(Text{title, at, s.title_size, Anchor::center, s.text, -1});
   }
   for (int r = 0; r < R; ++r) {
     const Prediction& p = *rows[r];
-    const double top = margin + header + r * (caption + cell_h + gap);
+    const double top = grid_offset + margin + header + r * (caption + cell_h + gap);
     list.add(Text{prediction_caption(p) + "   " + metrics_caption(p), {margin, top + 0.5 * caption},
                   s.label_size, Anchor::left, s.text, -1});
     Point lo, hi;
@@ -402,8 +412,8 @@ DrawList panel_figure(const Prediction& p, const FigureOptions& o) {
   const int trace_steps = static_cast<int>(p.sampling.steps.size());
   std::string what;
   if (o.step >= 0) {
-    const TraceStep& st = p.sampling.steps.at(std::min(o.step, std::max(trace_steps - 1, 0)));
     if (o.step >= trace_steps) step_positions(p, o.step, o.show_x0, o.view);  // throws the message
+    const TraceStep& st = p.sampling.steps[o.step];
     what = "step η′ = " + std::to_string(trace_steps - o.step) + " (η = " + std::to_string(st.eta) +
            ")  " + (o.show_x0 ? "x̂₀" : "y_η");
   } else {

@@ -100,7 +100,45 @@ struct GlRenderer::Impl {
   std::vector<Batch> batches;
   std::vector<Point> scratch;
   std::vector<GlyphQuad> quads;
+  std::vector<uint8_t> readback;
   double scale = 1;
+  // Offscreen targets stay allocated between frames of one size (videos, the viewer's
+  // exports): a fresh multisampled buffer costs more than drawing into it.
+  GLuint fbo[2] = {0, 0}, rbo[2] = {0, 0};
+  int target_width = 0, target_height = 0;
+
+  void release_targets() {
+    if (fbo[0]) gl.DeleteFramebuffers(2, fbo);
+    if (rbo[0]) gl.DeleteRenderbuffers(2, rbo);
+    fbo[0] = fbo[1] = rbo[0] = rbo[1] = 0;
+    target_width = target_height = 0;
+  }
+
+  void ensure_targets(int w, int h) {
+    if (w == target_width && h == target_height && fbo[0]) return;
+    release_targets();
+    // Multisampled colour target to draw into, single-sampled one to resolve into and read.
+    gl.GenFramebuffers(2, fbo);
+    gl.GenRenderbuffers(2, rbo);
+    gl.BindRenderbuffer(GL_RENDERBUFFER, rbo[0]);
+    gl.RenderbufferStorageMultisample(GL_RENDERBUFFER, samples, GL_RGBA8, w, h);
+    gl.BindFramebuffer(GL_FRAMEBUFFER, fbo[0]);
+    gl.FramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER, rbo[0]);
+    const GLenum status = gl.CheckFramebufferStatus(GL_FRAMEBUFFER);
+    gl.BindRenderbuffer(GL_RENDERBUFFER, rbo[1]);
+    gl.RenderbufferStorage(GL_RENDERBUFFER, GL_RGBA8, w, h);
+    gl.BindFramebuffer(GL_FRAMEBUFFER, fbo[1]);
+    gl.FramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER, rbo[1]);
+    const GLenum status_resolve = gl.CheckFramebufferStatus(GL_FRAMEBUFFER);
+    gl.BindFramebuffer(GL_FRAMEBUFFER, 0);
+    if (status != GL_FRAMEBUFFER_COMPLETE || status_resolve != GL_FRAMEBUFFER_COMPLETE) {
+      release_targets();
+      fail("offscreen framebuffer " + std::to_string(w) + "×" + std::to_string(h) + " with " +
+           std::to_string(samples) + "× MSAA is incomplete on " + context.renderer());
+    }
+    target_width = w;
+    target_height = h;
+  }
 
   explicit Impl(GlContext& c) : context(c) {
     context.make_current();
@@ -141,6 +179,7 @@ struct GlRenderer::Impl {
 
   ~Impl() {
     context.make_current();
+    release_targets();
     for (auto& [size, a] : atlases) gl.DeleteTextures(1, &a.texture);
     gl.DeleteBuffers(1, &solid_vbo);
     gl.DeleteBuffers(1, &text_vbo);
@@ -421,49 +460,27 @@ Image GlRenderer::render(const DrawList& list, double scale) {
          std::to_string(max_size) + " pixels (" + r.context.renderer() + ")");
   r.build(list, scale);
 
-  // Multisampled colour target to draw into, single-sampled one to resolve into and read.
-  GLuint fbo[2], rbo[2];
-  gl.GenFramebuffers(2, fbo);
-  gl.GenRenderbuffers(2, rbo);
-  gl.BindRenderbuffer(GL_RENDERBUFFER, rbo[0]);
-  gl.RenderbufferStorageMultisample(GL_RENDERBUFFER, r.samples, GL_RGBA8, w, h);
-  gl.BindFramebuffer(GL_FRAMEBUFFER, fbo[0]);
-  gl.FramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER, rbo[0]);
-  const GLenum status = gl.CheckFramebufferStatus(GL_FRAMEBUFFER);
-  gl.BindRenderbuffer(GL_RENDERBUFFER, rbo[1]);
-  gl.RenderbufferStorage(GL_RENDERBUFFER, GL_RGBA8, w, h);
-  gl.BindFramebuffer(GL_FRAMEBUFFER, fbo[1]);
-  gl.FramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER, rbo[1]);
-  const GLenum status_resolve = gl.CheckFramebufferStatus(GL_FRAMEBUFFER);
-  auto cleanup = [&] {
-    gl.BindFramebuffer(GL_FRAMEBUFFER, 0);
-    gl.DeleteFramebuffers(2, fbo);
-    gl.DeleteRenderbuffers(2, rbo);
-  };
-  if (status != GL_FRAMEBUFFER_COMPLETE || status_resolve != GL_FRAMEBUFFER_COMPLETE) {
-    cleanup();
-    fail("offscreen framebuffer " + std::to_string(w) + "×" + std::to_string(h) + " with " +
-         std::to_string(r.samples) + "× MSAA is incomplete on " + r.context.renderer());
-  }
-  gl.BindFramebuffer(GL_FRAMEBUFFER, fbo[0]);
+  r.ensure_targets(w, h);
+  gl.BindFramebuffer(GL_FRAMEBUFFER, r.fbo[0]);
   const Color& bg = list.background;
   gl.ClearColor(bg.r, bg.g, bg.b, bg.a);
   gl.Clear(GL_COLOR_BUFFER_BIT);
   r.draw_batches(list, w, h);
 
-  gl.BindFramebuffer(GL_READ_FRAMEBUFFER, fbo[0]);
-  gl.BindFramebuffer(GL_DRAW_FRAMEBUFFER, fbo[1]);
+  gl.BindFramebuffer(GL_READ_FRAMEBUFFER, r.fbo[0]);
+  gl.BindFramebuffer(GL_DRAW_FRAMEBUFFER, r.fbo[1]);
   gl.BlitFramebuffer(0, 0, w, h, 0, 0, w, h, GL_COLOR_BUFFER_BIT, GL_NEAREST);
-  gl.BindFramebuffer(GL_READ_FRAMEBUFFER, fbo[1]);
+  gl.BindFramebuffer(GL_READ_FRAMEBUFFER, r.fbo[1]);
   Image image;
   image.width = w;
   image.height = h;
   image.rgba.resize(static_cast<size_t>(w) * h * 4);
-  std::vector<uint8_t> bottom_up(image.rgba.size());
+  std::vector<uint8_t>& bottom_up = r.readback;
+  bottom_up.resize(image.rgba.size());
   gl.PixelStorei(GL_PACK_ALIGNMENT, 1);
   gl.ReadPixels(0, 0, w, h, GL_RGBA, GL_UNSIGNED_BYTE, bottom_up.data());
+  gl.BindFramebuffer(GL_FRAMEBUFFER, 0);
   r.check("reading back the image");
-  cleanup();
   const size_t row = static_cast<size_t>(w) * 4;  // GL rows come bottom-up: flip
   for (int y = 0; y < h; ++y)
     std::copy_n(&bottom_up[static_cast<size_t>(h - 1 - y) * row], row, &image.rgba[y * row]);

@@ -10,9 +10,10 @@ catch_discover_tests(dice_tests)
 # The renderer's tests: their own binary, so they build and run on draw lists and images alone.
 file(GLOB DICE_RENDER_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/render_test_*.cpp)
 add_executable(dice_render_tests ${DICE_RENDER_TEST_SOURCES})
-find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc)  # to check our viridis against OpenCV's
+# OpenCV checks our viridis against its table and reads our videos back.
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc videoio)
 target_link_libraries(dice_render_tests PRIVATE dice_render opencv_core opencv_imgproc
-                      Catch2::Catch2WithMain)
+                      opencv_videoio Catch2::Catch2WithMain)
 target_compile_definitions(dice_render_tests PRIVATE
   DICE_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden"
   DICE_SCREENSHOT_DIR="${PROJECT_SOURCE_DIR}/screenshots")

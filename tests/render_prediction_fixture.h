@@ -13,7 +13,7 @@ inline dice::Prediction hand_made_prediction() {
   p.config.T_f = 3;
   p.config.data_scale = 2.0;
   p.config.H = 20;
-  p.config.d_context = 3;
+  p.config.d_context = 4;  // the config check wants enc_heads (4) to divide it
   p.model_source = "hand-made";
   p.options.M = 6;
   p.options.steps = 2;
@@ -79,6 +79,6 @@ inline dice::Prediction hand_made_prediction() {
   p.metrics.fde_all = std::vector<double>(M, 2.0);
   p.metrics.psi_all = std::vector<double>(M, 4.0);
   p.metrics.oracle_index = 0;
-  p.context = {0.5f, -0.25f, 1.0f};
+  p.context = {0.5f, -0.25f, 1.0f, 0.125f};
   return p;
 }

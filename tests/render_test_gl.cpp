@@ -10,6 +10,8 @@
 #include "render/gl_context.h"
 #include "render/image_io.h"
 
+#include <opencv2/videoio.hpp>
+
 using namespace dice::render;
 
 namespace {
@@ -95,4 +97,31 @@ TEST_CASE("the gallery matches its golden image", "[render][gl][golden]") {
   }
   INFO("max channel difference " << diff.max_channel_difference << "; see gallery.diff.png");
   CHECK(diff.pixels_over_tolerance <= allowed);
+}
+
+TEST_CASE("videos read back with every frame (MJPG .avi)", "[render][video]") {
+  GlRenderer renderer(shared_context());
+  VideoWriter video("render_test_video.avi", 64, 48, 5);
+  for (int f = 0; f < 3; ++f) {
+    DrawList list;
+    list.width = 64;
+    list.height = 48;
+    list.background = f == 1 ? Color{1, 0, 0, 1} : Color{0, 0, 1, 1};
+    video.write(renderer.render(list));
+  }
+  CHECK_THROWS_WITH(video.write(Image{8, 8, std::vector<uint8_t>(256)}), Catch::Contains("8×8"));
+  video.close();
+  CHECK(video.frames_written() == 3);
+  cv::VideoCapture capture("render_test_video.avi");
+  REQUIRE(capture.isOpened());
+  cv::Mat frame;
+  int frames = 0;
+  while (capture.read(frame)) {
+    const cv::Vec3b bgr = frame.at<cv::Vec3b>(24, 32);
+    if (frames == 1) CHECK(int(bgr[2]) > 200);   // red
+    else CHECK(int(bgr[0]) > 200);               // blue
+    ++frames;
+  }
+  CHECK(frames == 3);
+  CHECK_THROWS_WITH(VideoWriter("x.gif", 8, 8, 5), Catch::Contains(".avi"));
 }

@@ -153,14 +153,16 @@ int cmd_render(const Tokens& tokens) {
   }
   auto context = render::create_osmesa_context();
   render::GlRenderer renderer(*context);
+  const double setup_ms = ms_since(draw_start);
   if (layout != "video") {
+    const auto render_start = Clock::now();
     const render::Image image = renderer.render(page, scale);
-    const double render_ms = ms_since(draw_start);
+    const double render_ms = ms_since(render_start);
     render::write_png(image, out);
-    std::printf("wrote %s (%s layout, %zu panels, %d×%d) — draw list %.1f ms, GL %.1f ms (%s), "
-                "input %.1f ms\n",
+    std::printf("wrote %s (%s layout, %zu panels, %d×%d) — input %.1f ms, draw list %.1f ms, "
+                "GL context %.1f ms, render and read back %.1f ms (%s)\n",
                 out.c_str(), layout.c_str(), page.panels.size(), image.width, image.height,
-                build_ms, render_ms, context->renderer().c_str(), input_ms);
+                input_ms, build_ms, setup_ms, render_ms, context->renderer().c_str());
     return 0;
   }
   std::unique_ptr<render::VideoWriter> video;
