@@ -30,6 +30,7 @@ find_package(OpenMP REQUIRED COMPONENTS CXX)
 add_subdirectory(core)
 add_subdirectory(render)
 add_subdirectory(app)
+add_subdirectory(bench)
 
 if(DICE_BUILD_TESTS)
   enable_testing()

@@ -1,7 +1,7 @@
 // Denoiser benchmark at the paper's size: ms per denoise() call and GFLOP/s for M samples and
 // 1 or 2 threads, medians over many repeats, plus a count of heap allocations after warm-up.
-// Build by hand from the repository root after building dice_core in build/:
-//   g++ -std=c++17 -O3 -march=native -fopenmp -I. -I/usr/include/eigen3 \
+// Built as the CMake target bench_denoiser (build/bench/bench_denoiser). By hand:
+//   g++ -std=c++17 -O3 -march=native -fopenmp -I. -I/usr/include/eigen3
 //     bench/bench_denoiser.cpp build/core/libdice_core.a -o build/bench_denoiser
 #include <algorithm>
 #include <atomic>
