@@ -89,6 +89,14 @@ class ScorerTrainGraph {
   std::unique_ptr<Impl> impl_;
 };
 
+// Double-precision twins of the two graphs: the same code instantiated for double, with
+// parameters (and gradients, added into when non-null; sized like `values`) in double and dropout
+// off. For finite-difference gradient checks, where float rounding would swamp the differences.
+double denoiser_loss_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
+                         const DenoiserBatch& batch, std::vector<std::vector<double>>* grads);
+double scorer_loss_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
+                       const ScorerBatch& batch, std::vector<std::vector<double>>* grads);
+
 // The scorer's training target for one agent: softmax(−ψ/τ) over its M candidates, with
 // ψ_j = ADE_j + λ·FDE_j against the ground truth (traj M×T×2, truth T×2, metres).
 std::vector<float> scorer_target(const float* traj, int M, int T, const float* truth,
