@@ -1,0 +1,384 @@
+// Backward ops against central finite differences, in double precision (the ops are templates;
+// the double instantiation runs the same code as the float one used for training), plus the
+// float training forwards against the inference ops of core/nn.h.
+//
+// Each check contracts the op's output with a fixed random weight w (loss = Σ w·out) and
+// compares the backward (dout = w) with (loss(x + h) − loss(x − h)) / 2h for every input entry.
+// Tolerance: with h = 1e-5 in double, truncation error is O(h²·|f'''|) ≈ 1e-10 and rounding
+// O(1e-16/h) ≈ 1e-11, so a correct gradient agrees to ~1e-9; 1e-6 relative (to the larger of
+// |numeric|, |analytic| and 1e-3) leaves room for ReLU kinks' curvature yet catches any
+// wrong term, which is O(1).
+//
+// Letters: R rows, I in, O out, D width, F hidden, B groups, Tq / Tk tokens, G context groups.
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // Eigen + AVX-512, GCC bug 105593
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <functional>
+#include <vector>
+
+#include "core/nn.h"
+#include "core/nn_backward.h"
+#include "core/rng.h"
+
+using namespace dice;
+
+namespace {
+
+using Vec = std::vector<double>;
+
+Vec randv(size_t n, uint64_t stream, double scale = 1.0) {
+  std::vector<float> f(n);
+  normal_fill(f.data(), n, 11, stream);
+  Vec v(n);
+  for (size_t i = 0; i < n; ++i) v[i] = f[i] * scale;
+  return v;
+}
+
+std::vector<float> tof(const Vec& v) { return std::vector<float>(v.begin(), v.end()); }
+
+double dot(const Vec& a, const double* b) {
+  double s = 0;
+  for (size_t i = 0; i < a.size(); ++i) s += a[i] * b[i];
+  return s;
+}
+
+struct Wrt {
+  const char* name;
+  Vec* x;
+  Vec analytic;
+};
+
+// Largest relative error over every entry of every input.
+double max_rel_error(const std::function<double()>& loss, std::vector<Wrt> wrt,
+                     double h = 1e-5) {
+  double worst = 0;
+  for (Wrt& w : wrt) {
+    REQUIRE(w.analytic.size() == w.x->size());
+    for (size_t i = 0; i < w.x->size(); ++i) {
+      const double keep = (*w.x)[i];
+      (*w.x)[i] = keep + h;
+      const double up = loss();
+      (*w.x)[i] = keep - h;
+      const double down = loss();
+      (*w.x)[i] = keep;
+      const double numeric = (up - down) / (2 * h);
+      const double err = std::abs(numeric - w.analytic[i]) /
+                         std::max({std::abs(numeric), std::abs(w.analytic[i]), 1e-3});
+      if (err > worst) {
+        worst = err;
+        if (err > 1e-6) WARN(w.name << "[" << i << "]: numeric " << numeric << " analytic " << w.analytic[i]);
+      }
+    }
+  }
+  return worst;
+}
+
+constexpr double kTol = 1e-6;
+
+}  // namespace
+
+TEST_CASE("linear_backward matches finite differences", "[grad]") {
+  const int R = 5, I = 3, O = 7;
+  Vec x = randv(R * I, 1), W = randv(O * I, 2), b = randv(O, 3), w = randv(R * O, 4);
+  auto loss = [&] {
+    Vec out(R * O);
+    grad::linear_forward(out.data(), x.data(), W.data(), b.data(), R, I, O);
+    return dot(w, out.data());
+  };
+  Vec dx(R * I, 0.5), dW(O * I, 0), db(O, 0);  // dx starts non-zero: the backward must add
+  grad::linear_backward(dx.data(), dW.data(), db.data(), w.data(), x.data(), W.data(), R, I, O);
+  for (double& v : dx) v -= 0.5;
+  REQUIRE(max_rel_error(loss, {{"x", &x, dx}, {"W", &W, dW}, {"b", &b, db}}) < kTol);
+}
+
+TEST_CASE("layernorm_backward matches finite differences", "[grad]") {
+  const int R = 3, D = 7;
+  Vec x = randv(R * D, 5, 2.0), g = randv(D, 6), be = randv(D, 7), w = randv(R * D, 8);
+  Vec mean(R), rstd(R);
+  auto loss = [&] {
+    Vec out(R * D);
+    grad::layernorm_forward(out.data(), mean.data(), rstd.data(), x.data(), g.data(), be.data(),
+                            R, D);
+    return dot(w, out.data());
+  };
+  loss();
+  Vec dx(R * D, 0), dg(D, 0), dbe(D, 0);
+  grad::layernorm_backward(dx.data(), dg.data(), dbe.data(), w.data(), x.data(), mean.data(),
+                           rstd.data(), g.data(), R, D);
+  REQUIRE(max_rel_error(loss, {{"x", &x, dx}, {"gamma", &g, dg}, {"beta", &be, dbe}}) < kTol);
+}
+
+TEST_CASE("relu and dropout backward match finite differences", "[grad]") {
+  const size_t n = 11;
+  Vec x = randv(n, 9), w = randv(n, 10);
+  std::vector<uint8_t> keep(n);
+  Rng rng(3);
+  grad::dropout_mask(keep.data(), n, 0.4, rng);
+  REQUIRE(std::count(keep.begin(), keep.end(), 0) > 0);
+  REQUIRE(std::count(keep.begin(), keep.end(), 1) > 0);
+  auto loss = [&] {
+    Vec r(n), d(n);
+    grad::relu_forward(r.data(), x.data(), n);
+    grad::dropout_apply(d.data(), r.data(), keep.data(), n, 0.4);
+    return dot(w, d.data());
+  };
+  Vec r(n), dd(n, 0), dx(n, 0);
+  grad::relu_forward(r.data(), x.data(), n);
+  grad::dropout_backward(dd.data(), w.data(), keep.data(), n, 0.4);
+  grad::relu_backward(dx.data(), dd.data(), r.data(), n);
+  REQUIRE(max_rel_error(loss, {{"x", &x, dx}}) < kTol);
+  // Without a mask dropout is the identity both ways.
+  Vec same(n), back(n, 0);
+  grad::dropout_apply(same.data(), x.data(), static_cast<const uint8_t*>(nullptr), n, 0.4);
+  grad::dropout_backward(back.data(), w.data(), static_cast<const uint8_t*>(nullptr), n, 0.4);
+  REQUIRE(same == x);
+  REQUIRE(back == w);
+}
+
+TEST_CASE("softmax cross-entropy backward matches finite differences", "[grad]") {
+  const int G = 3, C = 5;
+  Vec z = randv(G * C, 11, 2.0);
+  Vec t(G * C);
+  for (int g = 0; g < G; ++g) {
+    double s = 0;
+    for (int c = 0; c < C; ++c) s += (t[g * C + c] = std::exp(0.5 * z[(g * C + c + 3) % (G * C)]));
+    // The last group's target is left unnormalised (mass ≠ 1) to exercise the general form.
+    if (g < G - 1)
+      for (int c = 0; c < C; ++c) t[g * C + c] /= s;
+  }
+  const double dloss = 0.7;
+  auto loss = [&] {
+    Vec p(G * C);
+    return dloss * grad::softmax_cross_entropy_forward(p.data(), z.data(), t.data(), G, C);
+  };
+  Vec p(G * C), dz(G * C, 0);
+  grad::softmax_cross_entropy_forward(p.data(), z.data(), t.data(), G, C);
+  grad::softmax_cross_entropy_backward(dz.data(), p.data(), t.data(), dloss, G, C);
+  REQUIRE(max_rel_error(loss, {{"logits", &z, dz}}) < kTol);
+}
+
+TEST_CASE("attention_backward matches finite differences with masks, strides and dropout",
+          "[grad]") {
+  const int B = 3, Tq = 2, Tk = 5, D = 6, heads = 2, ld = D + 3;  // strided rows
+  Vec q = randv(B * Tq * ld, 12), k = randv(B * Tk * ld, 13), v = randv(B * Tk * ld, 14);
+  Vec w = randv(B * Tq * D, 15);
+  std::vector<uint8_t> mask(B * Tk, 1);
+  mask[1] = mask[3] = 0;                           // group 0: two keys masked
+  for (int j = 0; j < Tk; ++j) mask[Tk + j] = 0;   // group 1: every key masked
+  const size_t np = static_cast<size_t>(B) * heads * Tq * Tk;
+  const double p = 0.3;
+  for (bool dropout : {false, true}) {
+    std::vector<uint8_t> keep(np, 1);
+    Rng rng(7);
+    if (dropout) grad::dropout_mask(keep.data(), np, p, rng);
+    const uint8_t* kp = dropout ? keep.data() : nullptr;
+    Vec probs(np);
+    auto loss = [&] {
+      Vec out(B * Tq * D);
+      grad::attention_forward(out.data(), D, probs.data(), kp, p, q.data(), ld, k.data(), ld,
+                              v.data(), ld, mask.data(), B, Tq, Tk, D, heads);
+      return dot(w, out.data());
+    };
+    loss();
+    Vec dq(q.size(), 0), dk(k.size(), 0), dv(v.size(), 0);
+    grad::attention_backward(dq.data(), ld, dk.data(), ld, dv.data(), ld, w.data(), D,
+                             probs.data(), kp, p, q.data(), ld, k.data(), ld, v.data(), ld, B, Tq,
+                             Tk, D, heads);
+    REQUIRE(max_rel_error(loss, {{"q", &q, dq}, {"k", &k, dk}, {"v", &v, dv}}) < kTol);
+    // The fully masked group passes no gradient at all; masked keys get none either.
+    for (int i = 0; i < Tq * ld; ++i) REQUIRE(dq[Tq * ld + i] == 0);
+    for (int i = 0; i < Tk * ld; ++i) REQUIRE(dk[Tk * ld + i] == 0);
+    for (int i = 0; i < ld; ++i) REQUIRE(dv[1 * ld + i] == 0);
+  }
+}
+
+TEST_CASE("mha_backward (self and cross, key mask, dropout) matches finite differences",
+          "[grad]") {
+  const int B = 2, Tq = 3, Tk = 4, D = 6, heads = 3;
+  Vec Win = randv(3 * D * D, 20, 0.5), bin = randv(3 * D, 21), Wo = randv(D * D, 22, 0.5),
+      bo = randv(D, 23);
+  std::vector<uint8_t> mask(B * Tk, 1);
+  mask[2] = 0;
+  for (int j = 0; j < Tk; ++j) mask[Tk + j] = 0;  // second group fully masked
+  for (bool self : {true, false}) {
+    const int tk = self ? Tq : Tk;
+    Vec query = randv(B * Tq * D, 24), kv = randv(B * tk * D, 25), w = randv(B * Tq * D, 26);
+    const uint64_t seed = 9;
+    grad::MhaSaved<double> saved;
+    auto loss = [&] {
+      Rng rng(seed);  // the same dropout mask at every evaluation
+      Vec out(B * Tq * D);
+      grad::mha_forward(out.data(), saved, query.data(), self ? nullptr : kv.data(), Win.data(),
+                        bin.data(), Wo.data(), bo.data(), self ? nullptr : mask.data(), B, Tq, tk,
+                        D, heads, 0.25, &rng);
+      return dot(w, out.data());
+    };
+    loss();
+    REQUIRE(saved.dropout);
+    Vec dq(query.size(), 0), dkv(kv.size(), 0), dWin(Win.size(), 0), dbin(bin.size(), 0),
+        dWo(Wo.size(), 0), dbo(bo.size(), 0);
+    grad::mha_backward(dq.data(), self ? nullptr : dkv.data(), dWin.data(), dbin.data(),
+                       dWo.data(), dbo.data(), w.data(), saved, query.data(),
+                       self ? nullptr : kv.data(), Win.data(), Wo.data(), B, Tq, tk, D, heads,
+                       0.25);
+    std::vector<Wrt> wrt = {{"query", &query, dq}, {"in_proj_weight", &Win, dWin},
+                            {"in_proj_bias", &bin, dbin}, {"out_weight", &Wo, dWo},
+                            {"out_bias", &bo, dbo}};
+    if (!self) wrt.push_back({"key_value", &kv, dkv});
+    REQUIRE(max_rel_error(loss, wrt) < kTol);
+  }
+}
+
+TEST_CASE("ffn_backward (with dropout inside) matches finite differences", "[grad]") {
+  const int R = 5, D = 4, F = 9;
+  Vec x = randv(R * D, 30), w1 = randv(F * D, 31), b1 = randv(F, 32), w2 = randv(D * F, 33),
+      b2 = randv(D, 34), w = randv(R * D, 35);
+  grad::FfnSaved<double> saved;
+  auto loss = [&] {
+    Rng rng(4);
+    Vec out(R * D);
+    grad::ffn_forward(out.data(), saved, x.data(), w1.data(), b1.data(), w2.data(), b2.data(), R,
+                      D, F, 0.3, &rng);
+    return dot(w, out.data());
+  };
+  loss();
+  Vec dx(x.size(), 0), dw1(w1.size(), 0), db1(F, 0), dw2(w2.size(), 0), db2(D, 0);
+  grad::ffn_backward(dx.data(), dw1.data(), db1.data(), dw2.data(), db2.data(), w.data(), saved,
+                     x.data(), w1.data(), w2.data(), R, D, F, 0.3);
+  REQUIRE(max_rel_error(loss, {{"x", &x, dx}, {"w1", &w1, dw1}, {"b1", &b1, db1},
+                               {"w2", &w2, dw2}, {"b2", &b2, db2}}) < kTol);
+}
+
+TEST_CASE("ConcatSquashLinear with per-group context matches finite differences", "[grad]") {
+  const int G = 3, rows = 4, I = 3, O = 5, C = 7, R = G * rows;
+  Vec x = randv(R * I, 40), ctx = randv(G * C, 41), W = randv(O * I, 42), b = randv(O, 43),
+      Gw = randv(O * C, 44), gb = randv(O, 45), Bw = randv(O * C, 46), w = randv(R * O, 47);
+  grad::CslSaved<double> saved;
+  auto loss = [&] {
+    Vec out(R * O);
+    grad::csl_forward(out.data(), saved, x.data(), ctx.data(), W.data(), b.data(), Gw.data(),
+                      gb.data(), Bw.data(), G, rows, I, O, C);
+    return dot(w, out.data());
+  };
+  loss();
+  Vec dx(x.size(), 0), dctx(ctx.size(), 0), dW(W.size(), 0), db(O, 0), dGw(Gw.size(), 0),
+      dgb(O, 0), dBw(Bw.size(), 0);
+  grad::csl_backward(dx.data(), dctx.data(), dW.data(), db.data(), dGw.data(), dgb.data(),
+                     dBw.data(), w.data(), saved, x.data(), ctx.data(), W.data(), Gw.data(),
+                     Bw.data(), G, rows, I, O, C);
+  REQUIRE(max_rel_error(loss, {{"x", &x, dx}, {"ctx", &ctx, dctx}, {"W", &W, dW}, {"b", &b, db},
+                               {"gate_w", &Gw, dGw}, {"gate_b", &gb, dgb},
+                               {"shift_w", &Bw, dBw}}) < kTol);
+}
+
+TEST_CASE("embedding backward (two-input and single-input) matches finite differences",
+          "[grad]") {
+  const int R = 5, D = 6;
+  Vec a = randv(R * 2, 50), bb = randv(R * 2, 51);
+  Vec wa = randv(D * 2, 52), ba = randv(D, 53), wb = randv(D * 2, 54), bbias = randv(D, 55),
+      g1 = randv(D, 56), be1 = randv(D, 57), w2 = randv(D * D, 58), b2 = randv(D, 59),
+      g2 = randv(D, 60), be2 = randv(D, 61), w = randv(R * D, 62);
+  for (bool two : {true, false}) {
+    grad::EmbedWeights<double> W;
+    W.wa = wa.data(), W.ba = ba.data(), W.g1 = g1.data(), W.be1 = be1.data(), W.w2 = w2.data(),
+    W.b2 = b2.data(), W.g2 = g2.data(), W.be2 = be2.data();
+    if (two) W.wb = wb.data(), W.bb = bbias.data();
+    grad::EmbedSaved<double> saved;
+    auto loss = [&] {
+      Vec out(R * D);
+      grad::embed_forward(out.data(), saved, a.data(), two ? bb.data() : nullptr, W, R, D);
+      return dot(w, out.data());
+    };
+    loss();
+    Vec dwa(wa.size(), 0), dba(D, 0), dwb(wb.size(), 0), dbb(D, 0), dg1(D, 0), dbe1(D, 0),
+        dw2(w2.size(), 0), db2(D, 0), dg2(D, 0), dbe2(D, 0);
+    grad::EmbedGrads<double> g;
+    g.wa = dwa.data(), g.ba = dba.data(), g.g1 = dg1.data(), g.be1 = dbe1.data(),
+    g.w2 = dw2.data(), g.b2 = db2.data(), g.g2 = dg2.data(), g.be2 = dbe2.data();
+    if (two) g.wb = dwb.data(), g.bb = dbb.data();
+    grad::embed_backward(g, w.data(), saved, a.data(), two ? bb.data() : nullptr, W, R, D);
+    std::vector<Wrt> wrt = {{"wa", &wa, dwa}, {"ba", &ba, dba}, {"g1", &g1, dg1},
+                            {"be1", &be1, dbe1}, {"w2", &w2, dw2}, {"b2", &b2, db2},
+                            {"g2", &g2, dg2}, {"be2", &be2, dbe2}};
+    if (two) {
+      wrt.push_back({"wb", &wb, dwb});
+      wrt.push_back({"bb", &bbias, dbb});
+    }
+    REQUIRE(max_rel_error(loss, wrt) < kTol);
+  }
+}
+
+TEST_CASE("learned tokens and positional tables: add_rows backward sums over groups", "[grad]") {
+  const int G = 3, rows = 4, offset = 1, n = 2, D = 3;
+  Vec x = randv(G * rows * D, 70), table = randv(n * D, 71), w = randv(G * rows * D, 72);
+  auto loss = [&] {
+    Vec y = x;
+    grad::add_rows_forward(y.data(), table.data(), G, rows, offset, n, D);
+    return dot(w, y.data());
+  };
+  Vec dtable(table.size(), 0);
+  grad::add_rows_backward(dtable.data(), w.data(), G, rows, offset, n, D);
+  // The table's contribution to x is the identity, so d/dx = w.
+  REQUIRE(max_rel_error(loss, {{"table", &table, dtable}, {"x", &x, w}}) < kTol);
+}
+
+TEST_CASE("training forwards in float equal the inference ops", "[grad]") {
+  const int B = 3, Tq = 4, Tk = 5, D = 8, heads = 2, F = 12;
+  const auto q = tof(randv(B * Tq * D, 80)), kv = tof(randv(B * Tk * D, 81));
+  const auto Win = tof(randv(3 * D * D, 82, 0.4)), bin = tof(randv(3 * D, 83)),
+             Wo = tof(randv(D * D, 84, 0.4)), bo = tof(randv(D, 85));
+  std::vector<uint8_t> mask(B * Tk, 1);
+  mask[3] = 0;
+  for (int j = 0; j < Tk; ++j) mask[2 * Tk + j] = 0;
+  auto close = [](const std::vector<float>& a, const std::vector<float>& b) {
+    REQUIRE(a.size() == b.size());
+    for (size_t i = 0; i < a.size(); ++i) REQUIRE(std::abs(a[i] - b[i]) <= 2e-6f * (1 + std::abs(b[i])));
+  };
+  for (bool self : {true, false}) {
+    const int tk = self ? Tq : Tk;
+    std::vector<float> ref(B * Tq * D), mine(B * Tq * D);
+    mha_forward(ref.data(), nullptr, q.data(), self ? q.data() : kv.data(), Win.data(),
+                bin.data(), Wo.data(), bo.data(), self ? nullptr : mask.data(), B, Tq, tk, D,
+                heads);
+    grad::MhaSaved<float> saved;
+    grad::mha_forward(mine.data(), saved, q.data(), self ? nullptr : kv.data(), Win.data(),
+                      bin.data(), Wo.data(), bo.data(), self ? nullptr : mask.data(), B, Tq, tk,
+                      D, heads, 0.5, static_cast<Rng*>(nullptr));
+    close(mine, ref);
+  }
+  {
+    const int R = B * Tq;
+    const auto w1 = tof(randv(F * D, 86)), b1 = tof(randv(F, 87)), w2 = tof(randv(D * F, 88)),
+               b2 = tof(randv(D, 89)), g = tof(randv(D, 90)), be = tof(randv(D, 91));
+    std::vector<float> ref(R * D), mine(R * D), mean(R), rstd(R);
+    ffn_forward(ref.data(), nullptr, q.data(), w1.data(), b1.data(), w2.data(), b2.data(), R, D, F);
+    grad::FfnSaved<float> saved;
+    grad::ffn_forward(mine.data(), saved, q.data(), w1.data(), b1.data(), w2.data(), b2.data(), R,
+                      D, F, 0.5, static_cast<Rng*>(nullptr));
+    close(mine, ref);
+    layernorm_forward(ref.data(), nullptr, nullptr, q.data(), g.data(), be.data(), R, D);
+    grad::layernorm_forward(mine.data(), mean.data(), rstd.data(), q.data(), g.data(), be.data(),
+                            R, D);
+    close(mine, ref);
+  }
+  {
+    // Per-group CSL: group g equals csl_context + csl_apply with context row g.
+    const int G = 3, rows = 4, I = 5, O = 6, C = 7;
+    const auto x = tof(randv(G * rows * I, 92)), ctx = tof(randv(G * C, 93)),
+               W = tof(randv(O * I, 94)), b = tof(randv(O, 95)), Gw = tof(randv(O * C, 96)),
+               gb = tof(randv(O, 97)), Bw = tof(randv(O * C, 98));
+    std::vector<float> mine(G * rows * O), ref(G * rows * O), gate(O), shift(O);
+    grad::CslSaved<float> saved;
+    grad::csl_forward(mine.data(), saved, x.data(), ctx.data(), W.data(), b.data(), Gw.data(),
+                      gb.data(), Bw.data(), G, rows, I, O, C);
+    for (int g = 0; g < G; ++g) {
+      csl_context(gate.data(), shift.data(), ctx.data() + g * C, Gw.data(), gb.data(), Bw.data(),
+                  C, O);
+      csl_apply(ref.data() + g * rows * O, x.data() + g * rows * I, W.data(), b.data(),
+                gate.data(), shift.data(), rows, I, O);
+    }
+    close(mine, ref);
+  }
+}
