@@ -196,7 +196,8 @@ grad::EmbedGrads<S> embed_grads(const Params<S>& P, const EmbedIdx& e) {
 
 template <typename S>
 void zero(std::vector<S>& v, size_t n) {
-  std::fill(ensure(v, n), v.data() + n, S(0));
+  S* data = ensure(v, n);  // before reading v.data(): ensure may reallocate
+  std::fill(data, data + n, S(0));
 }
 
 // Draws a keep mask when dropout is on; returns it (null = no dropout).
@@ -372,7 +373,8 @@ struct DenoiserSlice {
     const size_t nrows = static_cast<size_t>(Bs) * Tp * Nmax;
     zero(nd, std::max<size_t>(nrows * 2, 1));
     zero(nr, std::max<size_t>(nrows * 2, 1));
-    std::fill(ensure(nmask, std::max<size_t>(nrows, 1)), nmask.data() + nrows, uint8_t{0});
+    ensure(nmask, std::max<size_t>(nrows, 1));
+    std::fill(nmask.data(), nmask.data() + nrows, uint8_t{0});
     for (int b = 0; b < Bs; ++b) {
       const ModelInput& in = *batch.inputs[b0 + b];
       for (int t = 0; t < Tp; ++t)
@@ -423,7 +425,8 @@ struct DenoiserSlice {
       const size_t lrows = static_cast<size_t>(Bs) * Lmax;
       zero(lv, std::max<size_t>(lrows * 2, 1));
       zero(lr, std::max<size_t>(lrows * 2, 1));
-      std::fill(ensure(lmask, std::max<size_t>(lrows, 1)), lmask.data() + lrows, uint8_t{0});
+      ensure(lmask, std::max<size_t>(lrows, 1));
+      std::fill(lmask.data(), lmask.data() + lrows, uint8_t{0});
       for (int b = 0; b < Bs; ++b) {
         const ModelInput& in = *batch.inputs[b0 + b];
         for (int l = 0; l < in.L; ++l) {
