@@ -681,12 +681,6 @@ void check_scorer_batch(const ModelConfig& c, const ScorerBatch& batch) {
          " need M ≥ 1, B·d_c context values, B·M·T_f·2 trajectory values and B·M targets");
 }
 
-void check_params(const ModelConfig& c, const std::vector<ParamSpec>& specs, size_t n_values,
-                  const char* what) {
-  if (specs.size() != n_values || param_specs(c).size() != specs.size())
-    fail(std::string(what) + ": the parameter set does not match the graph's model config");
-}
-
 // Slices [first, last) of B for thread t of n: contiguous, in order.
 inline int slice_begin(int B, int t, int n) {
   return static_cast<int>(static_cast<int64_t>(B) * t / n);
@@ -708,51 +702,64 @@ struct Runner {
     thread_grads.resize(t);
   }
 
+  // Points the runner at a parameter set (and its gradients, or null), checking every tensor's
+  // size against the config. Keeps the pointers, so a step allocates nothing.
+  template <typename Values>
+  void bind(const Values& values, Values* grads, const char* what) {
+    const std::vector<size_t>& n = config_sizes();
+    bool ok = values.size() == n.size() && (!grads || grads->size() == n.size());
+    for (size_t i = 0; ok && i < n.size(); ++i)
+      ok = values[i].size() == n[i] && (!grads || (*grads)[i].size() == n[i]);
+    if (!ok)
+      fail(std::string(what) + ": the parameter set does not match the graph's model config \"" +
+           config.name + "\" (tensor count or sizes differ)");
+    value_ptrs.resize(n.size());
+    grad_ptrs.resize(grads ? n.size() : 0);
+    for (size_t i = 0; i < n.size(); ++i) value_ptrs[i] = values[i].data();
+    for (size_t i = 0; i < grad_ptrs.size(); ++i) grad_ptrs[i] = (*grads)[i].data();
+  }
+
   // body(slice, b0, b1, params, rng) → partial sum; back(slice, params) does the backward.
+  // Gradients go to the bound buffers when bind() was given some.
   template <typename Body, typename Back>
-  double run(int B, const std::vector<const S*>& values, std::vector<S*>* grads, bool training,
-             Rng& rng, Body body, Back back) {
+  double run(int B, bool training, Rng& rng, Body body, Back back) {
+    const bool with_grads = !grad_ptrs.empty();
+    const size_t count = value_ptrs.size();
     const int team = std::max(1, std::min(threads, B));
     seeds.resize(team);
+    partial.assign(team, 0.0);
     for (int t = 0; t < team; ++t) seeds[t] = training ? rng.next_u64() : 0;
-    std::vector<double> partial(team, 0.0);  // team doubles: too small to matter
-    const bool direct = team == 1 && grads;
-    if (grads && !direct)
+    const bool direct = team == 1;  // one slice adds straight into the caller's buffers
+    if (with_grads && !direct)
       for (int t = 0; t < team; ++t) {
-        auto& g = thread_grads[t];
-        g.resize(values.size());
-        for (size_t i = 0; i < values.size(); ++i) {
-          const size_t n = config_sizes()[i];
-          g[i].assign(n, S(0));
-        }
+        thread_grads[t].resize(count);
+        for (size_t i = 0; i < count; ++i) thread_grads[t][i].assign(config_sizes()[i], S(0));
       }
+    thread_params.resize(threads);
+    for (int t = 0; t < team; ++t) {
+      Params<S>& P = thread_params[t];
+      P.v.assign(value_ptrs.begin(), value_ptrs.end());
+      P.g.resize(with_grads ? count : 0);
+      for (size_t i = 0; i < P.g.size(); ++i)
+        P.g[i] = direct ? grad_ptrs[i] : thread_grads[t][i].data();
+    }
 #pragma omp parallel num_threads(team)
     {
       // Eigen must not open its own team inside ours (a one-thread region is not "parallel"
       // to it): one Eigen thread per worker.
       omp_set_num_threads(1);
       const int t = omp_get_thread_num();
-      Params<S> P;
-      P.v = values;
-      if (grads) {
-        if (direct) {
-          P.g = *grads;
-        } else {
-          P.g.resize(values.size());
-          for (size_t i = 0; i < values.size(); ++i) P.g[i] = thread_grads[t][i].data();
-        }
-      }
       Rng local(seeds[t]);
       const int b0 = slice_begin(B, t, team), b1 = slice_begin(B, t + 1, team);
       if (b1 > b0) {
-        partial[t] = body(slices[t], b0, b1, P, training ? &local : nullptr);
-        if (grads) back(slices[t], P);
+        partial[t] = body(slices[t], b0, b1, thread_params[t], training ? &local : nullptr);
+        if (with_grads) back(slices[t], thread_params[t]);
       }
     }
-    if (grads && !direct)
+    if (with_grads && !direct)
       for (int t = 0; t < team; ++t)
-        for (size_t i = 0; i < values.size(); ++i) {
-          S* dst = (*grads)[i];
+        for (size_t i = 0; i < count; ++i) {
+          S* dst = grad_ptrs[i];
           const std::vector<S>& src = thread_grads[t][i];
           for (size_t j = 0; j < src.size(); ++j) dst[j] += src[j];
         }
@@ -760,6 +767,11 @@ struct Runner {
     for (double v : partial) total += v;
     return total;
   }
+
+  std::vector<const S*> value_ptrs;
+  std::vector<S*> grad_ptrs;
+  std::vector<Params<S>> thread_params;
+  std::vector<double> partial;
 
   const std::vector<size_t>& config_sizes() {
     if (sizes.empty())
@@ -797,15 +809,15 @@ struct DenoiserEngine {
       : runner(c, threads), schedule(Schedule::linear(c.H, c.beta_1, c.beta_H)),
         pe(pe_table<S>(c)) {}
 
-  double run(const std::vector<const S*>& values, std::vector<S*>* grads,
-             const DenoiserBatch& batch, bool training, Rng& rng) {
+  // Parameters must be bound (runner.bind) first.
+  double run(const DenoiserBatch& batch, bool training, Rng& rng) {
     const ModelConfig& c = runner.config;
     check_denoiser_batch(c, batch);
     const int B = static_cast<int>(batch.inputs.size());
     if (B == 0) return 0;
     const double n = static_cast<double>(B) * c.T_f * 2, p = training ? c.dropout : 0.0;
     const double sq = runner.run(
-        B, values, grads, training, rng,
+        B, training, rng,
         [&](DenoiserSlice<S>& s, int b0, int b1, const Params<S>& P, Rng* r) {
           return s.forward(c, runner.ix, P, schedule, pe, batch, b0, b1, p, r);
         },
@@ -831,15 +843,14 @@ struct ScorerEngine {
 
   ScorerEngine(const ModelConfig& c, int threads) : runner(c, threads) {}
 
-  double run(const std::vector<const S*>& values, std::vector<S*>* grads,
-             const ScorerBatch& batch, bool training, Rng& rng) {
+  double run(const ScorerBatch& batch, bool training, Rng& rng) {
     const ModelConfig& c = runner.config;
     check_scorer_batch(c, batch);
     const int B = batch.B;
     if (B == 0) return 0;
     const double p = training ? c.dropout : 0.0;
     const double ce = runner.run(
-        B, values, grads, training, rng,
+        B, training, rng,
         [&](ScorerSlice<S>& s, int b0, int b1, const Params<S>& P, Rng* r) {
           return s.forward(c, runner.ix, P, batch, b0, b1, p, r);
         },
@@ -856,17 +867,6 @@ struct ScorerEngine {
   }
 };
 
-std::vector<const float*> value_ptrs(const ParamSet& p) {
-  std::vector<const float*> v;
-  for (const auto& t : p.values) v.push_back(t.data());
-  return v;
-}
-std::vector<float*> grad_ptrs(ParamSet& p) {
-  std::vector<float*> g;
-  for (auto& t : p.grads) g.push_back(t.data());
-  return g;
-}
-
 }  // namespace
 
 // ---------------------------------------------------------------- public graphs
@@ -881,15 +881,15 @@ DenoiserTrainGraph::~DenoiserTrainGraph() = default;
 
 double DenoiserTrainGraph::forward_backward(ParamSet& params, const DenoiserBatch& batch,
                                             bool training, Rng& rng) {
-  check_params(impl_->runner.config, params.specs, params.values.size(), "stage-1 graph");
-  std::vector<float*> g = grad_ptrs(params);
-  return impl_->run(value_ptrs(params), &g, batch, training, rng);
+  impl_->runner.bind(params.values, &params.grads, "stage-1 graph");
+  return impl_->run(batch, training, rng);
 }
 
 double DenoiserTrainGraph::forward(const ParamSet& params, const DenoiserBatch& batch) {
-  check_params(impl_->runner.config, params.specs, params.values.size(), "stage-1 graph");
+  impl_->runner.bind(params.values, static_cast<std::vector<std::vector<float>>*>(nullptr),
+                     "stage-1 graph");
   Rng unused(0);
-  return impl_->run(value_ptrs(params), nullptr, batch, false, unused);
+  return impl_->run(batch, false, unused);
 }
 
 const std::vector<float>& DenoiserTrainGraph::last_eps_hat() const { return impl_->eps_hat; }
@@ -905,15 +905,15 @@ ScorerTrainGraph::~ScorerTrainGraph() = default;
 
 double ScorerTrainGraph::forward_backward(ParamSet& params, const ScorerBatch& batch,
                                           bool training, Rng& rng) {
-  check_params(impl_->runner.config, params.specs, params.values.size(), "stage-2 graph");
-  std::vector<float*> g = grad_ptrs(params);
-  return impl_->run(value_ptrs(params), &g, batch, training, rng);
+  impl_->runner.bind(params.values, &params.grads, "stage-2 graph");
+  return impl_->run(batch, training, rng);
 }
 
 double ScorerTrainGraph::forward(const ParamSet& params, const ScorerBatch& batch) {
-  check_params(impl_->runner.config, params.specs, params.values.size(), "stage-2 graph");
+  impl_->runner.bind(params.values, static_cast<std::vector<std::vector<float>>*>(nullptr),
+                     "stage-2 graph");
   Rng unused(0);
-  return impl_->run(value_ptrs(params), nullptr, batch, false, unused);
+  return impl_->run(batch, false, unused);
 }
 
 const std::vector<float>& ScorerTrainGraph::last_scores() const { return impl_->scores; }
@@ -924,18 +924,10 @@ namespace {
 template <typename Engine, typename Batch>
 double run_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
                const Batch& batch, std::vector<std::vector<double>>* grads) {
-  const auto specs = param_specs(config);
-  check_params(config, specs, values.size(), "double-precision graph");
-  std::vector<const double*> v;
-  for (const auto& t : values) v.push_back(t.data());
-  std::vector<double*> g;
-  if (grads) {
-    if (grads->size() != values.size()) fail("double-precision graph: gradient count mismatch");
-    for (auto& t : *grads) g.push_back(t.data());
-  }
   Engine engine(config, 1);
+  engine.runner.bind(values, grads, "double-precision graph");
   Rng unused(0);
-  return engine.run(v, grads ? &g : nullptr, batch, false, unused);
+  return engine.run(batch, false, unused);
 }
 }  // namespace
 

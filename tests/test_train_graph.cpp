@@ -442,6 +442,14 @@ TEST_CASE("bad batches are refused with a message", "[grad]") {
   DenoiserTrainGraph wrong(other);
   d.batch.y0.push_back(0);
   REQUIRE_THROWS_AS(wrong.forward(params, d.batch), Error);
+  REQUIRE_NOTHROW(graph.forward(params, d.batch));
+  ParamSet short_tensor = params;
+  short_tensor.values[3].pop_back();
+  REQUIRE_THROWS_AS(graph.forward(short_tensor, d.batch), Error);
+  ParamSet short_grad = params;
+  short_grad.grads[5].pop_back();
+  Rng rng(1);
+  REQUIRE_THROWS_AS(graph.forward_backward(short_grad, d.batch, false, rng), Error);
 }
 
 TEST_CASE("stage-1 training throughput at the paper size", "[.bench]") {
