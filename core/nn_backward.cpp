@@ -50,8 +50,8 @@ void linear_backward(S* din, S* dweight, S* dbias, const S* dout, const S* in, c
 // ---------------------------------------------------------------- layernorm
 
 template <typename S>
-void layernorm_forward(S* out, S* mean, S* rstd, const S* in, const S* gamma, const S* beta,
-                       int R, int D) {
+void layernorm_forward(S* out, S* mean, S* rstd, const S* in, const S* gamma, const S* beta, int R,
+                       int D) {
   for (int r = 0; r < R; ++r) {
     const S* x = in + static_cast<size_t>(r) * D;
     S* y = out + static_cast<size_t>(r) * D;
@@ -172,9 +172,9 @@ void softmax_cross_entropy_backward(S* dlogits, const S* probs, const S* target,
 // ---------------------------------------------------------------- attention
 
 template <typename S>
-void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, double p,
-                       const S* q, int ldq, const S* k, int ldk, const S* v, int ldv,
-                       const uint8_t* key_mask, int B, int Tq, int Tk, int D, int heads) {
+void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, double p, const S* q,
+                       int ldq, const S* k, int ldk, const S* v, int ldv, const uint8_t* key_mask,
+                       int B, int Tq, int Tk, int D, int heads) {
   const int dh = D / heads;
   const S scale = S(1) / std::sqrt(static_cast<S>(dh));
   const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
@@ -220,10 +220,10 @@ void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, doub
 }
 
 template <typename S>
-void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const S* dout,
-                        int lddo, const S* probs, const uint8_t* prob_keep, double p, const S* q,
-                        int ldq, const S* k, int ldk, const S* v, int ldv, int B, int Tq, int Tk,
-                        int D, int heads) {
+void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const S* dout, int lddo,
+                        const S* probs, const uint8_t* prob_keep, double p, const S* q, int ldq,
+                        const S* k, int ldk, const S* v, int ldv, int B, int Tq, int Tk, int D,
+                        int heads) {
   const int dh = D / heads;
   const S scale = S(1) / std::sqrt(static_cast<S>(dh));
   const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
@@ -291,8 +291,8 @@ void mha_forward(S* out, MhaSaved<S>& saved, const S* query, const S* key_value,
     S* kv = qb + static_cast<size_t>(Rq) * D;
     linear_forward(qb, query, in_proj_weight, in_proj_bias, Rq, D, D);
     // Rows D..3D of in_proj are the key and value projections: one GEMM gives both.
-    linear_forward(kv, key_value, in_proj_weight + static_cast<size_t>(D) * D, in_proj_bias + D,
-                   Rk, D, 2 * D);
+    linear_forward(kv, key_value, in_proj_weight + static_cast<size_t>(D) * D, in_proj_bias + D, Rk,
+                   D, 2 * D);
     q = qb, k = kv, v = kv + D;
     ldq = D;
     ldk = 2 * D;
@@ -302,16 +302,16 @@ void mha_forward(S* out, MhaSaved<S>& saved, const S* query, const S* key_value,
   saved.dropout = rng != nullptr && p > 0;
   if (saved.dropout) dropout_mask(ensure(saved.prob_keep, np), np, p, *rng);
   S* attn = ensure(saved.attn, static_cast<size_t>(Rq) * D);
-  attention_forward(attn, D, probs, saved.dropout ? saved.prob_keep.data() : nullptr, p, q, ldq,
-                    k, ldk, v, ldk, key_mask, B, Tq, Tk, D, heads);
+  attention_forward(attn, D, probs, saved.dropout ? saved.prob_keep.data() : nullptr, p, q, ldq, k,
+                    ldk, v, ldk, key_mask, B, Tq, Tk, D, heads);
   linear_forward(out, attn, out_weight, out_bias, Rq, D, D);
 }
 
 template <typename S>
-void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias,
-                  S* dout_weight, S* dout_bias, const S* dout, MhaSaved<S>& saved,
-                  const S* query, const S* key_value, const S* in_proj_weight,
-                  const S* out_weight, int B, int Tq, int Tk, int D, int heads, double p) {
+void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias, S* dout_weight,
+                  S* dout_bias, const S* dout, MhaSaved<S>& saved, const S* query,
+                  const S* key_value, const S* in_proj_weight, const S* out_weight, int B, int Tq,
+                  int Tk, int D, int heads, double p) {
   const int Rq = B * Tq, Rk = B * Tk;
   S* dattn = ensure(saved.dattn, static_cast<size_t>(Rq) * D);
   std::fill(dattn, dattn + static_cast<size_t>(Rq) * D, S(0));
@@ -323,8 +323,8 @@ void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias
     std::fill(dqkv, dqkv + n, S(0));
     const S* qkv = saved.qkv.data();
     attention_backward(dqkv, 3 * D, dqkv + D, 3 * D, dqkv + 2 * D, 3 * D, dattn, D,
-                       saved.probs.data(), keep, p, qkv, 3 * D, qkv + D, 3 * D, qkv + 2 * D,
-                       3 * D, B, Tq, Tk, D, heads);
+                       saved.probs.data(), keep, p, qkv, 3 * D, qkv + D, 3 * D, qkv + 2 * D, 3 * D,
+                       B, Tq, Tk, D, heads);
     linear_backward(dquery, din_proj_weight, din_proj_bias, dqkv, query, in_proj_weight, Rq, D,
                     3 * D);
     return;
@@ -335,8 +335,8 @@ void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias
   S* dkv = dq + nq;
   const S* qb = saved.qkv.data();
   const S* kv = qb + nq;
-  attention_backward(dq, D, dkv, 2 * D, dkv + D, 2 * D, dattn, D, saved.probs.data(), keep, p,
-                     qb, D, kv, 2 * D, kv + D, 2 * D, B, Tq, Tk, D, heads);
+  attention_backward(dq, D, dkv, 2 * D, dkv + D, 2 * D, dattn, D, saved.probs.data(), keep, p, qb,
+                     D, kv, 2 * D, kv + D, 2 * D, B, Tq, Tk, D, heads);
   linear_backward(dquery, din_proj_weight, din_proj_bias, dq, query, in_proj_weight, Rq, D, D);
   const size_t kv_rows = static_cast<size_t>(D) * D;
   linear_backward(dkey_value, din_proj_weight ? din_proj_weight + kv_rows : nullptr,
@@ -397,7 +397,8 @@ void csl_forward(S* out, CslSaved<S>& saved, const S* in, const S* ctx, const S*
   S* shift = ensure(saved.shift, static_cast<size_t>(G) * O);
   linear_forward(pre, in, weight, bias, R, I, O);
   linear_forward(gate, ctx, gate_weight, gate_bias, G, C, O);
-  for (size_t i = 0; i < static_cast<size_t>(G) * O; ++i) gate[i] = S(1) / (S(1) + std::exp(-gate[i]));
+  for (size_t i = 0; i < static_cast<size_t>(G) * O; ++i)
+    gate[i] = S(1) / (S(1) + std::exp(-gate[i]));
   linear_forward(shift, ctx, shift_weight, static_cast<const S*>(nullptr), G, C, O);
   for (int r = 0; r < R; ++r) {
     const size_t g = static_cast<size_t>(r / rows_per_group) * O;
@@ -409,9 +410,9 @@ void csl_forward(S* out, CslSaved<S>& saved, const S* in, const S* ctx, const S*
 
 template <typename S>
 void csl_backward(S* din, S* dctx, S* dweight, S* dbias, S* dgate_weight, S* dgate_bias,
-                  S* dshift_weight, const S* dout, CslSaved<S>& saved, const S* in,
-                  const S* ctx, const S* weight, const S* gate_weight, const S* shift_weight,
-                  int G, int rows_per_group, int I, int O, int C) {
+                  S* dshift_weight, const S* dout, CslSaved<S>& saved, const S* in, const S* ctx,
+                  const S* weight, const S* gate_weight, const S* shift_weight, int G,
+                  int rows_per_group, int I, int O, int C) {
   const int R = G * rows_per_group;
   const size_t ng = static_cast<size_t>(G) * O;
   S* dpre = ensure(saved.dpre, static_cast<size_t>(R) * O);
@@ -442,8 +443,8 @@ void csl_backward(S* din, S* dctx, S* dweight, S* dbias, S* dgate_weight, S* dga
 // ---------------------------------------------------------------- embeddings
 
 template <typename S>
-void embed_forward(S* out, EmbedSaved<S>& saved, const S* a, const S* b,
-                   const EmbedWeights<S>& w, int R, int D) {
+void embed_forward(S* out, EmbedSaved<S>& saved, const S* a, const S* b, const EmbedWeights<S>& w,
+                   int R, int D) {
   const size_t n = static_cast<size_t>(R) * D;
   S* sum = ensure(saved.sum, n);
   S* tmp = ensure(saved.tmp, n);
@@ -505,42 +506,40 @@ void add_rows_backward(S* dtable, const S* dx, int G, int rows, int offset, int 
 
 // ---------------------------------------------------------------- instantiations
 
-#define DICE_GRAD_INSTANTIATE(S)                                                                  \
-  template void linear_forward<S>(S*, const S*, const S*, const S*, int, int, int);               \
-  template void linear_backward<S>(S*, S*, S*, const S*, const S*, const S*, int, int, int);      \
-  template void layernorm_forward<S>(S*, S*, S*, const S*, const S*, const S*, int, int);         \
-  template void layernorm_backward<S>(S*, S*, S*, const S*, const S*, const S*, const S*,         \
-                                      const S*, int, int);                                        \
-  template void relu_forward<S>(S*, const S*, size_t);                                            \
-  template void relu_backward<S>(S*, const S*, const S*, size_t);                                 \
-  template void dropout_apply<S>(S*, const S*, const uint8_t*, size_t, double);                   \
-  template void dropout_backward<S>(S*, const S*, const uint8_t*, size_t, double);                \
-  template double softmax_cross_entropy_forward<S>(S*, const S*, const S*, int, int);             \
-  template void softmax_cross_entropy_backward<S>(S*, const S*, const S*, double, int, int);      \
-  template void attention_forward<S>(S*, int, S*, const uint8_t*, double, const S*, int,          \
-                                     const S*, int, const S*, int, const uint8_t*, int, int, int, \
-                                     int, int);                                                   \
-  template void attention_backward<S>(S*, int, S*, int, S*, int, const S*, int, const S*,         \
-                                      const uint8_t*, double, const S*, int, const S*, int,       \
-                                      const S*, int, int, int, int, int, int);                    \
-  template void mha_forward<S>(S*, MhaSaved<S>&, const S*, const S*, const S*, const S*,          \
-                               const S*, const S*, const uint8_t*, int, int, int, int, int,       \
-                               double, Rng*);                                                     \
-  template void mha_backward<S>(S*, S*, S*, S*, S*, S*, const S*, MhaSaved<S>&, const S*,         \
-                                const S*, const S*, const S*, int, int, int, int, int, double);   \
-  template void ffn_forward<S>(S*, FfnSaved<S>&, const S*, const S*, const S*, const S*,          \
-                               const S*, int, int, int, double, Rng*);                            \
-  template void ffn_backward<S>(S*, S*, S*, S*, S*, const S*, FfnSaved<S>&, const S*, const S*,   \
-                                const S*, int, int, int, double);                                 \
-  template void csl_forward<S>(S*, CslSaved<S>&, const S*, const S*, const S*, const S*,          \
-                               const S*, const S*, const S*, int, int, int, int, int);            \
-  template void csl_backward<S>(S*, S*, S*, S*, S*, S*, S*, const S*, CslSaved<S>&, const S*,     \
-                                const S*, const S*, const S*, const S*, int, int, int, int, int); \
-  template void embed_forward<S>(S*, EmbedSaved<S>&, const S*, const S*, const EmbedWeights<S>&,  \
-                                 int, int);                                                       \
-  template void embed_backward<S>(const EmbedGrads<S>&, const S*, EmbedSaved<S>&, const S*,       \
-                                  const S*, const EmbedWeights<S>&, int, int);                    \
-  template void add_rows_forward<S>(S*, const S*, int, int, int, int, int);                       \
+#define DICE_GRAD_INSTANTIATE(S)                                                                   \
+  template void linear_forward<S>(S*, const S*, const S*, const S*, int, int, int);                \
+  template void linear_backward<S>(S*, S*, S*, const S*, const S*, const S*, int, int, int);       \
+  template void layernorm_forward<S>(S*, S*, S*, const S*, const S*, const S*, int, int);          \
+  template void layernorm_backward<S>(S*, S*, S*, const S*, const S*, const S*, const S*,          \
+                                      const S*, int, int);                                         \
+  template void relu_forward<S>(S*, const S*, size_t);                                             \
+  template void relu_backward<S>(S*, const S*, const S*, size_t);                                  \
+  template void dropout_apply<S>(S*, const S*, const uint8_t*, size_t, double);                    \
+  template void dropout_backward<S>(S*, const S*, const uint8_t*, size_t, double);                 \
+  template double softmax_cross_entropy_forward<S>(S*, const S*, const S*, int, int);              \
+  template void softmax_cross_entropy_backward<S>(S*, const S*, const S*, double, int, int);       \
+  template void attention_forward<S>(S*, int, S*, const uint8_t*, double, const S*, int, const S*, \
+                                     int, const S*, int, const uint8_t*, int, int, int, int, int); \
+  template void attention_backward<S>(S*, int, S*, int, S*, int, const S*, int, const S*,          \
+                                      const uint8_t*, double, const S*, int, const S*, int,        \
+                                      const S*, int, int, int, int, int, int);                     \
+  template void mha_forward<S>(S*, MhaSaved<S>&, const S*, const S*, const S*, const S*, const S*, \
+                               const S*, const uint8_t*, int, int, int, int, int, double, Rng*);   \
+  template void mha_backward<S>(S*, S*, S*, S*, S*, S*, const S*, MhaSaved<S>&, const S*,          \
+                                const S*, const S*, const S*, int, int, int, int, int, double);    \
+  template void ffn_forward<S>(S*, FfnSaved<S>&, const S*, const S*, const S*, const S*, const S*, \
+                               int, int, int, double, Rng*);                                       \
+  template void ffn_backward<S>(S*, S*, S*, S*, S*, const S*, FfnSaved<S>&, const S*, const S*,    \
+                                const S*, int, int, int, double);                                  \
+  template void csl_forward<S>(S*, CslSaved<S>&, const S*, const S*, const S*, const S*, const S*, \
+                               const S*, const S*, int, int, int, int, int);                       \
+  template void csl_backward<S>(S*, S*, S*, S*, S*, S*, S*, const S*, CslSaved<S>&, const S*,      \
+                                const S*, const S*, const S*, const S*, int, int, int, int, int);  \
+  template void embed_forward<S>(S*, EmbedSaved<S>&, const S*, const S*, const EmbedWeights<S>&,   \
+                                 int, int);                                                        \
+  template void embed_backward<S>(const EmbedGrads<S>&, const S*, EmbedSaved<S>&, const S*,        \
+                                  const S*, const EmbedWeights<S>&, int, int);                     \
+  template void add_rows_forward<S>(S*, const S*, int, int, int, int, int);                        \
   template void add_rows_backward<S>(S*, const S*, int, int, int, int, int);
 
 DICE_GRAD_INSTANTIATE(float)

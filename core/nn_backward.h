@@ -42,8 +42,8 @@ void linear_backward(S* din, S* dweight, S* dbias, const S* dout, const S* in, c
 
 // ---- LayerNorm (eps 1e-5, biased variance); mean and rstd (R each) are required ----
 template <typename S>
-void layernorm_forward(S* out, S* mean, S* rstd, const S* in, const S* gamma, const S* beta,
-                       int R, int D);
+void layernorm_forward(S* out, S* mean, S* rstd, const S* in, const S* gamma, const S* beta, int R,
+                       int D);
 template <typename S>
 void layernorm_backward(S* din, S* dgamma, S* dbeta, const S* dout, const S* in, const S* mean,
                         const S* rstd, const S* gamma, int R, int D);
@@ -77,15 +77,15 @@ void softmax_cross_entropy_backward(S* dlogits, const S* probs, const S* target,
 // output 0 and probs 0). probs (B×h×Tq×Tk) is required: it is the softmax BEFORE dropout.
 // prob_keep (same size) applies dropout to the weights; null = none.
 template <typename S>
-void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, double p,
-                       const S* q, int ldq, const S* k, int ldk, const S* v, int ldv,
-                       const uint8_t* key_mask, int B, int Tq, int Tk, int D, int heads);
+void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, double p, const S* q,
+                       int ldq, const S* k, int ldk, const S* v, int ldv, const uint8_t* key_mask,
+                       int B, int Tq, int Tk, int D, int heads);
 // Masked keys and fully masked queries get zero gradients through probs = 0.
 template <typename S>
-void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const S* dout,
-                        int lddo, const S* probs, const uint8_t* prob_keep, double p, const S* q,
-                        int ldq, const S* k, int ldk, const S* v, int ldv, int B, int Tq, int Tk,
-                        int D, int heads);
+void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const S* dout, int lddo,
+                        const S* probs, const uint8_t* prob_keep, double p, const S* q, int ldq,
+                        const S* k, int ldk, const S* v, int ldv, int B, int Tq, int Tk, int D,
+                        int heads);
 
 // ---- Multi-head attention (nn.MultiheadAttention, in_proj [3D, D] rows q, k, v) ----
 template <typename S>
@@ -106,10 +106,10 @@ void mha_forward(S* out, MhaSaved<S>& saved, const S* query, const S* key_value,
                  int heads, double p, Rng* rng);
 // dquery += ∂/∂query; dkey_value += ∂/∂key_value (cross only; self puts both into dquery).
 template <typename S>
-void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias,
-                  S* dout_weight, S* dout_bias, const S* dout, MhaSaved<S>& saved,
-                  const S* query, const S* key_value, const S* in_proj_weight,
-                  const S* out_weight, int B, int Tq, int Tk, int D, int heads, double p);
+void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias, S* dout_weight,
+                  S* dout_bias, const S* dout, MhaSaved<S>& saved, const S* query,
+                  const S* key_value, const S* in_proj_weight, const S* out_weight, int B, int Tq,
+                  int Tk, int D, int heads, double p);
 
 // ---- FFN = linear2(dropout(relu(linear1(x)))) ----
 template <typename S>
@@ -132,8 +132,8 @@ void ffn_backward(S* din, S* dw1, S* db1, S* dw2, S* db2, const S* dout, FfnSave
 // out[r] = (in[r]·Wᵀ + b) ⊙ gate[r / rows_per_group] + shift[r / rows_per_group].
 template <typename S>
 struct CslSaved {
-  std::vector<S> pre;           // R×O, in·Wᵀ + b
-  std::vector<S> gate, shift;   // G×O
+  std::vector<S> pre;                        // R×O, in·Wᵀ + b
+  std::vector<S> gate, shift;                // G×O
   std::vector<S> dpre, dgate_logit, dshift;  // backward scratch
 };
 template <typename S>
@@ -142,9 +142,9 @@ void csl_forward(S* out, CslSaved<S>& saved, const S* in, const S* ctx, const S*
                  int G, int rows_per_group, int I, int O, int C);
 template <typename S>
 void csl_backward(S* din, S* dctx, S* dweight, S* dbias, S* dgate_weight, S* dgate_bias,
-                  S* dshift_weight, const S* dout, CslSaved<S>& saved, const S* in,
-                  const S* ctx, const S* weight, const S* gate_weight, const S* shift_weight,
-                  int G, int rows_per_group, int I, int O, int C);
+                  S* dshift_weight, const S* dout, CslSaved<S>& saved, const S* in, const S* ctx,
+                  const S* weight, const S* gate_weight, const S* shift_weight, int G,
+                  int rows_per_group, int I, int O, int C);
 
 // ---- Embeddings of docs/model.md ----
 // Two-input: LN₂(Lin₂(ReLU(LN₁(Lin_a(a) + Lin_b(b))))) (nbr_embed, lane_embed);
@@ -166,8 +166,8 @@ struct EmbedSaved {
   std::vector<S> tmp, dact;                                   // scratch
 };
 template <typename S>
-void embed_forward(S* out, EmbedSaved<S>& saved, const S* a, const S* b,
-                   const EmbedWeights<S>& w, int R, int D);
+void embed_forward(S* out, EmbedSaved<S>& saved, const S* a, const S* b, const EmbedWeights<S>& w,
+                   int R, int D);
 // Parameter gradients only (the inputs are data).
 template <typename S>
 void embed_backward(const EmbedGrads<S>& g, const S* dout, EmbedSaved<S>& saved, const S* a,

@@ -49,7 +49,8 @@ ParamSet ParamSet::from_tensors(const ModelConfig& config, const TensorFile& fil
 
 TensorFile ParamSet::to_tensor_file() const {
   TensorFile f;
-  for (size_t i = 0; i < specs.size(); ++i) f.tensors[specs[i].name] = Tensor{specs[i].shape, values[i]};
+  for (size_t i = 0; i < specs.size(); ++i)
+    f.tensors[specs[i].name] = Tensor{specs[i].shape, values[i]};
   f.metadata["format"] = "dice-model-v1";
   f.metadata["dice_config"] = config.to_json_text();
   return f;
@@ -117,11 +118,18 @@ struct NetIndex {
     for (size_t i = 0; i < specs.size(); ++i) at[specs[i].name] = static_cast<int>(i);
     auto I = [&](const std::string& n) { return at.at(n); };
     auto block = [&](const std::string& p, const std::string& attn) {
-      return BlockIdx{I(p + ".norm1.weight"), I(p + ".norm1.bias"),
-                      I(p + "." + attn + ".in_proj_weight"), I(p + "." + attn + ".in_proj_bias"),
-                      I(p + "." + attn + ".out_proj.weight"), I(p + "." + attn + ".out_proj.bias"),
-                      I(p + ".norm2.weight"), I(p + ".norm2.bias"), I(p + ".linear1.weight"),
-                      I(p + ".linear1.bias"), I(p + ".linear2.weight"), I(p + ".linear2.bias")};
+      return BlockIdx{I(p + ".norm1.weight"),
+                      I(p + ".norm1.bias"),
+                      I(p + "." + attn + ".in_proj_weight"),
+                      I(p + "." + attn + ".in_proj_bias"),
+                      I(p + "." + attn + ".out_proj.weight"),
+                      I(p + "." + attn + ".out_proj.bias"),
+                      I(p + ".norm2.weight"),
+                      I(p + ".norm2.bias"),
+                      I(p + ".linear1.weight"),
+                      I(p + ".linear1.bias"),
+                      I(p + ".linear2.weight"),
+                      I(p + ".linear2.bias")};
     };
     auto csl = [&](const std::string& p) {
       return CslIdx{I(p + "._layer.weight"), I(p + "._layer.bias"), I(p + "._hyper_gate.weight"),
@@ -130,13 +138,21 @@ struct NetIndex {
     auto two_input = [&](const std::string& p, const std::string& a, const std::string& b) {
       return EmbedIdx{I(p + "." + a + ".weight"), I(p + "." + a + ".bias"),
                       I(p + "." + b + ".weight"), I(p + "." + b + ".bias"),
-                      I(p + ".out.0.weight"), I(p + ".out.0.bias"), I(p + ".out.2.weight"),
-                      I(p + ".out.2.bias"), I(p + ".out.3.weight"), I(p + ".out.3.bias")};
+                      I(p + ".out.0.weight"),     I(p + ".out.0.bias"),
+                      I(p + ".out.2.weight"),     I(p + ".out.2.bias"),
+                      I(p + ".out.3.weight"),     I(p + ".out.3.bias")};
     };
     const std::string ce = "encoder.center_embed";
-    center = EmbedIdx{I(ce + ".0.weight"), I(ce + ".0.bias"), -1, -1, I(ce + ".1.weight"),
-                      I(ce + ".1.bias"), I(ce + ".3.weight"), I(ce + ".3.bias"),
-                      I(ce + ".4.weight"), I(ce + ".4.bias")};
+    center = EmbedIdx{I(ce + ".0.weight"),
+                      I(ce + ".0.bias"),
+                      -1,
+                      -1,
+                      I(ce + ".1.weight"),
+                      I(ce + ".1.bias"),
+                      I(ce + ".3.weight"),
+                      I(ce + ".3.bias"),
+                      I(ce + ".4.weight"),
+                      I(ce + ".4.bias")};
     nbr = two_input("encoder.nbr_embed", "disp", "rel");
     aa = block("encoder.aa", "attn");
     cls = I("encoder.cls_token");
@@ -235,8 +251,8 @@ struct PreLnBlock {
     for (size_t i = 0; i < n; ++i) mid[i] = x_in[i] + delta[i];
     grad::layernorm_forward(ensure(ln2, n), ensure(mean2, R), ensure(rstd2, R), mid, P(ix.n2w),
                             P(ix.n2b), R, d);
-    grad::ffn_forward(delta.data(), ffn, ln2.data(), P(ix.l1w), P(ix.l1b), P(ix.l2w), P(ix.l2b),
-                      R, d, f, p, rng);
+    grad::ffn_forward(delta.data(), ffn, ln2.data(), P(ix.l1w), P(ix.l1b), P(ix.l2w), P(ix.l2b), R,
+                      d, f, p, rng);
     keep_ffn = maybe_mask(keep_f, n, p, rng);
     grad::dropout_apply(delta.data(), delta.data(), keep_ffn, n, p);
     for (size_t i = 0; i < n; ++i) x[i] = mid[i] + delta[i];
@@ -248,18 +264,18 @@ struct PreLnBlock {
     zero(dtmp, n);
     grad::dropout_backward(dtmp.data(), dx, keep_ffn, n, p);
     zero(dln, n);
-    grad::ffn_backward(dln.data(), P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b),
-                       dtmp.data(), ffn, ln2.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
-    grad::layernorm_backward(dx, P.d(ix.n2w), P.d(ix.n2b), dln.data(), x_mid.data(),
-                             mean2.data(), rstd2.data(), P(ix.n2w), R, d);
+    grad::ffn_backward(dln.data(), P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp.data(),
+                       ffn, ln2.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
+    grad::layernorm_backward(dx, P.d(ix.n2w), P.d(ix.n2b), dln.data(), x_mid.data(), mean2.data(),
+                             rstd2.data(), P(ix.n2w), R, d);
     zero(dtmp, n);
     grad::dropout_backward(dtmp.data(), dx, keep_attn, n, p);
     zero(dln, n);
-    grad::mha_backward(dln.data(), dkv, P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w),
-                       P.d(ix.out_b), dtmp.data(), mha, ln1.data(), kv, P(ix.in_w), P(ix.out_w),
-                       B, Tq, kv ? Tk : Tq, d, heads, p);
-    grad::layernorm_backward(dx, P.d(ix.n1w), P.d(ix.n1b), dln.data(), x_in.data(),
-                             mean1.data(), rstd1.data(), P(ix.n1w), R, d);
+    grad::mha_backward(dln.data(), dkv, P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w), P.d(ix.out_b),
+                       dtmp.data(), mha, ln1.data(), kv, P(ix.in_w), P(ix.out_w), B, Tq,
+                       kv ? Tk : Tq, d, heads, p);
+    grad::layernorm_backward(dx, P.d(ix.n1w), P.d(ix.n1b), dln.data(), x_in.data(), mean1.data(),
+                             rstd1.data(), P(ix.n1w), R, d);
   }
 };
 
@@ -281,16 +297,16 @@ struct PostLnLayer {
     const size_t n = static_cast<size_t>(R) * d;
     std::copy(x, x + n, ensure(x_in, n));
     grad::mha_forward(ensure(delta, n), mha, x_in.data(), static_cast<const S*>(nullptr),
-                      P(ix.in_w), P(ix.in_b), P(ix.out_w), P(ix.out_b), nullptr, B, T, T, d,
-                      heads, p, rng);
+                      P(ix.in_w), P(ix.in_b), P(ix.out_w), P(ix.out_b), nullptr, B, T, T, d, heads,
+                      p, rng);
     keep_attn = maybe_mask(keep_a, n, p, rng);
     grad::dropout_apply(delta.data(), delta.data(), keep_attn, n, p);
     S* a = ensure(s1, n);
     for (size_t i = 0; i < n; ++i) a[i] = x_in[i] + delta[i];
     grad::layernorm_forward(ensure(x1, n), ensure(mean1, R), ensure(rstd1, R), a, P(ix.n1w),
                             P(ix.n1b), R, d);
-    grad::ffn_forward(delta.data(), ffn, x1.data(), P(ix.l1w), P(ix.l1b), P(ix.l2w), P(ix.l2b),
-                      R, d, f, p, rng);
+    grad::ffn_forward(delta.data(), ffn, x1.data(), P(ix.l1w), P(ix.l1b), P(ix.l2w), P(ix.l2b), R,
+                      d, f, p, rng);
     keep_ffn = maybe_mask(keep_f, n, p, rng);
     grad::dropout_apply(delta.data(), delta.data(), keep_ffn, n, p);
     S* b = ensure(s2, n);
@@ -306,8 +322,8 @@ struct PostLnLayer {
     std::copy(ds.data(), ds.data() + n, ensure(dx1, n));
     zero(dtmp, n);
     grad::dropout_backward(dtmp.data(), ds.data(), keep_ffn, n, p);
-    grad::ffn_backward(dx1.data(), P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b),
-                       dtmp.data(), ffn, x1.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
+    grad::ffn_backward(dx1.data(), P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp.data(),
+                       ffn, x1.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
     zero(ds, n);
     grad::layernorm_backward(ds.data(), P.d(ix.n1w), P.d(ix.n1b), dx1.data(), s1.data(),
                              mean1.data(), rstd1.data(), P(ix.n1w), R, d);
@@ -315,9 +331,8 @@ struct PostLnLayer {
     zero(dtmp, n);
     grad::dropout_backward(dtmp.data(), ds.data(), keep_attn, n, p);
     grad::mha_backward(dx, static_cast<S*>(nullptr), P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w),
-                       P.d(ix.out_b), dtmp.data(), mha, x_in.data(),
-                       static_cast<const S*>(nullptr), P(ix.in_w), P(ix.out_w), B, T, T, d,
-                       heads, p);
+                       P.d(ix.out_b), dtmp.data(), mha, x_in.data(), static_cast<const S*>(nullptr),
+                       P(ix.in_w), P(ix.out_w), B, T, T, d, heads, p);
   }
 };
 
@@ -341,8 +356,8 @@ struct CslOp {
 template <typename S>
 struct DenoiserSlice {
   int Bs = 0, Nmax = 0, Lmax = 0;
-  std::vector<S> xs, nd, nr, lv, lr, cemb, nemb, lemb, xa, tok, cls_in, cls_mean, cls_rstd, C,
-      ctx, y, h, x, h3, h4, eps_hat, eps;
+  std::vector<S> xs, nd, nr, lv, lr, cemb, nemb, lemb, xa, tok, cls_in, cls_mean, cls_rstd, C, ctx,
+      y, h, x, h3, h4, eps_hat, eps;
   std::vector<uint8_t> nmask, lmask, keep_pe;
   const uint8_t* pe_keep = nullptr;
   grad::EmbedSaved<S> center, nbr, lane;
@@ -462,8 +477,7 @@ struct DenoiserSlice {
       const double a = std::sqrt(sched.alpha_bar[eta]), s = std::sqrt(1.0 - sched.alpha_bar[eta]);
       for (int i = 0; i < 2 * T; ++i) {
         const size_t k = (static_cast<size_t>(b0 + b)) * T * 2 + i;
-        y[static_cast<size_t>(b) * T * 2 + i] =
-            static_cast<S>(a * batch.y0[k] + s * batch.eps[k]);
+        y[static_cast<size_t>(b) * T * 2 + i] = static_cast<S>(a * batch.y0[k] + s * batch.eps[k]);
         eps[static_cast<size_t>(b) * T * 2 + i] = static_cast<S>(batch.eps[k]);
       }
     }
@@ -478,10 +492,10 @@ struct DenoiserSlice {
       layers[l].forward(x.data(), Bs, T, D, c.heads, c.ffn, P, ix.denoiser[l], p, rng);
     c3.forward(ensure(h3, static_cast<size_t>(R) * w0), x.data(), ctx.data(), Bs, T, D, w0, Cw, P,
                ix.c3);
-    c4.forward(ensure(h4, static_cast<size_t>(R) * w1), h3.data(), ctx.data(), Bs, T, w0, w1, Cw,
-               P, ix.c4);
-    co.forward(ensure(eps_hat, static_cast<size_t>(R) * 2), h4.data(), ctx.data(), Bs, T, w1, 2,
-               Cw, P, ix.cout);
+    c4.forward(ensure(h4, static_cast<size_t>(R) * w1), h3.data(), ctx.data(), Bs, T, w0, w1, Cw, P,
+               ix.c4);
+    co.forward(ensure(eps_hat, static_cast<size_t>(R) * 2), h4.data(), ctx.data(), Bs, T, w1, 2, Cw,
+               P, ix.cout);
     double sq = 0;
     for (size_t i = 0; i < static_cast<size_t>(R) * 2; ++i) {
       const double e = static_cast<double>(eps_hat[i]) - static_cast<double>(eps[i]);
@@ -512,8 +526,8 @@ struct DenoiserSlice {
     // The PE adds a constant: its backward is the identity, after the dropout's.
     zero(dh, static_cast<size_t>(R) * D);
     grad::dropout_backward(dh.data(), dx.data(), pe_keep, static_cast<size_t>(R) * D, p);
-    c1.backward(static_cast<S*>(nullptr), dctx.data(), dh.data(), y.data(), ctx.data(), Bs, T, 2,
-                D, Cw, P, ix.c1);
+    c1.backward(static_cast<S*>(nullptr), dctx.data(), dh.data(), y.data(), ctx.data(), Bs, T, 2, D,
+                Cw, P, ix.c1);
 
     // Context gradient back through the encoder.
     ensure(dC, static_cast<size_t>(Bs) * dc);
@@ -561,7 +575,7 @@ struct DenoiserSlice {
 template <typename S>
 struct ScorerSlice {
   int Bs = 0, M = 0;
-  const uint8_t *keep_mlp = nullptr;
+  const uint8_t* keep_mlp = nullptr;
   std::vector<S> rows, q, k, v, probs, a, A, m, H, score, score_probs, target;
   std::vector<uint8_t> keep_probs, keep_m;
   const uint8_t* probs_keep = nullptr;
@@ -636,12 +650,12 @@ struct ScorerSlice {
                              probs_keep, p, q.data(), d, k.data(), d, v.data(), d, Bs, M, M, d,
                              c.scorer_heads);
     // The rows are data ([τ̂, C] with C frozen): parameter gradients only.
-    grad::linear_backward(static_cast<S*>(nullptr), P.d(ix.qw), P.d(ix.qb), dq.data(),
-                          rows.data(), P(ix.qw), R, in, d);
-    grad::linear_backward(static_cast<S*>(nullptr), P.d(ix.kw), P.d(ix.kb), dk.data(),
-                          rows.data(), P(ix.kw), R, in, d);
-    grad::linear_backward(static_cast<S*>(nullptr), P.d(ix.vw), P.d(ix.vb), dv.data(),
-                          rows.data(), P(ix.vw), R, in, d);
+    grad::linear_backward(static_cast<S*>(nullptr), P.d(ix.qw), P.d(ix.qb), dq.data(), rows.data(),
+                          P(ix.qw), R, in, d);
+    grad::linear_backward(static_cast<S*>(nullptr), P.d(ix.kw), P.d(ix.kb), dk.data(), rows.data(),
+                          P(ix.kw), R, in, d);
+    grad::linear_backward(static_cast<S*>(nullptr), P.d(ix.vw), P.d(ix.vb), dv.data(), rows.data(),
+                          P(ix.vw), R, in, d);
   }
 };
 
@@ -663,8 +677,8 @@ void check_denoiser_batch(const ModelConfig& c, const DenoiserBatch& batch) {
     if (in->T_p != c.T_p || in->x.rows() != c.T_p || in->x.cols() != 2)
       fail(who + "history must be T_p = " + std::to_string(c.T_p) + " rows of 2");
     const int64_t nt = static_cast<int64_t>(in->N) * c.T_p;
-    if (in->N < 0 || in->nbr_valid.size() != static_cast<size_t>(nt) ||
-        in->nbr_disp.rows() != nt || in->nbr_rel.rows() != nt ||
+    if (in->N < 0 || in->nbr_valid.size() != static_cast<size_t>(nt) || in->nbr_disp.rows() != nt ||
+        in->nbr_rel.rows() != nt ||
         (nt > 0 && (in->nbr_disp.cols() != 2 || in->nbr_rel.cols() != 2)))
       fail(who + "neighbour arrays must hold N·T_p = " + std::to_string(nt) + " rows");
     if (c.use_map && (in->L < 0 || in->lane_vec.rows() != in->L || in->lane_rel.rows() != in->L ||
@@ -793,7 +807,8 @@ std::vector<S> pe_table(const ModelConfig& c) {
     for (int i = 0; 2 * i < D; ++i) {
       const double freq = std::pow(10000.0, -2.0 * i / D);
       pe[static_cast<size_t>(p) * D + 2 * i] = static_cast<S>(std::sin(p * freq));
-      if (2 * i + 1 < D) pe[static_cast<size_t>(p) * D + 2 * i + 1] = static_cast<S>(std::cos(p * freq));
+      if (2 * i + 1 < D)
+        pe[static_cast<size_t>(p) * D + 2 * i + 1] = static_cast<S>(std::cos(p * freq));
     }
   return pe;
 }
@@ -806,7 +821,8 @@ struct DenoiserEngine {
   std::vector<float> eps_hat, context;
 
   DenoiserEngine(const ModelConfig& c, int threads)
-      : runner(c, threads), schedule(Schedule::linear(c.H, c.beta_1, c.beta_H)),
+      : runner(c, threads),
+        schedule(Schedule::linear(c.H, c.beta_1, c.beta_H)),
         pe(pe_table<S>(c)) {}
 
   // Parameters must be bound (runner.bind) first.
@@ -827,7 +843,8 @@ struct DenoiserEngine {
     size_t e = 0, k = 0;
     for (const auto& s : runner.slices) {
       if (e >= eps_hat.size()) break;
-      const size_t ne = static_cast<size_t>(s.Bs) * c.T_f * 2, nc = static_cast<size_t>(s.Bs) * c.d_context;
+      const size_t ne = static_cast<size_t>(s.Bs) * c.T_f * 2,
+                   nc = static_cast<size_t>(s.Bs) * c.d_context;
       for (size_t i = 0; i < ne; ++i) eps_hat[e + i] = static_cast<float>(s.eps_hat[i]);
       for (size_t i = 0; i < nc; ++i) context[k + i] = static_cast<float>(s.C[i]);
       e += ne, k += nc;
@@ -903,8 +920,8 @@ ScorerTrainGraph::ScorerTrainGraph(const ModelConfig& config, int threads)
     : impl_(std::make_unique<Impl>(config, threads)) {}
 ScorerTrainGraph::~ScorerTrainGraph() = default;
 
-double ScorerTrainGraph::forward_backward(ParamSet& params, const ScorerBatch& batch,
-                                          bool training, Rng& rng) {
+double ScorerTrainGraph::forward_backward(ParamSet& params, const ScorerBatch& batch, bool training,
+                                          Rng& rng) {
   impl_->runner.bind(params.values, &params.grads, "stage-2 graph");
   return impl_->run(batch, training, rng);
 }
@@ -931,8 +948,7 @@ double run_f64(const ModelConfig& config, const std::vector<std::vector<double>>
 }
 }  // namespace
 
-double denoiser_loss_f64(const ModelConfig& config,
-                         const std::vector<std::vector<double>>& values,
+double denoiser_loss_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
                          const DenoiserBatch& batch, std::vector<std::vector<double>>* grads) {
   return run_f64<DenoiserEngine<double>>(config, values, batch, grads);
 }
@@ -944,8 +960,8 @@ double scorer_loss_f64(const ModelConfig& config, const std::vector<std::vector<
 
 // ---------------------------------------------------------------- scorer target
 
-std::vector<float> scorer_target(const float* traj, int M, int T, const float* truth,
-                                 double lambda, double tau) {
+std::vector<float> scorer_target(const float* traj, int M, int T, const float* truth, double lambda,
+                                 double tau) {
   if (M < 1) fail("scorer_target: needs at least one candidate");
   if (!(tau > 0)) fail("scorer_target: temperature τ must be > 0");
   std::vector<double> logit(M);

@@ -11,9 +11,8 @@
 //
 // Letters: R rows, I in, O out, D width, F hidden, B groups, Tq / Tk tokens, G context groups.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // Eigen + AVX-512, GCC bug 105593
-#include <catch2/catch.hpp>
-
 #include <algorithm>
+#include <catch2/catch.hpp>
 #include <cmath>
 #include <functional>
 #include <vector>
@@ -51,8 +50,7 @@ struct Wrt {
 };
 
 // Largest relative error over every entry of every input.
-double max_rel_error(const std::function<double()>& loss, std::vector<Wrt> wrt,
-                     double h = 1e-5) {
+double max_rel_error(const std::function<double()>& loss, std::vector<Wrt> wrt, double h = 1e-5) {
   double worst = 0;
   for (Wrt& w : wrt) {
     REQUIRE(w.analytic.size() == w.x->size());
@@ -68,7 +66,8 @@ double max_rel_error(const std::function<double()>& loss, std::vector<Wrt> wrt,
                          std::max({std::abs(numeric), std::abs(w.analytic[i]), 1e-3});
       if (err > worst) {
         worst = err;
-        if (err > 1e-6) WARN(w.name << "[" << i << "]: numeric " << numeric << " analytic " << w.analytic[i]);
+        if (err > 1e-6)
+          WARN(w.name << "[" << i << "]: numeric " << numeric << " analytic " << w.analytic[i]);
       }
     }
   }
@@ -99,8 +98,8 @@ TEST_CASE("layernorm_backward matches finite differences", "[grad]") {
   Vec mean(R), rstd(R);
   auto loss = [&] {
     Vec out(R * D);
-    grad::layernorm_forward(out.data(), mean.data(), rstd.data(), x.data(), g.data(), be.data(),
-                            R, D);
+    grad::layernorm_forward(out.data(), mean.data(), rstd.data(), x.data(), g.data(), be.data(), R,
+                            D);
     return dot(w, out.data());
   };
   loss();
@@ -165,8 +164,8 @@ TEST_CASE("attention_backward matches finite differences with masks, strides and
   Vec q = randv(B * Tq * ld, 12), k = randv(B * Tk * ld, 13), v = randv(B * Tk * ld, 14);
   Vec w = randv(B * Tq * D, 15);
   std::vector<uint8_t> mask(B * Tk, 1);
-  mask[1] = mask[3] = 0;                           // group 0: two keys masked
-  for (int j = 0; j < Tk; ++j) mask[Tk + j] = 0;   // group 1: every key masked
+  mask[1] = mask[3] = 0;                          // group 0: two keys masked
+  for (int j = 0; j < Tk; ++j) mask[Tk + j] = 0;  // group 1: every key masked
   const size_t np = static_cast<size_t>(B) * heads * Tq * Tk;
   const double p = 0.3;
   for (bool dropout : {false, true}) {
@@ -183,9 +182,8 @@ TEST_CASE("attention_backward matches finite differences with masks, strides and
     };
     loss();
     Vec dq(q.size(), 0), dk(k.size(), 0), dv(v.size(), 0);
-    grad::attention_backward(dq.data(), ld, dk.data(), ld, dv.data(), ld, w.data(), D,
-                             probs.data(), kp, p, q.data(), ld, k.data(), ld, v.data(), ld, B, Tq,
-                             Tk, D, heads);
+    grad::attention_backward(dq.data(), ld, dk.data(), ld, dv.data(), ld, w.data(), D, probs.data(),
+                             kp, p, q.data(), ld, k.data(), ld, v.data(), ld, B, Tq, Tk, D, heads);
     REQUIRE(max_rel_error(loss, {{"q", &q, dq}, {"k", &k, dk}, {"v", &v, dv}}) < kTol);
     // The fully masked group passes no gradient at all; masked keys get none either.
     for (int i = 0; i < Tq * ld; ++i) REQUIRE(dq[Tq * ld + i] == 0);
@@ -194,8 +192,7 @@ TEST_CASE("attention_backward matches finite differences with masks, strides and
   }
 }
 
-TEST_CASE("mha_backward (self and cross, key mask, dropout) matches finite differences",
-          "[grad]") {
+TEST_CASE("mha_backward (self and cross, key mask, dropout) matches finite differences", "[grad]") {
   const int B = 2, Tq = 3, Tk = 4, D = 6, heads = 3;
   Vec Win = randv(3 * D * D, 20, 0.5), bin = randv(3 * D, 21), Wo = randv(D * D, 22, 0.5),
       bo = randv(D, 23);
@@ -219,12 +216,13 @@ TEST_CASE("mha_backward (self and cross, key mask, dropout) matches finite diffe
     REQUIRE(saved.dropout);
     Vec dq(query.size(), 0), dkv(kv.size(), 0), dWin(Win.size(), 0), dbin(bin.size(), 0),
         dWo(Wo.size(), 0), dbo(bo.size(), 0);
-    grad::mha_backward(dq.data(), self ? nullptr : dkv.data(), dWin.data(), dbin.data(),
-                       dWo.data(), dbo.data(), w.data(), saved, query.data(),
-                       self ? nullptr : kv.data(), Win.data(), Wo.data(), B, Tq, tk, D, heads,
-                       0.25);
-    std::vector<Wrt> wrt = {{"query", &query, dq}, {"in_proj_weight", &Win, dWin},
-                            {"in_proj_bias", &bin, dbin}, {"out_weight", &Wo, dWo},
+    grad::mha_backward(dq.data(), self ? nullptr : dkv.data(), dWin.data(), dbin.data(), dWo.data(),
+                       dbo.data(), w.data(), saved, query.data(), self ? nullptr : kv.data(),
+                       Win.data(), Wo.data(), B, Tq, tk, D, heads, 0.25);
+    std::vector<Wrt> wrt = {{"query", &query, dq},
+                            {"in_proj_weight", &Win, dWin},
+                            {"in_proj_bias", &bin, dbin},
+                            {"out_weight", &Wo, dWo},
                             {"out_bias", &bo, dbo}};
     if (!self) wrt.push_back({"key_value", &kv, dkv});
     REQUIRE(max_rel_error(loss, wrt) < kTol);
@@ -239,16 +237,19 @@ TEST_CASE("ffn_backward (with dropout inside) matches finite differences", "[gra
   auto loss = [&] {
     Rng rng(4);
     Vec out(R * D);
-    grad::ffn_forward(out.data(), saved, x.data(), w1.data(), b1.data(), w2.data(), b2.data(), R,
-                      D, F, 0.3, &rng);
+    grad::ffn_forward(out.data(), saved, x.data(), w1.data(), b1.data(), w2.data(), b2.data(), R, D,
+                      F, 0.3, &rng);
     return dot(w, out.data());
   };
   loss();
   Vec dx(x.size(), 0), dw1(w1.size(), 0), db1(F, 0), dw2(w2.size(), 0), db2(D, 0);
   grad::ffn_backward(dx.data(), dw1.data(), db1.data(), dw2.data(), db2.data(), w.data(), saved,
                      x.data(), w1.data(), w2.data(), R, D, F, 0.3);
-  REQUIRE(max_rel_error(loss, {{"x", &x, dx}, {"w1", &w1, dw1}, {"b1", &b1, db1},
-                               {"w2", &w2, dw2}, {"b2", &b2, db2}}) < kTol);
+  REQUIRE(
+      max_rel_error(
+          loss,
+          {{"x", &x, dx}, {"w1", &w1, dw1}, {"b1", &b1, db1}, {"w2", &w2, dw2}, {"b2", &b2, db2}}) <
+      kTol);
 }
 
 TEST_CASE("ConcatSquashLinear with per-group context matches finite differences", "[grad]") {
@@ -263,18 +264,21 @@ TEST_CASE("ConcatSquashLinear with per-group context matches finite differences"
     return dot(w, out.data());
   };
   loss();
-  Vec dx(x.size(), 0), dctx(ctx.size(), 0), dW(W.size(), 0), db(O, 0), dGw(Gw.size(), 0),
-      dgb(O, 0), dBw(Bw.size(), 0);
+  Vec dx(x.size(), 0), dctx(ctx.size(), 0), dW(W.size(), 0), db(O, 0), dGw(Gw.size(), 0), dgb(O, 0),
+      dBw(Bw.size(), 0);
   grad::csl_backward(dx.data(), dctx.data(), dW.data(), db.data(), dGw.data(), dgb.data(),
                      dBw.data(), w.data(), saved, x.data(), ctx.data(), W.data(), Gw.data(),
                      Bw.data(), G, rows, I, O, C);
-  REQUIRE(max_rel_error(loss, {{"x", &x, dx}, {"ctx", &ctx, dctx}, {"W", &W, dW}, {"b", &b, db},
-                               {"gate_w", &Gw, dGw}, {"gate_b", &gb, dgb},
+  REQUIRE(max_rel_error(loss, {{"x", &x, dx},
+                               {"ctx", &ctx, dctx},
+                               {"W", &W, dW},
+                               {"b", &b, db},
+                               {"gate_w", &Gw, dGw},
+                               {"gate_b", &gb, dgb},
                                {"shift_w", &Bw, dBw}}) < kTol);
 }
 
-TEST_CASE("embedding backward (two-input and single-input) matches finite differences",
-          "[grad]") {
+TEST_CASE("embedding backward (two-input and single-input) matches finite differences", "[grad]") {
   const int R = 5, D = 6;
   Vec a = randv(R * 2, 50), bb = randv(R * 2, 51);
   Vec wa = randv(D * 2, 52), ba = randv(D, 53), wb = randv(D * 2, 54), bbias = randv(D, 55),
@@ -295,13 +299,13 @@ TEST_CASE("embedding backward (two-input and single-input) matches finite differ
     Vec dwa(wa.size(), 0), dba(D, 0), dwb(wb.size(), 0), dbb(D, 0), dg1(D, 0), dbe1(D, 0),
         dw2(w2.size(), 0), db2(D, 0), dg2(D, 0), dbe2(D, 0);
     grad::EmbedGrads<double> g;
-    g.wa = dwa.data(), g.ba = dba.data(), g.g1 = dg1.data(), g.be1 = dbe1.data(),
-    g.w2 = dw2.data(), g.b2 = db2.data(), g.g2 = dg2.data(), g.be2 = dbe2.data();
+    g.wa = dwa.data(), g.ba = dba.data(), g.g1 = dg1.data(), g.be1 = dbe1.data(), g.w2 = dw2.data(),
+    g.b2 = db2.data(), g.g2 = dg2.data(), g.be2 = dbe2.data();
     if (two) g.wb = dwb.data(), g.bb = dbb.data();
     grad::embed_backward(g, w.data(), saved, a.data(), two ? bb.data() : nullptr, W, R, D);
-    std::vector<Wrt> wrt = {{"wa", &wa, dwa}, {"ba", &ba, dba}, {"g1", &g1, dg1},
-                            {"be1", &be1, dbe1}, {"w2", &w2, dw2}, {"b2", &b2, db2},
-                            {"g2", &g2, dg2}, {"be2", &be2, dbe2}};
+    std::vector<Wrt> wrt = {{"wa", &wa, dwa},    {"ba", &ba, dba},   {"g1", &g1, dg1},
+                            {"be1", &be1, dbe1}, {"w2", &w2, dw2},   {"b2", &b2, db2},
+                            {"g2", &g2, dg2},    {"be2", &be2, dbe2}};
     if (two) {
       wrt.push_back({"wb", &wb, dwb});
       wrt.push_back({"bb", &bbias, dbb});
@@ -334,18 +338,18 @@ TEST_CASE("training forwards in float equal the inference ops", "[grad]") {
   for (int j = 0; j < Tk; ++j) mask[2 * Tk + j] = 0;
   auto close = [](const std::vector<float>& a, const std::vector<float>& b) {
     REQUIRE(a.size() == b.size());
-    for (size_t i = 0; i < a.size(); ++i) REQUIRE(std::abs(a[i] - b[i]) <= 2e-6f * (1 + std::abs(b[i])));
+    for (size_t i = 0; i < a.size(); ++i)
+      REQUIRE(std::abs(a[i] - b[i]) <= 2e-6f * (1 + std::abs(b[i])));
   };
   for (bool self : {true, false}) {
     const int tk = self ? Tq : Tk;
     std::vector<float> ref(B * Tq * D), mine(B * Tq * D);
-    mha_forward(ref.data(), nullptr, q.data(), self ? q.data() : kv.data(), Win.data(),
-                bin.data(), Wo.data(), bo.data(), self ? nullptr : mask.data(), B, Tq, tk, D,
-                heads);
+    mha_forward(ref.data(), nullptr, q.data(), self ? q.data() : kv.data(), Win.data(), bin.data(),
+                Wo.data(), bo.data(), self ? nullptr : mask.data(), B, Tq, tk, D, heads);
     grad::MhaSaved<float> saved;
     grad::mha_forward(mine.data(), saved, q.data(), self ? nullptr : kv.data(), Win.data(),
-                      bin.data(), Wo.data(), bo.data(), self ? nullptr : mask.data(), B, Tq, tk,
-                      D, heads, 0.5, static_cast<Rng*>(nullptr));
+                      bin.data(), Wo.data(), bo.data(), self ? nullptr : mask.data(), B, Tq, tk, D,
+                      heads, 0.5, static_cast<Rng*>(nullptr));
     close(mine, ref);
   }
   {
@@ -359,8 +363,8 @@ TEST_CASE("training forwards in float equal the inference ops", "[grad]") {
                       D, F, 0.5, static_cast<Rng*>(nullptr));
     close(mine, ref);
     layernorm_forward(ref.data(), nullptr, nullptr, q.data(), g.data(), be.data(), R, D);
-    grad::layernorm_forward(mine.data(), mean.data(), rstd.data(), q.data(), g.data(), be.data(),
-                            R, D);
+    grad::layernorm_forward(mine.data(), mean.data(), rstd.data(), q.data(), g.data(), be.data(), R,
+                            D);
     close(mine, ref);
   }
   {
@@ -374,10 +378,10 @@ TEST_CASE("training forwards in float equal the inference ops", "[grad]") {
     grad::csl_forward(mine.data(), saved, x.data(), ctx.data(), W.data(), b.data(), Gw.data(),
                       gb.data(), Bw.data(), G, rows, I, O, C);
     for (int g = 0; g < G; ++g) {
-      csl_context(gate.data(), shift.data(), ctx.data() + g * C, Gw.data(), gb.data(), Bw.data(),
-                  C, O);
-      csl_apply(ref.data() + g * rows * O, x.data() + g * rows * I, W.data(), b.data(),
-                gate.data(), shift.data(), rows, I, O);
+      csl_context(gate.data(), shift.data(), ctx.data() + g * C, Gw.data(), gb.data(), Bw.data(), C,
+                  O);
+      csl_apply(ref.data() + g * rows * O, x.data() + g * rows * I, W.data(), b.data(), gate.data(),
+                shift.data(), rows, I, O);
     }
     close(mine, ref);
   }

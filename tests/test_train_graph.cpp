@@ -6,7 +6,6 @@
 // context width.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // Eigen + AVX-512, GCC bug 105593
 #include <catch2/catch.hpp>
-
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -74,7 +73,8 @@ struct Stage1Data {
 // Agents with 0..3 neighbours (so padding and fully masked steps occur) and 0..2 lanes.
 Stage1Data make_stage1(const ModelConfig& c, int B, uint64_t stream) {
   Stage1Data d;
-  for (int b = 0; b < B; ++b) d.inputs.push_back(make_input(c, (b * 2) % 4, b % 3, stream + 10 * b));
+  for (int b = 0; b < B; ++b)
+    d.inputs.push_back(make_input(c, (b * 2) % 4, b % 3, stream + 10 * b));
   for (const auto& in : d.inputs) d.batch.inputs.push_back(&in);
   d.batch.y0 = randn(static_cast<size_t>(B) * c.T_f * 2, stream + 500, 0.5f);
   d.batch.eps = randn(static_cast<size_t>(B) * c.T_f * 2, stream + 501);
@@ -90,9 +90,8 @@ ScorerBatch make_stage2(const ModelConfig& c, int B, int M, uint64_t stream) {
   s.traj = randn(static_cast<size_t>(B) * M * c.T_f * 2, stream + 1, 3.0f);
   const auto truth = randn(static_cast<size_t>(B) * c.T_f * 2, stream + 2, 3.0f);
   for (int b = 0; b < B; ++b) {
-    const auto t = scorer_target(s.traj.data() + static_cast<size_t>(b) * M * c.T_f * 2, M,
-                                 c.T_f, truth.data() + static_cast<size_t>(b) * c.T_f * 2,
-                                 c.lambda, 5.0);
+    const auto t = scorer_target(s.traj.data() + static_cast<size_t>(b) * M * c.T_f * 2, M, c.T_f,
+                                 truth.data() + static_cast<size_t>(b) * c.T_f * 2, c.lambda, 5.0);
     s.target.insert(s.target.end(), t.begin(), t.end());
   }
   return s;
@@ -100,7 +99,9 @@ ScorerBatch make_stage2(const ModelConfig& c, int B, int M, uint64_t stream) {
 
 using DVecs = std::vector<std::vector<double>>;
 
-double rel(double a, double b) { return std::abs(a - b) / std::max({std::abs(a), std::abs(b), 1e-12}); }
+double rel(double a, double b) {
+  return std::abs(a - b) / std::max({std::abs(a), std::abs(b), 1e-12});
+}
 
 std::vector<std::vector<double>> to_double(const std::vector<std::vector<float>>& v) {
   std::vector<std::vector<double>> d;
@@ -157,7 +158,8 @@ std::pair<double, double> check_all_tensors(const ParamSet& params, int stage, L
     const double down = loss(values, nullptr);
     v = keep;
     const double numeric = (up - down) / (2 * h);
-    const double err = std::abs(numeric - analytic) / std::max({std::abs(numeric), std::abs(analytic), kFloor});
+    const double err =
+        std::abs(numeric - analytic) / std::max({std::abs(numeric), std::abs(analytic), kFloor});
     if (err > 1e-5) WARN(name << ": directional numeric " << numeric << " analytic " << analytic);
     worst_dir = std::max(worst_dir, err);
     for (int e = 0; e < 3; ++e) {
@@ -169,7 +171,8 @@ std::pair<double, double> check_all_tensors(const ParamSet& params, int stage, L
       const double d = loss(values, nullptr);
       v[j] = x;
       const double num = (u - d) / (2 * h_entry);
-      const double er = std::abs(num - grads[i][j]) / std::max({std::abs(num), std::abs(grads[i][j]), kFloor});
+      const double er =
+          std::abs(num - grads[i][j]) / std::max({std::abs(num), std::abs(grads[i][j]), kFloor});
       if (er > 1e-4) WARN(name << "[" << j << "]: numeric " << num << " analytic " << grads[i][j]);
       worst_entry = std::max(worst_entry, er);
     }
@@ -219,8 +222,8 @@ TEST_CASE("ParamSet round-trips through a model file; refs carry the decay flags
   size_t decayed = 0;
   for (const ParamRef& r : refs) {
     REQUIRE(r.name.rfind("scorer.", 0) != 0);
-    const bool matrix = r.name.find("weight") != std::string::npos &&
-                        p.specs[p.index(r.name)].shape.size() == 2;
+    const bool matrix =
+        r.name.find("weight") != std::string::npos && p.specs[p.index(r.name)].shape.size() == 2;
     REQUIRE(r.decay == matrix);  // xavier matrices only: not biases, norms or tokens
     decayed += r.decay;
   }
@@ -295,9 +298,8 @@ TEST_CASE("stage-1 whole-model gradient check (ε-MSE) on every tensor", "[grad]
     const ModelConfig c = small_config(map);
     const ParamSet params = ParamSet::from_model(perturbed_model(c, 8));
     const Stage1Data d = make_stage1(c, 4, 80);
-    const auto [dir, entry] = check_all_tensors(params, 1, [&](const DVecs& v, DVecs* g) {
-      return denoiser_loss_f64(c, v, d.batch, g);
-    });
+    const auto [dir, entry] = check_all_tensors(
+        params, 1, [&](const DVecs& v, DVecs* g) { return denoiser_loss_f64(c, v, d.batch, g); });
     // Double precision, h = 1e-6: truncation O(h²) is negligible and rounding O(1e-16/h)
     // ≈ 1e-10, so a correct gradient agrees to ~1e-6 of the floor or better (measured: 2e-6
     // directional, 8e-6 single entries); a wrong or missing term is off by O(1).
@@ -313,9 +315,8 @@ TEST_CASE("stage-2 whole-model gradient check (scorer cross-entropy) on every te
   const ModelConfig c = small_config(false);
   const ParamSet params = ParamSet::from_model(perturbed_model(c, 9));
   const ScorerBatch batch = make_stage2(c, 3, 6, 90);
-  const auto [dir, entry] = check_all_tensors(params, 2, [&](const DVecs& v, DVecs* g) {
-    return scorer_loss_f64(c, v, batch, g);
-  });
+  const auto [dir, entry] = check_all_tensors(
+      params, 2, [&](const DVecs& v, DVecs* g) { return scorer_loss_f64(c, v, batch, g); });
   WARN("stage 2: worst relative error, directional " << dir << ", single entries " << entry);
   REQUIRE(dir < 1e-5);
   REQUIRE(entry < 1e-4);
@@ -354,7 +355,8 @@ TEST_CASE("float graphs give the double graphs' gradients with 1 and 2 threads",
   }
 }
 
-TEST_CASE("dropout is on only when training and deterministic per seed and thread count", "[grad]") {
+TEST_CASE("dropout is on only when training and deterministic per seed and thread count",
+          "[grad]") {
   const ModelConfig c = small_config(false);
   ParamSet params = ParamSet::from_model(perturbed_model(c, 11));
   const Stage1Data d = make_stage1(c, 6, 120);
@@ -413,7 +415,8 @@ TEST_CASE("scorer_target is softmax(−ψ/τ) with ψ = ADE + λ·FDE", "[grad]"
   const auto t = scorer_target(traj.data(), M, T, truth.data(), 1.5, 0.7);
   double sum = 0, z = 0;
   std::vector<double> w(M);
-  for (int j = 0; j < M; ++j) z += (w[j] = std::exp(-psi(traj.data() + j * T * 2, truth.data(), T, 1.5) / 0.7));
+  for (int j = 0; j < M; ++j)
+    z += (w[j] = std::exp(-psi(traj.data() + j * T * 2, truth.data(), T, 1.5) / 0.7));
   for (int j = 0; j < M; ++j) {
     REQUIRE(std::abs(t[j] - w[j] / z) < 1e-6);
     sum += t[j];
@@ -473,8 +476,7 @@ TEST_CASE("stage-1 training throughput at the paper size", "[.bench]") {
       params.zero_grads();
       graph.forward_backward(params, batch, true, rng);
     }
-    const double sec =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const double sec = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     std::printf("stage 1, paper size, batch %d, %d thread(s): %.1f ms/step, %.0f agents/s\n", B,
                 threads, 1e3 * sec / steps, B * steps / sec);
   }
