@@ -710,10 +710,14 @@ struct Runner {
   std::vector<std::vector<std::vector<S>>> thread_grads;
   std::vector<uint64_t> seeds;
 
-  Runner(const ModelConfig& c, int t) : config(c), ix(c), threads(t) {
+  // scorer: whether this graph trains the scorer tensors (stage 2) or all the others
+  // (stage 1); a thread's gradient buffers cover only those.
+  Runner(const ModelConfig& c, int t, bool scorer) : config(c), ix(c), threads(t) {
     if (t < 1) fail("training graph: thread count must be ≥ 1 (got " + std::to_string(t) + ")");
     slices.resize(t);
     thread_grads.resize(t);
+    for (const ParamSpec& s : param_specs(c))
+      trained.push_back((s.name.rfind("scorer.", 0) == 0) == scorer);
   }
 
   // Points the runner at a parameter set (and its gradients, or null), checking every tensor's
@@ -747,7 +751,8 @@ struct Runner {
     if (with_grads && !direct)
       for (int t = 0; t < team; ++t) {
         thread_grads[t].resize(count);
-        for (size_t i = 0; i < count; ++i) thread_grads[t][i].assign(config_sizes()[i], S(0));
+        for (size_t i = 0; i < count; ++i)
+          thread_grads[t][i].assign(trained[i] ? config_sizes()[i] : 0, S(0));
       }
     thread_params.resize(threads);
     for (int t = 0; t < team; ++t) {
@@ -755,7 +760,7 @@ struct Runner {
       P.v.assign(value_ptrs.begin(), value_ptrs.end());
       P.g.resize(with_grads ? count : 0);
       for (size_t i = 0; i < P.g.size(); ++i)
-        P.g[i] = direct ? grad_ptrs[i] : thread_grads[t][i].data();
+        P.g[i] = !trained[i] ? nullptr : direct ? grad_ptrs[i] : thread_grads[t][i].data();
     }
 #pragma omp parallel num_threads(team)
     {
@@ -785,6 +790,7 @@ struct Runner {
   std::vector<const S*> value_ptrs;
   std::vector<S*> grad_ptrs;
   std::vector<Params<S>> thread_params;
+  std::vector<bool> trained;  // by spec index
   std::vector<double> partial;
 
   const std::vector<size_t>& config_sizes() {
@@ -821,7 +827,7 @@ struct DenoiserEngine {
   std::vector<float> eps_hat, context;
 
   DenoiserEngine(const ModelConfig& c, int threads)
-      : runner(c, threads),
+      : runner(c, threads, false),
         schedule(Schedule::linear(c.H, c.beta_1, c.beta_H)),
         pe(pe_table<S>(c)) {}
 
@@ -858,7 +864,7 @@ struct ScorerEngine {
   Runner<S, ScorerSlice<S>> runner;
   std::vector<float> scores;
 
-  ScorerEngine(const ModelConfig& c, int threads) : runner(c, threads) {}
+  ScorerEngine(const ModelConfig& c, int threads) : runner(c, threads, true) {}
 
   double run(const ScorerBatch& batch, bool training, Rng& rng) {
     const ModelConfig& c = runner.config;
