@@ -946,22 +946,25 @@ const std::vector<float>& ScorerTrainGraph::last_scores() const { return impl_->
 namespace {
 template <typename Engine, typename Batch>
 double run_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
-               const Batch& batch, std::vector<std::vector<double>>* grads) {
+               const Batch& batch, std::vector<std::vector<double>>* grads,
+               const Rng* dropout_rng) {
   Engine engine(config, 1);
   engine.runner.bind(values, grads, "double-precision graph");
-  Rng unused(0);
-  return engine.run(batch, false, unused);
+  Rng rng = dropout_rng ? *dropout_rng : Rng(0);  // a copy: the same masks on every call
+  return engine.run(batch, dropout_rng != nullptr, rng);
 }
 }  // namespace
 
 double denoiser_loss_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
-                         const DenoiserBatch& batch, std::vector<std::vector<double>>* grads) {
-  return run_f64<DenoiserEngine<double>>(config, values, batch, grads);
+                         const DenoiserBatch& batch, std::vector<std::vector<double>>* grads,
+                         const Rng* dropout_rng) {
+  return run_f64<DenoiserEngine<double>>(config, values, batch, grads, dropout_rng);
 }
 
 double scorer_loss_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
-                       const ScorerBatch& batch, std::vector<std::vector<double>>* grads) {
-  return run_f64<ScorerEngine<double>>(config, values, batch, grads);
+                       const ScorerBatch& batch, std::vector<std::vector<double>>* grads,
+                       const Rng* dropout_rng) {
+  return run_f64<ScorerEngine<double>>(config, values, batch, grads, dropout_rng);
 }
 
 // ---------------------------------------------------------------- scorer target

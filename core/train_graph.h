@@ -90,12 +90,16 @@ class ScorerTrainGraph {
 };
 
 // Double-precision twins of the two graphs: the same code instantiated for double, with
-// parameters (and gradients, added into when non-null; sized like `values`) in double and dropout
-// off. For finite-difference gradient checks, where float rounding would swamp the differences.
+// parameters (and gradients, added into when non-null; sized like `values`) in double. For
+// finite-difference gradient checks, where float rounding would swamp the differences. Dropout
+// is off unless dropout_rng is given; then it is on with masks drawn from a copy of it, so every
+// call with the same generator state uses the same masks.
 double denoiser_loss_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
-                         const DenoiserBatch& batch, std::vector<std::vector<double>>* grads);
+                         const DenoiserBatch& batch, std::vector<std::vector<double>>* grads,
+                         const Rng* dropout_rng = nullptr);
 double scorer_loss_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
-                       const ScorerBatch& batch, std::vector<std::vector<double>>* grads);
+                       const ScorerBatch& batch, std::vector<std::vector<double>>* grads,
+                       const Rng* dropout_rng = nullptr);
 
 // The scorer's training target for one agent: softmax(−ψ/τ) over its M candidates, with
 // ψ_j = ADE_j + λ·FDE_j against the ground truth (traj M×T×2, truth T×2, metres).

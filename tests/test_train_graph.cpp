@@ -322,6 +322,29 @@ TEST_CASE("stage-2 whole-model gradient check (scorer cross-entropy) on every te
   REQUIRE(entry < 1e-4);
 }
 
+TEST_CASE("gradient check with dropout on (fixed masks) for both stages", "[grad]") {
+  // Same checks, with the dropout masks held fixed across evaluations: the loss is then a
+  // smooth function of the parameters again, and the masks' backward paths are covered.
+  const ModelConfig c = small_config(true);
+  const ParamSet params = ParamSet::from_model(perturbed_model(c, 14));
+  const Stage1Data d = make_stage1(c, 4, 190);
+  const ScorerBatch sb = make_stage2(c, 3, 6, 195);
+  const Rng masks(77);
+  const auto [dir1, entry1] = check_all_tensors(params, 1, [&](const DVecs& v, DVecs* g) {
+    return denoiser_loss_f64(c, v, d.batch, g, &masks);
+  });
+  const auto [dir2, entry2] = check_all_tensors(
+      params, 2, [&](const DVecs& v, DVecs* g) { return scorer_loss_f64(c, v, sb, g, &masks); });
+  WARN("with dropout: stage 1 worst " << dir1 << " / " << entry1 << ", stage 2 worst " << dir2
+                                      << " / " << entry2);
+  REQUIRE(denoiser_loss_f64(c, to_double(params.values), d.batch, nullptr, &masks) !=
+          denoiser_loss_f64(c, to_double(params.values), d.batch, nullptr));
+  REQUIRE(dir1 < 1e-5);
+  REQUIRE(entry1 < 1e-4);
+  REQUIRE(dir2 < 1e-5);
+  REQUIRE(entry2 < 1e-4);
+}
+
 TEST_CASE("float graphs give the double graphs' gradients with 1 and 2 threads", "[grad]") {
   const ModelConfig c = small_config(true);
   ParamSet params = ParamSet::from_model(perturbed_model(c, 10));
