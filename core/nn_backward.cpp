@@ -4,6 +4,7 @@
 // uninitialized", a known false positive (GCC bug 105593); it must be silenced before the
 // intrinsic headers are first included.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"  // the same placeholder at -O2 (sanitizer builds)
 
 #include "core/nn_backward.h"
 

@@ -7,6 +7,7 @@
 // lanes padded to the slice maximum, dc context width, D denoiser width, F FFN width, M
 // candidates, d scorer width.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // Eigen + AVX-512, GCC bug 105593
+#pragma GCC diagnostic ignored "-Wuninitialized"       // the same, at -O2
 
 #include "core/train_graph.h"
 

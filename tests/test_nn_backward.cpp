@@ -11,6 +11,7 @@
 //
 // Letters: R rows, I in, O out, D width, F hidden, B groups, Tq / Tk tokens, G context groups.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // Eigen + AVX-512, GCC bug 105593
+#pragma GCC diagnostic ignored "-Wuninitialized"       // the same, at -O2
 #include <algorithm>
 #include <catch2/catch.hpp>
 #include <cmath>

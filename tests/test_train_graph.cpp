@@ -5,6 +5,7 @@
 // Letters: B agents, M candidates, T = T_f, T_p history steps, N neighbours, L lanes, dc
 // context width.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // Eigen + AVX-512, GCC bug 105593
+#pragma GCC diagnostic ignored "-Wuninitialized"       // the same, at -O2
 #include <catch2/catch.hpp>
 #include <chrono>
 #include <cmath>
