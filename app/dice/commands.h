@@ -17,6 +17,7 @@ int cmd_bench(const Tokens& tokens);
 int cmd_model(const Tokens& tokens);
 int cmd_synth(const Tokens& tokens);
 int cmd_eval(const Tokens& tokens);
+int cmd_train(const Tokens& tokens);
 
 // --scene FILE | --data DIR --fold F --split S, then --index I [--agent ID].
 extern const std::vector<FlagSpec> kSampleFlags;

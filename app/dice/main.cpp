@@ -16,6 +16,7 @@ const char* kUsage =
     "  predict  one prediction with its full trace (JSON)\n"
     "  bench    per-agent latency, time shares, GFLOP/s against the FMA peak\n"
     "  model    create (init) or describe (info) a weights file\n"
+    "  train    stage 1 (denoiser) or stage 2 (scorer) training, resumable\n"
     "  eval     minADE/minFDE/MR at K = 1, 5, 10, 20 over a split\n"
     "  synth    write a synthetic scene (pedestrian groups or a road with lanes)\n";
 
@@ -35,6 +36,7 @@ int main(int argc, char** argv) {
     if (command == "model") return dice::cli::cmd_model(tokens);
     if (command == "synth") return dice::cli::cmd_synth(tokens);
     if (command == "eval") return dice::cli::cmd_eval(tokens);
+    if (command == "train") return dice::cli::cmd_train(tokens);
     std::fprintf(stderr, "dice: unknown command '%s'\n%s", command.c_str(), kUsage);
     return 2;
   } catch (const dice::Error& e) {

@@ -1,0 +1,97 @@
+#include <cstdio>
+
+#include "app/dice/commands.h"
+#include "app/dice/progress.h"
+#include "core/train.h"
+
+namespace dice::cli {
+
+int cmd_train(const Tokens& tokens) {
+  const std::vector<FlagSpec> flags = {
+      {"data", true, "ETH/UCY directory (default: $DICE_DATA)"},
+      {"fold", true, "eth | hotel | univ | zara1 | zara2"},
+      {"scene", true, "train on a scene file instead (tests, synthetic data)"},
+      {"stage", true, "denoiser (stage 1: encoder + denoiser) | scorer (stage 2)"},
+      {"out", true, "weights to write; checkpoint OUT.ckpt, log OUT.log.jsonl"},
+      {"resume", false, "continue from OUT.ckpt when it exists"},
+      {"config", true, "stage 1 model: tiny | paper | JSON file (default paper)"},
+      {"init", true, "stage 2: the stage-1 weights"},
+      {"epochs", true, "default 80 (denoiser) / 20 (scorer)"},
+      {"batch", true, "agents per step (default 32)"},
+      {"lr", true, "AdamW learning rate (default 5e-4)"},
+      {"weight-decay", true, "decoupled weight decay (default 1e-4)"},
+      {"clip", true, "gradient-norm clip (default 1.0; 0 = off)"},
+      {"warmup", true, "warm-up steps (default 200)"},
+      {"seed", true, "seed of init, order, noise and dropout (default 0)"},
+      {"threads", true, "threads (default 1)"},
+      {"checkpoint-every", true, "seconds between checkpoints (default 120)"},
+      {"max-minutes", true, "checkpoint and stop after this long (resume later)"},
+      {"stop-after-steps", true, "checkpoint and stop after N optimiser steps"},
+      {"limit", true, "only N training agents (spread over the split)"},
+      {"val-limit", true, "validation agents (default 1000)"},
+      {"samples", true, "stage 2: M candidates per agent (default 100)"},
+      {"steps", true, "stage 2: DDIM steps to draw them (default 10)"},
+      {"help", false, "this text"}};
+  Args args("train", tokens, flags);
+  if (args.has("help")) {
+    std::puts(Args::usage("train", flags).c_str());
+    return 0;
+  }
+  TrainOptions o;
+  o.stage = parse_stage(args.required("stage"));
+  o.scene = args.str("scene", "");
+  if (o.scene.empty()) {
+    o.data_dir = resolve_data_dir(args.str("data", ""));
+    if (o.data_dir.empty()) fail("--data: no ETH/UCY directory given and DICE_DATA is not set");
+    o.fold = args.required("fold");
+    fold_by_name(o.fold);
+  }
+  o.out = args.required("out");
+  o.resume = args.has("resume");
+  o.config = args.str("config", "paper");
+  o.init = args.str("init", "");
+  o.epochs = static_cast<int>(args.integer("epochs", 0, 0, 100000));
+  o.batch = static_cast<int>(args.integer("batch", 32, 1, 100000));
+  o.lr = args.number("lr", 5e-4);
+  o.weight_decay = args.number("weight-decay", 1e-4);
+  o.clip = args.number("clip", 1.0);
+  o.warmup = static_cast<int>(args.integer("warmup", 200, 0, 100000000));
+  o.seed = args.seed("seed", 0);
+  o.threads = static_cast<int>(args.integer("threads", 1, 1, 256));
+  o.checkpoint_seconds = args.number("checkpoint-every", 120);
+  o.max_seconds = 60.0 * args.number("max-minutes", 0);
+  o.stop_after_steps = args.integer("stop-after-steps", 0, 0, INT64_MAX);
+  o.limit = static_cast<int>(args.integer("limit", 0, 0, INT32_MAX));
+  o.val_limit = static_cast<int>(args.integer("val-limit", 1000, 1, INT32_MAX));
+  o.samples = static_cast<int>(args.integer("samples", 100, 1, 100000));
+  o.steps = static_cast<int>(args.integer("steps", 10, 1, 100000));
+  if (o.stage == TrainStage::scorer && o.init.empty())
+    fail("--init: stage 2 (--stage scorer) needs the stage-1 weights file");
+
+  Progress bar(o.stage == TrainStage::denoiser ? "denoiser" : "scorer");
+  int shown_epoch = -2;
+  const TrainReport r = train(o, [&](int epoch, int epochs, int64_t step, int64_t steps,
+                                     double loss, double rate) {
+    if (epoch != shown_epoch) {
+      bar.finish();
+      bar = Progress(epoch < 0 ? std::string("drawing candidates")
+                               : "epoch " + std::to_string(epoch + 1) + "/" + std::to_string(epochs));
+      shown_epoch = epoch;
+    }
+    char extra[96];
+    if (epoch < 0)
+      std::snprintf(extra, sizeof extra, "%.1f agents/s", rate);
+    else
+      std::snprintf(extra, sizeof extra, "loss %.4f  %.1f agents/s", loss, rate);
+    bar.update(static_cast<long>(step), static_cast<long>(steps), extra);
+  });
+  bar.finish();
+  std::printf("%s: %d epochs done, %lld steps, val loss %.5f, %.1f agents/s, %s this run\n",
+              r.finished ? "finished" : "stopped (resume with --resume)", r.epoch,
+              static_cast<long long>(r.global_step), r.last_val_loss, r.agents_per_second,
+              format_duration(r.seconds).c_str());
+  if (r.finished) std::printf("weights written to %s\n", o.out.c_str());
+  return 0;
+}
+
+}  // namespace dice::cli

@@ -1,0 +1,116 @@
+// Training runs end to end on a small synthetic scene with the tiny model: a resumed run ends
+// with the same weights as an uninterrupted one, and training lowers the loss.
+#include <catch2/catch.hpp>
+
+#include <cstdio>
+#include <fstream>
+#include <string>
+
+#include "core/safetensors.h"
+#include "core/synthetic.h"
+#include "core/train.h"
+
+using namespace dice;
+
+namespace {
+
+std::string synthetic_scene_file() {
+  static const std::string path = [] {
+    PedestrianSceneOptions po;
+    po.seed = 3;
+    po.groups = 10;
+    po.steps = 120;
+    const std::string p = "train_test_scene.json";
+    write_scene_json(make_pedestrian_scene(po), p);
+    return p;
+  }();
+  return path;
+}
+
+TrainOptions small_run(const std::string& out) {
+  TrainOptions o;
+  o.stage = TrainStage::denoiser;
+  o.scene = synthetic_scene_file();
+  o.out = out;
+  o.config = "tiny";
+  o.epochs = 2;
+  o.batch = 8;
+  o.limit = 48;
+  o.val_limit = 16;
+  o.warmup = 2;
+  o.lr = 2e-3;
+  o.checkpoint_seconds = 1e9;
+  o.seed = 5;
+  for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((out + suffix).c_str());
+  return o;
+}
+
+void require_same_tensors(const std::string& a, const std::string& b) {
+  const TensorFile fa = read_safetensors(a), fb = read_safetensors(b);
+  REQUIRE(fa.tensors.size() == fb.tensors.size());
+  for (const auto& [name, t] : fa.tensors) {
+    INFO(name);
+    REQUIRE(fb.tensors.count(name));
+    REQUIRE(t.data == fb.tensors.at(name).data);
+  }
+}
+
+}  // namespace
+
+TEST_CASE("a stage-1 run stopped and resumed ends with the same weights", "[train]") {
+  const TrainReport full = train(small_run("train_full.safetensors"));
+  REQUIRE(full.finished);
+
+  TrainOptions first = small_run("train_split.safetensors");
+  first.stop_after_steps = 5;  // inside the first epoch
+  const TrainReport part = train(first);
+  REQUIRE_FALSE(part.finished);
+  REQUIRE(part.global_step == 5);
+  TrainOptions rest = first;
+  rest.stop_after_steps = 0;
+  rest.resume = true;
+  const TrainReport done = train(rest);
+  REQUIRE(done.finished);
+  REQUIRE(done.global_step == full.global_step);
+  require_same_tensors("train_full.safetensors", "train_split.safetensors");
+}
+
+TEST_CASE("resuming with different flags is refused by name", "[train]") {
+  TrainOptions o = small_run("train_flags.safetensors");
+  o.stop_after_steps = 2;
+  train(o);
+  o.resume = true;
+  o.batch = 4;
+  REQUIRE_THROWS_WITH(train(o), Catch::Contains("batch"));
+}
+
+TEST_CASE("stage 1 lowers the validation loss; stage 2 trains the scorer on it", "[train]") {
+  TrainOptions o = small_run("train_loss.safetensors");
+  o.epochs = 6;
+  const TrainReport r = train(o);
+  REQUIRE(r.finished);
+  // the first logged epoch against the last
+  std::ifstream log("train_loss.safetensors.log.jsonl");
+  std::string line, first_epoch, last_epoch;
+  while (std::getline(log, line))
+    if (line.find("\"event\":\"epoch\"") != std::string::npos) {
+      if (first_epoch.empty()) first_epoch = line;
+      last_epoch = line;
+    }
+  REQUIRE(!first_epoch.empty());
+  auto val = [](const std::string& l) {
+    const size_t at = l.find("\"val_loss\":");
+    return std::stod(l.substr(at + 11));
+  };
+  REQUIRE(val(last_epoch) < val(first_epoch));
+
+  TrainOptions s = small_run("train_scorer.safetensors");
+  s.stage = TrainStage::scorer;
+  s.init = "train_loss.safetensors";
+  s.epochs = 2;
+  s.samples = 8;
+  s.steps = 5;
+  const TrainReport sr = train(s);
+  REQUIRE(sr.finished);
+  REQUIRE(std::isfinite(sr.last_val_loss));
+}
