@@ -28,7 +28,9 @@ find_package(nlohmann_json 3 REQUIRED)
 find_package(OpenMP REQUIRED COMPONENTS CXX)
 
 add_subdirectory(core)
+add_subdirectory(render)
 add_subdirectory(app)
+add_subdirectory(bench)
 
 if(DICE_BUILD_TESTS)
   enable_testing()

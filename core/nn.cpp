@@ -3,6 +3,7 @@
 // Eigen's GEMM packing) as "may be used uninitialized", a known false positive (GCC bug 105593).
 // It must be silenced before the intrinsic headers are first included.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"
 
 #include "core/nn.h"
 
@@ -55,6 +56,17 @@ inline float sq_dev16(const float* x, float mu, int n) {
     for (int l = 0; l < 16; ++l) acc[l] += (x[i + l] - mu) * (x[i + l] - mu);
   float s = 0;
   for (; i < n; ++i) s += (x[i] - mu) * (x[i] - mu);
+  for (int l = 0; l < 16; ++l) s += acc[l];
+  return s;
+}
+// Dot product with 16 partial sums (vectorised, see sum16).
+inline float dot16(const float* a, const float* b, int n) {
+  float acc[16] = {0};
+  int i = 0;
+  for (; i + 16 <= n; i += 16)
+    for (int l = 0; l < 16; ++l) acc[l] += a[i + l] * b[i + l];
+  float s = 0;
+  for (; i < n; ++i) s += a[i] * b[i];
   for (int l = 0; l < 16; ++l) s += acc[l];
   return s;
 }
@@ -119,65 +131,91 @@ inline __m512 exp512(__m512 x) {
   return _mm512_maskz_mov_ps(static_cast<__mmask16>(~underflow), _mm512_scalef_ps(p, n));
 }
 
-// Attention for short groups (Tk ≤ 16, head width a multiple of 16), the denoiser's 12×12 case:
-// the scores of one query against all keys fill one vector, so softmax needs no scalar loop.
+// Attention for short groups (Tq, Tk ≤ 16, head width a multiple of 16), the denoiser's 12×12
+// case. Queries sit in the vector lanes: the scores against key j are one vector over the
+// queries, so the softmax over keys is elementwise across Tk vectors and needs no horizontal
+// reduction, and the Tk score vectors are independent (no FMA latency chain).
+// Tk is a template parameter so the Tk score vectors live in registers.
+template <int Tk>
 void attention_small(float* out, int ldo, float* probs, const float* q, int ldq, const float* k,
                      int ldk, const float* v, int ldv, const uint8_t* key_mask, int B, int Tq,
-                     int Tk, int D, int heads) {
+                     int D, int heads) {
   const int dh = D / heads;
-  const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
-  alignas(64) float kt[512 * 16];  // one head of keys transposed: kt[d·16 + j] = k_j[d]
-  alignas(64) float p[16];
-  const __mmask16 valid_lanes = static_cast<__mmask16>((1u << Tk) - 1);
+  const __m512 scale = _mm512_set1_ps(1.0f / std::sqrt(static_cast<float>(dh)));
+  alignas(64) float qt[512 * 16];  // one head of queries transposed: qt[d·16 + i] = q_i[d]
+  alignas(64) float pt[16 * 16];   // softmax weights transposed: pt[j·16 + i] = p_ij
+  const __mmask16 query_lanes = static_cast<__mmask16>((1u << Tq) - 1);
   for (int b = 0; b < B; ++b) {
-    __mmask16 keys = valid_lanes;
-    if (key_mask)
-      for (int j = 0; j < Tk; ++j)
-        if (!key_mask[static_cast<size_t>(b) * Tk + j]) keys &= static_cast<__mmask16>(~(1u << j));
+    const uint8_t* mask = key_mask ? key_mask + static_cast<size_t>(b) * Tk : nullptr;
+    bool any_key = !mask;
+    for (int j = 0; mask && j < Tk; ++j) any_key |= mask[j] != 0;
     for (int hh = 0; hh < heads; ++hh) {
-      for (int j = 0; j < Tk; ++j) {
-        const float* kj = k + static_cast<size_t>(b * Tk + j) * ldk + hh * dh;
-        for (int d = 0; d < dh; ++d) kt[d * 16 + j] = kj[d];
+      if (!any_key) {  // every key masked: no information flows, the output stays 0
+        for (int i = 0; i < Tq; ++i) {
+          float* oi = out + static_cast<size_t>(b * Tq + i) * ldo + hh * dh;
+          std::fill(oi, oi + dh, 0.0f);
+          if (probs)
+            std::fill_n(probs + ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk, Tk, 0.0f);
+        }
+        continue;
       }
       for (int i = 0; i < Tq; ++i) {
         const float* qi = q + static_cast<size_t>(b * Tq + i) * ldq + hh * dh;
+        for (int d = 0; d < dh; ++d) qt[d * 16 + i] = qi[d];
+      }
+      __m512 s[Tk];
+#pragma GCC unroll 16
+      for (int j = 0; j < Tk; ++j) s[j] = _mm512_setzero_ps();
+      for (int d = 0; d < dh; ++d) {
+        const __m512 qd = _mm512_maskz_load_ps(query_lanes, qt + d * 16);
+#pragma GCC unroll 16
+        for (int j = 0; j < Tk; ++j)
+          s[j] = _mm512_fmadd_ps(
+              _mm512_set1_ps(k[static_cast<size_t>(b * Tk + j) * ldk + hh * dh + d]), qd, s[j]);
+      }
+      __m512 mx = _mm512_set1_ps(-INFINITY);
+#pragma GCC unroll 16
+      for (int j = 0; j < Tk; ++j) {
+        if (mask && !mask[j]) continue;
+        s[j] = _mm512_mul_ps(s[j], scale);
+        mx = _mm512_max_ps(mx, s[j]);
+      }
+      __m512 sum = _mm512_setzero_ps();
+#pragma GCC unroll 16
+      for (int j = 0; j < Tk; ++j) {
+        s[j] = (mask && !mask[j]) ? _mm512_setzero_ps() : exp512(_mm512_sub_ps(s[j], mx));
+        sum = _mm512_add_ps(sum, s[j]);
+      }
+      const __m512 inv = _mm512_div_ps(_mm512_set1_ps(1.0f), sum);
+#pragma GCC unroll 16
+      for (int j = 0; j < Tk; ++j) _mm512_store_ps(pt + j * 16, _mm512_mul_ps(s[j], inv));
+      for (int i = 0; i < Tq; ++i) {
         float* oi = out + static_cast<size_t>(b * Tq + i) * ldo + hh * dh;
-        float* pi = probs ? probs + ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk : nullptr;
-        if (!keys) {
-          for (int d = 0; d < dh; ++d) oi[d] = 0;
-          if (pi) std::fill(pi, pi + Tk, 0.0f);
-          continue;
+        if (probs) {
+          float* pi = probs + ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk;
+          for (int j = 0; j < Tk; ++j) pi[j] = pt[j * 16 + i];
         }
-        // Four partial sums break the FMA latency chain over d.
-        __m512 s0 = _mm512_setzero_ps(), s1 = s0, s2 = s0, s3 = s0;
-        int d = 0;
-        for (; d + 4 <= dh; d += 4) {
-          s0 = _mm512_fmadd_ps(_mm512_set1_ps(qi[d]), _mm512_load_ps(kt + d * 16), s0);
-          s1 = _mm512_fmadd_ps(_mm512_set1_ps(qi[d + 1]), _mm512_load_ps(kt + (d + 1) * 16), s1);
-          s2 = _mm512_fmadd_ps(_mm512_set1_ps(qi[d + 2]), _mm512_load_ps(kt + (d + 2) * 16), s2);
-          s3 = _mm512_fmadd_ps(_mm512_set1_ps(qi[d + 3]), _mm512_load_ps(kt + (d + 3) * 16), s3);
-        }
-        __m512 s = _mm512_add_ps(_mm512_add_ps(s0, s1), _mm512_add_ps(s2, s3));
-        s = _mm512_mask_mov_ps(_mm512_set1_ps(-INFINITY), keys,
-                               _mm512_mul_ps(s, _mm512_set1_ps(scale)));
-        const float mx = _mm512_reduce_max_ps(s);
-        const __m512 e = _mm512_maskz_mov_ps(keys, exp512(_mm512_sub_ps(s, _mm512_set1_ps(mx))));
-        const __m512 pv = _mm512_mul_ps(e, _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(e)));
-        _mm512_store_ps(p, pv);
-        if (pi) std::copy(p, p + Tk, pi);
         for (int c = 0; c < dh; c += 16) {
           __m512 acc = _mm512_setzero_ps();
+#pragma GCC unroll 16
           for (int j = 0; j < Tk; ++j)
-            acc = _mm512_fmadd_ps(_mm512_set1_ps(p[j]),
-                                  _mm512_loadu_ps(v + static_cast<size_t>(b * Tk + j) * ldv +
-                                                  hh * dh + c),
-                                  acc);
+            acc = _mm512_fmadd_ps(
+                _mm512_set1_ps(pt[j * 16 + i]),
+                _mm512_loadu_ps(v + static_cast<size_t>(b * Tk + j) * ldv + hh * dh + c), acc);
           _mm512_storeu_ps(oi + c, acc);
         }
       }
     }
   }
 }
+using AttentionKernel = void (*)(float*, int, float*, const float*, int, const float*, int,
+                                 const float*, int, const uint8_t*, int, int, int, int);
+template <int... T>
+constexpr std::array<AttentionKernel, sizeof...(T)> make_attention(
+    std::integer_sequence<int, T...>) {
+  return {&attention_small<T + 1>...};
+}
+constexpr auto kAttention = make_attention(std::make_integer_sequence<int, 16>{});
 }  // namespace
 #endif
 
@@ -186,8 +224,8 @@ void attention_forward(float* out, int ldo, float* probs, const float* q, int ld
                        int Tk, int D, int heads) {
   const int dh = D / heads;
 #ifdef __AVX512F__
-  if (Tk >= 1 && Tk <= 16 && dh % 16 == 0 && dh <= 512)
-    return attention_small(out, ldo, probs, q, ldq, k, ldk, v, ldv, key_mask, B, Tq, Tk, D, heads);
+  if (Tk >= 1 && Tk <= 16 && Tq <= 16 && dh % 16 == 0 && dh <= 512)
+    return kAttention[Tk - 1](out, ldo, probs, q, ldq, k, ldk, v, ldv, key_mask, B, Tq, D, heads);
 #endif
   const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
   // The denoiser calls this with Tk = T_f (12): a stack buffer keeps its loop allocation-free.
@@ -210,9 +248,7 @@ void attention_forward(float* out, int ldo, float* probs, const float* q, int ld
         for (int j = 0; j < Tk; ++j) {
           if (mask && !mask[j]) continue;
           const float* kj = k + static_cast<size_t>(b * Tk + j) * ldk + hh * dh;
-          float s = 0;
-          for (int d = 0; d < dh; ++d) s += qi[d] * kj[d];
-          scores[j] = s * scale;
+          scores[j] = dot16(qi, kj, dh) * scale;
           mx = std::max(mx, scores[j]);
         }
         for (int d = 0; d < dh; ++d) oi[d] = 0;
@@ -379,7 +415,7 @@ inline void microkernel(float* out, int ldo, const float* in, int ldi, const flo
     }
   }
   const __mmask16 m0 = cols >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << cols) - 1);
-  const __mmask16 m1 = cols >= 32 ? __mmask16(0xFFFF)
+  const __mmask16 m1 = cols >= 32   ? __mmask16(0xFFFF)
                        : cols <= 16 ? __mmask16(0)
                                     : __mmask16((1u << (cols - 16)) - 1);
   const float* bias = layer.bias.data() + col0;
@@ -440,16 +476,17 @@ void linear_avx512(float* out, int ldo, const float* in, int ldi, int R, const P
     // weights (≤ 256 KiB at the paper size) stream from L2.
     for (int p = 0; p < panels; ++p) {
       const int col0 = p * kPanel;
-      kKernels[rows - 1](out + static_cast<size_t>(r0) * ldo, ldo, in + static_cast<size_t>(r0) * ldi,
-                         ldi, layer.panels.data() + static_cast<size_t>(p) * layer.I * kPanel,
-                         layer.I, col0, std::min(kPanel, layer.O - col0), layer, e);
+      kKernels[rows - 1](out + static_cast<size_t>(r0) * ldo, ldo,
+                         in + static_cast<size_t>(r0) * ldi, ldi,
+                         layer.panels.data() + static_cast<size_t>(p) * layer.I * kPanel, layer.I,
+                         col0, std::min(kPanel, layer.O - col0), layer, e);
     }
   }
 }
 #endif
 
-[[maybe_unused]] void linear_eigen(float* out, int ldo, const float* in, int ldi, int R, const PackedLinear& layer,
-                  const Epilogue& ep) {
+[[maybe_unused]] void linear_eigen(float* out, int ldo, const float* in, int ldi, int R,
+                                   const PackedLinear& layer, const Epilogue& ep) {
   Strided y(out, R, layer.O, Eigen::OuterStride<>(ldo));
   CStrided x(in, R, layer.I, Eigen::OuterStride<>(ldi));
   CMatMap w(layer.weight.data(), layer.O, layer.I);
