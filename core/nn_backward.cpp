@@ -44,7 +44,14 @@ void linear_backward(S* din, S* dweight, S* dbias, const S* dout, const S* in, c
   CMap<S> dy(dout, R, O);
   if (din) Map<S>(din, R, I).noalias() += dy * CMap<S>(weight, O, I);
   if (dweight) Map<S>(dweight, O, I).noalias() += dy.transpose() * CMap<S>(in, R, I);
-  if (dbias) RowVec<S>(dbias, O) += dy.colwise().sum();
+  // An explicit row loop: Eigen's vectorised column sum peels by buffer alignment, so its
+  // rounding would change with where the workspace happens to sit (and a resumed run would
+  // drift from an uninterrupted one).
+  if (dbias)
+    for (int r = 0; r < R; ++r) {
+      const S* row = dout + static_cast<size_t>(r) * O;
+      for (int o = 0; o < O; ++o) dbias[o] += row[o];
+    }
 }
 
 // ---------------------------------------------------------------- layernorm
