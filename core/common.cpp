@@ -3,6 +3,7 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <sstream>
 #include <unistd.h>
@@ -29,6 +30,9 @@ void write_file_atomic(const std::string& path, const std::string& bytes) {
 }
 
 std::string read_file(const std::string& path) {
+  // An ifstream "opens" a directory and reads nothing, which would pass for an empty file.
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) fail(path + ": is a directory, expected a file");
   std::ifstream in(path, std::ios::binary);
   if (!in) fail(path + ": cannot open (" + std::strerror(errno) + ")");
   std::ostringstream ss;

@@ -23,6 +23,15 @@ TEST_CASE("reading a missing file names it") {
   }
 }
 
+TEST_CASE("reading a directory is an error naming it, not an empty file") {
+  try {
+    dice::read_file("/tmp");
+    FAIL("expected an error");
+  } catch (const dice::Error& e) {
+    REQUIRE(std::string(e.what()) == "/tmp: is a directory, expected a file");
+  }
+}
+
 TEST_CASE("counter-based normals depend only on (seed, stream, index)") {
   float a[7], b[3], c[7];
   dice::normal_fill(a, 7, 42, 3);
