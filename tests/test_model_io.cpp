@@ -1,5 +1,6 @@
 // Weights files: save → load reproduces the model exactly; a file that does not fit says so.
 #include <catch2/catch.hpp>
+#include <cmath>
 
 #include "core/model.h"
 #include "core/safetensors.h"
@@ -37,4 +38,30 @@ TEST_CASE("loading a file without a config or with a missing tensor names the fi
   write_safetensors(g, "model_io_missing.safetensors");
   REQUIRE_THROWS_WITH(DiceModel::load("model_io_missing.safetensors"),
                       Catch::Contains("scorer.down.weight"));
+}
+
+TEST_CASE("the bundled tiny model loads with the tiny config and equals dice model init --seed 1") {
+  const std::string path = std::string(DICE_SOURCE_DIR) + "/assets/models/tiny.safetensors";
+  const DiceModel tiny = DiceModel::load(path);
+  REQUIRE(tiny.config().to_json_text() == ModelConfig::tiny().to_json_text());
+  // The file is reproducible: the same random weights as `dice model init --config tiny --seed 1`.
+  const DiceModel again = DiceModel::random(ModelConfig::tiny(), 1);
+  REQUIRE(tiny.weights().tensors.size() == again.weights().tensors.size());
+  for (const auto& [name, t] : again.weights().tensors) {
+    INFO(name);
+    const auto it = tiny.weights().tensors.find(name);
+    REQUIRE(it != tiny.weights().tensors.end());
+    REQUIRE(it->second.shape == t.shape);
+    REQUIRE(it->second.data == t.data);
+  }
+  // It runs: one context and one denoiser call give finite numbers.
+  ModelInput in;
+  in.T_p = tiny.config().T_p;
+  in.x = Mat::Zero(in.T_p, 2);
+  for (int t = 1; t < in.T_p; ++t) in.x(t, 0) = 0.4f;
+  std::vector<float> ctx(tiny.config().d_context), y(3 * tiny.config().T_f * 2, 0.5f), eps(y.size());
+  tiny.encode(in, ctx.data());
+  tiny.denoise(y.data(), 3, 7, ctx.data(), eps.data());
+  for (float v : ctx) REQUIRE(std::isfinite(v));
+  for (float v : eps) REQUIRE(std::isfinite(v));
 }
