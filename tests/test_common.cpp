@@ -23,7 +23,7 @@ TEST_CASE("reading a missing file names it") {
   }
 }
 
-TEST_CASE("reading a directory is an error naming it, not an empty file") {
+TEST_CASE("reading a directory is an error naming it and not an empty file") {
   try {
     dice::read_file("/tmp");
     FAIL("expected an error");
