@@ -1,0 +1,200 @@
+// dice-view: open a model and a scene (or a dataset split) and inspect the reverse process,
+// the scores and NMS. `--script` runs commands after the first frames (tests, screenshots).
+#define GLFW_INCLUDE_NONE
+#include <GLFW/glfw3.h>
+#include <imgui.h>
+#include <backends/imgui_impl_glfw.h>
+#include <backends/imgui_impl_opengl3.h>
+
+#include <chrono>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <memory>
+#include <string>
+
+#include "app/view/frame_target.h"
+#include "app/view/gl_context_glfw.h"
+#include "app/view/view.h"
+#include "core/common.h"
+
+namespace dice::view {
+namespace {
+
+const char* kUsage = R"(dice-view: the interactive inspector of dice predictions
+
+  dice-view [--model FILE] [--scene FILE | --data DIR --fold F [--split S]] [--index I]
+            [--state FILE] [--script "CMD; CMD; …" | --script FILE] [--window-size WxH]
+            [--ui-scale X]
+
+Without --model the bundled assets/models/tiny.safetensors (random weights) is opened; without
+a source, the bundled assets/scenes/pedestrians.json.
+
+Keys: Space play/pause · ←/→ step · Home/End · ↑/↓ previous/next agent · X x̂0 · G ghost · F fit
+Mouse: drag to pan, wheel to zoom, hover a trajectory for its numbers, click to pick it, click
+a neighbour's ring to make it the target.
+
+Script commands (run one per frame once the window has settled; each waits for the prediction
+or evaluation it started): step N|scored|selected|+1|-1, toggle x0|ghost|play|loop|colour|LAYER,
+layer NAME on|off, panel NAME, hide NAME (open, timeline, scorer, failures, export), view
+world|agent, fit, zoom F, set M|steps|seed|sampler|K|omega|selector VALUE, follow J, highlight J,
+hover J, replay N|off, agent I, evaluate [limit N] [stride S], export png|svg|panel|trace|state
+FILE, save-state FILE, load-state FILE, open-model FILE, open-scene FILE, open-data DIR FOLD
+[SPLIT], wait N, screenshot FILE.png, quit.
+Layers: lanes, neighbours, history, truth, samples, kept, suppressed, omega, colourbar.)";
+
+struct Args {
+  ViewOptions view;
+  int width = 1600, height = 1000;
+  double ui_scale = 0;  // 0: from the monitor's content scale
+};
+
+Args parse_args(int argc, char** argv, const std::string& assets) {
+  Args a;
+  a.view.assets_dir = assets;
+  std::string script;
+  for (int i = 1; i < argc; ++i) {
+    const std::string flag = argv[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= argc) fail(flag + ": needs a value");
+      return argv[++i];
+    };
+    if (flag == "--help" || flag == "-h") {
+      std::puts(kUsage);
+      std::exit(0);
+    } else if (flag == "--model") {
+      a.view.source.model_path = value();
+    } else if (flag == "--scene") {
+      a.view.source.scene_path = value();
+    } else if (flag == "--data") {
+      a.view.source.data_dir = value();
+    } else if (flag == "--fold") {
+      a.view.source.fold = value();
+    } else if (flag == "--split") {
+      a.view.source.split = value();
+    } else if (flag == "--index") {
+      const std::string v = value();
+      char* end = nullptr;
+      const long index = std::strtol(v.c_str(), &end, 10);
+      if (*end || index < 0) fail("--index: '" + v + "' is not a window index");
+      a.view.source.index = static_cast<int>(index);
+    } else if (flag == "--state") {
+      a.view.state_path = value();
+    } else if (flag == "--script") {
+      const std::string v = value();
+      std::error_code ec;
+      script = std::filesystem::is_regular_file(v, ec) ? read_file(v) : v;
+    } else if (flag == "--window-size") {
+      const std::string v = value();
+      if (std::sscanf(v.c_str(), "%dx%d", &a.width, &a.height) != 2 || a.width < 320 ||
+          a.height < 240 || a.width > 16384 || a.height > 16384)
+        fail("--window-size: '" + v + "' is not WxH with W ≥ 320 and H ≥ 240");
+    } else if (flag == "--ui-scale") {
+      a.ui_scale = std::atof(value().c_str());
+      if (!(a.ui_scale > 0.25 && a.ui_scale <= 8)) fail("--ui-scale: must be in (0.25, 8]");
+    } else {
+      fail("unknown flag '" + flag + "' (dice-view --help lists them)");
+    }
+  }
+  if (!a.view.source.scene_path.empty() && !a.view.source.data_dir.empty())
+    fail("--scene and --data: give one source");
+  if (a.view.source.model_path.empty())
+    a.view.source.model_path = assets + "/models/tiny.safetensors";
+  if (a.view.source.scene_path.empty() && a.view.source.data_dir.empty())
+    a.view.source.scene_path = assets + "/scenes/pedestrians.json";
+  a.view.script = split_script(script);
+  return a;
+}
+
+// DejaVu Sans with the Greek, sub/superscript and arrow ranges the labels use (ψ, ω, η, x̂₀, →),
+// rasterised at the device pixel size so text stays sharp on HiDPI screens.
+void load_font(const std::string& assets, double ui_scale) {
+  ImGuiIO& io = ImGui::GetIO();
+  static const ImWchar ranges[] = {0x0020, 0x00FF, 0x0300, 0x036F, 0x0370, 0x03FF, 0x2000, 0x206F,
+                                   0x2070, 0x209F, 0x2190, 0x21FF, 0x2200, 0x22FF, 0x25A0, 0x25FF,
+                                   0};
+  const std::string path = assets + "/fonts/DejaVuSans.ttf";
+  std::error_code ec;
+  if (std::filesystem::is_regular_file(path, ec)) {
+    ImFontConfig config;
+    config.OversampleH = 2;
+    if (io.Fonts->AddFontFromFileTTF(path.c_str(), static_cast<float>(15.0 * ui_scale), &config,
+                                     ranges))
+      return;
+  }
+  std::fprintf(stderr, "dice-view: %s not found; using ImGui's built-in font\n", path.c_str());
+  ImFontConfig config;
+  config.SizePixels = static_cast<float>(13.0 * ui_scale);
+  io.Fonts->AddFontDefault(&config);
+}
+
+int run(int argc, char** argv) {
+  const Args args = parse_args(argc, argv, DICE_ASSETS_DIR);
+  GLFWwindow* window = create_window(args.width, args.height, "dice-view");
+  glfwSwapInterval(1);
+  auto context = std::make_unique<GlfwContext>(window);
+
+  float content_x = 1, content_y = 1;
+  glfwGetWindowContentScale(window, &content_x, &content_y);
+  const double ui_scale = args.ui_scale > 0 ? args.ui_scale : std::max(1.0f, content_x);
+
+  IMGUI_CHECKVERSION();
+  ImGui::CreateContext();
+  ImGuiIO& io = ImGui::GetIO();
+  // The layout is computed every frame; nothing to remember between runs but the view state.
+  io.IniFilename = nullptr;
+  ImGui::StyleColorsDark();
+  ImGui::GetStyle().ScaleAllSizes(static_cast<float>(ui_scale));
+  load_font(args.view.assets_dir, ui_scale);
+  ImGui_ImplGlfw_InitForOpenGL(window, true);
+  if (!ImGui_ImplOpenGL3_Init("#version 330 core")) fail("ImGui's OpenGL 3 backend did not start");
+
+  int exit_code = 0;
+  {
+    FrameTarget target(*context);
+    View view(*context, args.view);
+    view.ui_scale = ui_scale;
+    auto last = std::chrono::steady_clock::now();
+    while (!glfwWindowShouldClose(window) && !view.wants_quit()) {
+      glfwPollEvents();
+      const auto now = std::chrono::steady_clock::now();
+      const double dt = std::chrono::duration<double>(now - last).count();
+      last = now;
+      ImGui_ImplOpenGL3_NewFrame();
+      ImGui_ImplGlfw_NewFrame();
+      ImGui::NewFrame();
+      view.frame(dt);
+      ImGui::Render();
+      int fb_w = 0, fb_h = 0, win_w = 0, win_h = 0;
+      glfwGetFramebufferSize(window, &fb_w, &fb_h);
+      glfwGetWindowSize(window, &win_w, &win_h);
+      const double device_scale = win_w > 0 ? static_cast<double>(fb_w) / win_w : 1.0;
+      target.begin(fb_w, fb_h, {0.10f, 0.10f, 0.11f, 1});
+      view.draw_canvas(device_scale, fb_w, fb_h);
+      ImGui_ImplOpenGL3_RenderDrawData(ImGui::GetDrawData());
+      target.end_and_present();
+      view.after_frame(target);
+      glfwSwapBuffers(window);
+    }
+    exit_code = view.exit_code();
+  }
+  ImGui_ImplOpenGL3_Shutdown();
+  ImGui_ImplGlfw_Shutdown();
+  ImGui::DestroyContext();
+  context.reset();
+  glfwDestroyWindow(window);
+  glfwTerminate();
+  return exit_code;
+}
+
+}  // namespace
+}  // namespace dice::view
+
+int main(int argc, char** argv) {
+  try {
+    return dice::view::run(argc, argv);
+  } catch (const dice::Error& e) {
+    std::fprintf(stderr, "dice-view: %s\n", e.what());
+    return 1;
+  }
+}

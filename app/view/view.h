@@ -1,0 +1,220 @@
+// dice-view: the interactive inspector. One View owns the state of one window; each panel is
+// drawn by its own file (view_open.cpp, view_timeline.cpp, view_canvas.cpp, view_scorer.cpp,
+// view_failures.cpp, view_export.cpp). The canvas is a render::DrawList drawn by the same GL
+// backend as `dice render`; every number shown comes from dice::predict, dice::reselect or
+// dice::evaluate, never from the UI.
+#pragma once
+
+#include <atomic>
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "app/view/predict_worker.h"
+#include "app/view/view_state.h"
+#include "core/dataset.h"
+#include "core/evaluate.h"
+#include "render/draw_list.h"
+#include "render/figure.h"
+#include "render/gl_backend.h"
+
+namespace dice::view {
+
+class FrameTarget;
+
+// Where the agents come from: a scene JSON, or a dataset split of a leave-one-out fold.
+struct Source {
+  std::string model_path;
+  std::string scene_path;
+  std::string data_dir, fold = "eth", split = "test";
+  int index = 0;  // window (sample) index among the source's windows
+};
+
+struct ViewOptions {
+  Source source;
+  std::string state_path;            // restore this view state first
+  std::vector<std::string> script;   // commands run after the first frames
+  std::string assets_dir;
+};
+
+// A trajectory on the canvas, in window pixels, for hover and click tests.
+struct CanvasHit {
+  int sample = -1;
+  std::vector<render::Point> pixels;
+};
+
+// Everything one canvas draw produced: the draw list and what the mouse can hit in it.
+struct CanvasDrawing {
+  render::DrawList list;
+  render::Transform transform;
+  render::Rect viewport;
+  std::vector<CanvasHit> hits;
+  struct NeighbourHit {
+    int64_t id = 0;
+    render::Point pixel;
+  };
+  std::vector<NeighbourHit> neighbours;
+  render::Point fitted_centre;   // the camera the auto-fit chose, so pan/zoom starts from it
+  double fitted_pixels_per_metre = 1;
+};
+
+// Timeline positions: trace steps 0 … S−1, then "scored", then "selected".
+int timeline_length(const Prediction& p);
+int scored_position(const Prediction& p);
+int selected_position(const Prediction& p);
+std::string position_name(const Prediction& p, int position);
+
+// The canvas of `p` as the state says, inside `area` of a page of `page_w` × `page_h` logical
+// pixels. `replay` ≥ 0 shows NMS after that many decisions; `hover` is drawn on top.
+CanvasDrawing build_canvas(const Prediction& p, const ViewState& state, const render::Rect& area,
+                           double page_w, double page_h, int replay, int hover);
+
+// Script text → commands: split at ';' and newlines, blank lines and '#' comments dropped.
+std::vector<std::string> split_script(const std::string& text);
+
+// The `dice render` command that reproduces the view's prediction and step as a panel figure.
+std::string dice_render_command(const Source& source, const Prediction& p, const ViewState& s,
+                                const std::string& out);
+
+class View {
+ public:
+  View(render::GlContext& context, ViewOptions options);
+  ~View();
+  View(const View&) = delete;
+  View& operator=(const View&) = delete;
+
+  // Builds this frame's UI (between ImGui::NewFrame and ImGui::Render).
+  void frame(double seconds_since_last);
+  // Draws the canvas into the bound framebuffer, before the UI goes on top of it.
+  void draw_canvas(double device_scale, int framebuffer_width, int framebuffer_height);
+  // After the frame is resolved: scripted screenshots read it here.
+  void after_frame(const FrameTarget& target);
+
+  bool wants_quit() const { return quit_; }
+  int exit_code() const { return exit_code_; }
+  double ui_scale = 1.0;
+
+ private:
+  // view.cpp
+  void layout_and_draw_panels();
+  void menu_bar();
+  void messages_window();
+  void report(const std::string& message);
+  void poll_prediction();
+  void request_prediction();
+  void apply_selection();
+  PredictOptions predict_options() const;
+  SelectOptions select_options() const;
+  void run_script();
+  bool script_command(const std::string& line);  // false: wait a frame before the next one
+  void keyboard();
+
+  // view_open.cpp
+  void open_panel();
+  void load_model(const std::string& path);
+  void load_source();
+  void open_window(int index);
+  std::string window_label(int index) const;
+  void knobs_section();
+  void layers_section();
+
+  // view_timeline.cpp
+  void timeline_panel();
+  void advance_playback(double seconds);
+  void step_by(int delta);
+  int position() const;  // resolved (−1 → last)
+
+  // view_canvas.cpp
+  void canvas_panel(const render::Rect& area);
+  void canvas_tooltip(int sample);
+
+  // view_scorer.cpp
+  void scorer_panel();
+
+  // view_failures.cpp
+  void failures_panel();
+  void start_evaluation();
+  void poll_evaluation();
+  bool evaluating() const;
+
+  // view_export.cpp
+  void export_panel();
+  void export_view_png(const std::string& path);
+  void export_view_svg(const std::string& path);
+  void export_panel_figure(const std::string& path);
+  void export_trace(const std::string& path);
+  render::DrawList export_list() const;
+
+  render::GlContext& context_;
+  render::GlRenderer renderer_;
+  ViewOptions options_;
+  ViewState state_;
+  Source source_;
+
+  std::shared_ptr<const DiceModel> model_;
+  std::vector<Scene> scenes_;
+  std::vector<SampleRef> windows_;
+  WindowSpec spec_;
+  std::string source_description_;
+  AgentSample sample_;
+  bool have_sample_ = false;
+
+  PredictWorker worker_;
+  uint64_t last_job_ = 0;
+  std::shared_ptr<Prediction> prediction_;
+  double last_predict_ms_ = 0;
+  double select_ms_ = 0;
+
+  CanvasDrawing canvas_;
+  render::Rect canvas_area_;
+  bool canvas_ready_ = false;
+  int hover_ = -1;        // set by a script: no mouse needed
+  int mouse_hover_ = -1;  // under the mouse last frame
+  int replay_ = -1;       // NMS replay position (−1: off, show the final selection)
+  double play_clock_ = 0;
+
+  std::vector<std::string> messages_;
+
+  // Failure finder: dice::evaluate on its own thread.
+  struct Evaluation {
+    std::thread thread;
+    std::atomic<int> done{0}, total{0};
+    std::atomic<bool> running{false};
+    std::mutex mutex;
+    std::optional<EvalResult> result;
+    std::string error;
+    int K = 0;
+  };
+  Evaluation eval_;
+  std::optional<EvalResult> eval_result_;
+  int eval_K_ = 0;
+  int eval_limit_ = 0;
+  int eval_stride_ = 1;
+  int failures_sort_ = 0;  // 0 regret, 1 oracle rank
+  bool failures_header_sort_ = false;  // a header click overrides the radio buttons
+
+  // Open and export panels' text fields.
+  char model_field_[512] = {};
+  char scene_field_[512] = {};
+  char data_field_[512] = {};
+  int agents_scrolled_to_ = -1;
+  int source_kind_ = 0;  // 0 scene file, 1 dataset
+  char export_field_[512] = "out/view";
+  std::string last_export_;
+
+  // Script.
+  std::vector<std::string> script_;
+  size_t script_next_ = 0;
+  int frames_ = 0;
+  int settle_frames_ = 0;
+  std::string pending_screenshot_;
+  double script_wait_seconds_ = 0;
+  bool quit_ = false;
+  int exit_code_ = 0;
+};
+
+}  // namespace dice::view

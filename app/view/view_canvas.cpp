@@ -1,0 +1,485 @@
+// The scene view: a render::DrawList of the current prediction (layers, camera, colour bar),
+// drawn by render::GlRenderer under the UI; pan with the left or middle mouse button, zoom with
+// the wheel round the cursor, hover a trajectory for its numbers, click a neighbour to make it
+// the target.
+#include <imgui.h>
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+#include "app/view/view.h"
+#include "render/style.h"
+
+namespace dice::view {
+namespace {
+
+using render::Color;
+using render::Point;
+using Path = std::vector<Point>;
+
+Point to_point(const Vec2& v) { return {v.x(), v.y()}; }
+
+struct Scene2D {  // what the prediction shows besides the samples, in the camera's frame
+  Point target;
+  Path history, truth;
+  std::vector<std::vector<Path>> neighbour_pieces;
+  std::vector<std::pair<int64_t, Point>> neighbour_now;
+  std::vector<Path> lanes;
+};
+
+Scene2D scene_in_frame(const Prediction& p, render::View frame) {
+  auto in = [&](const Vec2& w) { return to_point(frame == render::View::agent ? p.frame.to_local(w) : w); };
+  Scene2D g;
+  g.target = in(p.frame.origin);
+  for (const Vec2& w : p.sample.history) g.history.push_back(in(w));
+  if (p.has_truth) {
+    g.truth.push_back(g.target);
+    const std::vector<float>& t = frame == render::View::agent ? p.truth_local : p.truth_world;
+    for (size_t i = 0; i + 1 < t.size(); i += 2) g.truth.push_back({t[i], t[i + 1]});
+  }
+  for (const Neighbour& n : p.sample.neighbours) {
+    std::vector<Path> pieces(1);
+    for (size_t k = 0; k < n.history.size(); ++k) {
+      if (k < n.valid.size() && n.valid[k]) pieces.back().push_back(in(n.history[k]));
+      else if (!pieces.back().empty()) pieces.emplace_back();
+    }
+    g.neighbour_pieces.push_back(pieces);
+    if (!n.history.empty() && !n.valid.empty() && n.valid.back())
+      g.neighbour_now.push_back({n.id, in(n.history.back())});
+  }
+  for (const Lane& l : p.sample.lanes) {
+    Path path;
+    for (const Vec2& w : l.points) path.push_back(in(w));
+    g.lanes.push_back(path);
+  }
+  return g;
+}
+
+std::vector<Path> paths_of(const std::vector<float>& flat, int M, int T, Point start) {
+  std::vector<Path> out(M);
+  for (int m = 0; m < M; ++m) {
+    out[m].push_back(start);
+    for (int t = 0; t < T; ++t) {
+      const size_t i = (static_cast<size_t>(m) * T + t) * 2;
+      if (i + 1 < flat.size()) out[m].push_back({flat[i], flat[i + 1]});
+    }
+  }
+  return out;
+}
+
+struct ScoreRange {
+  double low = 0, high = 1;
+  bool valid = false;
+  double unit(double s) const { return high > low ? (s - low) / (high - low) : 0.5; }
+};
+
+ScoreRange score_range(const Prediction& p) {
+  ScoreRange r;
+  if (p.scores.empty() || static_cast<int>(p.scores.size()) != p.options.M) return r;
+  const auto [lo, hi] = std::minmax_element(p.scores.begin(), p.scores.end());
+  r.low = *lo;
+  r.high = *hi;
+  r.valid = std::isfinite(r.low) && std::isfinite(r.high);
+  return r;
+}
+
+// The box that holds what is known and where the final samples end, padded.
+void fit_box(const Scene2D& g, const std::vector<Path>& finals, Point& lo, Point& hi) {
+  lo = {1e300, 1e300};
+  hi = {-1e300, -1e300};
+  auto grow = [&](const Point& q) {
+    if (!std::isfinite(q.x) || !std::isfinite(q.y)) return;
+    lo = {std::min(lo.x, q.x), std::min(lo.y, q.y)};
+    hi = {std::max(hi.x, q.x), std::max(hi.y, q.y)};
+  };
+  grow(g.target);
+  for (const Point& q : g.history) grow(q);
+  for (const Point& q : g.truth) grow(q);
+  for (const Path& path : finals)
+    for (const Point& q : path) grow(q);
+  const double pad = 0.08 * std::max({hi.x - lo.x, hi.y - lo.y, 2.0});
+  lo = {lo.x - pad, lo.y - pad};
+  hi = {hi.x + pad, hi.y + pad};
+}
+
+class Painter {
+ public:
+  Painter(render::DrawList& list, int panel) : list_(list), panel_(panel) {}
+  const render::Transform& t() const { return list_.panels[panel_].transform; }
+  Path pixels(const Path& world) const {
+    Path out;
+    out.reserve(world.size());
+    for (const Point& w : world) out.push_back(t().to_pixel(w));
+    return out;
+  }
+  void path(const Path& world, double width, Color colour, std::vector<double> dash = {}) {
+    if (world.size() < 2) return;
+    render::Polyline l;
+    l.points = pixels(world);
+    l.width = width;
+    l.color = colour;
+    l.dash = std::move(dash);
+    l.clip = panel_;
+    list_.add(std::move(l));
+  }
+  void disc(const Point& world, double size, Color fill, Color stroke = {0, 0, 0, 0},
+            double stroke_width = 0) {
+    list_.add(render::Marker{t().to_pixel(world), render::MarkerShape::circle, size, fill, stroke,
+                             stroke_width, panel_});
+  }
+
+ private:
+  render::DrawList& list_;
+  int panel_;
+};
+
+}  // namespace
+
+CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render::Rect& area,
+                           double page_w, double page_h, int replay, int hover) {
+  const render::Style& st = render::default_style();
+  const render::View frame = render::parse_view(s.camera.frame);
+  CanvasDrawing out;
+  render::DrawList& list = out.list;
+  list.width = page_w;
+  list.height = page_h;
+  list.background = st.background;
+  list.add(render::FilledRect{area, st.background, {0, 0, 0, 0}, 0, -1});
+
+  const Scene2D g = scene_in_frame(p, frame);
+  const int M = p.options.M, T = p.config.T_f;
+  const std::vector<Path> finals =
+      paths_of(frame == render::View::agent ? p.traj_local : p.traj_world, M, T, g.target);
+  const ScoreRange range = score_range(p);
+  const bool bar = s.layers.colour_bar && s.colour_by_score && range.valid;
+
+  const double left = 46, bottom = 34, top = 30, right = bar ? 78 : 12;
+  render::Panel panel;
+  panel.viewport = {area.x + left, area.y + top, std::max(16.0, area.w - left - right),
+                    std::max(16.0, area.h - top - bottom)};
+  const render::Rect& v = panel.viewport;
+  Point lo, hi;
+  fit_box(g, finals, lo, hi);
+  const render::Transform fitted = render::Transform::fit(lo, hi, v);
+  out.fitted_pixels_per_metre = fitted.pixels_per_metre;
+  out.fitted_centre = fitted.to_world({v.x + 0.5 * v.w, v.y + 0.5 * v.h});
+  if (s.camera.fit) {
+    panel.transform = fitted;
+  } else {
+    const double ppm = s.camera.pixels_per_metre;
+    panel.transform.pixels_per_metre = ppm;
+    panel.transform.origin_x = v.x + 0.5 * v.w - ppm * s.camera.centre_x;
+    panel.transform.origin_y = v.y + 0.5 * v.h + ppm * s.camera.centre_y;
+  }
+  const Point vis_lo = panel.transform.to_world({v.x, v.y + v.h});
+  const Point vis_hi = panel.transform.to_world({v.x + v.w, v.y});
+  panel.axes.tick_step = render::nice_tick_step(std::max(vis_hi.x - vis_lo.x, vis_hi.y - vis_lo.y), 7);
+  if (frame == render::View::agent) panel.axes.x_label = "x along heading (m)";
+
+  const int S = static_cast<int>(p.sampling.steps.size());
+  const int position = s.position < 0 ? S + 1 : std::min(s.position, S + 1);
+  panel.title = render::prediction_caption(p) + " — " + position_name(p, position);
+  if (position < S) panel.title += s.x0 ? "  x̂₀" : "  y_η";
+  if (position == S + 1 && replay >= 0)
+    panel.title += "  NMS replay " + std::to_string(replay) + "/" + std::to_string(M);
+  const int id = list.add_panel(panel);
+  out.transform = panel.transform;
+  out.viewport = v;
+  Painter paint(list, id);
+  render::draw_panel_background(list, id, st.panel_background, st.grid);
+
+  if (s.layers.lanes)
+    for (const Path& lane : g.lanes) paint.path(lane, st.lane_width, st.lanes);
+  if (s.layers.neighbours) {
+    for (const auto& pieces : g.neighbour_pieces)
+      for (const Path& piece : pieces) paint.path(piece, st.neighbour_width, st.neighbours);
+    for (const auto& [nid, now] : g.neighbour_now) {
+      paint.disc(now, st.marker_size * 0.9, st.neighbours);
+      out.neighbours.push_back({nid, paint.t().to_pixel(now)});
+    }
+  }
+
+  auto colour_of = [&](int j) {
+    return s.colour_by_score && range.valid ? render::viridis(range.unit(p.scores[j])) : st.samples;
+  };
+  // Lowest score first, so the best are drawn on top.
+  std::vector<int> order(M);
+  std::iota(order.begin(), order.end(), 0);
+  if (range.valid)
+    std::stable_sort(order.begin(), order.end(), [&](int a, int b) { return p.scores[a] < p.scores[b]; });
+
+  std::vector<Path> shown;  // the trajectories the mouse can hit at this position
+  const auto& decisions = p.selection.decisions;
+  auto decided = [&](int j) {
+    return replay < 0 || (j < static_cast<int>(decisions.size()) && decisions[j].rank < replay);
+  };
+  auto is_kept = [&](int j) {
+    return j < static_cast<int>(decisions.size()) && decisions[j].kept;
+  };
+  if (position < S) {
+    shown = paths_of(render::step_positions(p, position, s.x0, frame), M, T, g.target);
+    if (s.ghost && position > 0) {
+      const std::vector<Path> before =
+          paths_of(render::step_positions(p, position - 1, s.x0, frame), M, T, g.target);
+      for (const Path& q : before) paint.path(q, 0.8, render::rgb_hex(0x9A9A9A, 0.25f));
+    }
+    if (s.layers.samples)
+      for (int j : order) paint.path(shown[j], st.sample_width, colour_of(j));
+  } else if (position == S) {
+    shown = finals;
+    if (s.layers.samples)
+      for (int j : order) paint.path(shown[j], st.sample_width, colour_of(j));
+  } else {
+    shown = finals;
+    if (s.layers.suppressed) {
+      for (int j = 0; j < M; ++j) {
+        if (is_kept(j) && decided(j)) continue;
+        const Color c = decided(j) ? st.suppressed : render::rgb_hex(0x9A9A9A, 0.15f);
+        paint.path(shown[j], st.suppressed_width, c);
+      }
+      for (int j = 0; j < M && j < static_cast<int>(decisions.size()); ++j) {
+        const int by = decisions[j].suppressed_by;
+        if (is_kept(j) || !decided(j) || by < 0 || by >= M) continue;
+        paint.path({shown[j].back(), shown[by].back()}, 0.7, st.suppression_link);
+      }
+    }
+    const bool circles = p.options.select.selector == SelectorKind::nms &&
+                         p.options.select.distance == TrajDistance::endpoint;
+    if (s.layers.omega && circles) {
+      const double r = p.options.select.omega * paint.t().pixels_per_metre;
+      for (int j : order)
+        if (is_kept(j) && decided(j))
+          list.add(render::Circle{paint.t().to_pixel(shown[j].back()), r, {0, 0, 0, 0},
+                                  st.omega_circle, st.omega_width, st.omega_dash, id});
+    }
+    if (s.layers.kept) {
+      for (int j : order) {
+        if (!is_kept(j) || !decided(j)) continue;
+        const Color c = s.colour_by_score && range.valid ? colour_of(j) : st.kept;
+        paint.path(shown[j], st.kept_width, c);
+        paint.disc(shown[j].back(), st.kept_width * 2.2, c);
+      }
+    }
+    if (replay >= 0 && replay < M) {
+      // The candidate NMS looks at next: thick, orange.
+      for (int j = 0; j < static_cast<int>(decisions.size()); ++j)
+        if (decisions[j].rank == replay) paint.path(shown[j], 3.0, st.target);
+    }
+  }
+
+  // One sample across the steps: its endpoint at every step up to this one.
+  if (s.follow >= 0 && s.follow < M && S > 0) {
+    Path trail;
+    const int last = std::min(position, S - 1);
+    for (int k = 0; k <= last; ++k) {
+      const std::vector<float> pos = render::step_positions(p, k, s.x0, frame);
+      const size_t e = (static_cast<size_t>(s.follow) * T + (T - 1)) * 2;
+      trail.push_back({pos[e], pos[e + 1]});
+    }
+    if (position >= S) trail.push_back(finals[s.follow].back());
+    paint.path(trail, 1.2, st.text, {4, 3});
+    for (const Point& q : trail) paint.disc(q, 4, st.text);
+    paint.path(shown[s.follow], 3.2, render::rgb_hex(0x000000));
+    paint.path(shown[s.follow], 2.0, colour_of(s.follow));
+  }
+
+  if (s.layers.truth && g.truth.size() > 1) {
+    paint.path(g.truth, st.truth_width, st.ground_truth, st.truth_dash);
+    list.add(render::Marker{paint.t().to_pixel(g.truth.back()), render::MarkerShape::cross,
+                            st.marker_size, {}, st.ground_truth, 1.6, id});
+  }
+  if (s.layers.history) {
+    paint.path(g.history, st.history_width, st.history);
+    for (size_t i = 0; i + 1 < g.history.size(); ++i)
+      paint.disc(g.history[i], st.history_width * 1.8, st.history);
+  }
+  paint.disc(g.target, st.marker_size, st.target, st.history, 1.0);
+
+  // Picked and hovered trajectories go on top with a dark outline so they read on any colour.
+  for (int j : {s.highlight, hover}) {
+    if (j < 0 || j >= M) continue;
+    paint.path(shown[j], 4.0, render::rgb_hex(0x000000, 0.85f));
+    paint.path(shown[j], 2.4, colour_of(j).with_alpha(1.f));
+  }
+
+  render::draw_panel_frame(list, id, st.frame, st.text, st.label_size, true);
+  list.add(render::Text{panel.axes.x_label, {v.x + 0.5 * v.w, v.y + v.h + 1.6 * st.label_size},
+                        st.label_size, render::Anchor::top, st.text, -1});
+  list.add(render::Text{panel.axes.y_label, {v.x - 6, v.y - 3}, st.label_size,
+                        render::Anchor::bottom_right, st.text, -1});
+  if (bar) {
+    render::ColorBar cb;
+    cb.rect = {v.x + v.w + 14, v.y + 18, 14, std::min(260.0, std::max(60.0, v.h - 40))};
+    cb.colors = render::viridis_ramp(64);
+    cb.low = range.low;
+    cb.high = range.high;
+    cb.label = "score Ŝ";
+    cb.text_size = st.label_size;
+    cb.text_color = st.text;
+    list.add(cb);
+  }
+
+  for (int j = 0; j < M; ++j) out.hits.push_back({j, paint.pixels(shown[j])});
+  return out;
+}
+
+namespace {
+
+double distance_to_path(const Point& q, const Path& path) {
+  double best = 1e300;
+  for (size_t i = 0; i + 1 < path.size(); ++i) {
+    const Point& a = path[i];
+    const Point& b = path[i + 1];
+    const double dx = b.x - a.x, dy = b.y - a.y;
+    const double len2 = dx * dx + dy * dy;
+    double t = len2 > 0 ? ((q.x - a.x) * dx + (q.y - a.y) * dy) / len2 : 0;
+    t = std::clamp(t, 0.0, 1.0);
+    const double ex = a.x + t * dx - q.x, ey = a.y + t * dy - q.y;
+    best = std::min(best, ex * ex + ey * ey);
+  }
+  return std::sqrt(best);
+}
+
+}  // namespace
+
+void View::canvas_tooltip(int j) {
+  const Prediction& p = *prediction_;
+  ImGui::Text("sample %d", j);
+  if (j < static_cast<int>(p.scores.size()))
+    ImGui::Text("score Ŝ %.4f   p %.4f", p.scores[j], j < static_cast<int>(p.probs.size()) ? p.probs[j] : 0.f);
+  if (j < static_cast<int>(p.selection.decisions.size())) {
+    const Decision& d = p.selection.decisions[j];
+    ImGui::Text("rank %d of %d", d.rank, p.options.M);
+    if (d.kept && d.filled) ImGui::Text("kept #%d by the fill rule", d.kept_order + 1);
+    else if (d.kept) ImGui::Text("kept #%d", d.kept_order + 1);
+    else if (d.suppressed_by >= 0)
+      ImGui::Text("suppressed by %d at %.2f m", d.suppressed_by, d.distance);
+    else ImGui::TextUnformatted("not kept (K were kept before its turn)");
+  }
+  if (p.has_truth && j < static_cast<int>(p.metrics.psi_all.size())) {
+    ImGui::Text("ψ %.3f   ADE %.3f m   FDE %.3f m", p.metrics.psi_all[j], p.metrics.ade_all[j],
+                p.metrics.fde_all[j]);
+    if (j == p.metrics.oracle_index) ImGui::TextUnformatted("the oracle (best ψ of all M)");
+  } else {
+    ImGui::TextDisabled("no ground truth: no ψ, ADE, FDE");
+  }
+}
+
+void View::canvas_panel(const render::Rect& area) {
+  ImGui::SetNextWindowPos(ImVec2(static_cast<float>(area.x), static_cast<float>(area.y)),
+                          ImGuiCond_Always);
+  ImGui::SetNextWindowSize(ImVec2(static_cast<float>(area.w), static_cast<float>(area.h)),
+                           ImGuiCond_Always);
+  ImGui::PushStyleVar(ImGuiStyleVar_WindowPadding, ImVec2(0, 0));
+  ImGui::Begin("##canvas", nullptr,
+               ImGuiWindowFlags_NoDecoration | ImGuiWindowFlags_NoBackground |
+                   ImGuiWindowFlags_NoSavedSettings | ImGuiWindowFlags_NoBringToFrontOnFocus |
+                   ImGuiWindowFlags_NoMove | ImGuiWindowFlags_NoScrollWithMouse);
+  ImGui::PopStyleVar();
+  canvas_ready_ = false;
+  canvas_area_ = area;
+  if (!prediction_) {
+    const char* what = !model_ ? "Open a model and a scene (left panel)."
+                       : !have_sample_ ? "Open a scene or a dataset split (left panel)."
+                                       : "Predicting…";
+    ImGui::SetCursorPos(ImVec2(20, 20));
+    ImGui::TextUnformatted(what);
+    ImGui::End();
+    return;
+  }
+  const ImGuiIO& io = ImGui::GetIO();
+  try {
+    canvas_ = build_canvas(*prediction_, state_, area, io.DisplaySize.x, io.DisplaySize.y,
+                           state_.panels.scorer ? replay_ : -1,
+                           hover_ >= 0 ? hover_ : mouse_hover_);
+    canvas_ready_ = true;
+  } catch (const std::exception& e) {
+    report(std::string("canvas: ") + e.what());
+    ImGui::End();
+    return;
+  }
+  ImGui::SetCursorScreenPos(ImVec2(static_cast<float>(area.x), static_cast<float>(area.y)));
+  ImGui::InvisibleButton("##scene", ImVec2(static_cast<float>(area.w), static_cast<float>(area.h)),
+                         ImGuiButtonFlags_MouseButtonLeft | ImGuiButtonFlags_MouseButtonMiddle);
+  const bool hovered = ImGui::IsItemHovered();
+  Camera& cam = state_.camera;
+  auto unfit = [&] {
+    if (!cam.fit) return;
+    cam.fit = false;
+    cam.centre_x = canvas_.fitted_centre.x;
+    cam.centre_y = canvas_.fitted_centre.y;
+    cam.pixels_per_metre = canvas_.fitted_pixels_per_metre;
+  };
+  if (ImGui::IsItemActive() && (ImGui::IsMouseDragging(ImGuiMouseButton_Left) ||
+                                ImGui::IsMouseDragging(ImGuiMouseButton_Middle))) {
+    unfit();
+    cam.centre_x -= io.MouseDelta.x / cam.pixels_per_metre;
+    cam.centre_y += io.MouseDelta.y / cam.pixels_per_metre;
+  }
+  if (hovered && io.MouseWheel != 0) {
+    unfit();
+    // Zoom round the cursor: the world point under it stays under it.
+    const render::Point under = canvas_.transform.to_world({io.MousePos.x, io.MousePos.y});
+    const double factor = std::pow(1.15, io.MouseWheel);
+    cam.pixels_per_metre = std::clamp(cam.pixels_per_metre * factor, 0.5, 5000.0);
+    const render::Rect& v = canvas_.viewport;
+    cam.centre_x = under.x - (io.MousePos.x - (v.x + 0.5 * v.w)) / cam.pixels_per_metre;
+    cam.centre_y = under.y + (io.MousePos.y - (v.y + 0.5 * v.h)) / cam.pixels_per_metre;
+  }
+  const render::Point mouse{io.MousePos.x, io.MousePos.y};
+  int under_mouse = -1;
+  mouse_hover_ = -1;
+  if (hovered && canvas_.viewport.contains(mouse) && !ImGui::IsMouseDragging(ImGuiMouseButton_Left)) {
+    double best = 6.0 * ui_scale;
+    for (const CanvasHit& h : canvas_.hits) {
+      const double d = distance_to_path(mouse, h.pixels);
+      if (d < best) best = d, under_mouse = h.sample;
+    }
+    int64_t neighbour = -1;
+    for (const auto& n : canvas_.neighbours) {
+      const double dx = n.pixel.x - mouse.x, dy = n.pixel.y - mouse.y;
+      if (std::sqrt(dx * dx + dy * dy) < 7.0 * ui_scale) neighbour = n.id;
+    }
+    if (neighbour >= 0) {
+      ImGui::SetTooltip("agent %lld — click to make it the target", static_cast<long long>(neighbour));
+      if (ImGui::IsMouseReleased(ImGuiMouseButton_Left) && io.MouseDragMaxDistanceSqr[0] < 16) {
+        const SampleRef here = windows_[source_.index];
+        bool found = false;
+        for (int i = 0; i < static_cast<int>(windows_.size()) && !found; ++i) {
+          const SampleRef& r = windows_[i];
+          if (r.scene == here.scene && r.frame == here.frame &&
+              scenes_[r.scene].agents[r.agent].id == neighbour) {
+            open_window(i);
+            found = true;
+          }
+        }
+        if (!found)
+          report("agent " + std::to_string(neighbour) + " has no complete history window at " +
+                 "frame " + std::to_string(here.frame));
+      }
+    } else if (under_mouse >= 0) {
+      mouse_hover_ = under_mouse;
+      ImGui::BeginTooltip();
+      canvas_tooltip(under_mouse);
+      ImGui::EndTooltip();
+      if (ImGui::IsMouseReleased(ImGuiMouseButton_Left) && io.MouseDragMaxDistanceSqr[0] < 16)
+        state_.highlight = state_.highlight == under_mouse ? -1 : under_mouse;
+    }
+  }
+  // A hover set by a script has no mouse: show its tooltip at the trajectory's end.
+  if (under_mouse < 0 && hover_ >= 0 && hover_ < static_cast<int>(canvas_.hits.size()) &&
+      !canvas_.hits[hover_].pixels.empty()) {
+    const render::Point end = canvas_.hits[hover_].pixels.back();
+    ImGui::SetNextWindowPos(ImVec2(static_cast<float>(end.x) + 14, static_cast<float>(end.y) + 14));
+    ImGui::Begin("##scripted hover", nullptr,
+                 ImGuiWindowFlags_Tooltip | ImGuiWindowFlags_NoDecoration |
+                     ImGuiWindowFlags_AlwaysAutoResize | ImGuiWindowFlags_NoInputs |
+                     ImGuiWindowFlags_NoSavedSettings);
+    canvas_tooltip(hover_);
+    ImGui::End();
+  }
+  ImGui::End();
+}
+
+}  // namespace dice::view

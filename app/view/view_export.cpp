@@ -1,0 +1,163 @@
+// Export: the canvas as shown (PNG through the same GL backend as `dice render`, SVG through
+// the same SVG backend), the panel figure exactly as `dice render --layout panel` draws it,
+// the trace JSON, the view state, and the `dice render` command line that reproduces the view.
+#include <imgui.h>
+
+#include <cstdio>
+#include <filesystem>
+
+#include "app/view/view.h"
+#include "render/image_io.h"
+#include "render/svg_backend.h"
+
+namespace dice::view {
+namespace {
+
+std::string quoted(const std::string& s) {
+  if (s.find_first_of(" \t'\"$\\") == std::string::npos && !s.empty()) return s;
+  std::string out = "'";
+  for (char c : s) out += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return out + "'";
+}
+
+void make_parent_dir(const std::string& path) {
+  const std::filesystem::path parent = std::filesystem::path(path).parent_path();
+  std::error_code ignored;
+  if (!parent.empty()) std::filesystem::create_directories(parent, ignored);
+}
+
+render::FigureOptions panel_options(const Prediction& p, const ViewState& s, double w, double h) {
+  render::FigureOptions o;
+  o.width = w;
+  o.height = h;
+  o.view = render::parse_view(s.camera.frame);
+  o.show_x0 = s.x0;
+  const int S = static_cast<int>(p.sampling.steps.size());
+  const int position = s.position < 0 ? S + 1 : s.position;
+  // The panel layout shows a trace step or the final selection; "scored" has no panel of its
+  // own there, so it maps to the selection.
+  o.step = position < S ? position : -1;
+  return o;
+}
+
+}  // namespace
+
+std::string dice_render_command(const Source& source, const Prediction& p, const ViewState& s,
+                                const std::string& out) {
+  const PredictOptions& o = p.options;
+  std::string c = "dice render --model " + quoted(source.model_path);
+  if (!source.scene_path.empty()) {
+    c += " --scene " + quoted(source.scene_path);
+  } else {
+    if (!source.data_dir.empty()) c += " --data " + quoted(source.data_dir);
+    c += " --fold " + source.fold + " --split " + source.split;
+  }
+  char knobs[256];
+  std::snprintf(knobs, sizeof knobs,
+                " --index %d --samples %d --steps %d --sampler %s --seed %llu --k %d --select %s"
+                " --omega %g",
+                source.index, o.M, o.steps, sampler_name(o.sampler),
+                static_cast<unsigned long long>(o.seed), o.select.K,
+                selector_name(o.select.selector), o.select.omega);
+  c += knobs;
+  c += " --layout panel --view " + s.camera.frame;
+  const render::FigureOptions f = panel_options(p, s, 0, 0);
+  if (f.step >= 0) c += " --step " + std::to_string(f.step);
+  if (s.x0 && f.step >= 0) c += " --x0";
+  return c + " --out " + quoted(out);
+}
+
+render::DrawList View::export_list() const {
+  // The canvas's own size, moved to the page origin: the file shows what the window shows.
+  const render::Rect area{0, 0, canvas_area_.w > 0 ? canvas_area_.w : 1000.0,
+                          canvas_area_.h > 0 ? canvas_area_.h : 750.0};
+  return build_canvas(*prediction_, state_, area, area.w, area.h,
+                      state_.panels.scorer ? replay_ : -1, -1)
+      .list;
+}
+
+void View::export_view_png(const std::string& path) {
+  if (!prediction_) fail("nothing to export yet");
+  make_parent_dir(path);
+  render::write_png(renderer_.render(export_list(), 1.0), path);
+  last_export_ = "wrote " + path;
+}
+
+void View::export_view_svg(const std::string& path) {
+  if (!prediction_) fail("nothing to export yet");
+  make_parent_dir(path);
+  render::write_svg(export_list(), path);
+  last_export_ = "wrote " + path;
+}
+
+void View::export_panel_figure(const std::string& path) {
+  if (!prediction_) fail("nothing to export yet");
+  make_parent_dir(path);
+  const render::DrawList list = render::panel_figure(*prediction_, panel_options(*prediction_, state_, 1000, 750));
+  const bool svg = path.size() > 4 && path.substr(path.size() - 4) == ".svg";
+  if (svg) render::write_svg(list, path);
+  else render::write_png(renderer_.render(list, 1.0), path);
+  last_export_ = "wrote " + path + " — the same figure as: " +
+                 dice_render_command(source_, *prediction_, state_, path);
+}
+
+void View::export_trace(const std::string& path) {
+  if (!prediction_) fail("nothing to export yet");
+  make_parent_dir(path);
+  write_trace(*prediction_, path);
+  last_export_ = "wrote " + path;
+}
+
+void View::export_panel() {
+  if (!prediction_) {
+    ImGui::TextDisabled("no prediction yet");
+    return;
+  }
+  ImGui::InputText("file stem", export_field_, sizeof export_field_);
+  const std::string stem = export_field_;
+  auto attempt = [&](auto&& action) {
+    try {
+      action();
+    } catch (const std::exception& e) {
+      report(e.what());
+    }
+  };
+  if (ImGui::Button("view PNG")) attempt([&] { export_view_png(stem + ".png"); });
+  ImGui::SameLine();
+  if (ImGui::Button("view SVG")) attempt([&] { export_view_svg(stem + ".svg"); });
+  ImGui::SameLine();
+  if (ImGui::Button("panel PNG")) attempt([&] { export_panel_figure(stem + "_panel.png"); });
+  ImGui::SameLine();
+  if (ImGui::Button("panel SVG")) attempt([&] { export_panel_figure(stem + "_panel.svg"); });
+  if (ImGui::Button("trace JSON")) attempt([&] { export_trace(stem + ".trace.json"); });
+  ImGui::SameLine();
+  if (ImGui::Button("save view state")) attempt([&] {
+      make_parent_dir(stem + ".state.json");
+      save_state(state_, stem + ".state.json");
+      last_export_ = "wrote " + stem + ".state.json";
+    });
+  ImGui::SameLine();
+  if (ImGui::Button("load view state")) attempt([&] {
+      const Knobs before = state_.knobs;
+      state_ = load_state(stem + ".state.json");
+      if (before.M != state_.knobs.M || before.steps != state_.knobs.steps ||
+          before.seed != state_.knobs.seed || before.sampler != state_.knobs.sampler)
+        request_prediction();
+      else
+        apply_selection();
+      last_export_ = "read " + stem + ".state.json";
+    });
+  ImGui::TextDisabled("view: the canvas as shown; panel: exactly what this command draws:");
+  std::string command = dice_render_command(source_, *prediction_, state_, stem + "_panel.png");
+  ImGui::PushTextWrapPos(0);
+  ImGui::TextUnformatted(command.c_str());
+  ImGui::PopTextWrapPos();
+  if (ImGui::SmallButton("copy command")) ImGui::SetClipboardText(command.c_str());
+  if (!last_export_.empty()) {
+    ImGui::PushTextWrapPos(0);
+    ImGui::TextDisabled("%s", last_export_.c_str());
+    ImGui::PopTextWrapPos();
+  }
+}
+
+}  // namespace dice::view

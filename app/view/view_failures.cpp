@@ -1,0 +1,182 @@
+// Failure finder: dice::evaluate over every window of the open source (scene or split) on a
+// thread of its own, with a progress bar; then the agents sorted by regret or by the score
+// rank of their oracle sample. Clicking one opens it.
+#include <imgui.h>
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+#include "app/view/view.h"
+
+namespace dice::view {
+
+bool View::evaluating() const { return eval_.running.load(); }
+
+void View::start_evaluation() {
+  if (evaluating()) return;
+  if (!model_ || windows_.empty()) {
+    report("the failure finder needs a model and an open scene or split");
+    return;
+  }
+  if (eval_.thread.joinable()) eval_.thread.join();
+  EvalOptions options;
+  try {
+    options.predict = predict_options();
+    validate_options(options.predict, model_->config());
+  } catch (const std::exception& e) {
+    report(e.what());
+    return;
+  }
+  options.predict.record_trace = false;  // a whole split: keep only what the table needs
+  options.Ks = {state_.knobs.K};
+  options.limit = std::max(0, eval_limit_);
+  options.stride = std::max(1, eval_stride_);
+  eval_.done = 0;
+  eval_.total = static_cast<int>(windows_.size());
+  eval_.running = true;
+  eval_.K = state_.knobs.K;
+  eval_.error.clear();
+  eval_.result.reset();
+  // The thread gets its own copies: the user may open another source while it runs.
+  eval_.thread = std::thread([this, model = model_, scenes = scenes_, windows = windows_, options] {
+    std::optional<EvalResult> result;
+    std::string error;
+    try {
+      result = evaluate(*model, scenes, windows, options, [this](int done, int total) {
+        eval_.done = done;
+        eval_.total = total;
+      });
+    } catch (const std::exception& e) {
+      error = e.what();
+    }
+    std::lock_guard<std::mutex> lock(eval_.mutex);
+    eval_.result = std::move(result);
+    eval_.error = error;
+    eval_.running = false;
+  });
+}
+
+void View::poll_evaluation() {
+  if (evaluating() || !eval_.thread.joinable()) return;
+  eval_.thread.join();
+  std::lock_guard<std::mutex> lock(eval_.mutex);
+  if (!eval_.error.empty()) report("failure finder: " + eval_.error);
+  if (eval_.result) {
+    eval_result_ = std::move(eval_.result);
+    eval_K_ = eval_.K;
+  }
+  eval_.result.reset();
+}
+
+void View::failures_panel() {
+  ImGui::SetNextItemWidth(100 * static_cast<float>(ui_scale));
+  ImGui::InputInt("limit (0 = all)", &eval_limit_);
+  ImGui::SameLine();
+  ImGui::SetNextItemWidth(100 * static_cast<float>(ui_scale));
+  ImGui::InputInt("stride", &eval_stride_);
+  eval_limit_ = std::max(0, eval_limit_);
+  eval_stride_ = std::max(1, eval_stride_);
+  if (evaluating()) ImGui::BeginDisabled();
+  if (ImGui::Button("Evaluate the split")) start_evaluation();
+  if (evaluating()) ImGui::EndDisabled();
+  ImGui::SameLine();
+  ImGui::TextDisabled("with the current knobs, K = %d", state_.knobs.K);
+  if (evaluating()) {
+    const int total = std::max(1, eval_.total.load());
+    const int done = eval_.done.load();
+    char text[64];
+    std::snprintf(text, sizeof text, "%d / %d agents", done, total);
+    ImGui::ProgressBar(static_cast<float>(done) / total, ImVec2(-1, 0), text);
+  }
+  if (!eval_result_) {
+    ImGui::TextDisabled("evaluate to list the agents by regret");
+    return;
+  }
+  const EvalResult& r = *eval_result_;
+  if (!r.at_k.empty())
+    ImGui::Text("%d agents · minADE_%d %.2f · minFDE_%d %.2f · regret %.2f m · ρ %.2f · %.1f s",
+                r.agents, eval_K_, r.at_k[0].min_ade, eval_K_, r.at_k[0].min_fde,
+                r.at_k[0].regret, r.mean_rank_corr, r.wall_seconds);
+  if (ImGui::RadioButton("by regret", &failures_sort_, 0)) failures_header_sort_ = false;
+  ImGui::SameLine();
+  if (ImGui::RadioButton("by oracle rank", &failures_sort_, 1)) failures_header_sort_ = false;
+
+  const int n = static_cast<int>(r.per_agent.size());
+  std::vector<int> rows(n);
+  std::iota(rows.begin(), rows.end(), 0);
+  auto regret = [&](int i) {
+    const AgentEval& a = r.per_agent[i];
+    return a.min_fde.empty() ? 0.0 : a.min_fde[0] - a.oracle_fde;
+  };
+  auto value = [&](int column, int i) -> double {
+    const AgentEval& a = r.per_agent[i];
+    switch (column) {
+      case 0: return a.index;
+      case 1: return static_cast<double>(a.agent);
+      case 2: return static_cast<double>(a.frame);
+      case 3: return a.min_fde.empty() ? 0 : a.min_fde[0];
+      case 4: return a.oracle_fde;
+      case 5: return regret(i);
+      case 6: return a.oracle_rank;
+      default: return std::isnan(a.rank_corr) ? -2 : a.rank_corr;
+    }
+  };
+  const ImGuiTableFlags flags = ImGuiTableFlags_Sortable | ImGuiTableFlags_RowBg |
+                                ImGuiTableFlags_ScrollY | ImGuiTableFlags_BordersInnerV |
+                                ImGuiTableFlags_SizingFixedFit;
+  if (!ImGui::BeginTable("##agents by failure", 8, flags, ImVec2(0, ImGui::GetContentRegionAvail().y)))
+    return;
+  ImGui::TableSetupScrollFreeze(0, 1);
+  ImGui::TableSetupColumn("window");
+  ImGui::TableSetupColumn("agent");
+  ImGui::TableSetupColumn("frame");
+  ImGui::TableSetupColumn("minFDE_K");
+  ImGui::TableSetupColumn("oracle FDE");
+  ImGui::TableSetupColumn("regret", ImGuiTableColumnFlags_PreferSortDescending);
+  ImGui::TableSetupColumn("oracle rank", ImGuiTableColumnFlags_PreferSortDescending);
+  ImGui::TableSetupColumn("ρ");
+  ImGui::TableHeadersRow();
+  // The radio buttons pick the failure ordering; a click on a header overrides it.
+  int column = failures_sort_ == 0 ? 5 : 6;
+  bool ascending = false;
+  if (ImGuiTableSortSpecs* specs = ImGui::TableGetSortSpecs(); specs && specs->SpecsCount > 0) {
+    if (specs->SpecsDirty && frames_ > 1) failures_header_sort_ = true;
+    specs->SpecsDirty = false;
+    if (failures_header_sort_) {
+      column = specs->Specs[0].ColumnIndex;
+      ascending = specs->Specs[0].SortDirection == ImGuiSortDirection_Ascending;
+    }
+  }
+  std::stable_sort(rows.begin(), rows.end(), [&](int a, int b) {
+    const double va = value(column, a), vb = value(column, b);
+    return ascending ? va < vb : va > vb;
+  });
+  for (int i : rows) {
+    const AgentEval& a = r.per_agent[i];
+    ImGui::TableNextRow();
+    ImGui::TableNextColumn();
+    char label[32];
+    std::snprintf(label, sizeof label, "%d", a.index);
+    if (ImGui::Selectable(label, a.index == source_.index, ImGuiSelectableFlags_SpanAllColumns))
+      open_window(a.index);
+    ImGui::TableNextColumn();
+    ImGui::Text("%lld", static_cast<long long>(a.agent));
+    ImGui::TableNextColumn();
+    ImGui::Text("%lld", static_cast<long long>(a.frame));
+    ImGui::TableNextColumn();
+    ImGui::Text("%.2f", a.min_fde.empty() ? 0.0 : a.min_fde[0]);
+    ImGui::TableNextColumn();
+    ImGui::Text("%.2f", a.oracle_fde);
+    ImGui::TableNextColumn();
+    ImGui::Text("%.2f", regret(i));
+    ImGui::TableNextColumn();
+    ImGui::Text("%d", a.oracle_rank);
+    ImGui::TableNextColumn();
+    if (std::isnan(a.rank_corr)) ImGui::TextDisabled("–");
+    else ImGui::Text("%.2f", a.rank_corr);
+  }
+  ImGui::EndTable();
+}
+
+}  // namespace dice::view

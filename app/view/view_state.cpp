@@ -1,0 +1,134 @@
+#include "app/view/view_state.h"
+
+#include <nlohmann/json.hpp>
+
+#include "core/common.h"
+
+namespace dice::view {
+namespace {
+
+using nlohmann::json;
+
+constexpr int kStateVersion = 1;
+
+// Reads `key` into `value` when present; a value of the wrong type names its field.
+template <class T>
+void read(const json& object, const char* section, const char* key, T& value) {
+  if (!object.is_object() || !object.contains(key)) return;
+  try {
+    value = object.at(key).get<T>();
+  } catch (const json::exception&) {
+    fail(std::string("view state: ") + section + "." + key + " has the wrong type (" +
+         object.at(key).type_name() + ")");
+  }
+}
+
+const json& section(const json& root, const char* name) {
+  static const json empty = json::object();
+  return root.contains(name) ? root.at(name) : empty;
+}
+
+}  // namespace
+
+json state_to_json(const ViewState& s) {
+  json j;
+  j["version"] = kStateVersion;
+  j["camera"] = {{"frame", s.camera.frame},
+                 {"fit", s.camera.fit},
+                 {"centre_x", s.camera.centre_x},
+                 {"centre_y", s.camera.centre_y},
+                 {"pixels_per_metre", s.camera.pixels_per_metre}};
+  j["timeline"] = {{"position", s.position}, {"x0", s.x0},       {"ghost", s.ghost},
+                   {"follow", s.follow},     {"playing", s.playing}, {"loop", s.loop},
+                   {"speed", s.speed}};
+  j["highlight"] = s.highlight;
+  j["colour_by_score"] = s.colour_by_score;
+  const Layers& l = s.layers;
+  j["layers"] = {{"lanes", l.lanes},           {"neighbours", l.neighbours},
+                 {"history", l.history},       {"truth", l.truth},
+                 {"samples", l.samples},       {"kept", l.kept},
+                 {"suppressed", l.suppressed}, {"omega", l.omega},
+                 {"colour_bar", l.colour_bar}};
+  const Knobs& k = s.knobs;
+  j["knobs"] = {{"M", k.M},       {"steps", k.steps},       {"sampler", k.sampler},
+                {"seed", k.seed}, {"K", k.K},               {"selector", k.selector},
+                {"omega", k.omega}};
+  const Panels& p = s.panels;
+  j["panels"] = {{"open", p.open},       {"timeline", p.timeline}, {"scorer", p.scorer},
+                 {"failures", p.failures}, {"export", p.export_panel}};
+  return j;
+}
+
+ViewState state_from_json(const json& root) {
+  if (!root.is_object()) fail("view state: expected a JSON object");
+  ViewState s;
+  int version = kStateVersion;
+  read(root, "", "version", version);
+  if (version > kStateVersion)
+    fail("view state: version " + std::to_string(version) + " is newer than this viewer (" +
+         std::to_string(kStateVersion) + ")");
+  const json& c = section(root, "camera");
+  read(c, "camera", "frame", s.camera.frame);
+  if (s.camera.frame != "world" && s.camera.frame != "agent")
+    fail("view state: camera.frame must be world or agent, not '" + s.camera.frame + "'");
+  read(c, "camera", "fit", s.camera.fit);
+  read(c, "camera", "centre_x", s.camera.centre_x);
+  read(c, "camera", "centre_y", s.camera.centre_y);
+  read(c, "camera", "pixels_per_metre", s.camera.pixels_per_metre);
+  if (!(s.camera.pixels_per_metre > 0)) s.camera.pixels_per_metre = 40;
+  const json& t = section(root, "timeline");
+  read(t, "timeline", "position", s.position);
+  read(t, "timeline", "x0", s.x0);
+  read(t, "timeline", "ghost", s.ghost);
+  read(t, "timeline", "follow", s.follow);
+  read(t, "timeline", "playing", s.playing);
+  read(t, "timeline", "loop", s.loop);
+  read(t, "timeline", "speed", s.speed);
+  read(root, "", "highlight", s.highlight);
+  read(root, "", "colour_by_score", s.colour_by_score);
+  const json& l = section(root, "layers");
+  read(l, "layers", "lanes", s.layers.lanes);
+  read(l, "layers", "neighbours", s.layers.neighbours);
+  read(l, "layers", "history", s.layers.history);
+  read(l, "layers", "truth", s.layers.truth);
+  read(l, "layers", "samples", s.layers.samples);
+  read(l, "layers", "kept", s.layers.kept);
+  read(l, "layers", "suppressed", s.layers.suppressed);
+  read(l, "layers", "omega", s.layers.omega);
+  read(l, "layers", "colour_bar", s.layers.colour_bar);
+  const json& k = section(root, "knobs");
+  read(k, "knobs", "M", s.knobs.M);
+  read(k, "knobs", "steps", s.knobs.steps);
+  read(k, "knobs", "sampler", s.knobs.sampler);
+  read(k, "knobs", "seed", s.knobs.seed);
+  read(k, "knobs", "K", s.knobs.K);
+  read(k, "knobs", "selector", s.knobs.selector);
+  read(k, "knobs", "omega", s.knobs.omega);
+  const json& p = section(root, "panels");
+  read(p, "panels", "open", s.panels.open);
+  read(p, "panels", "timeline", s.panels.timeline);
+  read(p, "panels", "scorer", s.panels.scorer);
+  read(p, "panels", "failures", s.panels.failures);
+  read(p, "panels", "export", s.panels.export_panel);
+  return s;
+}
+
+void save_state(const ViewState& state, const std::string& path) {
+  write_file_atomic(path, state_to_json(state).dump(2) + "\n");
+}
+
+ViewState load_state(const std::string& path) {
+  json root;
+  try {
+    root = json::parse(read_file(path));
+  } catch (const json::parse_error& e) {
+    fail(path + ": not valid JSON (" + e.what() + ")");
+  }
+  try {
+    return state_from_json(root);
+  } catch (const Error& e) {
+    fail(path + ": " + e.what());
+  }
+}
+
+}  // namespace dice::view

@@ -1,0 +1,75 @@
+// What the viewer shows and how, as plain data: saved and restored as JSON so a view can be
+// shared, scripted or reopened. Nothing here is a model quantity; knobs are the inputs of
+// dice::predict and dice::reselect.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include <nlohmann/json_fwd.hpp>
+
+namespace dice::view {
+
+struct Layers {
+  bool lanes = true;
+  bool neighbours = true;
+  bool history = true;
+  bool truth = true;
+  bool samples = true;     // all M at a DDIM step or at "scored"
+  bool kept = true;        // at "selected"
+  bool suppressed = true;  // at "selected", with the link to the suppressor
+  bool omega = true;       // ω circles round kept endpoints (NMS, endpoint distance)
+  bool colour_bar = true;
+};
+
+struct Knobs {
+  // Re-run the sampler when changed.
+  int M = 100;
+  int steps = 10;
+  std::string sampler = "ddim";
+  uint64_t seed = 0;
+  // Re-run only the selection when changed.
+  int K = 20;
+  std::string selector = "nms";
+  double omega = 1.0;
+};
+
+struct Camera {
+  std::string frame = "world";  // "world" | "agent" (render::View)
+  bool fit = true;              // follow the prediction's extent; pan/zoom turns it off
+  double centre_x = 0, centre_y = 0;  // metres, in the chosen frame
+  double pixels_per_metre = 40;
+};
+
+struct Panels {
+  bool open = true;       // source, agents, knobs, layers
+  bool timeline = true;
+  bool scorer = false;
+  bool failures = false;
+  bool export_panel = false;
+};
+
+struct ViewState {
+  Camera camera;
+  int position = -1;        // timeline: trace step s, then "scored", then "selected"; −1 = last
+  bool x0 = false;          // per step: predicted x̂0 instead of the noisy y_η
+  bool ghost = false;       // the previous step, faint, behind the current one
+  int follow = -1;          // one sample traced across steps (−1: none)
+  int highlight = -1;       // sample picked in the scorer table or by clicking
+  bool colour_by_score = true;
+  bool playing = false;
+  bool loop = true;
+  double speed = 2.0;       // timeline positions per second
+  Layers layers;
+  Knobs knobs;
+  Panels panels;
+};
+
+nlohmann::json state_to_json(const ViewState& state);
+// Missing fields keep their defaults (older files stay readable); a wrong type throws
+// dice::Error naming the field.
+ViewState state_from_json(const nlohmann::json& json);
+void save_state(const ViewState& state, const std::string& path);  // atomic
+ViewState load_state(const std::string& path);                     // throws dice::Error
+
+}  // namespace dice::view
