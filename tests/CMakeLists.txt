@@ -18,3 +18,12 @@ target_compile_definitions(dice_render_tests PRIVATE
   DICE_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden"
   DICE_SCREENSHOT_DIR="${PROJECT_SOURCE_DIR}/screenshots")
 catch_discover_tests(dice_render_tests)
+
+# dice-view under Xvfb: scripted steps, panels and screenshots (skipped without xvfb-run).
+add_executable(dice_png_check ${CMAKE_CURRENT_SOURCE_DIR}/png_check.cpp)
+target_link_libraries(dice_png_check PRIVATE dice_render)
+add_test(NAME dice_view_smoke
+         COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/view_smoke.sh $<TARGET_FILE:dice-view>
+                 $<TARGET_FILE:dice_png_check> ${PROJECT_SOURCE_DIR}
+                 ${CMAKE_CURRENT_BINARY_DIR}/view_smoke)
+set_tests_properties(dice_view_smoke PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)

@@ -110,7 +110,7 @@ Args parse_args(int argc, char** argv, const std::string& assets) {
 // rasterised at the device pixel size so text stays sharp on HiDPI screens.
 void load_font(const std::string& assets, double ui_scale) {
   ImGuiIO& io = ImGui::GetIO();
-  static const ImWchar ranges[] = {0x0020, 0x00FF, 0x0300, 0x036F, 0x0370, 0x03FF, 0x2000, 0x206F,
+  static const ImWchar ranges[] = {0x0020, 0x00FF, 0x0100, 0x017F, 0x0300, 0x036F, 0x0370, 0x03FF, 0x2000, 0x206F,
                                    0x2070, 0x209F, 0x2190, 0x21FF, 0x2200, 0x22FF, 0x25A0, 0x25FF,
                                    0};
   const std::string path = assets + "/fonts/DejaVuSans.ttf";

@@ -337,6 +337,9 @@ void View::draw_canvas(double device_scale, int framebuffer_width, int framebuff
 
 void View::after_frame(const FrameTarget& target) {
   if (pending_screenshot_.empty()) return;
+  // Tables and auto-sized windows that appeared with the last command settle over a few
+  // frames; capture once they have.
+  if (screenshot_countdown_-- > 0) return;
   const std::string path = pending_screenshot_;
   pending_screenshot_.clear();
   try {
@@ -395,6 +398,7 @@ bool View::script_command(const std::string& line) {
     quit_ = true;
   } else if (cmd == "screenshot") {
     pending_screenshot_ = arg(1);
+    screenshot_countdown_ = 3;
   } else if (cmd == "step") {
     const std::string& s = arg(1);
     if (!prediction_) fail("no prediction yet");

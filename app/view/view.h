@@ -212,6 +212,7 @@ class View {
   int frames_ = 0;
   int settle_frames_ = 0;
   std::string pending_screenshot_;
+  int screenshot_countdown_ = 0;
   double script_wait_seconds_ = 0;
   bool quit_ = false;
   int exit_code_ = 0;

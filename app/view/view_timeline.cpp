@@ -103,11 +103,16 @@ void View::timeline_panel() {
     const bool current = i == pos;
     const ImU32 colour = current ? IM_COL32(230, 159, 0, 255) : IM_COL32(150, 150, 150, 255);
     dl->AddLine(ImVec2(x, y), ImVec2(x, y + 5), colour, current ? 2.f : 1.f);
-    std::string tick = i < S ? std::to_string(S - i) : i == S ? "scored" : "selected";
+    // The two final positions get short names when the ticks are too close for the long ones.
+    const bool tight = n > 1 && usable / (n - 1) < ImGui::CalcTextSize("selected ").x;
+    std::string tick = i < S    ? std::to_string(S - i)
+                       : i == S ? (tight ? "sc" : "scored")
+                                : (tight ? "sel" : "selected");
     // Label every step when they fit; otherwise the first, the last and the two finals.
     if (i < S && S > 12 && i != 0 && i != S - 1 && i % std::max(1, S / 10) != 0) continue;
     const ImVec2 size = ImGui::CalcTextSize(tick.c_str());
-    dl->AddText(ImVec2(x - 0.5f * size.x, y + 6), colour, tick.c_str());
+    const float left = std::clamp(x - 0.5f * size.x, lo.x, hi.x - size.x);
+    dl->AddText(ImVec2(left, y + 6), colour, tick.c_str());
   }
   ImGui::Dummy(ImVec2(0, ImGui::GetTextLineHeight() + 8));
   ImGui::TextDisabled("Space play/pause · ←/→ step · Home/End · ↑/↓ agent · X x̂0 · G ghost · "

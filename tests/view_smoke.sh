@@ -1,0 +1,41 @@
+#!/bin/sh
+# Smoke test of dice-view: under Xvfb, open the bundled scene and model, advance steps, toggle
+# panels and layers, take screenshots, quit; then check the process exited 0 and every
+# screenshot has the window's size and is not blank. Exit 77 (CTest: skipped) without xvfb-run.
+# usage: view_smoke.sh DICE_VIEW PNG_CHECK SOURCE_DIR OUT_DIR
+set -u
+viewer=$1 check=$2 src=$3 out=$4
+if ! command -v xvfb-run >/dev/null 2>&1; then
+  echo "SKIP: xvfb-run is not installed (Debian: apt-get install xvfb xauth); dice-view needs an X display"
+  exit 77
+fi
+rm -rf "$out" && mkdir -p "$out"
+script="step 3; toggle x0; toggle ghost; follow 5; screenshot $out/steps.png;
+step selected; panel scorer; replay 12; screenshot $out/scorer.png;
+replay off; hide scorer; evaluate limit 6; screenshot $out/failures.png;
+export png $out/view.png; export svg $out/view.svg; export trace $out/trace.json;
+save-state $out/state.json; load-state $out/state.json; quit"
+xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \
+  --scene "$src/assets/scenes/pedestrians.json" --window-size 1200x800 --script "$script"
+status=$?
+if [ $status -ne 0 ]; then
+  echo "FAIL: dice-view exited with $status"
+  exit 1
+fi
+for shot in steps scorer failures; do
+  "$check" "$out/$shot.png" 1200 800 || exit 1
+done
+for f in view.svg trace.json state.json; do
+  [ -s "$out/$f" ] || { echo "FAIL: $out/$f was not written"; exit 1; }
+done
+# A broken scene must open as a message in the window, not crash.
+printf '{"version": 1, "agents": [' > "$out/broken.json"
+xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \
+  --scene "$out/broken.json" --window-size 800x600 --script "screenshot $out/broken.png; quit"
+status=$?
+if [ $status -ne 0 ]; then
+  echo "FAIL: dice-view exited with $status on a broken scene"
+  exit 1
+fi
+"$check" "$out/broken.png" 800 600 || exit 1
+echo "dice-view smoke test passed"
