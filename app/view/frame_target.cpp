@@ -39,9 +39,8 @@ void FrameTarget::begin(int width, int height, const render::Color& clear) {
       gl_.FramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER,
                                   colour_[i]);
       if (gl_.CheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
-        fail("the viewer's frame buffer (" + std::to_string(width) + "×" +
-             std::to_string(height) + ", " + std::to_string(samples_) +
-             " samples) is incomplete");
+        fail("the viewer's frame buffer (" + std::to_string(width) + "×" + std::to_string(height) +
+             ", " + std::to_string(samples_) + " samples) is incomplete");
     }
     width_ = width;
     height_ = height;

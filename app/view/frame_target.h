@@ -28,7 +28,7 @@ class FrameTarget {
   void release();
   render::GlApi gl_;
   int width_ = 0, height_ = 0, samples_ = 0;
-  GLuint fbo_[2] = {0, 0};          // MSAA, resolved
+  GLuint fbo_[2] = {0, 0};  // MSAA, resolved
   GLuint colour_[2] = {0, 0};
 };
 

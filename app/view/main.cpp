@@ -2,10 +2,11 @@
 // the scores and NMS. `--script` runs commands after the first frames (tests, screenshots).
 #define GLFW_INCLUDE_NONE
 #include <GLFW/glfw3.h>
-#include <imgui.h>
 #include <backends/imgui_impl_glfw.h>
 #include <backends/imgui_impl_opengl3.h>
+#include <imgui.h>
 
+#include <cfloat>
 #include <chrono>
 #include <cstdio>
 #include <cstring>
@@ -110,9 +111,9 @@ Args parse_args(int argc, char** argv, const std::string& assets) {
 // rasterised at the device pixel size so text stays sharp on HiDPI screens.
 void load_font(const std::string& assets, double ui_scale) {
   ImGuiIO& io = ImGui::GetIO();
-  static const ImWchar ranges[] = {0x0020, 0x00FF, 0x0100, 0x017F, 0x0300, 0x036F, 0x0370, 0x03FF, 0x2000, 0x206F,
-                                   0x2070, 0x209F, 0x2190, 0x21FF, 0x2200, 0x22FF, 0x25A0, 0x25FF,
-                                   0};
+  static const ImWchar ranges[] = {0x0020, 0x00FF, 0x0100, 0x017F, 0x0300, 0x036F, 0x0370,
+                                   0x03FF, 0x2000, 0x206F, 0x2070, 0x209F, 0x2190, 0x21FF,
+                                   0x2200, 0x22FF, 0x25A0, 0x25FF, 0};
   const std::string path = assets + "/fonts/DejaVuSans.ttf";
   std::error_code ec;
   if (std::filesystem::is_regular_file(path, ec)) {
@@ -162,6 +163,7 @@ int run(int argc, char** argv) {
       last = now;
       ImGui_ImplOpenGL3_NewFrame();
       ImGui_ImplGlfw_NewFrame();
+      if (view.scripted()) io.MousePos = ImVec2(-FLT_MAX, -FLT_MAX);
       ImGui::NewFrame();
       view.frame(dt);
       ImGui::Render();

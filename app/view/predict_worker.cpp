@@ -59,8 +59,7 @@ void PredictWorker::run() {
       outcome.error = e.what();
     }
     outcome.milliseconds =
-        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start)
-            .count();
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
     std::lock_guard<std::mutex> lock(mutex_);
     done_ = std::move(outcome);
     running_ = false;

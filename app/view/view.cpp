@@ -72,8 +72,10 @@ std::vector<std::string> split_script(const std::string& text) {
     current.clear();
   };
   for (char c : text) {
-    if (c == ';' || c == '\n') flush();
-    else current += c;
+    if (c == ';' || c == '\n')
+      flush();
+    else
+      current += c;
   }
   flush();
   return out;
@@ -173,15 +175,15 @@ void View::apply_selection() {
   const auto start = std::chrono::steady_clock::now();
   try {
     SelectOptions so = select_options();
-    if (so.K > prediction_->options.M) fail("K = " + std::to_string(so.K) +
-                                            " is more than the M = " +
-                                            std::to_string(prediction_->options.M) + " samples");
+    if (so.K > prediction_->options.M)
+      fail("K = " + std::to_string(so.K) +
+           " is more than the M = " + std::to_string(prediction_->options.M) + " samples");
     reselect(*prediction_, so);
   } catch (const std::exception& e) {
     report(e.what());
   }
-  select_ms_ = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start)
-                   .count();
+  select_ms_ =
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
 }
 
 void View::frame(double seconds_since_last) {
@@ -260,8 +262,7 @@ void View::layout_and_draw_panels() {
   const Panels& p = state_.panels;
   const float left_w = p.open ? std::min(340.f * static_cast<float>(ui_scale), 0.3f * W) : 0;
   const int right_count = p.scorer + p.failures + p.export_panel;
-  const float right_w =
-      right_count ? std::min(500.f * static_cast<float>(ui_scale), 0.38f * W) : 0;
+  const float right_w = right_count ? std::min(500.f * static_cast<float>(ui_scale), 0.38f * W) : 0;
   const float bottom_h = p.timeline ? 122.f * static_cast<float>(ui_scale) : 0;
   const float middle_w = std::max(64.f, W - left_w - right_w);
 
@@ -402,10 +403,14 @@ bool View::script_command(const std::string& line) {
   } else if (cmd == "step") {
     const std::string& s = arg(1);
     if (!prediction_) fail("no prediction yet");
-    if (s == "scored") state_.position = scored_position(*prediction_);
-    else if (s == "selected" || s == "end") state_.position = selected_position(*prediction_);
-    else if (s == "home") state_.position = 0;
-    else if (s[0] == '+' || s[0] == '-') step_by(static_cast<int>(number(s, "step")));
+    if (s == "scored")
+      state_.position = scored_position(*prediction_);
+    else if (s == "selected" || s == "end")
+      state_.position = selected_position(*prediction_);
+    else if (s == "home")
+      state_.position = 0;
+    else if (s[0] == '+' || s[0] == '-')
+      step_by(static_cast<int>(number(s, "step")));
     else {
       const int v = static_cast<int>(number(s, "step"));
       if (v < 0 || v >= timeline_length(*prediction_))
@@ -415,14 +420,22 @@ bool View::script_command(const std::string& line) {
     state_.playing = false;
   } else if (cmd == "toggle") {
     const std::string& what = arg(1);
-    if (what == "x0") state_.x0 = !state_.x0;
-    else if (what == "ghost") state_.ghost = !state_.ghost;
-    else if (what == "play") state_.playing = !state_.playing;
-    else if (what == "loop") state_.loop = !state_.loop;
-    else if (what == "colour" || what == "color") state_.colour_by_score = !state_.colour_by_score;
-    else if (bool* layer = layer_flag(state_.layers, what)) *layer = !*layer;
-    else if (bool* panel = panel_flag(state_.panels, what)) *panel = !*panel;
-    else fail("nothing called '" + what + "' to toggle");
+    if (what == "x0")
+      state_.x0 = !state_.x0;
+    else if (what == "ghost")
+      state_.ghost = !state_.ghost;
+    else if (what == "play")
+      state_.playing = !state_.playing;
+    else if (what == "loop")
+      state_.loop = !state_.loop;
+    else if (what == "colour" || what == "color")
+      state_.colour_by_score = !state_.colour_by_score;
+    else if (bool* layer = layer_flag(state_.layers, what))
+      *layer = !*layer;
+    else if (bool* panel = panel_flag(state_.panels, what))
+      *panel = !*panel;
+    else
+      fail("nothing called '" + what + "' to toggle");
   } else if (cmd == "layer") {
     bool* layer = layer_flag(state_.layers, arg(1));
     if (!layer) fail("no layer '" + arg(1) + "'");
@@ -448,22 +461,35 @@ bool View::script_command(const std::string& line) {
     const std::string& value = arg(2);
     Knobs& k = state_.knobs;
     bool resample = true;
-    if (knob == "M") k.M = static_cast<int>(number(value, "M"));
-    else if (knob == "steps") k.steps = static_cast<int>(number(value, "steps"));
-    else if (knob == "seed") k.seed = static_cast<uint64_t>(number(value, "seed"));
-    else if (knob == "sampler") k.sampler = value;
-    else if (knob == "K") k.K = static_cast<int>(number(value, "K")), resample = false;
-    else if (knob == "omega") k.omega = number(value, "omega"), resample = false;
-    else if (knob == "selector") k.selector = value, resample = false;
-    else fail("no knob '" + knob + "' (M, steps, seed, sampler, K, omega, selector)");
-    if (resample) request_prediction();
-    else apply_selection();
+    if (knob == "M")
+      k.M = static_cast<int>(number(value, "M"));
+    else if (knob == "steps")
+      k.steps = static_cast<int>(number(value, "steps"));
+    else if (knob == "seed")
+      k.seed = static_cast<uint64_t>(number(value, "seed"));
+    else if (knob == "sampler")
+      k.sampler = value;
+    else if (knob == "K")
+      k.K = static_cast<int>(number(value, "K")), resample = false;
+    else if (knob == "omega")
+      k.omega = number(value, "omega"), resample = false;
+    else if (knob == "selector")
+      k.selector = value, resample = false;
+    else
+      fail("no knob '" + knob + "' (M, steps, seed, sampler, K, omega, selector)");
+    if (resample)
+      request_prediction();
+    else
+      apply_selection();
   } else if (cmd == "follow" || cmd == "highlight" || cmd == "hover") {
     const int j = w.size() > 1 && w[1] != "off" ? static_cast<int>(number(w[1], cmd)) : -1;
     if (prediction_ && j >= prediction_->options.M) fail("no sample " + w[1]);
-    if (cmd == "follow") state_.follow = j;
-    else if (cmd == "highlight") state_.highlight = j;
-    else hover_ = j;
+    if (cmd == "follow")
+      state_.follow = j;
+    else if (cmd == "highlight")
+      state_.highlight = j;
+    else
+      hover_ = j;
   } else if (cmd == "replay") {
     replay_ = arg(1) == "off" ? -1 : static_cast<int>(number(arg(1), "replay"));
     if (prediction_) {
@@ -477,21 +503,30 @@ bool View::script_command(const std::string& line) {
     open_window(i);
   } else if (cmd == "evaluate") {
     for (size_t i = 1; i + 1 < w.size(); i += 2) {
-      if (w[i] == "limit") eval_limit_ = static_cast<int>(number(w[i + 1], "limit"));
-      else if (w[i] == "stride") eval_stride_ = static_cast<int>(number(w[i + 1], "stride"));
-      else fail("evaluate [limit N] [stride S]");
+      if (w[i] == "limit")
+        eval_limit_ = static_cast<int>(number(w[i + 1], "limit"));
+      else if (w[i] == "stride")
+        eval_stride_ = static_cast<int>(number(w[i + 1], "stride"));
+      else
+        fail("evaluate [limit N] [stride S]");
     }
     state_.panels.failures = true;
     start_evaluation();
   } else if (cmd == "export") {
     const std::string& kind = arg(1);
     const std::string& path = arg(2);
-    if (kind == "png") export_view_png(path);
-    else if (kind == "svg") export_view_svg(path);
-    else if (kind == "panel") export_panel_figure(path);
-    else if (kind == "trace") export_trace(path);
-    else if (kind == "state") save_state(state_, path);
-    else fail("export png | svg | panel | trace | state FILE");
+    if (kind == "png")
+      export_view_png(path);
+    else if (kind == "svg")
+      export_view_svg(path);
+    else if (kind == "panel")
+      export_panel_figure(path);
+    else if (kind == "trace")
+      export_trace(path);
+    else if (kind == "state")
+      save_state(state_, path);
+    else
+      fail("export png | svg | panel | trace | state FILE");
   } else if (cmd == "save-state") {
     save_state(state_, arg(1));
   } else if (cmd == "load-state") {
@@ -521,9 +556,10 @@ bool View::script_command(const std::string& line) {
     settle_frames_ = static_cast<int>(number(arg(1), "wait"));
     return false;
   } else {
-    fail("unknown command (quit, screenshot, step, toggle, layer, panel, hide, view, fit, zoom, "
-         "set, follow, highlight, hover, replay, agent, evaluate, export, save-state, "
-         "load-state, open-model, open-scene, open-data, wait)");
+    fail(
+        "unknown command (quit, screenshot, step, toggle, layer, panel, hide, view, fit, zoom, "
+        "set, follow, highlight, hover, replay, agent, evaluate, export, save-state, "
+        "load-state, open-model, open-scene, open-data, wait)");
   }
   return true;
 }

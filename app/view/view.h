@@ -36,8 +36,8 @@ struct Source {
 
 struct ViewOptions {
   Source source;
-  std::string state_path;            // restore this view state first
-  std::vector<std::string> script;   // commands run after the first frames
+  std::string state_path;           // restore this view state first
+  std::vector<std::string> script;  // commands run after the first frames
   std::string assets_dir;
 };
 
@@ -58,7 +58,7 @@ struct CanvasDrawing {
     render::Point pixel;
   };
   std::vector<NeighbourHit> neighbours;
-  render::Point fitted_centre;   // the camera the auto-fit chose, so pan/zoom starts from it
+  render::Point fitted_centre;  // the camera the auto-fit chose, so pan/zoom starts from it
   double fitted_pixels_per_metre = 1;
 };
 
@@ -95,6 +95,8 @@ class View {
   void after_frame(const FrameTarget& target);
 
   bool wants_quit() const { return quit_; }
+  // A script drives the window: the real pointer (wherever Xvfb left it) must not hover.
+  bool scripted() const { return !script_.empty(); }
   int exit_code() const { return exit_code_; }
   double ui_scale = 1.0;
 
@@ -191,11 +193,13 @@ class View {
   };
   Evaluation eval_;
   std::optional<EvalResult> eval_result_;
+  std::vector<int> eval_windows_;  // evaluated window → index in windows_
   int eval_K_ = 0;
   int eval_limit_ = 0;
   int eval_stride_ = 1;
   int failures_sort_ = 0;  // 0 regret, 1 oracle rank
-  bool failures_header_sort_ = false;  // a header click overrides the radio buttons
+  bool failures_header_sort_ = false;
+  bool failures_table_fresh_ = false;  // a header click overrides the radio buttons
 
   // Open and export panels' text fields.
   char model_field_[512] = {};

@@ -29,7 +29,9 @@ struct Scene2D {  // what the prediction shows besides the samples, in the camer
 };
 
 Scene2D scene_in_frame(const Prediction& p, render::View frame) {
-  auto in = [&](const Vec2& w) { return to_point(frame == render::View::agent ? p.frame.to_local(w) : w); };
+  auto in = [&](const Vec2& w) {
+    return to_point(frame == render::View::agent ? p.frame.to_local(w) : w);
+  };
   Scene2D g;
   g.target = in(p.frame.origin);
   for (const Vec2& w : p.sample.history) g.history.push_back(in(w));
@@ -41,8 +43,10 @@ Scene2D scene_in_frame(const Prediction& p, render::View frame) {
   for (const Neighbour& n : p.sample.neighbours) {
     std::vector<Path> pieces(1);
     for (size_t k = 0; k < n.history.size(); ++k) {
-      if (k < n.valid.size() && n.valid[k]) pieces.back().push_back(in(n.history[k]));
-      else if (!pieces.back().empty()) pieces.emplace_back();
+      if (k < n.valid.size() && n.valid[k])
+        pieces.back().push_back(in(n.history[k]));
+      else if (!pieces.back().empty())
+        pieces.emplace_back();
     }
     g.neighbour_pieces.push_back(pieces);
     if (!n.history.empty() && !n.valid.empty() && n.valid.back())
@@ -174,7 +178,8 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   }
   const Point vis_lo = panel.transform.to_world({v.x, v.y + v.h});
   const Point vis_hi = panel.transform.to_world({v.x + v.w, v.y});
-  panel.axes.tick_step = render::nice_tick_step(std::max(vis_hi.x - vis_lo.x, vis_hi.y - vis_lo.y), 7);
+  panel.axes.tick_step =
+      render::nice_tick_step(std::max(vis_hi.x - vis_lo.x, vis_hi.y - vis_lo.y), 7);
   if (frame == render::View::agent) panel.axes.x_label = "x along heading (m)";
 
   const int S = static_cast<int>(p.sampling.steps.size());
@@ -207,16 +212,15 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   std::vector<int> order(M);
   std::iota(order.begin(), order.end(), 0);
   if (range.valid)
-    std::stable_sort(order.begin(), order.end(), [&](int a, int b) { return p.scores[a] < p.scores[b]; });
+    std::stable_sort(order.begin(), order.end(),
+                     [&](int a, int b) { return p.scores[a] < p.scores[b]; });
 
   std::vector<Path> shown;  // the trajectories the mouse can hit at this position
   const auto& decisions = p.selection.decisions;
   auto decided = [&](int j) {
     return replay < 0 || (j < static_cast<int>(decisions.size()) && decisions[j].rank < replay);
   };
-  auto is_kept = [&](int j) {
-    return j < static_cast<int>(decisions.size()) && decisions[j].kept;
-  };
+  auto is_kept = [&](int j) { return j < static_cast<int>(decisions.size()) && decisions[j].kept; };
   if (position < S) {
     shown = paths_of(render::step_positions(p, position, s.x0, frame), M, T, g.target);
     if (s.ghost && position > 0) {
@@ -250,8 +254,13 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
       const double r = p.options.select.omega * paint.t().pixels_per_metre;
       for (int j : order)
         if (is_kept(j) && decided(j))
-          list.add(render::Circle{paint.t().to_pixel(shown[j].back()), r, {0, 0, 0, 0},
-                                  st.omega_circle, st.omega_width, st.omega_dash, id});
+          list.add(render::Circle{paint.t().to_pixel(shown[j].back()),
+                                  r,
+                                  {0, 0, 0, 0},
+                                  st.omega_circle,
+                                  st.omega_width,
+                                  st.omega_dash,
+                                  id});
     }
     if (s.layers.kept) {
       for (int j : order) {
@@ -286,8 +295,13 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
 
   if (s.layers.truth && g.truth.size() > 1) {
     paint.path(g.truth, st.truth_width, st.ground_truth, st.truth_dash);
-    list.add(render::Marker{paint.t().to_pixel(g.truth.back()), render::MarkerShape::cross,
-                            st.marker_size, {}, st.ground_truth, 1.6, id});
+    list.add(render::Marker{paint.t().to_pixel(g.truth.back()),
+                            render::MarkerShape::cross,
+                            st.marker_size,
+                            {},
+                            st.ground_truth,
+                            1.6,
+                            id});
   }
   if (s.layers.history) {
     paint.path(g.history, st.history_width, st.history);
@@ -304,10 +318,18 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   }
 
   render::draw_panel_frame(list, id, st.frame, st.text, st.label_size, true);
-  list.add(render::Text{panel.axes.x_label, {v.x + 0.5 * v.w, v.y + v.h + 1.6 * st.label_size},
-                        st.label_size, render::Anchor::top, st.text, -1});
-  list.add(render::Text{panel.axes.y_label, {v.x - 6, v.y - 3}, st.label_size,
-                        render::Anchor::bottom_right, st.text, -1});
+  list.add(render::Text{panel.axes.x_label,
+                        {v.x + 0.5 * v.w, v.y + v.h + 1.6 * st.label_size},
+                        st.label_size,
+                        render::Anchor::top,
+                        st.text,
+                        -1});
+  list.add(render::Text{panel.axes.y_label,
+                        {v.x - 6, v.y - 3},
+                        st.label_size,
+                        render::Anchor::bottom_right,
+                        st.text,
+                        -1});
   if (bar) {
     render::ColorBar cb;
     cb.rect = {v.x + v.w + 14, v.y + 18, 14, std::min(260.0, std::max(60.0, v.h - 40))};
@@ -347,15 +369,19 @@ void View::canvas_tooltip(int j) {
   const Prediction& p = *prediction_;
   ImGui::Text("sample %d", j);
   if (j < static_cast<int>(p.scores.size()))
-    ImGui::Text("score Ŝ %.4f   p %.4f", p.scores[j], j < static_cast<int>(p.probs.size()) ? p.probs[j] : 0.f);
+    ImGui::Text("score Ŝ %.4f   p %.4f", p.scores[j],
+                j < static_cast<int>(p.probs.size()) ? p.probs[j] : 0.f);
   if (j < static_cast<int>(p.selection.decisions.size())) {
     const Decision& d = p.selection.decisions[j];
     ImGui::Text("rank %d of %d", d.rank, p.options.M);
-    if (d.kept && d.filled) ImGui::Text("kept #%d by the fill rule", d.kept_order + 1);
-    else if (d.kept) ImGui::Text("kept #%d", d.kept_order + 1);
+    if (d.kept && d.filled)
+      ImGui::Text("kept #%d by the fill rule", d.kept_order + 1);
+    else if (d.kept)
+      ImGui::Text("kept #%d", d.kept_order + 1);
     else if (d.suppressed_by >= 0)
       ImGui::Text("suppressed by %d at %.2f m", d.suppressed_by, d.distance);
-    else ImGui::TextUnformatted("not kept (K were kept before its turn)");
+    else
+      ImGui::TextUnformatted("not kept (K were kept before its turn)");
   }
   if (p.has_truth && j < static_cast<int>(p.metrics.psi_all.size())) {
     ImGui::Text("ψ %.3f   ADE %.3f m   FDE %.3f m", p.metrics.psi_all[j], p.metrics.ade_all[j],
@@ -380,7 +406,7 @@ void View::canvas_panel(const render::Rect& area) {
   canvas_ready_ = false;
   canvas_area_ = area;
   if (!prediction_) {
-    const char* what = !model_ ? "Open a model and a scene (left panel)."
+    const char* what = !model_         ? "Open a model and a scene (left panel)."
                        : !have_sample_ ? "Open a scene or a dataset split (left panel)."
                                        : "Predicting…";
     ImGui::SetCursorPos(ImVec2(20, 20));
@@ -390,9 +416,9 @@ void View::canvas_panel(const render::Rect& area) {
   }
   const ImGuiIO& io = ImGui::GetIO();
   try {
-    canvas_ = build_canvas(*prediction_, state_, area, io.DisplaySize.x, io.DisplaySize.y,
-                           state_.panels.scorer ? replay_ : -1,
-                           hover_ >= 0 ? hover_ : mouse_hover_);
+    canvas_ =
+        build_canvas(*prediction_, state_, area, io.DisplaySize.x, io.DisplaySize.y,
+                     state_.panels.scorer ? replay_ : -1, hover_ >= 0 ? hover_ : mouse_hover_);
     canvas_ready_ = true;
   } catch (const std::exception& e) {
     report(std::string("canvas: ") + e.what());
@@ -430,7 +456,8 @@ void View::canvas_panel(const render::Rect& area) {
   const render::Point mouse{io.MousePos.x, io.MousePos.y};
   int under_mouse = -1;
   mouse_hover_ = -1;
-  if (hovered && canvas_.viewport.contains(mouse) && !ImGui::IsMouseDragging(ImGuiMouseButton_Left)) {
+  if (hovered && canvas_.viewport.contains(mouse) &&
+      !ImGui::IsMouseDragging(ImGuiMouseButton_Left)) {
     double best = 6.0 * ui_scale;
     for (const CanvasHit& h : canvas_.hits) {
       const double d = distance_to_path(mouse, h.pixels);
@@ -442,7 +469,8 @@ void View::canvas_panel(const render::Rect& area) {
       if (std::sqrt(dx * dx + dy * dy) < 7.0 * ui_scale) neighbour = n.id;
     }
     if (neighbour >= 0) {
-      ImGui::SetTooltip("agent %lld — click to make it the target", static_cast<long long>(neighbour));
+      ImGui::SetTooltip("agent %lld — click to make it the target",
+                        static_cast<long long>(neighbour));
       if (ImGui::IsMouseReleased(ImGuiMouseButton_Left) && io.MouseDragMaxDistanceSqr[0] < 16) {
         const SampleRef here = windows_[source_.index];
         bool found = false;

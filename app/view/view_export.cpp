@@ -93,10 +93,13 @@ void View::export_view_svg(const std::string& path) {
 void View::export_panel_figure(const std::string& path) {
   if (!prediction_) fail("nothing to export yet");
   make_parent_dir(path);
-  const render::DrawList list = render::panel_figure(*prediction_, panel_options(*prediction_, state_, 1000, 750));
+  const render::DrawList list =
+      render::panel_figure(*prediction_, panel_options(*prediction_, state_, 1000, 750));
   const bool svg = path.size() > 4 && path.substr(path.size() - 4) == ".svg";
-  if (svg) render::write_svg(list, path);
-  else render::write_png(renderer_.render(list, 1.0), path);
+  if (svg)
+    render::write_svg(list, path);
+  else
+    render::write_png(renderer_.render(list, 1.0), path);
   last_export_ = "wrote " + path + " — the same figure as: " +
                  dice_render_command(source_, *prediction_, state_, path);
 }
@@ -131,13 +134,15 @@ void View::export_panel() {
   if (ImGui::Button("panel SVG")) attempt([&] { export_panel_figure(stem + "_panel.svg"); });
   if (ImGui::Button("trace JSON")) attempt([&] { export_trace(stem + ".trace.json"); });
   ImGui::SameLine();
-  if (ImGui::Button("save view state")) attempt([&] {
+  if (ImGui::Button("save view state"))
+    attempt([&] {
       make_parent_dir(stem + ".state.json");
       save_state(state_, stem + ".state.json");
       last_export_ = "wrote " + stem + ".state.json";
     });
   ImGui::SameLine();
-  if (ImGui::Button("load view state")) attempt([&] {
+  if (ImGui::Button("load view state"))
+    attempt([&] {
       const Knobs before = state_.knobs;
       state_ = load_state(stem + ".state.json");
       if (before.M != state_.knobs.M || before.steps != state_.knobs.steps ||

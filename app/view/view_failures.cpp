@@ -33,13 +33,33 @@ void View::start_evaluation() {
   options.limit = std::max(0, eval_limit_);
   options.stride = std::max(1, eval_stride_);
   eval_.done = 0;
-  eval_.total = static_cast<int>(windows_.size());
+  eval_.total = 0;
   eval_.running = true;
   eval_.K = state_.knobs.K;
   eval_.error.clear();
   eval_.result.reset();
   // The thread gets its own copies: the user may open another source while it runs.
-  eval_.thread = std::thread([this, model = model_, scenes = scenes_, windows = windows_, options] {
+  // Only windows with a complete future can be scored against the truth; keep the way back to
+  // the browse list so a click opens the same window.
+  WindowSpec with_future = spec_;
+  with_future.require_future = true;
+  const std::vector<SampleRef> scored = enumerate_windows(scenes_, with_future);
+  eval_windows_.clear();
+  for (const SampleRef& r : scored) {
+    for (int i = 0; i < static_cast<int>(windows_.size()); ++i) {
+      const SampleRef& w = windows_[i];
+      if (w.scene == r.scene && w.agent == r.agent && w.current == r.current) {
+        eval_windows_.push_back(i);
+        break;
+      }
+    }
+  }
+  if (scored.empty() || eval_windows_.size() != scored.size()) {
+    eval_.running = false;
+    report("the failure finder found no window with a complete future to evaluate");
+    return;
+  }
+  eval_.thread = std::thread([this, model = model_, scenes = scenes_, windows = scored, options] {
     std::optional<EvalResult> result;
     std::string error;
     try {
@@ -65,6 +85,8 @@ void View::poll_evaluation() {
   if (eval_.result) {
     eval_result_ = std::move(eval_.result);
     eval_K_ = eval_.K;
+    failures_table_fresh_ = true;
+    failures_header_sort_ = false;
   }
   eval_.result.reset();
 }
@@ -96,8 +118,8 @@ void View::failures_panel() {
   const EvalResult& r = *eval_result_;
   if (!r.at_k.empty())
     ImGui::Text("%d agents · minADE_%d %.2f · minFDE_%d %.2f · regret %.2f m · ρ %.2f · %.1f s",
-                r.agents, eval_K_, r.at_k[0].min_ade, eval_K_, r.at_k[0].min_fde,
-                r.at_k[0].regret, r.mean_rank_corr, r.wall_seconds);
+                r.agents, eval_K_, r.at_k[0].min_ade, eval_K_, r.at_k[0].min_fde, r.at_k[0].regret,
+                r.mean_rank_corr, r.wall_seconds);
   if (ImGui::RadioButton("by regret", &failures_sort_, 0)) failures_header_sort_ = false;
   ImGui::SameLine();
   if (ImGui::RadioButton("by oracle rank", &failures_sort_, 1)) failures_header_sort_ = false;
@@ -112,20 +134,29 @@ void View::failures_panel() {
   auto value = [&](int column, int i) -> double {
     const AgentEval& a = r.per_agent[i];
     switch (column) {
-      case 0: return a.index;
-      case 1: return static_cast<double>(a.agent);
-      case 2: return static_cast<double>(a.frame);
-      case 3: return a.min_fde.empty() ? 0 : a.min_fde[0];
-      case 4: return a.oracle_fde;
-      case 5: return regret(i);
-      case 6: return a.oracle_rank;
-      default: return std::isnan(a.rank_corr) ? -2 : a.rank_corr;
+      case 0:
+        return a.index;  // evaluation order = browse order
+      case 1:
+        return static_cast<double>(a.agent);
+      case 2:
+        return static_cast<double>(a.frame);
+      case 3:
+        return a.min_fde.empty() ? 0 : a.min_fde[0];
+      case 4:
+        return a.oracle_fde;
+      case 5:
+        return regret(i);
+      case 6:
+        return a.oracle_rank;
+      default:
+        return std::isnan(a.rank_corr) ? -2 : a.rank_corr;
     }
   };
   const ImGuiTableFlags flags = ImGuiTableFlags_Sortable | ImGuiTableFlags_RowBg |
                                 ImGuiTableFlags_ScrollY | ImGuiTableFlags_BordersInnerV |
                                 ImGuiTableFlags_SizingFixedFit;
-  if (!ImGui::BeginTable("##agents by failure", 8, flags, ImVec2(0, ImGui::GetContentRegionAvail().y)))
+  if (!ImGui::BeginTable("##agents by failure", 8, flags,
+                         ImVec2(0, ImGui::GetContentRegionAvail().y)))
     return;
   ImGui::TableSetupScrollFreeze(0, 1);
   ImGui::TableSetupColumn("window");
@@ -133,7 +164,8 @@ void View::failures_panel() {
   ImGui::TableSetupColumn("frame");
   ImGui::TableSetupColumn("minFDE_K");
   ImGui::TableSetupColumn("oracle FDE");
-  ImGui::TableSetupColumn("regret", ImGuiTableColumnFlags_PreferSortDescending);
+  ImGui::TableSetupColumn(
+      "regret", ImGuiTableColumnFlags_PreferSortDescending | ImGuiTableColumnFlags_DefaultSort);
   ImGui::TableSetupColumn("oracle rank", ImGuiTableColumnFlags_PreferSortDescending);
   ImGui::TableSetupColumn("ρ");
   ImGui::TableHeadersRow();
@@ -141,7 +173,9 @@ void View::failures_panel() {
   int column = failures_sort_ == 0 ? 5 : 6;
   bool ascending = false;
   if (ImGuiTableSortSpecs* specs = ImGui::TableGetSortSpecs(); specs && specs->SpecsCount > 0) {
-    if (specs->SpecsDirty && frames_ > 1) failures_header_sort_ = true;
+    // A new table reports its default order as "dirty" once; only a real header click counts.
+    if (specs->SpecsDirty && !failures_table_fresh_) failures_header_sort_ = true;
+    failures_table_fresh_ = false;
     specs->SpecsDirty = false;
     if (failures_header_sort_) {
       column = specs->Specs[0].ColumnIndex;
@@ -157,9 +191,11 @@ void View::failures_panel() {
     ImGui::TableNextRow();
     ImGui::TableNextColumn();
     char label[32];
-    std::snprintf(label, sizeof label, "%d", a.index);
-    if (ImGui::Selectable(label, a.index == source_.index, ImGuiSelectableFlags_SpanAllColumns))
-      open_window(a.index);
+    const int window =
+        a.index < static_cast<int>(eval_windows_.size()) ? eval_windows_[a.index] : -1;
+    std::snprintf(label, sizeof label, "%d", window);
+    if (ImGui::Selectable(label, window == source_.index, ImGuiSelectableFlags_SpanAllColumns))
+      open_window(window);
     ImGui::TableNextColumn();
     ImGui::Text("%lld", static_cast<long long>(a.agent));
     ImGui::TableNextColumn();
@@ -173,8 +209,10 @@ void View::failures_panel() {
     ImGui::TableNextColumn();
     ImGui::Text("%d", a.oracle_rank);
     ImGui::TableNextColumn();
-    if (std::isnan(a.rank_corr)) ImGui::TextDisabled("–");
-    else ImGui::Text("%.2f", a.rank_corr);
+    if (std::isnan(a.rank_corr))
+      ImGui::TextDisabled("–");
+    else
+      ImGui::Text("%.2f", a.rank_corr);
   }
   ImGui::EndTable();
 }

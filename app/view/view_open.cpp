@@ -118,8 +118,10 @@ void View::knobs_section() {
     k.omega = omega;
     reselect_only = true;
   }
-  if (resample) request_prediction();
-  else if (reselect_only) apply_selection();
+  if (resample)
+    request_prediction();
+  else if (reselect_only)
+    apply_selection();
 }
 
 void View::layers_section() {
@@ -163,7 +165,8 @@ void View::open_panel() {
     } else {
       ImGui::InputText("data dir", data_field_, sizeof data_field_);
       const auto& folds = fold_names();
-      int fold = static_cast<int>(std::find(folds.begin(), folds.end(), source_.fold) - folds.begin());
+      int fold =
+          static_cast<int>(std::find(folds.begin(), folds.end(), source_.fold) - folds.begin());
       if (fold >= static_cast<int>(folds.size())) fold = 0;
       if (ImGui::BeginCombo("fold", folds[fold].c_str())) {
         for (const std::string& f : folds)
@@ -193,8 +196,7 @@ void View::open_panel() {
       ImGui::TextDisabled("T_p %d · T_f %d · H %d · d_c %d", c.T_p, c.T_f, c.H, c.d_context);
     }
   }
-  if (!windows_.empty() &&
-      ImGui::CollapsingHeader("Agents", ImGuiTreeNodeFlags_DefaultOpen)) {
+  if (!windows_.empty() && ImGui::CollapsingHeader("Agents", ImGuiTreeNodeFlags_DefaultOpen)) {
     ImGui::TextDisabled("%s: %zu windows (↑/↓ or click; click a neighbour on the canvas)",
                         source_description_.c_str(), windows_.size());
     ImGui::BeginChild("##agents", ImVec2(0, 150 * static_cast<float>(ui_scale)), true);

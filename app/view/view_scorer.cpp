@@ -23,11 +23,14 @@ std::string decision_text(const Prediction& p, int j) {
   if (j < 0 || j >= static_cast<int>(p.selection.decisions.size())) return "";
   const Decision& d = p.selection.decisions[j];
   char text[128];
-  if (d.kept && d.filled) std::snprintf(text, sizeof text, "kept #%d (fill rule)", d.kept_order + 1);
-  else if (d.kept) std::snprintf(text, sizeof text, "kept #%d", d.kept_order + 1);
+  if (d.kept && d.filled)
+    std::snprintf(text, sizeof text, "kept #%d (fill rule)", d.kept_order + 1);
+  else if (d.kept)
+    std::snprintf(text, sizeof text, "kept #%d", d.kept_order + 1);
   else if (d.suppressed_by >= 0)
     std::snprintf(text, sizeof text, "suppressed by %d (%.2f m)", d.suppressed_by, d.distance);
-  else std::snprintf(text, sizeof text, "not reached: K already kept");
+  else
+    std::snprintf(text, sizeof text, "not reached: K already kept");
   return text;
 }
 
@@ -48,8 +51,9 @@ void View::scorer_panel() {
   if (truth) {
     const AgentMetrics& m = p.metrics;
     const int oracle = m.oracle_index;
-    ImGui::Text("rank correlation (Spearman Ŝ vs −ψ): %s",
-                std::isnan(m.rank_corr) ? "undefined" : std::to_string(m.rank_corr).substr(0, 6).c_str());
+    ImGui::Text(
+        "rank correlation (Spearman Ŝ vs −ψ): %s",
+        std::isnan(m.rank_corr) ? "undefined" : std::to_string(m.rank_corr).substr(0, 6).c_str());
     if (oracle >= 0 && oracle < M)
       ImGui::Text("oracle best-of-M: sample %d, ADE %.2f FDE %.2f m, score rank %d", oracle,
                   m.ade_all[oracle], m.fde_all[oracle], decisions[oracle].rank);
@@ -96,13 +100,15 @@ void View::scorer_panel() {
   dl->AddRectFilled(lo, hi, IM_COL32(250, 250, 250, 255));
   dl->AddRect(lo, hi, IM_COL32(127, 127, 127, 255));
   if (truth && scored) {
-    const auto [psi_lo, psi_hi] = std::minmax_element(p.metrics.psi_all.begin(), p.metrics.psi_all.end());
+    const auto [psi_lo, psi_hi] =
+        std::minmax_element(p.metrics.psi_all.begin(), p.metrics.psi_all.end());
     const auto [s_lo, s_hi] = std::minmax_element(p.scores.begin(), p.scores.end());
     const double x0 = *psi_lo, x1 = std::max(*psi_hi, *psi_lo + 1e-6);
     const double y0 = *s_lo, y1 = std::max(static_cast<double>(*s_hi), *s_lo + 1e-6);
     auto at = [&](int j) {
-      return ImVec2(lo.x + static_cast<float>((p.metrics.psi_all[j] - x0) / (x1 - x0)) * (hi.x - lo.x),
-                    hi.y - static_cast<float>((p.scores[j] - y0) / (y1 - y0)) * (hi.y - lo.y));
+      return ImVec2(
+          lo.x + static_cast<float>((p.metrics.psi_all[j] - x0) / (x1 - x0)) * (hi.x - lo.x),
+          hi.y - static_cast<float>((p.scores[j] - y0) / (y1 - y0)) * (hi.y - lo.y));
     };
     const ImU32 grey = IM_COL32(154, 154, 154, 160);
     int nearest = -1;
@@ -118,21 +124,24 @@ void View::scorer_panel() {
       if (ImGui::IsItemHovered() && d < nearest_d) nearest_d = d, nearest = j;
     }
     if (p.metrics.oracle_index >= 0)
-      dl->AddCircle(at(p.metrics.oracle_index), 7, to_imgui(render::default_style().ground_truth), 0, 2);
+      dl->AddCircle(at(p.metrics.oracle_index), 7, to_imgui(render::default_style().ground_truth),
+                    0, 2);
     if (state_.highlight >= 0 && state_.highlight < M)
       dl->AddCircle(at(state_.highlight), 8, IM_COL32(0, 0, 0, 255), 0, 2);
     char text[64];
     std::snprintf(text, sizeof text, "%.2f", x0);
     dl->AddText(ImVec2(lo.x, hi.y + 3), IM_COL32(200, 200, 200, 255), text);
     std::snprintf(text, sizeof text, "%.2f", x1);
-    dl->AddText(ImVec2(hi.x - ImGui::CalcTextSize(text).x, hi.y + 3), IM_COL32(200, 200, 200, 255), text);
+    dl->AddText(ImVec2(hi.x - ImGui::CalcTextSize(text).x, hi.y + 3), IM_COL32(200, 200, 200, 255),
+                text);
     const char* xl = "ψ = ADE + 1.5·FDE (lower is better) →";
     dl->AddText(ImVec2(0.5f * (lo.x + hi.x) - 0.5f * ImGui::CalcTextSize(xl).x, hi.y + 3),
                 IM_COL32(200, 200, 200, 255), xl);
     std::snprintf(text, sizeof text, "%.2f", y1);
     dl->AddText(ImVec2(origin.x, lo.y), IM_COL32(200, 200, 200, 255), text);
     std::snprintf(text, sizeof text, "%.2f", y0);
-    dl->AddText(ImVec2(origin.x, hi.y - ImGui::GetTextLineHeight()), IM_COL32(200, 200, 200, 255), text);
+    dl->AddText(ImVec2(origin.x, hi.y - ImGui::GetTextLineHeight()), IM_COL32(200, 200, 200, 255),
+                text);
     dl->AddText(ImVec2(origin.x, 0.5f * (lo.y + hi.y) - 8), IM_COL32(200, 200, 200, 255), "Ŝ");
     if (nearest >= 0) {
       mouse_hover_ = nearest;
@@ -168,15 +177,24 @@ void View::scorer_panel() {
   auto value = [&](int column, int j) -> double {
     const Decision* d = j < static_cast<int>(decisions.size()) ? &decisions[j] : nullptr;
     switch (column) {
-      case 0: return j;
-      case 1: return scored ? p.scores[j] : 0;
-      case 2: return d ? d->rank : 0;
-      case 3: return truth ? p.metrics.psi_all[j] : 0;
-      case 4: return truth ? p.metrics.ade_all[j] : 0;
-      case 5: return truth ? p.metrics.fde_all[j] : 0;
-      case 6: return d && d->kept ? (d->filled ? 1 : 2) : 0;
-      case 7: return d ? d->suppressed_by : -1;
-      default: return d ? d->distance : -1;
+      case 0:
+        return j;
+      case 1:
+        return scored ? p.scores[j] : 0;
+      case 2:
+        return d ? d->rank : 0;
+      case 3:
+        return truth ? p.metrics.psi_all[j] : 0;
+      case 4:
+        return truth ? p.metrics.ade_all[j] : 0;
+      case 5:
+        return truth ? p.metrics.fde_all[j] : 0;
+      case 6:
+        return d && d->kept ? (d->filled ? 1 : 2) : 0;
+      case 7:
+        return d ? d->suppressed_by : -1;
+      default:
+        return d ? d->distance : -1;
     }
   };
   if (ImGuiTableSortSpecs* specs = ImGui::TableGetSortSpecs(); specs && specs->SpecsCount > 0) {

@@ -38,24 +38,25 @@ json state_to_json(const ViewState& s) {
                  {"centre_x", s.camera.centre_x},
                  {"centre_y", s.camera.centre_y},
                  {"pixels_per_metre", s.camera.pixels_per_metre}};
-  j["timeline"] = {{"position", s.position}, {"x0", s.x0},       {"ghost", s.ghost},
+  j["timeline"] = {{"position", s.position}, {"x0", s.x0},           {"ghost", s.ghost},
                    {"follow", s.follow},     {"playing", s.playing}, {"loop", s.loop},
                    {"speed", s.speed}};
   j["highlight"] = s.highlight;
   j["colour_by_score"] = s.colour_by_score;
   const Layers& l = s.layers;
-  j["layers"] = {{"lanes", l.lanes},           {"neighbours", l.neighbours},
-                 {"history", l.history},       {"truth", l.truth},
-                 {"samples", l.samples},       {"kept", l.kept},
-                 {"suppressed", l.suppressed}, {"omega", l.omega},
-                 {"colour_bar", l.colour_bar}};
+  j["layers"] = {
+      {"lanes", l.lanes},           {"neighbours", l.neighbours}, {"history", l.history},
+      {"truth", l.truth},           {"samples", l.samples},       {"kept", l.kept},
+      {"suppressed", l.suppressed}, {"omega", l.omega},           {"colour_bar", l.colour_bar}};
   const Knobs& k = s.knobs;
-  j["knobs"] = {{"M", k.M},       {"steps", k.steps},       {"sampler", k.sampler},
-                {"seed", k.seed}, {"K", k.K},               {"selector", k.selector},
-                {"omega", k.omega}};
+  j["knobs"] = {{"M", k.M}, {"steps", k.steps},       {"sampler", k.sampler}, {"seed", k.seed},
+                {"K", k.K}, {"selector", k.selector}, {"omega", k.omega}};
   const Panels& p = s.panels;
-  j["panels"] = {{"open", p.open},       {"timeline", p.timeline}, {"scorer", p.scorer},
-                 {"failures", p.failures}, {"export", p.export_panel}};
+  j["panels"] = {{"open", p.open},
+                 {"timeline", p.timeline},
+                 {"scorer", p.scorer},
+                 {"failures", p.failures},
+                 {"export", p.export_panel}};
   return j;
 }
 

@@ -4,9 +4,8 @@
 #pragma once
 
 #include <cstdint>
-#include <string>
-
 #include <nlohmann/json_fwd.hpp>
+#include <string>
 
 namespace dice::view {
 
@@ -35,14 +34,14 @@ struct Knobs {
 };
 
 struct Camera {
-  std::string frame = "world";  // "world" | "agent" (render::View)
-  bool fit = true;              // follow the prediction's extent; pan/zoom turns it off
+  std::string frame = "world";        // "world" | "agent" (render::View)
+  bool fit = true;                    // follow the prediction's extent; pan/zoom turns it off
   double centre_x = 0, centre_y = 0;  // metres, in the chosen frame
   double pixels_per_metre = 40;
 };
 
 struct Panels {
-  bool open = true;       // source, agents, knobs, layers
+  bool open = true;  // source, agents, knobs, layers
   bool timeline = true;
   bool scorer = false;
   bool failures = false;
@@ -51,15 +50,15 @@ struct Panels {
 
 struct ViewState {
   Camera camera;
-  int position = -1;        // timeline: trace step s, then "scored", then "selected"; −1 = last
-  bool x0 = false;          // per step: predicted x̂0 instead of the noisy y_η
-  bool ghost = false;       // the previous step, faint, behind the current one
-  int follow = -1;          // one sample traced across steps (−1: none)
-  int highlight = -1;       // sample picked in the scorer table or by clicking
+  int position = -1;   // timeline: trace step s, then "scored", then "selected"; −1 = last
+  bool x0 = false;     // per step: predicted x̂0 instead of the noisy y_η
+  bool ghost = false;  // the previous step, faint, behind the current one
+  int follow = -1;     // one sample traced across steps (−1: none)
+  int highlight = -1;  // sample picked in the scorer table or by clicking
   bool colour_by_score = true;
   bool playing = false;
   bool loop = true;
-  double speed = 2.0;       // timeline positions per second
+  double speed = 2.0;  // timeline positions per second
   Layers layers;
   Knobs knobs;
   Panels panels;

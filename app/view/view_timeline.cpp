@@ -32,8 +32,10 @@ void View::step_by(int delta) {
   if (!prediction_) return;
   const int n = timeline_length(*prediction_);
   int p = position() + delta;
-  if (state_.loop) p = ((p % n) + n) % n;
-  else p = std::clamp(p, 0, n - 1);
+  if (state_.loop)
+    p = ((p % n) + n) % n;
+  else
+    p = std::clamp(p, 0, n - 1);
   state_.position = p;
 }
 
@@ -82,8 +84,7 @@ void View::timeline_panel() {
   ImGui::SameLine();
   ImGui::SetNextItemWidth(90 * static_cast<float>(ui_scale));
   int follow = state_.follow;
-  if (ImGui::InputInt("follow", &follow))
-    state_.follow = std::clamp(follow, -1, p.options.M - 1);
+  if (ImGui::InputInt("follow", &follow)) state_.follow = std::clamp(follow, -1, p.options.M - 1);
 
   // The slider spans the steps and the two final positions; tick labels under it name them.
   ImGui::SetNextItemWidth(-1);
@@ -115,8 +116,9 @@ void View::timeline_panel() {
     dl->AddText(ImVec2(left, y + 6), colour, tick.c_str());
   }
   ImGui::Dummy(ImVec2(0, ImGui::GetTextLineHeight() + 8));
-  ImGui::TextDisabled("Space play/pause · ←/→ step · Home/End · ↑/↓ agent · X x̂0 · G ghost · "
-                      "F fit");
+  ImGui::TextDisabled(
+      "Space play/pause · ←/→ step · Home/End · ↑/↓ agent · X x̂0 · G ghost · "
+      "F fit");
 }
 
 }  // namespace dice::view
