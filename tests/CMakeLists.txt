@@ -25,5 +25,5 @@ target_link_libraries(dice_png_check PRIVATE dice_render)
 add_test(NAME dice_view_smoke
          COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/view_smoke.sh $<TARGET_FILE:dice-view>
                  $<TARGET_FILE:dice_png_check> ${PROJECT_SOURCE_DIR}
-                 ${CMAKE_CURRENT_BINARY_DIR}/view_smoke)
+                 ${CMAKE_CURRENT_BINARY_DIR}/view_smoke $<TARGET_FILE:dice>)
 set_tests_properties(dice_view_smoke PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)

@@ -2,9 +2,9 @@
 # Smoke test of dice-view: under Xvfb, open the bundled scene and model, advance steps, toggle
 # panels and layers, take screenshots, quit; then check the process exited 0 and every
 # screenshot has the window's size and is not blank. Exit 77 (CTest: skipped) without xvfb-run.
-# usage: view_smoke.sh DICE_VIEW PNG_CHECK SOURCE_DIR OUT_DIR
+# usage: view_smoke.sh DICE_VIEW PNG_CHECK SOURCE_DIR OUT_DIR DICE
 set -u
-viewer=$1 check=$2 src=$3 out=$4
+viewer=$1 check=$2 src=$3 out=$4 dice=$5
 if ! command -v xvfb-run >/dev/null 2>&1; then
   echo "SKIP: xvfb-run is not installed (Debian: apt-get install xvfb xauth); dice-view needs an X display"
   exit 77
@@ -13,7 +13,7 @@ rm -rf "$out" && mkdir -p "$out"
 script="step 3; toggle x0; toggle ghost; follow 5; screenshot $out/steps.png;
 step selected; panel scorer; replay 12; screenshot $out/scorer.png;
 replay off; hide scorer; evaluate limit 6; screenshot $out/failures.png;
-export png $out/view.png; export svg $out/view.svg; export trace $out/trace.json;
+export png $out/view.png; export svg $out/view.svg; export panel $out/panel.png; export trace $out/trace.json;
 save-state $out/state.json; load-state $out/state.json; quit"
 xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \
   --scene "$src/assets/scenes/pedestrians.json" --window-size 1200x800 --script "$script"
@@ -28,6 +28,11 @@ done
 for f in view.svg trace.json state.json; do
   [ -s "$out/$f" ] || { echo "FAIL: $out/$f was not written"; exit 1; }
 done
+# The viewer's panel export and `dice render` share one renderer: the same bytes.
+"$dice" render --model "$src/assets/models/tiny.safetensors" --scene "$src/assets/scenes/pedestrians.json" \
+  --index 0 --samples 100 --steps 10 --sampler ddim --seed 0 --k 20 --select nms --omega 1 \
+  --layout panel --view world --out "$out/panel_cli.png" >/dev/null || exit 1
+cmp "$out/panel.png" "$out/panel_cli.png" || { echo "FAIL: panel export differs from dice render"; exit 1; }
 # A broken scene must open as a message in the window, not crash.
 printf '{"version": 1, "agents": [' > "$out/broken.json"
 xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \

@@ -50,6 +50,10 @@ void View::load_source() {
     windows_ = std::move(windows);
     spec_ = spec;
     source_description_ = where;
+    // A script or the failure finder may have opened it: the fields show what is open.
+    std::snprintf(scene_field_, sizeof scene_field_, "%s", source_.scene_path.c_str());
+    std::snprintf(data_field_, sizeof data_field_, "%s", source_.data_dir.c_str());
+    source_kind_ = source_.scene_path.empty() ? 1 : 0;
     eval_result_.reset();
     const int index = std::clamp(source_.index, 0, static_cast<int>(windows_.size()) - 1);
     open_window(index);
