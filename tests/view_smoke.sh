@@ -10,6 +10,8 @@ if ! command -v xvfb-run >/dev/null 2>&1; then
   exit 77
 fi
 rm -rf "$out" && mkdir -p "$out"
+# Under the sanitizer build the GL stack's own exit-time allocations are not ours to report.
+export LSAN_OPTIONS="${LSAN_OPTIONS:+$LSAN_OPTIONS:}suppressions=$src/tests/lsan_view.supp"
 script="step 3; toggle x0; toggle ghost; follow 5; screenshot $out/steps.png;
 step selected; panel scorer; replay 12; screenshot $out/scorer.png;
 replay off; hide scorer; evaluate limit 6; screenshot $out/failures.png;
