@@ -5,6 +5,8 @@
 #include <cstdio>
 #include <numeric>
 
+#include "render/font.h"
+
 namespace dice::render {
 
 View parse_view(const std::string& name) {
@@ -307,20 +309,45 @@ DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOp
   const int C = static_cast<int>(columns.size()) + 2, R = static_cast<int>(rows.size());
   const double margin = 12, gap = 6, header = 2.2 * s.title_size, caption = 1.9 * s.label_size;
   const double key = o.legend ? 180 : 0;
-  const double cell_w = (o.width - 2 * margin - key - (C - 1) * gap) / C;
+  if (o.lines < 0 || o.lines > C)
+    fail("--lines: must be between 1 and the " + std::to_string(C) + " columns (or 0 for automatic)");
+  // A line holds `per_line` columns; each line is a block of its title header and every row.
+  auto width_for = [&](int per_line) {
+    return (o.width - 2 * margin - key - (per_line - 1) * gap) / per_line;
+  };
+  auto height_for = [&](int lines) {
+    return (o.height - 2 * margin - lines * header - lines * R * (caption + gap)) / (lines * R);
+  };
+  int lines = o.lines > 0 ? o.lines : 1;
+  if (o.lines == 0 && o.height > 0) {
+    // A page wider than one line of cells needs (few rows at 16:9) wraps the columns onto more
+    // lines while that makes the square cells larger; ties keep fewer lines.
+    double best = std::min(width_for(C), height_for(1));
+    for (int n = 2; n <= C; ++n) {
+      const int per_line = (C + n - 1) / n;
+      if ((C + per_line - 1) / per_line != n) continue;  // same split as fewer lines
+      const double side = std::min(width_for(per_line), height_for(n));
+      if (side > best + 0.5) {
+        best = side;
+        lines = n;
+      }
+    }
+  }
+  const int per_line = (C + lines - 1) / lines;
+  const double cell_w = width_for(per_line);
   if (cell_w < 16) fail("--width: " + format("%.0f", o.width) + " px is too narrow for the grid");
   double cell_h = cell_w, height = o.height, grid_offset = 0;
   if (height > 0) {
-    cell_h = (height - 2 * margin - header - R * (caption + gap)) / R;
+    cell_h = height_for(lines);
     if (cell_h < 16) fail("--height: " + format("%.0f", height) + " px is too short for the grid");
     // Cells stay square (tall thin cells show mostly empty metres); the grid is centred
     // vertically in whatever height is left.
     if (cell_h > cell_w) {
-      grid_offset = 0.5 * R * (cell_h - cell_w);
+      grid_offset = 0.5 * lines * R * (cell_h - cell_w);
       cell_h = cell_w;
     }
   } else {
-    height = 2 * margin + header + R * (caption + cell_h + gap);
+    height = 2 * margin + lines * (header + R * (caption + cell_h + gap));
     if (o.legend) {  // one short row still needs room for the legend and the colour bar
       const double legend_h = 12 + 1.5 * s.label_size * legend_entries(s, false, true).size();
       height = std::max(height, margin + header + caption + legend_h + 2.2 * s.label_size + 80);
@@ -330,6 +357,7 @@ DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOp
   list.width = o.width;
   list.height = height;
   list.background = s.background;
+  const double block_h = header + R * (caption + cell_h + gap);
 
   const char* shown = o.show_x0 ? "x̂₀" : "y_η";
   for (int c = 0; c < C; ++c) {
@@ -340,39 +368,42 @@ DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOp
     } else {
       title = c == C - 2 ? "scored" : "selected";
     }
-    const Point at{margin + c * (cell_w + gap) + 0.5 * cell_w, grid_offset + margin + 0.5 * header};
+    const Point at{margin + (c % per_line) * (cell_w + gap) + 0.5 * cell_w,
+                   grid_offset + margin + (c / per_line) * block_h + 0.5 * header};
     list.add(Text{title, at, s.title_size, Anchor::center, s.text, -1});
   }
-  for (int r = 0; r < R; ++r) {
-    const Prediction& p = *rows[r];
-    const double top = grid_offset + margin + header + r * (caption + cell_h + gap);
-    list.add(Text{prediction_caption(p) + "   " + metrics_caption(p), {margin, top + 0.5 * caption},
-                  s.label_size, Anchor::left, s.text, -1});
-    Point lo, hi;
-    view_box(p, o.view, lo, hi);
-    const SceneGeometry g = scene_geometry(p, o.view);
-    const ScoreScale scale = score_scale(p);
-    for (int c = 0; c < C; ++c) {
-      Panel panel;
-      panel.viewport = {margin + c * (cell_w + gap), top + caption, cell_w, cell_h};
-      panel.transform = Transform::fit(lo, hi, panel.viewport);
-      panel.axes.tick_step = nice_tick_step(std::max(hi.x - lo.x, hi.y - lo.y), 3);
-      const int id = list.add_panel(panel);
-      draw_panel_background(list, id, s.panel_background, s.grid);
-      draw_context(list, id, g, s);
-      if (c < C - 2) {
-        const std::vector<float> pos = step_positions(p, columns[c], o.show_x0, o.view);
-        draw_samples(list, id, p, sample_paths(pos, p.options.M, p.config.T_f, g.target), scale, s,
-                     s.sample_width);
-      } else if (c == C - 2) {
-        draw_samples(list, id, p, final_paths(p, o.view, g.target), scale, s, s.sample_width);
-      } else {
-        draw_selection(list, id, p, final_paths(p, o.view, g.target), scale, s, false);
+  for (int line = 0; line < lines; ++line)
+    for (int r = 0; r < R; ++r) {
+      const Prediction& p = *rows[r];
+      const double top =
+          grid_offset + margin + line * block_h + header + r * (caption + cell_h + gap);
+      list.add(Text{prediction_caption(p) + "   " + metrics_caption(p),
+                    {margin, top + 0.5 * caption}, s.label_size, Anchor::left, s.text, -1});
+      Point lo, hi;
+      view_box(p, o.view, lo, hi);
+      const SceneGeometry g = scene_geometry(p, o.view);
+      const ScoreScale scale = score_scale(p);
+      for (int c = line * per_line; c < std::min(C, (line + 1) * per_line); ++c) {
+        Panel panel;
+        panel.viewport = {margin + (c % per_line) * (cell_w + gap), top + caption, cell_w, cell_h};
+        panel.transform = Transform::fit(lo, hi, panel.viewport);
+        panel.axes.tick_step = nice_tick_step(std::max(hi.x - lo.x, hi.y - lo.y), 3);
+        const int id = list.add_panel(panel);
+        draw_panel_background(list, id, s.panel_background, s.grid);
+        draw_context(list, id, g, s);
+        if (c < C - 2) {
+          const std::vector<float> pos = step_positions(p, columns[c], o.show_x0, o.view);
+          draw_samples(list, id, p, sample_paths(pos, p.options.M, p.config.T_f, g.target), scale,
+                       s, s.sample_width);
+        } else if (c == C - 2) {
+          draw_samples(list, id, p, final_paths(p, o.view, g.target), scale, s, s.sample_width);
+        } else {
+          draw_selection(list, id, p, final_paths(p, o.view, g.target), scale, s, false);
+        }
+        draw_agent(list, id, g, s);
+        draw_panel_frame(list, id, s.frame, s.text, s.label_size * 0.85, false);
       }
-      draw_agent(list, id, g, s);
-      draw_panel_frame(list, id, s.frame, s.text, s.label_size * 0.85, false);
     }
-  }
   if (o.legend) {
     const double x = o.width - key + 8;
     list.add(Text{std::string("steps show ") + shown, {x, margin + 0.5 * header}, s.label_size,
@@ -422,7 +453,12 @@ DrawList panel_figure(const Prediction& p, const FigureOptions& o) {
            std::to_string(p.options.M) + " by " + selector_name(so.selector);
     if (so.selector == SelectorKind::nms) what += " (ω = " + format("%g", so.omega) + " m)";
   }
+  // A narrow page cannot hold the whole title centred over the panel clear of the y-axis label:
+  // the scene and agent then move up to the metrics line, on the left.
   panel.title = prediction_caption(p) + " — " + what;
+  const bool split_title =
+      default_font().text_width(panel.title, 1.15 * s.label_size) > panel.viewport.w - 2 * left;
+  if (split_title) panel.title = what;
   const int id = list.add_panel(panel);
   draw_panel_background(list, id, s.panel_background, s.grid);
   const SceneGeometry g = scene_geometry(p, o.view);
@@ -440,12 +476,28 @@ DrawList panel_figure(const Prediction& p, const FigureOptions& o) {
   const Rect& v = panel.viewport;
   list.add(Text{metrics_caption(p), {v.x + v.w, margin + 0.2 * s.title_size}, s.label_size,
                 Anchor::top_right, s.text, -1});
+  if (split_title)
+    list.add(Text{prediction_caption(p), {v.x, margin + 0.2 * s.title_size}, s.label_size,
+                  Anchor::top_left, s.text, -1});
   list.add(Text{panel.axes.x_label, {v.x + 0.5 * v.w, v.y + v.h + 1.7 * s.label_size},
                 s.label_size, Anchor::top, s.text, -1});
   list.add(Text{panel.axes.y_label, {v.x - 6, v.y - 4}, s.label_size, Anchor::bottom_left, s.text,
                 -1});
   if (o.legend) draw_key(list, p, o.width - key + 12, v.y, key - 24, o.step < 0, s);
   return list;
+}
+
+std::vector<DrawList> video_frames(const Prediction& p, const FigureOptions& options) {
+  FigureOptions o = options;
+  std::vector<DrawList> frames;
+  const int trace_steps = static_cast<int>(p.sampling.steps.size());
+  for (int step = 0; step < trace_steps; ++step) {
+    o.step = step;
+    frames.push_back(panel_figure(p, o));
+  }
+  o.step = -1;
+  frames.push_back(panel_figure(p, o));
+  return frames;
 }
 
 }  // namespace dice::render

@@ -22,17 +22,24 @@ struct FigureOptions {
   bool show_x0 = false;     // per-step columns show x̂0 instead of y_η
   int step = -1;            // panel: trace step index s (η′ = S − s); −1 = final selection
   int max_step_columns = 10;  // steps: long traces (DDPM) show this many evenly spaced steps
+  int lines = 0;            // steps: lines the columns wrap onto; 0 = the fewest that give the
+                            // largest cells when `height` is fixed (one line when it is not)
   bool legend = true;
   Style style = default_style();
 };
 
 // The paper's Fig. 2: one row per prediction; one column per DDIM step η′ = S … 1, then
-// "scored" (all M by score, lighter = higher) and "selected" (the K kept).
+// "scored" (all M by score, lighter = higher) and "selected" (the K kept). With more than one
+// line the columns wrap like a table: each line repeats every row for its share of the columns.
 DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOptions& options);
 
 // One view: trace step `options.step`, or the final selection with NMS drawn (kept by score,
 // suppressed greyed with a link to their suppressor's endpoint, ω circles round kept endpoints).
 DrawList panel_figure(const Prediction& prediction, const FigureOptions& options);
+
+// The video layout: the panel at every trace step in order, then the final selection (the caller
+// holds that last frame on screen).
+std::vector<DrawList> video_frames(const Prediction& prediction, const FigureOptions& options);
 
 // The trace step indices the steps layout shows (all of them when they fit).
 std::vector<int> step_columns(int trace_steps, int max_columns);

@@ -1,5 +1,6 @@
 // Figure layouts and the SVG backend, on a hand-made Prediction (tests/render_prediction_fixture.h).
 #include <catch2/catch.hpp>
+#include <algorithm>
 #include <regex>
 #include <string>
 #include <vector>
@@ -71,6 +72,63 @@ TEST_CASE("steps layout: one column per step, then scored and selected", "[rende
   CHECK_THROWS_WITH(steps_figure({&p}, fixed), Catch::Contains("--width"));
 }
 
+TEST_CASE("steps layout wraps its columns onto more lines when the page has room",
+          "[render][figure]") {
+  const dice::Prediction p = hand_made_prediction();  // 2 steps: 4 columns
+  FigureOptions o;
+  o.width = 1920;
+  o.height = 1080;
+  const DrawList wrapped = steps_figure({&p}, o);
+  REQUIRE(wrapped.panels.size() == 4);
+  const Rect a = wrapped.panels[0].viewport, b = wrapped.panels[1].viewport;
+  const Rect c = wrapped.panels[2].viewport, d = wrapped.panels[3].viewport;
+  // Two lines of two: "scored" and "selected" start the second line under the steps.
+  CHECK(b.y == a.y);
+  CHECK(b.x > a.x + a.w);
+  CHECK(c.x == a.x);
+  CHECK(d.x == b.x);
+  CHECK(c.y > a.y + a.h);
+  CHECK(c.w == a.w);
+  CHECK(c.h == a.h);
+  int scored_titles = 0;
+  for (const Item& i : wrapped.items)
+    if (const Text* t = std::get_if<Text>(&i))
+      if (t->text == "scored") {
+        ++scored_titles;
+        CHECK(t->position.x == Approx(c.x + 0.5 * c.w));
+        CHECK(t->position.y < c.y);
+        CHECK(t->position.y > a.y + a.h);
+      }
+  CHECK(scored_titles == 1);
+  // Each line repeats the row caption for its share of the columns.
+  int captions = 0;
+  for (const std::string& t : texts(wrapped)) captions += t.find("fixture · agent 12") == 0;
+  CHECK(captions == 2);
+  CHECK(std::min(a.w, a.h) > (1920 - 24 - 180 - 3 * 6) / 4.0);  // larger than one line gives
+
+  FigureOptions one = o;
+  one.lines = 1;  // the old single line: every cell at one height, square, narrower
+  const DrawList single = steps_figure({&p}, one);
+  for (const Panel& panel : single.panels) CHECK(panel.viewport.y == single.panels[0].viewport.y);
+  CHECK(single.panels[0].viewport.w == Approx((1920 - 24 - 180 - 3 * 6) / 4.0));
+  CHECK(single.panels[0].viewport.h == Approx(single.panels[0].viewport.w));
+
+  // Many rows already fill the height: no wrapping.
+  const DrawList tall = steps_figure({&p, &p, &p, &p, &p, &p}, o);
+  CHECK(tall.panels[3].viewport.y == tall.panels[0].viewport.y);
+
+  // Lines asked for with an automatic height: square cells, the page as tall as they need.
+  FigureOptions asked;
+  asked.width = 900;
+  asked.lines = 2;
+  const DrawList two = steps_figure({&p}, asked);
+  CHECK(two.panels[2].viewport.y > two.panels[0].viewport.y + two.panels[0].viewport.h);
+  CHECK(two.panels[0].viewport.w == Approx(two.panels[0].viewport.h));
+  CHECK(two.height > two.panels[3].viewport.y + two.panels[3].viewport.h);
+  asked.lines = 5;
+  CHECK_THROWS_WITH(steps_figure({&p}, asked), Catch::Contains("--lines"));
+}
+
 TEST_CASE("panel layout of the final selection draws NMS", "[render][figure]") {
   const dice::Prediction p = hand_made_prediction();
   FigureOptions o;
@@ -114,6 +172,27 @@ TEST_CASE("panel layout of the final selection draws NMS", "[render][figure]") {
   CHECK(target_at_origin);
   o.step = 5;
   CHECK_THROWS_WITH(panel_figure(p, o), Catch::Contains("--step"));
+}
+
+TEST_CASE("a narrow panel moves the scene caption off the panel title", "[render][figure]") {
+  const dice::Prediction p = hand_made_prediction();
+  FigureOptions o;
+  o.width = 1600;
+  o.height = 900;
+  const DrawList wide = panel_figure(p, o);
+  CHECK(wide.panels[0].title == "fixture · agent 12 · frame 780 — selected K = 2 of M = 6 by nms "
+                                "(ω = 0.75 m)");
+  o.width = 640;
+  o.height = 360;
+  const DrawList narrow = panel_figure(p, o);
+  CHECK(narrow.panels[0].title == "selected K = 2 of M = 6 by nms (ω = 0.75 m)");
+  bool caption_top_left = false;
+  for (const Item& i : narrow.items)
+    if (const Text* t = std::get_if<Text>(&i))
+      if (t->text == "fixture · agent 12 · frame 780" && t->anchor == Anchor::top_left &&
+          t->position.y < narrow.panels[0].viewport.y)
+        caption_top_left = true;
+  CHECK(caption_top_left);
 }
 
 TEST_CASE("SVG output is well-formed and keeps dashes, clips and text", "[render][svg]") {

@@ -60,6 +60,8 @@ int cmd_render(const Tokens& tokens) {
           {"x0", false, "show the predicted x̂0 per step instead of the noisy y_η"},
           {"step", true, "panel: trace step index s (η′ = S − s); default: final selection"},
           {"max-columns", true, "steps: at most this many step columns (default 10)"},
+          {"lines", true, "steps: wrap the columns onto this many lines (default: automatic "
+                          "with --height, one without)"},
           {"no-legend", false, "leave out the legend and colour bar"},
           {"fps", true, "video frames per second (default 2)"},
           {"hold", true, "video: frames the final selection stays on screen (default 2 × fps)"},
@@ -110,6 +112,7 @@ int cmd_render(const Tokens& tokens) {
   o.show_x0 = args.has("x0");
   o.legend = !args.has("no-legend");
   o.max_step_columns = static_cast<int>(args.integer("max-columns", 10, 1, 1000));
+  o.lines = static_cast<int>(args.integer("lines", 0, 0, 1000));
   const int trace_steps = static_cast<int>(first.sampling.steps.size());
   o.step = static_cast<int>(args.integer("step", -1, -1, 1000000));
   if (o.step >= trace_steps)
@@ -133,12 +136,7 @@ int cmd_render(const Tokens& tokens) {
     if (o.height == 0) o.height = std::round(o.width * 0.75);
     o.width = even(o.width * scale) / scale;
     o.height = even(o.height * scale) / scale;
-    for (int s : render::step_columns(trace_steps, trace_steps)) {
-      o.step = s;
-      frames.push_back(render::panel_figure(first, o));
-    }
-    o.step = -1;
-    frames.push_back(render::panel_figure(first, o));
+    frames = render::video_frames(first, o);
   }
   const double build_ms = ms_since(build_start);
 
