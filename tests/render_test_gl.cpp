@@ -1,27 +1,15 @@
 // The GL backend headless: the gallery (every primitive) against a committed golden image.
 // DICE_UPDATE_GOLDEN=1 rewrites tests/golden/gallery.png and screenshots/gallery.png instead.
 #include <catch2/catch.hpp>
-#include <cstdlib>
 #include <string>
 
-#include "core/common.h"
 #include "render/gallery.h"
 #include "render/gl_backend.h"
-#include "render/gl_context.h"
-#include "render/image_io.h"
+#include "render_golden.h"
 
 #include <opencv2/videoio.hpp>
 
 using namespace dice::render;
-
-namespace {
-
-GlContext& shared_context() {
-  static std::unique_ptr<GlContext> context = create_osmesa_context();
-  return *context;
-}
-
-}  // namespace
 
 TEST_CASE("OSMesa gives a 3.3+ core context and names it", "[render][gl]") {
   GlContext& c = shared_context();
@@ -71,32 +59,10 @@ TEST_CASE("the panel clip rect bounds what is drawn in it", "[render][gl]") {
 TEST_CASE("the gallery matches its golden image", "[render][gl][golden]") {
   GlRenderer renderer(shared_context());
   const Image image = renderer.render(gallery_draw_list(), 1.0);
-  const std::string golden = std::string(DICE_GOLDEN_DIR) + "/gallery.png";
-  const char* update = std::getenv("DICE_UPDATE_GOLDEN");
-  if (update && std::string(update) == "1") {
-    write_png(image, golden);
+  check_golden(image, "gallery");
+  if (updating_golden())
     write_png(renderer.render(gallery_draw_list(), 2.0),
               std::string(DICE_SCREENSHOT_DIR) + "/gallery.png");
-    WARN("golden image rewritten: " << golden);
-    return;
-  }
-  Image reference;
-  try {
-    reference = read_png(golden);
-  } catch (const dice::Error& e) {
-    FAIL(e.what() << " (run with DICE_UPDATE_GOLDEN=1 to create it)");
-  }
-  // Mesa/LLVM versions rasterise edges a little differently: allow small per-pixel noise and
-  // a handful of outliers, never a shifted or missing primitive.
-  const ImageDiff diff = compare_images(image, reference, 24);
-  REQUIRE(diff.same_size);
-  const long allowed = image.width * image.height / 500;  // 0.2 % of the pixels
-  if (diff.pixels_over_tolerance > allowed) {
-    write_png(image, "gallery.actual.png");
-    write_png(diff.visual, "gallery.diff.png");
-  }
-  INFO("max channel difference " << diff.max_channel_difference << "; see gallery.diff.png");
-  CHECK(diff.pixels_over_tolerance <= allowed);
 }
 
 TEST_CASE("videos read back with every frame (MJPG .avi)", "[render][video]") {
