@@ -3,6 +3,8 @@
 #include <catch2/catch.hpp>
 
 #include <algorithm>
+#include <cstdio>
+#include <cstdlib>
 #include <fstream>
 
 #include "cli_util.h"
@@ -74,4 +76,26 @@ TEST_CASE("dice render refuses impossible requests in one line") {
   one_line_error(run_headless("--trace /nonexistent.json --out a.png"), "/nonexistent.json");
   std::ofstream("cli_render_bad.json") << "{\"format\": \"dice-trace\", \"version\": 1}";
   one_line_error(run_headless("--trace cli_render_bad.json --out a.png"), "cli_render_bad.json: model");
+}
+
+TEST_CASE("dice render names the GL it found when no 3.3 core context can be made") {
+  const CliResult predicted = run_dice("predict --model " + kTinyModel + " --scene " + kDemoScene +
+                                       " --samples 8 --k 2 --json cli_render_nogl_trace.json");
+  INFO(predicted.output);
+  REQUIRE(predicted.status == 0);
+  // Mesa's own switch caps the version it offers, so the core 3.3 request really fails (no test
+  // hook in dice); the child inherits the variable through popen.
+  std::remove("cli_render_nogl.png");
+  setenv("MESA_GL_VERSION_OVERRIDE", "3.0", 1);
+  const CliResult r = run_headless("--trace cli_render_nogl_trace.json --layout panel "
+                                   "--out cli_render_nogl.png");
+  unsetenv("MESA_GL_VERSION_OVERRIDE");
+  INFO(r.output);
+  CHECK(r.status == 1);
+  CHECK(std::count(r.output.begin(), r.output.end(), '\n') == 1);
+  CHECK(r.output.find("could not create an OpenGL 3.3 core context") != std::string::npos);
+  CHECK(r.output.find("found '3.0") != std::string::npos);  // the version, then vendor, renderer
+  CHECK(r.output.find("' from ") != std::string::npos);
+  std::ifstream out("cli_render_nogl.png");
+  CHECK_FALSE(out.good());
 }
