@@ -1,5 +1,6 @@
 // `dice render`: a figure of one prediction (from a saved trace, or predicted here with the same
 // flags as `dice predict`) as PNG, SVG or video, headless through OSMesa.
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 
@@ -65,6 +66,7 @@ int cmd_render(const Tokens& tokens) {
           {"no-legend", false, "leave out the legend and colour bar"},
           {"fps", true, "video frames per second (default 2)"},
           {"hold", true, "video: frames the final selection stays on screen (default 2 × fps)"},
+          {"repeat", true, "steps/panel: render N times, report the median render time (default 1)"},
           {"help", false, "this text"}} +
       kSampleFlags + kPredictFlags;
   Args args("render", tokens, flags);
@@ -153,14 +155,27 @@ int cmd_render(const Tokens& tokens) {
   render::GlRenderer renderer(*context);
   const double setup_ms = ms_since(draw_start);
   if (layout != "video") {
-    const auto render_start = Clock::now();
-    const render::Image image = renderer.render(page, scale);
-    const double render_ms = ms_since(render_start);
+    // One render includes first-use costs (glyph atlases, shader compiles): timing runs repeat
+    // it in this process and report the median.
+    const int repeat = static_cast<int>(args.integer("repeat", 1, 1, 1000));
+    std::vector<double> render_ms;
+    render::Image image;
+    for (int r = 0; r < repeat; ++r) {
+      const auto render_start = Clock::now();
+      image = renderer.render(page, scale);
+      render_ms.push_back(ms_since(render_start));
+    }
+    const double first_ms = render_ms.front();
+    std::sort(render_ms.begin(), render_ms.end());
+    const double median_ms = render_ms[render_ms.size() / 2];
     render::write_png(image, out);
     std::printf("wrote %s (%s layout, %zu panels, %d×%d) — input %.1f ms, draw list %.1f ms, "
                 "GL context %.1f ms, render and read back %.1f ms (%s)\n",
                 out.c_str(), layout.c_str(), page.panels.size(), image.width, image.height,
-                input_ms, build_ms, setup_ms, render_ms, context->renderer().c_str());
+                input_ms, build_ms, setup_ms, first_ms, context->renderer().c_str());
+    if (repeat > 1)
+      std::printf("render and read back, median of %d: %.1f ms (min %.1f, max %.1f)\n", repeat,
+                  median_ms, render_ms.front(), render_ms.back());
     return 0;
   }
   std::unique_ptr<render::VideoWriter> video;
