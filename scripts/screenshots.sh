@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Regenerates every figure in screenshots/ that the README shows: the render/ figures (Fig. 2
+# step grid, NMS panel, a video frame and the video) from the trained tiny model, then the
+# viewer's scripted screenshots under Xvfb when xvfb-run is there. Builds first if needed.
+# The ETH test split is used when the data is found ($DICE_DATA, else ../shared/data/eth_ucy
+# next to the checkout); otherwise the bundled pedestrians scene.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+if [ ! -f build/build.ninja ]; then cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=Release; fi
+cmake --build build -j "$(nproc)" --target dice dice-view
+DICE=build/app/dice
+MODEL=assets/models/tiny-eth.safetensors
+SAMPLING=(--samples 100 --steps 10 --k 20 --select nms --omega 1.0 --seed 0)
+WORK=out/screenshots
+mkdir -p "$WORK" screenshots
+
+DATA="${DICE_DATA:-../shared/data/eth_ucy}"
+if [ -d "$DATA/all_data" ]; then
+  SOURCE=(--data "$DATA" --fold eth --split test)
+  ROWS=(0 150 350)   # walking agents with 4, 12 and 2 neighbours
+  PANEL_ROW=150
+else
+  echo "screenshots: no ETH/UCY data at $DATA; using the bundled pedestrians scene"
+  SOURCE=(--scene assets/scenes/pedestrians.json)
+  ROWS=(0 40 60)
+  PANEL_ROW=40
+fi
+traces=()
+for i in "${ROWS[@]}"; do
+  "$DICE" predict --model "$MODEL" "${SOURCE[@]}" --index "$i" "${SAMPLING[@]}" \
+    --json "$WORK/trace_$i.json" > /dev/null
+  traces+=("$WORK/trace_$i.json")
+done
+panel_trace="$WORK/trace_$PANEL_ROW.json"  # one of the rows
+
+# Fig. 2: y_η at η' = 10 … 1, then scored, then selected; one row per agent.
+"$DICE" render --trace "$(IFS=,; echo "${traces[*]}")" --layout steps --width 1920 \
+  --out screenshots/fig2_steps.png
+"$DICE" render --trace "$panel_trace" --layout panel --width 1200 --height 900 \
+  --out screenshots/panel_nms.png
+# The video, and one of its frames: the video's frame at trace step 6 (η' = 4) is exactly this
+# panel at the same size.
+"$DICE" render --trace "$panel_trace" --layout video --width 960 --height 720 --fps 2 --hold 4 \
+  --out screenshots/steps.avi
+"$DICE" render --trace "$panel_trace" --layout panel --step 6 --width 960 --height 720 \
+  --out screenshots/video_frame.png
+
+# The viewer's scripted screenshots (the command in the README).
+if command -v xvfb-run > /dev/null; then
+  xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view --index 40 \
+    --window-size 1600x1000 --script "step 4; toggle ghost; follow 7; hover 7;
+    screenshot screenshots/view_canvas.png; hover off; step selected; panel scorer; replay 14;
+    highlight 3; screenshot screenshots/view_scorer.png; replay off; hide scorer;
+    highlight off; evaluate limit 40 stride 25; screenshot screenshots/view_failures.png; quit"
+else
+  echo "screenshots: xvfb-run not found; the viewer's screenshots were left as they are"
+fi
+ls -l screenshots
