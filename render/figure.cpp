@@ -310,7 +310,8 @@ DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOp
   const double margin = 12, gap = 6, header = 2.2 * s.title_size, caption = 1.9 * s.label_size;
   const double key = o.legend ? 180 : 0;
   if (o.lines < 0 || o.lines > C)
-    fail("--lines: must be between 1 and the " + std::to_string(C) + " columns (or 0 for automatic)");
+    fail("--lines: must be between 1 and the " + std::to_string(C) +
+         " columns (or 0 for automatic)");
   // A line holds `per_line` columns; each line is a block of its title header and every row.
   auto width_for = [&](int per_line) {
     return (o.width - 2 * margin - key - (per_line - 1) * gap) / per_line;

@@ -66,7 +66,7 @@ int cmd_render(const Tokens& tokens) {
           {"no-legend", false, "leave out the legend and colour bar"},
           {"fps", true, "video frames per second (default 2)"},
           {"hold", true, "video: frames the final selection stays on screen (default 2 × fps)"},
-          {"repeat", true, "steps/panel: render N times, report the median render time (default 1)"},
+          {"repeat", true, "steps/panel: render N times, print the median render time (default 1)"},
           {"help", false, "this text"}} +
       kSampleFlags + kPredictFlags;
   Args args("render", tokens, flags);
