@@ -19,7 +19,9 @@ if(DICE_NATIVE)
   add_compile_options(-march=native)
 endif()
 if(DICE_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  # GCC 12 gives false -Wmaybe-uninitialized inside libstdc++ and Eigen at -O2 with sanitizers.
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined
+                      -Wno-maybe-uninitialized)
   add_link_options(-fsanitize=address,undefined)
 endif()
 

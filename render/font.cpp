@@ -132,17 +132,19 @@ constexpr uint32_t kRanges[][2] = {{0x20, 0x7E},     {0xA0, 0x17F},    {0x300, 0
 
 GlyphAtlas Font::build_atlas(int pixel_size) const {
   if (pixel_size < 1 || pixel_size > 512) throw std::runtime_error("glyph atlas size out of range");
-  std::vector<stbtt_pack_range> ranges;
-  std::vector<std::vector<stbtt_packedchar>> packed;
-  for (const auto& r : kRanges) packed.emplace_back(r[1] - r[0] + 1);
-  for (size_t i = 0; i < packed.size(); ++i) {
-    stbtt_pack_range pr{};
-    pr.font_size = STBTT_POINT_SIZE(static_cast<float>(pixel_size));
-    pr.first_unicode_codepoint_in_range = static_cast<int>(kRanges[i][0]);
-    pr.num_chars = static_cast<int>(packed[i].size());
-    pr.chardata_for_range = packed[i].data();
-    ranges.push_back(pr);
-  }
+  // One pack range listing every codepoint: stb_truetype (Debian's version) remembers the
+  // index of the missing-glyph box per call but applies it inside whichever range it is in,
+  // which reads past the end of a shorter range's array (ASan caught it). A single range keeps
+  // that index valid.
+  std::vector<int> codepoints;
+  for (const auto& r : kRanges)
+    for (uint32_t c = r[0]; c <= r[1]; ++c) codepoints.push_back(static_cast<int>(c));
+  std::vector<stbtt_packedchar> packed(codepoints.size());
+  stbtt_pack_range range{};
+  range.font_size = STBTT_POINT_SIZE(static_cast<float>(pixel_size));
+  range.array_of_unicode_codepoints = codepoints.data();
+  range.num_chars = static_cast<int>(codepoints.size());
+  range.chardata_for_range = packed.data();
   // Horizontal oversampling sharpens small text; grow the bitmap until everything fits.
   const int oversample = pixel_size < 40 ? 2 : 1;
   for (int side = 256; side <= 8192; side *= 2) {
@@ -154,18 +156,15 @@ GlyphAtlas Font::build_atlas(int pixel_size) const {
     stbtt_pack_context pc;
     if (!stbtt_PackBegin(&pc, atlas.coverage.data(), side, side, 0, 1, nullptr)) continue;
     stbtt_PackSetOversampling(&pc, oversample, 1);
-    const int ok = stbtt_PackFontRanges(&pc, impl_->info.data, 0, ranges.data(),
-                                        static_cast<int>(ranges.size()));
+    const int ok = stbtt_PackFontRanges(&pc, impl_->info.data, 0, &range, 1);
     stbtt_PackEnd(&pc);
     if (!ok) continue;
-    for (size_t i = 0; i < packed.size(); ++i) {
-      for (size_t c = 0; c < packed[i].size(); ++c) {
-        const stbtt_packedchar& p = packed[i][c];
-        atlas.codepoints.push_back(kRanges[i][0] + static_cast<uint32_t>(c));
-        const float iw = 1.f / side;
-        atlas.glyphs.push_back({p.xoff, p.yoff, p.xoff2, p.yoff2, p.x0 * iw, p.y0 * iw, p.x1 * iw,
-                                p.y1 * iw, p.xadvance});
-      }
+    const float iw = 1.f / side;
+    for (size_t c = 0; c < packed.size(); ++c) {
+      const stbtt_packedchar& p = packed[c];
+      atlas.codepoints.push_back(static_cast<uint32_t>(codepoints[c]));
+      atlas.glyphs.push_back({p.xoff, p.yoff, p.xoff2, p.yoff2, p.x0 * iw, p.y0 * iw, p.x1 * iw,
+                              p.y1 * iw, p.xadvance});
     }
     return atlas;
   }
