@@ -16,6 +16,12 @@ struct EvalOptions {
   std::vector<int> Ks = {1, 5, 10, 20};
   int limit = 0;                     // evaluate only the first `limit` agents (0 = all)
   int stride = 1;                    // or every stride-th agent (spread over the split)
+  // More selections scored on the same samples (a sweep of ω or r costs no extra sampling).
+  // The first entry of EvalResult::selections is always predict.select.
+  std::vector<SelectOptions> extra_selections;
+  // MID's ETH convention: scene coordinates × input_scale before the model sees them, errors
+  // reported back in the recording's metres (÷ input_scale). 1 = off.
+  double input_scale = 1.0;
 };
 
 struct EvalAtK {
@@ -24,6 +30,11 @@ struct EvalAtK {
   double miss_rate = 0;              // MR_K: final point > 2 m for every kept trajectory
   double miss_rate_max = 0;          // the max-pointwise variant
   double regret = 0;                 // mean minFDE_K(kept) − minFDE_M(all)
+};
+
+struct SelectionEval {
+  SelectOptions select;              // K is the largest of EvalOptions::Ks
+  std::vector<EvalAtK> at_k;
 };
 
 struct AgentEval {
@@ -37,7 +48,8 @@ struct AgentEval {
 };
 
 struct EvalResult {
-  std::vector<EvalAtK> at_k;
+  std::vector<EvalAtK> at_k;              // of the first selection (predict.select)
+  std::vector<SelectionEval> selections;  // predict.select, then extra_selections
   double oracle_ade = 0, oracle_fde = 0;  // best of all M
   double mean_rank_corr = 0;              // over agents where it is defined
   int rank_corr_agents = 0;

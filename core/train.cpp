@@ -99,7 +99,8 @@ json options_fingerprint(const TrainOptions& o, int epochs) {
           {"limit", o.limit},
           {"val_limit", o.val_limit},
           {"samples", o.samples},
-          {"steps", o.steps}};
+          {"steps", o.steps},
+          {"tau", o.tau}};
 }
 
 struct RunState {
@@ -410,6 +411,7 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
   } else {
     if (o.init.empty()) fail("--init: stage 2 needs the stage-1 weights (dice train --stage denoiser)");
     params = ParamSet::from_model(DiceModel::load(o.init));
+    if (o.tau > 0) params.config.tau = o.tau;  // the written weights record the τ they were trained with
     train_set = load_agents(o, Split::train, params.config, o.limit);
   }
   const ModelConfig& c = params.config;

@@ -39,6 +39,7 @@ struct TrainOptions {
   // stage 2
   int samples = 100;             // M candidates per agent
   int steps = 10;                // DDIM steps used to draw them
+  double tau = 0;                // > 0: scorer target temperature τ in metres (else the config's)
 };
 
 struct TrainReport {

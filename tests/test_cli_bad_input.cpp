@@ -412,6 +412,20 @@ TEST_CASE("flags: impossible values are one-line errors naming the flag") {
       {"bench --model " + kTiny + " --threads 0", "--threads"},
       {"bench --model " + kTiny + " --repeats 0", "--repeats"},
       {"bench --model /nonexistent/m.safetensors", "/nonexistent/m.safetensors"},
+      {"eval --model " + kTiny + " --data /tmp --fold eth --selections nms:x",
+       "--selections: 'nms:x': expected a distance > 0"},
+      {"eval --model " + kTiny + " --data /tmp --fold eth --selections nms,greedy",
+       "--selections: 'greedy' is not nms"},
+      {"eval --model " + kTiny + " --data /tmp --fold eth --selections random:1", "random takes no parameter"},
+      {"eval --model " + kTiny + " --data /tmp --fold eth --selections nms:0.5 --omega 1",
+       "--selections replaces --omega"},
+      {"eval --model " + kTiny + " --data /tmp --fold eth --selections nms:-1", "--selections"},
+      {"eval --model " + kTiny + " --data /tmp --fold eth --input-scale 0", "--input-scale"},
+      {"eval --model " + kTiny + " --data /tmp --fold eth --input-scale nan", "--input-scale"},
+      {"train --data /tmp --fold eth --stage scorer --init " + kTiny + " --out /tmp/x.safetensors --tau 0",
+       "--tau"},
+      {"train --data /tmp --fold eth --stage denoiser --out /tmp/x.safetensors --tau 0.1",
+       "--tau: only stage 2"},
   };
   for (const Case& c : cases) {
     INFO(c.args);

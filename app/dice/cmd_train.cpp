@@ -1,3 +1,4 @@
+#include <cmath>
 #include <cstdio>
 
 #include "app/dice/commands.h"
@@ -31,6 +32,7 @@ int cmd_train(const Tokens& tokens) {
       {"val-limit", true, "validation agents (default 1000)"},
       {"samples", true, "stage 2: M candidates per agent (default 100)"},
       {"steps", true, "stage 2: DDIM steps to draw them (default 10)"},
+      {"tau", true, "stage 2: target softmax(-psi/tau) temperature in metres (default: the config's, 1)"},
       {"help", false, "this text"}};
   Args args("train", tokens, flags);
   if (args.has("help")) {
@@ -65,6 +67,11 @@ int cmd_train(const Tokens& tokens) {
   o.val_limit = static_cast<int>(args.integer("val-limit", 1000, 1, INT32_MAX));
   o.samples = static_cast<int>(args.integer("samples", 100, 1, 100000));
   o.steps = static_cast<int>(args.integer("steps", 10, 1, 100000));
+  if (args.has("tau")) {
+    o.tau = args.number("tau", 0);
+    if (!(o.tau > 0) || !std::isfinite(o.tau)) fail("--tau: expected a temperature > 0 (metres), got " + args.str("tau", ""));
+    if (o.stage != TrainStage::scorer) fail("--tau: only stage 2 (--stage scorer) uses the scorer temperature");
+  }
   if (o.stage == TrainStage::scorer && o.init.empty())
     fail("--init: stage 2 (--stage scorer) needs the stage-1 weights file");
 

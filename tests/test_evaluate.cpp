@@ -1,0 +1,119 @@
+// Split evaluation: several selections on one set of samples, and MID's input scaling.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+
+#include "core/evaluate.h"
+#include "core/synthetic.h"
+#include "core/train_graph.h"
+
+using namespace dice;
+
+namespace {
+
+struct Fixture {
+  std::vector<Scene> scenes;
+  std::vector<SampleRef> windows;
+  DiceModel model = DiceModel::random(ModelConfig::tiny(), 11);
+
+  Fixture() {
+    PedestrianSceneOptions so;
+    so.seed = 4;
+    so.groups = 6;
+    so.steps = 60;
+    scenes.push_back(make_pedestrian_scene(so));
+    WindowSpec spec;
+    spec.T_p = model.config().T_p;
+    spec.T_f = model.config().T_f;
+    windows = enumerate_windows(scenes, spec);
+  }
+
+  EvalOptions options() const {
+    EvalOptions eo;
+    eo.predict.M = 24;
+    eo.predict.steps = 5;
+    eo.predict.seed = 3;
+    eo.Ks = {1, 6};
+    eo.stride = std::max<int>(1, static_cast<int>(windows.size()) / 12);
+    return eo;
+  }
+};
+
+void require_same(const std::vector<EvalAtK>& a, const std::vector<EvalAtK>& b, double tol) {
+  REQUIRE(a.size() == b.size());
+  for (size_t k = 0; k < a.size(); ++k) {
+    CHECK(a[k].K == b[k].K);
+    CHECK(std::abs(a[k].min_ade - b[k].min_ade) <= tol);
+    CHECK(std::abs(a[k].min_fde - b[k].min_fde) <= tol);
+    CHECK(std::abs(a[k].miss_rate - b[k].miss_rate) <= tol);
+    CHECK(std::abs(a[k].regret - b[k].regret) <= tol);
+  }
+}
+
+}  // namespace
+
+TEST_CASE("evaluate: extra selections equal separate runs on the same samples") {
+  const Fixture f;
+  REQUIRE(f.windows.size() > 12);
+  EvalOptions all = f.options();
+  all.predict.select.selector = SelectorKind::nms;
+  all.predict.select.omega = 0.3;
+  SelectOptions wide = all.predict.select;
+  wide.omega = 1.5;
+  SelectOptions cluster = all.predict.select;
+  cluster.selector = SelectorKind::clustering;
+  cluster.cluster_radius = 0.4;
+  SelectOptions random = all.predict.select;
+  random.selector = SelectorKind::random;
+  all.extra_selections = {wide, cluster, random};
+  const EvalResult together = evaluate(f.model, f.scenes, f.windows, all);
+  REQUIRE(together.selections.size() == 4);
+  require_same(together.at_k, together.selections[0].at_k, 0);
+  CHECK(together.agents > 5);
+
+  const std::vector<SelectOptions> each = {all.predict.select, wide, cluster, random};
+  for (size_t s = 0; s < each.size(); ++s) {
+    EvalOptions one = f.options();
+    one.predict.select = each[s];
+    const EvalResult alone = evaluate(f.model, f.scenes, f.windows, one);
+    INFO("selection " << s);
+    REQUIRE(alone.selections.size() == 1);
+    require_same(together.selections[s].at_k, alone.at_k, 0);
+  }
+  // The selections are not all the same (else this test could not tell them apart).
+  CHECK(together.selections[0].at_k[1].min_fde != together.selections[2].at_k[1].min_fde);
+}
+
+TEST_CASE("evaluate: input scaling reports errors in the recording's metres") {
+  // The network sees metres ÷ data_scale only, so scaling the scene by s and data_scale (and the
+  // neighbour radius) by s leaves its inputs and outputs unchanged: after the ÷ s the metrics
+  // must match an unscaled run up to float rounding.
+  const Fixture f;
+  const double s = 0.6;
+  ParamSet params = ParamSet::from_model(f.model);
+  params.config.data_scale *= s;
+  params.config.neighbour_radius *= s;
+  const DiceModel scaled_model = params.to_model();
+  EvalOptions plain = f.options();
+  plain.predict.select.selector = SelectorKind::random;
+  SelectOptions cluster = plain.predict.select;
+  cluster.selector = SelectorKind::clustering;
+  cluster.cluster_radius = 0.5;
+  plain.extra_selections = {cluster};
+  EvalOptions scaled = plain;
+  scaled.input_scale = s;
+  const EvalResult a = evaluate(f.model, f.scenes, f.windows, plain);
+  const EvalResult b = evaluate(scaled_model, f.scenes, f.windows, scaled);
+  REQUIRE(a.agents == b.agents);
+  for (size_t i = 0; i < a.selections.size(); ++i) require_same(a.selections[i].at_k, b.selections[i].at_k, 2e-4);
+  CHECK(std::abs(a.oracle_ade - b.oracle_ade) < 2e-4);
+  CHECK(std::abs(a.oracle_fde - b.oracle_fde) < 2e-4);
+
+  // The same scaled scene without the matching model is a different input: the check above
+  // is not vacuous.
+  const EvalResult c = evaluate(f.model, f.scenes, f.windows, scaled);
+  CHECK(std::abs(a.oracle_fde - c.oracle_fde) > 1e-3);
+
+  scaled.input_scale = 0;
+  CHECK_THROWS_WITH(evaluate(f.model, f.scenes, f.windows, scaled), Catch::Contains("--input-scale"));
+}
