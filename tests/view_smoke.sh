@@ -19,6 +19,8 @@ export ASAN_OPTIONS="${ASAN_OPTIONS:+$ASAN_OPTIONS:}detect_leaks=0"
 script="step 3; toggle x0; toggle ghost; follow 5; screenshot $out/steps.png;
 step selected; panel scorer; replay 12; screenshot $out/scorer.png;
 replay off; hide scorer; evaluate limit 6; screenshot $out/failures.png;
+compare-set steps 5; compare-set omega 2; compare on; step 3; screenshot $out/compare.png;
+export png $out/compare_view.png; compare off; step selected;
 export png $out/view.png; export svg $out/view.svg; export panel $out/panel.png; export trace $out/trace.json;
 save-state $out/state.json; load-state $out/state.json; quit"
 xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \
@@ -28,10 +30,10 @@ if [ $status -ne 0 ]; then
   echo "FAIL: dice-view exited with $status"
   exit 1
 fi
-for shot in steps scorer failures; do
+for shot in steps scorer failures compare; do
   "$check" "$out/$shot.png" 1200 800 || exit 1
 done
-for f in view.svg trace.json state.json; do
+for f in view.svg trace.json state.json compare_view.png; do
   [ -s "$out/$f" ] || { echo "FAIL: $out/$f was not written"; exit 1; }
 done
 # The viewer's panel export and `dice render` share one renderer: the same bytes.

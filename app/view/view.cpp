@@ -97,6 +97,7 @@ View::View(render::GlContext& context, ViewOptions options)
     }
   }
   if (!source_.model_path.empty()) load_model(source_.model_path);
+  if (!state_.compare.model.empty()) load_compare_model(state_.compare.model);
   if (model_ && (!source_.scene_path.empty() || !source_.data_dir.empty())) load_source();
 }
 
@@ -109,27 +110,74 @@ void View::report(const std::string& message) {
   messages_.push_back(message);
 }
 
-SelectOptions View::select_options() const {
+SelectOptions View::select_options_for(const Knobs& k) {
   SelectOptions so;
-  so.selector = parse_selector(state_.knobs.selector);
-  so.K = state_.knobs.K;
-  so.omega = state_.knobs.omega;
+  so.selector = parse_selector(k.selector);
+  so.K = k.K;
+  so.omega = k.omega;
   so.distance = TrajDistance::endpoint;
-  so.seed = state_.knobs.seed;
+  so.seed = k.seed;
   return so;
 }
 
-PredictOptions View::predict_options() const {
+SelectOptions View::select_options() const { return select_options_for(state_.knobs); }
+
+PredictOptions View::predict_options_for(const Knobs& k, const DiceModel& model) const {
   PredictOptions o;
-  o.M = state_.knobs.M;
-  o.sampler = parse_sampler(state_.knobs.sampler);
+  o.M = k.M;
+  o.sampler = parse_sampler(k.sampler);
   // DDPM walks every step of the schedule; S is only a DDIM knob.
-  o.steps = o.sampler == SamplerKind::ddpm && model_ ? model_->config().H : state_.knobs.steps;
-  o.seed = state_.knobs.seed;
+  o.steps = o.sampler == SamplerKind::ddpm ? model.config().H : k.steps;
+  o.seed = k.seed;
   o.threads = 1;
   o.record_trace = true;
-  o.select = select_options();
+  o.select = select_options_for(k);
   return o;
+}
+
+PredictOptions View::predict_options() const {
+  if (!model_) fail("no model open");
+  return predict_options_for(state_.knobs, *model_);
+}
+
+bool set_knob(Knobs& k, const std::string& knob, const std::string& value) {
+  if (knob == "M")
+    k.M = static_cast<int>(number(value, "M"));
+  else if (knob == "steps")
+    k.steps = static_cast<int>(number(value, "steps"));
+  else if (knob == "seed")
+    k.seed = static_cast<uint64_t>(number(value, "seed"));
+  else if (knob == "sampler")
+    k.sampler = value;
+  else if (knob == "K")
+    k.K = static_cast<int>(number(value, "K"));
+  else if (knob == "omega")
+    k.omega = number(value, "omega");
+  else if (knob == "selector")
+    k.selector = value;
+  else
+    fail("no knob '" + knob + "' (M, steps, seed, sampler, K, omega, selector)");
+  return knob == "M" || knob == "steps" || knob == "seed" || knob == "sampler";
+}
+
+void View::apply_loaded_state(const ViewState& loaded) {
+  const ViewState before = state_;
+  state_ = loaded;
+  auto sampler_knobs_differ = [](const Knobs& a, const Knobs& b) {
+    return a.M != b.M || a.steps != b.steps || a.seed != b.seed || a.sampler != b.sampler;
+  };
+  if (state_.compare.model != before.compare.model) load_compare_model(state_.compare.model);
+  if (sampler_knobs_differ(before.knobs, state_.knobs))
+    request_prediction();  // B follows when comparing
+  else {
+    apply_selection();
+    if (state_.compare.on && (!before.compare.on || !prediction_b_ ||
+                              state_.compare.model != before.compare.model ||
+                              sampler_knobs_differ(before.compare.knobs, state_.compare.knobs)))
+      request_compare();
+    else
+      apply_compare_selection();
+  }
 }
 
 void View::request_prediction() {
@@ -147,6 +195,7 @@ void View::request_prediction() {
   job.model_source = source_.model_path;
   job.id = ++last_job_;
   worker_.submit(std::move(job));
+  if (state_.compare.on) request_compare();
 }
 
 void View::poll_prediction() {
@@ -189,6 +238,7 @@ void View::apply_selection() {
 void View::frame(double seconds_since_last) {
   ++frames_;
   poll_prediction();
+  poll_compare();
   poll_evaluation();
   keyboard();
   advance_playback(seconds_since_last);
@@ -248,7 +298,11 @@ void View::menu_bar() {
   } else if (!model_) {
     ImGui::TextUnformatted("no model: open one in the left panel");
   }
-  if (worker_.busy()) {
+  if (comparing()) {
+    ImGui::Separator();
+    ImGui::TextUnformatted(("B: " + render::metrics_caption(*prediction_b_)).c_str());
+  }
+  if (worker_.busy() || worker_b_.busy()) {
     ImGui::Separator();
     ImGui::TextColored(ImVec4(0.85f, 0.37f, 0.0f, 1), "predicting…");
   }
@@ -363,7 +417,7 @@ void View::run_script() {
     return;
   }
   if (!pending_screenshot_.empty()) return;
-  if (worker_.busy() || evaluating()) {
+  if (worker_.busy() || worker_b_.busy() || evaluating()) {
     script_wait_seconds_ += ImGui::GetIO().DeltaTime;
     if (script_wait_seconds_ > 600) {
       report("script: gave up waiting for the prediction or evaluation after 600 s");
@@ -457,30 +511,23 @@ bool View::script_command(const std::string& line) {
     state_.camera.fit = false;
     state_.camera.pixels_per_metre *= number(arg(1), "zoom");
   } else if (cmd == "set") {
-    const std::string& knob = arg(1);
-    const std::string& value = arg(2);
-    Knobs& k = state_.knobs;
-    bool resample = true;
-    if (knob == "M")
-      k.M = static_cast<int>(number(value, "M"));
-    else if (knob == "steps")
-      k.steps = static_cast<int>(number(value, "steps"));
-    else if (knob == "seed")
-      k.seed = static_cast<uint64_t>(number(value, "seed"));
-    else if (knob == "sampler")
-      k.sampler = value;
-    else if (knob == "K")
-      k.K = static_cast<int>(number(value, "K")), resample = false;
-    else if (knob == "omega")
-      k.omega = number(value, "omega"), resample = false;
-    else if (knob == "selector")
-      k.selector = value, resample = false;
-    else
-      fail("no knob '" + knob + "' (M, steps, seed, sampler, K, omega, selector)");
-    if (resample)
+    if (set_knob(state_.knobs, arg(1), arg(2)))
       request_prediction();
     else
       apply_selection();
+  } else if (cmd == "compare") {
+    if (arg(1) != "on" && arg(1) != "off") fail("compare on | off");
+    state_.compare.on = arg(1) == "on";
+    if (state_.compare.on) request_compare();
+  } else if (cmd == "compare-model") {
+    state_.compare.model = arg(1) == "same" ? "" : arg(1);
+    load_compare_model(state_.compare.model);
+    if (state_.compare.on) request_compare();
+  } else if (cmd == "compare-set") {
+    if (set_knob(state_.compare.knobs, arg(1), arg(2)))
+      request_compare();
+    else
+      apply_compare_selection();
   } else if (cmd == "follow" || cmd == "highlight" || cmd == "hover") {
     const int j = w.size() > 1 && w[1] != "off" ? static_cast<int>(number(w[1], cmd)) : -1;
     if (prediction_ && j >= prediction_->options.M) fail("no sample " + w[1]);
@@ -530,13 +577,7 @@ bool View::script_command(const std::string& line) {
   } else if (cmd == "save-state") {
     save_state(state_, arg(1));
   } else if (cmd == "load-state") {
-    const Knobs before = state_.knobs;
-    state_ = load_state(arg(1));
-    if (before.M != state_.knobs.M || before.steps != state_.knobs.steps ||
-        before.seed != state_.knobs.seed || before.sampler != state_.knobs.sampler)
-      request_prediction();
-    else
-      apply_selection();
+    apply_loaded_state(load_state(arg(1)));
   } else if (cmd == "open-model") {
     load_model(arg(1));
     if (model_) load_source();
@@ -558,8 +599,8 @@ bool View::script_command(const std::string& line) {
   } else {
     fail(
         "unknown command (quit, screenshot, step, toggle, layer, panel, hide, view, fit, zoom, "
-        "set, follow, highlight, hover, replay, agent, evaluate, export, save-state, "
-        "load-state, open-model, open-scene, open-data, wait)");
+        "set, compare, compare-model, compare-set, follow, highlight, hover, replay, agent, "
+        "evaluate, export, save-state, load-state, open-model, open-scene, open-data, wait)");
   }
   return true;
 }

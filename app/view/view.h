@@ -69,9 +69,23 @@ int selected_position(const Prediction& p);
 std::string position_name(const Prediction& p, int position);
 
 // The canvas of `p` as the state says, inside `area` of a page of `page_w` × `page_h` logical
-// pixels. `replay` ≥ 0 shows NMS after that many decisions; `hover` is drawn on top.
+// pixels. `replay` ≥ 0 shows NMS after that many decisions; `hover` is drawn on top. A `label`
+// replaces the agent caption in the title (side-by-side comparison).
 CanvasDrawing build_canvas(const Prediction& p, const ViewState& state, const render::Rect& area,
-                           double page_w, double page_h, int replay, int hover);
+                           double page_w, double page_h, int replay, int hover,
+                           const std::string& label = "");
+
+// Appends `from`'s panels and items to `into` (clip indices follow the panels).
+void append_draw_list(render::DrawList& into, const render::DrawList& from);
+
+// The timeline position of B that matches A's: the same named position ("scored",
+// "selected"), or the DDIM step of B whose noise level ᾱ is nearest A's step.
+int matching_position(const Prediction& a, int position_a, const Prediction& b);
+
+// The knob widgets (IDs scoped by the caller); says which kind of re-run a change needs.
+void knob_widgets(Knobs& knobs, bool& resample, bool& reselect_only);
+// A script's `set KNOB VALUE`: true when the sampler must re-run, false for selection only.
+bool set_knob(Knobs& knobs, const std::string& knob, const std::string& value);
 
 // Script text → commands: split at ';' and newlines, blank lines and '#' comments dropped.
 std::vector<std::string> split_script(const std::string& text);
@@ -111,6 +125,9 @@ class View {
   void apply_selection();
   PredictOptions predict_options() const;
   SelectOptions select_options() const;
+  PredictOptions predict_options_for(const Knobs& knobs, const DiceModel& model) const;
+  static SelectOptions select_options_for(const Knobs& knobs);
+  void apply_loaded_state(const ViewState& loaded);
   void run_script();
   bool script_command(const std::string& line);  // false: wait a frame before the next one
   void keyboard();
@@ -132,7 +149,20 @@ class View {
 
   // view_canvas.cpp
   void canvas_panel(const render::Rect& area);
-  void canvas_tooltip(int sample);
+  void canvas_tooltip(const Prediction& p, int sample);
+  // A's canvas in `area`, or A and B side by side with one camera; B's drawing goes to *b
+  // and its items are appended to the returned list.
+  CanvasDrawing compose_canvases(const render::Rect& area, double page_w, double page_h,
+                                 int hover_a, int hover_b, CanvasDrawing* b) const;
+
+  // view_compare.cpp
+  bool comparing() const { return state_.compare.on && prediction_ && prediction_b_; }
+  void compare_section();
+  void load_compare_model(const std::string& path);  // "" = A's model
+  void request_compare();
+  void poll_compare();
+  void apply_compare_selection();
+  int compare_position() const;
 
   // view_scorer.cpp
   void scorer_panel();
@@ -170,6 +200,16 @@ class View {
   std::shared_ptr<Prediction> prediction_;
   double last_predict_ms_ = 0;
   double select_ms_ = 0;
+
+  // Side-by-side comparison: B's model (null = A's), worker and prediction.
+  std::shared_ptr<const DiceModel> model_b_;
+  PredictWorker worker_b_;
+  uint64_t last_job_b_ = 0;
+  std::shared_ptr<Prediction> prediction_b_;
+  double last_predict_b_ms_ = 0;
+  CanvasDrawing canvas_b_;
+  int mouse_hover_b_ = -1;
+  char compare_field_[512] = {};
 
   CanvasDrawing canvas_;
   render::Rect canvas_area_;

@@ -6,7 +6,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <numeric>
+#include <variant>
 
 #include "app/view/view.h"
 #include "render/style.h"
@@ -141,7 +143,8 @@ class Painter {
 }  // namespace
 
 CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render::Rect& area,
-                           double page_w, double page_h, int replay, int hover) {
+                           double page_w, double page_h, int replay, int hover,
+                           const std::string& label) {
   const render::Style& st = render::default_style();
   const render::View frame = render::parse_view(s.camera.frame);
   CanvasDrawing out;
@@ -184,7 +187,8 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
 
   const int S = static_cast<int>(p.sampling.steps.size());
   const int position = s.position < 0 ? S + 1 : std::min(s.position, S + 1);
-  panel.title = render::prediction_caption(p) + " — " + position_name(p, position);
+  panel.title = (label.empty() ? render::prediction_caption(p) : label) + " — " +
+                position_name(p, position);
   if (position < S) panel.title += s.x0 ? "  x̂₀" : "  y_η";
   if (position == S + 1 && replay >= 0)
     panel.title += "  NMS replay " + std::to_string(replay) + "/" + std::to_string(M);
@@ -346,6 +350,88 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   return out;
 }
 
+void append_draw_list(render::DrawList& into, const render::DrawList& from) {
+  const int offset = static_cast<int>(into.panels.size());
+  for (const render::Panel& panel : from.panels) into.panels.push_back(panel);
+  for (render::Item item : from.items) {
+    std::visit([&](auto& i) { i.clip = i.clip < 0 ? -1 : i.clip + offset; }, item);
+    into.items.push_back(std::move(item));
+  }
+}
+
+namespace {
+
+// "A · tiny-eth · DDIM 10 · M 100 · NMS ω 1": what may differ between the two sides.
+std::string compare_label(const char* side, const std::string& model_path, const Prediction& p) {
+  const PredictOptions& o = p.options;
+  char knobs[160];
+  const char* sampler = o.sampler == SamplerKind::ddim ? "DDIM" : "DDPM";
+  if (o.select.selector == SelectorKind::nms)
+    std::snprintf(knobs, sizeof knobs, "%s %d · M %d · NMS ω %.2g", sampler, o.steps, o.M,
+                  o.select.omega);
+  else
+    std::snprintf(knobs, sizeof knobs, "%s %d · M %d · %s", sampler, o.steps, o.M,
+                  selector_name(o.select.selector));
+  std::string stem = model_path;
+  const size_t slash = stem.find_last_of('/');
+  if (slash != std::string::npos) stem = stem.substr(slash + 1);
+  const size_t dot = stem.find(".safetensors");
+  if (dot != std::string::npos) stem = stem.substr(0, dot);
+  return std::string(side) + " · " + stem + " · " + knobs;
+}
+
+}  // namespace
+
+CanvasDrawing View::compose_canvases(const render::Rect& area, double page_w, double page_h,
+                                     int hover_a, int hover_b, CanvasDrawing* b) const {
+  const int replay = state_.panels.scorer ? replay_ : -1;
+  if (!comparing() || !b)
+    return build_canvas(*prediction_, state_, area, page_w, page_h, replay, hover_a);
+  const double half = std::floor(area.w / 2);
+  const render::Rect left{area.x, area.y, half, area.h};
+  const render::Rect right{area.x + half, area.y, area.w - half, area.h};
+  ViewState sa = state_, sb = state_;
+  sb.position = compare_position();
+  sb.follow = sb.highlight = -1;  // sample ids of A mean nothing in B
+  const std::string label_a = compare_label("A", source_.model_path, *prediction_);
+  const std::string label_b = compare_label(
+      "B", state_.compare.model.empty() ? source_.model_path : state_.compare.model, *prediction_b_);
+  double centre_x = state_.camera.centre_x, centre_y = state_.camera.centre_y;
+  double ppm = state_.camera.pixels_per_metre;
+  if (state_.camera.fit) {
+    // One camera for both: the fit of the union of what each side's own fit shows.
+    const CanvasDrawing fa = build_canvas(*prediction_, sa, left, page_w, page_h, -1, -1, label_a);
+    const CanvasDrawing fb = build_canvas(*prediction_b_, sb, right, page_w, page_h, -1, -1, label_b);
+    render::Point lo{1e300, 1e300}, hi{-1e300, -1e300};
+    for (const CanvasDrawing* d : {&fa, &fb}) {
+      const render::Rect& v = d->viewport;
+      for (const render::Point& corner : {d->transform.to_world({v.x, v.y + v.h}),
+                                          d->transform.to_world({v.x + v.w, v.y})}) {
+        lo = {std::min(lo.x, corner.x), std::min(lo.y, corner.y)};
+        hi = {std::max(hi.x, corner.x), std::max(hi.y, corner.y)};
+      }
+    }
+    const render::Transform joint = render::Transform::fit(lo, hi, fa.viewport);
+    ppm = joint.pixels_per_metre;
+    const render::Rect& v = fa.viewport;
+    const render::Point c = joint.to_world({v.x + 0.5 * v.w, v.y + 0.5 * v.h});
+    centre_x = c.x;
+    centre_y = c.y;
+  }
+  for (ViewState* s : {&sa, &sb}) {
+    s->camera.fit = false;
+    s->camera.centre_x = centre_x;
+    s->camera.centre_y = centre_y;
+    s->camera.pixels_per_metre = ppm;
+  }
+  CanvasDrawing a = build_canvas(*prediction_, sa, left, page_w, page_h, replay, hover_a, label_a);
+  *b = build_canvas(*prediction_b_, sb, right, page_w, page_h, -1, hover_b, label_b);
+  a.fitted_centre = b->fitted_centre = {centre_x, centre_y};
+  a.fitted_pixels_per_metre = b->fitted_pixels_per_metre = ppm;
+  append_draw_list(a.list, b->list);
+  return a;
+}
+
 namespace {
 
 double distance_to_path(const Point& q, const Path& path) {
@@ -365,8 +451,7 @@ double distance_to_path(const Point& q, const Path& path) {
 
 }  // namespace
 
-void View::canvas_tooltip(int j) {
-  const Prediction& p = *prediction_;
+void View::canvas_tooltip(const Prediction& p, int j) {
   ImGui::Text("sample %d", j);
   if (j < static_cast<int>(p.scores.size()))
     ImGui::Text("score Ŝ %.4f   p %.4f", p.scores[j],
@@ -416,9 +501,9 @@ void View::canvas_panel(const render::Rect& area) {
   }
   const ImGuiIO& io = ImGui::GetIO();
   try {
-    canvas_ =
-        build_canvas(*prediction_, state_, area, io.DisplaySize.x, io.DisplaySize.y,
-                     state_.panels.scorer ? replay_ : -1, hover_ >= 0 ? hover_ : mouse_hover_);
+    canvas_b_ = CanvasDrawing{};
+    canvas_ = compose_canvases(area, io.DisplaySize.x, io.DisplaySize.y,
+                               hover_ >= 0 ? hover_ : mouse_hover_, mouse_hover_b_, &canvas_b_);
     canvas_ready_ = true;
   } catch (const std::exception& e) {
     report(std::string("canvas: ") + e.what());
@@ -446,25 +531,29 @@ void View::canvas_panel(const render::Rect& area) {
   if (hovered && io.MouseWheel != 0) {
     unfit();
     // Zoom round the cursor: the world point under it stays under it.
-    const render::Point under = canvas_.transform.to_world({io.MousePos.x, io.MousePos.y});
+    const bool over_b = comparing() && canvas_b_.viewport.contains({io.MousePos.x, io.MousePos.y});
+    const CanvasDrawing& d = over_b ? canvas_b_ : canvas_;
+    const render::Point under = d.transform.to_world({io.MousePos.x, io.MousePos.y});
     const double factor = std::pow(1.15, io.MouseWheel);
     cam.pixels_per_metre = std::clamp(cam.pixels_per_metre * factor, 0.5, 5000.0);
-    const render::Rect& v = canvas_.viewport;
+    const render::Rect& v = d.viewport;
     cam.centre_x = under.x - (io.MousePos.x - (v.x + 0.5 * v.w)) / cam.pixels_per_metre;
     cam.centre_y = under.y + (io.MousePos.y - (v.y + 0.5 * v.h)) / cam.pixels_per_metre;
   }
   const render::Point mouse{io.MousePos.x, io.MousePos.y};
   int under_mouse = -1;
-  mouse_hover_ = -1;
-  if (hovered && canvas_.viewport.contains(mouse) &&
+  mouse_hover_ = mouse_hover_b_ = -1;
+  const bool in_b = comparing() && canvas_b_.viewport.contains(mouse);
+  const CanvasDrawing& drawing = in_b ? canvas_b_ : canvas_;
+  if (hovered && drawing.viewport.contains(mouse) &&
       !ImGui::IsMouseDragging(ImGuiMouseButton_Left)) {
     double best = 6.0 * ui_scale;
-    for (const CanvasHit& h : canvas_.hits) {
+    for (const CanvasHit& h : drawing.hits) {
       const double d = distance_to_path(mouse, h.pixels);
       if (d < best) best = d, under_mouse = h.sample;
     }
     int64_t neighbour = -1;
-    for (const auto& n : canvas_.neighbours) {
+    for (const auto& n : drawing.neighbours) {
       const double dx = n.pixel.x - mouse.x, dy = n.pixel.y - mouse.y;
       if (std::sqrt(dx * dx + dy * dy) < 7.0 * ui_scale) neighbour = n.id;
     }
@@ -486,10 +575,16 @@ void View::canvas_panel(const render::Rect& area) {
           report("agent " + std::to_string(neighbour) + " has no complete history window at " +
                  "frame " + std::to_string(here.frame));
       }
+    } else if (under_mouse >= 0 && in_b) {
+      mouse_hover_b_ = under_mouse;
+      ImGui::BeginTooltip();
+      ImGui::TextDisabled("B");
+      canvas_tooltip(*prediction_b_, under_mouse);
+      ImGui::EndTooltip();
     } else if (under_mouse >= 0) {
       mouse_hover_ = under_mouse;
       ImGui::BeginTooltip();
-      canvas_tooltip(under_mouse);
+      canvas_tooltip(*prediction_, under_mouse);
       ImGui::EndTooltip();
       if (ImGui::IsMouseReleased(ImGuiMouseButton_Left) && io.MouseDragMaxDistanceSqr[0] < 16)
         state_.highlight = state_.highlight == under_mouse ? -1 : under_mouse;
@@ -504,7 +599,7 @@ void View::canvas_panel(const render::Rect& area) {
                  ImGuiWindowFlags_Tooltip | ImGuiWindowFlags_NoDecoration |
                      ImGuiWindowFlags_AlwaysAutoResize | ImGuiWindowFlags_NoInputs |
                      ImGuiWindowFlags_NoSavedSettings);
-    canvas_tooltip(hover_);
+    canvas_tooltip(*prediction_, hover_);
     ImGui::End();
   }
   ImGui::End();

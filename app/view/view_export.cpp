@@ -71,9 +71,8 @@ render::DrawList View::export_list() const {
   // The canvas's own size, moved to the page origin: the file shows what the window shows.
   const render::Rect area{0, 0, canvas_area_.w > 0 ? canvas_area_.w : 1000.0,
                           canvas_area_.h > 0 ? canvas_area_.h : 750.0};
-  return build_canvas(*prediction_, state_, area, area.w, area.h,
-                      state_.panels.scorer ? replay_ : -1, -1)
-      .list;
+  CanvasDrawing b;
+  return compose_canvases(area, area.w, area.h, -1, -1, &b).list;
 }
 
 void View::export_view_png(const std::string& path) {
@@ -143,13 +142,7 @@ void View::export_panel() {
   ImGui::SameLine();
   if (ImGui::Button("load view state"))
     attempt([&] {
-      const Knobs before = state_.knobs;
-      state_ = load_state(stem + ".state.json");
-      if (before.M != state_.knobs.M || before.steps != state_.knobs.steps ||
-          before.seed != state_.knobs.seed || before.sampler != state_.knobs.sampler)
-        request_prediction();
-      else
-        apply_selection();
+      apply_loaded_state(load_state(stem + ".state.json"));
       last_export_ = "read " + stem + ".state.json";
     });
   ImGui::TextDisabled("view: the canvas as shown; panel: exactly what this command draws:");
@@ -158,6 +151,18 @@ void View::export_panel() {
   ImGui::TextUnformatted(command.c_str());
   ImGui::PopTextWrapPos();
   if (ImGui::SmallButton("copy command")) ImGui::SetClipboardText(command.c_str());
+  if (comparing()) {
+    Source b = source_;
+    if (!state_.compare.model.empty()) b.model_path = state_.compare.model;
+    ViewState sb = state_;
+    sb.position = compare_position();
+    const std::string command_b = dice_render_command(b, *prediction_b_, sb, stem + "_panel_b.png");
+    ImGui::TextDisabled("B's panel:");
+    ImGui::PushTextWrapPos(0);
+    ImGui::TextUnformatted(command_b.c_str());
+    ImGui::PopTextWrapPos();
+    if (ImGui::SmallButton("copy B's command")) ImGui::SetClipboardText(command_b.c_str());
+  }
   if (!last_export_.empty()) {
     ImGui::PushTextWrapPos(0);
     ImGui::TextDisabled("%s", last_export_.c_str());

@@ -88,9 +88,7 @@ std::string View::window_label(int index) const {
   return text;
 }
 
-void View::knobs_section() {
-  Knobs& k = state_.knobs;
-  bool resample = false, reselect_only = false;
+void knob_widgets(Knobs& k, bool& resample, bool& reselect_only) {
   ImGui::TextDisabled("re-run the sampler");
   resample |= ImGui::InputInt("M samples", &k.M, 10, 100);
   k.M = std::clamp(k.M, 1, 5000);
@@ -122,6 +120,11 @@ void View::knobs_section() {
     k.omega = omega;
     reselect_only = true;
   }
+}
+
+void View::knobs_section() {
+  bool resample = false, reselect_only = false;
+  knob_widgets(state_.knobs, resample, reselect_only);
   if (resample)
     request_prediction();
   else if (reselect_only)
@@ -221,6 +224,8 @@ void View::open_panel() {
   }
   if (ImGui::CollapsingHeader("Knobs", ImGuiTreeNodeFlags_DefaultOpen)) knobs_section();
   if (ImGui::CollapsingHeader("Layers", ImGuiTreeNodeFlags_DefaultOpen)) layers_section();
+  if (ImGui::CollapsingHeader("Compare side by side", state_.compare.on ? ImGuiTreeNodeFlags_DefaultOpen : 0))
+    compare_section();
 }
 
 }  // namespace dice::view

@@ -146,7 +146,7 @@ void View::scorer_panel() {
     if (nearest >= 0) {
       mouse_hover_ = nearest;
       ImGui::BeginTooltip();
-      canvas_tooltip(nearest);
+      canvas_tooltip(*prediction_, nearest);
       ImGui::EndTooltip();
       if (ImGui::IsItemClicked()) state_.highlight = nearest;
     }

@@ -28,6 +28,21 @@ const json& section(const json& root, const char* name) {
   return root.contains(name) ? root.at(name) : empty;
 }
 
+json knobs_to_json(const Knobs& k) {
+  return {{"M", k.M}, {"steps", k.steps},       {"sampler", k.sampler}, {"seed", k.seed},
+          {"K", k.K}, {"selector", k.selector}, {"omega", k.omega}};
+}
+
+void knobs_from_json(const json& k, const char* name, Knobs& out) {
+  read(k, name, "M", out.M);
+  read(k, name, "steps", out.steps);
+  read(k, name, "sampler", out.sampler);
+  read(k, name, "seed", out.seed);
+  read(k, name, "K", out.K);
+  read(k, name, "selector", out.selector);
+  read(k, name, "omega", out.omega);
+}
+
 }  // namespace
 
 json state_to_json(const ViewState& s) {
@@ -48,9 +63,10 @@ json state_to_json(const ViewState& s) {
       {"lanes", l.lanes},           {"neighbours", l.neighbours}, {"history", l.history},
       {"truth", l.truth},           {"samples", l.samples},       {"kept", l.kept},
       {"suppressed", l.suppressed}, {"omega", l.omega},           {"colour_bar", l.colour_bar}};
-  const Knobs& k = s.knobs;
-  j["knobs"] = {{"M", k.M}, {"steps", k.steps},       {"sampler", k.sampler}, {"seed", k.seed},
-                {"K", k.K}, {"selector", k.selector}, {"omega", k.omega}};
+  j["knobs"] = knobs_to_json(s.knobs);
+  j["compare"] = {{"on", s.compare.on},
+                  {"model", s.compare.model},
+                  {"knobs", knobs_to_json(s.compare.knobs)}};
   const Panels& p = s.panels;
   j["panels"] = {{"open", p.open},
                  {"timeline", p.timeline},
@@ -97,14 +113,11 @@ ViewState state_from_json(const json& root) {
   read(l, "layers", "suppressed", s.layers.suppressed);
   read(l, "layers", "omega", s.layers.omega);
   read(l, "layers", "colour_bar", s.layers.colour_bar);
-  const json& k = section(root, "knobs");
-  read(k, "knobs", "M", s.knobs.M);
-  read(k, "knobs", "steps", s.knobs.steps);
-  read(k, "knobs", "sampler", s.knobs.sampler);
-  read(k, "knobs", "seed", s.knobs.seed);
-  read(k, "knobs", "K", s.knobs.K);
-  read(k, "knobs", "selector", s.knobs.selector);
-  read(k, "knobs", "omega", s.knobs.omega);
+  knobs_from_json(section(root, "knobs"), "knobs", s.knobs);
+  const json& cmp = section(root, "compare");
+  read(cmp, "compare", "on", s.compare.on);
+  read(cmp, "compare", "model", s.compare.model);
+  knobs_from_json(section(cmp, "knobs"), "compare.knobs", s.compare.knobs);
   const json& p = section(root, "panels");
   read(p, "panels", "open", s.panels.open);
   read(p, "panels", "timeline", s.panels.timeline);

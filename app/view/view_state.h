@@ -33,6 +33,14 @@ struct Knobs {
   double omega = 1.0;
 };
 
+// A second prediction B of the same agent beside A, locked to A's step and camera: another
+// model, or the same model with other knobs.
+struct Compare {
+  bool on = false;
+  std::string model;  // B's weights file; empty = A's model
+  Knobs knobs;        // B's knobs
+};
+
 struct Camera {
   std::string frame = "world";        // "world" | "agent" (render::View)
   bool fit = true;                    // follow the prediction's extent; pan/zoom turns it off
@@ -61,6 +69,7 @@ struct ViewState {
   double speed = 2.0;  // timeline positions per second
   Layers layers;
   Knobs knobs;
+  Compare compare;
   Panels panels;
 };
 

@@ -1,0 +1,140 @@
+// Compare: a second prediction B of the same agent — another model, or the same model with
+// other knobs — drawn beside A, locked to A's timeline position and camera. B has its own
+// worker so A's knobs stay responsive; the scorer panel, failure finder and NMS replay stay A's.
+#include <imgui.h>
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+
+#include "app/view/view.h"
+
+namespace dice::view {
+
+int matching_position(const Prediction& a, int position_a, const Prediction& b) {
+  const int Sa = static_cast<int>(a.sampling.steps.size());
+  const int Sb = static_cast<int>(b.sampling.steps.size());
+  const int pos = position_a < 0 ? Sa + 1 : std::min(position_a, Sa + 1);
+  if (pos >= Sa || Sb == 0) return Sb + std::max(0, pos - Sa);  // "scored" or "selected"
+  // Different step counts (or schedules) meet at the same noise level.
+  const double level = a.sampling.steps[pos].alpha_bar;
+  int best = 0;
+  for (int k = 1; k < Sb; ++k)
+    if (std::abs(b.sampling.steps[k].alpha_bar - level) <
+        std::abs(b.sampling.steps[best].alpha_bar - level))
+      best = k;
+  return best;
+}
+
+int View::compare_position() const {
+  if (!prediction_ || !prediction_b_) return -1;
+  return matching_position(*prediction_, state_.position, *prediction_b_);
+}
+
+void View::load_compare_model(const std::string& path) {
+  if (path.empty()) {
+    model_b_.reset();
+    compare_field_[0] = '\0';
+    return;
+  }
+  try {
+    model_b_ = std::make_shared<const DiceModel>(DiceModel::load(path));
+    std::snprintf(compare_field_, sizeof compare_field_, "%s", path.c_str());
+  } catch (const std::exception& e) {
+    report("compare: " + std::string(e.what()));
+    model_b_.reset();
+    state_.compare.model.clear();
+  }
+}
+
+void View::request_compare() {
+  const std::shared_ptr<const DiceModel> model = model_b_ ? model_b_ : model_;
+  if (!model || !have_sample_) return;
+  if (model->config().T_p != static_cast<int>(sample_.history.size())) {
+    report("compare: model B expects T_p = " + std::to_string(model->config().T_p) +
+           " observed steps, this window has " + std::to_string(sample_.history.size()));
+    return;
+  }
+  PredictJob job;
+  try {
+    job.options = predict_options_for(state_.compare.knobs, *model);
+    validate_options(job.options, model->config());
+  } catch (const std::exception& e) {
+    report("compare: " + std::string(e.what()));
+    return;
+  }
+  job.model = model;
+  job.sample = sample_;
+  job.model_source = state_.compare.model.empty() ? source_.model_path : state_.compare.model;
+  job.id = ++last_job_b_;
+  worker_b_.submit(std::move(job));
+}
+
+void View::poll_compare() {
+  std::optional<PredictOutcome> outcome = worker_b_.take();
+  if (!outcome || outcome->id != last_job_b_) return;
+  if (!outcome->prediction) {
+    report("compare: " + outcome->error);
+    return;
+  }
+  prediction_b_ = outcome->prediction;
+  last_predict_b_ms_ = outcome->milliseconds;
+  mouse_hover_b_ = -1;
+  apply_compare_selection();
+}
+
+void View::apply_compare_selection() {
+  if (!prediction_b_) return;
+  try {
+    const SelectOptions so = select_options_for(state_.compare.knobs);
+    if (so.K > prediction_b_->options.M)
+      fail("K = " + std::to_string(so.K) + " is more than B's M = " +
+           std::to_string(prediction_b_->options.M) + " samples");
+    reselect(*prediction_b_, so);
+  } catch (const std::exception& e) {
+    report("compare: " + std::string(e.what()));
+  }
+}
+
+void View::compare_section() {
+  Compare& c = state_.compare;
+  if (ImGui::Checkbox("show B beside A", &c.on) && c.on) request_compare();
+  ImGui::TextDisabled("same agent, step and camera; B's own model and knobs");
+  ImGui::InputText("B model", compare_field_, sizeof compare_field_);
+  if (ImGui::Button("open B's model")) {
+    c.model = compare_field_;
+    load_compare_model(c.model);
+    if (c.on) request_compare();
+  }
+  ImGui::SameLine();
+  if (ImGui::Button("use A's model")) {
+    c.model.clear();
+    load_compare_model("");
+    if (c.on) request_compare();
+  }
+  ImGui::TextDisabled("B: %s", c.model.empty() ? "A's model" :
+                               std::filesystem::path(c.model).filename().string().c_str());
+  if (ImGui::Button("copy A's knobs to B")) {
+    c.knobs = state_.knobs;
+    if (c.on) request_compare();
+  }
+  ImGui::PushID("compare B");
+  bool resample = false, reselect_only = false;
+  knob_widgets(c.knobs, resample, reselect_only);
+  ImGui::PopID();
+  if (resample && c.on)
+    request_compare();
+  else if (reselect_only)
+    apply_compare_selection();
+  if (comparing()) {
+    ImGui::Text("A: %s", render::metrics_caption(*prediction_).c_str());
+    ImGui::Text("B: %s", render::metrics_caption(*prediction_b_).c_str());
+    if (prediction_->has_truth && prediction_b_->has_truth)
+      ImGui::Text("oracle of M: A %.2f / %.2f m, B %.2f / %.2f m", prediction_->metrics.oracle_ade,
+                  prediction_->metrics.oracle_fde, prediction_b_->metrics.oracle_ade,
+                  prediction_b_->metrics.oracle_fde);
+    ImGui::TextDisabled("B predicted in %.0f ms", last_predict_b_ms_);
+  }
+}
+
+}  // namespace dice::view
