@@ -411,4 +411,44 @@ std::string resolve_data_dir(const std::string& flag_value) {
   return from_env ? std::string(from_env) : std::string();
 }
 
+Scene scene_from_sample(const AgentSample& sample) {
+  const int Tp = static_cast<int>(sample.history.size());
+  if (Tp < 1) fail("scene_from_sample: the sample has no history");
+  Scene scene;
+  scene.name = sample.scene_name;
+  scene.source = "sample of " + sample.scene_name;
+  scene.dt = sample.dt;
+  scene.frame_step = 1;
+  const int64_t first = sample.frame - (Tp - 1);
+  AgentTrack target;
+  target.id = sample.agent_id;
+  for (int k = 0; k < Tp; ++k)
+    target.points.push_back({first + k, sample.history[k].x(), sample.history[k].y()});
+  for (size_t k = 0; k < sample.future.size(); ++k)
+    target.points.push_back({sample.frame + 1 + static_cast<int64_t>(k), sample.future[k].x(),
+                             sample.future[k].y()});
+  scene.agents.push_back(std::move(target));
+  for (const Neighbour& n : sample.neighbours) {
+    if (n.id == sample.agent_id) fail("scene_from_sample: neighbour id " + std::to_string(n.id) + " is the target's");
+    AgentTrack track;
+    track.id = n.id;
+    for (int k = 0; k < Tp && k < static_cast<int>(n.history.size()); ++k)
+      if (k < static_cast<int>(n.valid.size()) && n.valid[k])
+        track.points.push_back({first + k, n.history[k].x(), n.history[k].y()});
+    if (!track.points.empty()) scene.agents.push_back(std::move(track));
+  }
+  scene.lanes = sample.lanes;
+  return scene;
+}
+
+AgentSample agent_sample(const Scene& scene, int64_t agent_id, const WindowSpec& spec) {
+  WindowSpec any = spec;
+  any.require_future = false;
+  const std::vector<Scene> scenes = {scene};
+  for (const SampleRef& r : enumerate_windows(scenes, any))
+    if (scene.agents[r.agent].id == agent_id) return build_sample(scenes, r, any);
+  fail("scene " + scene.name + ": agent " + std::to_string(agent_id) + " has no window of " +
+       std::to_string(spec.T_p) + " observed steps");
+}
+
 }  // namespace dice

@@ -44,6 +44,14 @@ struct AgentSample {
   std::vector<Lane> lanes;            // the scene's lanes (world frame)
 };
 
+// The sample as a scene of its own (frame_step 1, the sample's frame ids): the target's history
+// and its future when known, each neighbour's observed history points, the lanes. The target's
+// first window in that scene builds the same sample again (agent_sample): the viewer edits this
+// scene and exports it, so `dice predict --scene` reproduces an edited view.
+Scene scene_from_sample(const AgentSample& sample);
+// The first window of agent `agent_id` in `scene` with a full history (future when present).
+AgentSample agent_sample(const Scene& scene, int64_t agent_id, const WindowSpec& spec);
+
 // Windows in a deterministic order: scene, then agent (in scene.agents order), then time.
 // A window needs T_p (+ T_f when require_future) points whose frames step by frame_step.
 // With require_future = false every complete history counts; build_sample then fills

@@ -8,6 +8,7 @@
 #include <string>
 
 #include "core/dataset.h"
+#include "core/synthetic.h"
 
 namespace fs = std::filesystem;
 using Catch::Matchers::Contains;
@@ -387,4 +388,50 @@ TEST_CASE("neighbours: present at the current frame, within the radius, sorted b
   REQUIRE(near.neighbours.size() == 2);
   REQUIRE(near.neighbours[0].id == 1);
   REQUIRE(near.neighbours[1].id == 4);
+}
+
+TEST_CASE("scene_from_sample: the sample's own scene builds the same sample, also through JSON") {
+  dice::PedestrianSceneOptions so;
+  so.seed = 9;
+  so.groups = 10;
+  so.steps = 80;
+  const std::vector<dice::Scene> scenes = {dice::make_pedestrian_scene(so)};
+  dice::WindowSpec spec;
+  spec.require_future = false;
+  const std::vector<dice::SampleRef> windows = dice::enumerate_windows(scenes, spec);
+  REQUIRE(windows.size() > 50);
+  int with_neighbours = 0, partial = 0, without_future = 0;
+  for (size_t w = 0; w < windows.size(); w += 7) {
+    const dice::AgentSample a = dice::build_sample(scenes, windows[w], spec);
+    const dice::Scene own = dice::scene_from_sample(a);
+    const dice::AgentSample b = dice::agent_sample(own, a.agent_id, spec);
+    const dice::AgentSample c = dice::agent_sample(
+        dice::parse_scene_json(dice::scene_to_json_text(own), "own.json"), a.agent_id, spec);
+    for (const dice::AgentSample* back : {&b, &c}) {
+      INFO("window " << w);
+      CHECK(back->agent_id == a.agent_id);
+      CHECK(back->frame == a.frame);
+      CHECK(back->dt == a.dt);
+      REQUIRE(back->history.size() == a.history.size());
+      for (size_t k = 0; k < a.history.size(); ++k) CHECK(back->history[k] == a.history[k]);
+      REQUIRE(back->future.size() == a.future.size());
+      for (size_t k = 0; k < a.future.size(); ++k) CHECK(back->future[k] == a.future[k]);
+      REQUIRE(back->neighbours.size() == a.neighbours.size());
+      for (size_t n = 0; n < a.neighbours.size(); ++n) {
+        CHECK(back->neighbours[n].id == a.neighbours[n].id);
+        CHECK(back->neighbours[n].valid == a.neighbours[n].valid);
+        for (size_t k = 0; k < a.neighbours[n].history.size(); ++k)
+          if (a.neighbours[n].valid[k]) CHECK(back->neighbours[n].history[k] == a.neighbours[n].history[k]);
+      }
+    }
+    with_neighbours += !a.neighbours.empty();
+    without_future += a.future.empty();
+    for (const dice::Neighbour& n : a.neighbours)
+      partial += std::count(n.valid.begin(), n.valid.end(), 0) > 0;
+  }
+  // The cases the round trip must survive all occurred.
+  CHECK(with_neighbours > 5);
+  CHECK(partial > 0);
+  CHECK(without_future > 0);
+  CHECK_THROWS_WITH(dice::agent_sample(scenes[0], 987654, spec), Contains("agent 987654"));
 }

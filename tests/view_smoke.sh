@@ -22,7 +22,9 @@ replay off; hide scorer; evaluate limit 6; screenshot $out/failures.png;
 compare-set steps 5; compare-set omega 2; compare on; step 3; screenshot $out/compare.png;
 export png $out/compare_view.png; compare off; step selected;
 export png $out/view.png; export svg $out/view.svg; export panel $out/panel.png; export trace $out/trace.json;
-save-state $out/state.json; load-state $out/state.json; quit"
+edit-point 3 17.0 8.5; add-neighbour 12 3 15 6; remove-neighbour 6; step selected; screenshot $out/edited.png;
+export panel $out/edited_panel.png;
+save-state $out/state.json; load-state $out/state.json; reset-scene; quit"
 xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \
   --scene "$src/assets/scenes/pedestrians.json" --window-size 1200x800 --script "$script"
 status=$?
@@ -30,7 +32,7 @@ if [ $status -ne 0 ]; then
   echo "FAIL: dice-view exited with $status"
   exit 1
 fi
-for shot in steps scorer failures compare; do
+for shot in steps scorer failures compare edited; do
   "$check" "$out/$shot.png" 1200 800 || exit 1
 done
 for f in view.svg trace.json state.json compare_view.png; do
@@ -41,6 +43,14 @@ done
   --index 0 --samples 100 --steps 10 --sampler ddim --seed 0 --k 20 --select nms --omega 1 \
   --layout panel --view world --out "$out/panel_cli.png" >/dev/null || exit 1
 cmp "$out/panel.png" "$out/panel_cli.png" || { echo "FAIL: panel export differs from dice render"; exit 1; }
+# An edited window (history point moved, neighbour added and removed) is exported as a scene
+# file beside the figure; `dice render` on that scene draws the same bytes.
+[ -s "$out/edited_panel.scene.json" ] || { echo "FAIL: the edited scene was not written"; exit 1; }
+"$dice" render --model "$src/assets/models/tiny.safetensors" --scene "$out/edited_panel.scene.json" \
+  --agent 1 --index 0 --samples 100 --steps 10 --sampler ddim --seed 0 --k 20 --select nms --omega 1 \
+  --layout panel --view world --out "$out/edited_cli.png" >/dev/null || exit 1
+cmp "$out/edited_panel.png" "$out/edited_cli.png" || { echo "FAIL: edited panel differs from dice render"; exit 1; }
+cmp -s "$out/edited_panel.png" "$out/panel.png" && { echo "FAIL: the edit did not change the prediction"; exit 1; }
 # A broken scene must open as a message in the window, not crash.
 printf '{"version": 1, "agents": [' > "$out/broken.json"
 xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \

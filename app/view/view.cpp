@@ -263,6 +263,8 @@ void View::keyboard() {
   if (ImGui::IsKeyPressed(GLFW_KEY_X, false)) state_.x0 = !state_.x0;
   if (ImGui::IsKeyPressed(GLFW_KEY_G, false)) state_.ghost = !state_.ghost;
   if (ImGui::IsKeyPressed(GLFW_KEY_F, false)) state_.camera.fit = true;
+  if (ImGui::IsKeyPressed(GLFW_KEY_E, false)) state_.edit = !state_.edit;
+  if (ImGui::IsKeyPressed(GLFW_KEY_ESCAPE, false)) add_armed_ = add_dragging_ = false;
 }
 
 void View::menu_bar() {
@@ -515,6 +517,16 @@ bool View::script_command(const std::string& line) {
       request_prediction();
     else
       apply_selection();
+  } else if (cmd == "edit-point") {
+    move_history_point(static_cast<int>(number(arg(1), "edit-point")),
+                       Vec2(number(arg(2), "x"), number(arg(3), "y")));
+  } else if (cmd == "add-neighbour" || cmd == "add-neighbor") {
+    add_neighbour(Vec2(number(arg(1), "x0"), number(arg(2), "y0")),
+                  Vec2(number(arg(3), "x1"), number(arg(4), "y1")));
+  } else if (cmd == "remove-neighbour" || cmd == "remove-neighbor") {
+    remove_neighbour(static_cast<int64_t>(number(arg(1), "remove-neighbour")));
+  } else if (cmd == "reset-scene") {
+    reset_edits();
   } else if (cmd == "compare") {
     if (arg(1) != "on" && arg(1) != "off") fail("compare on | off");
     state_.compare.on = arg(1) == "on";
@@ -572,8 +584,10 @@ bool View::script_command(const std::string& line) {
       export_trace(path);
     else if (kind == "state")
       save_state(state_, path);
+    else if (kind == "scene")
+      export_scene(path);
     else
-      fail("export png | svg | panel | trace | state FILE");
+      fail("export png | svg | panel | trace | state | scene FILE");
   } else if (cmd == "save-state") {
     save_state(state_, arg(1));
   } else if (cmd == "load-state") {
@@ -599,7 +613,8 @@ bool View::script_command(const std::string& line) {
   } else {
     fail(
         "unknown command (quit, screenshot, step, toggle, layer, panel, hide, view, fit, zoom, "
-        "set, compare, compare-model, compare-set, follow, highlight, hover, replay, agent, "
+        "set, edit-point, add-neighbour, remove-neighbour, reset-scene, compare, compare-model, "
+        "compare-set, follow, highlight, hover, replay, agent, "
         "evaluate, export, save-state, load-state, open-model, open-scene, open-data, wait)");
   }
   return true;

@@ -32,6 +32,7 @@ struct Source {
   std::string scene_path;
   std::string data_dir, fold = "eth", split = "test";
   int index = 0;  // window (sample) index among the source's windows
+  int64_t agent = -1;  // ≥ 0: `index` counts among this agent's windows (an exported edit)
 };
 
 struct ViewOptions {
@@ -58,6 +59,7 @@ struct CanvasDrawing {
     render::Point pixel;
   };
   std::vector<NeighbourHit> neighbours;
+  std::vector<render::Point> history_pixels;  // the target's T_p observed points
   render::Point fitted_centre;  // the camera the auto-fit chose, so pan/zoom starts from it
   double fitted_pixels_per_metre = 1;
 };
@@ -155,6 +157,21 @@ class View {
   CanvasDrawing compose_canvases(const render::Rect& area, double page_w, double page_h,
                                  int hover_a, int hover_b, CanvasDrawing* b) const;
 
+  // view_edit.cpp: the target's history and the neighbours become editable; the edited window
+  // lives in a scene of its own (scene_from_sample) so an export reproduces it in the CLI.
+  void edit_section();
+  void begin_edit();
+  void rebuild_edited_sample();
+  void move_history_point(int index, const Vec2& world);
+  void add_neighbour(const Vec2& from, const Vec2& to);
+  void remove_neighbour(int64_t id);
+  void reset_edits();
+  void export_scene(const std::string& path);
+  Vec2 canvas_to_world(const CanvasDrawing& drawing, const render::Point& pixel) const;
+  // Mouse editing on A's canvas: 0 not involved, 1 over an editable point (no other
+  // tooltip), 2 dragging (no panning either).
+  int edit_mouse(const CanvasDrawing& drawing, const render::Point& mouse, bool hovered);
+
   // view_compare.cpp
   bool comparing() const { return state_.compare.on && prediction_ && prediction_b_; }
   void compare_section();
@@ -180,6 +197,7 @@ class View {
   void export_panel_figure(const std::string& path);
   void export_trace(const std::string& path);
   render::DrawList export_list() const;
+  Source command_source(const std::string& panel_path) const;  // an edit reads its scene file
 
   render::GlContext& context_;
   render::GlRenderer renderer_;
@@ -210,6 +228,15 @@ class View {
   CanvasDrawing canvas_b_;
   int mouse_hover_b_ = -1;
   char compare_field_[512] = {};
+
+  // Scene editing: the edited window's own scene (none: the sample is the source's).
+  std::optional<Scene> edit_scene_;
+  int drag_point_ = -1;         // history point under the mouse drag
+  bool add_armed_ = false;      // the next drag draws a new neighbour's history
+  bool add_dragging_ = false;
+  Vec2 add_from_ = Vec2::Zero();
+  render::Point add_from_pixel_;
+  std::string last_scene_export_;
 
   CanvasDrawing canvas_;
   render::Rect canvas_area_;

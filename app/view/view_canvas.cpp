@@ -347,6 +347,7 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   }
 
   for (int j = 0; j < M; ++j) out.hits.push_back({j, paint.pixels(shown[j])});
+  out.history_pixels = paint.pixels(g.history);
   return out;
 }
 
@@ -522,8 +523,11 @@ void View::canvas_panel(const render::Rect& area) {
     cam.centre_y = canvas_.fitted_centre.y;
     cam.pixels_per_metre = canvas_.fitted_pixels_per_metre;
   };
-  if (ImGui::IsItemActive() && (ImGui::IsMouseDragging(ImGuiMouseButton_Left) ||
-                                ImGui::IsMouseDragging(ImGuiMouseButton_Middle))) {
+  const render::Point mouse_now{io.MousePos.x, io.MousePos.y};
+  const int editing = state_.edit && !scripted() ? edit_mouse(canvas_, mouse_now, hovered) : 0;
+  if (ImGui::IsItemActive() &&
+      ((editing < 2 && ImGui::IsMouseDragging(ImGuiMouseButton_Left)) ||
+       ImGui::IsMouseDragging(ImGuiMouseButton_Middle))) {
     unfit();
     cam.centre_x -= io.MouseDelta.x / cam.pixels_per_metre;
     cam.centre_y += io.MouseDelta.y / cam.pixels_per_metre;
@@ -545,7 +549,7 @@ void View::canvas_panel(const render::Rect& area) {
   mouse_hover_ = mouse_hover_b_ = -1;
   const bool in_b = comparing() && canvas_b_.viewport.contains(mouse);
   const CanvasDrawing& drawing = in_b ? canvas_b_ : canvas_;
-  if (hovered && drawing.viewport.contains(mouse) &&
+  if (hovered && editing == 0 && drawing.viewport.contains(mouse) &&
       !ImGui::IsMouseDragging(ImGuiMouseButton_Left)) {
     double best = 6.0 * ui_scale;
     for (const CanvasHit& h : drawing.hits) {
@@ -557,7 +561,16 @@ void View::canvas_panel(const render::Rect& area) {
       const double dx = n.pixel.x - mouse.x, dy = n.pixel.y - mouse.y;
       if (std::sqrt(dx * dx + dy * dy) < 7.0 * ui_scale) neighbour = n.id;
     }
-    if (neighbour >= 0) {
+    if (neighbour >= 0 && state_.edit) {
+      ImGui::SetTooltip("agent %lld — right-click to remove it", static_cast<long long>(neighbour));
+      if (ImGui::IsMouseReleased(ImGuiMouseButton_Right)) {
+        try {
+          remove_neighbour(neighbour);
+        } catch (const std::exception& e) {
+          report(e.what());
+        }
+      }
+    } else if (neighbour >= 0) {
       ImGui::SetTooltip("agent %lld — click to make it the target",
                         static_cast<long long>(neighbour));
       if (ImGui::IsMouseReleased(ImGuiMouseButton_Left) && io.MouseDragMaxDistanceSqr[0] < 16) {
@@ -586,7 +599,8 @@ void View::canvas_panel(const render::Rect& area) {
       ImGui::BeginTooltip();
       canvas_tooltip(*prediction_, under_mouse);
       ImGui::EndTooltip();
-      if (ImGui::IsMouseReleased(ImGuiMouseButton_Left) && io.MouseDragMaxDistanceSqr[0] < 16)
+      if (ImGui::IsMouseReleased(ImGuiMouseButton_Left) && io.MouseDragMaxDistanceSqr[0] < 16 &&
+          !state_.edit)
         state_.highlight = state_.highlight == under_mouse ? -1 : under_mouse;
     }
   }

@@ -52,6 +52,7 @@ std::string dice_render_command(const Source& source, const Prediction& p, const
     if (!source.data_dir.empty()) c += " --data " + quoted(source.data_dir);
     c += " --fold " + source.fold + " --split " + source.split;
   }
+  if (source.agent >= 0) c += " --agent " + std::to_string(source.agent);
   char knobs[256];
   std::snprintf(knobs, sizeof knobs,
                 " --index %d --samples %d --steps %d --sampler %s --seed %llu --k %d --select %s"
@@ -89,9 +90,28 @@ void View::export_view_svg(const std::string& path) {
   last_export_ = "wrote " + path;
 }
 
+static std::string edited_scene_path(const std::string& panel_path) {
+  const size_t dot = panel_path.find_last_of('.');
+  const size_t slash = panel_path.find_last_of('/');
+  const bool has_ext = dot != std::string::npos && (slash == std::string::npos || dot > slash);
+  return (has_ext ? panel_path.substr(0, dot) : panel_path) + ".scene.json";
+}
+
+Source View::command_source(const std::string& panel_path) const {
+  if (!edit_scene_) return source_;
+  // An edited window is not in the source: the command reads the scene written beside the figure.
+  Source s = source_;
+  s.scene_path = edited_scene_path(panel_path);
+  s.data_dir.clear();
+  s.index = 0;
+  s.agent = sample_.agent_id;
+  return s;
+}
+
 void View::export_panel_figure(const std::string& path) {
   if (!prediction_) fail("nothing to export yet");
   make_parent_dir(path);
+  if (edit_scene_) export_scene(edited_scene_path(path));
   const render::DrawList list =
       render::panel_figure(*prediction_, panel_options(*prediction_, state_, 1000, 750));
   const bool svg = path.size() > 4 && path.substr(path.size() - 4) == ".svg";
@@ -100,7 +120,7 @@ void View::export_panel_figure(const std::string& path) {
   else
     render::write_png(renderer_.render(list, 1.0), path);
   last_export_ = "wrote " + path + " — the same figure as: " +
-                 dice_render_command(source_, *prediction_, state_, path);
+                 dice_render_command(command_source(path), *prediction_, state_, path);
 }
 
 void View::export_trace(const std::string& path) {
@@ -133,6 +153,14 @@ void View::export_panel() {
   if (ImGui::Button("panel SVG")) attempt([&] { export_panel_figure(stem + "_panel.svg"); });
   if (ImGui::Button("trace JSON")) attempt([&] { export_trace(stem + ".trace.json"); });
   ImGui::SameLine();
+  if (ImGui::Button("scene JSON"))
+    attempt([&] {
+      make_parent_dir(stem + ".scene.json");
+      export_scene(stem + ".scene.json");
+      last_export_ = "wrote " + stem + ".scene.json (this window as a scene: dice predict --scene FILE --agent " +
+                     std::to_string(sample_.agent_id) + ")";
+    });
+  ImGui::SameLine();
   if (ImGui::Button("save view state"))
     attempt([&] {
       make_parent_dir(stem + ".state.json");
@@ -146,7 +174,9 @@ void View::export_panel() {
       last_export_ = "read " + stem + ".state.json";
     });
   ImGui::TextDisabled("view: the canvas as shown; panel: exactly what this command draws:");
-  std::string command = dice_render_command(source_, *prediction_, state_, stem + "_panel.png");
+  std::string command =
+      dice_render_command(command_source(stem + "_panel.png"), *prediction_, state_, stem + "_panel.png");
+  if (edit_scene_) ImGui::TextDisabled("(edited: the panel export writes %s)", edited_scene_path(stem + "_panel.png").c_str());
   ImGui::PushTextWrapPos(0);
   ImGui::TextUnformatted(command.c_str());
   ImGui::PopTextWrapPos();

@@ -67,6 +67,9 @@ void View::open_window(int index) {
   try {
     sample_ = build_sample(scenes_, windows_[index], spec_);
     have_sample_ = true;
+    edit_scene_.reset();  // edits belong to the window they were made in
+    drag_point_ = -1;
+    add_armed_ = add_dragging_ = false;
     source_.index = index;
     replay_ = -1;
     state_.highlight = -1;
@@ -224,6 +227,8 @@ void View::open_panel() {
   }
   if (ImGui::CollapsingHeader("Knobs", ImGuiTreeNodeFlags_DefaultOpen)) knobs_section();
   if (ImGui::CollapsingHeader("Layers", ImGuiTreeNodeFlags_DefaultOpen)) layers_section();
+  if (ImGui::CollapsingHeader("Edit scene", state_.edit ? ImGuiTreeNodeFlags_DefaultOpen : 0))
+    edit_section();
   if (ImGui::CollapsingHeader("Compare side by side", state_.compare.on ? ImGuiTreeNodeFlags_DefaultOpen : 0))
     compare_section();
 }

@@ -57,6 +57,7 @@ json state_to_json(const ViewState& s) {
                    {"follow", s.follow},     {"playing", s.playing}, {"loop", s.loop},
                    {"speed", s.speed}};
   j["highlight"] = s.highlight;
+  j["edit_mode"] = s.edit;
   j["colour_by_score"] = s.colour_by_score;
   const Layers& l = s.layers;
   j["layers"] = {
@@ -102,6 +103,7 @@ ViewState state_from_json(const json& root) {
   read(t, "timeline", "loop", s.loop);
   read(t, "timeline", "speed", s.speed);
   read(root, "", "highlight", s.highlight);
+  read(root, "", "edit_mode", s.edit);
   read(root, "", "colour_by_score", s.colour_by_score);
   const json& l = section(root, "layers");
   read(l, "layers", "lanes", s.layers.lanes);

@@ -63,6 +63,7 @@ struct ViewState {
   bool ghost = false;  // the previous step, faint, behind the current one
   int follow = -1;     // one sample traced across steps (−1: none)
   int highlight = -1;  // sample picked in the scorer table or by clicking
+  bool edit = false;   // mouse edits the scene: drag history points, draw neighbours
   bool colour_by_score = true;
   bool playing = false;
   bool loop = true;
