@@ -52,6 +52,11 @@ if command -v xvfb-run > /dev/null; then
     screenshot screenshots/view_canvas.png; hover off; step selected; panel scorer; replay 14;
     highlight 3; screenshot screenshots/view_scorer.png; replay off; hide scorer;
     highlight off; evaluate limit 40 stride 25; screenshot screenshots/view_failures.png; quit"
+  xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view \
+    --model assets/models/eth.safetensors --index 40 --window-size 1600x1000 --script "
+    compare-model assets/models/tiny-eth.safetensors; compare on; step selected;
+    screenshot screenshots/view_compare.png; compare off; toggle edit; edit-point 4 6.8 9.4;
+    add-neighbour 2 7 4.5 9.5; step selected; screenshot screenshots/view_edit.png; quit"
 else
   echo "screenshots: xvfb-run not found; the viewer's screenshots were left as they are"
 fi

@@ -32,14 +32,18 @@ Without --model the bundled assets/models/tiny.safetensors (random weights) is o
 a source, the bundled assets/scenes/pedestrians.json.
 
 Keys: Space play/pause · ←/→ step · Home/End · ↑/↓ previous/next agent · X x̂0 · G ghost · F fit
+· E edit mode · Esc cancel "add a neighbour"
 Mouse: drag to pan, wheel to zoom, hover a trajectory for its numbers, click to pick it, click
-a neighbour's ring to make it the target.
+a neighbour's ring to make it the target. Edit mode: drag a history point to move it, right-click
+a neighbour to remove it, "add a neighbour" then drag from its first to its last position.
 
 Script commands (run one per frame once the window has settled; each waits for the prediction
-or evaluation it started): step N|scored|selected|+1|-1, toggle x0|ghost|play|loop|colour|LAYER,
+or evaluation it started): step N|scored|selected|+1|-1, toggle x0|ghost|play|loop|colour|edit|LAYER,
 layer NAME on|off, panel NAME, hide NAME (open, timeline, scorer, failures, export), view
-world|agent, fit, zoom F, set M|steps|seed|sampler|K|omega|selector VALUE, follow J, highlight J,
-hover J, replay N|off, agent I, evaluate [limit N] [stride S], export png|svg|panel|trace|state
+world|agent, fit, zoom F, set M|steps|seed|sampler|K|omega|selector VALUE, compare on|off,
+compare-model FILE|same, compare-set KNOB VALUE (B's knobs), edit-point I X Y (world metres),
+add-neighbour X0 Y0 X1 Y1, remove-neighbour ID, reset-scene, follow J, highlight J,
+hover J, replay N|off, agent I, evaluate [limit N] [stride S], export png|svg|panel|trace|state|scene
 FILE, save-state FILE, load-state FILE, open-model FILE, open-scene FILE, open-data DIR FOLD
 [SPLIT], wait N, screenshot FILE.png, quit.
 Layers: lanes, neighbours, history, truth, samples, kept, suppressed, omega, colourbar.)";

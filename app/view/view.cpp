@@ -484,6 +484,8 @@ bool View::script_command(const std::string& line) {
       state_.playing = !state_.playing;
     else if (what == "loop")
       state_.loop = !state_.loop;
+    else if (what == "edit")
+      state_.edit = !state_.edit;
     else if (what == "colour" || what == "color")
       state_.colour_by_score = !state_.colour_by_score;
     else if (bool* layer = layer_flag(state_.layers, what))

@@ -227,10 +227,11 @@ void View::open_panel() {
   }
   if (ImGui::CollapsingHeader("Knobs", ImGuiTreeNodeFlags_DefaultOpen)) knobs_section();
   if (ImGui::CollapsingHeader("Layers", ImGuiTreeNodeFlags_DefaultOpen)) layers_section();
-  if (ImGui::CollapsingHeader("Edit scene", state_.edit ? ImGuiTreeNodeFlags_DefaultOpen : 0))
-    edit_section();
-  if (ImGui::CollapsingHeader("Compare side by side", state_.compare.on ? ImGuiTreeNodeFlags_DefaultOpen : 0))
-    compare_section();
+  // Opened the first time their mode is switched on (by a key, a script or a restored state).
+  if (state_.edit) ImGui::SetNextItemOpen(true, ImGuiCond_Once);
+  if (ImGui::CollapsingHeader("Edit scene")) edit_section();
+  if (state_.compare.on) ImGui::SetNextItemOpen(true, ImGuiCond_Once);
+  if (ImGui::CollapsingHeader("Compare side by side")) compare_section();
 }
 
 }  // namespace dice::view
