@@ -58,6 +58,7 @@ std::string ModelConfig::to_json_text() const {
   j["scorer_heads"] = scorer_heads;
   j["scorer_ffn"] = scorer_ffn;
   j["scorer_scale"] = scorer_scale;
+  if (scorer_offsets) j["scorer_offsets"] = true;  // absent = the paper's inputs (older files)
   j["H"] = H;
   j["beta_1"] = beta_1;
   j["beta_H"] = beta_H;
@@ -137,6 +138,11 @@ ModelConfig ModelConfig::from_json_text(const std::string& text, const std::stri
   c.scorer_heads = get_int("scorer_heads", 1);
   c.scorer_ffn = get_int("scorer_ffn", 1);
   c.scorer_scale = get_real("scorer_scale", 0, inf, true, true, "> 0");
+  if (j.contains("scorer_offsets")) {
+    const json& v = field("scorer_offsets");
+    if (!v.is_boolean()) bad("scorer_offsets", "true or false");
+    c.scorer_offsets = v.get<bool>();
+  }
   c.H = get_int("H", 1);
   c.beta_1 = get_real("beta_1", 0, 1, true, true, "in (0, 1)");
   c.beta_H = get_real("beta_H", 0, 1, true, true, "in (0, 1)");
@@ -271,10 +277,12 @@ std::vector<ParamSpec> param_specs(const ModelConfig& c) {
   s.csl("denoiser.concat3", c.head_widths[0], D, ctx, "denoiser: head CSL D→w0");
   s.csl("denoiser.concat4", c.head_widths[1], c.head_widths[0], ctx, "denoiser: head CSL w0→w1");
   s.csl("denoiser.linear", 2, c.head_widths[1], ctx, "denoiser: output CSL w1→2 (ε̂)");
-  const int sin = 2 * c.T_f + dc;
+  const int sin = scorer_input_width(c);
   for (const char* p : {"q_proj", "k_proj", "v_proj"})
     s.linear(std::string("scorer.attn.") + p, c.scorer_d, sin,
-             std::string("scorer: ") + p[0] + " projection of [τ̂/scale, C]");
+             std::string("scorer: ") + p[0] +
+                 (c.scorer_offsets ? " projection of [τ̂/scale, (τ̂ − mean τ̂)/scale, C]"
+                                   : " projection of [τ̂/scale, C]"));
   s.linear("scorer.attn.out_proj", c.scorer_d, c.scorer_d, "scorer: attention output");
   s.linear("scorer.mlp.0", c.scorer_ffn, c.scorer_d, "scorer: residual MLP first");
   s.linear("scorer.mlp.2", c.scorer_d, c.scorer_ffn, "scorer: residual MLP second");
@@ -305,7 +313,7 @@ double encoder_flops(const ModelConfig& c, int N, int L) {
 }
 
 double scorer_flops(const ModelConfig& c, int M) {
-  const double in = 2 * c.T_f + c.d_context, d = c.scorer_d, f = c.scorer_ffn;
+  const double in = scorer_input_width(c), d = c.scorer_d, f = c.scorer_ffn;
   return 2 * (M * (3 * in * d + d * d + 2 * d * f + d) + 2.0 * M * M * d);
 }
 
@@ -708,15 +716,9 @@ void DiceModel::score(const float* traj, int M, const float* context, float* sco
   const Impl& m = *impl_;
   if (M < 0) fail("score: negative sample count " + std::to_string(M));
   if (M == 0) return;
-  const int dc = c.d_context, in = 2 * c.T_f + dc, d = c.scorer_d;
+  const int in = scorer_input_width(c), d = c.scorer_d;
   std::vector<float> S(static_cast<size_t>(M) * in);
-  const float inv_scale = static_cast<float>(1.0 / c.scorer_scale);
-  for (int j = 0; j < M; ++j) {
-    float* row = S.data() + static_cast<size_t>(j) * in;
-    for (int i = 0; i < 2 * c.T_f; ++i)
-      row[i] = traj[static_cast<size_t>(j) * 2 * c.T_f + i] * inv_scale;
-    std::copy_n(context, dc, row + 2 * c.T_f);
-  }
+  scorer_input_rows(c, traj, M, context, S.data());
   const size_t Md = static_cast<size_t>(M) * d;
   std::vector<float> q(Md), k(Md), v(Md), a(Md), A(Md),
       hidden(static_cast<size_t>(M) * c.scorer_ffn), H(Md);

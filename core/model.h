@@ -37,6 +37,9 @@ struct ModelConfig {
   int scorer_heads = 4;
   int scorer_ffn = 512;
   double scorer_scale = 5.0;       // scorer inputs: agent-frame positions (metres) / this
+  // Not in the paper (eq. 6 feeds s_j = τ̂_j ⊕ C): also feed each candidate's offset from the
+  // mean of the M candidates, so the scorer sees where a sample lies in the set directly.
+  bool scorer_offsets = false;
   // diffusion
   int H = 200;
   double beta_1 = 1e-4, beta_H = 0.05;
@@ -70,6 +73,36 @@ double schedule_beta(const ModelConfig& config, int eta);
 double denoiser_flops(const ModelConfig& config, int M);
 double encoder_flops(const ModelConfig& config, int N, int L);  // N neighbours, L lane segments
 double scorer_flops(const ModelConfig& config, int M);
+
+// Width of a scorer input row: 2·T_f (+ 2·T_f offsets) + d_context.
+inline int scorer_input_width(const ModelConfig& c) {
+  return (c.scorer_offsets ? 4 : 2) * c.T_f + c.d_context;
+}
+
+// The scorer's input rows, M × scorer_input_width: [τ̂_j/scale, (τ̂_j − mean τ̂)/scale if
+// scorer_offsets, C]. Float arithmetic, then converted, so training (S = float) and inference
+// build identical rows.
+template <class S>
+void scorer_input_rows(const ModelConfig& c, const float* traj, int M, const float* context,
+                       S* rows) {
+  const int T2 = 2 * c.T_f, in = scorer_input_width(c);
+  const float inv = static_cast<float>(1.0 / c.scorer_scale);
+  std::vector<float> mean(c.scorer_offsets ? T2 : 0, 0.f);
+  if (c.scorer_offsets && M > 0) {
+    for (int j = 0; j < M; ++j)
+      for (int i = 0; i < T2; ++i) mean[i] += traj[static_cast<size_t>(j) * T2 + i];
+    for (float& m : mean) m /= static_cast<float>(M);
+  }
+  for (int j = 0; j < M; ++j) {
+    S* row = rows + static_cast<size_t>(j) * in;
+    const float* t = traj + static_cast<size_t>(j) * T2;
+    int o = 0;
+    for (int i = 0; i < T2; ++i) row[o++] = static_cast<S>(t[i] * inv);
+    if (c.scorer_offsets)
+      for (int i = 0; i < T2; ++i) row[o++] = static_cast<S>((t[i] - mean[i]) * inv);
+    for (int i = 0; i < c.d_context; ++i) row[o++] = static_cast<S>(context[i]);
+  }
+}
 
 // Scratch buffers of one denoiser thread, sized for one tile of samples (so never by M); each
 // thread keeps its own (thread_local in model.cpp), so the step loop allocates nothing after

@@ -100,7 +100,8 @@ json options_fingerprint(const TrainOptions& o, int epochs) {
           {"val_limit", o.val_limit},
           {"samples", o.samples},
           {"steps", o.steps},
-          {"tau", o.tau}};
+          {"tau", o.tau},
+          {"scorer_offsets", o.scorer_offsets}};
 }
 
 struct RunState {
@@ -412,6 +413,16 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
     if (o.init.empty()) fail("--init: stage 2 needs the stage-1 weights (dice train --stage denoiser)");
     params = ParamSet::from_model(DiceModel::load(o.init));
     if (o.tau > 0) params.config.tau = o.tau;  // the written weights record the τ they were trained with
+    if (o.scorer_offsets && !params.config.scorer_offsets) {
+      // Wider scorer inputs: a freshly initialised scorer on the frozen stage-1 tensors.
+      ModelConfig wide = params.config;
+      wide.scorer_offsets = true;
+      ParamSet fresh = ParamSet::from_model(DiceModel::random(wide, o.seed));
+      for (size_t i = 0; i < fresh.specs.size(); ++i)
+        if (fresh.specs[i].name.rfind("scorer.", 0) != 0)
+          fresh.values[i] = params.values[params.index(fresh.specs[i].name)];
+      params = std::move(fresh);
+    }
     train_set = load_agents(o, Split::train, params.config, o.limit);
   }
   const ModelConfig& c = params.config;

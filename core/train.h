@@ -40,6 +40,7 @@ struct TrainOptions {
   int samples = 100;             // M candidates per agent
   int steps = 10;                // DDIM steps used to draw them
   double tau = 0;                // > 0: scorer target temperature τ in metres (else the config's)
+  bool scorer_offsets = false;   // stage 2: give the scorer the candidates' offsets from their mean
 };
 
 struct TrainReport {

@@ -587,24 +587,17 @@ struct ScorerSlice {
   double forward(const ModelConfig& c, const NetIndex& ix, const Params<S>& P,
                  const ScorerBatch& batch, int b0, int b1, double p, Rng* rng) {
     Bs = b1 - b0, M = batch.M;
-    const int T = c.T_f, dc = c.d_context, in = 2 * T + dc, d = c.scorer_d, R = Bs * M;
-    const double inv_scale = 1.0 / c.scorer_scale;
+    const int T = c.T_f, dc = c.d_context, in = scorer_input_width(c), d = c.scorer_d, R = Bs * M;
     ensure(rows, static_cast<size_t>(R) * in);
     ensure(target, static_cast<size_t>(R));
-    for (int b = 0; b < Bs; ++b)
-      for (int j = 0; j < M; ++j) {
-        const size_t r = static_cast<size_t>(b) * M + j, src = static_cast<size_t>(b0) * M + r;
-        S* row = rows.data() + r * in;
-        // As DiceModel::score: the float scale factor, then the product.
-        const float inv = static_cast<float>(inv_scale);
-        for (int i = 0; i < 2 * T; ++i)
-          row[i] = std::is_same<S, float>::value
-                       ? static_cast<S>(batch.traj[src * 2 * T + i] * inv)
-                       : static_cast<S>(batch.traj[src * 2 * T + i] * inv_scale);
-        for (int i = 0; i < dc; ++i)
-          row[2 * T + i] = static_cast<S>(batch.context[static_cast<size_t>(b0 + b) * dc + i]);
-        target[r] = static_cast<S>(batch.target[src]);
-      }
+    for (int b = 0; b < Bs; ++b) {
+      const size_t first = static_cast<size_t>(b0 + b) * M;
+      scorer_input_rows(c, batch.traj.data() + first * 2 * T, M,
+                        batch.context.data() + static_cast<size_t>(b0 + b) * dc,
+                        rows.data() + static_cast<size_t>(b) * M * in);
+      for (int j = 0; j < M; ++j)
+        target[static_cast<size_t>(b) * M + j] = static_cast<S>(batch.target[first + j]);
+    }
     const size_t nd = static_cast<size_t>(R) * d;
     grad::linear_forward(ensure(q, nd), rows.data(), P(ix.qw), P(ix.qb), R, in, d);
     grad::linear_forward(ensure(k, nd), rows.data(), P(ix.kw), P(ix.kb), R, in, d);
@@ -627,7 +620,7 @@ struct ScorerSlice {
 
   void backward(const ModelConfig& c, const NetIndex& ix, const Params<S>& P, double dloss,
                 double p) {
-    const int T = c.T_f, dc = c.d_context, in = 2 * T + dc, d = c.scorer_d, R = Bs * M;
+    const int in = scorer_input_width(c), d = c.scorer_d, R = Bs * M;
     const size_t nd = static_cast<size_t>(R) * d;
     zero(dscore, R);
     grad::softmax_cross_entropy_backward(dscore.data(), score_probs.data(), target.data(), dloss,

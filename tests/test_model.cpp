@@ -202,6 +202,12 @@ TEST_CASE("config JSON round-trips and rejects bad fields by name") {
   REQUIRE(back.head_widths == std::vector<int>{12, 6});
   REQUIRE(back.data_scale == 2.5);
   REQUIRE(ModelConfig::from_json_text(ModelConfig::paper().to_json_text(), "p").d_model == 128);
+  // scorer_offsets is optional (absent in files written before it existed) and round-trips.
+  REQUIRE(c.to_json_text().find("scorer_offsets") == std::string::npos);
+  ModelConfig o = c;
+  o.scorer_offsets = true;
+  REQUIRE(ModelConfig::from_json_text(o.to_json_text(), "cfg").scorer_offsets);
+  REQUIRE(param_specs(o).size() == param_specs(c).size());
 
   auto edit = [&](const std::string& from, const std::string& to) {
     std::string t = c.to_json_text();
@@ -219,6 +225,8 @@ TEST_CASE("config JSON round-trips and rejects bad fields by name") {
   REQUIRE(edit("\"data_scale\": 2.5", "\"data_scale\": -1").find("\"data_scale\"") !=
           std::string::npos);
   REQUIRE(edit("\"use_map\": true", "\"use_map\": 1").find("\"use_map\"") != std::string::npos);
+  REQUIRE(edit("\"use_map\": true", "\"use_map\": true, \"scorer_offsets\": \"yes\"")
+              .find("\"scorer_offsets\"") != std::string::npos);
   REQUIRE(edit("\"H\": 200", "\"H\": 200, \"extra\": 1").find("unknown field \"extra\"") !=
           std::string::npos);
   REQUIRE(edit("\"scorer_scale\": 5.0,", "").find("lacks field \"scorer_scale\"") !=

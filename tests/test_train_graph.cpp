@@ -271,7 +271,9 @@ TEST_CASE("stage-1 graph forward equals DiceModel::encode and ::denoise", "[grad
 
 TEST_CASE("stage-2 graph forward equals DiceModel::score and its loss is the mean cross-entropy",
           "[grad]") {
-  const ModelConfig c = ModelConfig::tiny();
+  ModelConfig c = ModelConfig::tiny();
+  c.scorer_offsets = GENERATE(false, true);
+  INFO("scorer_offsets " << c.scorer_offsets);
   const DiceModel model = perturbed_model(c, 6);
   const ParamSet params = ParamSet::from_model(model);
   const int B = 5, M = 7;
@@ -313,7 +315,9 @@ TEST_CASE("stage-1 whole-model gradient check (ε-MSE) on every tensor", "[grad]
 }
 
 TEST_CASE("stage-2 whole-model gradient check (scorer cross-entropy) on every tensor", "[grad]") {
-  const ModelConfig c = small_config(false);
+  ModelConfig c = small_config(false);
+  c.scorer_offsets = GENERATE(false, true);
+  INFO("scorer_offsets " << c.scorer_offsets);
   const ParamSet params = ParamSet::from_model(perturbed_model(c, 9));
   const ScorerBatch batch = make_stage2(c, 3, 6, 90);
   const auto [dir, entry] = check_all_tensors(

@@ -32,6 +32,7 @@ int cmd_train(const Tokens& tokens) {
       {"val-limit", true, "validation agents (default 1000)"},
       {"samples", true, "stage 2: M candidates per agent (default 100)"},
       {"steps", true, "stage 2: DDIM steps to draw them (default 10)"},
+      {"scorer-offsets", false, "stage 2: also feed the scorer each candidate's offset from the mean (not in the paper)"},
       {"tau", true, "stage 2: target softmax(-psi/tau) temperature in metres (default: the config's, 1)"},
       {"help", false, "this text"}};
   Args args("train", tokens, flags);
@@ -67,6 +68,9 @@ int cmd_train(const Tokens& tokens) {
   o.val_limit = static_cast<int>(args.integer("val-limit", 1000, 1, INT32_MAX));
   o.samples = static_cast<int>(args.integer("samples", 100, 1, 100000));
   o.steps = static_cast<int>(args.integer("steps", 10, 1, 100000));
+  o.scorer_offsets = args.has("scorer-offsets");
+  if (o.scorer_offsets && o.stage != TrainStage::scorer)
+    fail("--scorer-offsets: only stage 2 (--stage scorer) trains the scorer");
   if (args.has("tau")) {
     o.tau = args.number("tau", 0);
     if (!(o.tau > 0) || !std::isfinite(o.tau)) fail("--tau: expected a temperature > 0 (metres), got " + args.str("tau", ""));
