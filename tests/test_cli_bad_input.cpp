@@ -411,6 +411,7 @@ TEST_CASE("flags: impossible values are one-line errors naming the flag") {
       {"bench --model " + kTiny + " --samples 0", "--samples"},
       {"bench --model " + kTiny + " --threads 0", "--threads"},
       {"bench --model " + kTiny + " --repeats 0", "--repeats"},
+      {"bench --model " + kTiny + " --steps 10,7", "--steps: 7 does not divide H = 200"},
       {"bench --model /nonexistent/m.safetensors", "/nonexistent/m.safetensors"},
       {"eval --model " + kTiny + " --data /tmp --fold eth --selections nms:x",
        "--selections: 'nms:x': expected a distance > 0"},

@@ -47,7 +47,8 @@ int cmd_bench(const Tokens& tokens) {
       {"model", true, "weights file (default: the paper's size with random weights)"},
       {"json", true, "write the results here"},
       {"threads", true, "comma-separated thread counts (default 1,2)"},
-      {"samples", true, "comma-separated M for DDIM 10 (default 20,50,100,200,500)"},
+      {"samples", true, "comma-separated M for DDIM (default 20,50,100,200,500)"},
+      {"steps", true, "comma-separated DDIM step counts S for those rows (default 10; γ = H/S)"},
       {"ddpm-samples", true, "comma-separated M for DDPM (default 20,100; 0 = none)"},
       {"repeats", true, "timed runs per row (default 5; DDPM rows use 3)"},
       {"neighbours", true, "neighbours of the bench agent (default 8)"},
@@ -65,6 +66,11 @@ int cmd_bench(const Tokens& tokens) {
   const auto thread_list = args.integer_list("threads", {1, 2}, 1, 256);
   const auto ddim_list = args.integer_list("samples", {20, 50, 100, 200, 500}, 1, 100000);
   const auto ddpm_list = args.integer_list("ddpm-samples", {20, 100}, 0, 100000);
+  const auto steps_list = args.integer_list("steps", {10}, 1, 100000);
+  for (int64_t S : steps_list)
+    if (config.H % S != 0)
+      fail("--steps: " + std::to_string(S) + " does not divide H = " + std::to_string(config.H) +
+           " (γ = H/S must be an integer)");
   const int repeats = static_cast<int>(args.integer("repeats", 5, 1, 1000));
   const AgentSample sample =
       bench_sample(config, static_cast<int>(args.integer("neighbours", 8, 0, 1000)));
@@ -75,7 +81,8 @@ int cmd_bench(const Tokens& tokens) {
   };
   std::vector<Row> rows;
   for (int64_t th : thread_list) {
-    for (int64_t M : ddim_list) rows.push_back({"ddim", 10, int(M), int(th)});
+    for (int64_t S : steps_list)
+      for (int64_t M : ddim_list) rows.push_back({"ddim", int(S), int(M), int(th)});
     for (int64_t M : ddpm_list)
       if (M > 0) rows.push_back({"ddpm", config.H, int(M), int(th)});
   }
