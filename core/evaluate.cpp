@@ -65,7 +65,8 @@ EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
     r.selections[s].at_k.resize(nK);
     for (size_t k = 0; k < nK; ++k) r.selections[s].at_k[k].K = options.Ks[k];
   }
-  double corr_sum = 0;
+  double corr_sum = 0, central_sum = 0;
+  int central_n = 0;
   for (size_t n = 0; n < chosen.size(); ++n) {
     const AgentSample sample = build_sample(model_scenes, windows[chosen[n]], spec);
     if (static_cast<int>(sample.future.size()) != config.T_f) continue;
@@ -100,6 +101,14 @@ EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
         a.oracle_ade = m.oracle_ade;
         a.oracle_fde = m.oracle_fde;
         a.rank_corr = m.rank_corr;
+        const int M = p.options.M, T = p.config.T_f;
+        const std::vector<double> central = centrality_scores(p.traj_local.data(), M, T);
+        std::vector<double> neg_psi(M);
+        for (int j = 0; j < M; ++j) neg_psi[j] = -m.psi_all[j];
+        a.centrality_rank_corr = spearman(central, neg_psi);
+        const int medoid = static_cast<int>(std::max_element(central.begin(), central.end()) - central.begin());
+        a.medoid_ade = m.ade_all[medoid];
+        a.medoid_fde = m.fde_all[medoid];
         a.oracle_rank = 0;
         const float oracle_score = p.scores[m.oracle_index];
         for (float s : p.scores) a.oracle_rank += s > oracle_score ? 1 : 0;
@@ -111,6 +120,12 @@ EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
       corr_sum += a.rank_corr;
       ++r.rank_corr_agents;
     }
+    if (std::isfinite(a.centrality_rank_corr)) {
+      central_sum += a.centrality_rank_corr;
+      ++central_n;
+    }
+    r.medoid_ade += a.medoid_ade;
+    r.medoid_fde += a.medoid_fde;
     r.per_agent.push_back(std::move(a));
     if (progress) progress(static_cast<int>(n + 1), static_cast<int>(chosen.size()));
   }
@@ -127,8 +142,11 @@ EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
       }
     r.oracle_ade *= inv;
     r.oracle_fde *= inv;
+    r.medoid_ade *= inv;
+    r.medoid_fde *= inv;
   }
   r.at_k = r.selections[0].at_k;
+  r.mean_centrality_rank_corr = central_n > 0 ? central_sum / central_n : NAN;
   r.mean_rank_corr = r.rank_corr_agents > 0 ? corr_sum / r.rank_corr_agents : NAN;
   r.wall_seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

@@ -44,6 +44,8 @@ struct AgentEval {
   std::vector<double> min_ade, min_fde;  // per K, same order as EvalOptions::Ks
   double oracle_ade = 0, oracle_fde = 0;
   double rank_corr = 0;              // NaN when undefined
+  double centrality_rank_corr = 0;   // Spearman(centrality_scores, −ψ); NaN when undefined
+  double medoid_ade = 0, medoid_fde = 0;  // of the most central candidate
   int oracle_rank = 0;               // score rank of the oracle (best-ψ) candidate, 0 = top
 };
 
@@ -53,6 +55,10 @@ struct EvalResult {
   double oracle_ade = 0, oracle_fde = 0;  // best of all M
   double mean_rank_corr = 0;              // over agents where it is defined
   int rank_corr_agents = 0;
+  // The parameter-free reference (metrics.h centrality_scores): its mean rank correlation and
+  // the mean ADE/FDE of its top-1 (the medoid), beside the scorer's.
+  double mean_centrality_rank_corr = 0;
+  double medoid_ade = 0, medoid_fde = 0;
   int agents = 0;
   double wall_seconds = 0;
   std::vector<AgentEval> per_agent;

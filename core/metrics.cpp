@@ -81,6 +81,23 @@ double spearman(const std::vector<double>& a, const std::vector<double>& b) {
   return sab / std::sqrt(saa * sbb);
 }
 
+std::vector<double> centrality_scores(const float* traj, int M, int T) {
+  check_steps(T);
+  if (M < 1) fail("centrality: M = " + std::to_string(M) + " must be at least 1");
+  const size_t stride = size_t(T) * 2;
+  std::vector<double> sum(M, 0.0);
+  for (int i = 0; i < M; ++i)
+    for (int j = i + 1; j < M; ++j) {
+      const double d = ade(traj + i * stride, traj + j * stride, T);
+      sum[i] += d;
+      sum[j] += d;
+    }
+  std::vector<double> out(M, 0.0);
+  if (M > 1)
+    for (int i = 0; i < M; ++i) out[i] = -sum[i] / (M - 1);
+  return out;
+}
+
 AgentMetrics agent_metrics(const float* traj, int M, int T, const float* gt,
                            const std::vector<int>& kept, const std::vector<float>& scores,
                            double lambda, double miss_threshold) {

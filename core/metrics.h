@@ -28,6 +28,12 @@ struct AgentMetrics {
   std::vector<double> ade_all, fde_all, psi_all;  // per candidate
 };
 
+// A parameter-free reference for the scorer: −(mean ADE of candidate j to the other M − 1),
+// high for candidates in the dense middle of the set. A well-calibrated generator's best sample
+// is more often central than not, so Spearman(centrality, −ψ) is the bar a trained scorer
+// should clear. M = 1 gives {0}.
+std::vector<double> centrality_scores(const float* traj, int M, int T);
+
 // traj: M×T×2; kept: indices; scores may be empty (then rank_corr = NaN). A miss is a final
 // (or max pointwise) error strictly greater than the threshold. Oracle ADE and FDE are minimised
 // independently over all M; oracle_index is the argmin of ψ (ties to the lower index). Throws on

@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA="${DATA:-${DICE_DATA:-../shared/data/eth_ucy}}"
 THREADS="${THREADS:-2}"
-DICE=build/app/dice
+DICE="${DICE:-build/app/dice}"
 OUT=out/results
 mkdir -p "$OUT"
 [ -x "$DICE" ] || { echo "results: build first (scripts/setup.sh, then cmake --build build)"; exit 1; }

@@ -109,3 +109,20 @@ TEST_CASE("agent metrics refuse bad input") {
   REQUIRE_THROWS_AS(agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {-1}, {}), Error);
   REQUIRE_THROWS_AS(agent_metrics(kCandidates.data(), 4, 2, kTruth.data(), {0}, {1, 2}), Error);
 }
+
+TEST_CASE("centrality_scores: minus the mean ADE to the other candidates") {
+  // T = 1: ADE is the distance between the points 0, 1 and 3 on the x axis.
+  const std::vector<float> traj = {0, 0, 1, 0, 3, 0};
+  const std::vector<double> c = dice::centrality_scores(traj.data(), 3, 1);
+  REQUIRE(c.size() == 3);
+  CHECK(c[0] == Approx(-2.0));
+  CHECK(c[1] == Approx(-1.5));
+  CHECK(c[2] == Approx(-2.5));
+  // T = 2 averages over the steps; one candidate has a single score of 0.
+  const std::vector<float> two = {0, 0, 0, 0, 0, 3, 0, 4};
+  const std::vector<double> c2 = dice::centrality_scores(two.data(), 2, 2);
+  CHECK(c2[0] == Approx(-3.5));
+  CHECK(c2[1] == Approx(-3.5));
+  CHECK(dice::centrality_scores(two.data(), 1, 2) == std::vector<double>{0.0});
+  CHECK_THROWS(dice::centrality_scores(two.data(), 0, 2));
+}

@@ -136,6 +136,9 @@ int cmd_eval(const Tokens& tokens) {
   }
   std::printf("oracle best of %d: minADE %.3f minFDE %.3f; scorer rank correlation %.3f (%d agents)\n",
               o.M, r.oracle_ade, r.oracle_fde, r.mean_rank_corr, r.rank_corr_agents);
+  std::printf("reference without parameters (centrality, -mean ADE to the other samples): rank "
+              "correlation %.3f, its top-1 ADE %.3f FDE %.3f\n",
+              r.mean_centrality_rank_corr, r.medoid_ade, r.medoid_fde);
 
   if (auto path = args.value("json")) {
     nlohmann::ordered_json j;
@@ -166,6 +169,11 @@ int cmd_eval(const Tokens& tokens) {
     j["oracle"] = {{"min_ade", r.oracle_ade}, {"min_fde", r.oracle_fde}};
     j["mean_rank_corr"] = std::isfinite(r.mean_rank_corr) ? nlohmann::json(r.mean_rank_corr)
                                                           : nlohmann::json(nullptr);
+    j["centrality"] = {{"mean_rank_corr", std::isfinite(r.mean_centrality_rank_corr)
+                                              ? nlohmann::json(r.mean_centrality_rank_corr)
+                                              : nlohmann::json(nullptr)},
+                       {"top1_ade", r.medoid_ade},
+                       {"top1_fde", r.medoid_fde}};
     if (args.has("per-agent")) {
       nlohmann::ordered_json per = nlohmann::ordered_json::array();
       for (const AgentEval& a : r.per_agent)
@@ -173,6 +181,9 @@ int cmd_eval(const Tokens& tokens) {
                        {"frame", a.frame}, {"min_ade", a.min_ade}, {"min_fde", a.min_fde},
                        {"oracle_ade", a.oracle_ade}, {"oracle_fde", a.oracle_fde},
                        {"oracle_rank", a.oracle_rank},
+                       {"centrality_rank_corr", std::isfinite(a.centrality_rank_corr)
+                                                    ? nlohmann::json(a.centrality_rank_corr)
+                                                    : nlohmann::json(nullptr)},
                        {"rank_corr", std::isfinite(a.rank_corr) ? nlohmann::json(a.rank_corr)
                                                                  : nlohmann::json(nullptr)}});
       j["per_agent"] = per;
