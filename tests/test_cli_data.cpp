@@ -1,7 +1,11 @@
 // The `dice` command line on the real ETH/UCY data (skipped, with a warning, when it is absent):
 // `dice data --json` prints exactly the standard split sizes for all five folds, and
 // `dice predict --data` with every flag of the issue writes a complete, reproducible trace.
+#include <unistd.h>
+
 #include <catch2/catch.hpp>
+
+#include <cstdio>
 
 #include <nlohmann/json.hpp>
 #include <string>
@@ -86,4 +90,29 @@ TEST_CASE("dice predict on ETH with every flag: complete trace and byte-identica
     REQUIRE(t["metrics"]["per_candidate"].size() == size_t(M));
     REQUIRE(t["truth"]["world"].size() == T);
   }
+}
+
+TEST_CASE("dice eval on a fold: every selection of --selections on one set of samples, JSON and text") {
+  const std::string dir = data_or_skip();
+  if (dir.empty()) return;
+  const std::string out = "cli_eval_" + std::to_string(::getpid()) + ".json";
+  const CliResult r = run_dice("eval --model " + kTiny + " --data " + dir +
+                               " --fold eth --limit 6 --stride 20 --samples 12 --steps 5 --ks 1,4"
+                               " --selections nms:0.5,clustering:0.4,random --json " + out);
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  const nlohmann::json j = nlohmann::json::parse(dice::read_file(out));
+  std::remove(out.c_str());
+  CHECK(j["agents"] == 6);
+  REQUIRE(j["selections"].size() == 3);
+  CHECK(j["selections"][1]["select"] == "clustering");
+  CHECK(j["selections"][1]["cluster_radius"] == 0.4);
+  CHECK(j["at_k"] == j["selections"][0]["at_k"]);
+  CHECK(j["at_k"][1]["K"] == 4);
+  // min over more kept trajectories cannot be larger
+  for (const auto& s : j["selections"])
+    CHECK(s["at_k"][1]["min_ade"].get<double>() <= s["at_k"][0]["min_ade"].get<double>() + 1e-12);
+  CHECK(j["centrality"]["mean_rank_corr"].is_number());
+  CHECK(r.output.find("select clustering (r = 0.4 m)") != std::string::npos);
+  CHECK(r.output.find("centrality") != std::string::npos);
 }

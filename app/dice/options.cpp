@@ -1,5 +1,7 @@
 #include "app/dice/options.h"
 
+#include <algorithm>
+
 namespace dice::cli {
 
 const std::vector<FlagSpec> kPredictFlags = {
@@ -7,7 +9,7 @@ const std::vector<FlagSpec> kPredictFlags = {
     {"steps", true, "S, DDIM steps; γ = H/S must be an integer (default 10; DDPM: H)"},
     {"sampler", true, "ddim | ddpm (default ddim)"},
     {"eta-ddim", true, "DDIM stochasticity η ≥ 0 (default 0)"},
-    {"k", true, "K, trajectories kept (default 20)"},
+    {"k", true, "K, trajectories kept (default 20, or M when M < 20; eval: --ks)"},
     {"select", true, "nms | random | clustering (default nms)"},
     {"omega", true, "NMS threshold ω in metres (default 1.0)"},
     {"distance", true, "NMS distance: endpoint | ade (default endpoint)"},
@@ -26,7 +28,8 @@ PredictOptions predict_options_from(const Args& args, const ModelConfig& config)
   o.eta_ddim = args.number("eta-ddim", 0.0);
   o.seed = args.seed("seed", 0);
   o.threads = static_cast<int>(args.integer("threads", 1, 1, 256));
-  o.select.K = static_cast<int>(args.integer("k", 20, 1, 100000));
+  // Without --k: 20, or all M when fewer are drawn (an explicit --k above M stays an error).
+  o.select.K = static_cast<int>(args.integer("k", std::min(20, o.M), 1, 100000));
   o.select.selector = parse_selector(args.str("select", "nms"));
   o.select.omega = args.number("omega", 1.0);
   o.select.distance = parse_distance(args.str("distance", "endpoint"));
