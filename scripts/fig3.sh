@@ -4,7 +4,8 @@
 # against the sample count M at S = 10, plus the latency of each setting from `dice bench` with
 # the same model (run it on a quiet machine: the bench measures, the evaluation does not).
 # usage: scripts/fig3.sh [FOLD] [OMEGA]   (default eth, ω from out/results/FOLD_choice.txt, else 1)
-#        STRIDE=2 evaluates every 2nd test window; THREADS=2; DATA=… the data path.
+#        STRIDE=2 evaluates every 2nd test window; THREADS=2; DATA=… the data path;
+#        SKIP_BENCH=1 leaves the latency bench for later (it needs a quiet machine).
 # Writes out/fig3/FOLD_steps_S.json, FOLD_samples_M.json and FOLD_bench_{steps,samples}.json.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -32,6 +33,7 @@ run() {  # name, extra flags…
 }
 for S in 2 5 10 20 50 100 200; do run "steps_$S" --samples 100 --steps "$S"; done
 for M in 20 50 200 500; do run "samples_$M" --samples "$M" --steps 10; done
+[ -n "${SKIP_BENCH:-}" ] && exit 0  # e.g. while training shares the machine; run the bench later
 [ -f "$OUT/${F}_bench_steps.json" ] ||
   "$DICE" bench --model "$MODEL" --threads "$THREADS" --steps 2,5,10,20,50,100,200 --samples 100 \
     --ddpm-samples 0 --json "$OUT/${F}_bench_steps.json"

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerates every figure in screenshots/ that the README shows: the render/ figures (Fig. 2
-# step grid, NMS panel, a video frame and the video) from the trained tiny model, then the
+# step grid, NMS panel, a video frame and the video) from the paper-size ETH model, then the
 # viewer's scripted screenshots under Xvfb when xvfb-run is there. Builds first if needed.
 # The ETH test split is used when the data is found ($DICE_DATA, else ../shared/data/eth_ucy
 # next to the checkout); otherwise the bundled pedestrians scene.
@@ -9,8 +9,8 @@ cd "$(dirname "$0")/.."
 if [ ! -f build/build.ninja ]; then cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=Release; fi
 cmake --build build -j "$(nproc)" --target dice dice-view
 DICE=build/app/dice
-MODEL=assets/models/tiny-eth.safetensors
-SAMPLING=(--samples 100 --steps 10 --k 20 --select nms --omega 1.0 --seed 0)
+MODEL=assets/models/eth.safetensors
+SAMPLING=(--samples 100 --steps 10 --k 20 --select nms --omega 0.5 --seed 0)
 WORK=out/screenshots
 mkdir -p "$WORK" screenshots
 

@@ -28,7 +28,7 @@ const char* kUsage = R"(dice-view: the interactive inspector of dice predictions
             [--state FILE] [--script "CMD; CMD; …" | --script FILE] [--window-size WxH]
             [--ui-scale X]
 
-Without --model the bundled assets/models/tiny.safetensors (random weights) is opened; without
+Without --model the bundled assets/models/eth.safetensors (paper size, ETH fold) is opened; without
 a source, the bundled assets/scenes/pedestrians.json.
 
 Keys: Space play/pause · ←/→ step · Home/End · ↑/↓ previous/next agent · X x̂0 · G ghost · F fit
@@ -104,7 +104,7 @@ Args parse_args(int argc, char** argv, const std::string& assets) {
   if (!a.view.source.scene_path.empty() && !a.view.source.data_dir.empty())
     fail("--scene and --data: give one source");
   if (a.view.source.model_path.empty())
-    a.view.source.model_path = assets + "/models/tiny.safetensors";
+    a.view.source.model_path = assets + "/models/eth.safetensors";
   if (a.view.source.scene_path.empty() && a.view.source.data_dir.empty())
     a.view.source.scene_path = assets + "/scenes/pedestrians.json";
   a.view.script = split_script(script);
