@@ -1,0 +1,126 @@
+#!/usr/bin/env python3
+"""Markdown tables for docs/results.md from the JSON that scripts/results.sh and scripts/fig3.sh
+wrote (out/results, out/fig3). Prints to stdout; nothing here computes a model quantity.
+
+usage: python3 scripts/results_tables.py [--fig3 FOLD]
+"""
+import json
+import os
+import sys
+
+FOLDS = ["eth", "hotel", "univ", "zara1", "zara2"]
+# DICE Table 1 and Table 3 rows (seed paper), minADE20 / minFDE20.
+PAPER_T1 = {"eth": (0.24, 0.34), "hotel": (0.18, 0.23), "univ": (0.52, 0.61),
+            "zara1": (0.24, 0.37), "zara2": (0.20, 0.30)}
+PAPER_T3 = {  # random, clustering (Table 3); scoring + NMS is the Table 1 row
+    "eth": ((0.27, 0.42), (0.24, 0.35)), "hotel": ((0.20, 0.28), (0.19, 0.25)),
+    "univ": ((0.46, 0.52), (0.45, 0.52)), "zara1": ((0.26, 0.42), (0.24, 0.37)),
+    "zara2": ((0.23, 0.40), (0.22, 0.36)),
+}
+
+
+def load(path):
+    with open(path) as f:
+        return json.load(f)
+
+
+def at20(sel):
+    row = [r for r in sel["at_k"] if r["K"] == 20]
+    return row[0] if row else sel["at_k"][-1]
+
+
+def pair(a, f):
+    return f"{a:.3f} / {f:.3f}"
+
+
+def results(out="out/results"):
+    have = [f for f in FOLDS if os.path.exists(f"{out}/{f}_test.json")]
+    t1, t3, val = [], [], []
+    sums = [0.0, 0.0]
+    for f in have:
+        r = load(f"{out}/{f}_test.json")
+        nms, clus, rnd = r["selections"][:3]
+        a, b = at20(nms), at20(clus)
+        c = at20(rnd)
+        stride = r.get("stride", 1)
+        agents = f"{r['agents']}" + (f" (every {stride}th)" if stride > 1 else "")
+        p = PAPER_T1[f]
+        t1.append(f"| {f} | {agents} | ω = {nms['omega']:g} | **{pair(a['min_ade'], a['min_fde'])}** | "
+                  f"{a['miss_rate']:.3f} | {pair(r['oracle']['min_ade'], r['oracle']['min_fde'])} | "
+                  f"{p[0]:.2f} / {p[1]:.2f} |")
+        sums[0] += a["min_ade"]
+        sums[1] += a["min_fde"]
+        cen = r.get("centrality", {})
+        (pr, pc), pn = PAPER_T3[f], PAPER_T1[f]
+        t3.append(f"| {f} | {pair(c['min_ade'], c['min_fde'])} | r = {clus['cluster_radius']:g}: "
+                  f"{pair(b['min_ade'], b['min_fde'])} | ω = {nms['omega']:g}: {pair(a['min_ade'], a['min_fde'])} | "
+                  f"{pr[0]:.2f}/{pr[1]:.2f} · {pc[0]:.2f}/{pc[1]:.2f} · {pn[0]:.2f}/{pn[1]:.2f} | "
+                  f"{r['mean_rank_corr']:.2f} | {cen.get('mean_rank_corr', float('nan')):.2f} |")
+        v = load(f"{out}/{f}_val.json")
+        cells = []
+        for s in v["selections"]:
+            k = at20(s)
+            cells.append(f"{s['label']}: {pair(k['min_ade'], k['min_fde'])}")
+        val.append(f"| {f} ({v['agents']}) | " + " | ".join(c.split(": ")[1] for c in cells) + " |")
+        val_header = "| fold (val agents) | " + " | ".join(c.split(": ")[0] for c in cells) + " |"
+    if have:
+        n = len(have)
+        pa = sum(PAPER_T1[f][0] for f in have) / n
+        pf = sum(PAPER_T1[f][1] for f in have) / n
+        t1.append(f"| average of {n} | | | **{pair(sums[0] / n, sums[1] / n)}** | | | {pa:.2f} / {pf:.2f} |")
+    print("Table 1: scoring + NMS, K = 20, M = 100, DDIM 10 steps\n")
+    print("| fold | test agents | ω (val) | minADE20 / minFDE20 | MR20 | oracle of 100 | paper DICE |")
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(t1))
+    print("\nTable 3: selection methods on the same samples (minADE20 / minFDE20), rank correlations\n")
+    print("| fold | random | clustering | scoring + NMS | paper: random · clustering · scoring + NMS | scorer ρ | centrality ρ |")
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(t3))
+    if val:
+        print("\nValidation sweeps (every 10th val window, minADE20 / minFDE20)\n")
+        print(val_header)
+        print("|" + "---|" * (len(val_header.split("|")) - 2))
+        print("\n".join(val))
+
+
+def fig3(fold, out="out/fig3"):
+    def bench_ms(path, key):
+        if not os.path.exists(path):
+            return {}
+        b = load(path)
+        rows = b.get("rows", b.get("table", []))
+        return {r[key]: r.get("median_ms", r.get("ms")) for r in rows if r.get("sampler") == "ddim"}
+
+    steps_ms = bench_ms(f"{out}/{fold}_bench_steps.json", "steps")
+    samples_ms = bench_ms(f"{out}/{fold}_bench_samples.json", "M")
+    print(f"Fig. 3 ({fold}): DDIM steps at M = 100\n")
+    print("| steps S | scoring + NMS | random | ms / agent (bench) |")
+    print("|---|---|---|---|")
+    for s in [2, 5, 10, 20, 50, 100, 200]:
+        p = f"{out}/{fold}_steps_{s}.json"
+        if not os.path.exists(p):
+            continue
+        r = load(p)
+        a, b = at20(r["selections"][0]), at20(r["selections"][1])
+        ms = steps_ms.get(s)
+        print(f"| {s} | {pair(a['min_ade'], a['min_fde'])} | {pair(b['min_ade'], b['min_fde'])} | "
+              f"{'' if ms is None else f'{ms:.1f}'} |")
+    print(f"\nFig. 3 ({fold}): samples M at 10 DDIM steps\n")
+    print("| samples M | scoring + NMS | random | oracle of M | ms / agent (bench) |")
+    print("|---|---|---|---|---|")
+    for m in [20, 50, 100, 200, 500]:
+        p = f"{out}/{fold}_samples_{m}.json" if m != 100 else f"{out}/{fold}_steps_10.json"
+        if not os.path.exists(p):
+            continue
+        r = load(p)
+        a, b = at20(r["selections"][0]), at20(r["selections"][1])
+        ms = samples_ms.get(m)
+        print(f"| {m} | {pair(a['min_ade'], a['min_fde'])} | {pair(b['min_ade'], b['min_fde'])} | "
+              f"{pair(r['oracle']['min_ade'], r['oracle']['min_fde'])} | {'' if ms is None else f'{ms:.1f}'} |")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 2 and sys.argv[1] == "--fig3":
+        fig3(sys.argv[2])
+    else:
+        results()
