@@ -93,30 +93,26 @@ def fig3(fold, out="out/fig3"):
 
     steps_ms = bench_ms(f"{out}/{fold}_bench_steps.json", "steps")
     samples_ms = bench_ms(f"{out}/{fold}_bench_samples.json", "M")
+    def rows(label, values, path_of, ms_of, oracle):
+        print(f"| {label} | scoring + NMS | random |{' oracle of M |' if oracle else ''} ms / agent (bench) |")
+        print("|---|---|---|" + ("---|" if oracle else "") + "---|")
+        for v in values:
+            p = path_of(v)
+            if not os.path.exists(p):
+                continue
+            r = load(p)
+            a, b = at20(r["selections"][0]), at20(r["selections"][1])
+            ms = ms_of.get(v)
+            o = f" {pair(r['oracle']['min_ade'], r['oracle']['min_fde'])} |" if oracle else ""
+            print(f"| {v} | {pair(a['min_ade'], a['min_fde'])} | {pair(b['min_ade'], b['min_fde'])} |{o} "
+                  f"{'' if ms is None else f'{ms:.1f}'} |")
+
     print(f"Fig. 3 ({fold}): DDIM steps at M = 100\n")
-    print("| steps S | scoring + NMS | random | ms / agent (bench) |")
-    print("|---|---|---|---|")
-    for s in [2, 5, 10, 20, 50, 100, 200]:
-        p = f"{out}/{fold}_steps_{s}.json"
-        if not os.path.exists(p):
-            continue
-        r = load(p)
-        a, b = at20(r["selections"][0]), at20(r["selections"][1])
-        ms = steps_ms.get(s)
-        print(f"| {s} | {pair(a['min_ade'], a['min_fde'])} | {pair(b['min_ade'], b['min_fde'])} | "
-              f"{'' if ms is None else f'{ms:.1f}'} |")
+    rows("steps S", [2, 5, 10, 20, 50, 100, 200], lambda s: f"{out}/{fold}_steps_{s}.json", steps_ms, False)
     print(f"\nFig. 3 ({fold}): samples M at 10 DDIM steps\n")
-    print("| samples M | scoring + NMS | random | oracle of M | ms / agent (bench) |")
-    print("|---|---|---|---|---|")
-    for m in [20, 50, 100, 200, 500]:
-        p = f"{out}/{fold}_samples_{m}.json" if m != 100 else f"{out}/{fold}_steps_10.json"
-        if not os.path.exists(p):
-            continue
-        r = load(p)
-        a, b = at20(r["selections"][0]), at20(r["selections"][1])
-        ms = samples_ms.get(m)
-        print(f"| {m} | {pair(a['min_ade'], a['min_fde'])} | {pair(b['min_ade'], b['min_fde'])} | "
-              f"{pair(r['oracle']['min_ade'], r['oracle']['min_fde'])} | {'' if ms is None else f'{ms:.1f}'} |")
+    rows("samples M", [20, 50, 100, 200, 500],
+         lambda m: f"{out}/{fold}_samples_{m}.json" if m != 100 else f"{out}/{fold}_steps_10.json",
+         samples_ms, True)
 
 
 if __name__ == "__main__":
