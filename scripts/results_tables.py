@@ -2,7 +2,7 @@
 """Markdown tables for docs/results.md from the JSON that scripts/results.sh and scripts/fig3.sh
 wrote (out/results, out/fig3). Prints to stdout; nothing here computes a model quantity.
 
-usage: python3 scripts/results_tables.py [--fig3 FOLD]
+usage: python3 scripts/results_tables.py [--fig3 FOLD | --cards]
 """
 import json
 import os
@@ -115,8 +115,38 @@ def fig3(fold, out="out/fig3"):
          samples_ms, True)
 
 
+def cards(logs="assets/models/logs"):
+    """One row per fold model from its training logs (the model cards' table)."""
+    print("| fold | train agents | data_scale | stage 1 epochs | val ε-MSE first → last | "
+          "stage 1 wall | stage 2 agents × M | val ρ first → last | val CE last (ln 100 = 4.605) | stage 2 wall |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for f in FOLDS:
+        cells = [f]
+        for stage in (1, 2):
+            path = f"{logs}/{f}.stage{stage}.log.jsonl"
+            if not os.path.exists(path):
+                cells += ["–"] * (5 if stage == 1 else 4)
+                continue
+            ev = [json.loads(line) for line in open(path)]
+            start = [e for e in ev if e.get("event") == "start"][0]
+            ep = [e for e in ev if e.get("event") == "epoch"]
+            done = any(e.get("event") == "finished" for e in ev)
+            wall = f"{ep[-1]['seconds'] / 60:.0f} min" + ("" if done else " (not finished)")
+            if stage == 1:
+                cells += [str(start["train_agents"]), f"{start['data_scale']:.4f}", str(len(ep)),
+                          f"{ep[0]['val_loss']:.4f} → {ep[-1]['val_loss']:.4f}", wall]
+            else:
+                m = start["options"]["samples"]
+                cells += [f"{start['train_agents']} × {m}",
+                          f"{ep[0]['val_rank_corr']:.3f} → {ep[-1]['val_rank_corr']:.3f}",
+                          f"{ep[-1]['val_loss']:.4f}", wall]
+        print("| " + " | ".join(cells) + " |")
+
+
 if __name__ == "__main__":
-    if len(sys.argv) > 2 and sys.argv[1] == "--fig3":
+    if len(sys.argv) > 1 and sys.argv[1] == "--cards":
+        cards()
+    elif len(sys.argv) > 2 and sys.argv[1] == "--fig3":
         fig3(sys.argv[2])
     else:
         results()
