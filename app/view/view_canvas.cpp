@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <numeric>
 #include <variant>
 
@@ -373,11 +374,7 @@ std::string compare_label(const char* side, const std::string& model_path, const
   else
     std::snprintf(knobs, sizeof knobs, "%s %d · M %d · %s", sampler, o.steps, o.M,
                   selector_name(o.select.selector));
-  std::string stem = model_path;
-  const size_t slash = stem.find_last_of('/');
-  if (slash != std::string::npos) stem = stem.substr(slash + 1);
-  const size_t dot = stem.find(".safetensors");
-  if (dot != std::string::npos) stem = stem.substr(0, dot);
+  const std::string stem = std::filesystem::path(model_path).stem().string();
   return std::string(side) + " · " + stem + " · " + knobs;
 }
 

@@ -68,11 +68,15 @@ void View::add_neighbour(const Vec2& from, const Vec2& to) {
   rebuild_edited_sample();
   const bool seen = std::any_of(sample_.neighbours.begin(), sample_.neighbours.end(),
                                 [&](const Neighbour& n) { return n.id == id; });
-  if (!seen)
-    report("neighbour " + std::to_string(id) + " ends " +
-           std::to_string((to - sample_.history.back()).norm()).substr(0, 5) +
-           " m from the target, outside the model's neighbour radius of " +
-           std::to_string(spec_.neighbour_radius).substr(0, 4) + " m: it is not an input");
+  if (!seen) {
+    char why[200];
+    std::snprintf(why, sizeof why,
+                  "neighbour %lld ends %.2f m from the target, outside the model's neighbour "
+                  "radius of %.1f m: it is not an input",
+                  static_cast<long long>(id), (to - sample_.history.back()).norm(),
+                  spec_.neighbour_radius);
+    report(why);
+  }
 }
 
 void View::remove_neighbour(int64_t id) {
@@ -96,8 +100,7 @@ void View::reset_edits() {
 
 void View::export_scene(const std::string& path) {
   if (!have_sample_) fail("nothing to export yet");
-  Scene scene = edit_scene_ ? *edit_scene_ : scene_from_sample(sample_);
-  write_scene_json(scene, path);
+  write_scene_json(edit_scene_ ? *edit_scene_ : scene_from_sample(sample_), path);
   last_scene_export_ = path;
 }
 
