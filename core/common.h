@@ -1,10 +1,12 @@
-// Shared types of the core library: row-major float matrices, 2-D points, the user-facing error.
+// Shared types of the core library: row-major float matrices, 2-D points, the user-facing error,
+// and the file I/O every reader and writer goes through.
 #pragma once
 
 #include <Eigen/Core>
 #include <cstdint>
 #include <stdexcept>
 #include <string>
+#include <string_view>
 #include <vector>
 
 namespace dice {
@@ -16,18 +18,60 @@ using MatMap = Eigen::Map<Mat>;
 using CMatMap = Eigen::Map<const Mat>;
 using Vec2 = Eigen::Vector2d;
 
+// An error message is one line a terminal and a log can hold: at most this many bytes.
+constexpr size_t kMaxErrorBytes = 1000;
+
+// `text` made fit for a one-line message: control characters (newline included) written as
+// escapes (\n, \t, \x01), invalid UTF-8 bytes as \xNN, and anything past `max_bytes` cut with
+// a note of how much was cut. Every reader echoes user text through this.
+std::string printable(std::string_view text, size_t max_bytes = 80);
+
 // Every reader and every flag check throws this with one line that names the file, line or
 // field and says what was expected. The CLI prints it and exits non-zero; the viewer shows it.
+// The message is passed through printable() (at kMaxErrorBytes), so whatever a reader echoes
+// from a hostile file, an error never spans two lines or megabytes.
 class Error : public std::runtime_error {
  public:
-  using std::runtime_error::runtime_error;
+  explicit Error(const std::string& message)
+      : std::runtime_error(printable(message, kMaxErrorBytes)) {}
 };
 
 [[noreturn]] inline void fail(const std::string& message) { throw Error(message); }
 
-// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so a
-// crash or a full disk never leaves a half-written file where the user's old one was.
+// A message for the user that is not an error (a file loaded without verification, ...). Each
+// distinct text goes to the handler once per process; the default handler prints
+// "note: TEXT" to stderr. The viewer routes notices into its window.
+using NoticeHandler = void (*)(const std::string& text);
+void set_notice_handler(NoticeHandler handler);
+void notice(const std::string& text);
+
+// Writes `bytes` to `path` through a temporary file in the same folder, fsync and a rename, so
+// a crash, a kill or a full disk never leaves a half-written file where the user's old one was.
+// The temporary (PATH.tmp.PID) is removed on failure and on SIGINT/SIGTERM/SIGHUP; one left by
+// a process that was killed outright (SIGKILL, power loss) is removed by the next write to PATH.
 void write_file_atomic(const std::string& path, const std::string& bytes);
-std::string read_file(const std::string& path);
+
+// Reads a whole regular file. Refuses directories, devices, FIFOs and sockets (a read of
+// /dev/urandom never ends, a FIFO blocks) and files larger than `max_bytes`, each with a
+// one-line message naming the path. Readers pass their own limit (docs/limits.md).
+constexpr uint64_t kDefaultMaxFileBytes = uint64_t(1) << 30;
+std::string read_file(const std::string& path, uint64_t max_bytes = kDefaultMaxFileBytes);
+
+// SHA-256 of a byte string, as 64 lowercase hex digits (FIPS 180-4). Weights and checkpoints
+// written by dice carry one over their contents, verified on load.
+std::string sha256_hex(std::string_view bytes);
+class Sha256 {
+ public:
+  Sha256();
+  void update(const void* data, size_t bytes);
+  std::string hex_digest();  // finishes the hash; call once
+
+ private:
+  void block(const unsigned char* p);
+  uint32_t state_[8];
+  unsigned char buffer_[64];
+  uint64_t total_bytes_ = 0;
+  size_t buffered_ = 0;
+};
 
 }  // namespace dice

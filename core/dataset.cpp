@@ -15,6 +15,8 @@ namespace {
 
 constexpr int64_t kEthUcyFrameStep = 10;  // 2.5 Hz annotations, frame ids step by 10
 constexpr double kEthUcyDt = 0.4;
+// The largest ETH/UCY file is about 2 MB; a bigger "text file" is something else.
+constexpr uint64_t kMaxEthUcyBytes = uint64_t(256) << 20;
 
 bool is_blank(char c) { return c == ' ' || c == '\t' || c == '\r' || c == '\v' || c == '\f'; }
 
@@ -84,15 +86,18 @@ std::vector<EthUcyRow> parse_eth_ucy_rows(const std::string& text, const std::st
     for (int f = 0; f < 2; ++f)
       if (!parse_integral(fields[f], *ids[f]))
         fail(where(line) + kFieldNames[f] + ": expected an integer, found '" +
-             std::string(fields[f]) + "'");
+             printable(fields[f], 40) + "'");
+    if (row.frame < -kMaxFrameId || row.frame > kMaxFrameId)
+      fail(where(line) + "frame id " + std::to_string(row.frame) + " is outside ±" +
+           std::to_string(kMaxFrameId) + " (docs/limits.md)");
     double* coords[2] = {&row.x, &row.y};
     for (int f = 0; f < 2; ++f) {
       if (!parse_double(fields[2 + f], *coords[f]))
         fail(where(line) + kFieldNames[2 + f] + ": expected a number, found '" +
-             std::string(fields[2 + f]) + "'");
+             printable(fields[2 + f], 40) + "'");
       if (!std::isfinite(*coords[f]))
         fail(where(line) + kFieldNames[2 + f] + ": expected a finite number, found '" +
-             std::string(fields[2 + f]) + "'");
+             printable(fields[2 + f], 40) + "'");
     }
     rows.push_back(row);
   }
@@ -155,7 +160,10 @@ Scene read_eth_ucy(const std::string& path) {
   // An ifstream "opens" a directory and reads nothing, which would pass for an empty file.
   if (std::filesystem::is_directory(path, ec))
     fail(path + ": is a directory, expected an ETH/UCY text file");
-  const std::string text = read_file(path);
+  return parse_eth_ucy(read_file(path, kMaxEthUcyBytes), path);
+}
+
+Scene parse_eth_ucy(const std::string& text, const std::string& path) {
   std::vector<EthUcyRow> rows = parse_eth_ucy_rows(text, path);
   if (rows.empty()) fail(path + ": no observations (expected lines `frame agent x y`)");
 

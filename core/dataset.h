@@ -63,6 +63,8 @@ AgentSample build_sample(const std::vector<Scene>& scenes, const SampleRef& ref,
 // ETH/UCY text: `frame agent x y` per line, whitespace separated (rules: docs/scene.md).
 // Agents come sorted by id; frame_step = gcd of frame differences within tracks; dt = 0.4 s.
 Scene read_eth_ucy(const std::string& path);
+// The same reader on text already in memory; `source` names it in errors (fuzzing, tests).
+Scene parse_eth_ucy(const std::string& text, const std::string& source);
 
 enum class Split { train, val, test };
 Split parse_split(const std::string& name);  // throws on anything but train|val|test

@@ -12,6 +12,7 @@
 #include <set>
 #include <sstream>
 
+#include "core/json_strict.h"
 #include "core/nn.h"
 #include "core/rng.h"
 
@@ -69,12 +70,7 @@ std::string ModelConfig::to_json_text() const {
 }
 
 ModelConfig ModelConfig::from_json_text(const std::string& text, const std::string& source_name) {
-  json j;
-  try {
-    j = json::parse(text);
-  } catch (const json::exception& e) {
-    fail(source_name + ": model config is not valid JSON (" + e.what() + ")");
-  }
+  const json j = parse_json_strict(text, source_name + ": model config");
   if (!j.is_object()) fail(source_name + ": model config must be a JSON object");
   ModelConfig c;
   std::set<std::string> seen;
@@ -85,12 +81,14 @@ ModelConfig ModelConfig::from_json_text(const std::string& text, const std::stri
   };
   auto bad = [&](const char* key, const std::string& expected) {
     fail(source_name + ": model config field \"" + key + "\" must be " + expected + " (got " +
-         j.at(key).dump() + ")");
+         json_snippet(j.at(key)) + ")");
   };
-  auto get_int = [&](const char* key, int lo) {
+  // The upper bounds keep a hostile config from sizing gigabyte buffers before any tensor is
+  // checked against it (docs/limits.md).
+  auto get_int = [&](const char* key, int lo, int hi = 1000000) {
     const json& v = field(key);
-    if (!v.is_number_integer() || v.get<int64_t>() < lo || v.get<int64_t>() > 1000000)
-      bad(key, "an integer ≥ " + std::to_string(lo));
+    if (!v.is_number_integer() || v.get<int64_t>() < lo || v.get<int64_t>() > hi)
+      bad(key, "an integer in [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
     return v.get<int>();
   };
   auto get_real = [&](const char* key, double lo, double hi, bool lo_open, bool hi_open,
@@ -108,24 +106,24 @@ ModelConfig ModelConfig::from_json_text(const std::string& text, const std::stri
     if (!v.is_string() || v.get<std::string>().empty()) bad("name", "a non-empty string");
     c.name = v.get<std::string>();
   }
-  c.T_p = get_int("T_p", 1);
-  c.T_f = get_int("T_f", 1);
+  c.T_p = get_int("T_p", 1, 1000);
+  c.T_f = get_int("T_f", 1, 1000);
   c.dt = get_real("dt", 0, inf, true, true, "> 0");
   c.data_scale = get_real("data_scale", 0, inf, true, true, "> 0");
   c.neighbour_radius = get_real("neighbour_radius", 0, inf, true, true, "> 0");
-  c.d_context = get_int("d_context", 1);
-  c.enc_heads = get_int("enc_heads", 1);
-  c.enc_ffn = get_int("enc_ffn", 1);
-  c.enc_temporal_layers = get_int("enc_temporal_layers", 0);
+  c.d_context = get_int("d_context", 1, 65536);
+  c.enc_heads = get_int("enc_heads", 1, 1024);
+  c.enc_ffn = get_int("enc_ffn", 1, 65536);
+  c.enc_temporal_layers = get_int("enc_temporal_layers", 0, 1000);
   {
     const json& v = field("use_map");
     if (!v.is_boolean()) bad("use_map", "true or false");
     c.use_map = v.get<bool>();
   }
-  c.d_model = get_int("d_model", 1);
-  c.heads = get_int("heads", 1);
-  c.ffn = get_int("ffn", 1);
-  c.layers = get_int("layers", 0);
+  c.d_model = get_int("d_model", 1, 65536);
+  c.heads = get_int("heads", 1, 1024);
+  c.ffn = get_int("ffn", 1, 65536);
+  c.layers = get_int("layers", 0, 1000);
   {
     const json& v = field("head_widths");
     if (!v.is_array() || v.size() != 2 || !v[0].is_number_integer() || !v[1].is_number_integer() ||
@@ -134,16 +132,16 @@ ModelConfig ModelConfig::from_json_text(const std::string& text, const std::stri
       bad("head_widths", "two positive integers (widths of concat3 and concat4)");
     c.head_widths = {v[0].get<int>(), v[1].get<int>()};
   }
-  c.scorer_d = get_int("scorer_d", 1);
-  c.scorer_heads = get_int("scorer_heads", 1);
-  c.scorer_ffn = get_int("scorer_ffn", 1);
+  c.scorer_d = get_int("scorer_d", 1, 65536);
+  c.scorer_heads = get_int("scorer_heads", 1, 1024);
+  c.scorer_ffn = get_int("scorer_ffn", 1, 65536);
   c.scorer_scale = get_real("scorer_scale", 0, inf, true, true, "> 0");
   if (j.contains("scorer_offsets")) {
     const json& v = field("scorer_offsets");
     if (!v.is_boolean()) bad("scorer_offsets", "true or false");
     c.scorer_offsets = v.get<bool>();
   }
-  c.H = get_int("H", 1);
+  c.H = get_int("H", 1, 100000);
   c.beta_1 = get_real("beta_1", 0, 1, true, true, "in (0, 1)");
   c.beta_H = get_real("beta_H", 0, 1, true, true, "in (0, 1)");
   if (c.beta_H < c.beta_1) bad("beta_H", "≥ beta_1 (" + std::to_string(c.beta_1) + ")");
@@ -160,7 +158,7 @@ ModelConfig ModelConfig::from_json_text(const std::string& text, const std::stri
   divides("scorer_d", c.scorer_d, "scorer_heads", c.scorer_heads);
   for (auto it = j.begin(); it != j.end(); ++it)
     if (!seen.count(it.key()))
-      fail(source_name + ": model config has unknown field \"" + it.key() + "\"");
+      fail(source_name + ": model config has unknown field \"" + printable(it.key(), 40) + "\"");
   return c;
 }
 

@@ -14,6 +14,9 @@
 
 namespace dice {
 
+// A model config file (`--config FILE`) is a few hundred bytes; the reader takes at most this.
+constexpr uint64_t kMaxConfigFileBytes = uint64_t(1) << 20;
+
 struct ModelConfig {
   // data
   int T_p = 8, T_f = 12;
@@ -119,11 +122,15 @@ class DiceModel {
   DiceModel& operator=(DiceModel&&) noexcept;
 
   static DiceModel load(const std::string& path);  // errors say which file and what to re-run
+  // A model from a container already read (its "format" and "dice_config" metadata checked).
+  static DiceModel from_tensor_file(TensorFile file, const std::string& source);
   static DiceModel random(const ModelConfig& config, uint64_t seed);
   void save(const std::string& path) const;
 
   const ModelConfig& config() const { return config_; }
   const TensorFile& weights() const { return weights_; }
+  // True when the file this model was loaded from carried a content hash and it matched.
+  bool content_hash_verified() const { return weights_.content_hash_verified; }
 
   // Context C (d_context floats) for one agent.
   void encode(const ModelInput& input, float* context_out) const;

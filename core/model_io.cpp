@@ -9,7 +9,10 @@ const char* kFormat = "dice-model-v1";
 }
 
 DiceModel DiceModel::load(const std::string& path) {
-  TensorFile file = read_safetensors(path);
+  return from_tensor_file(read_safetensors(path), path);
+}
+
+DiceModel DiceModel::from_tensor_file(TensorFile file, const std::string& path) {
   const auto format = file.metadata.find("format");
   if (format == file.metadata.end() || format->second != kFormat)
     fail(path + ": not a dice model (metadata \"format\" is " +

@@ -290,11 +290,18 @@ void mha_forward(float* out, MhaCache* cache, const float* query, const float* k
   c.attn.resize(nq * D);
   c.probs.resize(static_cast<size_t>(B) * heads * Tq * Tk);
   linear_forward(c.q.data(), query, in_proj_weight, in_proj_bias, static_cast<int>(nq), D, D);
-  // Rows D..3D of in_proj are the key and value projections: one GEMM gives both.
-  linear_forward(c.kv.data(), key_value, in_proj_weight + static_cast<size_t>(D) * D,
-                 in_proj_bias + D, static_cast<int>(nk), D, 2 * D);
-  attention_forward(c.attn.data(), D, c.probs.data(), c.q.data(), D, c.kv.data(), 2 * D,
-                    c.kv.data() + D, 2 * D, key_mask, B, Tq, Tk, D, heads);
+  if (nk == 0) {
+    // No keys at all (a scene without lanes): every query has only masked keys, so its
+    // attention is 0. Skipping the key GEMM also keeps pointer arithmetic off the empty
+    // buffer's null data().
+    std::fill(c.attn.begin(), c.attn.end(), 0.0f);
+  } else {
+    // Rows D..3D of in_proj are the key and value projections: one GEMM gives both.
+    linear_forward(c.kv.data(), key_value, in_proj_weight + static_cast<size_t>(D) * D,
+                   in_proj_bias + D, static_cast<int>(nk), D, 2 * D);
+    attention_forward(c.attn.data(), D, c.probs.data(), c.q.data(), D, c.kv.data(), 2 * D,
+                      c.kv.data() + D, 2 * D, key_mask, B, Tq, Tk, D, heads);
+  }
   linear_forward(out, c.attn.data(), out_weight, out_bias, static_cast<int>(nq), D, D);
 }
 

@@ -84,16 +84,23 @@ void AdamW::load_state(const TensorFile& in, const std::string& source) {
       if (it->second.data.size() != p.size)
         fail(source + ": optimiser tensor " + name + " has " + std::to_string(it->second.data.size()) +
              " values, expected " + std::to_string(p.size));
+      // A second moment below zero would make the update √v NaN on the first resumed step.
+      if (which[0] == 'v')
+        for (size_t i = 0; i < it->second.data.size(); ++i)
+          if (it->second.data[i] < 0)
+            fail(source + ": optimiser tensor " + name + " has a negative second moment at " +
+                 std::to_string(i) + "; the checkpoint is damaged (start without --resume)");
       (which[0] == 'm' ? m_[k] : v_[k]) = it->second.data;
     }
   }
   auto it = in.metadata.find("adam_steps");
   if (it == in.metadata.end()) fail(source + ": checkpoint metadata has no adam_steps");
-  try {
-    t_ = std::stoll(it->second);
-  } catch (...) {
-    fail(source + ": checkpoint metadata adam_steps is not an integer");
-  }
+  const std::string& digits = it->second;
+  if (digits.empty() || digits.size() > 15 ||
+      digits.find_first_not_of("0123456789") != std::string::npos)
+    fail(source + ": checkpoint metadata adam_steps: expected a step count (0 to 10^15 - 1), found \"" +
+         printable(digits, 40) + "\"");
+  t_ = std::stoll(digits);
 }
 
 }  // namespace dice

@@ -40,7 +40,11 @@ void validate_options(const PredictOptions& o, const ModelConfig& config) {
     fail("--steps: DDPM walks every one of the H = " + std::to_string(config.H) +
          " steps; pass --steps " + std::to_string(config.H) + " or use --sampler ddim");
   }
-  if (o.eta_ddim < 0 || !std::isfinite(o.eta_ddim)) fail("--eta-ddim: must be finite and >= 0");
+  // Above 1 the added noise outgrows the signal the step keeps (σ² > 1 − ᾱ_next); far above,
+  // σ overflows and the failure would only surface later as NaN scores.
+  if (!(o.eta_ddim >= 0 && o.eta_ddim <= 1))
+    fail("--eta-ddim: η_DDIM = " + std::to_string(o.eta_ddim) +
+         " must be in [0, 1] (0 = deterministic DDIM, 1 = DDPM-like noise)");
   if (o.select.K < 1) fail("--k: K = " + std::to_string(o.select.K) + " must be at least 1");
   if (o.select.K > o.M)
     fail("--k: K = " + std::to_string(o.select.K) + " exceeds M = " + std::to_string(o.M) +

@@ -8,6 +8,7 @@
 #include <set>
 
 #include "core/common.h"
+#include "core/json_strict.h"
 
 namespace dice {
 
@@ -89,6 +90,43 @@ std::string one_line(std::string text) {
   std::replace(text.begin(), text.end(), '\n', ' ');
   std::replace(text.begin(), text.end(), '\r', ' ');
   return text;
+}
+
+const char* dtype_name(DType dtype) {
+  return dtype == DType::F32 ? "F32" : dtype == DType::F16 ? "F16" : "BF16";
+}
+
+constexpr uint64_t kMaxSafetensorsBytes = uint64_t(4) << 30;
+
+struct TensorDescription {
+  std::string name;
+  std::string dtype;
+  std::vector<int64_t> shape;
+};
+
+// SHA-256 over the metadata (but the hash itself) in key order, the tensor table in name order
+// and the data buffer; each string NUL-terminated so no two layouts hash the same bytes.
+std::string content_hash(const std::map<std::string, std::string>& metadata,
+                         const std::vector<TensorDescription>& table, std::string_view data) {
+  Sha256 hash;
+  const auto add = [&hash](const std::string& text) { hash.update(text.c_str(), text.size() + 1); };
+  add("dice-content-hash-v1");
+  for (const auto& entry : metadata) {
+    if (entry.first == kContentHashKey) continue;
+    add(entry.first);
+    add(entry.second);
+  }
+  add("tensors");
+  for (const TensorDescription& t : table) {
+    add(t.name);
+    add(t.dtype);
+    std::string dims;
+    for (int64_t d : t.shape) dims += std::to_string(d) + ",";
+    add(dims);
+  }
+  add("data");
+  hash.update(data.data(), data.size());
+  return hash.hex_digest();
 }
 
 class HeaderReader {
@@ -217,25 +255,9 @@ TensorFile parse_safetensors(const std::string& bytes, const std::string& source
     fail_here("header length " + std::to_string(header_bytes) + " is past the end of the file (" +
               std::to_string(bytes.size() - 8) + " bytes follow the length)");
 
-  // JSON objects keep the last of repeated keys; a repeated tensor name would silently drop a
-  // tensor, so the parser callback records it and the file is refused.
-  std::set<std::string> top_level_keys;
-  std::string repeated_key;
-  const json::parser_callback_t watch_keys = [&](int depth, json::parse_event_t event,
-                                                 json& parsed) {
-    if (event == json::parse_event_t::key && depth == 1 && repeated_key.empty() &&
-        !top_level_keys.insert(parsed.get<std::string>()).second)
-      repeated_key = parsed.get<std::string>();
-    return true;
-  };
-  json header;
-  try {
-    header = json::parse(bytes.begin() + 8,
-                         bytes.begin() + 8 + static_cast<ptrdiff_t>(header_bytes), watch_keys);
-  } catch (const json::exception& e) {
-    fail_here("header is not valid JSON (" + one_line(e.what()) + ")");
-  }
-  if (!repeated_key.empty()) fail_here("header names '" + one_line(repeated_key) + "' twice");
+  // A repeated key would silently drop a tensor (JSON keeps the last); the strict parser refuses
+  // it, and nesting deep enough to overflow the stack, anywhere in the header.
+  const json header = parse_json_strict(bytes.substr(8, header_bytes), source_name + ": header");
   if (!header.is_object()) fail_here("header must be a JSON object");
 
   const uint64_t data_start = 8 + header_bytes;
@@ -244,17 +266,17 @@ TensorFile parse_safetensors(const std::string& bytes, const std::string& source
 
   TensorFile file;
   std::vector<TensorEntry> entries;
-  for (const auto& [name, value] : header.items()) {
-    if (name == "__metadata__") {
-      if (!value.is_object()) fail_here("\"__metadata__\" must be an object of strings");
-      for (const auto& [key, text] : value.items()) {
-        if (!text.is_string())
-          fail_here("\"__metadata__\" value of \"" + one_line(key) + "\" must be a string");
-        file.metadata[key] = text.get<std::string>();
+  for (auto item = header.begin(); item != header.end(); ++item) {
+    if (item.key() == "__metadata__") {
+      if (!item->is_object()) fail_here("\"__metadata__\" must be an object of strings");
+      for (auto meta = item->begin(); meta != item->end(); ++meta) {
+        if (!meta->is_string())
+          fail_here("\"__metadata__\" value of \"" + one_line(meta.key()) + "\" must be a string");
+        file.metadata[meta.key()] = meta->get<std::string>();
       }
       continue;
     }
-    entries.push_back(reader.entry(name, value));
+    entries.push_back(reader.entry(item.key(), *item));
   }
 
   // The reference format requires the tensors to tile the buffer: no overlap (two tensors
@@ -277,6 +299,24 @@ TensorFile parse_safetensors(const std::string& bytes, const std::string& source
   if (covered != buffer_bytes)
     fail_here("tensors cover " + std::to_string(covered) + " of " + std::to_string(buffer_bytes) +
               " data bytes; tensors must cover the data buffer exactly (trailing bytes)");
+
+  // Files dice wrote carry a hash of their contents; a bit flip anywhere in the metadata, the
+  // tensor table or the data is refused here instead of being loaded (or trained on).
+  if (const auto stored = file.metadata.find(kContentHashKey); stored != file.metadata.end()) {
+    std::vector<TensorDescription> table;
+    for (const TensorEntry& e : entries) table.push_back({e.name, dtype_name(e.dtype), e.shape});
+    std::sort(table.begin(), table.end(),
+              [](const TensorDescription& a, const TensorDescription& b) { return a.name < b.name; });
+    const std::string actual = content_hash(file.metadata, table,
+                                            std::string_view(bytes).substr(data_start, buffer_bytes));
+    if (stored->second != actual)
+      fail_here("content hash mismatch (" + std::string(kContentHashKey) + " " +
+                one_line(stored->second).substr(0, 16) + "…, contents hash to " +
+                actual.substr(0, 16) + "…): the file changed after dice wrote it (a bit flip, a "
+                "truncated copy or an edit); restore it, or re-run the command that wrote it");
+    file.metadata.erase(stored);
+    file.content_hash_verified = true;
+  }
 
   for (const TensorEntry& e : entries) {
     Tensor tensor;
@@ -308,7 +348,11 @@ TensorFile parse_safetensors(const std::string& bytes, const std::string& source
 }
 
 TensorFile read_safetensors(const std::string& path) {
-  return parse_safetensors(read_file(path), path);
+  TensorFile file = parse_safetensors(read_file(path, kMaxSafetensorsBytes), path);
+  if (!file.content_hash_verified)
+    notice(path + ": has no content hash (written before dice recorded one, or by another "
+                  "tool); loaded unverified");
+  return file;
 }
 
 std::string serialize_safetensors(const TensorFile& file) {
@@ -319,8 +363,12 @@ std::string serialize_safetensors(const TensorFile& file) {
     header["__metadata__"] = std::move(meta);
   }
   uint64_t offset = 0;
-  for (const auto& [name, tensor] : file.tensors) {
-    const auto fail_tensor = [&](const std::string& what) {
+  std::vector<TensorDescription> table;
+  for (const auto& entry : file.tensors) {
+    const std::string& name = entry.first;
+    const Tensor& tensor = entry.second;
+    // A named copy: clang 14 refuses a structured binding captured by a lambda (C++20).
+    const auto fail_tensor = [&name](const std::string& what) {
       fail("serialize safetensors: tensor '" + name + "': " + what);
     };
     if (name == "__metadata__") fail_tensor("the name is reserved for metadata");
@@ -336,11 +384,26 @@ std::string serialize_safetensors(const TensorFile& file) {
     const uint64_t bytes = 4 * uint64_t(tensor.data.size());
     header[name] = {
         {"dtype", "F32"}, {"shape", tensor.shape}, {"data_offsets", {offset, offset + bytes}}};
+    table.push_back({name, "F32", tensor.shape});
     offset += bytes;
   }
+  if (file.metadata.count(kContentHashKey))
+    fail(std::string("serialize safetensors: metadata key \"") + kContentHashKey +
+         "\" is reserved for the content hash the writer adds");
 
   // nlohmann's default object is a std::map, so the tensors are dumped sorted by name, matching
   // the data order above. Spaces pad the header so the data buffer starts 8-byte aligned.
+  std::string data(offset, '\0');
+  size_t cursor = 0;
+  for (const auto& entry : file.tensors) {
+    for (float v : entry.second.data) {
+      store_u32_le(&data[cursor], bits_from_float(v));
+      cursor += 4;
+    }
+  }
+  // The hash covers what the reader will see: the other metadata, the table and the data.
+  header["__metadata__"][kContentHashKey] = content_hash(file.metadata, table, data);
+
   std::string text = header.dump();
   text.append((8 - text.size() % 8) % 8, ' ');
 
@@ -348,15 +411,7 @@ std::string serialize_safetensors(const TensorFile& file) {
   out.reserve(8 + text.size() + offset);
   store_u64_le(out, text.size());
   out += text;
-  const size_t data_start = out.size();
-  out.resize(data_start + offset);
-  size_t cursor = data_start;
-  for (const auto& entry : file.tensors) {
-    for (float v : entry.second.data) {
-      store_u32_le(&out[cursor], bits_from_float(v));
-      cursor += 4;
-    }
-  }
+  out += data;
   return out;
 }
 

@@ -6,6 +6,8 @@
 #include <set>
 #include <sstream>
 
+#include "core/json_strict.h"
+
 namespace dice {
 
 const AgentTrack* Scene::find_agent(int64_t id) const {
@@ -20,6 +22,7 @@ using nlohmann::json;
 
 constexpr const char* kFormat = "dice-scene";
 constexpr int kVersion = 1;
+constexpr uint64_t kMaxSceneBytes = uint64_t(256) << 20;
 
 // Reads one JSON document; every complaint names the file and the JSON path of the field.
 class SceneJsonReader {
@@ -46,7 +49,8 @@ class SceneJsonReader {
                            const std::set<std::string>& known) const {
     for (auto it = object.begin(); it != object.end(); ++it)
       if (!known.count(it.key()))
-        fail_at(object_path, "unknown field \"" + it.key() + "\" (this reader knows format " +
+        fail_at(object_path, "unknown field \"" + printable(it.key(), 40) +
+                                 "\" (this reader knows format " +
                                  kFormat + " version " + std::to_string(kVersion) + ")");
   }
 
@@ -71,7 +75,7 @@ class SceneJsonReader {
         return int64_t(number);
     }
     fail_at(where,
-            "expected an integer, found " + (value.is_number() ? value.dump() : type_of(value)));
+            "expected an integer, found " + (value.is_number() ? json_snippet(value) : type_of(value)));
   }
 
   const json& array(const json& value, const std::string& where, const char* what) const {
@@ -87,24 +91,17 @@ class SceneJsonReader {
   }
 
   Scene read(const std::string& text) const {
-    json root;
-    try {
-      root = json::parse(text);
-    } catch (const json::parse_error& e) {
-      fail_at("", "invalid JSON at byte " + std::to_string(e.byte) + " (" + e.what() + ")");
-    } catch (const json::exception& e) {  // e.g. a number too large for a double
-      fail_at("", std::string("invalid JSON (") + e.what() + ")");
-    }
+    const json root = parse_json_strict(text, source_);
     if (!root.is_object()) fail_at("", "expected a JSON object at the top, found " + type_of(root));
     reject_unknown_keys(root, "",
                         {"format", "version", "name", "dt", "frame_step", "agents", "lanes"});
 
     const json& format = member(root, "", "format");
     if (!format.is_string() || format.get<std::string>() != kFormat)
-      fail_at("format", std::string("expected \"") + kFormat + "\", found " + format.dump());
+      fail_at("format", std::string("expected \"") + kFormat + "\", found " + json_snippet(format));
     const json& version = member(root, "", "version");
     if (!version.is_number() || integer(version, "version") != kVersion)
-      fail_at("version", "unsupported version " + version.dump() + " (this reader reads version " +
+      fail_at("version", "unsupported version " + json_snippet(version) + " (this reader reads version " +
                              std::to_string(kVersion) + ")");
 
     Scene scene;
@@ -117,12 +114,13 @@ class SceneJsonReader {
     }
     scene.dt = finite_number(member(root, "", "dt"), "dt");
     if (scene.dt <= 0)
-      fail_at("dt", "expected a positive time step in seconds, found " + root["dt"].dump());
+      fail_at("dt", "expected a positive time step in seconds, found " + json_snippet(root["dt"]));
     scene.frame_step = 1;
     if (auto it = root.find("frame_step"); it != root.end()) {
       scene.frame_step = integer(*it, "frame_step");
-      if (scene.frame_step <= 0)
-        fail_at("frame_step", "expected a positive integer, found " + it->dump());
+      if (scene.frame_step <= 0 || scene.frame_step > kMaxFrameId)
+        fail_at("frame_step", "expected a positive integer ≤ " + std::to_string(kMaxFrameId) +
+                                  ", found " + json_snippet(*it));
     }
 
     read_agents(array(member(root, "", "agents"), "agents", "an array of agents"), scene);
@@ -162,6 +160,9 @@ class SceneJsonReader {
           fail_at(pt, "expected [frame, x, y] numbers");
         TrackPoint p;
         p.frame = integer(row[0], pt + "[0]");
+        if (p.frame < -kMaxFrameId || p.frame > kMaxFrameId)
+          fail_at(pt + "[0]", "frame " + std::to_string(p.frame) + " is outside ±" +
+                                  std::to_string(kMaxFrameId) + " (docs/limits.md)");
         p.x = finite_number(row[1], pt + "[1]");
         p.y = finite_number(row[2], pt + "[2]");
         if (!agent.points.empty()) {
@@ -227,7 +228,7 @@ Scene read_scene_json(const std::string& path) {
   std::error_code ec;
   if (std::filesystem::is_directory(path, ec))
     fail(path + ": is a directory, expected a scene JSON file");
-  return parse_scene_json(read_file(path), path);
+  return parse_scene_json(read_file(path, kMaxSceneBytes), path);
 }
 
 // One agent or lane per line: diffable, and far smaller than nlohmann's indented dump.

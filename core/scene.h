@@ -10,6 +10,11 @@
 
 namespace dice {
 
+// Frame ids (and a scene's frame_step) are bounded by ±kMaxFrameId when read, so differences
+// and window arithmetic on them can never overflow 64 bits. A trillion frames is over 300 years
+// at 100 Hz; ETH/UCY ids stay below 20 000.
+constexpr int64_t kMaxFrameId = 1'000'000'000'000;
+
 struct TrackPoint {
   int64_t frame = 0;  // frame id as in the source; consecutive observations differ by frame_step
   double x = 0, y = 0;

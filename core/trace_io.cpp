@@ -2,11 +2,18 @@
 
 #include <cmath>
 #include <nlohmann/json.hpp>
+#include <set>
+
+#include "core/json_strict.h"
 
 namespace dice {
 namespace {
 
 using nlohmann::json;
+
+// The largest M `dice predict --samples` takes; a trace claiming more is not one of ours.
+constexpr int kMaxTraceSamples = 100000;
+constexpr uint64_t kMaxTraceBytes = uint64_t(2) << 30;
 
 // A JSON value with the path that reached it, so every complaint can say where it was.
 struct Field {
@@ -15,9 +22,11 @@ struct Field {
   const std::string& source;
 
   [[noreturn]] void bad(const std::string& expected) const {
-    std::string got = value.dump();
-    if (got.size() > 40) got = got.substr(0, 37) + "...";
-    fail(source + ": " + path + ": expected " + expected + " (got " + got + ")");
+    fail(source + ": " + path + ": expected " + expected + " (got " + json_snippet(value, 40) +
+         ")");
+  }
+  [[noreturn]] void inconsistent(const std::string& what) const {
+    fail(source + ": " + path + ": " + what);
   }
   Field operator[](const char* key) const {
     if (!value.is_object()) bad("an object");
@@ -41,6 +50,11 @@ struct Field {
   double number() const {
     if (!value.is_number()) bad("a number");
     return value.get<double>();
+  }
+  double number_in(double lo, double hi, const std::string& range) const {
+    const double v = number();
+    if (!(v >= lo && v <= hi)) bad("a number " + range);
+    return v;
   }
   double number_or_nan() const { return value.is_null() ? NAN : number(); }
   float single() const { return static_cast<float>(number()); }
@@ -108,8 +122,8 @@ struct Field {
   // [M][T][2] → a flat row-major buffer.
   std::vector<float> nested(int M, int T) const {
     std::vector<float> out;
+    array_size(M);  // before the reserve: M comes from the file and may be a lie
     out.reserve(static_cast<size_t>(M) * T * 2);
-    array_size(M);
     for (int m = 0; m < M; ++m) {
       const Field sample = (*this)[static_cast<size_t>(m)];
       sample.array_size(T);
@@ -124,15 +138,51 @@ struct Field {
   }
 };
 
+// Decisions that contradict each other or the kept list would draw a figure no selector can
+// produce, so the file is refused rather than shown.
+void check_decisions(const Field& decisions, const Selection& selection,
+                     const std::vector<int>& kept_position, const SelectOptions& options) {
+  const int M = static_cast<int>(selection.decisions.size());
+  std::vector<int> candidate_at_rank(M, -1);
+  for (int j = 0; j < M; ++j) {
+    const Decision& d = selection.decisions[j];
+    const Field f = decisions[static_cast<size_t>(j)];
+    const bool listed = kept_position[j] >= 0;
+    if (d.kept != listed)
+      f["kept"].inconsistent(std::string(d.kept ? "true" : "false") + " but candidate " +
+                             std::to_string(j) + (listed ? " is" : " is not") +
+                             " in selection.kept");
+    if (d.kept_order != kept_position[j])
+      f["kept_order"].inconsistent("expected " + std::to_string(kept_position[j]) +
+                                   " (its place in selection.kept), found " +
+                                   std::to_string(d.kept_order));
+    if (d.filled && !d.kept) f["filled"].inconsistent("true for a candidate that is not kept");
+    if (d.kept && !d.filled && d.suppressed_by >= 0)
+      f["suppressed_by"].inconsistent("a kept candidate (not filled) cannot be suppressed");
+    if (d.suppressed_by >= 0) {
+      if (d.suppressed_by == j) f["suppressed_by"].inconsistent("a candidate cannot suppress itself");
+      if (kept_position[d.suppressed_by] < 0)
+        f["suppressed_by"].inconsistent("candidate " + std::to_string(d.suppressed_by) +
+                                        " is not kept, so it suppresses nothing");
+      if (!(d.distance >= 0)) f["distance"].bad("a distance ≥ 0 to the suppressing candidate");
+      if (options.selector == SelectorKind::nms && d.distance > options.omega * (1 + 1e-9) + 1e-12)
+        f["distance"].inconsistent("NMS suppresses only within ω = " +
+                                   std::to_string(options.omega) + ", found distance " +
+                                   std::to_string(d.distance));
+    }
+    if (d.rank >= 0) {
+      if (candidate_at_rank[d.rank] >= 0)
+        f["rank"].inconsistent("rank " + std::to_string(d.rank) + " is also candidate " +
+                               std::to_string(candidate_at_rank[d.rank]) + "'s");
+      candidate_at_rank[d.rank] = j;
+    }
+  }
+}
+
 }  // namespace
 
 Prediction prediction_from_trace_json(const std::string& text, const std::string& source) {
-  json doc;
-  try {
-    doc = json::parse(text);
-  } catch (const json::exception& e) {
-    fail(source + ": not valid JSON (" + std::string(e.what()) + ")");
-  }
+  const json doc = parse_json_strict(text, source);
   const Field root{doc, "", source};
   if (root["format"].string() != "dice-trace")
     fail(source + ": format: expected \"dice-trace\" (is this a trace from dice predict --json?)");
@@ -150,29 +200,32 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
 
   const Field o = root["options"];
   PredictOptions& opt = p.options;
-  opt.M = o["samples"].small_int(1);
+  opt.M = o["samples"].small_int(1, kMaxTraceSamples);
   const int M = opt.M;
   opt.sampler = parse_sampler(o["sampler"].one_of({"ddim", "ddpm"}));
-  opt.steps = o["steps"].small_int(1);
-  const int gamma = o["gamma"].small_int(1);
-  if (opt.sampler == SamplerKind::ddim && static_cast<int64_t>(gamma) * opt.steps != p.config.H)
+  opt.steps = o["steps"].small_int(1, p.config.H);
+  const int gamma = o["gamma"].small_int(1, p.config.H);
+  if (static_cast<int64_t>(gamma) * opt.steps != p.config.H)
     fail(source + ": options.gamma: γ = " + std::to_string(gamma) + " times S = " +
          std::to_string(opt.steps) + " is not H = " + std::to_string(p.config.H));
-  opt.eta_ddim = o["eta_ddim"].number();
+  if (opt.sampler == SamplerKind::ddpm && gamma != 1)
+    fail(source + ": options.gamma: DDPM walks every step, so γ must be 1, found " +
+         std::to_string(gamma));
+  opt.eta_ddim = o["eta_ddim"].number_in(0, 1, "in [0, 1]");
   opt.seed = o["seed"].unsigned_integer();
   SelectOptions& sel = opt.select;
   sel.K = o["k"].small_int(1, M);
   sel.selector = parse_selector(o["select"].one_of({"nms", "random", "clustering"}));
-  sel.omega = o["omega"].number();
+  sel.omega = o["omega"].number_in(0, 1e9, "≥ 0 (metres)");
   sel.distance = parse_distance(o["distance"].one_of({"endpoint", "ade"}));
-  sel.cluster_radius = o["cluster_radius"].number();
+  sel.cluster_radius = o["cluster_radius"].number_in(1e-300, 1e9, "> 0 (metres)");
   sel.seed = o["select_seed"].unsigned_integer();
 
   const Field s = root["sample"];
   p.sample.scene_name = s["scene"].string();
   p.sample.agent_id = s["agent"].integer();
   p.sample.frame = s["frame"].integer();
-  p.sample.dt = s["dt"].number();
+  p.sample.dt = s["dt"].number_in(1e-9, 1e9, "> 0 (seconds)");
   p.sample.history = s["history"].points(p.config.T_p);
   const Field future = s["future"];
   if (future.array_size() != 0) p.sample.future = future.points(T);
@@ -205,6 +258,9 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
   const Field steps = root["steps"];
   const size_t S = steps.array_size();
   opt.record_trace = S > 0;
+  if (S > 0 && S != static_cast<size_t>(opt.steps))
+    steps.inconsistent("holds " + std::to_string(S) + " steps but options.steps is " +
+                       std::to_string(opt.steps));
   for (size_t i = 0; i < S; ++i) {
     const Field f = steps[i];
     if (f["index"].integer() != static_cast<int64_t>(i)) f["index"].bad(std::to_string(i));
@@ -216,6 +272,18 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
     st.y = f["y"].nested(M, T);
     st.eps = f["eps"].nested(M, T);
     st.x0 = f["x0"].nested(M, T);
+    // The steps are the sampler's visit order: η = H, H − γ, …, γ, each to η − γ.
+    const int expected_eta = p.config.H - static_cast<int>(i) * gamma;
+    if (st.eta != expected_eta)
+      f["eta"].inconsistent("expected η = " + std::to_string(expected_eta) + " (H − " +
+                            std::to_string(i) + "γ), found " + std::to_string(st.eta));
+    if (st.eta_next != st.eta - gamma)
+      f["eta_next"].inconsistent("expected η − γ = " + std::to_string(st.eta - gamma) +
+                                 ", found " + std::to_string(st.eta_next));
+    for (const char* key : {"alpha_bar", "alpha_bar_next"}) {
+      const double ab = f[key].number();
+      if (!(ab >= 0 && ab <= 1)) f[key].bad("a number in [0, 1]");
+    }
     p.sampling.steps.push_back(std::move(st));
   }
   const Field samples = root["samples"];
@@ -227,8 +295,15 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
 
   const Field selection = root["selection"];
   const Field kept = selection["kept"];
-  for (size_t i = 0, n = kept.array_size(sel.K); i < n; ++i)
-    p.selection.kept.push_back(kept[i].small_int(0, M - 1));
+  std::vector<int> kept_position(M, -1);
+  for (size_t i = 0, n = kept.array_size(sel.K); i < n; ++i) {
+    const int candidate = kept[i].small_int(0, M - 1);
+    if (kept_position[candidate] >= 0)
+      kept[i].inconsistent("candidate " + std::to_string(candidate) + " is kept twice (also at [" +
+                           std::to_string(kept_position[candidate]) + "])");
+    kept_position[candidate] = static_cast<int>(i);
+    p.selection.kept.push_back(candidate);
+  }
   const Field decisions = selection["decisions"];
   decisions.array_size(M);
   for (int j = 0; j < M; ++j) {
@@ -243,6 +318,7 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
     d.distance = f["distance"].number();
     p.selection.decisions.push_back(d);
   }
+  check_decisions(decisions, p.selection, kept_position, sel);
 
   const Field truth = root["truth"];
   const Field metrics = root["metrics"];
@@ -276,7 +352,7 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
 }
 
 Prediction read_trace(const std::string& path) {
-  return prediction_from_trace_json(read_file(path), path);
+  return prediction_from_trace_json(read_file(path, kMaxTraceBytes), path);
 }
 
 }  // namespace dice

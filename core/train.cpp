@@ -1,6 +1,10 @@
 #include "core/train.h"
 
+#include "core/json_strict.h"
+
 #include <algorithm>
+#include <cerrno>
+#include <cstdlib>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -10,6 +14,7 @@
 
 #include "core/diffusion.h"
 #include "core/frames.h"
+#include "core/json_strict.h"
 #include "core/metrics.h"
 #include "core/optim.h"
 #include "core/predict.h"
@@ -104,14 +109,7 @@ json options_fingerprint(const TrainOptions& o, int epochs) {
           {"scorer_offsets", o.scorer_offsets}};
 }
 
-struct RunState {
-  int epoch = 0;
-  int64_t step_in_epoch = 0;
-  int64_t global_step = 0;
-  uint64_t data_rng = 0, dropout_rng = 0;
-  double elapsed = 0;
-  double last_val = 0;
-};
+using RunState = TrainState;
 
 void save_checkpoint(const std::string& path, const ParamSet& params, const AdamW& opt,
                      const RunState& s, const json& fingerprint) {
@@ -130,10 +128,64 @@ void save_checkpoint(const std::string& path, const ParamSet& params, const Adam
   write_safetensors(f, path);
 }
 
+// The run position of a checkpoint, every field range-checked against this run: the resumed
+// loop indexes the epoch's agent order with step_in_epoch, so a value out of range would read
+// past it.
+}  // namespace
+
+TrainState parse_train_state(const std::string& text, const std::string& path, int epochs,
+                             int64_t steps_per_epoch) {
+  const std::string where = path + ": train_state";
+  const json st = parse_json_strict(text, where);
+  if (!st.is_object()) fail(where + ": expected a JSON object");
+  const auto field = [&](const char* key) -> const json& {
+    const auto it = st.find(key);
+    if (it == st.end()) fail(where + "." + key + ": missing");
+    return *it;
+  };
+  const auto integer = [&](const char* key, int64_t lo, int64_t hi) {
+    const json& v = field(key);
+    if (!v.is_number_integer() || (v.is_number_unsigned() && v.get<uint64_t>() > uint64_t(hi)) ||
+        v.get<int64_t>() < lo || v.get<int64_t>() > hi)
+      fail(where + "." + key + ": expected an integer in [" + std::to_string(lo) + ", " +
+           std::to_string(hi) + "] for this run, found " + json_snippet(v));
+    return v.get<int64_t>();
+  };
+  const auto seed = [&](const char* key) {
+    const json& v = field(key);
+    const std::string digits = v.is_string() ? v.get<std::string>() : "";
+    if (digits.empty() || digits.size() > 20 ||
+        digits.find_first_not_of("0123456789") != std::string::npos)
+      fail(where + "." + key + ": expected a decimal 64-bit state, found " + json_snippet(v));
+    errno = 0;
+    const unsigned long long value = std::strtoull(digits.c_str(), nullptr, 10);
+    if (errno == ERANGE) fail(where + "." + key + ": " + digits + " does not fit 64 bits");
+    return static_cast<uint64_t>(value);
+  };
+  const auto real = [&](const char* key, double lo) {
+    const json& v = field(key);
+    if (!v.is_number() || !std::isfinite(v.get<double>()) || v.get<double>() < lo)
+      fail(where + "." + key + ": expected a finite number ≥ " + std::to_string(lo) +
+           ", found " + json_snippet(v));
+    return v.get<double>();
+  };
+  RunState s;
+  s.epoch = static_cast<int>(integer("epoch", 0, epochs));
+  s.step_in_epoch = integer("step_in_epoch", 0, steps_per_epoch);
+  s.global_step = integer("global_step", 0, static_cast<int64_t>(epochs) * steps_per_epoch);
+  s.data_rng = seed("data_rng");
+  s.dropout_rng = seed("dropout_rng");
+  s.elapsed = real("elapsed", 0);
+  s.last_val = real("last_val", -1e300);
+  return s;
+}
+
+namespace {
+
 // Restores params, optimiser and state; the flags must match the ones the checkpoint was
 // written with, or the resumed run would not be the same run.
 RunState load_checkpoint(const std::string& path, ParamSet& params, AdamW& opt,
-                         const json& fingerprint) {
+                         const json& fingerprint, int epochs, int64_t steps_per_epoch) {
   const TensorFile f = read_safetensors(path);
   auto meta = [&](const std::string& key) {
     auto it = f.metadata.find(key);
@@ -142,30 +194,23 @@ RunState load_checkpoint(const std::string& path, ParamSet& params, AdamW& opt,
   };
   if (meta("format") != "dice-checkpoint-v1")
     fail(path + ": not a dice training checkpoint (format " + meta("format") + ")");
-  const json saved = json::parse(meta("train_options"));
+  const json saved = parse_json_strict(meta("train_options"), path + ": train_options");
+  if (!saved.is_object()) fail(path + ": train_options: expected a JSON object");
   for (auto it = fingerprint.begin(); it != fingerprint.end(); ++it) {
     if (!saved.contains(it.key()) || saved[it.key()] != it.value())
       fail(path + ": was written with " + it.key() + " = " +
-           (saved.contains(it.key()) ? saved[it.key()].dump() : "(none)") + ", this run has " +
-           it.value().dump() + "; pass the same flags to resume, or start without --resume");
+           (saved.contains(it.key()) ? json_snippet(saved[it.key()]) : "(none)") +
+           ", this run has " + json_snippet(it.value()) +
+           "; pass the same flags to resume, or start without --resume");
   }
   TensorFile weights;
   weights.metadata = f.metadata;
-  for (const auto& [name, t] : f.tensors)
-    if (name.rfind("adam.", 0) != 0) weights.tensors[name] = t;
+  for (const auto& entry : f.tensors)
+    if (entry.first.rfind("adam.", 0) != 0) weights.tensors[entry.first] = entry.second;
   ParamSet restored = ParamSet::from_tensors(params.config, weights, path);
   params.values = restored.values;
   opt.load_state(f, path);
-  const json st = json::parse(meta("train_state"));
-  RunState s;
-  s.epoch = st.at("epoch").get<int>();
-  s.step_in_epoch = st.at("step_in_epoch").get<int64_t>();
-  s.global_step = st.at("global_step").get<int64_t>();
-  s.data_rng = std::stoull(st.at("data_rng").get<std::string>());
-  s.dropout_rng = std::stoull(st.at("dropout_rng").get<std::string>());
-  s.elapsed = st.at("elapsed").get<double>();
-  s.last_val = st.at("last_val").get<double>();
-  return s;
+  return parse_train_state(meta("train_state"), path, epochs, steps_per_epoch);
 }
 
 class JsonLog {
@@ -376,7 +421,7 @@ ScorerValidation validate_scorer(ScorerTrainGraph& graph, const ParamSet& params
 ModelConfig stage1_config(const std::string& which) {
   if (which == "tiny") return ModelConfig::tiny();
   if (which == "paper") return ModelConfig::paper();
-  return ModelConfig::from_json_text(read_file(which), which);
+  return ModelConfig::from_json_text(read_file(which, kMaxConfigFileBytes), which);
 }
 
 }  // namespace
@@ -440,8 +485,10 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
   RunState state;
   state.data_rng = hash_key(o.seed, 0xda7aull, 0);
   state.dropout_rng = hash_key(o.seed, 0xd80900ull, 0);
+  const size_t A = train_set.inputs.size();
+  const int64_t steps_per_epoch = static_cast<int64_t>((A + o.batch - 1) / o.batch);
   if (o.resume && file_exists(ckpt)) {
-    state = load_checkpoint(ckpt, params, opt, fingerprint);
+    state = load_checkpoint(ckpt, params, opt, fingerprint, epochs, steps_per_epoch);
     log.write({{"event", "resume"}, {"epoch", state.epoch}, {"global_step", state.global_step}});
   } else {
     log.write({{"event", "start"}, {"stage", stage1 ? "denoiser" : "scorer"}, {"options", fingerprint},
@@ -449,8 +496,6 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
                {"data_scale", c.data_scale}});
   }
 
-  const size_t A = train_set.inputs.size();
-  const int64_t steps_per_epoch = static_cast<int64_t>((A + o.batch - 1) / o.batch);
   const int64_t total_steps = steps_per_epoch * epochs;
   TrainReport report;
   auto last_ckpt = Clock::now();

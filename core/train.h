@@ -59,4 +59,19 @@ using TrainProgressFn =
 
 TrainReport train(const TrainOptions& options, const TrainProgressFn& progress = {});
 
+// Where a run stands, as a checkpoint's "train_state" metadata records it.
+struct TrainState {
+  int epoch = 0;
+  int64_t step_in_epoch = 0;
+  int64_t global_step = 0;
+  uint64_t data_rng = 0, dropout_rng = 0;
+  double elapsed = 0;
+  double last_val = 0;
+};
+
+// Parses "train_state" strictly, each field range-checked against the run that resumes it
+// (epoch ≤ epochs, step_in_epoch ≤ steps_per_epoch, ...); errors name `source` and the field.
+TrainState parse_train_state(const std::string& text, const std::string& source, int epochs,
+                             int64_t steps_per_epoch);
+
 }  // namespace dice

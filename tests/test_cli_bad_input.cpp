@@ -26,13 +26,17 @@ namespace {
 const std::string kTiny = source_path("assets/models/tiny.safetensors");
 const std::string kScene = source_path("assets/scenes/pedestrians.json");
 
-// Exactly one line of text, containing every fragment, and exit status 1.
+// Exactly one line of text, containing every fragment, and exit status 1. A file without a
+// content hash adds a "note: ... no content hash" line before it; that line is not the error.
 void require_one_line_error(const CliResult& r, std::initializer_list<std::string> fragments) {
   INFO(r.output);
+  std::string error = r.output;
+  while (error.rfind("note: ", 0) == 0 && error.find("no content hash") < error.find('\n'))
+    error = error.substr(error.find('\n') + 1);
   REQUIRE(r.status == 1);
-  REQUIRE(std::count(r.output.begin(), r.output.end(), '\n') == 1);
-  REQUIRE(r.output.back() == '\n');
-  for (const std::string& f : fragments) REQUIRE(r.output.find(f) != std::string::npos);
+  REQUIRE(std::count(error.begin(), error.end(), '\n') == 1);
+  REQUIRE(error.back() == '\n');
+  for (const std::string& f : fragments) REQUIRE(error.find(f) != std::string::npos);
 }
 
 // A fresh directory under the working directory, one per case: ctest runs test cases as
@@ -77,7 +81,11 @@ std::string u64_bytes(uint64_t n) {
 Container tiny_container() {
   const std::string bytes = dice::read_file(kTiny);
   const uint64_t n = u64_le(bytes);
-  return {nlohmann::json::parse(bytes.substr(8, n)), bytes.substr(8 + n)};
+  // Edited copies drop the content hash, or the hash check would refuse every edit before the
+  // check under test sees it; such a file loads "unverified", with a note on its own line.
+  nlohmann::json header = nlohmann::json::parse(bytes.substr(8, n));
+  header["__metadata__"].erase(dice::kContentHashKey);
+  return {header, bytes.substr(8 + n)};
 }
 
 std::string write_container(const std::string& name, const Container& c) {
@@ -338,7 +346,7 @@ TEST_CASE("safetensors through dice predict: one line naming the file and the te
     INFO("not JSON in the header");
     const std::string path = fresh_dir("st_garbage") + "/garbage.safetensors";
     dice::write_file_atomic(path, u64_bytes(4) + "{\"a\"");
-    require_one_line_error(run_dice(predict_with_model(path)), {path, "not valid JSON"});
+    require_one_line_error(run_dice(predict_with_model(path)), {path, "header: invalid JSON"});
   }
   const std::string folder = fresh_dir("st_folder");
   require_one_line_error(run_dice(predict_with_model(folder)), {folder + ": is a directory"});

@@ -109,10 +109,12 @@ TEST_CASE("safetensors round trip keeps names, shapes, values and metadata") {
 TEST_CASE("safetensors file without metadata or tensors round trips") {
   const dice::TensorFile empty;
   const std::string bytes = dice::serialize_safetensors(empty);
-  REQUIRE(bytes.size() == 16);  // "{}" padded to 8 bytes
+  // {"__metadata__":{"dice_sha256":"<64 hex digits>"}} padded to 8 bytes
+  REQUIRE(bytes.size() == 8 + 104);
   const dice::TensorFile back = dice::parse_safetensors(bytes, kSource);
   REQUIRE(back.tensors.empty());
-  REQUIRE(back.metadata.empty());
+  REQUIRE(back.metadata.empty());  // the hash is checked and removed
+  REQUIRE(back.content_hash_verified);
 }
 
 TEST_CASE("safetensors reads F16 bit patterns exactly, including subnormals") {
@@ -168,13 +170,13 @@ TEST_CASE("safetensors rejects a broken container") {
   require_error(length_prefix(100) + "{}", {"header length 100", "past the end"});
   require_error(length_prefix(uint64_t(1) << 63) + "{}", {"absurdly large"});
   require_error(length_prefix(~uint64_t(0)) + "{}", {"absurdly large"});
-  require_error(make_file("{\"a\":"), {"not valid JSON"});
-  require_error(make_file(""), {"not valid JSON"});
+  require_error(make_file("{\"a\":"), {"header: invalid JSON"});
+  require_error(make_file(""), {"header: invalid JSON"});
   require_error(make_file("[1, 2]  "), {"must be a JSON object"});
   require_error(make_file(R"({"a":{"dtype":"F32","shape":[1],"data_offsets":[0,4]},)"
                           R"("a":{"dtype":"F32","shape":[1],"data_offsets":[4,8]}})",
                           f32_bytes({1.0f, 2.0f})),
-                {"'a' twice"});
+                {"key \"a\" appears twice"});
   require_error(make_file("{}", "x"), {"trailing bytes", "cover the data buffer exactly"});
 }
 

@@ -7,6 +7,7 @@
 #include <string>
 
 #include "core/dataset.h"
+#include "core/json_strict.h"
 #include "core/scene.h"
 
 namespace fs = std::filesystem;
@@ -208,4 +209,16 @@ TEST_CASE("scene JSON writing refuses what could not be read back") {
   const std::string folder = fs::temp_directory_path().string();
   REQUIRE_THAT(error_of([&] { dice::read_scene_json(folder); }),
                Contains(folder + ": is a directory"));
+}
+
+TEST_CASE("strict JSON: nesting limit and repeated keys at any level, with the path") {
+  CHECK_THROWS_WITH(dice::parse_scene_json(std::string(65, '[') + std::string(65, ']'), "s.json"),
+                    Catch::Contains("s.json: [0][0]"));
+  CHECK_NOTHROW(dice::parse_json_strict(std::string(64, '[') + std::string(64, ']'), "ok"));
+  CHECK_THROWS_WITH(dice::parse_json_strict(std::string(65, '[') + std::string(65, ']'), "s"),
+                    Catch::Contains("nesting deeper than 64 levels"));
+  CHECK_THROWS_WITH(dice::parse_json_strict(R"({"a": [1, {"b": 1, "c": 2, "b": 3}]})", "s"),
+                    Catch::Contains("s: a[1]: key \"b\" appears twice in one object"));
+  // The same key in sibling objects is fine.
+  CHECK_NOTHROW(dice::parse_json_strict(R"([{"b": 1}, {"b": 2}])", "s"));
 }

@@ -48,7 +48,7 @@ TEST_CASE("malformed traces name the file and the field", "[trace]") {
   const std::string text = dice::prediction_to_trace_json(hand_made_prediction());
   using Catch::Contains;
   auto read = [](const std::string& t) { return dice::prediction_from_trace_json(t, "t.json"); };
-  CHECK_THROWS_WITH(read("{"), Contains("t.json: not valid JSON"));
+  CHECK_THROWS_WITH(read("{"), Contains("t.json: invalid JSON"));
   CHECK_THROWS_WITH(read(trace_without(text, [](json& j) { j["format"] = "other"; })),
                     Contains("t.json: format"));
   CHECK_THROWS_WITH(read(trace_without(text, [](json& j) { j["version"] = 2; })),

@@ -3,6 +3,7 @@
 #include <cerrno>
 #include <cmath>
 #include <cstdlib>
+#include <filesystem>
 #include <sstream>
 
 #include "core/common.h"
@@ -38,10 +39,36 @@ Args::Args(const std::string& command, const std::vector<std::string>& tokens,
           fail("--" + name + ": expected a value");
         val = tokens[++i];
       }
+      if (val.empty()) fail("--" + name + ": expected a value, found an empty string");
       values_[name] = val;
     } else {
       if (inline_value) fail("--" + name + ": is a switch and takes no value");
       values_[name] = "1";
+    }
+  }
+  refuse_output_over_input(specs);
+}
+
+void refuse_same_file(const std::string& output_flag, const std::string& output,
+                      const std::string& input_flag, const std::string& input) {
+  std::error_code ec;
+  if (!output.empty() && !input.empty() && std::filesystem::equivalent(output, input, ec) && !ec)
+    fail(output_flag + ": " + output + " is the " + input_flag +
+         " input; writing it would destroy the input (choose another output path)");
+}
+
+// Only files that exist can be the same file; std::filesystem::equivalent also sees through
+// relative paths, symbolic links and hard links.
+void Args::refuse_output_over_input(const std::vector<FlagSpec>& specs) const {
+  for (const FlagSpec& out_spec : specs) {
+    if (out_spec.path != PathRole::output || !has(out_spec.name)) continue;
+    const std::string& output = values_.at(out_spec.name);
+    for (const FlagSpec& in_spec : specs) {
+      if (in_spec.path != PathRole::input || !has(in_spec.name)) continue;
+      std::stringstream list(values_.at(in_spec.name));
+      std::string input;
+      while (std::getline(list, input, ','))
+        refuse_same_file("--" + out_spec.name, output, "--" + in_spec.name, input);
     }
   }
 }
@@ -65,11 +92,17 @@ std::string Args::required(const std::string& name) const {
 }
 
 namespace {
+// strtoll and strtod skip leading blanks and take a '+'; a flag value is only the digits.
+bool plain_integer_text(const std::string& text, bool allow_minus) {
+  size_t start = allow_minus && !text.empty() && text[0] == '-' ? 1 : 0;
+  return text.size() > start && text.find_first_not_of("0123456789", start) == std::string::npos;
+}
+
 int64_t parse_int(const std::string& flag, const std::string& text, int64_t min, int64_t max) {
   errno = 0;
   char* end = nullptr;
   const long long v = std::strtoll(text.c_str(), &end, 10);
-  if (text.empty() || *end != '\0' || errno == ERANGE)
+  if (!plain_integer_text(text, true) || *end != '\0' || errno == ERANGE)
     fail("--" + flag + ": expected an integer, got '" + text + "'");
   if (v < min || v > max)
     fail("--" + flag + ": " + text + " is out of range [" + std::to_string(min) + ", " +
@@ -90,7 +123,7 @@ uint64_t Args::seed(const std::string& name, uint64_t fallback) const {
   errno = 0;
   char* end = nullptr;
   const unsigned long long s = std::strtoull(v->c_str(), &end, 10);
-  if (v->empty() || (*v)[0] == '-' || *end != '\0' || errno == ERANGE)
+  if (!plain_integer_text(*v, false) || *end != '\0' || errno == ERANGE)
     fail("--" + name + ": expected a non-negative integer, got '" + *v + "'");
   return s;
 }
@@ -101,7 +134,9 @@ double Args::number(const std::string& name, double fallback) const {
   errno = 0;
   char* end = nullptr;
   const double d = std::strtod(v->c_str(), &end);
-  if (v->empty() || *end != '\0' || errno == ERANGE || !std::isfinite(d))
+  const char first = v->empty() ? '\0' : (*v)[0];
+  const bool plain_start = (first >= '0' && first <= '9') || first == '-' || first == '.';
+  if (!plain_start || *end != '\0' || errno == ERANGE || !std::isfinite(d))
     fail("--" + name + ": expected a finite number, got '" + *v + "'");
   return d;
 }

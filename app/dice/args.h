@@ -1,5 +1,6 @@
 // A strict command-line flag parser: `--name value`, `--name=value` and switches. Unknown flags,
-// missing values and malformed numbers are one-line errors naming the flag.
+// missing or empty values and malformed numbers are one-line errors naming the flag, and so is
+// an output flag naming the same file as an input flag (the write would destroy the input).
 #pragma once
 
 #include <cstdint>
@@ -10,11 +11,19 @@
 
 namespace dice::cli {
 
+// What a flag's value names, so Args can refuse an output that would overwrite an input.
+enum class PathRole { none, input, output };
+
 struct FlagSpec {
   std::string name;   // without the leading dashes
   bool takes_value;
   std::string help;
+  PathRole path = PathRole::none;  // input values may be comma-separated lists
 };
+
+// Fails when `output` and `input` name one existing file (the message names both flags).
+void refuse_same_file(const std::string& output_flag, const std::string& output,
+                      const std::string& input_flag, const std::string& input);
 
 class Args {
  public:
@@ -34,6 +43,8 @@ class Args {
   static std::string usage(const std::string& command, const std::vector<FlagSpec>& specs);
 
  private:
+  void refuse_output_over_input(const std::vector<FlagSpec>& specs) const;
+
   std::string command_;
   std::map<std::string, std::string> values_;
 };

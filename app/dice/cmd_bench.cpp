@@ -44,8 +44,8 @@ double median(std::vector<double> v) {
 
 int cmd_bench(const Tokens& tokens) {
   const std::vector<FlagSpec> flags = {
-      {"model", true, "weights file (default: the paper's size with random weights)"},
-      {"json", true, "write the results here"},
+      {"model", true, "weights file (default: the paper's size with random weights)", PathRole::input},
+      {"json", true, "write the results here", PathRole::output},
       {"threads", true, "comma-separated thread counts (default 1,2)"},
       {"samples", true, "comma-separated M for DDIM (default 20,50,100,200,500)"},
       {"steps", true, "comma-separated DDIM step counts S for those rows (default 10; γ = H/S)"},

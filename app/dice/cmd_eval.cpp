@@ -65,14 +65,14 @@ nlohmann::ordered_json at_k_json(const std::vector<EvalAtK>& at_k) {
 
 int cmd_eval(const Tokens& tokens) {
   const std::vector<FlagSpec> flags =
-      std::vector<FlagSpec>{{"model", true, "weights file"},
+      std::vector<FlagSpec>{{"model", true, "weights file", PathRole::input},
                             {"data", true, "ETH/UCY directory (default: $DICE_DATA)"},
                             {"fold", true, "eth | hotel | univ | zara1 | zara2"},
                             {"split", true, "train | val | test (default test)"},
                             {"ks", true, "comma-separated K values (default 1,5,10,20)"},
                             {"limit", true, "only the first N agents (after --stride)"},
                             {"stride", true, "every n-th agent (default 1)"},
-                            {"json", true, "write the results here"},
+                            {"json", true, "write the results here", PathRole::output},
                             {"per-agent", false, "include every agent's numbers in the JSON"},
                             {"selections", true,
                              "several selections on the same samples, e.g. nms:0.5,nms:1,clustering:0.5,random "

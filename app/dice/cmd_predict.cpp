@@ -8,8 +8,8 @@ namespace dice::cli {
 
 int cmd_predict(const Tokens& tokens) {
   const std::vector<FlagSpec> flags =
-      std::vector<FlagSpec>{{"model", true, "weights file (.safetensors)"},
-                            {"json", true, "write the trace here (docs/trace.md)"},
+      std::vector<FlagSpec>{{"model", true, "weights file (.safetensors)", PathRole::input},
+                            {"json", true, "write the trace here (docs/trace.md)", PathRole::output},
                             {"help", false, "this text"}} +
       kSampleFlags + kPredictFlags;
   Args args("predict", tokens, flags);

@@ -50,10 +50,12 @@ int even(double v) { return 2 * static_cast<int>(std::lround(v / 2)); }
 int cmd_render(const Tokens& tokens) {
   const std::vector<FlagSpec> flags =
       std::vector<FlagSpec>{
-          {"trace", true, "trace file(s) from dice predict --json (comma-separated: one row each)"},
-          {"model", true, "weights file, to predict here instead of reading a trace"},
+          {"trace", true, "trace file(s) from dice predict --json (comma-separated: one row each)",
+           PathRole::input},
+          {"model", true, "weights file, to predict here instead of reading a trace", PathRole::input},
           {"layout", true, "steps | panel | video (default steps)"},
-          {"out", true, "output file: .png or .svg (steps, panel); .avi or .mp4 (video)"},
+          {"out", true, "output file: .png or .svg (steps, panel); .avi or .mp4 (video)",
+           PathRole::output},
           {"width", true, "width in logical pixels (default 1600 steps, 1000 panel/video)"},
           {"height", true, "height in logical pixels (default: what the layout needs)"},
           {"scale", true, "device pixels per logical pixel (default 1)"},

@@ -11,12 +11,12 @@ int cmd_train(const Tokens& tokens) {
   const std::vector<FlagSpec> flags = {
       {"data", true, "ETH/UCY directory (default: $DICE_DATA)"},
       {"fold", true, "eth | hotel | univ | zara1 | zara2"},
-      {"scene", true, "train on a scene file instead (tests, synthetic data)"},
+      {"scene", true, "train on a scene file instead (tests, synthetic data)", PathRole::input},
       {"stage", true, "denoiser (stage 1: encoder + denoiser) | scorer (stage 2)"},
-      {"out", true, "weights to write; checkpoint OUT.ckpt, log OUT.log.jsonl"},
+      {"out", true, "weights to write; checkpoint OUT.ckpt, log OUT.log.jsonl", PathRole::output},
       {"resume", false, "continue from OUT.ckpt when it exists"},
-      {"config", true, "stage 1 model: tiny | paper | JSON file (default paper)"},
-      {"init", true, "stage 2: the stage-1 weights"},
+      {"config", true, "stage 1 model: tiny | paper | JSON file (default paper)", PathRole::input},
+      {"init", true, "stage 2: the stage-1 weights", PathRole::input},
       {"epochs", true, "default 80 (denoiser) / 20 (scorer)"},
       {"batch", true, "agents per step (default 32)"},
       {"lr", true, "AdamW learning rate (default 5e-4)"},
@@ -53,6 +53,11 @@ int cmd_train(const Tokens& tokens) {
   o.resume = args.has("resume");
   o.config = args.str("config", "paper");
   o.init = args.str("init", "");
+  // Training writes beside OUT too; none of those may be one of the inputs.
+  for (const std::string& derived : {o.out + ".ckpt", o.out + ".log.jsonl"})
+    for (const char* input : {"init", "scene", "config"})
+      if (args.has(input))
+        refuse_same_file("--out", derived, std::string("--") + input, args.str(input, ""));
   o.epochs = static_cast<int>(args.integer("epochs", 0, 0, 100000));
   o.batch = static_cast<int>(args.integer("batch", 32, 1, 100000));
   o.lr = args.number("lr", 5e-4);

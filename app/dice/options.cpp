@@ -8,7 +8,7 @@ const std::vector<FlagSpec> kPredictFlags = {
     {"samples", true, "M, samples drawn (default 100)"},
     {"steps", true, "S, DDIM steps; γ = H/S must be an integer (default 10; DDPM: H)"},
     {"sampler", true, "ddim | ddpm (default ddim)"},
-    {"eta-ddim", true, "DDIM stochasticity η ≥ 0 (default 0)"},
+    {"eta-ddim", true, "DDIM stochasticity η in [0, 1] (default 0)"},
     {"k", true, "K, trajectories kept (default 20, or M when M < 20; eval: --ks)"},
     {"select", true, "nms | random | clustering (default nms)"},
     {"omega", true, "NMS threshold ω in metres (default 1.0)"},

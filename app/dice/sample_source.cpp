@@ -6,7 +6,7 @@
 namespace dice::cli {
 
 const std::vector<FlagSpec> kSampleFlags = {
-    {"scene", true, "scene JSON file (docs/scene.md)"},
+    {"scene", true, "scene JSON file (docs/scene.md)", PathRole::input},
     {"data", true, "ETH/UCY directory (default: $DICE_DATA)"},
     {"fold", true, "eth | hotel | univ | zara1 | zara2"},
     {"split", true, "train | val | test (default test)"},

@@ -3,8 +3,14 @@
 #include <nlohmann/json.hpp>
 
 #include "core/common.h"
+#include "core/json_strict.h"
 
 namespace dice::view {
+
+namespace {
+// A view state is a few kilobytes; anything near this is not one.
+constexpr uint64_t kMaxViewStateBytes = uint64_t(16) << 20;
+}  // namespace
 namespace {
 
 using nlohmann::json;
@@ -134,12 +140,7 @@ void save_state(const ViewState& state, const std::string& path) {
 }
 
 ViewState load_state(const std::string& path) {
-  json root;
-  try {
-    root = json::parse(read_file(path));
-  } catch (const json::parse_error& e) {
-    fail(path + ": not valid JSON (" + e.what() + ")");
-  }
+  const json root = parse_json_strict(read_file(path, kMaxViewStateBytes), path);
   try {
     return state_from_json(root);
   } catch (const Error& e) {

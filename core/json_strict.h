@@ -1,0 +1,23 @@
+// The one way dice parses JSON it did not write itself in this process: scene files, traces,
+// model configs, view states, checkpoint metadata. Refuses what nlohmann's parser accepts but a
+// reader must not: nesting deeper than kMaxJsonDepth (the recursive dump of such a value, e.g.
+// into an error message, overflows the stack) and a key repeated in one object (the last one
+// would silently win).
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <string>
+
+namespace dice {
+
+constexpr int kMaxJsonDepth = 64;
+
+// `source` names the file (and field) in errors: "SOURCE: invalid JSON at byte 12 (...)",
+// "SOURCE: agents[3].track: nesting deeper than 64 levels", "SOURCE: agents[0]: key \"id\"
+// appears twice".
+nlohmann::json parse_json_strict(const std::string& text, const std::string& source);
+
+// A value quoted for an error message: compact JSON, one line, at most `max_bytes`.
+std::string json_snippet(const nlohmann::json& value, size_t max_bytes = 60);
+
+}  // namespace dice
