@@ -20,9 +20,21 @@ if(DICE_NATIVE)
 endif()
 if(DICE_SANITIZE)
   # GCC 12 gives false -Wmaybe-uninitialized inside libstdc++ and Eigen at -O2 with sanitizers.
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined
-                      -Wno-maybe-uninitialized)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    add_compile_options(-Wno-maybe-uninitialized)
+  endif()
   add_link_options(-fsanitize=address,undefined)
+endif()
+
+option(DICE_FUZZ "Also build libFuzzer targets, one per reader (clang only; tests/fuzz)" OFF)
+if(DICE_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "DICE_FUZZ needs clang (CXX=clang++-14): libFuzzer is part of clang")
+  endif()
+  # Coverage instrumentation everywhere, so the fuzzer sees inside core/; only the fuzz targets
+  # link libFuzzer itself (-fsanitize=fuzzer), the rest of the build stays ordinary programs.
+  add_compile_options(-fsanitize=fuzzer-no-link)
 endif()
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)

@@ -27,3 +27,6 @@ add_test(NAME dice_view_smoke
                  $<TARGET_FILE:dice_png_check> ${PROJECT_SOURCE_DIR}
                  ${CMAKE_CURRENT_BINARY_DIR}/view_smoke $<TARGET_FILE:dice>)
 set_tests_properties(dice_view_smoke PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+
+# The readers' fuzz targets: replayed on their corpus in every build, fuzzed with -DDICE_FUZZ=ON.
+add_subdirectory(fuzz)
