@@ -2,6 +2,7 @@
 // each K. Used by `dice eval` and by the viewer's failure finder.
 #pragma once
 
+#include <atomic>
 #include <functional>
 #include <string>
 #include <vector>
@@ -22,6 +23,13 @@ struct EvalOptions {
   // MID's ETH convention: scene coordinates × input_scale before the model sees them, errors
   // reported back in the recording's metres (÷ input_scale). 1 = off.
   double input_scale = 1.0;
+  // Agents evaluated at once, one prediction per thread (0 = every core). The numbers do not
+  // depend on it: each agent's prediction is the same on any thread, and the means are summed
+  // in window order after all agents are done.
+  int threads = 0;
+  // Only every shard_count-th chosen window from offset shard_index (after stride and limit):
+  // n shards evaluated anywhere and merged (merge_agent_evals) give the unsharded numbers.
+  int shard_index = 0, shard_count = 1;
 };
 
 struct EvalAtK {
@@ -37,6 +45,12 @@ struct SelectionEval {
   std::vector<EvalAtK> at_k;
 };
 
+// One agent's numbers at one K for one selection: what EvalAtK averages.
+struct AgentAtK {
+  double min_ade = 0, min_fde = 0, regret = 0;
+  bool miss = false, miss_max = false;
+};
+
 struct AgentEval {
   int index = 0;                     // window index in the split
   std::string scene;
@@ -47,6 +61,7 @@ struct AgentEval {
   double centrality_rank_corr = 0;   // Spearman(centrality_scores, −ψ); NaN when undefined
   double medoid_ade = 0, medoid_fde = 0;  // of the most central candidate
   int oracle_rank = 0;               // score rank of the oracle (best-ψ) candidate, 0 = top
+  std::vector<std::vector<AgentAtK>> at;  // [selection][K], selections as in EvalResult
 };
 
 struct EvalResult {
@@ -61,13 +76,24 @@ struct EvalResult {
   double medoid_ade = 0, medoid_fde = 0;
   int agents = 0;
   double wall_seconds = 0;
-  std::vector<AgentEval> per_agent;
+  double agents_per_second = 0;
+  int threads = 1;                        // agents evaluated at once
+  std::vector<AgentEval> per_agent;       // in window order
 };
 
 using ProgressFn = std::function<void(int done, int total)>;
 
+// `progress` is called from the worker threads, one call at a time; `cancel`, when given and
+// set, stops the evaluation early (the result then holds the agents finished so far).
 EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
                     const std::vector<SampleRef>& windows, const EvalOptions& options,
-                    const ProgressFn& progress = {});
+                    const ProgressFn& progress = {}, const std::atomic<bool>* cancel = nullptr);
+
+// The means of EvalResult from per-agent numbers, summed in window order (sorted by index
+// here): evaluate() ends with it, and merging shards' agents with it gives exactly the
+// unsharded result. `selections` and `Ks` say what each AgentEval::at holds.
+EvalResult reduce_agent_evals(std::vector<AgentEval> agents,
+                              const std::vector<SelectOptions>& selections,
+                              const std::vector<int>& Ks);
 
 }  // namespace dice

@@ -117,3 +117,99 @@ TEST_CASE("evaluate: input scaling reports errors in the recording's metres") {
   scaled.input_scale = 0;
   CHECK_THROWS_WITH(evaluate(f.model, f.scenes, f.windows, scaled), Catch::Contains("--input-scale"));
 }
+
+namespace {
+
+// Bit-for-bit equality of two evaluations: every mean and every agent's numbers.
+void require_identical(const EvalResult& a, const EvalResult& b) {
+  REQUIRE(a.agents == b.agents);
+  REQUIRE(a.selections.size() == b.selections.size());
+  for (size_t s = 0; s < a.selections.size(); ++s)
+    for (size_t k = 0; k < a.selections[s].at_k.size(); ++k) {
+      const EvalAtK &x = a.selections[s].at_k[k], &y = b.selections[s].at_k[k];
+      CHECK(x.min_ade == y.min_ade);
+      CHECK(x.min_fde == y.min_fde);
+      CHECK(x.miss_rate == y.miss_rate);
+      CHECK(x.miss_rate_max == y.miss_rate_max);
+      CHECK(x.regret == y.regret);
+    }
+  CHECK(a.oracle_ade == b.oracle_ade);
+  CHECK(a.oracle_fde == b.oracle_fde);
+  CHECK(a.mean_rank_corr == b.mean_rank_corr);
+  CHECK(a.mean_centrality_rank_corr == b.mean_centrality_rank_corr);
+  CHECK(a.medoid_ade == b.medoid_ade);
+  REQUIRE(a.per_agent.size() == b.per_agent.size());
+  for (size_t i = 0; i < a.per_agent.size(); ++i) {
+    const AgentEval &x = a.per_agent[i], &y = b.per_agent[i];
+    REQUIRE(x.index == y.index);
+    CHECK(x.min_ade == y.min_ade);
+    CHECK(x.min_fde == y.min_fde);
+    CHECK(x.oracle_fde == y.oracle_fde);
+    CHECK(x.oracle_rank == y.oracle_rank);
+    CHECK(x.medoid_fde == y.medoid_fde);
+  }
+}
+
+}  // namespace
+
+TEST_CASE("evaluation gives the same numbers on any thread count") {
+  const Fixture f;
+  EvalOptions eo = f.options();
+  eo.extra_selections = {SelectOptions{SelectorKind::clustering, 6, 1.0, TrajDistance::endpoint, 0.4, 0}};
+  eo.threads = 1;
+  const EvalResult one = evaluate(f.model, f.scenes, f.windows, eo);
+  REQUIRE(one.agents >= 10);
+  REQUIRE(one.threads == 1);
+  for (int threads : {2, 3, 7}) {
+    INFO(threads << " threads");
+    eo.threads = threads;
+    int calls = 0, last = 0;
+    const EvalResult many = evaluate(f.model, f.scenes, f.windows, eo, [&](int done, int total) {
+      ++calls;  // one call at a time, counting up to the total
+      CHECK(done == last + 1);
+      last = done;
+      CHECK(total == static_cast<int>(one.per_agent.size()));
+    });
+    CHECK(many.threads == std::min(threads, static_cast<int>(one.per_agent.size())));
+    CHECK(calls == static_cast<int>(one.per_agent.size()));
+    require_identical(one, many);
+  }
+}
+
+TEST_CASE("sharded evaluation merges into exactly the unsharded numbers") {
+  const Fixture f;
+  EvalOptions eo = f.options();
+  eo.limit = 11;  // shards of a strided and limited run are that run's windows
+  const EvalResult whole = evaluate(f.model, f.scenes, f.windows, eo);
+  std::vector<AgentEval> agents;
+  std::vector<int> indices;
+  for (int shard = 0; shard < 3; ++shard) {
+    eo.shard_index = shard;
+    eo.shard_count = 3;
+    const EvalResult part = evaluate(f.model, f.scenes, f.windows, eo);
+    for (const AgentEval& a : part.per_agent) {
+      agents.push_back(a);
+      indices.push_back(a.index);
+    }
+  }
+  // Every window once, in any order: the reduction sorts by window index.
+  std::reverse(agents.begin(), agents.end());
+  std::sort(indices.begin(), indices.end());
+  REQUIRE(std::adjacent_find(indices.begin(), indices.end()) == indices.end());
+  std::vector<SelectOptions> selections = {whole.selections[0].select};
+  const EvalResult merged = reduce_agent_evals(agents, selections, eo.Ks);
+  require_identical(whole, merged);
+  eo.shard_index = 3;
+  CHECK_THROWS_WITH(evaluate(f.model, f.scenes, f.windows, eo), Catch::Contains("--shard"));
+}
+
+TEST_CASE("a cancelled evaluation stops early with the agents it finished") {
+  const Fixture f;
+  EvalOptions eo = f.options();
+  eo.threads = 1;
+  std::atomic<bool> cancel{false};
+  const EvalResult r = evaluate(f.model, f.scenes, f.windows, eo, [&](int done, int) {
+    if (done == 3) cancel = true;
+  }, &cancel);
+  CHECK(r.agents == 3);
+}

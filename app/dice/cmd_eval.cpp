@@ -1,5 +1,7 @@
 #include <cmath>
 #include <algorithm>
+#include <chrono>
+#include <tuple>
 #include <cstdio>
 #include <cstdlib>
 #include <nlohmann/json.hpp>
@@ -8,6 +10,7 @@
 #include "app/dice/options.h"
 #include "app/dice/progress.h"
 #include "core/evaluate.h"
+#include "core/json_strict.h"
 
 namespace dice::cli {
 namespace {
@@ -61,72 +64,102 @@ nlohmann::ordered_json at_k_json(const std::vector<EvalAtK>& at_k) {
   return rows;
 }
 
-}  // namespace
+nlohmann::json number_or_null(double v) {
+  return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr);
+}
 
-int cmd_eval(const Tokens& tokens) {
-  const std::vector<FlagSpec> flags =
-      std::vector<FlagSpec>{{"model", true, "weights file", PathRole::input},
-                            {"data", true, "ETH/UCY directory (default: $DICE_DATA)"},
-                            {"fold", true, "eth | hotel | univ | zara1 | zara2"},
-                            {"split", true, "train | val | test (default test)"},
-                            {"ks", true, "comma-separated K values (default 1,5,10,20)"},
-                            {"limit", true, "only the first N agents (after --stride)"},
-                            {"stride", true, "every n-th agent (default 1)"},
-                            {"json", true, "write the results here", PathRole::output},
-                            {"per-agent", false, "include every agent's numbers in the JSON"},
-                            {"selections", true,
-                             "several selections on the same samples, e.g. nms:0.5,nms:1,clustering:0.5,random "
-                             "(replaces --select/--omega/--radius)"},
-                            {"input-scale", true,
-                             "multiply scene coordinates by S before the model, report metres of the "
-                             "recording (MID's ETH convention: 0.6; default 1)"},
-                            {"help", false, "this text"}} +
-      kPredictFlags;
-  Args args("eval", tokens, flags);
-  if (args.has("help")) {
-    std::puts(Args::usage("eval", flags).c_str());
-    return 0;
+double number_from(const nlohmann::json& v, const std::string& where) {
+  if (v.is_null()) return NAN;
+  if (!v.is_number()) fail(where + ": expected a number or null");
+  return v.get<double>();
+}
+
+// One agent as the JSON of --per-agent and of shards: every number the means are made of, so a
+// merge sums exactly what the unsharded run summed. JSON doubles round-trip exactly.
+nlohmann::ordered_json agent_json(const AgentEval& a) {
+  nlohmann::ordered_json at = nlohmann::ordered_json::array();
+  for (const auto& per_selection : a.at) {
+    nlohmann::ordered_json row = nlohmann::ordered_json::array();
+    for (const AgentAtK& e : per_selection)
+      row.push_back({e.min_ade, e.min_fde, e.regret, e.miss, e.miss_max});
+    at.push_back(row);
   }
-  const std::string model_path = args.required("model");
-  const DiceModel model = DiceModel::load(model_path);
-  const std::string dir = resolve_data_dir(args.str("data", ""));
-  if (dir.empty()) fail("--data: no ETH/UCY directory given and DICE_DATA is not set");
-  const std::string fold = args.required("fold");
-  const Split split = parse_split(args.str("split", "test"));
-  EvalOptions eo;
-  eo.predict = predict_options_from(args, model.config());
-  std::vector<int64_t> ks = args.integer_list("ks", {1, 5, 10, 20}, 1, 100000);
-  eo.Ks.assign(ks.begin(), ks.end());
-  eo.limit = static_cast<int>(args.integer("limit", 0, 0, INT32_MAX));
-  eo.stride = static_cast<int>(args.integer("stride", 1, 1, INT32_MAX));
-  eo.input_scale = args.number("input-scale", 1.0);
-  if (!(eo.input_scale > 0) || !std::isfinite(eo.input_scale))
-    fail("--input-scale: expected a factor > 0, got " + args.str("input-scale", ""));
-  if (auto list = args.value("selections")) {
-    for (const char* replaced : {"select", "omega", "radius"})
-      if (args.has(replaced))
-        fail(std::string("--selections replaces --") + replaced + "; give one or the other");
-    std::vector<SelectOptions> all = parse_selections(*list, eo.predict.select);
-    eo.predict.select = all.front();
-    eo.extra_selections.assign(all.begin() + 1, all.end());
+  return {{"index", a.index}, {"scene", a.scene}, {"agent", a.agent}, {"frame", a.frame},
+          {"min_ade", a.min_ade}, {"min_fde", a.min_fde}, {"oracle_ade", a.oracle_ade},
+          {"oracle_fde", a.oracle_fde}, {"oracle_rank", a.oracle_rank},
+          {"rank_corr", number_or_null(a.rank_corr)},
+          {"centrality_rank_corr", number_or_null(a.centrality_rank_corr)},
+          {"medoid_ade", a.medoid_ade}, {"medoid_fde", a.medoid_fde},
+          {"at", at}};
+}
+
+AgentEval agent_from_json(const nlohmann::json& j, const std::string& where) {
+  AgentEval a;
+  try {
+    a.index = j.at("index").get<int>();
+    a.scene = j.at("scene").get<std::string>();
+    a.agent = j.at("agent").get<int64_t>();
+    a.frame = j.at("frame").get<int64_t>();
+    a.min_ade = j.at("min_ade").get<std::vector<double>>();
+    a.min_fde = j.at("min_fde").get<std::vector<double>>();
+    a.oracle_ade = j.at("oracle_ade").get<double>();
+    a.oracle_fde = j.at("oracle_fde").get<double>();
+    a.oracle_rank = j.at("oracle_rank").get<int>();
+    a.rank_corr = number_from(j.at("rank_corr"), where + ".rank_corr");
+    a.centrality_rank_corr = number_from(j.at("centrality_rank_corr"), where + ".centrality_rank_corr");
+    a.medoid_ade = j.at("medoid_ade").get<double>();
+    a.medoid_fde = j.at("medoid_fde").get<double>();
+    for (const auto& row : j.at("at")) {
+      std::vector<AgentAtK> per_selection;
+      for (const auto& e : row) {
+        if (!e.is_array() || e.size() != 5) fail(where + ".at: expected [min_ade, min_fde, regret, miss, miss_max]");
+        per_selection.push_back({e[0].get<double>(), e[1].get<double>(), e[2].get<double>(),
+                                 e[3].get<bool>(), e[4].get<bool>()});
+      }
+      a.at.push_back(std::move(per_selection));
+    }
+  } catch (const nlohmann::json::exception& e) {
+    fail(where + ": " + e.what());
   }
-  const std::vector<Scene> scenes = load_split(dir, fold, split);
-  WindowSpec spec;
-  spec.T_p = model.config().T_p;
-  spec.T_f = model.config().T_f;
-  const std::vector<SampleRef> windows = enumerate_windows(scenes, spec);
+  return a;
+}
 
-  Progress bar("eval " + fold + " " + split_name(split));
-  const EvalResult r = evaluate(model, scenes, windows, eo, [&](int done, int total) {
-    bar.update(done, total);
-  });
-  bar.finish();
+nlohmann::ordered_json result_json(const nlohmann::ordered_json& run, const EvalResult& r,
+                                   bool per_agent) {
+  nlohmann::ordered_json j = run;
+  j["agents"] = r.agents;
+  j["threads"] = r.threads;
+  j["wall_seconds"] = r.wall_seconds;
+  j["agents_per_second"] = r.agents_per_second;
+  j["at_k"] = at_k_json(r.at_k);
+  nlohmann::ordered_json sels = nlohmann::ordered_json::array();
+  for (const SelectionEval& se : r.selections)
+    sels.push_back({{"select", selector_name(se.select.selector)},
+                    {"omega", se.select.omega},
+                    {"cluster_radius", se.select.cluster_radius},
+                    {"label", selection_label(se.select)},
+                    {"at_k", at_k_json(se.at_k)}});
+  j["selections"] = sels;
+  j["oracle"] = {{"min_ade", r.oracle_ade}, {"min_fde", r.oracle_fde}};
+  j["mean_rank_corr"] = number_or_null(r.mean_rank_corr);
+  j["centrality"] = {{"mean_rank_corr", number_or_null(r.mean_centrality_rank_corr)},
+                     {"top1_ade", r.medoid_ade},
+                     {"top1_fde", r.medoid_fde}};
+  if (per_agent) {
+    nlohmann::ordered_json per = nlohmann::ordered_json::array();
+    for (const AgentEval& a : r.per_agent) per.push_back(agent_json(a));
+    j["per_agent"] = per;
+  }
+  return j;
+}
 
-  const PredictOptions& o = eo.predict;
-  std::printf("%s %s: %d agents, M = %d, %s %d steps", fold.c_str(), split_name(split), r.agents,
-              o.M, o.sampler == SamplerKind::ddim ? "DDIM" : "DDPM", o.steps);
-  if (eo.input_scale != 1.0) std::printf(", input × %.3g (errors in recording metres)", eo.input_scale);
-  std::printf(", %.1f s\n", r.wall_seconds);
+void print_result(const std::string& what, const PredictOptions& o, double input_scale,
+                  const EvalResult& r) {
+  std::printf("%s: %d agents, M = %d, %s %d steps", what.c_str(), r.agents, o.M,
+              o.sampler == SamplerKind::ddim ? "DDIM" : "DDPM", o.steps);
+  if (input_scale != 1.0) std::printf(", input × %.3g (errors in recording metres)", input_scale);
+  std::printf(", %.1f s (%.1f agents/s on %d threads)\n", r.wall_seconds, r.agents_per_second,
+              r.threads);
   for (const SelectionEval& se : r.selections) {
     std::printf("select %s\n", selection_label(se.select).c_str());
     std::printf("%5s %9s %9s %7s %9s %8s\n", "K", "minADE", "minFDE", "MR", "MR(max)", "regret");
@@ -139,54 +172,256 @@ int cmd_eval(const Tokens& tokens) {
   std::printf("reference without parameters (centrality, -mean ADE to the other samples): rank "
               "correlation %.3f, its top-1 ADE %.3f FDE %.3f\n",
               r.mean_centrality_rank_corr, r.medoid_ade, r.medoid_fde);
+}
+
+// "i/n" → (i, n) with 0 <= i < n.
+std::pair<int, int> parse_shard(const std::string& text) {
+  const size_t slash = text.find('/');
+  const auto digits = [](const std::string& t) {
+    return !t.empty() && t.size() <= 9 && t.find_first_not_of("0123456789") == std::string::npos;
+  };
+  if (slash == std::string::npos || !digits(text.substr(0, slash)) || !digits(text.substr(slash + 1)))
+    fail("--shard: expected i/n (this process evaluates every n-th window from offset i), got '" +
+         text + "'");
+  const int i = std::stoi(text.substr(0, slash)), n = std::stoi(text.substr(slash + 1));
+  if (n < 1 || i >= n)
+    fail("--shard: " + text + ": expected 0 <= i < n (shards 0/" + std::to_string(std::max(n, 1)) +
+         " to " + std::to_string(std::max(n, 1) - 1) + "/" + std::to_string(std::max(n, 1)) + ")");
+  return {i, n};
+}
+
+// `dice eval merge A.json B.json … --json OUT`: the shards of one run back into its result.
+int cmd_eval_merge(const Tokens& tokens) {
+  std::vector<std::string> files;
+  Tokens flag_tokens;
+  for (size_t i = 0; i < tokens.size(); ++i) {
+    if (tokens[i].rfind("--", 0) == 0) {
+      flag_tokens.assign(tokens.begin() + static_cast<long>(i), tokens.end());
+      break;
+    }
+    files.push_back(tokens[i]);
+  }
+  const std::vector<FlagSpec> flags = {
+      {"json", true, "write the merged result here (the same fields as an unsharded run)",
+       PathRole::output},
+      {"per-agent", false, "include every agent's numbers in the JSON"},
+      {"help", false, "this text"}};
+  Args args("eval merge SHARD.json…", flag_tokens, flags);
+  if (args.has("help")) {
+    std::puts(Args::usage("eval merge SHARD.json [SHARD.json …]", flags).c_str());
+    return 0;
+  }
+  if (files.empty()) fail("eval merge: give the shards' JSON files, then --json OUT");
+  if (auto out = args.value("json"))
+    for (const std::string& f : files) refuse_same_file("--json", *out, "shard", f);
+
+  nlohmann::ordered_json run;
+  std::vector<char> seen;
+  std::vector<AgentEval> agents;
+  std::vector<SelectOptions> selections;
+  std::vector<int> Ks;
+  double wall = 0;
+  int count = 0;
+  for (const std::string& file : files) {
+    const nlohmann::json j = parse_json_strict(read_file(file), file);
+    if (!j.is_object() || !j.contains("shard") || !j.contains("run"))
+      fail(file + ": not a shard of dice eval (no \"shard\"; write shards with --shard i/n --json)");
+    const nlohmann::json& shard = j["shard"];
+    int index = 0;
+    try {
+      index = shard.at("index").get<int>();
+      const int n = shard.at("count").get<int>();
+      if (count == 0) {
+        count = n;
+        seen.assign(n, 0);
+        run = j["run"];
+      }
+      if (n != count)
+        fail(file + ": shard.count: this shard is one of " + std::to_string(n) + ", the first of " +
+             std::to_string(count));
+    } catch (const nlohmann::json::exception& e) {
+      fail(file + ": shard: " + e.what());
+    }
+    if (index < 0 || index >= count) fail(file + ": shard.index " + std::to_string(index) + " is not in [0, " + std::to_string(count) + ")");
+    if (seen[index]) fail(file + ": shard " + std::to_string(index) + "/" + std::to_string(count) + " is given twice");
+    seen[index] = 1;
+    if (nlohmann::ordered_json(j["run"]) != run)
+      fail(file + ": run: this shard comes from another evaluation (model, split or options differ "
+           "from " + files.front() + ")");
+    wall += j.value("wall_seconds", 0.0);
+    if (!j.contains("per_agent") || !j["per_agent"].is_array())
+      fail(file + ": per_agent: missing (shards always carry it)");
+    for (size_t a = 0; a < j["per_agent"].size(); ++a)
+      agents.push_back(agent_from_json(j["per_agent"][a], file + ": per_agent[" + std::to_string(a) + "]"));
+  }
+  for (int i = 0; i < count; ++i)
+    if (!seen[i])
+      fail("eval merge: shard " + std::to_string(i) + "/" + std::to_string(count) +
+           " is missing; every shard 0 … " + std::to_string(count - 1) + " is needed");
+  try {
+    for (const auto& k : run.at("ks")) Ks.push_back(k.get<int>());
+    for (const auto& s : run.at("selections")) {
+      SelectOptions so;
+      so.selector = parse_selector(s.at("select").get<std::string>());
+      so.omega = s.at("omega").get<double>();
+      so.cluster_radius = s.at("cluster_radius").get<double>();
+      selections.push_back(so);
+    }
+  } catch (const nlohmann::json::exception& e) {
+    fail(files.front() + ": run: " + e.what());
+  }
+  EvalResult r = reduce_agent_evals(std::move(agents), selections, Ks);
+  r.wall_seconds = wall;
+  r.agents_per_second = wall > 0 ? r.agents / wall : 0;
+  r.threads = 0;
+  PredictOptions o;
+  o.M = run.value("samples", 0);
+  o.steps = run.value("steps", 0);
+  o.sampler = parse_sampler(run.value("sampler", std::string("ddim")));
+  print_result("merged " + std::to_string(count) + " shards", o, run.value("input_scale", 1.0), r);
+  if (auto path = args.value("json")) {
+    nlohmann::ordered_json out = result_json(run, r, args.has("per-agent"));
+    out["merged_shards"] = count;
+    out.erase("threads");
+    write_file_atomic(*path, out.dump(2) + "\n");
+  }
+  return 0;
+}
+
+}  // namespace
+
+int cmd_eval(const Tokens& tokens) {
+  if (!tokens.empty() && tokens[0] == "merge")
+    return cmd_eval_merge(Tokens(tokens.begin() + 1, tokens.end()));
+  std::vector<FlagSpec> predict_flags = kPredictFlags;
+  for (FlagSpec& f : predict_flags)
+    if (f.name == "threads") f.help = "agents evaluated at once, one thread each (default: every core)";
+  const std::vector<FlagSpec> flags =
+      std::vector<FlagSpec>{{"model", true, "weights file", PathRole::input},
+                            {"data", true, "ETH/UCY directory (default: $DICE_DATA)"},
+                            {"fold", true, "eth | hotel | univ | zara1 | zara2"},
+                            {"split", true, "train | val | test (default test)"},
+                            {"scene", true, "evaluate the windows of a scene file instead",
+                             PathRole::input},
+                            {"ks", true, "comma-separated K values (default 1,5,10,20)"},
+                            {"limit", true, "only the first N agents (after --stride)"},
+                            {"stride", true, "every n-th agent (default 1)"},
+                            {"shard", true,
+                             "i/n: every n-th of those agents from offset i, a partial result for "
+                             "`dice eval merge` (docs/eval.md)"},
+                            {"json", true, "write the results here", PathRole::output},
+                            {"per-agent", false, "include every agent's numbers in the JSON"},
+                            {"selections", true,
+                             "several selections on the same samples, e.g. nms:0.5,nms:1,clustering:0.5,random "
+                             "(replaces --select/--omega/--radius)"},
+                            {"input-scale", true,
+                             "multiply scene coordinates by S before the model, report metres of the "
+                             "recording (MID's ETH convention: 0.6; default 1)"},
+                            {"help", false, "this text"}} +
+      predict_flags;
+  Args args("eval", tokens, flags);
+  if (args.has("help")) {
+    std::puts((Args::usage("eval", flags) +
+               "\n  dice eval merge SHARD.json [SHARD.json …] --json OUT  combines --shard results")
+                  .c_str());
+    return 0;
+  }
+  const std::string model_path = args.required("model");
+  const DiceModel model = DiceModel::load(model_path);
+  EvalOptions eo;
+  eo.predict = predict_options_from(args, model.config());
+  eo.threads = static_cast<int>(args.integer("threads", 0, 0, 1024));
+  std::vector<int64_t> ks = args.integer_list("ks", {1, 5, 10, 20}, 1, 100000);
+  eo.Ks.assign(ks.begin(), ks.end());
+  eo.limit = static_cast<int>(args.integer("limit", 0, 0, INT32_MAX));
+  eo.stride = static_cast<int>(args.integer("stride", 1, 1, INT32_MAX));
+  if (auto shard = args.value("shard")) std::tie(eo.shard_index, eo.shard_count) = parse_shard(*shard);
+  eo.input_scale = args.number("input-scale", 1.0);
+  if (!(eo.input_scale > 0) || !std::isfinite(eo.input_scale))
+    fail("--input-scale: expected a factor > 0, got " + args.str("input-scale", ""));
+  if (auto list = args.value("selections")) {
+    for (const char* replaced : {"select", "omega", "radius"})
+      if (args.has(replaced))
+        fail(std::string("--selections replaces --") + replaced + "; give one or the other");
+    std::vector<SelectOptions> all = parse_selections(*list, eo.predict.select);
+    eo.predict.select = all.front();
+    eo.extra_selections.assign(all.begin() + 1, all.end());
+  }
+  std::vector<Scene> scenes;
+  std::string what;
+  nlohmann::ordered_json run;
+  if (args.has("scene")) {
+    if (args.has("data") || args.has("fold") || args.has("split"))
+      fail("--scene: give either --scene FILE or --data DIR --fold F --split S, not both");
+    scenes.push_back(read_scene_json(args.required("scene")));
+    what = scenes[0].name;
+    run["scene"] = args.required("scene");
+  } else {
+    const std::string dir = resolve_data_dir(args.str("data", ""));
+    if (dir.empty()) fail("--data: no ETH/UCY directory given and DICE_DATA is not set");
+    const std::string fold = args.required("fold");
+    const Split split = parse_split(args.str("split", "test"));
+    scenes = load_split(dir, fold, split);
+    what = fold + " " + split_name(split);
+    run["fold"] = fold;
+    run["split"] = split_name(split);
+  }
+  WindowSpec spec;
+  spec.T_p = model.config().T_p;
+  spec.T_f = model.config().T_f;
+  const std::vector<SampleRef> windows = enumerate_windows(scenes, spec);
+
+  const PredictOptions& o = eo.predict;
+  run["model"] = model_path;
+  run["samples"] = o.M;
+  run["sampler"] = o.sampler == SamplerKind::ddim ? "ddim" : "ddpm";
+  run["steps"] = o.steps;
+  run["eta_ddim"] = o.eta_ddim;
+  run["seed"] = o.seed;
+  run["select"] = selector_name(o.select.selector);
+  run["omega"] = o.select.omega;
+  run["cluster_radius"] = o.select.cluster_radius;
+  run["distance"] = distance_name(o.select.distance);
+  run["select_seed"] = o.select.seed;
+  run["ks"] = eo.Ks;
+  run["limit"] = eo.limit;
+  run["stride"] = eo.stride;
+  run["input_scale"] = eo.input_scale;
+  nlohmann::ordered_json run_selections = nlohmann::ordered_json::array();
+  for (const SelectOptions* so : [&] {
+         std::vector<const SelectOptions*> all = {&o.select};
+         for (const SelectOptions& e : eo.extra_selections) all.push_back(&e);
+         return all;
+       }())
+    run_selections.push_back({{"select", selector_name(so->selector)},
+                              {"omega", so->omega},
+                              {"cluster_radius", so->cluster_radius}});
+  run["selections"] = run_selections;
+
+  const bool sharded = args.has("shard");
+  Progress bar("eval " + what +
+               (sharded ? " shard " + std::to_string(eo.shard_index) + "/" +
+                              std::to_string(eo.shard_count)
+                        : std::string()));
+  const auto started = std::chrono::steady_clock::now();
+  const EvalResult r = evaluate(model, scenes, windows, eo, [&](int done, int total) {
+    const double seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    char rate[48];
+    std::snprintf(rate, sizeof rate, "%.1f agents/s", seconds > 0 ? done / seconds : 0.0);
+    bar.update(done, total, rate);
+  });
+  bar.finish();
+  print_result(what + (sharded ? " (shard " + *args.value("shard") + ")" : std::string()), o,
+               eo.input_scale, r);
 
   if (auto path = args.value("json")) {
-    nlohmann::ordered_json j;
-    j["fold"] = fold;
-    j["split"] = split_name(split);
-    j["model"] = model_path;
-    j["agents"] = r.agents;
-    j["samples"] = o.M;
-    j["sampler"] = o.sampler == SamplerKind::ddim ? "ddim" : "ddpm";
-    j["steps"] = o.steps;
-    j["seed"] = o.seed;
-    j["select"] = selector_name(o.select.selector);
-    j["omega"] = o.select.omega;
-    j["cluster_radius"] = o.select.cluster_radius;
-    j["limit"] = eo.limit;
-    j["stride"] = eo.stride;
-    j["input_scale"] = eo.input_scale;
-    j["wall_seconds"] = r.wall_seconds;
-    j["at_k"] = at_k_json(r.at_k);
-    nlohmann::ordered_json sels = nlohmann::ordered_json::array();
-    for (const SelectionEval& se : r.selections)
-      sels.push_back({{"select", selector_name(se.select.selector)},
-                      {"omega", se.select.omega},
-                      {"cluster_radius", se.select.cluster_radius},
-                      {"label", selection_label(se.select)},
-                      {"at_k", at_k_json(se.at_k)}});
-    j["selections"] = sels;
-    j["oracle"] = {{"min_ade", r.oracle_ade}, {"min_fde", r.oracle_fde}};
-    j["mean_rank_corr"] = std::isfinite(r.mean_rank_corr) ? nlohmann::json(r.mean_rank_corr)
-                                                          : nlohmann::json(nullptr);
-    j["centrality"] = {{"mean_rank_corr", std::isfinite(r.mean_centrality_rank_corr)
-                                              ? nlohmann::json(r.mean_centrality_rank_corr)
-                                              : nlohmann::json(nullptr)},
-                       {"top1_ade", r.medoid_ade},
-                       {"top1_fde", r.medoid_fde}};
-    if (args.has("per-agent")) {
-      nlohmann::ordered_json per = nlohmann::ordered_json::array();
-      for (const AgentEval& a : r.per_agent)
-        per.push_back({{"index", a.index}, {"scene", a.scene}, {"agent", a.agent},
-                       {"frame", a.frame}, {"min_ade", a.min_ade}, {"min_fde", a.min_fde},
-                       {"oracle_ade", a.oracle_ade}, {"oracle_fde", a.oracle_fde},
-                       {"oracle_rank", a.oracle_rank},
-                       {"centrality_rank_corr", std::isfinite(a.centrality_rank_corr)
-                                                    ? nlohmann::json(a.centrality_rank_corr)
-                                                    : nlohmann::json(nullptr)},
-                       {"rank_corr", std::isfinite(a.rank_corr) ? nlohmann::json(a.rank_corr)
-                                                                 : nlohmann::json(nullptr)}});
-      j["per_agent"] = per;
+    // The flat fields first (the layout scripts/results_tables.py reads), then the run again as
+    // one object: what shards must share to be merged.
+    nlohmann::ordered_json j = result_json(run, r, args.has("per-agent") || sharded);
+    if (sharded) {
+      j["shard"] = {{"index", eo.shard_index}, {"count", eo.shard_count}};
+      j["run"] = run;
     }
     write_file_atomic(*path, j.dump(2) + "\n");
   }
