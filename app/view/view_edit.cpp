@@ -181,9 +181,10 @@ void View::edit_section() {
   if (ImGui::Button(add_armed_ ? "drag on the canvas…" : "add a neighbour")) add_armed_ = !add_armed_;
   if (!state_.edit) ImGui::EndDisabled();
   ImGui::SameLine();
-  if (!edit_scene_) ImGui::BeginDisabled();
+  const bool unedited = !edit_scene_;  // reset_edits() clears edit_scene_: read it once
+  if (unedited) ImGui::BeginDisabled();
   if (ImGui::Button("reset to the recording")) reset_edits();
-  if (!edit_scene_) ImGui::EndDisabled();
+  if (unedited) ImGui::EndDisabled();
   if (edit_scene_)
     ImGui::TextColored(ImVec4(0.85f, 0.37f, 0.0f, 1), "edited: %zu neighbours in the model's input",
                        sample_.neighbours.size());

@@ -99,9 +99,11 @@ void View::failures_panel() {
   ImGui::InputInt("stride", &eval_stride_);
   eval_limit_ = std::max(0, eval_limit_);
   eval_stride_ = std::max(1, eval_stride_);
-  if (evaluating()) ImGui::BeginDisabled();
+  // Read once: start_evaluation() flips evaluating(), and Begin/EndDisabled must pair up.
+  const bool busy = evaluating();
+  if (busy) ImGui::BeginDisabled();
   if (ImGui::Button("Evaluate the split")) start_evaluation();
-  if (evaluating()) ImGui::EndDisabled();
+  if (busy) ImGui::EndDisabled();
   ImGui::SameLine();
   ImGui::TextDisabled("with the current knobs, K = %d", state_.knobs.K);
   if (evaluating()) {
