@@ -12,9 +12,9 @@
 #include <new>
 #include <vector>
 
-#include "core/model.h"
-#include "core/nn.h"
-#include "core/rng.h"
+#include "core/model/model.h"
+#include "core/model/nn.h"
+#include "core/base/rng.h"
 
 static std::atomic<long> g_allocations{0};
 

@@ -1,7 +1,7 @@
 # core/ is the inference and training library shared by the CLI and the viewer.
 # It must never link a graphics, window or GUI library: the check below fails the
 # configure step if someone adds one.
-file(GLOB DICE_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
+file(GLOB_RECURSE DICE_CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
 add_library(dice_core STATIC ${DICE_CORE_SOURCES})
 target_include_directories(dice_core PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(dice_core PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json OpenMP::OpenMP_CXX)

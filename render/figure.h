@@ -6,7 +6,7 @@
 #include <string>
 #include <vector>
 
-#include "core/predict.h"
+#include "core/sampling/predict.h"
 #include "render/draw_list.h"
 #include "render/style.h"
 

@@ -5,7 +5,7 @@
 #include <map>
 #include <string>
 
-#include "core/common.h"
+#include "core/base/common.h"
 #include "render/font.h"
 #include "render/gl_api.h"
 #include "render/tessellate.h"

@@ -4,7 +4,7 @@
 #include <cstdio>
 #include <vector>
 
-#include "core/common.h"
+#include "core/base/common.h"
 #include "render/gl_context.h"
 
 namespace dice::render {

@@ -5,7 +5,7 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace dice::render {
 namespace {

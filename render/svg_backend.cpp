@@ -4,7 +4,7 @@
 #include <cstdio>
 #include <sstream>
 
-#include "core/common.h"
+#include "core/base/common.h"
 #include "render/font.h"
 #include "render/tessellate.h"
 

@@ -8,7 +8,7 @@
 #include <memory>
 #include <string>
 
-#include "core/common.h"
+#include "core/base/common.h"
 #include "render/gl_context.h"
 #include "render/image.h"
 #include "render/image_io.h"

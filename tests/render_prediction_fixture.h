@@ -4,7 +4,7 @@
 
 #include <cmath>
 
-#include "core/predict.h"
+#include "core/sampling/predict.h"
 
 inline dice::Prediction hand_made_prediction() {
   using dice::Vec2;

@@ -9,7 +9,7 @@
 #include <string>
 #include <vector>
 
-#include "core/trace_io.h"
+#include "core/io/trace_io.h"
 #include "render/figure.h"
 #include "render/gl_backend.h"
 #include "render_golden.h"

@@ -8,7 +8,7 @@
 #include <nlohmann/json.hpp>
 
 #include "cli_util.h"
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace {
 const std::string kTiny = source_path("assets/models/tiny.safetensors");

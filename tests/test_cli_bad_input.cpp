@@ -16,8 +16,8 @@
 #include <vector>
 
 #include "cli_util.h"
-#include "core/common.h"
-#include "core/safetensors.h"
+#include "core/base/common.h"
+#include "core/io/safetensors.h"
 
 namespace fs = std::filesystem;
 

@@ -11,7 +11,7 @@
 #include <string>
 
 #include "cli_util.h"
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace {
 const std::string kTiny = source_path("assets/models/tiny.safetensors");

@@ -6,7 +6,7 @@
 #include <string>
 
 #include "cli_util.h"
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace fs = std::filesystem;
 using nlohmann::json;

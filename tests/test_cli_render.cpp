@@ -8,7 +8,7 @@
 #include <fstream>
 
 #include "cli_util.h"
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace {
 const std::string kTinyModel = source_path("assets/models/tiny.safetensors");

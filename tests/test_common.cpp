@@ -3,8 +3,8 @@
 #include <cstdio>
 #include <string>
 
-#include "core/common.h"
-#include "core/rng.h"
+#include "core/base/common.h"
+#include "core/base/rng.h"
 
 TEST_CASE("atomic write replaces the file and leaves no temporary behind") {
   const std::string path = "test_common_atomic.txt";

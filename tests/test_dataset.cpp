@@ -7,8 +7,8 @@
 #include <map>
 #include <string>
 
-#include "core/dataset.h"
-#include "core/synthetic.h"
+#include "core/data/dataset.h"
+#include "core/data/synthetic.h"
 
 namespace fs = std::filesystem;
 using Catch::Matchers::Contains;

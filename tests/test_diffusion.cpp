@@ -11,9 +11,9 @@
 #include <string>
 #include <vector>
 
-#include "core/common.h"
-#include "core/diffusion.h"
-#include "core/rng.h"
+#include "core/base/common.h"
+#include "core/sampling/diffusion.h"
+#include "core/base/rng.h"
 
 using namespace dice;
 

@@ -3,9 +3,9 @@
 
 #include <cmath>
 
-#include "core/evaluate.h"
-#include "core/synthetic.h"
-#include "core/train_graph.h"
+#include "core/sampling/evaluate.h"
+#include "core/data/synthetic.h"
+#include "core/train/train_graph.h"
 
 using namespace dice;
 

@@ -4,8 +4,8 @@
 #include <filesystem>
 #include <string>
 
-#include "core/dataset.h"
-#include "core/frames.h"
+#include "core/data/dataset.h"
+#include "core/data/frames.h"
 
 using Catch::Matchers::Contains;
 using dice::Vec2;

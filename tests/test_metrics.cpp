@@ -3,8 +3,8 @@
 #include <cmath>
 #include <vector>
 
-#include "core/common.h"
-#include "core/metrics.h"
+#include "core/base/common.h"
+#include "core/sampling/metrics.h"
 
 using namespace dice;
 

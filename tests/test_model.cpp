@@ -7,9 +7,9 @@
 #include <string>
 #include <vector>
 
-#include "core/model.h"
-#include "core/nn.h"
-#include "core/rng.h"
+#include "core/model/model.h"
+#include "core/model/nn.h"
+#include "core/base/rng.h"
 
 using namespace dice;
 

@@ -4,8 +4,8 @@
 #include <cmath>
 #include <vector>
 
-#include "core/nn.h"
-#include "core/rng.h"
+#include "core/model/nn.h"
+#include "core/base/rng.h"
 
 using namespace dice;
 

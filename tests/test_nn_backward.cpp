@@ -1,6 +1,6 @@
 // Backward ops against central finite differences, in double precision (the ops are templates;
 // the double instantiation runs the same code as the float one used for training), plus the
-// float training forwards against the inference ops of core/nn.h.
+// float training forwards against the inference ops of core/model/nn.h.
 //
 // Each check contracts the op's output with a fixed random weight w (loss = Σ w·out) and
 // compares the backward (dout = w) with (loss(x + h) − loss(x − h)) / 2h for every input entry.
@@ -18,9 +18,9 @@
 #include <functional>
 #include <vector>
 
-#include "core/nn.h"
-#include "core/nn_backward.h"
-#include "core/rng.h"
+#include "core/model/nn.h"
+#include "core/model/nn_backward.h"
+#include "core/base/rng.h"
 
 using namespace dice;
 

@@ -2,7 +2,7 @@
 
 #include <cmath>
 
-#include "core/optim.h"
+#include "core/train/optim.h"
 
 using namespace dice;
 

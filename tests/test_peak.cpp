@@ -2,8 +2,8 @@
 #include <cmath>
 #include <string>
 
-#include "core/common.h"
-#include "core/peak.h"
+#include "core/base/common.h"
+#include "core/base/peak.h"
 
 TEST_CASE("FMA peak measurement returns a positive finite rate") {
   const double gflops = dice::measure_fma_peak_gflops(1, 0.05);

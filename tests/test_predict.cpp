@@ -4,7 +4,7 @@
 #include <cmath>
 #include <nlohmann/json.hpp>
 
-#include "core/predict.h"
+#include "core/sampling/predict.h"
 
 using namespace dice;
 

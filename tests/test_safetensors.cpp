@@ -5,9 +5,9 @@
 #include <initializer_list>
 #include <string>
 
-#include "core/common.h"
-#include "core/rng.h"
-#include "core/safetensors.h"
+#include "core/base/common.h"
+#include "core/base/rng.h"
+#include "core/io/safetensors.h"
 
 namespace {
 

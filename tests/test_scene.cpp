@@ -6,9 +6,9 @@
 #include <limits>
 #include <string>
 
-#include "core/dataset.h"
-#include "core/json_strict.h"
-#include "core/scene.h"
+#include "core/data/dataset.h"
+#include "core/io/json_strict.h"
+#include "core/data/scene.h"
 
 namespace fs = std::filesystem;
 using Catch::Matchers::Contains;

@@ -7,8 +7,8 @@
 #include <string>
 #include <vector>
 
-#include "core/common.h"
-#include "core/select.h"
+#include "core/base/common.h"
+#include "core/sampling/select.h"
 
 using namespace dice;
 

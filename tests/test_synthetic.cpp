@@ -5,9 +5,9 @@
 #include <set>
 #include <vector>
 
-#include "core/common.h"
-#include "core/scene.h"
-#include "core/synthetic.h"
+#include "core/base/common.h"
+#include "core/data/scene.h"
+#include "core/data/synthetic.h"
 
 namespace {
 

@@ -3,7 +3,7 @@
 #include <catch2/catch.hpp>
 #include <nlohmann/json.hpp>
 
-#include "core/trace_io.h"
+#include "core/io/trace_io.h"
 #include "render_prediction_fixture.h"
 
 using nlohmann::json;

@@ -6,9 +6,9 @@
 #include <fstream>
 #include <string>
 
-#include "core/safetensors.h"
-#include "core/synthetic.h"
-#include "core/train.h"
+#include "core/io/safetensors.h"
+#include "core/data/synthetic.h"
+#include "core/train/train.h"
 
 using namespace dice;
 

@@ -13,12 +13,12 @@
 #include <string>
 #include <vector>
 
-#include "core/diffusion.h"
-#include "core/metrics.h"
-#include "core/model.h"
-#include "core/optim.h"
-#include "core/rng.h"
-#include "core/train_graph.h"
+#include "core/sampling/diffusion.h"
+#include "core/sampling/metrics.h"
+#include "core/model/model.h"
+#include "core/train/optim.h"
+#include "core/base/rng.h"
+#include "core/train/train_graph.h"
 
 using namespace dice;
 

@@ -6,7 +6,7 @@
 #include <filesystem>
 #include <sstream>
 
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace dice::cli {
 

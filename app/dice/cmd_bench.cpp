@@ -6,8 +6,8 @@
 #include <nlohmann/json.hpp>
 
 #include "app/dice/commands.h"
-#include "core/peak.h"
-#include "core/predict.h"
+#include "core/base/peak.h"
+#include "core/sampling/predict.h"
 
 namespace dice::cli {
 namespace {

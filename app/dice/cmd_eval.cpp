@@ -9,8 +9,8 @@
 #include "app/dice/commands.h"
 #include "app/dice/options.h"
 #include "app/dice/progress.h"
-#include "core/evaluate.h"
-#include "core/json_strict.h"
+#include "core/sampling/evaluate.h"
+#include "core/io/json_strict.h"
 
 namespace dice::cli {
 namespace {

@@ -6,7 +6,7 @@
 
 #include "app/dice/commands.h"
 #include "app/dice/options.h"
-#include "core/trace_io.h"
+#include "core/io/trace_io.h"
 #include "render/figure.h"
 #include "render/gl_backend.h"
 #include "render/image_io.h"

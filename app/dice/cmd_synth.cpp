@@ -1,7 +1,7 @@
 #include <cstdio>
 
 #include "app/dice/commands.h"
-#include "core/synthetic.h"
+#include "core/data/synthetic.h"
 
 namespace dice::cli {
 

@@ -3,7 +3,7 @@
 
 #include "app/dice/commands.h"
 #include "app/dice/progress.h"
-#include "core/train.h"
+#include "core/train/train.h"
 
 namespace dice::cli {
 

@@ -4,8 +4,8 @@
 #include <vector>
 
 #include "app/dice/args.h"
-#include "core/dataset.h"
-#include "core/model.h"
+#include "core/data/dataset.h"
+#include "core/model/model.h"
 
 namespace dice::cli {
 

@@ -6,7 +6,7 @@
 #include <vector>
 
 #include "app/dice/commands.h"
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace {
 

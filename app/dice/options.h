@@ -1,7 +1,7 @@
 #pragma once
 
 #include "app/dice/args.h"
-#include "core/predict.h"
+#include "core/sampling/predict.h"
 
 namespace dice::cli {
 

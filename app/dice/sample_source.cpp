@@ -1,7 +1,7 @@
 #include <algorithm>
 
 #include "app/dice/commands.h"
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace dice::cli {
 

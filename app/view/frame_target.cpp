@@ -3,7 +3,7 @@
 #include <algorithm>
 #include <string>
 
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace dice::view {
 

@@ -4,7 +4,7 @@
 #include <GL/glcorearb.h>
 #include <GLFW/glfw3.h>
 
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace dice::view {
 namespace {

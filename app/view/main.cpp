@@ -17,7 +17,7 @@
 #include "app/view/frame_target.h"
 #include "app/view/gl_context_glfw.h"
 #include "app/view/view.h"
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace dice::view {
 namespace {

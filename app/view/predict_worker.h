@@ -11,7 +11,7 @@
 #include <string>
 #include <thread>
 
-#include "core/predict.h"
+#include "core/sampling/predict.h"
 
 namespace dice::view {
 

@@ -16,8 +16,8 @@
 
 #include "app/view/predict_worker.h"
 #include "app/view/view_state.h"
-#include "core/dataset.h"
-#include "core/evaluate.h"
+#include "core/data/dataset.h"
+#include "core/sampling/evaluate.h"
 #include "render/draw_list.h"
 #include "render/figure.h"
 #include "render/gl_backend.h"

@@ -2,8 +2,8 @@
 
 #include <nlohmann/json.hpp>
 
-#include "core/common.h"
-#include "core/json_strict.h"
+#include "core/base/common.h"
+#include "core/io/json_strict.h"
 
 namespace dice::view {
 

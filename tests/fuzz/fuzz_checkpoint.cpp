@@ -1,9 +1,9 @@
 // A training checkpoint's state: the container, then "train_state" range-checked against a
 // run of 80 epochs of 1000 steps and "train_options" as strict JSON, as `dice train --resume`
 // reads them before it touches the optimiser.
-#include "core/json_strict.h"
-#include "core/safetensors.h"
-#include "core/train.h"
+#include "core/io/json_strict.h"
+#include "core/io/safetensors.h"
+#include "core/train/train.h"
 #include "tests/fuzz/fuzz_target.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

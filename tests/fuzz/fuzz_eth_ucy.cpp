@@ -1,5 +1,5 @@
 // ETH/UCY text (frame agent x y per line) through the reader and window enumeration.
-#include "core/dataset.h"
+#include "core/data/dataset.h"
 #include "tests/fuzz/fuzz_target.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

@@ -1,7 +1,7 @@
 // A weights file: the safetensors container, then the model config in its metadata and the
 // tensors checked against it, as `dice predict --model` loads it.
-#include "core/model.h"
-#include "core/safetensors.h"
+#include "core/model/model.h"
+#include "core/io/safetensors.h"
 #include "tests/fuzz/fuzz_target.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

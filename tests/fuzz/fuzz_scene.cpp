@@ -1,7 +1,7 @@
 // Scene JSON (docs/scene.md) through the reader, then through window enumeration, as
 // `dice predict --scene` uses it.
-#include "core/dataset.h"
-#include "core/scene.h"
+#include "core/data/dataset.h"
+#include "core/data/scene.h"
 #include "tests/fuzz/fuzz_target.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

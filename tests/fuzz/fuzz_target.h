@@ -10,7 +10,7 @@
 #include <new>
 #include <string>
 
-#include "core/common.h"
+#include "core/base/common.h"
 
 namespace dice::fuzz {
 

@@ -1,5 +1,5 @@
 // A trace (docs/trace.md), as `dice render --trace` and the viewer read it.
-#include "core/trace_io.h"
+#include "core/io/trace_io.h"
 #include "tests/fuzz/fuzz_target.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

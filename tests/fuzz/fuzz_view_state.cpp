@@ -1,6 +1,6 @@
 // dice-view's saved view state (`--state FILE`): strict JSON, then the state fields.
 #include "app/view/view_state.h"
-#include "core/json_strict.h"
+#include "core/io/json_strict.h"
 #include "tests/fuzz/fuzz_target.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

@@ -6,7 +6,7 @@
 #include <string>
 #include <vector>
 
-#include "core/common.h"
+#include "core/base/common.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size);
 

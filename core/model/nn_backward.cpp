@@ -1,0 +1,558 @@
+// Dimension letters as in nn_backward.h: R rows, I in, O out, D width, F hidden, B groups,
+// Tq / Tk tokens, h heads, G context groups, C context width.
+// GCC 12 flags Eigen's AVX-512 packing (and, in double, its GEMM kernels) as "may be used
+// uninitialized", a known false positive (GCC bug 105593); it must be silenced before the
+// intrinsic headers are first included.
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"  // the same placeholder at -O2 (sanitizer builds)
+
+#include "core/model/nn_backward.h"
+
+#include <Eigen/Core>
+#include <algorithm>
+#include <cmath>
+
+namespace dice {
+namespace grad {
+
+namespace {
+template <typename S>
+using RowMat = Eigen::Matrix<S, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+template <typename S>
+using Map = Eigen::Map<RowMat<S>>;
+template <typename S>
+using CMap = Eigen::Map<const RowMat<S>>;
+template <typename S>
+using RowVec = Eigen::Map<Eigen::Matrix<S, 1, Eigen::Dynamic>>;
+template <typename S>
+using CRowVec = Eigen::Map<const Eigen::Matrix<S, 1, Eigen::Dynamic>>;
+}  // namespace
+
+// ---------------------------------------------------------------- linear
+
+template <typename S>
+void linear_forward(S* out, const S* in, const S* weight, const S* bias, int R, int I, int O) {
+  if (R == 0) return;
+  Map<S> y(out, R, O);
+  y.noalias() = CMap<S>(in, R, I) * CMap<S>(weight, O, I).transpose();
+  if (bias) y.rowwise() += CRowVec<S>(bias, O);
+}
+
+template <typename S>
+void linear_backward(S* din, S* dweight, S* dbias, const S* dout, const S* in, const S* weight,
+                     int R, int I, int O) {
+  if (R == 0) return;
+  CMap<S> dy(dout, R, O);
+  if (din) Map<S>(din, R, I).noalias() += dy * CMap<S>(weight, O, I);
+  if (dweight) Map<S>(dweight, O, I).noalias() += dy.transpose() * CMap<S>(in, R, I);
+  // An explicit row loop: Eigen's vectorised column sum peels by buffer alignment, so its
+  // rounding would change with where the workspace happens to sit (and a resumed run would
+  // drift from an uninterrupted one).
+  if (dbias)
+    for (int r = 0; r < R; ++r) {
+      const S* row = dout + static_cast<size_t>(r) * O;
+      for (int o = 0; o < O; ++o) dbias[o] += row[o];
+    }
+}
+
+// ---------------------------------------------------------------- layernorm
+
+template <typename S>
+void layernorm_forward(S* out, S* mean, S* rstd, const S* in, const S* gamma, const S* beta, int R,
+                       int D) {
+  for (int r = 0; r < R; ++r) {
+    const S* x = in + static_cast<size_t>(r) * D;
+    S* y = out + static_cast<size_t>(r) * D;
+    S sum = 0;
+    for (int d = 0; d < D; ++d) sum += x[d];
+    const S mu = sum / D;
+    S var = 0;
+    for (int d = 0; d < D; ++d) var += (x[d] - mu) * (x[d] - mu);
+    const S rs = S(1) / std::sqrt(var / D + S(1e-5));
+    for (int d = 0; d < D; ++d) y[d] = (x[d] - mu) * rs * gamma[d] + beta[d];
+    mean[r] = mu;
+    rstd[r] = rs;
+  }
+}
+
+template <typename S>
+void layernorm_backward(S* din, S* dgamma, S* dbeta, const S* dout, const S* in, const S* mean,
+                        const S* rstd, const S* gamma, int R, int D) {
+  for (int r = 0; r < R; ++r) {
+    const S* x = in + static_cast<size_t>(r) * D;
+    const S* dy = dout + static_cast<size_t>(r) * D;
+    const S mu = mean[r], rs = rstd[r];
+    // With n = (x − μ)·rstd and g = dy·γ: dx = rstd·(g − mean(g) − n·mean(g·n)).
+    S mean_g = 0, mean_gn = 0;
+    for (int d = 0; d < D; ++d) {
+      const S n = (x[d] - mu) * rs, g = dy[d] * gamma[d];
+      mean_g += g;
+      mean_gn += g * n;
+      if (dgamma) dgamma[d] += dy[d] * n;
+      if (dbeta) dbeta[d] += dy[d];
+    }
+    mean_g /= D;
+    mean_gn /= D;
+    if (!din) continue;
+    S* dx = din + static_cast<size_t>(r) * D;
+    for (int d = 0; d < D; ++d) {
+      const S n = (x[d] - mu) * rs;
+      dx[d] += rs * (dy[d] * gamma[d] - mean_g - n * mean_gn);
+    }
+  }
+}
+
+// ---------------------------------------------------------------- relu, dropout
+
+template <typename S>
+void relu_forward(S* out, const S* in, size_t n) {
+  for (size_t i = 0; i < n; ++i) out[i] = in[i] > 0 ? in[i] : S(0);
+}
+
+template <typename S>
+void relu_backward(S* din, const S* dout, const S* out, size_t n) {
+  for (size_t i = 0; i < n; ++i)
+    if (out[i] > 0) din[i] += dout[i];
+}
+
+void dropout_mask(uint8_t* keep, size_t n, double p, Rng& rng) {
+  for (size_t i = 0; i < n; ++i) keep[i] = rng.uniform() >= p;
+}
+
+template <typename S>
+void dropout_apply(S* out, const S* in, const uint8_t* keep, size_t n, double p) {
+  if (!keep) {
+    if (out != in) std::copy(in, in + n, out);
+    return;
+  }
+  const S scale = static_cast<S>(1.0 / (1.0 - p));
+  for (size_t i = 0; i < n; ++i) out[i] = keep[i] ? in[i] * scale : S(0);
+}
+
+template <typename S>
+void dropout_backward(S* din, const S* dout, const uint8_t* keep, size_t n, double p) {
+  if (!keep) {
+    for (size_t i = 0; i < n; ++i) din[i] += dout[i];
+    return;
+  }
+  const S scale = static_cast<S>(1.0 / (1.0 - p));
+  for (size_t i = 0; i < n; ++i)
+    if (keep[i]) din[i] += dout[i] * scale;
+}
+
+// ---------------------------------------------------------------- softmax cross-entropy
+
+template <typename S>
+double softmax_cross_entropy_forward(S* probs, const S* logits, const S* target, int G, int C) {
+  double loss = 0;
+  for (int g = 0; g < G; ++g) {
+    const S* z = logits + static_cast<size_t>(g) * C;
+    const S* t = target + static_cast<size_t>(g) * C;
+    S* pr = probs + static_cast<size_t>(g) * C;
+    S mx = z[0];
+    for (int c = 1; c < C; ++c) mx = std::max(mx, z[c]);
+    S sum = 0;
+    for (int c = 0; c < C; ++c) sum += std::exp(z[c] - mx);
+    const S log_sum = std::log(sum);
+    for (int c = 0; c < C; ++c) {
+      const S log_p = z[c] - mx - log_sum;
+      pr[c] = std::exp(log_p);
+      // log_p is finite even where the probability underflows, so 0·log 0 never appears.
+      loss -= static_cast<double>(t[c]) * static_cast<double>(log_p);
+    }
+  }
+  return loss;
+}
+
+template <typename S>
+void softmax_cross_entropy_backward(S* dlogits, const S* probs, const S* target, double dloss,
+                                    int G, int C) {
+  for (int g = 0; g < G; ++g) {
+    const S* pr = probs + static_cast<size_t>(g) * C;
+    const S* t = target + static_cast<size_t>(g) * C;
+    S* dz = dlogits + static_cast<size_t>(g) * C;
+    S mass = 0;
+    for (int c = 0; c < C; ++c) mass += t[c];
+    for (int c = 0; c < C; ++c) dz[c] += static_cast<S>(dloss) * (mass * pr[c] - t[c]);
+  }
+}
+
+// ---------------------------------------------------------------- attention
+
+template <typename S>
+void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, double p, const S* q,
+                       int ldq, const S* k, int ldk, const S* v, int ldv, const uint8_t* key_mask,
+                       int B, int Tq, int Tk, int D, int heads) {
+  const int dh = D / heads;
+  const S scale = S(1) / std::sqrt(static_cast<S>(dh));
+  const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
+  for (int b = 0; b < B; ++b) {
+    const uint8_t* mask = key_mask ? key_mask + static_cast<size_t>(b) * Tk : nullptr;
+    for (int hh = 0; hh < heads; ++hh) {
+      for (int i = 0; i < Tq; ++i) {
+        const S* qi = q + static_cast<size_t>(b * Tq + i) * ldq + hh * dh;
+        S* oi = out + static_cast<size_t>(b * Tq + i) * ldo + hh * dh;
+        const size_t row = ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk;
+        S* pi = probs + row;
+        S mx = -INFINITY;
+        for (int j = 0; j < Tk; ++j) {
+          if (mask && !mask[j]) continue;
+          const S* kj = k + static_cast<size_t>(b * Tk + j) * ldk + hh * dh;
+          S s = 0;
+          for (int d = 0; d < dh; ++d) s += qi[d] * kj[d];
+          pi[j] = s * scale;
+          mx = std::max(mx, pi[j]);
+        }
+        for (int d = 0; d < dh; ++d) oi[d] = 0;
+        if (mx == -INFINITY) {  // no key to attend: output 0, nothing flows back
+          std::fill(pi, pi + Tk, S(0));
+          continue;
+        }
+        S sum = 0;
+        for (int j = 0; j < Tk; ++j) {
+          pi[j] = (mask && !mask[j]) ? S(0) : std::exp(pi[j] - mx);
+          sum += pi[j];
+        }
+        const S inv = S(1) / sum;
+        for (int j = 0; j < Tk; ++j) {
+          pi[j] *= inv;
+          S w = pi[j];
+          if (prob_keep) w = prob_keep[row + j] ? w * keep_scale : S(0);
+          if (w == 0) continue;
+          const S* vj = v + static_cast<size_t>(b * Tk + j) * ldv + hh * dh;
+          for (int d = 0; d < dh; ++d) oi[d] += w * vj[d];
+        }
+      }
+    }
+  }
+}
+
+template <typename S>
+void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const S* dout, int lddo,
+                        const S* probs, const uint8_t* prob_keep, double p, const S* q, int ldq,
+                        const S* k, int ldk, const S* v, int ldv, int B, int Tq, int Tk, int D,
+                        int heads) {
+  const int dh = D / heads;
+  const S scale = S(1) / std::sqrt(static_cast<S>(dh));
+  const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
+  thread_local std::vector<S> dprob_buffer;
+  S* dprob = ensure(dprob_buffer, static_cast<size_t>(Tk));
+  for (int b = 0; b < B; ++b)
+    for (int hh = 0; hh < heads; ++hh)
+      for (int i = 0; i < Tq; ++i) {
+        const size_t row = ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk;
+        const S* pi = probs + row;
+        const S* doi = dout + static_cast<size_t>(b * Tq + i) * lddo + hh * dh;
+        const S* qi = q + static_cast<size_t>(b * Tq + i) * ldq + hh * dh;
+        S* dqi = dq + static_cast<size_t>(b * Tq + i) * lddq + hh * dh;
+        // dP = dO·Vᵀ through the dropout mask; dV += P'ᵀ·dO with P' the dropped weights.
+        S dot = 0;
+        for (int j = 0; j < Tk; ++j) {
+          dprob[j] = 0;
+          if (pi[j] == 0) continue;  // masked key (or a fully masked query): no gradient
+          const S dropped = prob_keep ? (prob_keep[row + j] ? keep_scale : S(0)) : S(1);
+          const S* vj = v + static_cast<size_t>(b * Tk + j) * ldv + hh * dh;
+          S* dvj = dv + static_cast<size_t>(b * Tk + j) * lddv + hh * dh;
+          if (dropped != 0) {
+            S s = 0;
+            const S w = pi[j] * dropped;
+            for (int d = 0; d < dh; ++d) {
+              s += doi[d] * vj[d];
+              dvj[d] += w * doi[d];
+            }
+            dprob[j] = s * dropped;
+          }
+          dot += dprob[j] * pi[j];
+        }
+        // Softmax: dS = P ⊙ (dP − Σ_j dP·P), then the scaled q·k products.
+        for (int j = 0; j < Tk; ++j) {
+          if (pi[j] == 0) continue;
+          const S ds = pi[j] * (dprob[j] - dot) * scale;
+          const S* kj = k + static_cast<size_t>(b * Tk + j) * ldk + hh * dh;
+          S* dkj = dk + static_cast<size_t>(b * Tk + j) * lddk + hh * dh;
+          for (int d = 0; d < dh; ++d) {
+            dqi[d] += ds * kj[d];
+            dkj[d] += ds * qi[d];
+          }
+        }
+      }
+}
+
+// ---------------------------------------------------------------- multi-head attention
+
+template <typename S>
+void mha_forward(S* out, MhaSaved<S>& saved, const S* query, const S* key_value,
+                 const S* in_proj_weight, const S* in_proj_bias, const S* out_weight,
+                 const S* out_bias, const uint8_t* key_mask, int B, int Tq, int Tk, int D,
+                 int heads, double p, Rng* rng) {
+  const int Rq = B * Tq, Rk = B * Tk;
+  saved.self = key_value == nullptr;
+  const S *q, *k, *v;
+  int ldq, ldk;
+  if (saved.self) {
+    S* qkv = ensure(saved.qkv, static_cast<size_t>(Rq) * 3 * D);
+    linear_forward(qkv, query, in_proj_weight, in_proj_bias, Rq, D, 3 * D);
+    q = qkv, k = qkv + D, v = qkv + 2 * D;
+    ldq = ldk = 3 * D;
+  } else {
+    S* qb = ensure(saved.qkv, static_cast<size_t>(Rq) * D + static_cast<size_t>(Rk) * 2 * D);
+    S* kv = qb + static_cast<size_t>(Rq) * D;
+    linear_forward(qb, query, in_proj_weight, in_proj_bias, Rq, D, D);
+    // Rows D..3D of in_proj are the key and value projections: one GEMM gives both.
+    linear_forward(kv, key_value, in_proj_weight + static_cast<size_t>(D) * D, in_proj_bias + D, Rk,
+                   D, 2 * D);
+    q = qb, k = kv, v = kv + D;
+    ldq = D;
+    ldk = 2 * D;
+  }
+  const size_t np = static_cast<size_t>(B) * heads * Tq * Tk;
+  S* probs = ensure(saved.probs, np);
+  saved.dropout = rng != nullptr && p > 0;
+  if (saved.dropout) dropout_mask(ensure(saved.prob_keep, np), np, p, *rng);
+  S* attn = ensure(saved.attn, static_cast<size_t>(Rq) * D);
+  attention_forward(attn, D, probs, saved.dropout ? saved.prob_keep.data() : nullptr, p, q, ldq, k,
+                    ldk, v, ldk, key_mask, B, Tq, Tk, D, heads);
+  linear_forward(out, attn, out_weight, out_bias, Rq, D, D);
+}
+
+template <typename S>
+void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias, S* dout_weight,
+                  S* dout_bias, const S* dout, MhaSaved<S>& saved, const S* query,
+                  const S* key_value, const S* in_proj_weight, const S* out_weight, int B, int Tq,
+                  int Tk, int D, int heads, double p) {
+  const int Rq = B * Tq, Rk = B * Tk;
+  S* dattn = ensure(saved.dattn, static_cast<size_t>(Rq) * D);
+  std::fill(dattn, dattn + static_cast<size_t>(Rq) * D, S(0));
+  linear_backward(dattn, dout_weight, dout_bias, dout, saved.attn.data(), out_weight, Rq, D, D);
+  const uint8_t* keep = saved.dropout ? saved.prob_keep.data() : nullptr;
+  if (saved.self) {
+    const size_t n = static_cast<size_t>(Rq) * 3 * D;
+    S* dqkv = ensure(saved.dqkv, n);
+    std::fill(dqkv, dqkv + n, S(0));
+    const S* qkv = saved.qkv.data();
+    attention_backward(dqkv, 3 * D, dqkv + D, 3 * D, dqkv + 2 * D, 3 * D, dattn, D,
+                       saved.probs.data(), keep, p, qkv, 3 * D, qkv + D, 3 * D, qkv + 2 * D, 3 * D,
+                       B, Tq, Tk, D, heads);
+    linear_backward(dquery, din_proj_weight, din_proj_bias, dqkv, query, in_proj_weight, Rq, D,
+                    3 * D);
+    return;
+  }
+  const size_t nq = static_cast<size_t>(Rq) * D, n = nq + static_cast<size_t>(Rk) * 2 * D;
+  S* dq = ensure(saved.dqkv, n);
+  std::fill(dq, dq + n, S(0));
+  S* dkv = dq + nq;
+  const S* qb = saved.qkv.data();
+  const S* kv = qb + nq;
+  attention_backward(dq, D, dkv, 2 * D, dkv + D, 2 * D, dattn, D, saved.probs.data(), keep, p, qb,
+                     D, kv, 2 * D, kv + D, 2 * D, B, Tq, Tk, D, heads);
+  linear_backward(dquery, din_proj_weight, din_proj_bias, dq, query, in_proj_weight, Rq, D, D);
+  const size_t kv_rows = static_cast<size_t>(D) * D;
+  linear_backward(dkey_value, din_proj_weight ? din_proj_weight + kv_rows : nullptr,
+                  din_proj_bias ? din_proj_bias + D : nullptr, dkv, key_value,
+                  in_proj_weight + kv_rows, Rk, D, 2 * D);
+}
+
+// ---------------------------------------------------------------- FFN
+
+template <typename S>
+void ffn_forward(S* out, FfnSaved<S>& saved, const S* in, const S* w1, const S* b1, const S* w2,
+                 const S* b2, int R, int D, int F, double p, Rng* rng) {
+  const size_t n = static_cast<size_t>(R) * F;
+  S* hidden = ensure(saved.hidden, n);
+  linear_forward(hidden, in, w1, b1, R, D, F);
+  relu_forward(hidden, hidden, n);
+  saved.dropout = rng != nullptr && p > 0;
+  const S* into_second = hidden;
+  if (saved.dropout) {
+    uint8_t* keep = ensure(saved.keep, n);
+    dropout_mask(keep, n, p, *rng);
+    S* dropped = ensure(saved.dropped, n);
+    dropout_apply(dropped, hidden, keep, n, p);
+    into_second = dropped;
+  }
+  linear_forward(out, into_second, w2, b2, R, F, D);
+}
+
+template <typename S>
+void ffn_backward(S* din, S* dw1, S* db1, S* dw2, S* db2, const S* dout, FfnSaved<S>& saved,
+                  const S* in, const S* w1, const S* w2, int R, int D, int F, double p) {
+  const size_t n = static_cast<size_t>(R) * F;
+  S* dh = ensure(saved.dhidden, n);
+  std::fill(dh, dh + n, S(0));
+  const S* into_second = saved.dropout ? saved.dropped.data() : saved.hidden.data();
+  linear_backward(dh, dw2, db2, dout, into_second, w2, R, F, D);
+  const S* hidden = saved.hidden.data();
+  const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
+  if (saved.dropout) {
+    const uint8_t* keep = saved.keep.data();
+    for (size_t i = 0; i < n; ++i) dh[i] = (keep[i] && hidden[i] > 0) ? dh[i] * keep_scale : S(0);
+  } else {
+    for (size_t i = 0; i < n; ++i)
+      if (!(hidden[i] > 0)) dh[i] = 0;
+  }
+  linear_backward(din, dw1, db1, dh, in, w1, R, D, F);
+}
+
+// ---------------------------------------------------------------- ConcatSquashLinear
+
+template <typename S>
+void csl_forward(S* out, CslSaved<S>& saved, const S* in, const S* ctx, const S* weight,
+                 const S* bias, const S* gate_weight, const S* gate_bias, const S* shift_weight,
+                 int G, int rows_per_group, int I, int O, int C) {
+  const int R = G * rows_per_group;
+  S* pre = ensure(saved.pre, static_cast<size_t>(R) * O);
+  S* gate = ensure(saved.gate, static_cast<size_t>(G) * O);
+  S* shift = ensure(saved.shift, static_cast<size_t>(G) * O);
+  linear_forward(pre, in, weight, bias, R, I, O);
+  linear_forward(gate, ctx, gate_weight, gate_bias, G, C, O);
+  for (size_t i = 0; i < static_cast<size_t>(G) * O; ++i)
+    gate[i] = S(1) / (S(1) + std::exp(-gate[i]));
+  linear_forward(shift, ctx, shift_weight, static_cast<const S*>(nullptr), G, C, O);
+  for (int r = 0; r < R; ++r) {
+    const size_t g = static_cast<size_t>(r / rows_per_group) * O;
+    const S* pr = pre + static_cast<size_t>(r) * O;
+    S* o = out + static_cast<size_t>(r) * O;
+    for (int c = 0; c < O; ++c) o[c] = pr[c] * gate[g + c] + shift[g + c];
+  }
+}
+
+template <typename S>
+void csl_backward(S* din, S* dctx, S* dweight, S* dbias, S* dgate_weight, S* dgate_bias,
+                  S* dshift_weight, const S* dout, CslSaved<S>& saved, const S* in, const S* ctx,
+                  const S* weight, const S* gate_weight, const S* shift_weight, int G,
+                  int rows_per_group, int I, int O, int C) {
+  const int R = G * rows_per_group;
+  const size_t ng = static_cast<size_t>(G) * O;
+  S* dpre = ensure(saved.dpre, static_cast<size_t>(R) * O);
+  S* dgl = ensure(saved.dgate_logit, ng);
+  S* dshift = ensure(saved.dshift, ng);
+  std::fill(dgl, dgl + ng, S(0));
+  std::fill(dshift, dshift + ng, S(0));
+  const S* pre = saved.pre.data();
+  const S* gate = saved.gate.data();
+  for (int r = 0; r < R; ++r) {
+    const size_t g = static_cast<size_t>(r / rows_per_group) * O;
+    const S* dy = dout + static_cast<size_t>(r) * O;
+    const S* pr = pre + static_cast<size_t>(r) * O;
+    S* dp = dpre + static_cast<size_t>(r) * O;
+    for (int c = 0; c < O; ++c) {
+      dp[c] = dy[c] * gate[g + c];
+      dgl[g + c] += dy[c] * pr[c];
+      dshift[g + c] += dy[c];
+    }
+  }
+  for (size_t i = 0; i < ng; ++i) dgl[i] *= gate[i] * (S(1) - gate[i]);
+  linear_backward(dctx, dgate_weight, dgate_bias, dgl, ctx, gate_weight, G, C, O);
+  linear_backward(dctx, dshift_weight, static_cast<S*>(nullptr), dshift, ctx, shift_weight, G, C,
+                  O);
+  linear_backward(din, dweight, dbias, dpre, in, weight, R, I, O);
+}
+
+// ---------------------------------------------------------------- embeddings
+
+template <typename S>
+void embed_forward(S* out, EmbedSaved<S>& saved, const S* a, const S* b, const EmbedWeights<S>& w,
+                   int R, int D) {
+  const size_t n = static_cast<size_t>(R) * D;
+  S* sum = ensure(saved.sum, n);
+  S* tmp = ensure(saved.tmp, n);
+  S* act = ensure(saved.act, n);
+  S* pre2 = ensure(saved.pre2, n);
+  linear_forward(sum, a, w.wa, w.ba, R, 2, D);
+  if (w.wb) {
+    linear_forward(tmp, b, w.wb, w.bb, R, 2, D);
+    for (size_t i = 0; i < n; ++i) sum[i] += tmp[i];
+  }
+  layernorm_forward(act, ensure(saved.mean1, R), ensure(saved.rstd1, R), sum, w.g1, w.be1, R, D);
+  relu_forward(act, act, n);
+  linear_forward(pre2, act, w.w2, w.b2, R, D, D);
+  layernorm_forward(out, ensure(saved.mean2, R), ensure(saved.rstd2, R), pre2, w.g2, w.be2, R, D);
+}
+
+template <typename S>
+void embed_backward(const EmbedGrads<S>& g, const S* dout, EmbedSaved<S>& saved, const S* a,
+                    const S* b, const EmbedWeights<S>& w, int R, int D) {
+  const size_t n = static_cast<size_t>(R) * D;
+  S* tmp = ensure(saved.tmp, n);
+  S* dact = ensure(saved.dact, n);
+  std::fill(tmp, tmp + n, S(0));
+  layernorm_backward(tmp, g.g2, g.be2, dout, saved.pre2.data(), saved.mean2.data(),
+                     saved.rstd2.data(), w.g2, R, D);
+  std::fill(dact, dact + n, S(0));
+  linear_backward(dact, g.w2, g.b2, tmp, saved.act.data(), w.w2, R, D, D);
+  const S* act = saved.act.data();
+  for (size_t i = 0; i < n; ++i)
+    if (!(act[i] > 0)) dact[i] = 0;
+  std::fill(tmp, tmp + n, S(0));
+  layernorm_backward(tmp, g.g1, g.be1, dact, saved.sum.data(), saved.mean1.data(),
+                     saved.rstd1.data(), w.g1, R, D);
+  linear_backward(static_cast<S*>(nullptr), g.wa, g.ba, tmp, a, w.wa, R, 2, D);
+  if (w.wb) linear_backward(static_cast<S*>(nullptr), g.wb, g.bb, tmp, b, w.wb, R, 2, D);
+}
+
+// ---------------------------------------------------------------- tables and tokens
+
+template <typename S>
+void add_rows_forward(S* x, const S* table, int G, int rows, int offset, int n, int D) {
+  for (int g = 0; g < G; ++g)
+    for (int i = 0; i < n; ++i) {
+      S* xr = x + (static_cast<size_t>(g) * rows + offset + i) * D;
+      const S* t = table + static_cast<size_t>(i) * D;
+      for (int d = 0; d < D; ++d) xr[d] += t[d];
+    }
+}
+
+template <typename S>
+void add_rows_backward(S* dtable, const S* dx, int G, int rows, int offset, int n, int D) {
+  for (int g = 0; g < G; ++g)
+    for (int i = 0; i < n; ++i) {
+      const S* dr = dx + (static_cast<size_t>(g) * rows + offset + i) * D;
+      S* t = dtable + static_cast<size_t>(i) * D;
+      for (int d = 0; d < D; ++d) t[d] += dr[d];
+    }
+}
+
+// ---------------------------------------------------------------- instantiations
+
+#define DICE_GRAD_INSTANTIATE(S)                                                                   \
+  template void linear_forward<S>(S*, const S*, const S*, const S*, int, int, int);                \
+  template void linear_backward<S>(S*, S*, S*, const S*, const S*, const S*, int, int, int);       \
+  template void layernorm_forward<S>(S*, S*, S*, const S*, const S*, const S*, int, int);          \
+  template void layernorm_backward<S>(S*, S*, S*, const S*, const S*, const S*, const S*,          \
+                                      const S*, int, int);                                         \
+  template void relu_forward<S>(S*, const S*, size_t);                                             \
+  template void relu_backward<S>(S*, const S*, const S*, size_t);                                  \
+  template void dropout_apply<S>(S*, const S*, const uint8_t*, size_t, double);                    \
+  template void dropout_backward<S>(S*, const S*, const uint8_t*, size_t, double);                 \
+  template double softmax_cross_entropy_forward<S>(S*, const S*, const S*, int, int);              \
+  template void softmax_cross_entropy_backward<S>(S*, const S*, const S*, double, int, int);       \
+  template void attention_forward<S>(S*, int, S*, const uint8_t*, double, const S*, int, const S*, \
+                                     int, const S*, int, const uint8_t*, int, int, int, int, int); \
+  template void attention_backward<S>(S*, int, S*, int, S*, int, const S*, int, const S*,          \
+                                      const uint8_t*, double, const S*, int, const S*, int,        \
+                                      const S*, int, int, int, int, int, int);                     \
+  template void mha_forward<S>(S*, MhaSaved<S>&, const S*, const S*, const S*, const S*, const S*, \
+                               const S*, const uint8_t*, int, int, int, int, int, double, Rng*);   \
+  template void mha_backward<S>(S*, S*, S*, S*, S*, S*, const S*, MhaSaved<S>&, const S*,          \
+                                const S*, const S*, const S*, int, int, int, int, int, double);    \
+  template void ffn_forward<S>(S*, FfnSaved<S>&, const S*, const S*, const S*, const S*, const S*, \
+                               int, int, int, double, Rng*);                                       \
+  template void ffn_backward<S>(S*, S*, S*, S*, S*, const S*, FfnSaved<S>&, const S*, const S*,    \
+                                const S*, int, int, int, double);                                  \
+  template void csl_forward<S>(S*, CslSaved<S>&, const S*, const S*, const S*, const S*, const S*, \
+                               const S*, const S*, int, int, int, int, int);                       \
+  template void csl_backward<S>(S*, S*, S*, S*, S*, S*, S*, const S*, CslSaved<S>&, const S*,      \
+                                const S*, const S*, const S*, const S*, int, int, int, int, int);  \
+  template void embed_forward<S>(S*, EmbedSaved<S>&, const S*, const S*, const EmbedWeights<S>&,   \
+                                 int, int);                                                        \
+  template void embed_backward<S>(const EmbedGrads<S>&, const S*, EmbedSaved<S>&, const S*,        \
+                                  const S*, const EmbedWeights<S>&, int, int);                     \
+  template void add_rows_forward<S>(S*, const S*, int, int, int, int, int);                        \
+  template void add_rows_backward<S>(S*, const S*, int, int, int, int, int);
+
+DICE_GRAD_INSTANTIATE(float)
+DICE_GRAD_INSTANTIATE(double)
+#undef DICE_GRAD_INSTANTIATE
+
+}  // namespace grad
+}  // namespace dice

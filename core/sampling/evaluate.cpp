@@ -1,0 +1,251 @@
+#include "core/sampling/evaluate.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <exception>
+#include <mutex>
+#include <thread>
+
+#include "core/data/scene.h"
+
+namespace dice {
+
+namespace {
+
+std::vector<Scene> scaled_scenes(const std::vector<Scene>& scenes, double scale) {
+  std::vector<Scene> scaled = scenes;
+  for (Scene& s : scaled) {
+    for (AgentTrack& t : s.agents)
+      for (TrackPoint& q : t.points) {
+        q.x *= scale;
+        q.y *= scale;
+      }
+    for (Lane& l : s.lanes)
+      for (Vec2& q : l.points) q *= scale;
+  }
+  return scaled;
+}
+
+// One window: the prediction, then every selection at every K on its samples. Returns false
+// when the window has no complete future (nothing to measure).
+bool evaluate_agent(const DiceModel& model, const std::vector<Scene>& scenes, const SampleRef& ref,
+                    int window_index, const WindowSpec& spec, const PredictOptions& po,
+                    const std::vector<SelectOptions>& selections, const std::vector<int>& Ks,
+                    double scale, AgentEval& a) {
+  const ModelConfig& config = model.config();
+  const AgentSample sample = build_sample(scenes, ref, spec);
+  if (static_cast<int>(sample.future.size()) != config.T_f) return false;
+  Prediction p = predict(model, sample, po);
+  if (scale != 1.0) {
+    // Back to the recording's metres: metrics, miss radius and ω/r then mean what they say.
+    const float inv = static_cast<float>(1.0 / scale);
+    for (std::vector<float>* v : {&p.traj_local, &p.traj_world, &p.truth_local, &p.truth_world})
+      for (float& x : *v) x *= inv;
+  }
+  a.index = window_index;
+  a.scene = sample.scene_name;
+  a.agent = sample.agent_id;
+  a.frame = sample.frame;
+  a.at.assign(selections.size(), std::vector<AgentAtK>(Ks.size()));
+  for (size_t s = 0; s < selections.size(); ++s) {
+    for (size_t k = 0; k < Ks.size(); ++k) {
+      SelectOptions so = selections[s];
+      so.K = Ks[k];
+      reselect(p, so);
+      const AgentMetrics& m = p.metrics;
+      a.at[s][k] = {m.min_ade, m.min_fde, m.regret, m.miss, m.miss_max};
+      if (s != 0 || k != 0) continue;
+      a.oracle_ade = m.oracle_ade;
+      a.oracle_fde = m.oracle_fde;
+      a.rank_corr = m.rank_corr;
+      const int M = p.options.M, T = p.config.T_f;
+      const std::vector<double> central = centrality_scores(p.traj_local.data(), M, T);
+      std::vector<double> neg_psi(M);
+      for (int j = 0; j < M; ++j) neg_psi[j] = -m.psi_all[j];
+      a.centrality_rank_corr = spearman(central, neg_psi);
+      const int medoid =
+          static_cast<int>(std::max_element(central.begin(), central.end()) - central.begin());
+      a.medoid_ade = m.ade_all[medoid];
+      a.medoid_fde = m.fde_all[medoid];
+      a.oracle_rank = 0;
+      const float oracle_score = p.scores[m.oracle_index];
+      for (float score : p.scores) a.oracle_rank += score > oracle_score ? 1 : 0;
+    }
+  }
+  for (const AgentAtK& e : a.at[0]) {
+    a.min_ade.push_back(e.min_ade);
+    a.min_fde.push_back(e.min_fde);
+  }
+  return true;
+}
+
+}  // namespace
+
+EvalResult reduce_agent_evals(std::vector<AgentEval> agents,
+                              const std::vector<SelectOptions>& selections,
+                              const std::vector<int>& Ks) {
+  std::sort(agents.begin(), agents.end(),
+            [](const AgentEval& a, const AgentEval& b) { return a.index < b.index; });
+  EvalResult r;
+  const size_t nK = Ks.size();
+  r.selections.resize(selections.size());
+  for (size_t s = 0; s < selections.size(); ++s) {
+    r.selections[s].select = selections[s];
+    r.selections[s].at_k.resize(nK);
+    for (size_t k = 0; k < nK; ++k) r.selections[s].at_k[k].K = Ks[k];
+  }
+  double corr_sum = 0, central_sum = 0;
+  int central_n = 0;
+  for (const AgentEval& a : agents) {
+    if (a.at.size() != selections.size())
+      fail("evaluation: agent " + std::to_string(a.index) + " has " + std::to_string(a.at.size()) +
+           " selections, expected " + std::to_string(selections.size()));
+    for (size_t s = 0; s < selections.size(); ++s) {
+      if (a.at[s].size() != nK)
+        fail("evaluation: agent " + std::to_string(a.index) + " has " +
+             std::to_string(a.at[s].size()) + " K values, expected " + std::to_string(nK));
+      for (size_t k = 0; k < nK; ++k) {
+        const AgentAtK& m = a.at[s][k];
+        EvalAtK& e = r.selections[s].at_k[k];
+        e.min_ade += m.min_ade;
+        e.min_fde += m.min_fde;
+        e.miss_rate += m.miss ? 1 : 0;
+        e.miss_rate_max += m.miss_max ? 1 : 0;
+        e.regret += m.regret;
+      }
+    }
+    r.oracle_ade += a.oracle_ade;
+    r.oracle_fde += a.oracle_fde;
+    if (std::isfinite(a.rank_corr)) {
+      corr_sum += a.rank_corr;
+      ++r.rank_corr_agents;
+    }
+    if (std::isfinite(a.centrality_rank_corr)) {
+      central_sum += a.centrality_rank_corr;
+      ++central_n;
+    }
+    r.medoid_ade += a.medoid_ade;
+    r.medoid_fde += a.medoid_fde;
+  }
+  r.agents = static_cast<int>(agents.size());
+  if (r.agents > 0) {
+    const double inv = 1.0 / r.agents;
+    for (SelectionEval& se : r.selections)
+      for (EvalAtK& e : se.at_k) {
+        e.min_ade *= inv;
+        e.min_fde *= inv;
+        e.miss_rate *= inv;
+        e.miss_rate_max *= inv;
+        e.regret *= inv;
+      }
+    r.oracle_ade *= inv;
+    r.oracle_fde *= inv;
+    r.medoid_ade *= inv;
+    r.medoid_fde *= inv;
+  }
+  r.at_k = r.selections.empty() ? std::vector<EvalAtK>{} : r.selections[0].at_k;
+  r.mean_centrality_rank_corr = central_n > 0 ? central_sum / central_n : NAN;
+  r.mean_rank_corr = r.rank_corr_agents > 0 ? corr_sum / r.rank_corr_agents : NAN;
+  r.per_agent = std::move(agents);
+  return r;
+}
+
+EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
+                    const std::vector<SampleRef>& windows, const EvalOptions& options,
+                    const ProgressFn& progress, const std::atomic<bool>* cancel) {
+  const auto start = std::chrono::steady_clock::now();
+  const ModelConfig& config = model.config();
+  if (options.Ks.empty()) fail("eval: no K given");
+  for (int K : options.Ks)
+    if (K < 1 || K > options.predict.M)
+      fail("--k: K = " + std::to_string(K) + " must be between 1 and M = " +
+           std::to_string(options.predict.M));
+  if (options.stride < 1) fail("--stride: must be at least 1");
+  if (options.threads < 0) fail("--threads: must be at least 1 (or 0 for every core)");
+  if (options.shard_count < 1 || options.shard_index < 0 ||
+      options.shard_index >= options.shard_count)
+    fail("--shard: expected i/n with 0 <= i < n, got " + std::to_string(options.shard_index) +
+         "/" + std::to_string(options.shard_count));
+  if (!(options.input_scale > 0) || !std::isfinite(options.input_scale))
+    fail("--input-scale: expected a factor > 0, got " + std::to_string(options.input_scale));
+  PredictOptions po = options.predict;
+  po.record_trace = false;
+  po.threads = 1;  // parallel over agents instead: no team start-up per denoiser call
+  po.select.K = *std::max_element(options.Ks.begin(), options.Ks.end());
+  validate_options(po, config);
+
+  WindowSpec spec;
+  spec.T_p = config.T_p;
+  spec.T_f = config.T_f;
+  spec.neighbour_radius = config.neighbour_radius;
+  std::vector<int> chosen;
+  for (int i = 0, position = 0; i < static_cast<int>(windows.size()); i += options.stride) {
+    if (options.limit > 0 && position >= options.limit) break;
+    if (position % options.shard_count == options.shard_index) chosen.push_back(i);
+    ++position;
+  }
+
+  const double scale = options.input_scale;
+  const std::vector<Scene> scaled = scale != 1.0 ? scaled_scenes(scenes, scale) : std::vector<Scene>{};
+  const std::vector<Scene>& model_scenes = scale != 1.0 ? scaled : scenes;
+
+  std::vector<SelectOptions> selections = {po.select};
+  for (SelectOptions so : options.extra_selections) {
+    so.K = po.select.K;
+    selections.push_back(so);
+  }
+
+  const int hardware = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  const int threads = std::max(
+      1, std::min(options.threads > 0 ? options.threads : hardware, static_cast<int>(chosen.size())));
+  std::vector<AgentEval> results(chosen.size());
+  std::vector<char> measured(chosen.size(), 0);
+  std::atomic<size_t> next{0};
+  std::atomic<int> done{0};
+  std::mutex progress_mutex;
+  std::exception_ptr first_error;
+  std::atomic<bool> failed{false};
+  const auto work = [&] {
+    for (;;) {
+      if (failed || (cancel && cancel->load())) return;
+      const size_t n = next.fetch_add(1);
+      if (n >= chosen.size()) return;
+      try {
+        measured[n] = evaluate_agent(model, model_scenes, windows[chosen[n]], chosen[n], spec, po,
+                                     selections, options.Ks, scale, results[n]);
+      } catch (...) {
+        std::lock_guard<std::mutex> lock(progress_mutex);
+        if (!first_error) first_error = std::current_exception();
+        failed = true;
+        return;
+      }
+      const int finished = ++done;
+      if (progress) {
+        std::lock_guard<std::mutex> lock(progress_mutex);
+        progress(finished, static_cast<int>(chosen.size()));
+      }
+    }
+  };
+  if (threads == 1) {
+    work();
+  } else {
+    std::vector<std::thread> pool;
+    for (int t = 0; t < threads; ++t) pool.emplace_back(work);
+    for (std::thread& t : pool) t.join();
+  }
+  if (first_error) std::rethrow_exception(first_error);
+
+  std::vector<AgentEval> agents;
+  agents.reserve(chosen.size());
+  for (size_t n = 0; n < chosen.size(); ++n)
+    if (measured[n]) agents.push_back(std::move(results[n]));
+  EvalResult r = reduce_agent_evals(std::move(agents), selections, options.Ks);
+  r.threads = threads;
+  r.wall_seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  r.agents_per_second = r.wall_seconds > 0 ? r.agents / r.wall_seconds : 0;
+  return r;
+}
+
+}  // namespace dice

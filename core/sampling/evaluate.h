@@ -1,0 +1,99 @@
+// Evaluation over a dataset split: one prediction per agent, then the selection and metrics at
+// each K. Used by `dice eval` and by the viewer's failure finder.
+#pragma once
+
+#include <atomic>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "core/data/dataset.h"
+#include "core/sampling/predict.h"
+
+namespace dice {
+
+struct EvalOptions {
+  PredictOptions predict;            // M, steps, sampler, seed, threads, selector, ω, …
+  std::vector<int> Ks = {1, 5, 10, 20};
+  int limit = 0;                     // evaluate only the first `limit` agents (0 = all)
+  int stride = 1;                    // or every stride-th agent (spread over the split)
+  // More selections scored on the same samples (a sweep of ω or r costs no extra sampling).
+  // The first entry of EvalResult::selections is always predict.select.
+  std::vector<SelectOptions> extra_selections;
+  // MID's ETH convention: scene coordinates × input_scale before the model sees them, errors
+  // reported back in the recording's metres (÷ input_scale). 1 = off.
+  double input_scale = 1.0;
+  // Agents evaluated at once, one prediction per thread (0 = every core). The numbers do not
+  // depend on it: each agent's prediction is the same on any thread, and the means are summed
+  // in window order after all agents are done.
+  int threads = 0;
+  // Only every shard_count-th chosen window from offset shard_index (after stride and limit):
+  // n shards evaluated anywhere and merged (merge_agent_evals) give the unsharded numbers.
+  int shard_index = 0, shard_count = 1;
+};
+
+struct EvalAtK {
+  int K = 0;
+  double min_ade = 0, min_fde = 0;   // means over agents
+  double miss_rate = 0;              // MR_K: final point > 2 m for every kept trajectory
+  double miss_rate_max = 0;          // the max-pointwise variant
+  double regret = 0;                 // mean minFDE_K(kept) − minFDE_M(all)
+};
+
+struct SelectionEval {
+  SelectOptions select;              // K is the largest of EvalOptions::Ks
+  std::vector<EvalAtK> at_k;
+};
+
+// One agent's numbers at one K for one selection: what EvalAtK averages.
+struct AgentAtK {
+  double min_ade = 0, min_fde = 0, regret = 0;
+  bool miss = false, miss_max = false;
+};
+
+struct AgentEval {
+  int index = 0;                     // window index in the split
+  std::string scene;
+  int64_t agent = 0, frame = 0;
+  std::vector<double> min_ade, min_fde;  // per K, same order as EvalOptions::Ks
+  double oracle_ade = 0, oracle_fde = 0;
+  double rank_corr = 0;              // NaN when undefined
+  double centrality_rank_corr = 0;   // Spearman(centrality_scores, −ψ); NaN when undefined
+  double medoid_ade = 0, medoid_fde = 0;  // of the most central candidate
+  int oracle_rank = 0;               // score rank of the oracle (best-ψ) candidate, 0 = top
+  std::vector<std::vector<AgentAtK>> at;  // [selection][K], selections as in EvalResult
+};
+
+struct EvalResult {
+  std::vector<EvalAtK> at_k;              // of the first selection (predict.select)
+  std::vector<SelectionEval> selections;  // predict.select, then extra_selections
+  double oracle_ade = 0, oracle_fde = 0;  // best of all M
+  double mean_rank_corr = 0;              // over agents where it is defined
+  int rank_corr_agents = 0;
+  // The parameter-free reference (metrics.h centrality_scores): its mean rank correlation and
+  // the mean ADE/FDE of its top-1 (the medoid), beside the scorer's.
+  double mean_centrality_rank_corr = 0;
+  double medoid_ade = 0, medoid_fde = 0;
+  int agents = 0;
+  double wall_seconds = 0;
+  double agents_per_second = 0;
+  int threads = 1;                        // agents evaluated at once
+  std::vector<AgentEval> per_agent;       // in window order
+};
+
+using ProgressFn = std::function<void(int done, int total)>;
+
+// `progress` is called from the worker threads, one call at a time; `cancel`, when given and
+// set, stops the evaluation early (the result then holds the agents finished so far).
+EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
+                    const std::vector<SampleRef>& windows, const EvalOptions& options,
+                    const ProgressFn& progress = {}, const std::atomic<bool>* cancel = nullptr);
+
+// The means of EvalResult from per-agent numbers, summed in window order (sorted by index
+// here): evaluate() ends with it, and merging shards' agents with it gives exactly the
+// unsharded result. `selections` and `Ks` say what each AgentEval::at holds.
+EvalResult reduce_agent_evals(std::vector<AgentEval> agents,
+                              const std::vector<SelectOptions>& selections,
+                              const std::vector<int>& Ks);
+
+}  // namespace dice

@@ -1,0 +1,79 @@
+// One prediction for one agent: encoder → sampler (with its trace) → scorer → selector →
+// metrics. The CLI, the renderer and the viewer all call this; none of them recomputes a model
+// quantity. The trace JSON (docs/trace.md) is written from a Prediction.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "core/data/dataset.h"
+#include "core/sampling/diffusion.h"
+#include "core/data/frames.h"
+#include "core/sampling/metrics.h"
+#include "core/model/model.h"
+#include "core/sampling/select.h"
+
+namespace dice {
+
+struct SelectOptions {
+  SelectorKind selector = SelectorKind::nms;
+  int K = 20;
+  double omega = 1.0;             // NMS threshold, metres (tune on validation)
+  TrajDistance distance = TrajDistance::endpoint;
+  double cluster_radius = 1.0;    // clustering baseline ADE radius, metres
+  uint64_t seed = 0;              // for the random selector
+};
+
+struct PredictOptions {
+  int M = 100;                    // samples drawn
+  int steps = 10;                 // DDIM steps S (γ = H / S); DDPM walks all H
+  SamplerKind sampler = SamplerKind::ddim;
+  double eta_ddim = 0.0;
+  uint64_t seed = 0;
+  int threads = 1;
+  bool record_trace = true;
+  SelectOptions select;
+};
+
+// Throws Error naming the flag when options do not fit the model (K > M, γ not dividing H, …).
+void validate_options(const PredictOptions& options, const ModelConfig& config);
+
+struct PredictTiming {
+  double encoder_ms = 0, denoiser_ms = 0, scorer_ms = 0, selection_ms = 0, total_ms = 0;
+};
+
+struct Prediction {
+  ModelConfig config;
+  std::string model_source;       // file the model came from ("random" when generated)
+  PredictOptions options;
+  AgentSample sample;
+  AgentFrame frame;
+  ModelInput input;
+  std::vector<float> context;     // C, d_context values
+  SampleResult sampling;          // trace in model units (displacements / data_scale)
+  // Final samples as positions (M×T_f×2, metres): agent frame and world frame.
+  std::vector<float> traj_local, traj_world;
+  std::vector<float> scores;      // raw scorer output Ŝ
+  std::vector<float> probs;       // softmax(Ŝ)
+  Selection selection;
+  bool has_truth = false;
+  std::vector<float> truth_local, truth_world;  // T_f×2
+  AgentMetrics metrics;           // only when has_truth
+  PredictTiming timing;           // not part of the trace (it would break byte-identity)
+};
+
+Prediction predict(const DiceModel& model, const AgentSample& sample, const PredictOptions& options,
+                   const std::string& model_source = "");
+
+// Re-runs only the selection and the metrics (changing K, ω or the selector needs no sampling).
+void reselect(Prediction& prediction, const SelectOptions& select);
+
+// Model units (M×T×2 displacements / data_scale) → positions in metres, agent or world frame.
+std::vector<float> model_units_to_local(const std::vector<float>& y, int M, int T, double scale);
+std::vector<float> local_to_world(const std::vector<float>& local, const AgentFrame& frame);
+
+std::string prediction_to_trace_json(const Prediction& prediction);
+void write_trace(const Prediction& prediction, const std::string& path);  // atomic
+
+}  // namespace dice

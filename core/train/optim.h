@@ -1,0 +1,54 @@
+// AdamW (Loshchilov & Hutter: decoupled weight decay), global-norm gradient clipping and the
+// learning-rate schedule, over flat float buffers so it needs nothing from the model.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "core/io/safetensors.h"
+
+namespace dice {
+
+struct ParamRef {
+  std::string name;
+  float* value = nullptr;
+  float* grad = nullptr;
+  size_t size = 0;
+  bool decay = true;  // weight matrices decay; biases, norms and learned tokens do not
+};
+
+struct AdamWConfig {
+  double lr = 5e-4;
+  double beta1 = 0.9, beta2 = 0.999, eps = 1e-8;
+  double weight_decay = 1e-4;
+  double clip_norm = 1.0;  // ≤ 0: no clipping
+};
+
+// Linear warm-up for `warmup` steps, then cosine from lr down to lr·final_fraction at `total`.
+double scheduled_lr(double lr, int64_t step, int64_t warmup, int64_t total, double final_fraction = 0.01);
+
+class AdamW {
+ public:
+  AdamW(const AdamWConfig& config, std::vector<ParamRef> params);
+
+  // Scales all gradients so their global L2 norm is at most clip_norm; returns the norm before.
+  double clip_gradients();
+  void step(double lr);
+  void zero_grad();
+  int64_t steps_taken() const { return t_; }
+  const std::vector<ParamRef>& params() const { return params_; }
+
+  // Moments as tensors "adam.m.<name>" / "adam.v.<name>" plus the step count in metadata, so a
+  // checkpoint restores the optimiser exactly.
+  void save_state(TensorFile& out) const;
+  void load_state(const TensorFile& in, const std::string& source_name);
+
+ private:
+  AdamWConfig config_;
+  std::vector<ParamRef> params_;
+  std::vector<std::vector<float>> m_, v_;
+  int64_t t_ = 0;
+};
+
+}  // namespace dice

@@ -1,0 +1,617 @@
+#include "core/train/train.h"
+
+#include "core/io/json_strict.h"
+
+#include <algorithm>
+#include <cerrno>
+#include <cstdlib>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sys/stat.h>
+
+#include "core/sampling/diffusion.h"
+#include "core/data/frames.h"
+#include "core/io/json_strict.h"
+#include "core/sampling/metrics.h"
+#include "core/train/optim.h"
+#include "core/sampling/predict.h"
+#include "core/base/rng.h"
+#include "core/io/safetensors.h"
+#include "core/train/train_graph.h"
+
+namespace dice {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using nlohmann::json;
+
+double seconds_since(Clock::time_point t) {
+  return std::chrono::duration<double>(Clock::now() - t).count();
+}
+
+bool file_exists(const std::string& path) {
+  struct stat st;
+  return ::stat(path.c_str(), &st) == 0;
+}
+
+// Every n-th window so a limited run still sees the whole split, not its first recording.
+std::vector<SampleRef> spread(const std::vector<SampleRef>& all, int limit) {
+  if (limit <= 0 || static_cast<int>(all.size()) <= limit) return all;
+  std::vector<SampleRef> out;
+  const double step = double(all.size()) / limit;
+  for (int i = 0; i < limit; ++i) out.push_back(all[static_cast<size_t>(i * step)]);
+  return out;
+}
+
+struct AgentSet {
+  std::vector<ModelInput> inputs;  // agent frame, metres, with y
+};
+
+AgentSet load_agents(const TrainOptions& o, Split split, const ModelConfig& c, int limit) {
+  std::vector<Scene> scenes;
+  if (!o.scene.empty()) {
+    scenes.push_back(read_scene_json(o.scene));
+  } else {
+    scenes = load_split(o.data_dir, o.fold, split);
+  }
+  WindowSpec spec;
+  spec.T_p = c.T_p;
+  spec.T_f = c.T_f;
+  spec.neighbour_radius = c.neighbour_radius;
+  spec.require_future = true;
+  const std::vector<SampleRef> refs = spread(enumerate_windows(scenes, spec), limit);
+  AgentSet set;
+  set.inputs.reserve(refs.size());
+  for (const SampleRef& r : refs) {
+    const AgentSample s = build_sample(scenes, r, spec);
+    set.inputs.push_back(make_model_input(s, make_agent_frame(s.history)));
+  }
+  if (set.inputs.empty())
+    fail(std::string("no ") + split_name(split) + " windows of " + std::to_string(c.T_p + c.T_f) +
+         " steps in " + (o.scene.empty() ? o.fold : o.scene));
+  return set;
+}
+
+// The fixed divisor of y: the RMS of every future displacement component in the training set,
+// so the diffusion sees unit-scale data whatever the dataset's units and frame rate.
+double rms_displacement(const AgentSet& set) {
+  double sq = 0;
+  size_t n = 0;
+  for (const ModelInput& in : set.inputs) {
+    for (int i = 0; i < in.y.size(); ++i) sq += double(in.y.data()[i]) * in.y.data()[i];
+    n += in.y.size();
+  }
+  const double rms = n ? std::sqrt(sq / n) : 1.0;
+  return rms > 1e-6 ? rms : 1.0;
+}
+
+json options_fingerprint(const TrainOptions& o, int epochs) {
+  return {{"stage", o.stage == TrainStage::denoiser ? "denoiser" : "scorer"},
+          {"fold", o.fold},
+          {"scene", o.scene},
+          {"config", o.config},
+          {"init", o.init},
+          {"epochs", epochs},
+          {"batch", o.batch},
+          {"lr", o.lr},
+          {"weight_decay", o.weight_decay},
+          {"clip", o.clip},
+          {"warmup", o.warmup},
+          {"seed", o.seed},
+          {"limit", o.limit},
+          {"val_limit", o.val_limit},
+          {"samples", o.samples},
+          {"steps", o.steps},
+          {"tau", o.tau},
+          {"scorer_offsets", o.scorer_offsets}};
+}
+
+using RunState = TrainState;
+
+void save_checkpoint(const std::string& path, const ParamSet& params, const AdamW& opt,
+                     const RunState& s, const json& fingerprint) {
+  TensorFile f = params.to_tensor_file();
+  opt.save_state(f);
+  f.metadata["format"] = "dice-checkpoint-v1";
+  f.metadata["train_options"] = fingerprint.dump();
+  f.metadata["train_state"] = json{{"epoch", s.epoch},
+                                   {"step_in_epoch", s.step_in_epoch},
+                                   {"global_step", s.global_step},
+                                   {"data_rng", std::to_string(s.data_rng)},
+                                   {"dropout_rng", std::to_string(s.dropout_rng)},
+                                   {"elapsed", s.elapsed},
+                                   {"last_val", s.last_val}}
+                                  .dump();
+  write_safetensors(f, path);
+}
+
+// The run position of a checkpoint, every field range-checked against this run: the resumed
+// loop indexes the epoch's agent order with step_in_epoch, so a value out of range would read
+// past it.
+}  // namespace
+
+TrainState parse_train_state(const std::string& text, const std::string& path, int epochs,
+                             int64_t steps_per_epoch) {
+  const std::string where = path + ": train_state";
+  const json st = parse_json_strict(text, where);
+  if (!st.is_object()) fail(where + ": expected a JSON object");
+  const auto field = [&](const char* key) -> const json& {
+    const auto it = st.find(key);
+    if (it == st.end()) fail(where + "." + key + ": missing");
+    return *it;
+  };
+  const auto integer = [&](const char* key, int64_t lo, int64_t hi) {
+    const json& v = field(key);
+    if (!v.is_number_integer() || (v.is_number_unsigned() && v.get<uint64_t>() > uint64_t(hi)) ||
+        v.get<int64_t>() < lo || v.get<int64_t>() > hi)
+      fail(where + "." + key + ": expected an integer in [" + std::to_string(lo) + ", " +
+           std::to_string(hi) + "] for this run, found " + json_snippet(v));
+    return v.get<int64_t>();
+  };
+  const auto seed = [&](const char* key) {
+    const json& v = field(key);
+    const std::string digits = v.is_string() ? v.get<std::string>() : "";
+    if (digits.empty() || digits.size() > 20 ||
+        digits.find_first_not_of("0123456789") != std::string::npos)
+      fail(where + "." + key + ": expected a decimal 64-bit state, found " + json_snippet(v));
+    errno = 0;
+    const unsigned long long value = std::strtoull(digits.c_str(), nullptr, 10);
+    if (errno == ERANGE) fail(where + "." + key + ": " + digits + " does not fit 64 bits");
+    return static_cast<uint64_t>(value);
+  };
+  const auto real = [&](const char* key, double lo) {
+    const json& v = field(key);
+    if (!v.is_number() || !std::isfinite(v.get<double>()) || v.get<double>() < lo)
+      fail(where + "." + key + ": expected a finite number ≥ " + std::to_string(lo) +
+           ", found " + json_snippet(v));
+    return v.get<double>();
+  };
+  RunState s;
+  s.epoch = static_cast<int>(integer("epoch", 0, epochs));
+  s.step_in_epoch = integer("step_in_epoch", 0, steps_per_epoch);
+  s.global_step = integer("global_step", 0, static_cast<int64_t>(epochs) * steps_per_epoch);
+  s.data_rng = seed("data_rng");
+  s.dropout_rng = seed("dropout_rng");
+  s.elapsed = real("elapsed", 0);
+  s.last_val = real("last_val", -1e300);
+  return s;
+}
+
+namespace {
+
+// Restores params, optimiser and state; the flags must match the ones the checkpoint was
+// written with, or the resumed run would not be the same run.
+RunState load_checkpoint(const std::string& path, ParamSet& params, AdamW& opt,
+                         const json& fingerprint, int epochs, int64_t steps_per_epoch) {
+  const TensorFile f = read_safetensors(path);
+  auto meta = [&](const std::string& key) {
+    auto it = f.metadata.find(key);
+    if (it == f.metadata.end()) fail(path + ": not a dice training checkpoint (no " + key + ")");
+    return it->second;
+  };
+  if (meta("format") != "dice-checkpoint-v1")
+    fail(path + ": not a dice training checkpoint (format " + meta("format") + ")");
+  const json saved = parse_json_strict(meta("train_options"), path + ": train_options");
+  if (!saved.is_object()) fail(path + ": train_options: expected a JSON object");
+  for (auto it = fingerprint.begin(); it != fingerprint.end(); ++it) {
+    if (!saved.contains(it.key()) || saved[it.key()] != it.value())
+      fail(path + ": was written with " + it.key() + " = " +
+           (saved.contains(it.key()) ? json_snippet(saved[it.key()]) : "(none)") +
+           ", this run has " + json_snippet(it.value()) +
+           "; pass the same flags to resume, or start without --resume");
+  }
+  TensorFile weights;
+  weights.metadata = f.metadata;
+  for (const auto& entry : f.tensors)
+    if (entry.first.rfind("adam.", 0) != 0) weights.tensors[entry.first] = entry.second;
+  ParamSet restored = ParamSet::from_tensors(params.config, weights, path);
+  params.values = restored.values;
+  opt.load_state(f, path);
+  return parse_train_state(meta("train_state"), path, epochs, steps_per_epoch);
+}
+
+class JsonLog {
+ public:
+  explicit JsonLog(const std::string& path) : out_(path, std::ios::app) {
+    if (!out_) fail(path + ": cannot open the training log for appending");
+  }
+  void write(const json& j) {
+    out_ << j.dump() << "\n";
+    out_.flush();
+  }
+
+ private:
+  std::ofstream out_;
+};
+
+std::vector<int> epoch_order(size_t n, uint64_t seed, int epoch) {
+  std::vector<int> order(n);
+  for (size_t i = 0; i < n; ++i) order[i] = static_cast<int>(i);
+  Rng rng(hash_key(seed, 0x5eed0f0e7c4ull, static_cast<uint64_t>(epoch)));
+  for (size_t i = n; i > 1; --i) std::swap(order[i - 1], order[rng.below(i)]);
+  return order;
+}
+
+// Fills a stage-1 batch: y0 from the inputs, η ~ U{1..H} and ε ~ N(0, I) from rng.
+void fill_denoiser_batch(DenoiserBatch& b, const AgentSet& set, const int* idx, int n,
+                         const ModelConfig& c, Rng& rng) {
+  const int T = c.T_f;
+  b.inputs.resize(n);
+  b.y0.resize(static_cast<size_t>(n) * T * 2);
+  b.eta.resize(n);
+  b.eps.resize(b.y0.size());
+  const float inv_scale = static_cast<float>(1.0 / c.data_scale);
+  for (int i = 0; i < n; ++i) {
+    const ModelInput& in = set.inputs[idx[i]];
+    b.inputs[i] = &in;
+    for (int k = 0; k < T * 2; ++k) b.y0[i * T * 2 + k] = in.y.data()[k] * inv_scale;
+    b.eta[i] = 1 + static_cast<int>(rng.below(static_cast<uint64_t>(c.H)));
+    for (int k = 0; k < T * 2; ++k) b.eps[i * T * 2 + k] = static_cast<float>(rng.normal());
+  }
+}
+
+double validation_loss_denoiser(DenoiserTrainGraph& graph, const ParamSet& params,
+                                const AgentSet& val, const ModelConfig& c, uint64_t seed, int batch) {
+  // Fixed η and ε (same seed every time), so epochs compare on the same draws.
+  Rng rng(hash_key(seed, 0x7a1ull, 0));
+  DenoiserBatch b;
+  std::vector<int> idx(val.inputs.size());
+  for (size_t i = 0; i < idx.size(); ++i) idx[i] = static_cast<int>(i);
+  double sum = 0;
+  size_t count = 0;
+  for (size_t s = 0; s < idx.size(); s += batch) {
+    const int n = static_cast<int>(std::min<size_t>(batch, idx.size() - s));
+    fill_denoiser_batch(b, val, idx.data() + s, n, c, rng);
+    sum += graph.forward(params, b) * n;
+    count += n;
+  }
+  return count ? sum / count : 0.0;
+}
+
+// ---- stage 2: candidates drawn once from the frozen stage-1 model ----
+
+struct CandidateSet {
+  int M = 0, T = 0, dc = 0;
+  std::vector<float> context;  // A×dc
+  std::vector<float> traj;     // A×M×T×2 agent-frame positions
+  std::vector<float> target;   // A×M
+  std::vector<float> truth;    // A×T×2
+  size_t agents() const { return dc ? context.size() / dc : 0; }
+};
+
+// Draws (or reads back) the candidates of `set` in chunks under `dir`, so an interrupted run
+// keeps every chunk it finished.
+CandidateSet draw_candidates(const DiceModel& model, const AgentSet& set, const TrainOptions& o,
+                             const std::string& dir, const std::string& tag,
+                             const TrainProgressFn& progress) {
+  const ModelConfig& c = model.config();
+  const int M = o.samples, T = c.T_f, dc = c.d_context;
+  CandidateSet cs;
+  cs.M = M;
+  cs.T = T;
+  cs.dc = dc;
+  const size_t A = set.inputs.size();
+  cs.context.resize(A * dc);
+  cs.traj.resize(A * M * T * 2);
+  cs.truth.resize(A * T * 2);
+  cs.target.resize(A * M);
+  ::mkdir(dir.c_str(), 0755);
+  const size_t chunk = 256;
+  const Schedule schedule = Schedule::linear(c.H, c.beta_1, c.beta_H);
+  SamplerConfig sc;
+  sc.kind = SamplerKind::ddim;
+  if (c.H % o.steps != 0) fail("--steps: γ = H/S must be an integer (H = " + std::to_string(c.H) + ")");
+  sc.gamma = c.H / o.steps;
+  sc.M = M;
+  sc.T = T;
+  sc.record_trace = false;
+  const auto start = Clock::now();
+  for (size_t first = 0, ci = 0; first < A; first += chunk, ++ci) {
+    const size_t n = std::min(chunk, A - first);
+    const std::string path = dir + "/" + tag + "_" + std::to_string(ci) + ".safetensors";
+    const std::string key = json{{"init", o.init}, {"samples", M}, {"steps", o.steps},
+                                 {"seed", o.seed}, {"first", first}, {"count", n}}
+                                .dump();
+    bool loaded = false;
+    if (file_exists(path)) {
+      const TensorFile f = read_safetensors(path);
+      auto it = f.metadata.find("key");
+      if (it != f.metadata.end() && it->second == key) {
+        std::copy(f.tensors.at("context").data.begin(), f.tensors.at("context").data.end(),
+                  cs.context.begin() + first * dc);
+        std::copy(f.tensors.at("traj").data.begin(), f.tensors.at("traj").data.end(),
+                  cs.traj.begin() + first * M * T * 2);
+        loaded = true;
+      }
+    }
+    if (!loaded) {
+      for (size_t a = first; a < first + n; ++a) {
+        const ModelInput& in = set.inputs[a];
+        float* ctx = cs.context.data() + a * dc;
+        model.encode(in, ctx);
+        sc.seed = hash_key(o.seed, 0xca4d1da7e5ull, a);
+        const SampleResult r = run_sampler(schedule, sc, [&](const float* y, int m, int eta, float* eps) {
+          model.denoise(y, m, eta, ctx, eps, o.threads);
+        });
+        const std::vector<float> local = model_units_to_local(r.y0, M, T, c.data_scale);
+        std::copy(local.begin(), local.end(), cs.traj.begin() + a * M * T * 2);
+      }
+      TensorFile f;
+      f.metadata["key"] = key;
+      f.tensors["context"] = Tensor{{static_cast<int64_t>(n), dc},
+                                    std::vector<float>(cs.context.begin() + first * dc,
+                                                       cs.context.begin() + (first + n) * dc)};
+      f.tensors["traj"] = Tensor{{static_cast<int64_t>(n), M, T, 2},
+                                 std::vector<float>(cs.traj.begin() + first * M * T * 2,
+                                                    cs.traj.begin() + (first + n) * M * T * 2)};
+      write_safetensors(f, path);
+    }
+    if (progress) {
+      const double rate = (first + n) / std::max(1e-9, seconds_since(start));
+      progress(-1, 0, static_cast<int64_t>(first + n), static_cast<int64_t>(A), 0.0, rate);
+    }
+  }
+  for (size_t a = 0; a < A; ++a) {
+    const std::vector<Vec2> truth = displacements_to_local_positions(set.inputs[a].y.data(), T);
+    for (int t = 0; t < T; ++t) {
+      cs.truth[a * T * 2 + t * 2] = static_cast<float>(truth[t].x());
+      cs.truth[a * T * 2 + t * 2 + 1] = static_cast<float>(truth[t].y());
+    }
+    const std::vector<float> target = scorer_target(cs.traj.data() + a * M * T * 2, M, T,
+                                                    cs.truth.data() + a * T * 2, c.lambda, c.tau);
+    std::copy(target.begin(), target.end(), cs.target.begin() + a * M);
+  }
+  return cs;
+}
+
+void fill_scorer_batch(ScorerBatch& b, const CandidateSet& cs, const int* idx, int n) {
+  const int M = cs.M, T = cs.T, dc = cs.dc;
+  b.B = n;
+  b.M = M;
+  b.context.resize(static_cast<size_t>(n) * dc);
+  b.traj.resize(static_cast<size_t>(n) * M * T * 2);
+  b.target.resize(static_cast<size_t>(n) * M);
+  for (int i = 0; i < n; ++i) {
+    const size_t a = idx[i];
+    std::copy_n(cs.context.data() + a * dc, dc, b.context.data() + i * dc);
+    std::copy_n(cs.traj.data() + a * M * T * 2, M * T * 2, b.traj.data() + size_t(i) * M * T * 2);
+    std::copy_n(cs.target.data() + a * M, M, b.target.data() + size_t(i) * M);
+  }
+}
+
+struct ScorerValidation {
+  double loss = 0, rank_corr = 0;
+};
+
+ScorerValidation validate_scorer(ScorerTrainGraph& graph, const ParamSet& params,
+                                 const CandidateSet& cs, double lambda, int batch) {
+  ScorerBatch b;
+  ScorerValidation v;
+  std::vector<int> idx(cs.agents());
+  for (size_t i = 0; i < idx.size(); ++i) idx[i] = static_cast<int>(i);
+  int corr_n = 0;
+  const int M = cs.M, T = cs.T;
+  for (size_t s = 0; s < idx.size(); s += batch) {
+    const int n = static_cast<int>(std::min<size_t>(batch, idx.size() - s));
+    fill_scorer_batch(b, cs, idx.data() + s, n);
+    v.loss += graph.forward(params, b) * n;
+    const std::vector<float>& scores = graph.last_scores();
+    for (int i = 0; i < n; ++i) {
+      const size_t a = idx[s + i];
+      std::vector<double> sc(M), neg_psi(M);
+      for (int j = 0; j < M; ++j) {
+        sc[j] = scores[size_t(i) * M + j];
+        neg_psi[j] = -psi(cs.traj.data() + (a * M + j) * T * 2, cs.truth.data() + a * T * 2, T, lambda);
+      }
+      const double r = spearman(sc, neg_psi);
+      if (std::isfinite(r)) {
+        v.rank_corr += r;
+        ++corr_n;
+      }
+    }
+  }
+  if (!idx.empty()) v.loss /= idx.size();
+  v.rank_corr = corr_n ? v.rank_corr / corr_n : NAN;
+  return v;
+}
+
+ModelConfig stage1_config(const std::string& which) {
+  if (which == "tiny") return ModelConfig::tiny();
+  if (which == "paper") return ModelConfig::paper();
+  return ModelConfig::from_json_text(read_file(which, kMaxConfigFileBytes), which);
+}
+
+}  // namespace
+
+TrainStage parse_stage(const std::string& name) {
+  if (name == "denoiser") return TrainStage::denoiser;
+  if (name == "scorer") return TrainStage::scorer;
+  fail("--stage: expected denoiser or scorer, got '" + name + "'");
+}
+
+TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
+  const auto start = Clock::now();
+  if (o.out.empty()) fail("--out: required");
+  if (o.scene.empty() && (o.data_dir.empty() || o.fold.empty()))
+    fail("training data: pass --data DIR --fold F (or --scene FILE)");
+  if (o.batch < 1) fail("--batch: must be at least 1");
+  if (!(o.lr > 0)) fail("--lr: must be > 0");
+  const bool stage1 = o.stage == TrainStage::denoiser;
+  const int epochs = o.epochs > 0 ? o.epochs : (stage1 ? 80 : 20);
+  const std::string ckpt = o.out + ".ckpt";
+  JsonLog log(o.out + ".log.jsonl");
+
+  // The model: a fresh config for stage 1, the stage-1 weights for stage 2.
+  ParamSet params;
+  AgentSet train_set, val_set;
+  if (stage1) {
+    ModelConfig c = stage1_config(o.config);
+    train_set = load_agents(o, Split::train, c, o.limit);
+    c.data_scale = rms_displacement(train_set);  // deterministic, so a resumed run agrees
+    if (!o.scene.empty()) c.dt = read_scene_json(o.scene).dt;
+    c.name = "dice-" + (o.scene.empty() ? o.fold : std::string("scene")) + "-" + o.config;
+    params = ParamSet::from_model(DiceModel::random(c, o.seed));
+  } else {
+    if (o.init.empty()) fail("--init: stage 2 needs the stage-1 weights (dice train --stage denoiser)");
+    params = ParamSet::from_model(DiceModel::load(o.init));
+    if (o.tau > 0) params.config.tau = o.tau;  // the written weights record the τ they were trained with
+    if (o.scorer_offsets && !params.config.scorer_offsets) {
+      // Wider scorer inputs: a freshly initialised scorer on the frozen stage-1 tensors.
+      ModelConfig wide = params.config;
+      wide.scorer_offsets = true;
+      ParamSet fresh = ParamSet::from_model(DiceModel::random(wide, o.seed));
+      for (size_t i = 0; i < fresh.specs.size(); ++i)
+        if (fresh.specs[i].name.rfind("scorer.", 0) != 0)
+          fresh.values[i] = params.values[params.index(fresh.specs[i].name)];
+      params = std::move(fresh);
+    }
+    train_set = load_agents(o, Split::train, params.config, o.limit);
+  }
+  const ModelConfig& c = params.config;
+  val_set = o.scene.empty() ? load_agents(o, Split::val, c, o.val_limit) : train_set;
+  if (o.scene.empty() == false && o.val_limit > 0 && static_cast<int>(val_set.inputs.size()) > o.val_limit)
+    val_set.inputs.resize(o.val_limit);
+
+  AdamWConfig ac;
+  ac.lr = o.lr;
+  ac.weight_decay = o.weight_decay;
+  ac.clip_norm = o.clip;
+  AdamW opt(ac, params.refs(stage1 ? std::vector<std::string>{"encoder.", "denoiser."}
+                                   : std::vector<std::string>{"scorer."}));
+  const json fingerprint = options_fingerprint(o, epochs);
+  RunState state;
+  state.data_rng = hash_key(o.seed, 0xda7aull, 0);
+  state.dropout_rng = hash_key(o.seed, 0xd80900ull, 0);
+  const size_t A = train_set.inputs.size();
+  const int64_t steps_per_epoch = static_cast<int64_t>((A + o.batch - 1) / o.batch);
+  if (o.resume && file_exists(ckpt)) {
+    state = load_checkpoint(ckpt, params, opt, fingerprint, epochs, steps_per_epoch);
+    log.write({{"event", "resume"}, {"epoch", state.epoch}, {"global_step", state.global_step}});
+  } else {
+    log.write({{"event", "start"}, {"stage", stage1 ? "denoiser" : "scorer"}, {"options", fingerprint},
+               {"train_agents", train_set.inputs.size()}, {"val_agents", val_set.inputs.size()},
+               {"data_scale", c.data_scale}});
+  }
+
+  const int64_t total_steps = steps_per_epoch * epochs;
+  TrainReport report;
+  auto last_ckpt = Clock::now();
+  const double elapsed_before = state.elapsed;
+  auto checkpoint = [&]() {
+    state.elapsed = elapsed_before + seconds_since(start);
+    save_checkpoint(ckpt, params, opt, state, fingerprint);
+    last_ckpt = Clock::now();
+  };
+
+  std::unique_ptr<DenoiserTrainGraph> dgraph;
+  std::unique_ptr<ScorerTrainGraph> sgraph;
+  CandidateSet train_cands, val_cands;
+  if (stage1) {
+    dgraph = std::make_unique<DenoiserTrainGraph>(c, o.threads);
+  } else {
+    const DiceModel frozen = params.to_model();
+    const std::string dir = o.out + ".samples";
+    train_cands = draw_candidates(frozen, train_set, o, dir, "train", progress);
+    val_cands = draw_candidates(frozen, val_set, o, dir, "val", progress);
+    sgraph = std::make_unique<ScorerTrainGraph>(c, o.threads);
+  }
+
+  DenoiserBatch dbatch;
+  ScorerBatch sbatch;
+  int64_t agents_done = 0;
+  const auto loop_start = Clock::now();
+  auto last_progress = Clock::now();
+  bool stopped = false;
+  while (state.epoch < epochs && !stopped) {
+    const std::vector<int> order = epoch_order(A, o.seed, state.epoch);
+    double loss_sum = 0;
+    int64_t loss_n = 0;
+    for (; state.step_in_epoch < steps_per_epoch; ++state.step_in_epoch) {
+      const size_t first = static_cast<size_t>(state.step_in_epoch) * o.batch;
+      const int n = static_cast<int>(std::min<size_t>(o.batch, A - first));
+      Rng dropout(state.dropout_rng);
+      double loss;
+      if (stage1) {
+        Rng data(state.data_rng);
+        fill_denoiser_batch(dbatch, train_set, order.data() + first, n, c, data);
+        state.data_rng = data.state;
+        loss = dgraph->forward_backward(params, dbatch, true, dropout);
+      } else {
+        fill_scorer_batch(sbatch, train_cands, order.data() + first, n);
+        loss = sgraph->forward_backward(params, sbatch, true, dropout);
+      }
+      state.dropout_rng = dropout.state;
+      if (!std::isfinite(loss))
+        fail("training diverged at epoch " + std::to_string(state.epoch) + " step " +
+             std::to_string(state.step_in_epoch) + " (loss " + std::to_string(loss) +
+             "); lower --lr or resume from the last checkpoint");
+      const double grad_norm = opt.clip_gradients();
+      const double lr = scheduled_lr(o.lr, state.global_step, o.warmup, total_steps);
+      opt.step(lr);
+      opt.zero_grad();
+      ++state.global_step;
+      agents_done += n;
+      loss_sum += loss * n;
+      loss_n += n;
+      const double rate = agents_done / std::max(1e-9, seconds_since(loop_start));
+      if (state.global_step % 50 == 0)
+        log.write({{"epoch", state.epoch}, {"step", state.step_in_epoch}, {"global_step", state.global_step},
+                   {"loss", loss}, {"lr", lr}, {"grad_norm", grad_norm}, {"agents_per_s", rate}});
+      if (progress && seconds_since(last_progress) > 0.5) {
+        progress(state.epoch, epochs, state.step_in_epoch + 1, steps_per_epoch, loss_sum / loss_n, rate);
+        last_progress = Clock::now();
+      }
+      const bool out_of_time = o.max_seconds > 0 && seconds_since(start) > o.max_seconds;
+      const bool step_limit = o.stop_after_steps > 0 && state.global_step >= o.stop_after_steps;
+      if (out_of_time || step_limit) {
+        ++state.step_in_epoch;
+        checkpoint();
+        log.write({{"event", "stop"}, {"epoch", state.epoch}, {"global_step", state.global_step}});
+        stopped = true;
+        break;
+      }
+      if (seconds_since(last_ckpt) > o.checkpoint_seconds) {
+        ++state.step_in_epoch;
+        checkpoint();
+        --state.step_in_epoch;
+      }
+    }
+    if (stopped && state.step_in_epoch < steps_per_epoch) break;
+    // epoch done: validate, log, checkpoint at the epoch boundary
+    const double train_loss = loss_n ? loss_sum / loss_n : 0.0;
+    json entry = {{"event", "epoch"}, {"epoch", state.epoch}, {"train_loss", train_loss}};
+    if (stage1) {
+      state.last_val = validation_loss_denoiser(*dgraph, params, val_set, c, o.seed, o.batch);
+      entry["val_loss"] = state.last_val;
+    } else {
+      const ScorerValidation v = validate_scorer(*sgraph, params, val_cands, c.lambda, o.batch);
+      state.last_val = v.loss;
+      entry["val_loss"] = v.loss;
+      entry["val_rank_corr"] = std::isfinite(v.rank_corr) ? json(v.rank_corr) : json(nullptr);
+    }
+    entry["seconds"] = elapsed_before + seconds_since(start);
+    log.write(entry);
+    report.last_train_loss = train_loss;
+    ++state.epoch;
+    state.step_in_epoch = 0;
+    checkpoint();
+    if (stopped) break;
+  }
+  report.epoch = state.epoch;
+  report.global_step = state.global_step;
+  report.last_val_loss = state.last_val;
+  report.seconds = seconds_since(start);
+  report.agents_per_second = agents_done / std::max(1e-9, seconds_since(loop_start));
+  if (state.epoch >= epochs) {
+    params.to_model().save(o.out);
+    report.finished = true;
+    log.write({{"event", "finished"}, {"epochs", epochs}, {"global_step", state.global_step},
+               {"val_loss", state.last_val}, {"seconds", elapsed_before + report.seconds}});
+  }
+  return report;
+}
+
+}  // namespace dice

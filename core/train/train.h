@@ -1,0 +1,77 @@
+// The two training stages of paper §III-F as resumable runs: stage 1 trains encoder + denoiser
+// on the ε-MSE of eq. 11, stage 2 trains the scorer on the frozen stage 1 with M DDIM samples
+// per agent drawn once and cached. Checkpoints (weights, optimiser, RNG, position in the epoch)
+// are written atomically; a resumed run reaches the same weights as an uninterrupted one.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "core/data/dataset.h"
+#include "core/model/model.h"
+
+namespace dice {
+
+enum class TrainStage { denoiser, scorer };
+TrainStage parse_stage(const std::string& name);  // "denoiser" | "scorer"
+
+struct TrainOptions {
+  TrainStage stage = TrainStage::denoiser;
+  // data: an ETH/UCY fold, or a scene file (tests, synthetic data)
+  std::string data_dir, fold, scene;
+  std::string out;         // final weights; the checkpoint is out + ".ckpt", the log out + ".log.jsonl"
+  bool resume = false;
+  std::string config = "paper";  // stage 1: tiny | paper | a JSON config file
+  std::string init;              // stage 2: the stage-1 weights file
+  int epochs = 0;                // 0: the paper's 80 (stage 1) / 20 (stage 2)
+  int batch = 32;
+  double lr = 5e-4, weight_decay = 1e-4, clip = 1.0;
+  int warmup = 200;              // optimiser steps of linear warm-up
+  uint64_t seed = 0;
+  int threads = 1;
+  double checkpoint_seconds = 120;
+  double max_seconds = 0;        // > 0: checkpoint and stop after this long (resume later)
+  int64_t stop_after_steps = 0;  // > 0: checkpoint and stop after this many optimiser steps
+  int limit = 0;                 // use only the first N training agents (evenly spread)
+  int val_limit = 1000;          // validation agents (evenly spread)
+  // stage 2
+  int samples = 100;             // M candidates per agent
+  int steps = 10;                // DDIM steps used to draw them
+  double tau = 0;                // > 0: scorer target temperature τ in metres (else the config's)
+  bool scorer_offsets = false;   // stage 2: give the scorer the candidates' offsets from their mean
+};
+
+struct TrainReport {
+  bool finished = false;   // all epochs done and the final weights written
+  int epoch = 0;           // epochs completed
+  int64_t global_step = 0;
+  double last_train_loss = 0, last_val_loss = 0;
+  double seconds = 0;      // wall time of this invocation
+  double agents_per_second = 0;
+};
+
+// Called about once a second with (epoch, step in epoch, steps per epoch, running loss,
+// agents/s), so the CLI can draw a progress bar.
+using TrainProgressFn =
+    std::function<void(int epoch, int epochs, int64_t step, int64_t steps, double loss, double rate)>;
+
+TrainReport train(const TrainOptions& options, const TrainProgressFn& progress = {});
+
+// Where a run stands, as a checkpoint's "train_state" metadata records it.
+struct TrainState {
+  int epoch = 0;
+  int64_t step_in_epoch = 0;
+  int64_t global_step = 0;
+  uint64_t data_rng = 0, dropout_rng = 0;
+  double elapsed = 0;
+  double last_val = 0;
+};
+
+// Parses "train_state" strictly, each field range-checked against the run that resumes it
+// (epoch ≤ epochs, step_in_epoch ≤ steps_per_epoch, ...); errors name `source` and the field.
+TrainState parse_train_state(const std::string& text, const std::string& source, int epochs,
+                             int64_t steps_per_epoch);
+
+}  // namespace dice
