@@ -1,0 +1,95 @@
+"""One prediction as `dice::predict` does it (core/predict.cpp): encoder → sampler → scorer →
+selection → metrics, returning the fields of the trace (docs/trace.md) as numpy arrays."""
+import math
+
+import numpy as np
+import torch
+
+from . import data, metrics, select
+from .diffusion import Schedule, run_sampler
+
+
+@torch.no_grad()
+def encode(net, model_input):
+    batch = data.collate([model_input], net.config.data_scale, next(net.parameters()).device)
+    return net.encoder(batch)[0].cpu().numpy()
+
+
+@torch.no_grad()
+def denoise(net, y, eta, context):
+    """ε̂ for M samples y [M, T_f, 2] (model units) at step η with one context C [d_c]."""
+    dev = next(net.parameters()).device
+    y = torch.as_tensor(np.asarray(y, np.float32), device=dev)
+    M = y.shape[0]
+    ctx = torch.as_tensor(np.asarray(context, np.float32), device=dev)[None].expand(M, -1)
+    eta_t = torch.full((M,), int(eta), dtype=torch.long, device=dev)
+    return net.denoiser(y, eta_t, ctx).cpu().numpy()
+
+
+@torch.no_grad()
+def score(net, local, context):
+    dev = next(net.parameters()).device
+    traj = torch.as_tensor(np.asarray(local, np.float32), device=dev)[None]
+    ctx = torch.as_tensor(np.asarray(context, np.float32), device=dev)[None]
+    return net.scorer(traj, ctx)[0].cpu().numpy()
+
+
+def model_units_to_local(y, scale):
+    """Running sum (eq. 17) of scale·y in double, rounded to float per position."""
+    return np.cumsum(scale * np.asarray(y, np.float64), axis=1).astype(np.float32)
+
+
+def local_to_world(local, frame):
+    return frame.to_world(np.asarray(local, np.float64)).astype(np.float32)
+
+
+def softmax_probs(scores):
+    s = np.asarray(scores, np.float64)
+    w = np.exp(s - s.max())
+    return (w / w.sum()).astype(np.float32)
+
+
+def run_selection(local, scores, K, selector="nms", omega=1.0, distance="endpoint",
+                  cluster_radius=1.0, select_seed=0):
+    if selector == "nms":
+        return select.select_nms(local, scores, K, omega, distance)
+    if selector == "random":
+        return select.select_random(len(scores), K, select_seed)
+    if selector == "clustering":
+        return select.select_clustering(local, K, cluster_radius)
+    raise ValueError(f"unknown selector '{selector}' (valid: nms, random, clustering)")
+
+
+def predict(net, sample, M=100, steps=10, sampler="ddim", eta_ddim=0.0, seed=0, K=20,
+            selector="nms", omega=1.0, distance="endpoint", cluster_radius=1.0, select_seed=0):
+    c = net.config
+    frame = data.make_agent_frame(sample.history)
+    model_input = data.make_model_input(sample, frame)
+    context = encode(net, model_input)
+    gamma = c.H // steps if sampler == "ddim" else 1
+    y0, trace = run_sampler(Schedule.of(c), lambda y, eta: denoise(net, y, eta, context), M,
+                            c.T_f, sampler, gamma, eta_ddim, seed)
+    local = model_units_to_local(y0, c.data_scale)
+    scores = score(net, local, context)
+    kept, decisions = run_selection(local, scores, K, selector, omega, distance, cluster_radius,
+                                    select_seed)
+    out = {"frame": frame, "context": context, "steps": trace, "y0": y0, "local": local,
+           "world": local_to_world(local, frame), "scores": scores,
+           "probs": softmax_probs(scores), "kept": kept, "decisions": decisions,
+           "truth": None, "metrics": None}
+    if len(sample.future) == c.T_f:
+        truth_local = frame.to_local(sample.future - frame.origin).astype(np.float32)
+        out["truth"] = {"local": truth_local, "world": sample.future.astype(np.float32)}
+        out["metrics"] = metrics.agent_metrics(local, truth_local, kept, scores, c.lam)
+    return out
+
+
+def sample_from_trace(trace):
+    """The trace's `sample` block as a data.Sample (world positions are stored as doubles)."""
+    s = trace["sample"]
+    nbrs = [(n["id"], np.array(n["history"], np.float64).reshape(-1, 2),
+             np.array(n["valid"], np.uint8)) for n in s["neighbours"]]
+    lanes = [(l["id"], np.array(l["points"], np.float64).reshape(-1, 2)) for l in s["lanes"]]
+    return data.Sample(s["scene"], s["agent"], s["frame"], s["dt"],
+                       np.array(s["history"], np.float64).reshape(-1, 2),
+                       np.array(s["future"], np.float64).reshape(-1, 2), nbrs, lanes)

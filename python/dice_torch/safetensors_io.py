@@ -1,0 +1,184 @@
+"""Safetensors read/write with the C++ reader's rules (core/safetensors.cpp).
+
+The writer produces the same bytes as `dice::serialize_safetensors`: a compact JSON header with
+keys sorted (tensors, their fields and the metadata), padded with spaces to 8 bytes, then the
+F32 data of the tensors in name order. So a file read and written again is byte-identical.
+"""
+import json
+import os
+import struct
+import tempfile
+
+import numpy as np
+
+MAX_HEADER_BYTES = 100_000_000
+_DTYPES = {"F32": (np.dtype("<f4"), 4), "F16": (np.dtype("<f2"), 2), "BF16": (None, 2)}
+
+
+class SafetensorsError(ValueError):
+    """A file the strict reader refuses; the message starts with the file name."""
+
+
+def parse(data: bytes, source: str):
+    """Returns (tensors: {name: float32 ndarray}, metadata: {str: str})."""
+    def fail(what):
+        raise SafetensorsError(f"{source}: {what}")
+
+    if len(data) < 8:
+        fail(f"file is {len(data)} bytes, shorter than the 8-byte safetensors header length")
+    (header_bytes,) = struct.unpack("<Q", data[:8])
+    if header_bytes > MAX_HEADER_BYTES:
+        fail(f"header length {header_bytes} is absurdly large (limit {MAX_HEADER_BYTES})")
+    if header_bytes > len(data) - 8:
+        fail(f"header length {header_bytes} is past the end of the file "
+             f"({len(data) - 8} bytes follow the length)")
+    repeated = {}
+
+    def keep_repeats(pairs):
+        obj = {}
+        for key, value in pairs:
+            if key in obj:
+                repeated.setdefault(id(obj), key)
+            obj[key] = value
+        return obj
+
+    try:
+        header = json.loads(data[8:8 + header_bytes].decode("utf-8"), object_pairs_hook=keep_repeats)
+    except (ValueError, UnicodeDecodeError) as e:
+        fail(f"header is not valid JSON ({str(e).splitlines()[0]})")
+    # As the C++ reader: only a repeated top-level name (it would silently drop a tensor).
+    if isinstance(header, dict) and id(header) in repeated:
+        fail(f"header names '{repeated[id(header)]}' twice")
+    if not isinstance(header, dict):
+        fail("header must be a JSON object")
+    buffer = memoryview(data)[8 + header_bytes:]
+    metadata, entries = {}, []
+    for name, value in header.items():
+        if name == "__metadata__":
+            if not isinstance(value, dict):
+                fail('"__metadata__" must be an object of strings')
+            for key, text in value.items():
+                if not isinstance(text, str):
+                    fail(f'"__metadata__" value of "{key}" must be a string')
+                metadata[key] = text
+            continue
+        entries.append(_entry(name, value, len(buffer), fail))
+    covered = 0
+    for name, _, _, begin, end in sorted(entries, key=lambda e: (e[3], e[4])):
+        if begin != covered:
+            kind = "overlap" if begin < covered else "hole"
+            fail(f"tensor '{name}': data starts at byte {begin} but the previous tensor ends at "
+                 f"byte {covered} ({kind}); tensors must cover the data buffer exactly")
+        covered = end
+    if covered != len(buffer):
+        fail(f"tensors cover {covered} of {len(buffer)} data bytes; tensors must cover the data "
+             "buffer exactly (trailing bytes)")
+    tensors = {}
+    for name, dtype, shape, begin, end in entries:
+        raw = bytes(buffer[begin:end])
+        if dtype == "BF16":
+            bits = np.frombuffer(raw, dtype="<u2").astype(np.uint32) << 16
+            values = bits.view(np.float32)
+        else:
+            values = np.frombuffer(raw, dtype=_DTYPES[dtype][0]).astype(np.float32)
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            what = "NaN" if np.isnan(values[bad[0]]) else "infinite"
+            fail(f"tensor '{name}': {what} value at flat index {bad[0]}")
+        tensors[name] = values.reshape(shape).copy()
+    return tensors, metadata
+
+
+def _entry(name, value, buffer_bytes, fail):
+    def bad(what):
+        fail(f"tensor '{name}': {what}")
+
+    if not isinstance(value, dict):
+        bad("entry must be an object")
+    for key in ("dtype", "shape", "data_offsets"):
+        if key not in value:
+            bad(f'missing field "{key}"')
+    dtype = value["dtype"]
+    if not isinstance(dtype, str):
+        bad('"dtype" must be a string')
+    if dtype not in _DTYPES:
+        bad(f'dtype "{dtype}" is not supported (expected F32, F16 or BF16)')
+    shape = value["shape"]
+    if not isinstance(shape, list):
+        bad('"shape" must be an array of integers')
+    for i, d in enumerate(shape):
+        if not isinstance(d, int) or isinstance(d, bool):
+            bad(f'"shape"[{i}] must be an integer')
+        if d < 0:
+            bad(f'"shape"[{i}] is negative ({d})')
+    offsets = value["data_offsets"]
+    if not isinstance(offsets, list) or len(offsets) != 2:
+        bad('"data_offsets" must be an array [begin, end]')
+    if not all(isinstance(o, int) and not isinstance(o, bool) for o in offsets):
+        bad('"data_offsets" must hold two integers')
+    begin, end = offsets
+    if begin < 0 or end < 0:
+        bad('"data_offsets" must not be negative')
+    if begin > end:
+        bad(f'"data_offsets" begin {begin} is after end {end}')
+    if end > buffer_bytes:
+        bad(f'"data_offsets" end {end} is past the data buffer ({buffer_bytes} bytes)')
+    numel = 1
+    for d in shape:
+        numel *= d
+    expected = numel * _DTYPES[dtype][1]
+    if end - begin != expected:
+        bad(f"byte size {end - begin} does not match shape ({numel} values x "
+            f"{_DTYPES[dtype][1]} bytes = {expected})")
+    return name, dtype, shape, begin, end
+
+
+def read(path):
+    with open(path, "rb") as f:
+        return parse(f.read(), path)
+
+
+def serialize(tensors, metadata=None) -> bytes:
+    header = {}
+    if metadata:
+        header["__metadata__"] = {k: metadata[k] for k in sorted(metadata)}
+    offset = 0
+    blobs = []
+    for name in sorted(tensors, key=lambda s: s.encode("utf-8")):
+        if name == "__metadata__":
+            raise SafetensorsError(f"serialize safetensors: tensor '{name}': the name is reserved "
+                                   "for metadata")
+        array = np.ascontiguousarray(np.asarray(tensors[name], dtype="<f4"))
+        bad = np.flatnonzero(~np.isfinite(array.reshape(-1)))
+        if bad.size:
+            raise SafetensorsError(f"serialize safetensors: tensor '{name}': non-finite value at "
+                                   f"flat index {bad[0]}")
+        blob = array.tobytes()
+        header[name] = {"data_offsets": [offset, offset + len(blob)], "dtype": "F32",
+                        "shape": list(array.shape)}
+        offset += len(blob)
+        blobs.append(blob)
+    text = json.dumps(header, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    text = text.encode("utf-8")
+    text += b" " * ((8 - len(text) % 8) % 8)
+    return struct.pack("<Q", len(text)) + text + b"".join(blobs)
+
+
+def write_atomic(path, data: bytes):
+    """Temp file in the target's directory, fsync, rename: a reader never sees half a file."""
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write(path, tensors, metadata=None):
+    write_atomic(path, serialize(tensors, metadata))
