@@ -329,7 +329,19 @@ def _fits(points, current, before, after, step):
                for k in range(current - before + 1, current + after + 1))
 
 
+def _scene_index(scene):
+    """Per agent {frame: (x, y)}, built once per scene (windows share it)."""
+    index = getattr(scene, "_by_frame", None)
+    if index is None:
+        index = [{p[0]: (p[1], p[2]) for p in a.points} for a in scene.agents]
+        scene._by_frame = index
+    return index
+
+
 def build_sample(scenes, ref, T_p=8, T_f=12, neighbour_radius=10.0):
+    """The window's sample: T_p history points, the T_f future when all exist, every other agent
+    observed at the current frame within neighbour_radius (distance ≤ radius) of p_t, sorted by
+    id, with its positions at the history frames and valid flags (0, 0 where unobserved)."""
     scene = scenes[ref.scene]
     target = scene.agents[ref.agent]
     pts = target.points
@@ -347,11 +359,8 @@ def build_sample(scenes, ref, T_p=8, T_f=12, neighbour_radius=10.0):
     here = history[-1]
     hist_frames = [p[0] for p in pts[first:c + 1]]
     neighbours = []
-    for j, other in enumerate(scene.agents):
-        if j == ref.agent:
-            continue
-        by_frame = {p[0]: (p[1], p[2]) for p in other.points}
-        if frame not in by_frame:
+    for j, by_frame in enumerate(_scene_index(scene)):
+        if j == ref.agent or frame not in by_frame:
             continue
         there = by_frame[frame]
         dx, dy = there[0] - here[0], there[1] - here[1]
@@ -363,7 +372,7 @@ def build_sample(scenes, ref, T_p=8, T_f=12, neighbour_radius=10.0):
             if f in by_frame:
                 h[t] = by_frame[f]
                 valid[t] = 1
-        neighbours.append((other.id, h, valid))
+        neighbours.append((scene.agents[j].id, h, valid))
     neighbours.sort(key=lambda n: n[0])
     lanes = [(lid, np.array(p, dtype=np.float64)) for lid, p in scene.lanes]
     return Sample(scene.name, target.id, frame, scene.dt, history, future, neighbours, lanes)
@@ -418,14 +427,12 @@ def make_model_input(sample, frame, lane_radius=50.0):
     nd = np.zeros((N, T_p, 2), np.float32)
     nr = np.zeros((N, T_p, 2), np.float32)
     nv = np.zeros((N, T_p), bool)
-    for n, (_, nh, valid) in enumerate(sample.neighbours):
-        for t in range(T_p):
-            if not valid[t]:
-                continue
-            nv[n, t] = True
-            nr[n, t] = frame.to_local(nh[t] - h[t])
-            if t > 0 and valid[t - 1]:
-                nd[n, t] = frame.to_local(nh[t] - nh[t - 1])
+    if N:
+        nh = np.stack([n[1] for n in sample.neighbours])
+        nv[:] = np.stack([n[2] for n in sample.neighbours]) != 0
+        nr[:] = np.where(nv[..., None], frame.to_local(nh - h[None]), 0.0)
+        both = nv[:, 1:] & nv[:, :-1]
+        nd[:, 1:] = np.where(both[..., None], frame.to_local(nh[:, 1:] - nh[:, :-1]), 0.0)
     here = frame.origin
     starts, ends = [], []
     for _, pts in sample.lanes:

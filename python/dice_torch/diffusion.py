@@ -35,8 +35,15 @@ def _uniform01_np(seed, streams, counters):
     return ((h >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / 9007199254740992.0)
 
 
-def normal_fill(n, seed, streams):
-    """[len(streams), n] float32 standard normals: row r is `normal_fill(out, n, seed, streams[r])`."""
+def _libm(f):
+    vectorised = np.frompyfunc(f, 1, 1)
+    return lambda v: vectorised(v).astype(np.float64)
+
+
+def normal_fill(n, seed, streams, exact=True):
+    """[len(streams), n] float32 standard normals: row r is `normal_fill(out, n, seed, streams[r])`.
+    exact=False uses numpy's vector log/sin/cos: much faster, and a value may then differ from
+    the C++ one by a float32 ulp (fine for training draws)."""
     streams = np.asarray(streams, dtype=np.uint64).reshape(-1, 1)
     c = np.arange(n, dtype=np.uint64)[None, :]
     pair = c >> np.uint64(1)
@@ -44,12 +51,14 @@ def normal_fill(n, seed, streams):
     u2 = _uniform01_np(seed, streams, np.uint64(2) * pair + np.uint64(1))
     # The C library's log/sin/cos (Python's math), not numpy's own vector versions, which
     # differ in the last bit now and then and would move a float32 noise value by one ulp.
-    log, sin, cos = (np.frompyfunc(f, 1, 1) for f in (math.log, math.sin, math.cos))
-    r = np.sqrt(-2.0 * log(u1).astype(np.float64))
+    if exact:
+        log, sin, cos = (_libm(f) for f in (math.log, math.sin, math.cos))
+    else:
+        log, sin, cos = np.log, np.sin, np.cos
+    r = np.sqrt(-2.0 * log(u1))
     a = 6.283185307179586 * u2
     odd = (c & np.uint64(1)).astype(bool)
-    return np.where(odd, r * sin(a).astype(np.float64),
-                    r * cos(a).astype(np.float64)).astype(np.float32)
+    return np.where(odd, r * sin(a), r * cos(a)).astype(np.float32)
 
 
 class Rng:

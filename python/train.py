@@ -1,0 +1,608 @@
+#!/usr/bin/env python3
+"""Train DICE with PyTorch's DistributedDataParallel; writes a weights file `dice` loads.
+
+    torchrun --nproc_per_node N python/train.py --data DIR --fold F --stage denoiser|scorer \
+        --out FILE [--config tiny|paper|JSON] [--init FILE] [--epochs E] [--resume] ...
+
+The same data windows, preprocessing, loss and schedule as `dice train` (core/train.cpp,
+docs/training.md). A global batch of --batch agents is split over the processes; η and ε of
+every agent are drawn from (seed, global step), so the draws do not depend on the process count.
+gloo on CPU, nccl on GPUs. Checkpoint OUT.torch.ckpt (atomic), log OUT.log.jsonl.
+"""
+import argparse
+import datetime
+import io
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import torch  # noqa: E402
+import torch.distributed as dist  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
+from torch.nn.parallel import DistributedDataParallel as DDP  # noqa: E402
+
+from dice_torch import data, metrics, safetensors_io  # noqa: E402
+from dice_torch.config import ModelConfig  # noqa: E402
+from dice_torch.diffusion import Rng, Schedule, hash_key, normal_fill  # noqa: E402
+from dice_torch.init import decays, init_like_dice  # noqa: E402
+from dice_torch.model import DiceNet  # noqa: E402
+from dice_torch.weights import WeightsError, load_model, save_model  # noqa: E402
+
+CHECKPOINT_FORMAT = "dice-torch-checkpoint-v1"
+MASK63 = (1 << 63) - 1
+
+
+class TrainError(RuntimeError):
+    pass
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", default=os.environ.get("DICE_DATA", ""),
+                   help="ETH/UCY directory (default: $DICE_DATA)")
+    p.add_argument("--fold", help="eth | hotel | univ | zara1 | zara2")
+    p.add_argument("--scene", help="train on a dice scene JSON instead (tests, synthetic data)")
+    p.add_argument("--stage", required=True, choices=["denoiser", "scorer"])
+    p.add_argument("--out", required=True, help="weights to write")
+    p.add_argument("--resume", action="store_true", help="continue from OUT.torch.ckpt")
+    p.add_argument("--config", default="paper", help="stage 1: tiny | paper | JSON config file")
+    p.add_argument("--init", default="",
+                   help="a dice weights file: stage 1 continues it (its config, data_scale and "
+                        "weights), stage 2 scores its frozen samples")
+    p.add_argument("--epochs", type=int, default=0, help="default 80 (denoiser) / 20 (scorer)")
+    p.add_argument("--batch", type=int, default=32, help="agents per optimiser step, all "
+                   "processes together")
+    p.add_argument("--lr", type=float, default=5e-4)
+    p.add_argument("--weight-decay", type=float, default=1e-4)
+    p.add_argument("--clip", type=float, default=1.0, help="gradient-norm clip (0 = off)")
+    p.add_argument("--warmup", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="torch threads per process")
+    p.add_argument("--checkpoint-every", type=float, default=120, help="seconds")
+    p.add_argument("--max-minutes", type=float, default=0)
+    p.add_argument("--stop-after-steps", type=int, default=0)
+    p.add_argument("--limit", type=int, default=0)
+    p.add_argument("--val-limit", type=int, default=1000)
+    p.add_argument("--samples", type=int, default=100, help="stage 2: M candidates per agent")
+    p.add_argument("--steps", type=int, default=10, help="stage 2: DDIM steps to draw them")
+    p.add_argument("--tau", type=float, default=0.0, help="stage 2: target temperature (metres)")
+    p.add_argument("--scorer-offsets", action="store_true",
+                   help="stage 2: a fresh scorer that also sees each candidate's offset from the "
+                        "mean (not in the paper)")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    a = p.parse_args(argv)
+    if not a.scene and (not a.data or not a.fold):
+        p.error("training data: pass --data DIR --fold F (or --scene FILE)")
+    if a.batch < 1:
+        p.error("--batch: must be at least 1")
+    if not a.lr > 0:
+        p.error("--lr: must be > 0")
+    if a.stage == "scorer" and not a.init:
+        p.error("--init: stage 2 needs the stage-1 weights (train.py --stage denoiser)")
+    return a
+
+
+# ---------------------------------------------------------------- processes
+
+class World:
+    def __init__(self, device_flag):
+        self.size = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        use_cuda = device_flag == "cuda" or (device_flag == "auto" and torch.cuda.is_available())
+        if device_flag == "cuda" and not torch.cuda.is_available():
+            raise TrainError("--device cuda: no CUDA device visible")
+        self.device = torch.device(f"cuda:{local}" if use_cuda else "cpu")
+        if use_cuda:
+            torch.cuda.set_device(self.device)
+        self.distributed = self.size > 1
+        if self.distributed:
+            dist.init_process_group("nccl" if use_cuda else "gloo",
+                                    timeout=datetime.timedelta(minutes=30))
+
+    @property
+    def main(self):
+        return self.rank == 0
+
+    def shard(self, n):
+        """This process's contiguous part of n global items."""
+        bounds = np.linspace(0, n, self.size + 1).round().astype(int)
+        return int(bounds[self.rank]), int(bounds[self.rank + 1])
+
+    def sum(self, values):
+        t = torch.tensor(values, dtype=torch.float64, device=self.device)
+        if self.distributed:
+            dist.all_reduce(t)
+        return t.tolist()
+
+    def barrier(self):
+        if self.distributed:
+            dist.barrier()
+
+
+# ---------------------------------------------------------------- data
+
+def spread(refs, limit):
+    """Every n-th window, so a limited run still sees the whole split."""
+    if limit <= 0 or len(refs) <= limit:
+        return refs
+    step = len(refs) / limit
+    return [refs[int(i * step)] for i in range(limit)]
+
+
+def load_agents(args, split, c, limit):
+    if args.scene:
+        scenes = [data.read_scene_json(args.scene)]
+    else:
+        scenes = data.load_split(args.data, args.fold, split)
+    refs = spread(data.enumerate_windows(scenes, c.T_p, c.T_f, require_future=True), limit)
+    inputs = []
+    for r in refs:
+        s = data.build_sample(scenes, r, c.T_p, c.T_f, c.neighbour_radius)
+        inputs.append(data.make_model_input(s, data.make_agent_frame(s.history)))
+    if not inputs:
+        where = args.scene or args.fold
+        raise TrainError(f"no {split} windows of {c.T_p + c.T_f} steps in {where}")
+    return inputs
+
+
+def rms_displacement(inputs):
+    sq = sum(float(np.sum(i["y"].astype(np.float64) ** 2)) for i in inputs)
+    n = sum(i["y"].size for i in inputs)
+    rms = math.sqrt(sq / n) if n else 1.0
+    return rms if rms > 1e-6 else 1.0
+
+
+def epoch_order(n, seed, epoch):
+    order = list(range(n))
+    rng = Rng(hash_key(seed, 0x5EED0F0E7C4, epoch))
+    for i in range(n, 1, -1):
+        j = rng.below(i)
+        order[i - 1], order[j] = order[j], order[i - 1]
+    return order
+
+
+def y0_model_units(inputs, c):
+    """y / data_scale as the C++ trainer: float y times float(1/data_scale)."""
+    inv = np.float32(1.0 / c.data_scale)
+    return np.stack([i["y"] * inv for i in inputs]).astype(np.float32)
+
+
+def draws(seed, salt, step, n, c):
+    """η ~ U{1..H} and ε ~ N(0, I) for n agents, from (seed, step) only."""
+    g = torch.Generator().manual_seed(hash_key(seed, salt, step) & MASK63)
+    eta = torch.randint(1, c.H + 1, (n,), generator=g)
+    eps = torch.randn(n, c.T_f, 2, generator=g)
+    return eta, eps
+
+
+def q_sample(y0, eps, eta, sqrt_ab, sqrt_1m_ab):
+    """√ᾱ y0 + √(1−ᾱ) ε in double, then float (as core/diffusion.cpp q_sample)."""
+    a = sqrt_ab[eta][:, None, None]
+    b = sqrt_1m_ab[eta][:, None, None]
+    return (a * y0.double() + b * eps.double()).float()
+
+
+def scheduled_lr(lr, step, warmup, total, final_fraction=0.01):
+    if warmup > 0 and step < warmup:
+        return lr * (step + 1) / warmup
+    if total <= warmup:
+        return lr
+    progress = min(1.0, (step - warmup) / (total - warmup))
+    return lr * (final_fraction + (1.0 - final_fraction) * 0.5 * (1.0 + math.cos(math.pi * progress)))
+
+
+# ---------------------------------------------------------------- stage 2 candidates
+
+@torch.no_grad()
+def draw_candidates(net, inputs, args, directory, tag, world):
+    """M DDIM samples (η_DDIM = 0) per agent from the frozen model, agent a's noise seeded by
+    hash_key(seed, 0xca4d1da7e5, a) as `dice train`. Chunks of 256 agents are cached under
+    OUT.samples/ with the C++ trainer's names and keys; each process draws its share."""
+    c = net.config
+    M, T, dc = args.samples, c.T_f, c.d_context
+    if c.H % args.steps != 0:
+        raise TrainError(f"--steps: γ = H/S must be an integer (H = {c.H})")
+    gamma = c.H // args.steps
+    schedule = Schedule.of(c)
+    A = len(inputs)
+    chunk = 256
+    os.makedirs(directory, exist_ok=True)
+    dev = world.device
+    paths = []
+    for ci, first in enumerate(range(0, A, chunk)):
+        n = min(chunk, A - first)
+        path = os.path.join(directory, f"{tag}_{ci}.safetensors")
+        key = json.dumps({"count": n, "first": first, "init": args.init, "samples": M,
+                          "seed": args.seed, "steps": args.steps}, separators=(",", ":"))
+        paths.append((path, key, first, n))
+        if ci % world.size != world.rank or _cached(path, key):
+            continue
+        batch = data.collate(inputs[first:first + n], c.data_scale, dev)
+        ctx = net.encoder(batch)                                          # [n, dc]
+        noise = np.concatenate([
+            normal_fill(T * 2, hash_key(args.seed, 0xCA4D1DA7E5, first + a), np.arange(M),
+                        exact=False) for a in range(n)])
+        y = torch.from_numpy(noise).reshape(n * M, T, 2).to(dev)
+        rows_ctx = ctx.repeat_interleave(M, dim=0)
+        for eta in range(c.H, gamma - 1, -gamma):
+            ab, ab_next = schedule.alpha_bar[eta], schedule.alpha_bar[eta - gamma]
+            eps = net.denoiser(y, torch.full((n * M,), eta, dtype=torch.long, device=dev),
+                               rows_ctx).double()
+            x0 = (y.double() - math.sqrt(1.0 - ab) * eps) / math.sqrt(ab)
+            y = (math.sqrt(ab_next) * x0 + math.sqrt(1.0 - ab_next) * eps).float()
+        traj = torch.cumsum(c.data_scale * y.double().reshape(n, M, T, 2), dim=2).float()
+        safetensors_io.write(path, {"context": ctx.cpu().numpy(), "traj": traj.cpu().numpy()},
+                             {"key": key})
+    world.barrier()
+    contexts, trajs = [], []
+    for path, key, first, n in paths:
+        tensors, meta = safetensors_io.read(path)
+        if meta.get("key") != key:
+            raise TrainError(f"{path}: candidate chunk was drawn for other settings")
+        contexts.append(tensors["context"])
+        trajs.append(tensors["traj"])
+    context, traj = np.concatenate(contexts), np.concatenate(trajs)
+    truth = np.stack([np.cumsum(i["y"].astype(np.float64), axis=0) for i in inputs]
+                     ).astype(np.float32)
+    target = np.stack([metrics.scorer_target(traj[a], truth[a], c.lam, c.tau) for a in range(A)])
+    return {"context": context, "traj": traj, "truth": truth, "target": target}
+
+
+def _cached(path, key):
+    if not os.path.exists(path):
+        return False
+    try:
+        return safetensors_io.read(path)[1].get("key") == key
+    except safetensors_io.SafetensorsError:
+        return False
+
+
+# ---------------------------------------------------------------- checkpoints
+
+def fingerprint(args, epochs, world):
+    return {"stage": args.stage, "fold": args.fold or "", "scene": args.scene or "",
+            "config": args.config, "init": args.init, "epochs": epochs, "batch": args.batch,
+            "lr": args.lr, "weight_decay": args.weight_decay, "clip": args.clip,
+            "warmup": args.warmup, "seed": args.seed, "limit": args.limit,
+            "val_limit": args.val_limit, "samples": args.samples, "steps": args.steps,
+            "tau": args.tau, "scorer_offsets": args.scorer_offsets}
+
+
+def save_checkpoint(path, net, opt, state, options):
+    buffer = io.BytesIO()
+    torch.save({"format": CHECKPOINT_FORMAT, "options": options, "state": dict(state),
+                "config": net.config.to_json_text(),
+                "model": {k: v.cpu() for k, v in net.state_dict().items()},
+                "optimizer": opt.state_dict()}, buffer)
+    safetensors_io.write_atomic(path, buffer.getvalue())
+
+
+def load_checkpoint(path, net, opt, options, device):
+    try:
+        ck = torch.load(path, map_location=device)
+    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same one-line message
+        raise TrainError(f"{path}: not a readable training checkpoint ({e})") from None
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+        raise TrainError(f"{path}: not a dice_torch training checkpoint")
+    for key, value in options.items():
+        if ck["options"].get(key) != value:
+            raise TrainError(f"{path}: was written with {key} = {ck['options'].get(key)!r}, this "
+                             f"run has {value!r}; pass the same flags to resume, or start "
+                             "without --resume")
+    net.config = ModelConfig.from_json_text(ck["config"], path)
+    net.load_state_dict(ck["model"], strict=True)
+    opt.load_state_dict(ck["optimizer"])
+    return ck["state"]
+
+
+class JsonLog:
+    def __init__(self, path, enabled):
+        self.path, self.enabled = path, enabled
+
+    def write(self, entry):
+        if self.enabled:
+            with open(self.path, "a") as f:
+                f.write(json.dumps(entry) + "\n")
+
+
+# ---------------------------------------------------------------- model setup
+
+def build_model(args, world):
+    """(net, train inputs): a fresh, continued (--init) or stage-2 model."""
+    stage1 = args.stage == "denoiser"
+    if stage1 and not args.init:
+        if args.config == "tiny":
+            c = ModelConfig.tiny()
+        elif args.config == "paper":
+            c = ModelConfig.paper()
+        else:
+            with open(args.config) as f:
+                c = ModelConfig.from_json_text(f.read(), args.config)
+        inputs = load_agents(args, "train", c, args.limit)
+        c.data_scale = rms_displacement(inputs)
+        if args.scene:
+            c.dt = data.read_scene_json(args.scene).dt
+        c.name = f"dice-{'scene' if args.scene else args.fold}-{os.path.basename(args.config)}"
+        net = init_like_dice(DiceNet(c), args.seed)
+        return net, inputs
+    net = load_model(args.init).train()
+    if not stage1:
+        c = net.config
+        if args.tau > 0:
+            net.config = c = c.copy(tau=args.tau)
+        if args.scorer_offsets and not c.scorer_offsets:
+            wide = init_like_dice(DiceNet(c.copy(scorer_offsets=True)), args.seed)
+            frozen = {k: v for k, v in net.state_dict().items() if not k.startswith("scorer.")}
+            wide.load_state_dict({**wide.state_dict(), **frozen}, strict=True)
+            net = wide
+    inputs = load_agents(args, "train", net.config, args.limit)
+    return net, inputs
+
+
+def set_dropout_seed(seed, rank, step):
+    torch.manual_seed(hash_key(seed, 0xD80900 + rank, step) & MASK63)
+
+
+# ---------------------------------------------------------------- the run
+
+def train(args):
+    torch.set_num_threads(max(1, args.threads))
+    world = World(args.device)
+    start = time.time()
+    stage1 = args.stage == "denoiser"
+    epochs = args.epochs if args.epochs > 0 else (80 if stage1 else 20)
+    ckpt_path = args.out + ".torch.ckpt"
+    log = JsonLog(args.out + ".log.jsonl", world.main)
+
+    net, train_inputs = build_model(args, world)
+    c = net.config
+    if args.scene:
+        val_inputs = train_inputs[:args.val_limit] if args.val_limit > 0 else train_inputs
+    else:
+        val_inputs = load_agents(args, "val", c, args.val_limit)
+    net.to(world.device)
+    prefixes = ("encoder.", "denoiser.") if stage1 else ("scorer.",)
+    decayed = decays(net)
+    groups = [{"params": [], "weight_decay": args.weight_decay}, {"params": [], "weight_decay": 0.0}]
+    for name, p in net.named_parameters():
+        trains = name.startswith(prefixes)
+        p.requires_grad_(trains)
+        if trains:
+            groups[0 if name in decayed else 1]["params"].append(p)
+    opt = torch.optim.AdamW(groups, lr=args.lr, betas=(0.9, 0.999), eps=1e-8)
+    trained = [p for g in groups for p in g["params"]]
+    options = fingerprint(args, epochs, world)
+
+    state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "elapsed": 0.0, "last_val": 0.0}
+    if args.resume and os.path.exists(ckpt_path):
+        state = load_checkpoint(ckpt_path, net, opt, options, world.device)
+        c = net.config
+        log.write({"event": "resume", "epoch": state["epoch"], "global_step": state["global_step"],
+                   "processes": world.size})
+    else:
+        log.write({"event": "start", "stage": args.stage, "options": options,
+                   "train_agents": len(train_inputs), "val_agents": len(val_inputs),
+                   "data_scale": c.data_scale, "processes": world.size,
+                   "device": str(world.device)})
+
+    module = net.denoiser if stage1 else net.scorer
+    if stage1:
+        # One module holds both trained parts, so DDP sees a single forward per step.
+        module = _Stage1(net)
+    else:
+        net.encoder.eval()
+        net.denoiser.eval()
+    ddp = DDP(module, device_ids=[world.device.index] if world.device.type == "cuda" else None) \
+        if world.distributed else module
+
+    schedule = Schedule.of(c)
+    sqrt_ab = torch.tensor([math.sqrt(a) for a in schedule.alpha_bar], dtype=torch.float64,
+                           device=world.device)
+    sqrt_1m_ab = torch.tensor([math.sqrt(1.0 - a) for a in schedule.alpha_bar],
+                              dtype=torch.float64, device=world.device)
+    if stage1:
+        train_y0 = torch.from_numpy(y0_model_units(train_inputs, c))
+        val_y0 = torch.from_numpy(y0_model_units(val_inputs, c))
+    else:
+        base = args.out + ".samples"
+        train_c = draw_candidates(net, train_inputs, args, base, "train", world)
+        val_c = draw_candidates(net, val_inputs, args, base, "val", world)
+
+    A = len(train_inputs)
+    steps_per_epoch = (A + args.batch - 1) // args.batch
+    total_steps = steps_per_epoch * epochs
+    elapsed_before = state["elapsed"]
+    last_ckpt = time.time()
+
+    def checkpoint():
+        nonlocal last_ckpt
+        state["elapsed"] = elapsed_before + time.time() - start
+        if world.main:
+            save_checkpoint(ckpt_path, net, opt, state, options)
+        last_ckpt = time.time()
+
+    def stage1_loss(idx, step, training):
+        lo, hi = world.shard(len(idx))
+        eta, eps = draws(args.seed, 0xDA7A if training else 0x7A1, step, len(idx), c)
+        # A process with no agent of this batch still runs one (weight 0): DDP needs every
+        # process in every backward.
+        mine = list(range(lo, hi)) or [0]
+        weight = (hi - lo) > 0
+        sel = [idx[i] for i in mine]
+        batch = data.collate([train_inputs[i] if training else val_inputs[i] for i in sel],
+                             c.data_scale, world.device)
+        y0 = (train_y0 if training else val_y0)[sel].to(world.device)
+        e = eps[mine].to(world.device)
+        et = eta[mine].to(world.device)
+        y_eta = q_sample(y0, e, et, sqrt_ab, sqrt_1m_ab)
+        eps_hat = (ddp if training else module)(batch, y_eta, et)
+        sq = ((eps_hat - e) ** 2).sum() * float(weight)
+        return sq, (hi - lo) * c.T_f * 2
+
+    def stage2_loss(cands, idx, training):
+        lo, hi = world.shard(len(idx))
+        sel = [idx[i] for i in range(lo, hi)] or [idx[0]]
+        weight = float(hi > lo)
+        traj = torch.from_numpy(cands["traj"][sel]).to(world.device)
+        ctx = torch.from_numpy(cands["context"][sel]).to(world.device)
+        target = torch.from_numpy(cands["target"][sel]).to(world.device)
+        scores = (ddp if training else module)(traj, ctx)
+        ce = -(target * F.log_softmax(scores, dim=-1)).sum() * weight
+        return ce, hi - lo, scores.detach().cpu().numpy(), sel
+
+    def validate():
+        module.eval()
+        with torch.no_grad():
+            if stage1:
+                total, count = 0.0, 0
+                order = list(range(len(val_inputs)))
+                for b, first in enumerate(range(0, len(order), args.batch)):
+                    sq, n = stage1_loss(order[first:first + args.batch], b, False)
+                    total += float(sq)
+                    count += n
+                total, count = world.sum([total, count])
+                result = {"val_loss": total / max(count, 1)}
+            else:
+                total = count = corr = corr_n = 0.0
+                order = list(range(len(val_inputs)))
+                for first in range(0, len(order), args.batch):
+                    idx = order[first:first + args.batch]
+                    ce, n, scores, sel = stage2_loss(val_c, idx, False)
+                    total += float(ce)
+                    count += n
+                    for row, a in zip(scores[:n], sel[:n]):
+                        err = metrics.point_errors(val_c["traj"][a], val_c["truth"][a][None])
+                        psi = err.mean(axis=1) + c.lam * err[:, -1]
+                        r = metrics.spearman(row.tolist(), (-psi).tolist())
+                        if math.isfinite(r):
+                            corr += r
+                            corr_n += 1
+                total, count, corr, corr_n = world.sum([total, count, corr, corr_n])
+                result = {"val_loss": total / max(count, 1),
+                          "val_rank_corr": corr / corr_n if corr_n else None}
+        module.train()
+        if not stage1:
+            net.encoder.eval()
+            net.denoiser.eval()
+        return result
+
+    module.train()
+    if not stage1:
+        net.encoder.eval()
+        net.denoiser.eval()
+    stopped = False
+    loop_start = time.time()
+    agents_done = 0
+    while state["epoch"] < epochs and not stopped:
+        order = epoch_order(A, args.seed, state["epoch"])
+        loss_sum, loss_n = 0.0, 0
+        while state["step_in_epoch"] < steps_per_epoch:
+            first = state["step_in_epoch"] * args.batch
+            idx = order[first:first + args.batch]
+            n = len(idx)
+            step = state["global_step"]
+            set_dropout_seed(args.seed, world.rank, step)
+            if stage1:
+                sq, _ = stage1_loss(idx, step, True)
+                # DDP averages over processes: scale so the result is the mean over the batch.
+                loss = sq * (world.size / (n * c.T_f * 2))
+            else:
+                ce, _, _, _ = stage2_loss(train_c, idx, True)
+                loss = ce * (world.size / n)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            (batch_loss,) = world.sum([float(loss.detach()) / world.size])
+            if not math.isfinite(batch_loss):
+                raise TrainError(f"training diverged at epoch {state['epoch']} step "
+                                 f"{state['step_in_epoch']} (loss {batch_loss}); lower --lr or "
+                                 "resume from the last checkpoint")
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(
+                trained, args.clip if args.clip > 0 else float("inf")))
+            lr = scheduled_lr(args.lr, step, args.warmup, total_steps)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            opt.step()
+            state["global_step"] += 1
+            state["step_in_epoch"] += 1
+            agents_done += n
+            loss_sum += batch_loss * n
+            loss_n += n
+            rate = agents_done / max(1e-9, time.time() - loop_start)
+            if state["global_step"] % 50 == 0:
+                log.write({"epoch": state["epoch"], "step": state["step_in_epoch"] - 1,
+                           "global_step": state["global_step"], "loss": batch_loss, "lr": lr,
+                           "grad_norm": grad_norm, "agents_per_s": rate})
+                if world.main:
+                    print(f"epoch {state['epoch'] + 1}/{epochs} step {state['step_in_epoch']}/"
+                          f"{steps_per_epoch} loss {loss_sum / loss_n:.4f} {rate:.0f} agents/s",
+                          flush=True)
+            out_of_time = args.max_minutes > 0 and time.time() - start > 60 * args.max_minutes
+            (out_of_time,) = world.sum([float(out_of_time)])  # every process stops together
+            if out_of_time or (args.stop_after_steps > 0
+                               and state["global_step"] >= args.stop_after_steps):
+                checkpoint()
+                log.write({"event": "stop", "epoch": state["epoch"],
+                           "global_step": state["global_step"]})
+                stopped = True
+                break
+            if time.time() - last_ckpt > args.checkpoint_every:
+                checkpoint()
+        if stopped and state["step_in_epoch"] < steps_per_epoch:
+            break
+        entry = {"event": "epoch", "epoch": state["epoch"],
+                 "train_loss": loss_sum / loss_n if loss_n else 0.0}
+        entry.update(validate())
+        state["last_val"] = entry["val_loss"]
+        entry["seconds"] = elapsed_before + time.time() - start
+        log.write(entry)
+        if world.main:
+            print(json.dumps(entry), flush=True)
+        state["epoch"] += 1
+        state["step_in_epoch"] = 0
+        checkpoint()
+    finished = state["epoch"] >= epochs
+    if finished and world.main:
+        net.config_text = None
+        save_model(net, args.out)
+        log.write({"event": "finished", "epochs": epochs, "global_step": state["global_step"],
+                   "val_loss": state["last_val"],
+                   "seconds": elapsed_before + time.time() - start})
+        print(f"wrote {args.out} ({epochs} epochs, {state['global_step']} steps, "
+              f"{world.size} processes)", flush=True)
+    elif world.main:
+        print(f"stopped at epoch {state['epoch']} step {state['step_in_epoch']}; resume with "
+              f"--resume ({ckpt_path})", flush=True)
+    world.barrier()
+    if world.distributed:
+        dist.destroy_process_group()
+
+
+class _Stage1(torch.nn.Module):
+    """Encoder + denoiser as one module: ε̂(y_η, η, f_ξ(history, neighbours))."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.encoder, self.denoiser = net.encoder, net.denoiser
+
+    def forward(self, batch, y_eta, eta):
+        return self.denoiser(y_eta, eta, self.encoder(batch))
+
+
+def main(argv=None):
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        train(args)
+    except (TrainError, WeightsError, data.DataError, safetensors_io.SafetensorsError,
+            ValueError, OSError) as e:
+        print(f"train.py: {e}", file=sys.stderr)
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
