@@ -152,8 +152,11 @@ def load_agents(args, split, c, limit):
 
 
 def rms_displacement(inputs):
-    sq = sum(float(np.sum(i["y"].astype(np.float64) ** 2)) for i in inputs)
-    n = sum(i["y"].size for i in inputs)
+    """RMS of every future displacement component, summed in window order as the C++ does
+    (np.cumsum is sequential, np.sum is not), so data_scale agrees to the last bit."""
+    y = np.concatenate([i["y"].reshape(-1) for i in inputs]).astype(np.float64)
+    sq = float(np.cumsum(y * y)[-1]) if y.size else 0.0
+    n = y.size
     rms = math.sqrt(sq / n) if n else 1.0
     return rms if rms > 1e-6 else 1.0
 

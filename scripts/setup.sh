@@ -6,7 +6,8 @@ if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 PACKAGES=(cmake ninja-build g++ pkg-config
   libeigen3-dev nlohmann-json3-dev catch2
   libopencv-dev libimgui-dev libglfw3-dev libosmesa6-dev libstb-dev
-  xvfb xauth fonts-dejavu-core)
+  xvfb xauth fonts-dejavu-core
+  python3-torch python3-numpy)
 missing=()
 for p in "${PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -27,3 +27,13 @@ add_test(NAME dice_view_smoke
                  $<TARGET_FILE:dice_png_check> ${PROJECT_SOURCE_DIR}
                  ${CMAKE_CURRENT_BINARY_DIR}/view_smoke $<TARGET_FILE:dice>)
 set_tests_properties(dice_view_smoke PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+
+# The PyTorch bridge (python/): parity with dice predict traces, weights round trips, torchrun
+# training. Each is skipped (77) where /usr/bin/python3 cannot import torch.
+foreach(check parity roundtrip torchrun data_eth)
+  add_test(NAME python_${check}
+           COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/python_test.sh
+                   ${PROJECT_SOURCE_DIR}/python/tests/test_${check}.py $<TARGET_FILE:dice>
+                   ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/python_${check})
+  set_tests_properties(python_${check} PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+endforeach()

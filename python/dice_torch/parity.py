@@ -33,7 +33,10 @@ def _rel(a, b):
     return float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b)))))
 
 
-def check_trace(net, trace, scene_path=None, index=None, tol=None, log=print):
+def check_trace(net, trace, scene_path=None, index=None, tol=None, log=print, scenes=None):
+    """scene_path (a scene JSON, windows without a required future) or scenes (an ETH/UCY split,
+    full windows only, as `dice predict --data`) with the window index: also check that Python's
+    reader and windows build the trace's sample."""
     tol = tol or {}
     c = net.config
     errors = {}
@@ -45,10 +48,11 @@ def check_trace(net, trace, scene_path=None, index=None, tol=None, log=print):
             raise ParityError(f"{name}: max error {err:.3e} exceeds {bound:.0e}")
 
     sample = P.sample_from_trace(trace)
-    if scene_path is not None:
+    if scene_path is not None or scenes is not None:
         # The data side: the scene file read in Python gives the sample the C++ picked.
-        scenes = [data.read_scene_json(scene_path)]
-        refs = data.enumerate_windows(scenes, c.T_p, c.T_f, require_future=False)
+        if scene_path is not None:
+            scenes = [data.read_scene_json(scene_path)]
+        refs = data.enumerate_windows(scenes, c.T_p, c.T_f, require_future=scene_path is None)
         mine = data.build_sample(scenes, refs[index or 0], c.T_p, c.T_f, c.neighbour_radius)
         same = (mine.agent_id == sample.agent_id and mine.frame == sample.frame
                 and np.array_equal(mine.history, sample.history)
@@ -58,8 +62,8 @@ def check_trace(net, trace, scene_path=None, index=None, tol=None, log=print):
                         for a, b in zip(mine.neighbours, sample.neighbours))
                 and len(mine.lanes) == len(sample.lanes))
         if not same:
-            raise ParityError(f"{scene_path}: window {index} read in Python differs from the "
-                              "trace's sample")
+            raise ParityError(f"{scene_path or 'split'}: window {index} read in Python differs "
+                              "from the trace's sample")
         log(f"  sample                 identical (agent {sample.agent_id}, frame {sample.frame}, "
             f"{len(sample.neighbours)} neighbours, {len(sample.lanes)} lanes)")
     frame = data.make_agent_frame(sample.history)

@@ -19,22 +19,33 @@ def param_shapes(config: ModelConfig):
 
 
 def check_tensors(config, tensors, source):
+    """The C++ constructor's checks, in its order and wording: every tensor the config expects
+    present with its exact shape and finite, and no tensor it does not expect."""
+    advice = ("; the file does not fit this config — re-run `dice train` or pass the matching "
+              "--model")
     expected = param_shapes(config)
-    hint = "; re-run `dice train` or pass the matching --model"
     for name, shape in expected.items():
         if name not in tensors:
-            raise WeightsError(f"{source}: missing tensor '{name}' (expected shape "
-                               f"{list(shape)}){hint}")
+            raise WeightsError(f"{source}: tensor {name} is missing (config expects "
+                               f"{_shape(shape)}){advice}")
         got = tuple(tensors[name].shape)
         if got != shape:
-            raise WeightsError(f"{source}: tensor '{name}' has shape {list(got)}, expected "
-                               f"{list(shape)}{hint}")
-        if not np.all(np.isfinite(np.asarray(tensors[name]))):
-            raise WeightsError(f"{source}: tensor '{name}' holds a non-finite value{hint}")
-    for name in tensors:
+            raise WeightsError(f"{source}: tensor {name} has shape {_shape(got)}, config expects "
+                               f"{_shape(shape)}{advice}")
+        values = np.asarray(tensors[name]).reshape(-1)
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise WeightsError(f"{source}: tensor {name} holds a non-finite value "
+                               f"({values[bad[0]]}) at index {bad[0]}; the weights are corrupt — "
+                               "re-run `dice train`")
+    for name in sorted(tensors):
         if name not in expected:
-            raise WeightsError(f"{source}: unexpected tensor '{name}' (this config does not use "
-                               f"it){hint}")
+            raise WeightsError(f"{source}: unexpected tensor {name} "
+                               f"{_shape(tuple(tensors[name].shape))}{advice}")
+
+
+def _shape(shape):
+    return "[" + ", ".join(str(d) for d in shape) + "]"
 
 
 def read_weights(path):
@@ -76,3 +87,32 @@ def save_model(net, path):
                for k, v in net.state_dict().items()}
     check_tensors(net.config, tensors, path)
     safetensors_io.write(path, tensors, {"format": FORMAT, "dice_config": config_json(net)})
+
+
+TORCH_FORMAT = "dice-torch-v1"
+
+
+def save_torch_file(net, path):
+    """torch.save of the state dict and the config JSON, written atomically."""
+    import io
+    buffer = io.BytesIO()
+    torch.save({"format": TORCH_FORMAT, "dice_config": config_json(net),
+                "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}, buffer)
+    safetensors_io.write_atomic(path, buffer.getvalue())
+
+
+def load_torch_file(path, device="cpu"):
+    try:
+        blob = torch.load(path, map_location="cpu")
+    except Exception as e:  # noqa: BLE001 - every unreadable file gets one line
+        raise WeightsError(f"{path}: not a readable torch file ({str(e).splitlines()[0]})") from None
+    if not isinstance(blob, dict) or blob.get("format") != TORCH_FORMAT:
+        raise WeightsError(f'{path}: not a dice torch file (expected "format": "{TORCH_FORMAT}"); '
+                           "write one with python/convert.py to-torch")
+    config = ModelConfig.from_json_text(blob["dice_config"], path)
+    tensors = {k: v.numpy() for k, v in blob["state_dict"].items()}
+    check_tensors(config, tensors, path)
+    net = DiceNet(config)
+    net.load_state_dict(blob["state_dict"], strict=True)
+    net.config_text = blob["dice_config"]
+    return net.to(device).eval()
