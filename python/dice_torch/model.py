@@ -25,7 +25,9 @@ def masked_attention(q, k, v, heads, key_mask=None, dropout=0.0, training=False)
     Tk = k.shape[1]
     dh = d // heads
     if Tk == 0:
-        return q.new_zeros(G, Tq, d)
+        # Output 0, but still a function of q, k and v: DDP wants a gradient (zero) for every
+        # parameter even when a whole batch has no neighbour or lane.
+        return q * 0.0 + (k.sum() + v.sum()) * 0.0
     qh = q.reshape(G, Tq, heads, dh).transpose(1, 2)
     kh = k.reshape(G, Tk, heads, dh).transpose(1, 2)
     vh = v.reshape(G, Tk, heads, dh).transpose(1, 2)
