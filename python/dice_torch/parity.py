@@ -93,12 +93,15 @@ def check_trace(net, trace, scene_path=None, index=None, tol=None, log=print, sc
     record(f"eps ({len(steps)} steps)", worst_eps, tol.get("eps", 5e-5))
     record("sampler update, x0", worst_update, tol.get("update", 1e-6))
 
-    # Free-running Python sampler from the seed: the whole chain, errors compounding.
-    gamma = opts["gamma"]
-    y0, _ = run_sampler(schedule, lambda y, eta: P.denoise(net, y, eta, ctx), opts["samples"],
-                        c.T_f, opts["sampler"], gamma, opts["eta_ddim"], opts["seed"],
-                        record_trace=False)
-    record("samples.y0 (free run)", _rel(y0, trace["samples"]["y0"]), tol.get("y0", 1e-4))
+    # The whole Python pipeline from the sample (encoder, free-running sampler, scorer,
+    # selection): errors compound here, so it is compared last and more loosely.
+    full = P.predict(net, sample, opts["samples"], opts["steps"], opts["sampler"],
+                     opts["eta_ddim"], opts["seed"], opts["k"], opts["select"], opts["omega"],
+                     opts["distance"], opts["cluster_radius"], opts["select_seed"])
+    record("samples.y0 (free run)", _rel(full["y0"], trace["samples"]["y0"]), tol.get("y0", 1e-4))
+    record("scores (free run)", _rel(full["scores"], trace["scores"]), tol.get("y0", 1e-4))
+    if full["kept"] != trace["selection"]["kept"]:
+        raise ParityError(f"free run: kept {full['kept']} vs {trace['selection']['kept']}")
     record("initial noise y_H", _rel(
         run_sampler(schedule, lambda y, eta: np.zeros_like(y), opts["samples"], c.T_f, "ddim",
                     c.H, 0.0, opts["seed"], record_trace=True)[1][0]["y"], steps[0]["y"]), 0.0)

@@ -52,7 +52,7 @@ def main():
         ("tiny, DDIM 10", os.path.join(models, "tiny.safetensors"), pedestrians, 3,
          ["--samples", "20", "--steps", "10", "--k", "10", "--omega", "2.5"]),
         ("eth, DDIM 10, eta_ddim 0.5", os.path.join(models, "eth.safetensors"), pedestrians, 5,
-         ["--samples", "20", "--steps", "10", "--eta-ddim", "0.5", "--k", "6", "--omega", "0.5",
+         ["--samples", "20", "--steps", "10", "--eta-ddim", "0.5", "--k", "10", "--omega", "1.5",
           "--seed", "4"]),
         ("eth, DDPM 200", os.path.join(models, "eth.safetensors"), pedestrians, 0,
          ["--samples", "5", "--sampler", "ddpm", "--steps", "200", "--k", "3",
@@ -78,7 +78,7 @@ def main():
         net = load_model(model)
         errors = check_trace(net, trace, scene_path=scene, index=index)
         for k, v in errors.items():
-            k = k.split(" (")[0]
+            k = "eps" if k.startswith("eps (") else k
             worst[k] = max(worst.get(k, 0.0), v)
         print(f"  ({time.time() - start:.1f} s)")
     print("worst over all cases: " + ", ".join(f"{k} {v:.2e}" for k, v in worst.items()))
