@@ -208,7 +208,7 @@ def draw_candidates(net, inputs, args, directory, tag, world):
     hash_key(seed, 0xca4d1da7e5, a) as `dice train`. Chunks of 256 agents are cached under
     OUT.samples/ with the C++ trainer's names and keys; each process draws its share."""
     c = net.config
-    M, T, dc = args.samples, c.T_f, c.d_context
+    M, T = args.samples, c.T_f
     if c.H % args.steps != 0:
         raise TrainError(f"--steps: γ = H/S must be an integer (H = {c.H})")
     gamma = c.H // args.steps
@@ -268,7 +268,7 @@ def _cached(path, key):
 
 # ---------------------------------------------------------------- checkpoints
 
-def fingerprint(args, epochs, world):
+def fingerprint(args, epochs):
     return {"stage": args.stage, "fold": args.fold or "", "scene": args.scene or "",
             "config": args.config, "init": args.init, "epochs": epochs, "batch": args.batch,
             "lr": args.lr, "weight_decay": args.weight_decay, "clip": args.clip,
@@ -380,7 +380,7 @@ def train(args):
             groups[0 if name in decayed else 1]["params"].append(p)
     opt = torch.optim.AdamW(groups, lr=args.lr, betas=(0.9, 0.999), eps=1e-8)
     trained = [p for g in groups for p in g["params"]]
-    options = fingerprint(args, epochs, world)
+    options = fingerprint(args, epochs)
 
     state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "elapsed": 0.0, "last_val": 0.0}
     if args.resume and os.path.exists(ckpt_path):

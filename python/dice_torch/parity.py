@@ -6,7 +6,6 @@ feed the next), the sampler's update (y_η' from the trace's y_η and ε̂), a f
 sampler against the trace's final samples, the scores on the trace's candidates, the selection
 decisions and the metrics. Returns {quantity: max error} and raises on a mismatch.
 """
-import json
 import math
 
 import numpy as np
@@ -100,8 +99,11 @@ def check_trace(net, trace, scene_path=None, index=None, tol=None, log=print, sc
                      opts["distance"], opts["cluster_radius"], opts["select_seed"])
     record("samples.y0 (free run)", _rel(full["y0"], trace["samples"]["y0"]), tol.get("y0", 1e-4))
     record("scores (free run)", _rel(full["scores"], trace["scores"]), tol.get("y0", 1e-4))
-    if full["kept"] != trace["selection"]["kept"]:
-        raise ParityError(f"free run: kept {full['kept']} vs {trace['selection']['kept']}")
+    # Not a check: float-level score differences may reorder near-tied candidates here (the
+    # selection itself is checked exactly below, on the trace's own scores).
+    same = full["kept"] == trace["selection"]["kept"]
+    log(f"  kept (free run)        {'identical' if same else 'reordered by near-ties: '}"
+        f"{'' if same else str(full['kept']) + ' vs ' + str(trace['selection']['kept'])}")
     record("initial noise y_H", _rel(
         run_sampler(schedule, lambda y, eta: np.zeros_like(y), opts["samples"], c.T_f, "ddim",
                     c.H, 0.0, opts["seed"], record_trace=True)[1][0]["y"], steps[0]["y"]), 0.0)

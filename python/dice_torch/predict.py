@@ -1,6 +1,5 @@
 """One prediction as `dice::predict` does it (core/predict.cpp): encoder → sampler → scorer →
 selection → metrics, returning the fields of the trace (docs/trace.md) as numpy arrays."""
-import math
 
 import numpy as np
 import torch

@@ -1,6 +1,5 @@
 """Candidate selection (core/select.cpp): NMS, random, clustering. Distances in double on the
 float agent-frame positions, as the C++."""
-import math
 
 import numpy as np
 

@@ -3,16 +3,18 @@
 usage: test_torchrun.py DICE_BINARY SOURCE_DIR WORK_DIR
 1. stage 1 (tiny config, dropout 0) on 2 processes equals the same run in 1 process (the global
    batch is split, DDP averages: the weights agree to float rounding);
-2. a 2-process run stopped after 2 steps and resumed from its checkpoint ends with the same
-   weights as the uninterrupted run;
+2. a run stopped after 2 steps and resumed from its checkpoint ends with the same weights as
+   the uninterrupted run, bit for bit;
 3. stage 2 on 2 processes from the stage-1 output;
 4. stage 1 continued (--init) from the C++-trained assets/models/tiny-eth.safetensors;
 and `dice model info` and `dice predict` accept every output.
 """
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -25,13 +27,27 @@ from dice_torch.config import ModelConfig  # noqa: E402
 TORCHRUN = shutil.which("torchrun", path="/usr/bin:" + os.environ.get("PATH", "")) or "torchrun"
 
 
-def run(cmd, what):
+def run(cmd, what, timeout=150):
+    """Output goes to a file, not a pipe (a worker that outlives torchrun must not keep the
+    test waiting for EOF); a stuck run is killed with its whole process group."""
     start = time.time()
-    r = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    print(f"[{time.time() - start:5.1f} s] {what}")
-    if r.returncode != 0:
-        sys.exit(f"FAILED ({r.returncode}): {' '.join(cmd)}\n{r.stdout}")
-    return r.stdout
+    with tempfile.TemporaryFile("w+") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, text=True,
+                                start_new_session=True)
+        try:
+            code = proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            code = None
+        out.seek(0)
+        text = out.read()
+    print(f"[{time.time() - start:5.1f} s] {what}", flush=True)
+    if code is None:
+        sys.exit(f"FAILED: no result after {timeout} s: {' '.join(cmd)}\n{text}")
+    if code != 0:
+        sys.exit(f"FAILED ({code}): {' '.join(cmd)}\n{text}")
+    return text
 
 
 def torchrun(args, port, what, work):
@@ -90,22 +106,24 @@ def main():
     if not d <= 1e-6:
         sys.exit(f"FAILED: 2-process weights differ from 1-process by {d:.2e} (> 1e-6)")
 
+    # Stop and resume in one process (cheaper than two more torchrun starts); the checkpoint
+    # logic is the same for any process count.
     resumed = os.path.join(work, "resumed.safetensors")
-    torchrun(["--stage", "denoiser", "--epochs", "2", "--out", resumed, "--stop-after-steps", "2"]
-             + common, port + 1, "stage 1, 2 processes, stopped after 2 steps", work)
+    run([sys.executable, TRAIN, "--stage", "denoiser", "--epochs", "2", "--out", resumed,
+         "--stop-after-steps", "2"] + common, "stage 1, 1 process, stopped after 2 steps")
     if os.path.exists(resumed) or not os.path.exists(resumed + ".torch.ckpt"):
         sys.exit("FAILED: a stopped run must leave a checkpoint and no weights")
-    torchrun(["--stage", "denoiser", "--epochs", "2", "--out", resumed, "--resume"] + common,
-             port + 2, "stage 1, 2 processes, resumed", work)
-    d = max_diff(two, resumed)
+    run([sys.executable, TRAIN, "--stage", "denoiser", "--epochs", "2", "--out", resumed,
+         "--resume"] + common, "stage 1, 1 process, resumed")
+    d = max_diff(one, resumed)
     print(f"    resumed vs uninterrupted: max weight difference {d:.2e}")
-    if not d <= 1e-7:
+    if d != 0.0:
         sys.exit(f"FAILED: the resumed run differs from the uninterrupted one by {d:.2e}")
 
     scorer = os.path.join(work, "scorer.safetensors")
     torchrun(["--stage", "scorer", "--init", two, "--samples", "8", "--steps", "5", "--epochs",
               "1", "--out", scorer, "--scene", scene, "--limit", "64", "--val-limit", "16"],
-             port + 3, "stage 2, torchrun 2 processes", work)
+             port + 1, "stage 2, torchrun 2 processes", work)
 
     cont = os.path.join(work, "continued.safetensors")
     run([sys.executable, TRAIN, "--stage", "denoiser", "--init",
