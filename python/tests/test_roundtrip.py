@@ -63,6 +63,77 @@ def expect_refusal(tensors, metadata, fragment, what, work):
     check(False, f"refuses {what} (it loaded)")
 
 
+def corrupt_files(dice, good, work):
+    """Damaged safetensors files: both the C++ loader and the Python reader refuse each one."""
+    with open(good, "rb") as f:
+        blob = f.read()
+    n = int.from_bytes(blob[:8], "little")
+    header = json.loads(blob[8:8 + n])
+    body = blob[8 + n:]
+
+    def with_header(h, data=body):
+        text = json.dumps(h, separators=(",", ":")).encode()
+        return len(text).to_bytes(8, "little") + text + data
+
+    first = sorted((k for k in header if k != "__metadata__"),
+                   key=lambda k: header[k]["data_offsets"][0])
+    overlap = json.loads(json.dumps(header))
+    overlap[first[1]]["data_offsets"] = [o - 4 for o in overlap[first[1]]["data_offsets"]]
+    half = json.loads(json.dumps(header))
+    half[first[0]]["dtype"] = "F64"
+    raw = with_header(header)
+    dup_text = raw[8:8 + int.from_bytes(raw[:8], "little")].decode()
+    dup_text = dup_text[:-1] + ',"' + first[0] + '":' + json.dumps(header[first[0]]) + "}"
+    cases = {
+        "a truncated file": blob[:5],
+        "a header length past the end": (len(blob)).to_bytes(8, "little") + blob[8:],
+        "a header that is not JSON": (4).to_bytes(8, "little") + b"{abc" + body,
+        "overlapping tensors": with_header(overlap),
+        "trailing bytes": with_header(header, body + b"\0\0\0\0"),
+        "an unsupported dtype": with_header(half),
+        "a repeated tensor name": len(dup_text).to_bytes(8, "little") + dup_text.encode() + body,
+    }
+    # F16 and BF16 files load on both sides, widened to float exactly.
+    tensors, meta = safetensors_io.read(good)
+    for dtype in ("F16", "BF16"):
+        table, chunks, offset = {"__metadata__": meta}, [], 0
+        expected = {}
+        for name in sorted(tensors):
+            v = tensors[name]
+            if dtype == "F16":
+                half = v.astype("<f2")
+                raw_bytes, expected[name] = half.tobytes(), half.astype(np.float32)
+            else:
+                bits = (v.view(np.uint32) >> 16).astype("<u2")
+                raw_bytes = bits.tobytes()
+                expected[name] = (bits.astype(np.uint32) << 16).view(np.float32)
+            table[name] = {"dtype": dtype, "shape": list(v.shape),
+                           "data_offsets": [offset, offset + len(raw_bytes)]}
+            offset += len(raw_bytes)
+            chunks.append(raw_bytes)
+        path = os.path.join(work, dtype + ".safetensors")
+        with open(path, "wb") as f:
+            f.write(with_header(table, b"".join(chunks)))
+        code, _ = run([dice, "model", "info", "--model", path])
+        net = load_model(path)
+        same = all(np.array_equal(net.state_dict()[k].numpy(), expected[k]) for k in expected)
+        check(code == 0 and same, f"{dtype} weights load in dice and in Python, widened exactly")
+
+    for what, data in cases.items():
+        path = os.path.join(work, "corrupt.safetensors")
+        with open(path, "wb") as f:
+            f.write(data)
+        code, out = run([dice, "model", "info", "--model", path])
+        try:
+            load_model(path)
+            python_message = None
+        except (safetensors_io.SafetensorsError, WeightsError, ConfigError) as e:
+            python_message = str(e)
+        check(code != 0 and python_message is not None and path in python_message
+              and "\n" not in python_message,
+              f"{what}: refused by dice (exit {code}) and by Python: {python_message}")
+
+
 def main():
     dice, source, work = sys.argv[1:4]
     torch.set_num_threads(1)
@@ -152,6 +223,8 @@ def main():
     except safetensors_io.SafetensorsError as e:
         check("scorer.down.weight" in str(e) and "NaN value at flat index 3" in str(e),
               f"refuses a NaN value: {e}")
+
+    corrupt_files(dice, os.path.join(models, "tiny.safetensors"), work)
 
     if failures:
         sys.exit(f"{len(failures)} check(s) failed")
