@@ -30,7 +30,7 @@ set_tests_properties(dice_view_smoke PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
 
 # The PyTorch bridge (python/): parity with dice predict traces, weights round trips, torchrun
 # training. Each is skipped (77) where /usr/bin/python3 cannot import torch.
-foreach(check parity roundtrip torchrun data_eth)
+foreach(check parity roundtrip readers torchrun data_eth)
   add_test(NAME python_${check}
            COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/python_test.sh
                    ${PROJECT_SOURCE_DIR}/python/tests/test_${check}.py $<TARGET_FILE:dice>
