@@ -28,13 +28,15 @@ from torch.nn.parallel import DistributedDataParallel as DDP  # noqa: E402
 
 from dice_torch import data, metrics, safetensors_io  # noqa: E402
 from dice_torch.config import ModelConfig  # noqa: E402
-from dice_torch.diffusion import Rng, Schedule, hash_key, normal_fill  # noqa: E402
+from dice_torch.diffusion import (GOLDEN, MASK64, Rng, Schedule, _splitmix64_np,  # noqa: E402
+                                  hash_key, normal_fill)
 from dice_torch.init import decays, init_like_dice  # noqa: E402
 from dice_torch.model import DiceNet  # noqa: E402
 from dice_torch.weights import WeightsError, load_model, save_model  # noqa: E402
 
 CHECKPOINT_FORMAT = "dice-torch-checkpoint-v1"
 MASK63 = (1 << 63) - 1
+DATA_SALT, VAL_SALT = 0xDA7A, 0x7A1  # the C++ trainer's salts (core/train.cpp)
 
 
 class TrainError(RuntimeError):
@@ -176,12 +178,30 @@ def y0_model_units(inputs, c):
     return np.stack([i["y"] * inv for i in inputs]).astype(np.float32)
 
 
-def draws(seed, salt, step, n, c):
-    """η ~ U{1..H} and ε ~ N(0, I) for n agents, from (seed, step) only."""
-    g = torch.Generator().manual_seed(hash_key(seed, salt, step) & MASK63)
-    eta = torch.randint(1, c.H + 1, (n,), generator=g)
-    eps = torch.randn(n, c.T_f, 2, generator=g)
-    return eta, eps
+class DiceDraws:
+    """η ~ U{1..H} and ε ~ N(0, I) exactly as the C++ trainer draws them (`fill_denoiser_batch`:
+    per agent `1 + rng.below(H)`, then T_f·2 × `float(rng.normal())` from one `dice::Rng`),
+    so a Python run sees the same noise as `dice train` and its validation loss is computed on
+    the same draws. Every process replays the whole global batch and keeps its share."""
+
+    def __init__(self, state):
+        self.state = state & MASK64
+
+    def take(self, n, c):
+        per_agent = 1 + 2 * c.T_f * 2            # one for η, two uniforms per normal
+        k = np.arange(1, n * per_agent + 1, dtype=np.uint64)
+        with np.errstate(over="ignore"):
+            h = _splitmix64_np(np.uint64(self.state) + np.uint64(GOLDEN) * k)
+        self.state = (self.state + GOLDEN * n * per_agent) & MASK64
+        h = h.reshape(n, per_agent)
+        eta = (h[:, 0] % np.uint64(c.H)).astype(np.int64) + 1
+        u = ((h[:, 1:] >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / 9007199254740992.0)
+        u1, u2 = u[:, 0::2], u[:, 1::2]
+        log, cos = np.frompyfunc(math.log, 1, 1), np.frompyfunc(math.cos, 1, 1)
+        normal = np.sqrt(-2.0 * log(u1).astype(np.float64)) * \
+            cos(6.283185307179586 * u2).astype(np.float64)
+        return (torch.from_numpy(eta),
+                torch.from_numpy(normal.astype(np.float32).reshape(n, c.T_f, 2)))
 
 
 def q_sample(y0, eps, eta, sqrt_ab, sqrt_1m_ab):
@@ -382,7 +402,8 @@ def train(args):
     trained = [p for g in groups for p in g["params"]]
     options = fingerprint(args, epochs)
 
-    state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "elapsed": 0.0, "last_val": 0.0}
+    state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "elapsed": 0.0, "last_val": 0.0,
+             "data_rng": hash_key(args.seed, DATA_SALT, 0)}
     if args.resume and os.path.exists(ckpt_path):
         state = load_checkpoint(ckpt_path, net, opt, options, world.device)
         c = net.config
@@ -430,9 +451,9 @@ def train(args):
             save_checkpoint(ckpt_path, net, opt, state, options)
         last_ckpt = time.time()
 
-    def stage1_loss(idx, step, training):
+    def stage1_loss(idx, draws, training):
         lo, hi = world.shard(len(idx))
-        eta, eps = draws(args.seed, 0xDA7A if training else 0x7A1, step, len(idx), c)
+        eta, eps = draws.take(len(idx), c)
         # A process with no agent of this batch still runs one (weight 0): DDP needs every
         # process in every backward.
         mine = list(range(lo, hi)) or [0]
@@ -465,8 +486,10 @@ def train(args):
             if stage1:
                 total, count = 0.0, 0
                 order = list(range(len(val_inputs)))
-                for b, first in enumerate(range(0, len(order), args.batch)):
-                    sq, n = stage1_loss(order[first:first + args.batch], b, False)
+                # The same η and ε every epoch (and as `dice train` validates).
+                draws = DiceDraws(hash_key(args.seed, VAL_SALT, 0))
+                for first in range(0, len(order), args.batch):
+                    sq, n = stage1_loss(order[first:first + args.batch], draws, False)
                     total += float(sq)
                     count += n
                 total, count = world.sum([total, count])
@@ -512,7 +535,9 @@ def train(args):
             step = state["global_step"]
             set_dropout_seed(args.seed, world.rank, step)
             if stage1:
-                sq, _ = stage1_loss(idx, step, True)
+                draws = DiceDraws(state["data_rng"])
+                sq, _ = stage1_loss(idx, draws, True)
+                state["data_rng"] = draws.state
                 # DDP averages over processes: scale so the result is the mean over the batch.
                 loss = sq * (world.size / (n * c.T_f * 2))
             else:
