@@ -2,7 +2,8 @@
 
 usage: test_torchrun.py DICE_BINARY SOURCE_DIR WORK_DIR
 1. stage 1 (tiny config, dropout 0) on 2 processes equals the same run in 1 process (the global
-   batch is split, DDP averages: the weights agree to float rounding);
+   batch is split, DDP averages: the weights agree to float rounding), and both equal the
+   same run of the C++ `dice train`;
 2. a run stopped after 2 steps and resumed from its checkpoint ends with the same weights as
    the uninterrupted run, bit for bit;
 3. stage 2 on 2 processes from the stage-1 output;
@@ -105,6 +106,16 @@ def main():
     print(f"    1 vs 2 processes: max weight difference {d:.2e}")
     if not d <= 1e-6:
         sys.exit(f"FAILED: 2-process weights differ from 1-process by {d:.2e} (> 1e-6)")
+
+    # The same run by the C++ trainer: with dropout off nothing random differs (init bytes,
+    # epoch order, η and ε draws), so the weights agree to float rounding.
+    cpp = os.path.join(work, "cpp.safetensors")
+    run([dice, "train", "--stage", "denoiser", "--epochs", "2", "--out", cpp] + common,
+        "stage 1, dice train (C++), 2 epochs")
+    d = max_diff(one, cpp)
+    print(f"    python/train.py vs dice train: max weight difference {d:.2e}")
+    if not d <= 1e-6:
+        sys.exit(f"FAILED: train.py's weights differ from dice train's by {d:.2e} (> 1e-6)")
 
     # Stop and resume in one process (cheaper than two more torchrun starts); the checkpoint
     # logic is the same for any process count.
