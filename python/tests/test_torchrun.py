@@ -6,7 +6,8 @@ usage: test_torchrun.py DICE_BINARY SOURCE_DIR WORK_DIR
    same run of the C++ `dice train`;
 2. a run stopped after 2 steps and resumed from its checkpoint ends with the same weights as
    the uninterrupted run, bit for bit;
-3. stage 2 on 2 processes from the stage-1 output;
+3. stage 2 on 2 processes from the stage-1 output, close to `dice train --stage scorer` (the
+   candidates are drawn by each side in float, so not to the last bit);
 4. stage 1 continued (--init) from the C++-trained assets/models/tiny-eth.safetensors;
 and `dice model info` and `dice predict` accept every output.
 """
@@ -135,6 +136,16 @@ def main():
     torchrun(["--stage", "scorer", "--init", two, "--samples", "8", "--steps", "5", "--epochs",
               "1", "--out", scorer, "--scene", scene, "--limit", "64", "--val-limit", "16"],
              port + 1, "stage 2, torchrun 2 processes", work)
+
+    cpp_scorer = os.path.join(work, "cpp_scorer.safetensors")
+    run([dice, "train", "--stage", "scorer", "--init", two, "--samples", "8", "--steps", "5",
+         "--epochs", "1", "--out", cpp_scorer, "--scene", scene, "--limit", "64",
+         "--val-limit", "16"], "stage 2, dice train (C++)")
+    d = max_diff(scorer, cpp_scorer)
+    print(f"    stage 2, torchrun vs dice train: max weight difference {d:.2e} (candidates "
+          "drawn in float on each side)")
+    if not d <= 2e-4:
+        sys.exit(f"FAILED: stage-2 weights differ from dice train's by {d:.2e} (> 2e-4)")
 
     cont = os.path.join(work, "continued.safetensors")
     run([sys.executable, TRAIN, "--stage", "denoiser", "--init",
