@@ -56,9 +56,11 @@ def torchrun(args, port, what, work):
     # Debian's torch 1.13 on Python 3.11: the default --redirects/--tee value 0 does not parse
     # (IntFlag iteration skips 0), so name a real stream; 2 sends stderr to the log dir and the
     # console.
+    # --device cpu: the gloo path under test, also on a machine that has GPUs.
     return run([TORCHRUN, "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
                 "--master_port", str(port), "--redirects", "2", "--tee", "2",
-                "--log_dir", os.path.join(work, "torchrun_logs"), TRAIN] + args, what)
+                "--log_dir", os.path.join(work, "torchrun_logs"), TRAIN, "--device", "cpu"]
+               + args, what)
 
 
 def max_diff(a, b):
@@ -98,7 +100,7 @@ def main():
               "--threads", "1"]
 
     one = os.path.join(work, "one.safetensors")
-    run([sys.executable, TRAIN, "--stage", "denoiser", "--epochs", "2", "--out", one] + common,
+    run([sys.executable, TRAIN, "--device", "cpu", "--stage", "denoiser", "--epochs", "2", "--out", one] + common,
         "stage 1, 1 process, 2 epochs")
     two = os.path.join(work, "two.safetensors")
     torchrun(["--stage", "denoiser", "--epochs", "2", "--out", two] + common, port,
@@ -121,11 +123,11 @@ def main():
     # Stop and resume in one process (cheaper than two more torchrun starts); the checkpoint
     # logic is the same for any process count.
     resumed = os.path.join(work, "resumed.safetensors")
-    run([sys.executable, TRAIN, "--stage", "denoiser", "--epochs", "2", "--out", resumed,
+    run([sys.executable, TRAIN, "--device", "cpu", "--stage", "denoiser", "--epochs", "2", "--out", resumed,
          "--stop-after-steps", "2"] + common, "stage 1, 1 process, stopped after 2 steps")
     if os.path.exists(resumed) or not os.path.exists(resumed + ".torch.ckpt"):
         sys.exit("FAILED: a stopped run must leave a checkpoint and no weights")
-    run([sys.executable, TRAIN, "--stage", "denoiser", "--epochs", "2", "--out", resumed,
+    run([sys.executable, TRAIN, "--device", "cpu", "--stage", "denoiser", "--epochs", "2", "--out", resumed,
          "--resume"] + common, "stage 1, 1 process, resumed")
     d = max_diff(one, resumed)
     print(f"    resumed vs uninterrupted: max weight difference {d:.2e}")
@@ -148,7 +150,7 @@ def main():
         sys.exit(f"FAILED: stage-2 weights differ from dice train's by {d:.2e} (> 2e-4)")
 
     cont = os.path.join(work, "continued.safetensors")
-    run([sys.executable, TRAIN, "--stage", "denoiser", "--init",
+    run([sys.executable, TRAIN, "--device", "cpu", "--stage", "denoiser", "--init",
          os.path.join(source, "assets", "models", "tiny-eth.safetensors"), "--epochs", "1",
          "--scene", scene, "--limit", "32", "--val-limit", "16", "--out", cont],
         "stage 1 continued from tiny-eth.safetensors (--init)")
