@@ -1,7 +1,9 @@
 // Runs the `dice` binary built beside the tests and captures its output and exit status.
 #pragma once
 
+#include <algorithm>
 #include <array>
+#include <catch2/catch.hpp>
 #include <cstdio>
 #include <cstdlib>
 #include <string>
@@ -35,4 +37,20 @@ inline std::string data_dir_or_empty() {
   if (!f) return "";
   std::fclose(f);
   return DICE_TEST_DATA_DIR;
+}
+
+// Exactly one line of error text containing every fragment, exit status 1, returned. A file
+// without a content hash adds a "note: ... no content hash" line before it; that line is not
+// the error.
+inline std::string require_one_line_error(const CliResult& r,
+                                          std::initializer_list<std::string> fragments) {
+  INFO(r.output.substr(0, 2000));
+  std::string error = r.output;
+  while (error.rfind("note: ", 0) == 0 && error.find("no content hash") < error.find('\n'))
+    error = error.substr(error.find('\n') + 1);
+  REQUIRE(r.status == 1);
+  REQUIRE(std::count(error.begin(), error.end(), '\n') == 1);
+  REQUIRE(error.back() == '\n');
+  for (const std::string& f : fragments) REQUIRE(error.find(f) != std::string::npos);
+  return error;
 }

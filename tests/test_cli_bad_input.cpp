@@ -26,18 +26,6 @@ namespace {
 const std::string kTiny = source_path("assets/models/tiny.safetensors");
 const std::string kScene = source_path("assets/scenes/pedestrians.json");
 
-// Exactly one line of text, containing every fragment, and exit status 1. A file without a
-// content hash adds a "note: ... no content hash" line before it; that line is not the error.
-void require_one_line_error(const CliResult& r, std::initializer_list<std::string> fragments) {
-  INFO(r.output);
-  std::string error = r.output;
-  while (error.rfind("note: ", 0) == 0 && error.find("no content hash") < error.find('\n'))
-    error = error.substr(error.find('\n') + 1);
-  REQUIRE(r.status == 1);
-  REQUIRE(std::count(error.begin(), error.end(), '\n') == 1);
-  REQUIRE(error.back() == '\n');
-  for (const std::string& f : fragments) REQUIRE(error.find(f) != std::string::npos);
-}
 
 // A fresh directory under the working directory, one per case: ctest runs test cases as
 // parallel processes, so no two cases may share one.

@@ -44,18 +44,6 @@ std::string write(const std::string& dir, const std::string& name, const std::st
   return path;
 }
 
-// One line (a leading "note: ... no content hash" line aside), every fragment, exit status 1.
-std::string require_one_line_error(const CliResult& r, std::initializer_list<std::string> fragments) {
-  INFO(r.output.substr(0, 2000));
-  std::string error = r.output;
-  while (error.rfind("note: ", 0) == 0 && error.find("no content hash") < error.find('\n'))
-    error = error.substr(error.find('\n') + 1);
-  REQUIRE(r.status == 1);
-  REQUIRE(std::count(error.begin(), error.end(), '\n') == 1);
-  REQUIRE(error.back() == '\n');
-  for (const std::string& f : fragments) REQUIRE(error.find(f) != std::string::npos);
-  return error;
-}
 
 std::string predict_scene(const std::string& scene, const std::string& model = kTiny,
                           const std::string& knobs = " --samples 4 --k 2") {

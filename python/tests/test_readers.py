@@ -10,27 +10,17 @@ usage: test_readers.py DICE_BINARY SOURCE_DIR WORK_DIR
 """
 import json
 import os
-import subprocess
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, ".."))
+sys.path.insert(0, HERE)
 import numpy as np  # noqa: E402
+
+from checks import check, finish, run  # noqa: E402
 
 from dice_torch import data  # noqa: E402
 
-failures = []
-
-
-def check(ok, what):
-    print(("ok   " if ok else "FAIL ") + what)
-    if not ok:
-        failures.append(what)
-
-
-def run(cmd):
-    r = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    return r.returncode, r.stdout
 
 
 def main():
@@ -118,8 +108,7 @@ def main():
         check(code != 0 and message is not None and message.startswith(path)
               and "\n" not in message,
               f"scene {what}: refused by dice and by Python: {message}")
-    if failures:
-        sys.exit(f"{len(failures)} check(s) failed")
+    finish()
     print("all reader checks passed")
 
 

@@ -11,12 +11,14 @@ usage: test_roundtrip.py DICE_BINARY SOURCE_DIR WORK_DIR
 """
 import json
 import os
-import subprocess
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, ".."))
+sys.path.insert(0, HERE)
 import numpy as np  # noqa: E402
+
+from checks import check, finish, run  # noqa: E402
 import torch  # noqa: E402
 
 from dice_torch import safetensors_io  # noqa: E402
@@ -25,18 +27,6 @@ from dice_torch.init import init_like_dice  # noqa: E402
 from dice_torch.model import DiceNet  # noqa: E402
 from dice_torch.weights import WeightsError, load_model, read_weights, save_model  # noqa: E402
 
-failures = []
-
-
-def check(ok, what):
-    print(("ok   " if ok else "FAIL ") + what)
-    if not ok:
-        failures.append(what)
-
-
-def run(cmd):
-    r = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    return r.returncode, r.stdout
 
 
 def tensor_bytes(path):
@@ -245,8 +235,7 @@ def main():
 
     corrupt_files(dice, os.path.join(models, "tiny.safetensors"), work)
 
-    if failures:
-        sys.exit(f"{len(failures)} check(s) failed")
+    finish()
     print("all round-trip checks passed")
 
 
