@@ -3,6 +3,7 @@
 
 #include "app/dice/commands.h"
 #include "app/dice/progress.h"
+#include "core/base/peak.h"
 #include "core/train/train.h"
 
 namespace dice::cli {
@@ -84,28 +85,35 @@ int cmd_train(const Tokens& tokens) {
   if (o.stage == TrainStage::scorer && o.init.empty())
     fail("--init: stage 2 (--stage scorer) needs the stage-1 weights file");
 
+  // The FMA peak of this many threads, measured now (0.2 s), so the bar can say how much of
+  // the machine the training uses.
+  const double peak = measure_fma_peak_gflops(o.threads);
   Progress bar(o.stage == TrainStage::denoiser ? "denoiser" : "scorer");
   int shown_epoch = -2;
-  const TrainReport r = train(o, [&](int epoch, int epochs, int64_t step, int64_t steps,
-                                     double loss, double rate) {
-    if (epoch != shown_epoch) {
+  const TrainReport r = train(o, [&](const TrainProgress& p) {
+    if (p.epoch != shown_epoch) {
       bar.finish();
-      bar = Progress(epoch < 0 ? std::string("drawing candidates")
-                               : "epoch " + std::to_string(epoch + 1) + "/" + std::to_string(epochs));
-      shown_epoch = epoch;
+      bar = Progress(p.epoch < 0 ? std::string("drawing candidates")
+                                 : "epoch " + std::to_string(p.epoch + 1) + "/" +
+                                       std::to_string(p.epochs));
+      shown_epoch = p.epoch;
     }
-    char extra[96];
-    if (epoch < 0)
-      std::snprintf(extra, sizeof extra, "%.1f agents/s", rate);
+    char extra[128];
+    if (p.epoch < 0)
+      std::snprintf(extra, sizeof extra, "%.1f agents/s", p.agents_per_second);
     else
-      std::snprintf(extra, sizeof extra, "loss %.4f  %.1f agents/s", loss, rate);
-    bar.update(static_cast<long>(step), static_cast<long>(steps), extra);
+      std::snprintf(extra, sizeof extra, "loss %.4f  %.1f agents/s  %.1f GFLOP/s (%.0f%% of peak)",
+                    p.loss, p.agents_per_second, p.gflops_per_second,
+                    peak > 0 ? 100 * p.gflops_per_second / peak : 0.0);
+    bar.update(static_cast<long>(p.step), static_cast<long>(p.steps), extra);
   });
   bar.finish();
-  std::printf("%s: %d epochs done, %lld steps, val loss %.5f, %.1f agents/s, %s this run\n",
+  std::printf("%s: %d epochs done, %lld steps, val loss %.5f, %.1f agents/s, %.1f GFLOP/s "
+              "(%.0f%% of the %.0f GFLOP/s FMA peak of %d thread%s), %s this run\n",
               r.finished ? "finished" : "stopped (resume with --resume)", r.epoch,
               static_cast<long long>(r.global_step), r.last_val_loss, r.agents_per_second,
-              format_duration(r.seconds).c_str());
+              r.gflops_per_second, peak > 0 ? 100 * r.gflops_per_second / peak : 0.0, peak,
+              o.threads, o.threads == 1 ? "" : "s", format_duration(r.seconds).c_str());
   if (r.finished) std::printf("weights written to %s\n", o.out.c_str());
   return 0;
 }

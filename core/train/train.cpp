@@ -227,6 +227,18 @@ class JsonLog {
   std::ofstream out_;
 };
 
+// Forward FLOPs of one training agent × 3 (forward + backward), averaged over the set: the
+// encoder's cost grows with each agent's neighbours and lanes.
+double training_flops_per_agent(const ModelConfig& c, const AgentSet& set, bool stage1, int M) {
+  if (!stage1) return 3 * scorer_flops(c, M);
+  if (set.inputs.empty()) return 0;
+  double sum = 0;
+  for (const ModelInput& in : set.inputs) {
+    sum += encoder_flops(c, in.N, in.L);
+  }
+  return 3 * (sum / static_cast<double>(set.inputs.size()) + denoiser_flops(c, 1));
+}
+
 std::vector<int> epoch_order(size_t n, uint64_t seed, int epoch) {
   std::vector<int> order(n);
   for (size_t i = 0; i < n; ++i) order[i] = static_cast<int>(i);
@@ -351,7 +363,11 @@ CandidateSet draw_candidates(const DiceModel& model, const AgentSet& set, const 
     }
     if (progress) {
       const double rate = (first + n) / std::max(1e-9, seconds_since(start));
-      progress(-1, 0, static_cast<int64_t>(first + n), static_cast<int64_t>(A), 0.0, rate);
+      TrainProgress p;
+      p.step = static_cast<int64_t>(first + n);
+      p.steps = static_cast<int64_t>(A);
+      p.agents_per_second = rate;
+      progress(p);
     }
   }
   for (size_t a = 0; a < A; ++a) {
@@ -519,6 +535,7 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
     sgraph = std::make_unique<ScorerTrainGraph>(c, o.threads);
   }
 
+  const double flops_per_agent = training_flops_per_agent(c, train_set, stage1, o.samples);
   DenoiserBatch dbatch;
   ScorerBatch sbatch;
   int64_t agents_done = 0;
@@ -559,9 +576,18 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
       const double rate = agents_done / std::max(1e-9, seconds_since(loop_start));
       if (state.global_step % 50 == 0)
         log.write({{"epoch", state.epoch}, {"step", state.step_in_epoch}, {"global_step", state.global_step},
-                   {"loss", loss}, {"lr", lr}, {"grad_norm", grad_norm}, {"agents_per_s", rate}});
+                   {"loss", loss}, {"lr", lr}, {"grad_norm", grad_norm}, {"agents_per_s", rate},
+                   {"gflops_per_s", rate * flops_per_agent * 1e-9}});
       if (progress && seconds_since(last_progress) > 0.5) {
-        progress(state.epoch, epochs, state.step_in_epoch + 1, steps_per_epoch, loss_sum / loss_n, rate);
+        TrainProgress p;
+        p.epoch = state.epoch;
+        p.epochs = epochs;
+        p.step = state.step_in_epoch + 1;
+        p.steps = steps_per_epoch;
+        p.loss = loss_sum / loss_n;
+        p.agents_per_second = rate;
+        p.gflops_per_second = rate * flops_per_agent * 1e-9;
+        progress(p);
         last_progress = Clock::now();
       }
       const bool out_of_time = o.max_seconds > 0 && seconds_since(start) > o.max_seconds;
@@ -605,6 +631,7 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
   report.last_val_loss = state.last_val;
   report.seconds = seconds_since(start);
   report.agents_per_second = agents_done / std::max(1e-9, seconds_since(loop_start));
+  report.gflops_per_second = report.agents_per_second * flops_per_agent * 1e-9;
   if (state.epoch >= epochs) {
     params.to_model().save(o.out);
     report.finished = true;

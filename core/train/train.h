@@ -50,12 +50,21 @@ struct TrainReport {
   double last_train_loss = 0, last_val_loss = 0;
   double seconds = 0;      // wall time of this invocation
   double agents_per_second = 0;
+  double gflops_per_second = 0;  // model arithmetic of forward + backward (TrainProgress)
 };
 
-// Called about once a second with (epoch, step in epoch, steps per epoch, running loss,
-// agents/s), so the CLI can draw a progress bar.
-using TrainProgressFn =
-    std::function<void(int epoch, int epochs, int64_t step, int64_t steps, double loss, double rate)>;
+// About twice a second, so the CLI can draw a progress bar.
+struct TrainProgress {
+  int epoch = -1, epochs = 0;   // epoch < 0: drawing the stage-2 candidates
+  int64_t step = 0, steps = 0;  // in this epoch (or candidates drawn of all)
+  double loss = 0;              // mean over the epoch so far
+  double agents_per_second = 0;
+  // Arithmetic per second: agents/s × the forward FLOPs of one agent (encoder with its own
+  // neighbours and lanes + one denoiser pass; stage 2: the scorer on M candidates) × 3, the
+  // usual estimate of forward + backward. Comparable with the FMA peak (dice bench).
+  double gflops_per_second = 0;
+};
+using TrainProgressFn = std::function<void(const TrainProgress&)>;
 
 TrainReport train(const TrainOptions& options, const TrainProgressFn& progress = {});
 
