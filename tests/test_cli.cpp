@@ -109,4 +109,23 @@ TEST_CASE("dice bench writes a table of rows") {
   REQUIRE(j["rows"].size() == 1);
   REQUIRE(j["rows"][0]["median_ms"].get<double>() > 0);
   REQUIRE(j["machine"]["fma_peak_gflops"]["1"].get<double>() > 0);
+  REQUIRE(!j.contains("train_rows"));
+}
+
+TEST_CASE("dice bench --train adds a training row per stage and thread count") {
+  const CliResult r = run_dice("bench --model " + kTiny +
+                               " --train-only --threads 1,2 --repeats 1 --json cli_bench_train.json");
+  INFO(r.output);
+  REQUIRE(r.status == 0);
+  const auto j = nlohmann::json::parse(dice::read_file("cli_bench_train.json"));
+  REQUIRE(j["rows"].empty());
+  REQUIRE(j["train_rows"].size() == 4);
+  for (const auto& row : j["train_rows"]) {
+    CHECK(row["batch"] == 32);
+    CHECK(row["agents_per_second"].get<double>() > 0);
+    CHECK(row["gflops"].get<double>() > 0);
+  }
+  CHECK(j["train_rows"][0]["stage"] == "denoiser");
+  CHECK(j["train_rows"][1]["stage"] == "scorer");
+  CHECK(j["train_rows"][1]["M"] == 100);
 }

@@ -1,13 +1,18 @@
 // `dice bench`: per-agent latency (median of repeated runs), the share of each stage, and the
 // achieved GFLOP/s against the FMA peak measured in the same run.
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <nlohmann/json.hpp>
 
 #include "app/dice/commands.h"
 #include "core/base/peak.h"
+#include "core/base/rng.h"
+#include "core/data/frames.h"
 #include "core/sampling/predict.h"
+#include "core/train/optim.h"
+#include "core/train/train_graph.h"
 
 namespace dice::cli {
 namespace {
@@ -40,6 +45,74 @@ double median(std::vector<double> v) {
   return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
+// Training throughput: one optimiser step (forward, backward, clip, AdamW) on a batch of B copies
+// of the bench agent, the way `dice train` runs it; median over `repeats` steps after a warm-up.
+struct TrainRow {
+  std::string stage;
+  int batch = 0, M = 0, threads = 0;
+  double median_ms = 0, agents_per_second = 0, gflops = 0;
+};
+
+TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, bool stage1, int B,
+                          int M, int threads, int repeats) {
+  const ModelConfig& c = model.config();
+  ParamSet params = ParamSet::from_model(model);
+  AdamWConfig ac;
+  AdamW opt(ac, params.refs(stage1 ? std::vector<std::string>{"encoder.", "denoiser."}
+                                   : std::vector<std::string>{"scorer."}));
+  const ModelInput input = make_model_input(sample, make_agent_frame(sample.history));
+  const int T = c.T_f;
+  Rng rng(7);
+  DenoiserBatch dbatch;
+  ScorerBatch sbatch;
+  if (stage1) {
+    dbatch.inputs.assign(B, &input);
+    dbatch.y0.resize(static_cast<size_t>(B) * T * 2);
+    for (int b = 0; b < B; ++b)
+      for (int i = 0; i < T * 2; ++i)
+        dbatch.y0[static_cast<size_t>(b) * T * 2 + i] = static_cast<float>(input.y.data()[i] / c.data_scale);
+    dbatch.eta.resize(B);
+    for (int b = 0; b < B; ++b) dbatch.eta[b] = 1 + (b * 37) % c.H;
+    dbatch.eps.resize(dbatch.y0.size());
+    normal_fill(dbatch.eps.data(), dbatch.eps.size(), 7, 0);
+  } else {
+    sbatch.B = B;
+    sbatch.M = M;
+    sbatch.context.assign(static_cast<size_t>(B) * c.d_context, 0.1f);
+    sbatch.traj.resize(static_cast<size_t>(B) * M * T * 2);
+    normal_fill(sbatch.traj.data(), sbatch.traj.size(), 8, 0);
+    sbatch.target.assign(static_cast<size_t>(B) * M, 1.0f / M);
+  }
+  DenoiserTrainGraph dgraph(c, threads);
+  ScorerTrainGraph sgraph(c, threads);
+  std::vector<double> ms;
+  for (int i = 0; i <= repeats; ++i) {  // step 0 is the warm-up
+    const auto start = std::chrono::steady_clock::now();
+    if (stage1)
+      dgraph.forward_backward(params, dbatch, true, rng);
+    else
+      sgraph.forward_backward(params, sbatch, true, rng);
+    opt.clip_gradients();
+    opt.step(1e-4);
+    opt.zero_grad();
+    const double t =
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+    if (i > 0) ms.push_back(t);
+  }
+  TrainRow r;
+  r.stage = stage1 ? "denoiser" : "scorer";
+  r.batch = B;
+  r.M = stage1 ? 1 : M;
+  r.threads = threads;
+  r.median_ms = median(ms);
+  r.agents_per_second = B / (r.median_ms * 1e-3);
+  const double flops = stage1 ? 3 * (encoder_flops(c, static_cast<int>(sample.neighbours.size()), 0) +
+                                     denoiser_flops(c, 1))
+                              : 3 * scorer_flops(c, M);
+  r.gflops = r.agents_per_second * flops * 1e-9;
+  return r;
+}
+
 }  // namespace
 
 int cmd_bench(const Tokens& tokens) {
@@ -52,6 +125,8 @@ int cmd_bench(const Tokens& tokens) {
       {"ddpm-samples", true, "comma-separated M for DDPM (default 20,100; 0 = none)"},
       {"repeats", true, "timed runs per row (default 5; DDPM rows use 3)"},
       {"neighbours", true, "neighbours of the bench agent (default 8)"},
+      {"train", false, "also time training steps: stage 1 (batch 32) and stage 2 (32 agents x M 100)"},
+      {"train-only", false, "only the training rows"},
       {"help", false, "this text"}};
   Args args("bench", tokens, flags);
   if (args.has("help")) {
@@ -100,9 +175,11 @@ int cmd_bench(const Tokens& tokens) {
   out["model"] = {{"source", model_source}, {"config", nlohmann::json::parse(config.to_json_text())}};
   std::printf("model: %s (d_model %d, %d layers, FFN %d)\n\n", model_source.c_str(), config.d_model,
               config.layers, config.ffn);
-  std::printf("%-6s %5s %5s %3s | %9s | %7s %7s %7s %7s | %7s %7s %6s\n", "sampler", "steps", "M",
-              "thr", "median ms", "enc %", "den %", "score %", "sel %", "GFLOP", "GFLOP/s",
-              "peak%");
+  if (args.has("train-only")) rows.clear();
+  if (!rows.empty())
+    std::printf("%-6s %5s %5s %3s | %9s | %7s %7s %7s %7s | %7s %7s %6s\n", "sampler", "steps",
+                "M", "thr", "median ms", "enc %", "den %", "score %", "sel %", "GFLOP", "GFLOP/s",
+                "peak%");
   nlohmann::ordered_json table = nlohmann::ordered_json::array();
   for (const Row& r : rows) {
     PredictOptions o;
@@ -149,6 +226,25 @@ int cmd_bench(const Tokens& tokens) {
                      {"fraction_of_peak", gflops / peak}});
   }
   out["rows"] = table;
+  if (args.has("train") || args.has("train-only")) {
+    std::printf("\n%-9s %5s %4s %3s | %9s | %9s %8s %6s\n", "training", "batch", "M", "thr",
+                "median ms", "agents/s", "GFLOP/s", "peak%");
+    nlohmann::ordered_json train_rows = nlohmann::ordered_json::array();
+    for (int64_t th : thread_list)
+      for (const bool stage1 : {true, false}) {
+        const TrainRow r = bench_train_step(model, sample, stage1, 32, 100, int(th), repeats);
+        const double peak = peaks[std::to_string(th)].get<double>();
+        std::printf("%-9s %5d %4d %3d | %9.2f | %9.1f %8.1f %6.1f\n", r.stage.c_str(), r.batch,
+                    r.M, r.threads, r.median_ms, r.agents_per_second, r.gflops,
+                    100.0 * r.gflops / peak);
+        train_rows.push_back({{"stage", r.stage}, {"batch", r.batch}, {"M", r.M},
+                              {"threads", r.threads}, {"repeats", repeats},
+                              {"median_ms", r.median_ms},
+                              {"agents_per_second", r.agents_per_second}, {"gflops", r.gflops},
+                              {"fraction_of_peak", r.gflops / peak}});
+      }
+    out["train_rows"] = train_rows;
+  }
   if (auto path = args.value("json")) {
     write_file_atomic(*path, out.dump(2) + "\n");
     std::printf("\nwritten to %s\n", path->c_str());
