@@ -1,6 +1,8 @@
 #include <cmath>
 #include <algorithm>
 #include <chrono>
+#include <cstdint>
+#include <limits>
 #include <tuple>
 #include <cstdio>
 #include <cstdlib>
@@ -74,6 +76,18 @@ double number_from(const nlohmann::json& v, const std::string& where) {
   return v.get<double>();
 }
 
+// An integer field of a shard file: a JSON integer within [lo, hi] (get<int>() of a float is a
+// float-to-int conversion, undefined when out of range).
+int64_t integer_of(const nlohmann::json& v, const std::string& where,
+                   int64_t lo = std::numeric_limits<int32_t>::min(),
+                   int64_t hi = std::numeric_limits<int32_t>::max()) {
+  if (!v.is_number_integer() || (v.is_number_unsigned() && v.get<uint64_t>() > uint64_t(hi)) ||
+      v.get<int64_t>() < lo || v.get<int64_t>() > hi)
+    fail(where + ": expected an integer in [" + std::to_string(lo) + ", " + std::to_string(hi) +
+         "], found " + json_snippet(v, 40));
+  return v.get<int64_t>();
+}
+
 // One agent as the JSON of --per-agent and of shards: every number the means are made of, so a
 // merge sums exactly what the unsharded run summed. JSON doubles round-trip exactly.
 nlohmann::ordered_json agent_json(const AgentEval& a) {
@@ -96,15 +110,15 @@ nlohmann::ordered_json agent_json(const AgentEval& a) {
 AgentEval agent_from_json(const nlohmann::json& j, const std::string& where) {
   AgentEval a;
   try {
-    a.index = j.at("index").get<int>();
+    a.index = static_cast<int>(integer_of(j.at("index"), where + ".index", 0));
     a.scene = j.at("scene").get<std::string>();
-    a.agent = j.at("agent").get<int64_t>();
-    a.frame = j.at("frame").get<int64_t>();
+    a.agent = integer_of(j.at("agent"), where + ".agent", INT64_MIN, INT64_MAX);
+    a.frame = integer_of(j.at("frame"), where + ".frame", INT64_MIN, INT64_MAX);
     a.min_ade = j.at("min_ade").get<std::vector<double>>();
     a.min_fde = j.at("min_fde").get<std::vector<double>>();
     a.oracle_ade = j.at("oracle_ade").get<double>();
     a.oracle_fde = j.at("oracle_fde").get<double>();
-    a.oracle_rank = j.at("oracle_rank").get<int>();
+    a.oracle_rank = static_cast<int>(integer_of(j.at("oracle_rank"), where + ".oracle_rank", 0));
     a.rank_corr = number_from(j.at("rank_corr"), where + ".rank_corr");
     a.centrality_rank_corr = number_from(j.at("centrality_rank_corr"), where + ".centrality_rank_corr");
     a.medoid_ade = j.at("medoid_ade").get<double>();
@@ -229,8 +243,8 @@ int cmd_eval_merge(const Tokens& tokens) {
     const nlohmann::json& shard = j["shard"];
     int index = 0;
     try {
-      index = shard.at("index").get<int>();
-      const int n = shard.at("count").get<int>();
+      index = static_cast<int>(integer_of(shard.at("index"), file + ": shard.index"));
+      const int n = static_cast<int>(integer_of(shard.at("count"), file + ": shard.count", 1, 1000000));
       if (count == 0) {
         count = n;
         seen.assign(n, 0);
@@ -248,7 +262,8 @@ int cmd_eval_merge(const Tokens& tokens) {
     if (nlohmann::ordered_json(j["run"]) != run)
       fail(file + ": run: this shard comes from another evaluation (model, split or options differ "
            "from " + files.front() + ")");
-    wall += j.value("wall_seconds", 0.0);
+    if (j.contains("wall_seconds") && j["wall_seconds"].is_number())
+      wall += j["wall_seconds"].get<double>();
     if (!j.contains("per_agent") || !j["per_agent"].is_array())
       fail(file + ": per_agent: missing (shards always carry it)");
     for (size_t a = 0; a < j["per_agent"].size(); ++a)
@@ -259,7 +274,7 @@ int cmd_eval_merge(const Tokens& tokens) {
       fail("eval merge: shard " + std::to_string(i) + "/" + std::to_string(count) +
            " is missing; every shard 0 … " + std::to_string(count - 1) + " is needed");
   try {
-    for (const auto& k : run.at("ks")) Ks.push_back(k.get<int>());
+    for (const auto& k : run.at("ks")) Ks.push_back(static_cast<int>(integer_of(k, files.front() + ": run.ks", 1, 100000)));
     for (const auto& s : run.at("selections")) {
       SelectOptions so;
       so.selector = parse_selector(s.at("select").get<std::string>());
@@ -275,10 +290,16 @@ int cmd_eval_merge(const Tokens& tokens) {
   r.agents_per_second = wall > 0 ? r.agents / wall : 0;
   r.threads = 0;
   PredictOptions o;
-  o.M = run.value("samples", 0);
-  o.steps = run.value("steps", 0);
-  o.sampler = parse_sampler(run.value("sampler", std::string("ddim")));
-  print_result("merged " + std::to_string(count) + " shards", o, run.value("input_scale", 1.0), r);
+  double input_scale = 1;
+  try {
+    o.M = static_cast<int>(integer_of(run.at("samples"), files.front() + ": run.samples", 1));
+    o.steps = static_cast<int>(integer_of(run.at("steps"), files.front() + ": run.steps", 1));
+    o.sampler = parse_sampler(run.at("sampler").get<std::string>());
+    input_scale = run.at("input_scale").get<double>();
+  } catch (const nlohmann::json::exception& e) {
+    fail(files.front() + ": run: " + e.what());
+  }
+  print_result("merged " + std::to_string(count) + " shards", o, input_scale, r);
   if (auto path = args.value("json")) {
     nlohmann::ordered_json out = result_json(run, r, args.has("per-agent"));
     out["merged_shards"] = count;

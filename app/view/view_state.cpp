@@ -1,6 +1,8 @@
 #include "app/view/view_state.h"
 
+#include <limits>
 #include <nlohmann/json.hpp>
+#include <type_traits>
 
 #include "core/base/common.h"
 #include "core/io/json_strict.h"
@@ -18,14 +20,35 @@ using nlohmann::json;
 constexpr int kStateVersion = 1;
 
 // Reads `key` into `value` when present; a value of the wrong type names its field.
+// Integers must be JSON integers within T's range: nlohmann's get<int>() of 1.9e19 (or of any
+// float) is a float-to-int conversion, undefined behaviour when out of range (a fuzz finding).
 template <class T>
 void read(const json& object, const char* section, const char* key, T& value) {
   if (!object.is_object() || !object.contains(key)) return;
-  try {
-    value = object.at(key).get<T>();
-  } catch (const json::exception&) {
-    fail(std::string("view state: ") + section + "." + key + " has the wrong type (" +
-         object.at(key).type_name() + ")");
+  const json& v = object.at(key);
+  const auto wrong = [&](const std::string& expected) {
+    fail(std::string("view state: ") + section + (*section ? "." : "") + key + ": expected " + expected +
+         ", found " + json_snippet(v, 40));
+  };
+  if constexpr (std::is_same_v<T, bool>) {
+    if (!v.is_boolean()) wrong("true or false");
+    value = v.get<bool>();
+  } else if constexpr (std::is_integral_v<T>) {
+    const bool fits =
+        v.is_number_unsigned()
+            ? v.get<uint64_t>() <= static_cast<uint64_t>(std::numeric_limits<T>::max())
+            : v.is_number_integer() && v.get<int64_t>() >= static_cast<int64_t>(std::numeric_limits<T>::min()) &&
+                  (std::is_unsigned_v<T> || v.get<int64_t>() <= static_cast<int64_t>(std::numeric_limits<T>::max()));
+    if (!fits)
+      wrong("an integer in [" + std::to_string(std::numeric_limits<T>::min()) + ", " +
+            std::to_string(std::numeric_limits<T>::max()) + "]");
+    value = v.is_number_unsigned() ? static_cast<T>(v.get<uint64_t>()) : static_cast<T>(v.get<int64_t>());
+  } else if constexpr (std::is_floating_point_v<T>) {
+    if (!v.is_number()) wrong("a number");
+    value = static_cast<T>(v.get<double>());
+  } else {
+    if (!v.is_string()) wrong("a string");
+    value = v.get<T>();
   }
 }
 

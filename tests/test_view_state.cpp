@@ -1,0 +1,47 @@
+// dice-view's saved view state: a round trip, and the reader's refusals (a fuzz finding among
+// them: a float where an integer belongs was converted with undefined behaviour).
+#include <catch2/catch.hpp>
+
+#include <nlohmann/json.hpp>
+
+#include "app/view/view_state.h"
+#include "core/io/json_strict.h"
+
+using dice::view::ViewState;
+
+namespace {
+ViewState parse(const std::string& text) {
+  return dice::view::state_from_json(dice::parse_json_strict(text, "state.json"));
+}
+}  // namespace
+
+TEST_CASE("view state round trips through JSON") {
+  ViewState s;
+  s.camera.frame = "agent";
+  s.camera.pixels_per_metre = 55.5;
+  s.position = 7;
+  s.follow = 3;
+  s.knobs.M = 64;
+  s.knobs.seed = 12345678901234ull;
+  s.layers.suppressed = false;
+  const ViewState back = dice::view::state_from_json(dice::view::state_to_json(s));
+  CHECK(back.camera.frame == "agent");
+  CHECK(back.camera.pixels_per_metre == 55.5);
+  CHECK(back.position == 7);
+  CHECK(back.follow == 3);
+  CHECK(back.knobs.M == 64);
+  CHECK(back.knobs.seed == 12345678901234ull);
+  CHECK(!back.layers.suppressed);
+}
+
+TEST_CASE("view state refuses integers out of range or written as floats, naming the field") {
+  CHECK_THROWS_WITH(parse(R"({"version": 19223372036854775807})"),
+                    Catch::Contains("view state: version: expected an integer in"));
+  CHECK_THROWS_WITH(parse(R"({"knobs": {"M": 1e300}})"), Catch::Contains("knobs.M: expected an integer"));
+  CHECK_THROWS_WITH(parse(R"({"knobs": {"M": 2.5}})"), Catch::Contains("knobs.M"));
+  CHECK_THROWS_WITH(parse(R"({"knobs": {"M": 4294967296}})"), Catch::Contains("knobs.M"));
+  CHECK_THROWS_WITH(parse(R"({"knobs": {"seed": -1}})"), Catch::Contains("knobs.seed"));
+  CHECK_THROWS_WITH(parse(R"({"camera": {"fit": 1}})"), Catch::Contains("camera.fit: expected true or false"));
+  CHECK_THROWS_WITH(parse(R"({"camera": {"frame": 3}})"), Catch::Contains("camera.frame: expected a string"));
+  CHECK(parse(R"({"knobs": {"M": 3, "omega": 2}})").knobs.omega == 2.0);  // an integer is a number
+}
