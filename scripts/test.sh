@@ -2,7 +2,7 @@
 # Sets up, builds and runs the whole test suite: the GCC Release build, then the same suite
 # built by clang under AddressSanitizer + UBSan (clang's UBSan sees more than GCC's) with the
 # libFuzzer targets, which then fuzz every reader for a short budget (docs/limits.md).
-# Usage: scripts/test.sh [--no-sanitize]   (DICE_FUZZ_SECONDS per reader, default 20)
+# Usage: scripts/test.sh [--no-sanitize]   (DICE_FUZZ_RUNS executions per reader, default 20000)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -17,5 +17,6 @@ if [ "${1:-}" != "--no-sanitize" ]; then
   # Mesa keeps some allocations until exit; tests/lsan.supp names only those libraries.
   (cd build-asan && ASAN_OPTIONS=detect_leaks=1 UBSAN_OPTIONS=print_stacktrace=1 \
     LSAN_OPTIONS="suppressions=$PWD/../tests/lsan.supp:print_suppressions=0" ctest --output-on-failure -j "$jobs")
-  bash scripts/fuzz.sh "${DICE_FUZZ_SECONDS:-20}" build-asan
+  # A fixed number of executions from a fixed seed: the verdict is the same on every machine.
+  DICE_FUZZ_RUNS="${DICE_FUZZ_RUNS:-20000}" bash scripts/fuzz.sh 0 build-asan
 fi
