@@ -6,6 +6,7 @@
 #include <catch2/catch.hpp>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <string>
 #include <sys/wait.h>
 
@@ -25,6 +26,15 @@ inline CliResult run_dice(const std::string& arguments) {
   const int raw = pclose(pipe);
   r.status = WIFEXITED(raw) ? WEXITSTATUS(raw) : 128 + WTERMSIG(raw);
   return r;
+}
+
+// A fresh directory GROUP/NAME under the working directory, one per case: ctest runs test
+// cases as parallel processes, so no two cases may share one.
+inline std::string fresh_dir(const std::string& group, const std::string& name) {
+  const std::filesystem::path dir = std::filesystem::path(group) / name;
+  std::filesystem::remove_all(dir);
+  std::filesystem::create_directories(dir);
+  return dir.string();
 }
 
 inline std::string source_path(const std::string& relative) {

@@ -27,14 +27,7 @@ const std::string kTiny = source_path("assets/models/tiny.safetensors");
 const std::string kScene = source_path("assets/scenes/pedestrians.json");
 
 
-// A fresh directory under the working directory, one per case: ctest runs test cases as
-// parallel processes, so no two cases may share one.
-std::string fresh_dir(const std::string& name) {
-  const fs::path dir = fs::path("cli_bad_input") / name;
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir.string();
-}
+std::string fresh_dir(const std::string& name) { return ::fresh_dir("cli_bad_input", name); }
 
 // ---- ETH/UCY: a data directory whose eth test file (all_data/biwi_eth.txt) is `text`.
 std::string eth_dir_with(const std::string& name, const std::string& text) {

@@ -16,12 +16,7 @@ namespace {
 const std::string kTiny = source_path("assets/models/tiny.safetensors");
 const std::string kScene = source_path("assets/scenes/pedestrians.json");
 
-std::string fresh_dir(const std::string& name) {
-  const fs::path dir = fs::path("cli_eval") / name;
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir.string();
-}
+std::string fresh_dir(const std::string& name) { return ::fresh_dir("cli_eval", name); }
 
 std::string eval_command(const std::string& extra) {
   return "eval --model " + kTiny + " --scene " + kScene +

@@ -31,12 +31,7 @@ const std::string kTiny = source_path("assets/models/tiny.safetensors");
 const std::string kScene = source_path("assets/scenes/pedestrians.json");
 const std::string kRoad = source_path("assets/scenes/road.json");
 
-std::string fresh_dir(const std::string& name) {
-  const fs::path dir = fs::path("cli_hardening") / name;
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir.string();
-}
+std::string fresh_dir(const std::string& name) { return ::fresh_dir("cli_hardening", name); }
 
 std::string write(const std::string& dir, const std::string& name, const std::string& bytes) {
   const std::string path = dir + "/" + name;

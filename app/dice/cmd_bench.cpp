@@ -2,6 +2,7 @@
 // achieved GFLOP/s against the FMA peak measured in the same run.
 #include <algorithm>
 #include <chrono>
+#include <memory>
 #include <cmath>
 #include <cstdio>
 #include <nlohmann/json.hpp>
@@ -83,15 +84,20 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
     normal_fill(sbatch.traj.data(), sbatch.traj.size(), 8, 0);
     sbatch.target.assign(static_cast<size_t>(B) * M, 1.0f / M);
   }
-  DenoiserTrainGraph dgraph(c, threads);
-  ScorerTrainGraph sgraph(c, threads);
+  // Only the graph of the stage timed: each sizes its workspaces for the whole model.
+  std::unique_ptr<DenoiserTrainGraph> dgraph;
+  std::unique_ptr<ScorerTrainGraph> sgraph;
+  if (stage1)
+    dgraph = std::make_unique<DenoiserTrainGraph>(c, threads);
+  else
+    sgraph = std::make_unique<ScorerTrainGraph>(c, threads);
   std::vector<double> ms;
   for (int i = 0; i <= repeats; ++i) {  // step 0 is the warm-up
     const auto start = std::chrono::steady_clock::now();
     if (stage1)
-      dgraph.forward_backward(params, dbatch, true, rng);
+      dgraph->forward_backward(params, dbatch, true, rng);
     else
-      sgraph.forward_backward(params, sbatch, true, rng);
+      sgraph->forward_backward(params, sbatch, true, rng);
     opt.clip_gradients();
     opt.step(1e-4);
     opt.zero_grad();

@@ -76,16 +76,11 @@ double number_from(const nlohmann::json& v, const std::string& where) {
   return v.get<double>();
 }
 
-// An integer field of a shard file: a JSON integer within [lo, hi] (get<int>() of a float is a
-// float-to-int conversion, undefined when out of range).
+// An integer field of a shard file (json_integer, by default within int's range).
 int64_t integer_of(const nlohmann::json& v, const std::string& where,
                    int64_t lo = std::numeric_limits<int32_t>::min(),
                    int64_t hi = std::numeric_limits<int32_t>::max()) {
-  if (!v.is_number_integer() || (v.is_number_unsigned() && v.get<uint64_t>() > uint64_t(hi)) ||
-      v.get<int64_t>() < lo || v.get<int64_t>() > hi)
-    fail(where + ": expected an integer in [" + std::to_string(lo) + ", " + std::to_string(hi) +
-         "], found " + json_snippet(v, 40));
-  return v.get<int64_t>();
+  return json_integer(v, where, lo, hi);
 }
 
 // One agent as the JSON of --per-agent and of shards: every number the means are made of, so a
@@ -409,14 +404,12 @@ int cmd_eval(const Tokens& tokens) {
   run["stride"] = eo.stride;
   run["input_scale"] = eo.input_scale;
   nlohmann::ordered_json run_selections = nlohmann::ordered_json::array();
-  for (const SelectOptions* so : [&] {
-         std::vector<const SelectOptions*> all = {&o.select};
-         for (const SelectOptions& e : eo.extra_selections) all.push_back(&e);
-         return all;
-       }())
-    run_selections.push_back({{"select", selector_name(so->selector)},
-                              {"omega", so->omega},
-                              {"cluster_radius", so->cluster_radius}});
+  std::vector<SelectOptions> all_selections = {o.select};
+  all_selections.insert(all_selections.end(), eo.extra_selections.begin(), eo.extra_selections.end());
+  for (const SelectOptions& so : all_selections)
+    run_selections.push_back({{"select", selector_name(so.selector)},
+                              {"omega", so.omega},
+                              {"cluster_radius", so.cluster_radius}});
   run["selections"] = run_selections;
 
   const bool sharded = args.has("shard");

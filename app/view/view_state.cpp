@@ -33,16 +33,14 @@ void read(const json& object, const char* section, const char* key, T& value) {
   if constexpr (std::is_same_v<T, bool>) {
     if (!v.is_boolean()) wrong("true or false");
     value = v.get<bool>();
-  } else if constexpr (std::is_integral_v<T>) {
-    const bool fits =
-        v.is_number_unsigned()
-            ? v.get<uint64_t>() <= static_cast<uint64_t>(std::numeric_limits<T>::max())
-            : v.is_number_integer() && v.get<int64_t>() >= static_cast<int64_t>(std::numeric_limits<T>::min()) &&
-                  (std::is_unsigned_v<T> || v.get<int64_t>() <= static_cast<int64_t>(std::numeric_limits<T>::max()));
-    if (!fits)
-      wrong("an integer in [" + std::to_string(std::numeric_limits<T>::min()) + ", " +
-            std::to_string(std::numeric_limits<T>::max()) + "]");
-    value = v.is_number_unsigned() ? static_cast<T>(v.get<uint64_t>()) : static_cast<T>(v.get<int64_t>());
+  } else if constexpr (std::is_integral_v<T> && std::is_signed_v<T>) {
+    value = static_cast<T>(json_integer(v, std::string("view state: ") + section +
+                                               (*section ? "." : "") + key,
+                                        std::numeric_limits<T>::min(), std::numeric_limits<T>::max()));
+  } else if constexpr (std::is_integral_v<T>) {  // the 64-bit seed: any non-negative integer
+    if (!v.is_number_unsigned() && !(v.is_number_integer() && v.get<int64_t>() >= 0))
+      wrong("an integer in [0, " + std::to_string(std::numeric_limits<T>::max()) + "]");
+    value = static_cast<T>(v.get<uint64_t>());
   } else if constexpr (std::is_floating_point_v<T>) {
     if (!v.is_number()) wrong("a number");
     value = static_cast<T>(v.get<double>());

@@ -157,10 +157,8 @@ class TempRegistration {
   int slot_ = -1;
 };
 
-// Removes PATH.tmp.PID.N files whose writer process no longer exists.
-void remove_stale_temps(const std::filesystem::path& target) {
-  const std::filesystem::path folder =
-      target.has_parent_path() ? target.parent_path() : std::filesystem::path(".");
+// Removes PATH.tmp.PID.N files in `folder` whose writer process no longer exists.
+void remove_stale_temps(const std::filesystem::path& folder, const std::filesystem::path& target) {
   const std::string prefix = target.filename().string() + ".tmp.";
   DIR* dir = ::opendir(folder.c_str());
   if (!dir) return;
@@ -187,7 +185,10 @@ void write_file_atomic(const std::string& path, const std::string& bytes) {
   std::error_code ec;
   if (std::filesystem::is_directory(path, ec)) fail(path + ": is a directory, expected a file");
   install_signal_handlers_once();
-  remove_stale_temps(path);
+  const std::filesystem::path target(path);
+  const std::filesystem::path folder =
+      target.has_parent_path() ? target.parent_path() : std::filesystem::path(".");
+  remove_stale_temps(folder, target);
   const std::string tmp = path + ".tmp." + std::to_string(::getpid()) + "." +
                           std::to_string(g_temp_sequence.fetch_add(1));
   TempRegistration registration(tmp);
@@ -224,9 +225,6 @@ void write_file_atomic(const std::string& path, const std::string& bytes) {
     fail(path + ": cannot replace file (" + why + ")");
   }
   // The rename itself is durable only once the folder is; a failure here loses nothing.
-  const std::filesystem::path folder = std::filesystem::path(path).has_parent_path()
-                                           ? std::filesystem::path(path).parent_path()
-                                           : std::filesystem::path(".");
   const int dir_fd = ::open(folder.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
   if (dir_fd >= 0) {
     ::fsync(dir_fd);

@@ -87,6 +87,16 @@ json parse_json_strict(const std::string& text, const std::string& source) {
   }
 }
 
+int64_t json_integer(const json& value, const std::string& where, int64_t lo, int64_t hi,
+                     const std::string& note) {
+  if (!value.is_number_integer() ||
+      (value.is_number_unsigned() && value.get<uint64_t>() > static_cast<uint64_t>(hi)) ||
+      value.get<int64_t>() < lo || value.get<int64_t>() > hi)
+    fail(where + ": expected an integer in [" + std::to_string(lo) + ", " + std::to_string(hi) +
+         "]" + note + ", found " + json_snippet(value, 40));
+  return value.get<int64_t>();
+}
+
 std::string json_snippet(const json& value, size_t max_bytes) {
   if (value.is_array() && value.size() > 64)
     return "an array of " + std::to_string(value.size()) + " values";

@@ -17,6 +17,12 @@ constexpr int kMaxJsonDepth = 64;
 // appears twice".
 nlohmann::json parse_json_strict(const std::string& text, const std::string& source);
 
+// `value` as an integer in [lo, hi], or an Error "WHERE: expected an integer in [lo, hi]NOTE,
+// found …". Refuses floats: nlohmann's get<int>() of 1.9e19 is a float-to-int conversion,
+// undefined behaviour when out of range.
+int64_t json_integer(const nlohmann::json& value, const std::string& where, int64_t lo, int64_t hi,
+                     const std::string& note = "");
+
 // A value quoted for an error message: compact JSON, one line, at most `max_bytes`.
 std::string json_snippet(const nlohmann::json& value, size_t max_bytes = 60);
 

@@ -86,12 +86,6 @@ float half_to_float(uint16_t h) {
 
 float bf16_to_float(uint16_t b) { return float_from_bits(uint32_t(b) << 16); }
 
-std::string one_line(std::string text) {
-  std::replace(text.begin(), text.end(), '\n', ' ');
-  std::replace(text.begin(), text.end(), '\r', ' ');
-  return text;
-}
-
 const char* dtype_name(DType dtype) {
   return dtype == DType::F32 ? "F32" : dtype == DType::F16 ? "F16" : "BF16";
 }
@@ -164,7 +158,7 @@ class HeaderReader {
     if (text == "F16") return DType::F16;
     if (text == "BF16") return DType::BF16;
     tensor_error(name,
-                 "dtype \"" + one_line(text) + "\" is not supported (expected F32, F16 or BF16)");
+                 "dtype \"" + printable(text) + "\" is not supported (expected F32, F16 or BF16)");
   }
 
   std::vector<int64_t> shape(const std::string& name, const json& value) const {
@@ -271,7 +265,7 @@ TensorFile parse_safetensors(const std::string& bytes, const std::string& source
       if (!item->is_object()) fail_here("\"__metadata__\" must be an object of strings");
       for (auto meta = item->begin(); meta != item->end(); ++meta) {
         if (!meta->is_string())
-          fail_here("\"__metadata__\" value of \"" + one_line(meta.key()) + "\" must be a string");
+          fail_here("\"__metadata__\" value of \"" + printable(meta.key()) + "\" must be a string");
         file.metadata[meta.key()] = meta->get<std::string>();
       }
       continue;
@@ -311,7 +305,7 @@ TensorFile parse_safetensors(const std::string& bytes, const std::string& source
                                             std::string_view(bytes).substr(data_start, buffer_bytes));
     if (stored->second != actual)
       fail_here("content hash mismatch (" + std::string(kContentHashKey) + " " +
-                one_line(stored->second).substr(0, 16) + "…, contents hash to " +
+                printable(stored->second.substr(0, 16)) + "…, contents hash to " +
                 actual.substr(0, 16) + "…): the file changed after dice wrote it (a bit flip, a "
                 "truncated copy or an edit); restore it, or re-run the command that wrote it");
     file.metadata.erase(stored);

@@ -267,8 +267,8 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
     TraceStep st;
     st.eta = f["eta"].small_int(0, p.config.H);
     st.eta_next = f["eta_next"].small_int(0, p.config.H);
-    st.alpha_bar = f["alpha_bar"].number();
-    st.alpha_bar_next = f["alpha_bar_next"].number();
+    st.alpha_bar = f["alpha_bar"].number_in(0, 1, "in [0, 1]");
+    st.alpha_bar_next = f["alpha_bar_next"].number_in(0, 1, "in [0, 1]");
     st.y = f["y"].nested(M, T);
     st.eps = f["eps"].nested(M, T);
     st.x0 = f["x0"].nested(M, T);
@@ -280,10 +280,6 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
     if (st.eta_next != st.eta - gamma)
       f["eta_next"].inconsistent("expected η − γ = " + std::to_string(st.eta - gamma) +
                                  ", found " + std::to_string(st.eta_next));
-    for (const char* key : {"alpha_bar", "alpha_bar_next"}) {
-      const double ab = f[key].number();
-      if (!(ab >= 0 && ab <= 1)) f[key].bad("a number in [0, 1]");
-    }
     p.sampling.steps.push_back(std::move(st));
   }
   const Field samples = root["samples"];

@@ -144,12 +144,7 @@ TrainState parse_train_state(const std::string& text, const std::string& path, i
     return *it;
   };
   const auto integer = [&](const char* key, int64_t lo, int64_t hi) {
-    const json& v = field(key);
-    if (!v.is_number_integer() || (v.is_number_unsigned() && v.get<uint64_t>() > uint64_t(hi)) ||
-        v.get<int64_t>() < lo || v.get<int64_t>() > hi)
-      fail(where + "." + key + ": expected an integer in [" + std::to_string(lo) + ", " +
-           std::to_string(hi) + "] for this run, found " + json_snippet(v));
-    return v.get<int64_t>();
+    return json_integer(field(key), where + "." + key, lo, hi, " for this run");
   };
   const auto seed = [&](const char* key) {
     const json& v = field(key);
