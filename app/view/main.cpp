@@ -28,7 +28,8 @@ const char* kUsage = R"(dice-view: the interactive inspector of dice predictions
             [--state FILE] [--script "CMD; CMD; …" | --script FILE] [--window-size WxH]
             [--ui-scale X]
 
-Without --model the bundled assets/models/eth.safetensors (paper size, ETH fold) is opened; without
+With --state, the state's model, source, window and edits are reopened (unless --model, --scene
+or --data say otherwise). Without --model the bundled assets/models/eth.safetensors (paper size, ETH fold) is opened; without
 a source, the bundled assets/scenes/pedestrians.json.
 
 Keys: Space play/pause · ←/→ step · Home/End · ↑/↓ previous/next agent · X x̂0 · G ghost · F fit
@@ -103,6 +104,8 @@ Args parse_args(int argc, char** argv, const std::string& assets) {
   }
   if (!a.view.source.scene_path.empty() && !a.view.source.data_dir.empty())
     fail("--scene and --data: give one source");
+  a.view.source_given = !a.view.source.model_path.empty() || !a.view.source.scene_path.empty() ||
+                        !a.view.source.data_dir.empty();
   if (a.view.source.model_path.empty())
     a.view.source.model_path = assets + "/models/eth.safetensors";
   if (a.view.source.scene_path.empty() && a.view.source.data_dir.empty())
@@ -133,10 +136,44 @@ void load_font(const std::string& assets, double ui_scale) {
   io.Fonts->AddFontDefault(&config);
 }
 
+// Input arrives through GLFW callbacks installed before ImGui's (ImGui's backend chains to them):
+// keys go into the View's queue, and every event wakes the loop for a few frames.
+struct Input {
+  KeyQueue keys;
+  uint64_t events = 0;
+};
+Input* g_input = nullptr;
+
+void on_key(GLFWwindow*, int key, int, int action, int mods) {
+  g_input->keys.push(key, action, mods);
+  ++g_input->events;
+}
+void on_char(GLFWwindow*, unsigned int) { ++g_input->events; }
+void on_cursor(GLFWwindow*, double, double) { ++g_input->events; }
+void on_button(GLFWwindow*, int, int, int) { ++g_input->events; }
+void on_scroll(GLFWwindow*, double, double) { ++g_input->events; }
+void on_enter(GLFWwindow*, int) { ++g_input->events; }
+void on_focus(GLFWwindow*, int) { ++g_input->events; }
+void on_size(GLFWwindow*, int, int) { ++g_input->events; }
+void on_refresh(GLFWwindow*) { ++g_input->events; }
+
 int run(int argc, char** argv) {
-  const Args args = parse_args(argc, argv, DICE_ASSETS_DIR);
+  Args args = parse_args(argc, argv, DICE_ASSETS_DIR);
   GLFWwindow* window = create_window(args.width, args.height, "dice-view");
   glfwSwapInterval(1);
+  Input input;
+  g_input = &input;
+  glfwSetKeyCallback(window, on_key);
+  glfwSetCharCallback(window, on_char);
+  glfwSetCursorPosCallback(window, on_cursor);
+  glfwSetMouseButtonCallback(window, on_button);
+  glfwSetScrollCallback(window, on_scroll);
+  glfwSetCursorEnterCallback(window, on_enter);
+  glfwSetWindowFocusCallback(window, on_focus);
+  glfwSetFramebufferSizeCallback(window, on_size);
+  glfwSetWindowRefreshCallback(window, on_refresh);
+  // A finished prediction or evaluation wakes a loop that waits for events (thread-safe).
+  args.view.wake = [] { glfwPostEmptyEvent(); };
   auto context = std::make_unique<GlfwContext>(window);
 
   float content_x = 1, content_y = 1;
@@ -160,8 +197,31 @@ int run(int argc, char** argv) {
     View view(*context, args.view);
     view.ui_scale = ui_scale;
     auto last = std::chrono::steady_clock::now();
+    // ImGui settles hover, layout and popups over a frame or two after each event; then the
+    // loop sleeps until the next event, unless something animates or computes.
+    constexpr int kSettleFrames = 3;
+    int settle = kSettleFrames;
+    uint64_t events_seen = input.events;
     while (!glfwWindowShouldClose(window) && !view.wants_quit()) {
-      glfwPollEvents();
+      const bool hidden = glfwGetWindowAttrib(window, GLFW_ICONIFIED) ||
+                          !glfwGetWindowAttrib(window, GLFW_VISIBLE);
+      const double wait = view.idle_wait_seconds(hidden);
+      if (settle > 0 || wait <= 0)
+        glfwPollEvents();
+      else
+        glfwWaitEventsTimeout(wait);
+      if (input.events != events_seen) {
+        events_seen = input.events;
+        settle = kSettleFrames;
+      } else if (settle > 0) {
+        --settle;
+      }
+      if (hidden && !view.scripted()) {
+        view.background_tick();  // take finished work; nothing is drawn where nobody looks
+        last = std::chrono::steady_clock::now();
+        continue;
+      }
+      for (const KeyEvent& e : input.keys.drain()) view.key_event(e);
       const auto now = std::chrono::steady_clock::now();
       const double dt = std::chrono::duration<double>(now - last).count();
       last = now;

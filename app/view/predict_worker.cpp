@@ -60,10 +60,20 @@ void PredictWorker::run() {
     }
     outcome.milliseconds =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
-    std::lock_guard<std::mutex> lock(mutex_);
-    done_ = std::move(outcome);
-    running_ = false;
+    std::function<void()> wake;
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      done_ = std::move(outcome);
+      running_ = false;
+      wake = on_done_;
+    }
+    if (wake) wake();
   }
+}
+
+void PredictWorker::set_on_done(std::function<void()> on_done) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  on_done_ = std::move(on_done);
 }
 
 }  // namespace dice::view

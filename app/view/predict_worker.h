@@ -5,6 +5,7 @@
 
 #include <condition_variable>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -40,6 +41,8 @@ class PredictWorker {
   void submit(PredictJob job);
   std::optional<PredictOutcome> take();
   bool busy() const;  // a job is running or waiting
+  // Called on the worker's thread after each job (the UI loop's wake-up).
+  void set_on_done(std::function<void()> on_done);
 
  private:
   void run();
@@ -49,6 +52,7 @@ class PredictWorker {
   std::optional<PredictOutcome> done_;
   bool running_ = false;
   bool stopping_ = false;
+  std::function<void()> on_done_;
   std::thread thread_;
 };
 

@@ -6,8 +6,10 @@
 #include <GLFW/glfw3.h>
 #include <imgui.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <filesystem>
 #include <sstream>
 
 #include "app/view/frame_target.h"
@@ -89,6 +91,8 @@ View::View(render::GlContext& context, ViewOptions options)
   std::snprintf(data_field_, sizeof data_field_, "%s", source_.data_dir.c_str());
   source_kind_ = source_.scene_path.empty() && !source_.data_dir.empty() ? 1 : 0;
   script_ = options_.script;
+  worker_.set_on_done(options_.wake);
+  worker_b_.set_on_done(options_.wake);
   if (!options_.state_path.empty()) {
     try {
       state_ = load_state(options_.state_path);
@@ -96,18 +100,81 @@ View::View(render::GlContext& context, ViewOptions options)
       report(e.what());
     }
   }
-  if (!source_.model_path.empty()) load_model(source_.model_path);
+  const SourceState restored = state_.source;
+  state_.source = SourceState{};
+  if (restored.recorded && !options_.source_given) {
+    load_source_state(restored);
+  } else {
+    if (!source_.model_path.empty()) load_model(source_.model_path);
+    if (model_ && (!source_.scene_path.empty() || !source_.data_dir.empty())) load_source();
+  }
   if (!state_.compare.model.empty()) load_compare_model(state_.compare.model);
-  if (model_ && (!source_.scene_path.empty() || !source_.data_dir.empty())) load_source();
+}
+
+namespace {
+std::string absolute_path(const std::string& path) {
+  if (path.empty()) return path;
+  std::error_code ec;
+  const std::filesystem::path p = std::filesystem::absolute(path, ec);
+  return ec ? path : p.lexically_normal().string();
+}
+}  // namespace
+
+SourceState View::source_state() const {
+  SourceState s;
+  s.recorded = true;
+  // Absolute, so the state reopens the same files from any directory.
+  s.model = absolute_path(source_.model_path);
+  s.scene = absolute_path(source_.scene_path);
+  s.data_dir = absolute_path(source_.data_dir);
+  s.fold = source_.fold;
+  s.split = source_.split;
+  s.index = source_.index;
+  s.agent = source_.agent;
+  if (edit_scene_) s.edited_scene = scene_to_json_text(*edit_scene_);
+  return s;
+}
+
+ViewState View::state_for_saving() const {
+  ViewState s = state_;
+  s.source = source_state();
+  return s;
+}
+
+void View::load_source_state(const SourceState& src) {
+  if (!src.recorded) return;
+  if (src.model != absolute_path(source_.model_path) || !model_) load_model(src.model);
+  if (!model_) return;
+  Source wanted = source_;
+  wanted.scene_path = src.scene;
+  wanted.data_dir = src.scene.empty() ? src.data_dir : "";
+  wanted.fold = src.fold;
+  wanted.split = src.split;
+  wanted.index = src.index;
+  load_source(wanted);
+  if (src.edited_scene.empty() || !have_sample_) return;
+  try {
+    edit_scene_ = parse_scene_json(src.edited_scene, "the view state's edited scene");
+    rebuild_edited_sample();
+  } catch (const std::exception& e) {
+    edit_scene_.reset();
+    report(e.what());
+    open_window(source_.index);
+  }
 }
 
 View::~View() {
+  eval_.cancel = true;  // quitting must not wait for the rest of a split
   if (eval_.thread.joinable()) eval_.thread.join();
 }
 
-void View::report(const std::string& message) {
+void View::report(const std::string& raw) {
+  const std::string message = gui_wording(raw);
   std::fprintf(stderr, "dice-view: %s\n", message.c_str());
+  // The same problem again (a knob dragged through bad values) is one line, not a stack.
+  messages_.erase(std::remove(messages_.begin(), messages_.end(), message), messages_.end());
   messages_.push_back(message);
+  if (messages_.size() > 8) messages_.erase(messages_.begin());
 }
 
 SelectOptions View::select_options_for(const Knobs& k) {
@@ -132,6 +199,8 @@ PredictOptions View::predict_options_for(const Knobs& k, const DiceModel& model)
   o.threads = 1;
   o.record_trace = true;
   o.select = select_options_for(k);
+  // K larger than M keeps all M: the knob keeps the user's K for when M grows again.
+  o.select.K = std::min(o.select.K, o.M);
   return o;
 }
 
@@ -160,7 +229,25 @@ bool set_knob(Knobs& k, const std::string& knob, const std::string& value) {
   return knob == "M" || knob == "steps" || knob == "seed" || knob == "sampler";
 }
 
-void View::apply_loaded_state(const ViewState& loaded) {
+void View::apply_loaded_state(const ViewState& with_source) {
+  ViewState loaded = with_source;
+  loaded.source = SourceState{};
+  if (with_source.source.recorded) {
+    const SourceState now = source_state();
+    const SourceState& want = with_source.source;
+    const bool same = now.model == want.model && now.scene == want.scene &&
+                      (want.scene.empty() ? now.data_dir == want.data_dir &&
+                                                now.fold == want.fold && now.split == want.split
+                                          : true) &&
+                      now.index == want.index && now.edited_scene == want.edited_scene;
+    if (!same) {
+      state_ = loaded;  // the knobs of the state, for the prediction the new source starts
+      load_source_state(want);
+      load_compare_model(state_.compare.model);
+      if (state_.compare.on) request_compare();
+      return;
+    }
+  }
   const ViewState before = state_;
   state_ = loaded;
   auto sampler_knobs_differ = [](const Knobs& a, const Knobs& b) {
@@ -213,7 +300,8 @@ void View::poll_prediction() {
   if (replay_ > M) replay_ = M;
   hover_ = -1;
   // K, ω or the selector may have moved while the sampler ran.
-  const SelectOptions want = select_options();
+  SelectOptions want = select_options();
+  want.K = std::min(want.K, M);
   const SelectOptions& got = prediction_->options.select;
   if (want.K != got.K || want.omega != got.omega || want.selector != got.selector)
     apply_selection();
@@ -224,9 +312,7 @@ void View::apply_selection() {
   const auto start = std::chrono::steady_clock::now();
   try {
     SelectOptions so = select_options();
-    if (so.K > prediction_->options.M)
-      fail("K = " + std::to_string(so.K) +
-           " is more than the M = " + std::to_string(prediction_->options.M) + " samples");
+    so.K = std::min(so.K, prediction_->options.M);
     reselect(*prediction_, so);
   } catch (const std::exception& e) {
     report(e.what());
@@ -240,7 +326,6 @@ void View::frame(double seconds_since_last) {
   poll_prediction();
   poll_compare();
   poll_evaluation();
-  keyboard();
   advance_playback(seconds_since_last);
   menu_bar();
   layout_and_draw_panels();
@@ -248,23 +333,80 @@ void View::frame(double seconds_since_last) {
   run_script();
 }
 
-void View::keyboard() {
-  const ImGuiIO& io = ImGui::GetIO();
-  if (io.WantTextInput) return;
-  // ImGui 1.86 indexes io.KeysDown by the GLFW key codes the backend feeds it.
-  if (ImGui::IsKeyPressed(GLFW_KEY_SPACE, false)) state_.playing = !state_.playing;
-  if (ImGui::IsKeyPressed(GLFW_KEY_LEFT)) step_by(-1);
-  if (ImGui::IsKeyPressed(GLFW_KEY_RIGHT)) step_by(+1);
-  if (ImGui::IsKeyPressed(GLFW_KEY_HOME, false)) state_.position = 0;
-  if (ImGui::IsKeyPressed(GLFW_KEY_END, false)) state_.position = -1;
-  if (ImGui::IsKeyPressed(GLFW_KEY_UP) && source_.index > 0) open_window(source_.index - 1);
-  if (ImGui::IsKeyPressed(GLFW_KEY_DOWN) && source_.index + 1 < static_cast<int>(windows_.size()))
-    open_window(source_.index + 1);
-  if (ImGui::IsKeyPressed(GLFW_KEY_X, false)) state_.x0 = !state_.x0;
-  if (ImGui::IsKeyPressed(GLFW_KEY_G, false)) state_.ghost = !state_.ghost;
-  if (ImGui::IsKeyPressed(GLFW_KEY_F, false)) state_.camera.fit = true;
-  if (ImGui::IsKeyPressed(GLFW_KEY_E, false)) state_.edit = !state_.edit;
-  if (ImGui::IsKeyPressed(GLFW_KEY_ESCAPE, false)) add_armed_ = add_dragging_ = false;
+void View::key_event(const KeyEvent& e) {
+  // Typing into a field is not a shortcut.
+  if (ImGui::GetCurrentContext() && ImGui::GetIO().WantTextInput) return;
+  if (e.mods & (GLFW_MOD_CONTROL | GLFW_MOD_ALT | GLFW_MOD_SUPER)) return;
+  // Toggles ignore the OS's auto-repeat: holding X must not flicker x̂0 on and off.
+  const bool first = !e.repeat;
+  switch (e.key) {
+    case GLFW_KEY_SPACE:
+      if (first) state_.playing = !state_.playing;
+      break;
+    case GLFW_KEY_LEFT:
+      step_by(-1);
+      break;
+    case GLFW_KEY_RIGHT:
+      step_by(+1);
+      break;
+    case GLFW_KEY_HOME:
+      state_.position = 0;
+      break;
+    case GLFW_KEY_END:
+      state_.position = -1;
+      break;
+    case GLFW_KEY_UP:
+    case GLFW_KEY_DOWN: {
+      // ↑/↓ walk the agent list as shown (the search may hide windows).
+      refilter_agents();
+      const std::vector<int>& shown = agents_shown_;
+      if (shown.empty()) break;
+      const auto at = std::find(shown.begin(), shown.end(), source_.index);
+      int i = at == shown.end() ? -1 : static_cast<int>(at - shown.begin());
+      i = e.key == GLFW_KEY_UP ? (i < 0 ? 0 : i - 1) : i + 1;
+      if (i >= 0 && i < static_cast<int>(shown.size()) && shown[i] != source_.index)
+        open_window(shown[i]);
+      break;
+    }
+    case GLFW_KEY_X:
+      if (first) state_.x0 = !state_.x0;
+      break;
+    case GLFW_KEY_G:
+      if (first) state_.ghost = !state_.ghost;
+      break;
+    case GLFW_KEY_D:
+      if (first) state_.layers.density = !state_.layers.density;
+      break;
+    case GLFW_KEY_F:
+      state_.camera.fit = true;
+      break;
+    case GLFW_KEY_E:
+      if (first) state_.edit = !state_.edit;
+      break;
+    case GLFW_KEY_ESCAPE:
+      add_armed_ = add_dragging_ = false;
+      if (state_.highlight >= 0 && first) state_.highlight = -1;
+      break;
+    default:
+      break;
+  }
+}
+
+double View::idle_wait_seconds(bool hidden) const {
+  const bool script_left = script_next_ < script_.size() || !pending_screenshot_.empty();
+  if (script_left || quit_) return 0;
+  if (!hidden && (state_.playing || settle_frames_ > 0)) return 0;
+  // The workers wake the loop when they finish; the short wait keeps a progress bar moving.
+  if (worker_.busy() || worker_b_.busy() || evaluating()) return hidden ? 0.5 : 0.1;
+  // A text cursor blinks at ImGui's 0.4 s period.
+  if (!hidden && ImGui::GetCurrentContext() && ImGui::GetIO().WantTextInput) return 0.4;
+  return 5.0;
+}
+
+void View::background_tick() {
+  poll_prediction();
+  poll_compare();
+  poll_evaluation();
 }
 
 void View::menu_bar() {
@@ -337,26 +479,28 @@ void View::layout_and_draw_panels() {
     ImGui::End();
   }
   if (right_count) {
-    const float each = (H - top) / right_count;
-    float y = top;
-    if (p.scorer) {
-      place(W - right_w, y, right_w, each);
-      if (ImGui::Begin("Scorer", nullptr, kPanelFlags)) scorer_panel();
-      ImGui::End();
-      y += each;
+    // One column of tabs: each panel gets the whole height, so the scorer's scatter and table
+    // stay usable with the failure finder and export open. A panel just opened comes forward.
+    place(W - right_w, top, right_w, H - top);
+    if (ImGui::Begin("Inspect", nullptr, kPanelFlags | ImGuiWindowFlags_NoTitleBar)) {
+      if (ImGui::BeginTabBar("##inspect tabs")) {
+        auto tab = [&](const char* name, bool open, bool was_open, auto&& draw) {
+          if (!open) return;
+          const ImGuiTabItemFlags f = was_open ? 0 : ImGuiTabItemFlags_SetSelected;
+          if (ImGui::BeginTabItem(name, nullptr, f)) {
+            draw();
+            ImGui::EndTabItem();
+          }
+        };
+        tab("Scorer", p.scorer, shown_panels_.scorer, [&] { scorer_panel(); });
+        tab("Failure finder", p.failures, shown_panels_.failures, [&] { failures_panel(); });
+        tab("Export", p.export_panel, shown_panels_.export_panel, [&] { export_panel(); });
+        ImGui::EndTabBar();
+      }
     }
-    if (p.failures) {
-      place(W - right_w, y, right_w, each);
-      if (ImGui::Begin("Failure finder", nullptr, kPanelFlags)) failures_panel();
-      ImGui::End();
-      y += each;
-    }
-    if (p.export_panel) {
-      place(W - right_w, y, right_w, each);
-      if (ImGui::Begin("Export", nullptr, kPanelFlags)) export_panel();
-      ImGui::End();
-    }
+    ImGui::End();
   }
+  shown_panels_ = p;
   canvas_panel({left_w, top, middle_w, std::max(64.f, H - top - bottom_h)});
 }
 
@@ -585,30 +729,32 @@ bool View::script_command(const std::string& line) {
     else if (kind == "trace")
       export_trace(path);
     else if (kind == "state")
-      save_state(state_, path);
+      save_state(state_for_saving(), path);
     else if (kind == "scene")
       export_scene(path);
     else
       fail("export png | svg | panel | trace | state | scene FILE");
   } else if (cmd == "save-state") {
-    save_state(state_, arg(1));
+    save_state(state_for_saving(), arg(1));
   } else if (cmd == "load-state") {
     apply_loaded_state(load_state(arg(1)));
   } else if (cmd == "open-model") {
     load_model(arg(1));
     if (model_) load_source();
   } else if (cmd == "open-scene") {
-    source_.scene_path = arg(1);
-    source_.data_dir.clear();
-    source_.index = 0;
-    load_source();
+    Source wanted = source_;
+    wanted.scene_path = arg(1);
+    wanted.data_dir.clear();
+    wanted.index = 0;
+    load_source(wanted);
   } else if (cmd == "open-data") {
-    source_.scene_path.clear();
-    source_.data_dir = arg(1);
-    source_.fold = arg(2);
-    source_.split = w.size() > 3 ? w[3] : "test";
-    source_.index = 0;
-    load_source();
+    Source wanted = source_;
+    wanted.scene_path.clear();
+    wanted.data_dir = arg(1);
+    wanted.fold = arg(2);
+    wanted.split = w.size() > 3 ? w[3] : "test";
+    wanted.index = 0;
+    load_source(wanted);
   } else if (cmd == "wait") {
     settle_frames_ = static_cast<int>(number(arg(1), "wait"));
     return false;

@@ -6,7 +6,9 @@
 #pragma once
 
 #include <atomic>
+#include <chrono>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -15,6 +17,7 @@
 #include <vector>
 
 #include "app/view/predict_worker.h"
+#include "app/view/view_logic.h"
 #include "app/view/view_state.h"
 #include "core/data/dataset.h"
 #include "core/sampling/evaluate.h"
@@ -38,8 +41,19 @@ struct Source {
 struct ViewOptions {
   Source source;
   std::string state_path;           // restore this view state first
+  bool source_given = false;        // --model/--scene/--data given: they win over the state's
   std::vector<std::string> script;  // commands run after the first frames
   std::string assets_dir;
+  // Wakes the event loop from another thread (glfwPostEmptyEvent) when a result is ready.
+  std::function<void()> wake;
+};
+
+// Text being typed into a knob is not a value yet: M = 2, 20, 200 while typing 200 would
+// re-run the sampler three times (and once clamped K to 2). A typed value is taken when the
+// field is left or Enter is pressed; the step buttons take effect at once.
+struct KnobDrafts {
+  int M = 0, steps = 0, seed = 0;
+  bool editing_M = false, editing_steps = false, editing_seed = false;
 };
 
 // A trajectory on the canvas, in window pixels, for hover and click tests.
@@ -85,7 +99,9 @@ void append_draw_list(render::DrawList& into, const render::DrawList& from);
 int matching_position(const Prediction& a, int position_a, const Prediction& b);
 
 // The knob widgets (IDs scoped by the caller); says which kind of re-run a change needs.
-void knob_widgets(Knobs& knobs, bool& resample, bool& reselect_only);
+// H is the model's step count: S walks the divisors of H only.
+void knob_widgets(Knobs& knobs, KnobDrafts& drafts, int H, float ui_scale, bool& resample,
+                  bool& reselect_only);
 // A script's `set KNOB VALUE`: true when the sampler must re-run, false for selection only.
 bool set_knob(Knobs& knobs, const std::string& knob, const std::string& value);
 
@@ -111,6 +127,13 @@ class View {
   void after_frame(const FrameTarget& target);
 
   bool wants_quit() const { return quit_; }
+  // One queued key press (or OS repeat), handled once whatever the frame rate.
+  void key_event(const KeyEvent& event);
+  // How long the loop may sleep waiting for input: 0 = draw the next frame now (playing, a
+  // script, a screenshot pending); short while a prediction or evaluation runs; long when idle.
+  double idle_wait_seconds(bool hidden) const;
+  // Takes finished predictions and evaluations while the window is hidden (nothing is drawn).
+  void background_tick();
   // A script drives the window: the real pointer (wherever Xvfb left it) must not hover.
   bool scripted() const { return !script_.empty(); }
   int exit_code() const { return exit_code_; }
@@ -132,14 +155,19 @@ class View {
   void apply_loaded_state(const ViewState& loaded);
   void run_script();
   bool script_command(const std::string& line);  // false: wait a frame before the next one
-  void keyboard();
+  void load_source_state(const SourceState& source);  // a restored state's model, data, edits
+  SourceState source_state() const;
+  ViewState state_for_saving() const;  // state_ with what is open recorded
 
   // view_open.cpp
   void open_panel();
   void load_model(const std::string& path);
-  void load_source();
+  // Opens `source` (scene file or split); what was open stays open if it fails.
+  void load_source(const Source& source);
+  void load_source() { load_source(source_); }
   void open_window(int index);
   std::string window_label(int index) const;
+  void refilter_agents();
   void knobs_section();
   void layers_section();
 
@@ -247,12 +275,16 @@ class View {
   double play_clock_ = 0;
 
   std::vector<std::string> messages_;
+  KnobDrafts drafts_, drafts_b_;
+  Panels shown_panels_;  // last frame's panels: a tab that just opened is brought forward
 
   // Failure finder: dice::evaluate on its own thread.
   struct Evaluation {
     std::thread thread;
     std::atomic<int> done{0}, total{0};
     std::atomic<bool> running{false};
+    std::atomic<bool> cancel{false};
+    std::chrono::steady_clock::time_point started;
     std::mutex mutex;
     std::optional<EvalResult> result;
     std::string error;
@@ -265,6 +297,7 @@ class View {
   int eval_limit_ = 0;
   int eval_stride_ = 1;
   int failures_sort_ = 0;  // 0 regret, 1 oracle rank
+  std::string eval_note_;  // "cancelled: …"
   bool failures_header_sort_ = false;
   bool failures_table_fresh_ = false;  // a header click overrides the radio buttons
 
@@ -273,7 +306,12 @@ class View {
   char scene_field_[512] = {};
   char data_field_[512] = {};
   int agents_scrolled_to_ = -1;
+  char agent_query_[128] = {};
+  std::string agent_query_applied_;
+  std::vector<int> agents_shown_;  // windows_ indices the search keeps, in order
+  bool agents_filter_dirty_ = true;
   int source_kind_ = 0;  // 0 scene file, 1 dataset
+  std::string open_fold_, open_split_;  // what the Open button will open
   char export_field_[512] = "out/view";
   std::string last_export_;
 

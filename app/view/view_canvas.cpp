@@ -368,12 +368,13 @@ std::string compare_label(const char* side, const std::string& model_path, const
   const PredictOptions& o = p.options;
   char knobs[160];
   const char* sampler = o.sampler == SamplerKind::ddim ? "DDIM" : "DDPM";
+  const unsigned long long seed = o.seed;
   if (o.select.selector == SelectorKind::nms)
-    std::snprintf(knobs, sizeof knobs, "%s %d · M %d · NMS ω %.2g", sampler, o.steps, o.M,
-                  o.select.omega);
+    std::snprintf(knobs, sizeof knobs, "%s %d · M %d · K %d · NMS ω %.2g · seed %llu", sampler,
+                  o.steps, o.M, o.select.K, o.select.omega, seed);
   else
-    std::snprintf(knobs, sizeof knobs, "%s %d · M %d · %s", sampler, o.steps, o.M,
-                  selector_name(o.select.selector));
+    std::snprintf(knobs, sizeof knobs, "%s %d · M %d · K %d · %s · seed %llu", sampler, o.steps,
+                  o.M, o.select.K, selector_name(o.select.selector), seed);
   const std::string stem = std::filesystem::path(model_path).stem().string();
   return std::string(side) + " · " + stem + " · " + knobs;
 }

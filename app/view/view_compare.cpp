@@ -3,6 +3,8 @@
 // worker so A's knobs stay responsive; the scorer panel, failure finder and NMS replay stay A's.
 #include <imgui.h>
 
+#include <algorithm>
+
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -86,10 +88,8 @@ void View::poll_compare() {
 void View::apply_compare_selection() {
   if (!prediction_b_) return;
   try {
-    const SelectOptions so = select_options_for(state_.compare.knobs);
-    if (so.K > prediction_b_->options.M)
-      fail("K = " + std::to_string(so.K) + " is more than B's M = " +
-           std::to_string(prediction_b_->options.M) + " samples");
+    SelectOptions so = select_options_for(state_.compare.knobs);
+    so.K = std::min(so.K, prediction_b_->options.M);  // as for A: K > M keeps all M
     reselect(*prediction_b_, so);
   } catch (const std::exception& e) {
     report("compare: " + std::string(e.what()));
@@ -120,7 +120,9 @@ void View::compare_section() {
   }
   ImGui::PushID("compare B");
   bool resample = false, reselect_only = false;
-  knob_widgets(c.knobs, resample, reselect_only);
+  const DiceModel* model_b = model_b_ ? model_b_.get() : model_.get();
+  knob_widgets(c.knobs, drafts_b_, model_b ? model_b->config().H : 0, static_cast<float>(ui_scale),
+               resample, reselect_only);
   ImGui::PopID();
   if (resample && c.on)
     request_compare();

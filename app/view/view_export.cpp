@@ -164,7 +164,7 @@ void View::export_panel() {
   if (ImGui::Button("save view state"))
     attempt([&] {
       make_parent_dir(stem + ".state.json");
-      save_state(state_, stem + ".state.json");
+      save_state(state_for_saving(), stem + ".state.json");
       last_export_ = "wrote " + stem + ".state.json";
     });
   ImGui::SameLine();

@@ -4,6 +4,7 @@
 #include <imgui.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <numeric>
 
@@ -32,12 +33,16 @@ void View::start_evaluation() {
   options.Ks = {state_.knobs.K};
   options.limit = std::max(0, eval_limit_);
   options.stride = std::max(1, eval_stride_);
+  options.threads = 0;  // every core; the numbers do not depend on it (dice::evaluate)
+  eval_.cancel = false;
+  eval_.started = std::chrono::steady_clock::now();
   eval_.done = 0;
   eval_.total = 0;
   eval_.running = true;
   eval_.K = state_.knobs.K;
   eval_.error.clear();
   eval_.result.reset();
+  eval_note_.clear();
   // The thread gets its own copies: the user may open another source while it runs.
   // Only windows with a complete future can be scored against the truth; keep the way back to
   // the browse list so a click opens the same window.
@@ -63,10 +68,16 @@ void View::start_evaluation() {
     std::optional<EvalResult> result;
     std::string error;
     try {
-      result = evaluate(*model, scenes, windows, options, [this](int done, int total) {
-        eval_.done = done;
-        eval_.total = total;
-      });
+      result = evaluate(
+          *model, scenes, windows, options,
+          [this](int done, int total) {
+            eval_.done = done;
+            eval_.total = total;
+          },
+          &eval_.cancel);
+      if (eval_.cancel.load() && result)
+        error = "cancelled: " + std::to_string(result->agents) + " agents evaluated, the list "
+                "shows those";
     } catch (const std::exception& e) {
       error = e.what();
     }
@@ -74,6 +85,7 @@ void View::start_evaluation() {
     eval_.result = std::move(result);
     eval_.error = error;
     eval_.running = false;
+    if (options_.wake) options_.wake();
   });
 }
 
@@ -81,7 +93,12 @@ void View::poll_evaluation() {
   if (evaluating() || !eval_.thread.joinable()) return;
   eval_.thread.join();
   std::lock_guard<std::mutex> lock(eval_.mutex);
-  if (!eval_.error.empty()) report("failure finder: " + eval_.error);
+  if (!eval_.error.empty()) {
+    if (eval_.cancel.load())
+      eval_note_ = eval_.error;  // the user asked for it: a note, not a problem
+    else
+      report("failure finder: " + eval_.error);
+  }
   if (eval_.result) {
     eval_result_ = std::move(eval_.result);
     eval_K_ = eval_.K;
@@ -109,9 +126,22 @@ void View::failures_panel() {
   if (evaluating()) {
     const int total = std::max(1, eval_.total.load());
     const int done = eval_.done.load();
-    char text[64];
-    std::snprintf(text, sizeof text, "%d / %d agents", done, total);
-    ImGui::ProgressBar(static_cast<float>(done) / total, ImVec2(-1, 0), text);
+    const double elapsed =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - eval_.started).count();
+    const double eta = eta_seconds(done, total, elapsed);
+    char text[128];
+    if (eta >= 0)
+      std::snprintf(text, sizeof text, "%d / %d agents · %.1f agents/s · %s left", done, total,
+                    done / std::max(1e-9, elapsed), format_duration(eta).c_str());
+    else
+      std::snprintf(text, sizeof text, "%d / %d agents", done, total);
+    const float cancel_w = ImGui::CalcTextSize("Cancel").x + 2 * ImGui::GetStyle().FramePadding.x;
+    ImGui::ProgressBar(static_cast<float>(done) / total,
+                       ImVec2(-cancel_w - ImGui::GetStyle().ItemSpacing.x, 0), text);
+    ImGui::SameLine();
+    if (ImGui::Button("Cancel")) eval_.cancel = true;
+  } else if (!eval_note_.empty()) {
+    ImGui::TextDisabled("%s", eval_note_.c_str());
   }
   if (!eval_result_) {
     ImGui::TextDisabled("evaluate to list the agents by regret");

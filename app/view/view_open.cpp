@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <functional>
 
 #include "app/view/view.h"
 
@@ -21,7 +22,7 @@ void View::load_model(const std::string& path) {
   }
 }
 
-void View::load_source() {
+void View::load_source(const Source& wanted) {
   if (!model_) {
     report("open a model first: the window length (T_p, T_f) comes from its config");
     return;
@@ -33,33 +34,40 @@ void View::load_source() {
     spec.neighbour_radius = model_->config().neighbour_radius;
     std::vector<Scene> scenes;
     std::string where;
-    if (!source_.scene_path.empty()) {
-      scenes.push_back(read_scene_json(source_.scene_path));
+    if (!wanted.scene_path.empty()) {
+      scenes.push_back(read_scene_json(wanted.scene_path));
       spec.require_future = false;  // a scene may end before its last windows' futures
       where = scenes[0].name;
     } else {
-      const std::string dir = resolve_data_dir(source_.data_dir);
+      const std::string dir = resolve_data_dir(wanted.data_dir);
       if (dir.empty()) fail("no data directory: type one, or set DICE_DATA");
-      scenes = load_split(dir, source_.fold, parse_split(source_.split));
-      where = source_.fold + " " + source_.split;
+      scenes = load_split(dir, wanted.fold, parse_split(wanted.split));
+      where = wanted.fold + " " + wanted.split;
     }
     std::vector<SampleRef> windows = enumerate_windows(scenes, spec);
     if (windows.empty())
       fail(where + " has no window of " + std::to_string(spec.T_p) + " observed steps");
+    // Only now does the new source replace what is open: a failed Open leaves the view, the
+    // export command and the saved state describing what is still shown.
+    const std::string model_path = source_.model_path;
+    source_ = wanted;
+    source_.model_path = model_path;
+    source_.agent = -1;
     scenes_ = std::move(scenes);
     windows_ = std::move(windows);
     spec_ = spec;
     source_description_ = where;
-    // A script or the failure finder may have opened it: the fields show what is open.
-    std::snprintf(scene_field_, sizeof scene_field_, "%s", source_.scene_path.c_str());
-    std::snprintf(data_field_, sizeof data_field_, "%s", source_.data_dir.c_str());
-    source_kind_ = source_.scene_path.empty() ? 1 : 0;
+    agents_filter_dirty_ = true;
     eval_result_.reset();
-    const int index = std::clamp(source_.index, 0, static_cast<int>(windows_.size()) - 1);
+    const int index = std::clamp(wanted.index, 0, static_cast<int>(windows_.size()) - 1);
     open_window(index);
   } catch (const std::exception& e) {
     report(e.what());
   }
+  // The fields show what is open (a script, the failure finder or a failed Open may differ).
+  std::snprintf(scene_field_, sizeof scene_field_, "%s", source_.scene_path.c_str());
+  std::snprintf(data_field_, sizeof data_field_, "%s", source_.data_dir.c_str());
+  source_kind_ = source_.scene_path.empty() && !source_.data_dir.empty() ? 1 : source_kind_;
 }
 
 void View::open_window(int index) {
@@ -91,28 +99,83 @@ std::string View::window_label(int index) const {
   return text;
 }
 
-void knob_widgets(Knobs& k, bool& resample, bool& reselect_only) {
+namespace {
+
+// An integer field whose typed text becomes the value only when the field is left or Enter is
+// pressed; the −/+ buttons (custom, so they can walk any sequence) apply at once.
+// Returns true when `value` changed.
+bool drafted_int(const char* label, int& value, int& draft, bool& editing, int lo, int hi,
+                 const std::function<int(int, int)>& step, float ui_scale) {
+  if (!editing) draft = value;
+  const float button = ImGui::GetFrameHeight();
+  const float spacing = ImGui::GetStyle().ItemInnerSpacing.x;
+  ImGui::PushID(label);
+  ImGui::SetNextItemWidth(std::max(40.f * ui_scale, ImGui::CalcItemWidth() - 2 * (button + spacing)));
+  ImGui::InputInt("##value", &draft, 0, 0);
+  editing = ImGui::IsItemActive();
+  // Enter in a one-line field also deactivates it.
+  const bool typed = ImGui::IsItemDeactivated();
+  bool changed = false;
+  auto commit = [&](int v) {
+    v = std::clamp(v, lo, hi);
+    if (v != value) {
+      value = v;
+      changed = true;
+    }
+    draft = value;
+  };
+  if (typed) commit(step(draft, 0));
+  ImGui::SameLine(0, spacing);
+  if (ImGui::Button("-", ImVec2(button, button))) commit(step(value, -1));
+  ImGui::SameLine(0, spacing);
+  if (ImGui::Button("+", ImVec2(button, button))) commit(step(value, +1));
+  ImGui::SameLine(0, spacing);
+  ImGui::TextUnformatted(label);
+  ImGui::PopID();
+  return changed;
+}
+
+}  // namespace
+
+void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& resample,
+                  bool& reselect_only) {
   ImGui::TextDisabled("re-run the sampler");
-  resample |= ImGui::InputInt("M samples", &k.M, 10, 100);
-  k.M = std::clamp(k.M, 1, 5000);
+  // M steps by 10 (by 1 below 10), like the usual counts 1, 5, 10, 20, 100.
+  auto m_step = [](int v, int direction) {
+    if (direction == 0) return v;
+    const int by = (direction > 0 ? v : v - 1) < 10 ? 1 : 10;
+    return v + direction * by;
+  };
+  resample |= drafted_int("M samples", k.M, drafts.M, drafts.editing_M, 1, 5000, m_step, ui_scale);
   const bool ddpm = k.sampler == "ddpm";
   if (ddpm) ImGui::BeginDisabled();
-  resample |= ImGui::InputInt("DDIM steps S", &k.steps, 1, 5);
-  k.steps = std::max(1, k.steps);
+  // S must divide H: the buttons walk the divisors, a typed value snaps to the nearest one.
+  auto s_step = [H](int v, int direction) {
+    return direction == 0 ? nearest_divisor(H, v) : step_divisor(H, v, direction);
+  };
+  resample |= drafted_int("DDIM steps S", k.steps, drafts.steps, drafts.editing_steps, 1,
+                          std::max(1, H), s_step, ui_scale);
+  if (ImGui::IsItemHovered() || drafts.editing_steps)
+    ImGui::SetTooltip("S must divide H = %d: the steps are every (H/S)-th of the schedule", H);
   if (ddpm) ImGui::EndDisabled();
   int sampler = ddpm ? 1 : 0;
   if (ImGui::Combo("sampler", &sampler, "DDIM\0DDPM (all H steps)\0")) {
     k.sampler = sampler ? "ddpm" : "ddim";
     resample = true;
   }
-  int seed = static_cast<int>(k.seed);
-  if (ImGui::InputInt("seed", &seed)) {
-    k.seed = static_cast<uint64_t>(std::max(0, seed));
+  int seed = static_cast<int>(std::min<uint64_t>(k.seed, 2147483647));
+  auto seed_step = [](int v, int direction) { return v + direction; };
+  if (drafted_int("seed", seed, drafts.seed, drafts.editing_seed, 0, 2147483647, seed_step,
+                  ui_scale)) {
+    k.seed = static_cast<uint64_t>(seed);
     resample = true;
   }
   ImGui::TextDisabled("re-run the selection only (instant)");
-  reselect_only |= ImGui::SliderInt("K kept", &k.K, 1, std::max(1, k.M));
-  k.K = std::clamp(k.K, 1, std::max(1, k.M));
+  // K is the user's choice and is never clamped to M: with K > M all M are kept (shown below),
+  // and K comes back into force when M grows again.
+  reselect_only |= ImGui::SliderInt("K kept", &k.K, 1, std::max({20, k.M, k.K}));
+  k.K = std::max(1, k.K);
+  if (k.K > k.M) ImGui::TextColored(ImVec4(0.85f, 0.37f, 0.0f, 1), "K = %d > M = %d: all M kept", k.K, k.M);
   int selector = k.selector == "random" ? 1 : k.selector == "clustering" ? 2 : 0;
   if (ImGui::Combo("selector", &selector, "NMS\0random\0clustering\0")) {
     k.selector = selector == 1 ? "random" : selector == 2 ? "clustering" : "nms";
@@ -127,7 +190,8 @@ void knob_widgets(Knobs& k, bool& resample, bool& reselect_only) {
 
 void View::knobs_section() {
   bool resample = false, reselect_only = false;
-  knob_widgets(state_.knobs, resample, reselect_only);
+  knob_widgets(state_.knobs, drafts_, model_ ? model_->config().H : 0,
+               static_cast<float>(ui_scale), resample, reselect_only);
   if (resample)
     request_prediction();
   else if (reselect_only)
@@ -163,7 +227,19 @@ void View::layers_section() {
   if (ImGui::Button("fit")) state_.camera.fit = true;
 }
 
+void View::refilter_agents() {
+  if (!agents_filter_dirty_) return;
+  agent_query_applied_ = agent_query_;
+  agents_filter_dirty_ = false;
+  agents_shown_.clear();
+  for (int i = 0; i < static_cast<int>(windows_.size()); ++i)
+    if (agent_query_applied_.empty() || matches_query(window_label(i), agent_query_applied_))
+      agents_shown_.push_back(i);
+}
+
 void View::open_panel() {
+  // Labels keep their room whatever the panel's width: fields take what is left.
+  ImGui::PushItemWidth(-ImGui::GetFontSize() * 7.5f);
   if (ImGui::CollapsingHeader("Source", ImGuiTreeNodeFlags_DefaultOpen)) {
     ImGui::InputText("model", model_field_, sizeof model_field_);
     ImGui::RadioButton("scene file", &source_kind_, 0);
@@ -175,31 +251,34 @@ void View::open_panel() {
     } else {
       ImGui::InputText("data dir", data_field_, sizeof data_field_);
       const auto& folds = fold_names();
-      int fold =
-          static_cast<int>(std::find(folds.begin(), folds.end(), source_.fold) - folds.begin());
-      if (fold >= static_cast<int>(folds.size())) fold = 0;
-      if (ImGui::BeginCombo("fold", folds[fold].c_str())) {
+      // The combos choose what Open will open; what is open stays in source_ until then.
+      if (open_fold_.empty()) open_fold_ = source_.fold;
+      if (open_split_.empty()) open_split_ = source_.split;
+      if (ImGui::BeginCombo("fold", open_fold_.c_str())) {
         for (const std::string& f : folds)
-          if (ImGui::Selectable(f.c_str(), f == source_.fold)) source_.fold = f;
+          if (ImGui::Selectable(f.c_str(), f == open_fold_)) open_fold_ = f;
         ImGui::EndCombo();
       }
-      if (ImGui::BeginCombo("split", source_.split.c_str())) {
+      if (ImGui::BeginCombo("split", open_split_.c_str())) {
         for (const char* s : kSplits)
-          if (ImGui::Selectable(s, source_.split == s)) source_.split = s;
+          if (ImGui::Selectable(s, open_split_ == s)) open_split_ = s;
         ImGui::EndCombo();
       }
     }
     if (ImGui::Button("Open")) {
       if (source_.model_path != model_field_ || !model_) load_model(model_field_);
+      Source wanted = source_;
       if (source_kind_ == 0) {
-        source_.scene_path = scene_field_;
-        source_.data_dir.clear();
+        wanted.scene_path = scene_field_;
+        wanted.data_dir.clear();
       } else {
-        source_.scene_path.clear();
-        source_.data_dir = data_field_;
+        wanted.scene_path.clear();
+        wanted.data_dir = data_field_;
+        wanted.fold = open_fold_;
+        wanted.split = open_split_;
       }
-      source_.index = 0;
-      if (model_) load_source();
+      wanted.index = 0;
+      if (model_) load_source(wanted);
     }
     if (model_) {
       const ModelConfig& c = model_->config();
@@ -209,18 +288,39 @@ void View::open_panel() {
   if (!windows_.empty() && ImGui::CollapsingHeader("Agents", ImGuiTreeNodeFlags_DefaultOpen)) {
     ImGui::TextDisabled("%s: %zu windows (↑/↓ or click; click a neighbour on the canvas)",
                         source_description_.c_str(), windows_.size());
+    ImGui::InputTextWithHint("##agent search", "search: agent 12, frame 340, scene name…",
+                             agent_query_, sizeof agent_query_);
+    if (agent_query_applied_ != agent_query_) agents_filter_dirty_ = true;
+    refilter_agents();
+    if (agents_shown_.size() != windows_.size())
+      ImGui::TextDisabled("%zu of %zu windows match", agents_shown_.size(), windows_.size());
     ImGui::BeginChild("##agents", ImVec2(0, 150 * static_cast<float>(ui_scale)), true);
+    const float row = ImGui::GetTextLineHeightWithSpacing();
+    const int n = static_cast<int>(agents_shown_.size());
     ImGuiListClipper clipper;
-    clipper.Begin(static_cast<int>(windows_.size()));
+    clipper.Begin(n);
     while (clipper.Step()) {
-      for (int i = clipper.DisplayStart; i < clipper.DisplayEnd; ++i) {
+      for (int r = clipper.DisplayStart; r < clipper.DisplayEnd; ++r) {
+        const int i = agents_shown_[r];
         const bool current = i == source_.index;
-        if (ImGui::Selectable(window_label(i).c_str(), current) && !current) open_window(i);
+        if (ImGui::Selectable(window_label(i).c_str(), current) && !current) {
+          open_window(i);
+          agents_scrolled_to_ = i;  // clicked where it is: the list must not move under the cursor
+        }
       }
     }
-    // Keep the open window in sight when the keyboard moves it.
+    // Keep the open window in sight when the keyboard (or the failure finder) moves it, and
+    // scroll only as far as needed.
     if (agents_scrolled_to_ != source_.index) {
-      ImGui::SetScrollY(std::max(0.f, (source_.index - 3) * ImGui::GetTextLineHeightWithSpacing()));
+      const auto at = std::find(agents_shown_.begin(), agents_shown_.end(), source_.index);
+      if (at != agents_shown_.end()) {
+        const float y = static_cast<float>(at - agents_shown_.begin()) * row;
+        const float top = ImGui::GetScrollY(), height = ImGui::GetWindowHeight();
+        if (y < top + row)
+          ImGui::SetScrollY(std::max(0.f, y - row));
+        else if (y > top + height - 2 * row)
+          ImGui::SetScrollY(y - height + 2 * row);
+      }
       agents_scrolled_to_ = source_.index;
     }
     ImGui::EndChild();
@@ -232,6 +332,7 @@ void View::open_panel() {
   if (ImGui::CollapsingHeader("Edit scene")) edit_section();
   if (state_.compare.on) ImGui::SetNextItemOpen(true, ImGuiCond_Once);
   if (ImGui::CollapsingHeader("Compare side by side")) compare_section();
+  ImGui::PopItemWidth();
 }
 
 }  // namespace dice::view

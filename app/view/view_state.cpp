@@ -86,11 +86,15 @@ json state_to_json(const ViewState& s) {
   j["highlight"] = s.highlight;
   j["edit_mode"] = s.edit;
   j["colour_by_score"] = s.colour_by_score;
+  j["colour_scale"] = s.colour_scale;
+  j["density_of"] = s.density_of;
+  j["attention_head"] = s.attention_head;
   const Layers& l = s.layers;
   j["layers"] = {
       {"lanes", l.lanes},           {"neighbours", l.neighbours}, {"history", l.history},
       {"truth", l.truth},           {"samples", l.samples},       {"kept", l.kept},
-      {"suppressed", l.suppressed}, {"omega", l.omega},           {"colour_bar", l.colour_bar}};
+      {"suppressed", l.suppressed}, {"omega", l.omega},           {"colour_bar", l.colour_bar},
+      {"legend", l.legend},         {"density", l.density},       {"attention", l.attention}};
   j["knobs"] = knobs_to_json(s.knobs);
   j["compare"] = {{"on", s.compare.on},
                   {"model", s.compare.model},
@@ -101,6 +105,22 @@ json state_to_json(const ViewState& s) {
                  {"scorer", p.scorer},
                  {"failures", p.failures},
                  {"export", p.export_panel}};
+  if (s.source.recorded) {
+    const SourceState& src = s.source;
+    json o = {{"model", src.model}, {"index", src.index}};
+    if (!src.scene.empty()) {
+      o["scene"] = src.scene;
+    } else {
+      o["data_dir"] = src.data_dir;
+      o["fold"] = src.fold;
+      o["split"] = src.split;
+    }
+    if (src.agent >= 0) o["agent"] = src.agent;
+    // The edited window travels inside the state as a scene object, readable on its own.
+    if (!src.edited_scene.empty())
+      o["edited_scene"] = parse_json_strict(src.edited_scene, "the edited scene");
+    j["source"] = o;
+  }
   return j;
 }
 
@@ -132,6 +152,19 @@ ViewState state_from_json(const json& root) {
   read(root, "", "highlight", s.highlight);
   read(root, "", "edit_mode", s.edit);
   read(root, "", "colour_by_score", s.colour_by_score);
+  read(root, "", "colour_scale", s.colour_scale);
+  if (s.colour_scale != "rank" && s.colour_scale != "probability" && s.colour_scale != "robust" &&
+      s.colour_scale != "range")
+    fail("view state: colour_scale must be rank, probability, robust or range, not '" +
+         printable(s.colour_scale, 40) + "'");
+  read(root, "", "density_of", s.density_of);
+  if (s.density_of != "endpoints" && s.density_of != "samples")
+    fail("view state: density_of must be endpoints or samples, not '" +
+         printable(s.density_of, 40) + "'");
+  read(root, "", "attention_head", s.attention_head);
+  if (s.attention_head < -1 || s.attention_head > 1024)
+    fail("view state: attention_head must be −1 (the mean) or a head index, not " +
+         std::to_string(s.attention_head));
   const json& l = section(root, "layers");
   read(l, "layers", "lanes", s.layers.lanes);
   read(l, "layers", "neighbours", s.layers.neighbours);
@@ -142,6 +175,9 @@ ViewState state_from_json(const json& root) {
   read(l, "layers", "suppressed", s.layers.suppressed);
   read(l, "layers", "omega", s.layers.omega);
   read(l, "layers", "colour_bar", s.layers.colour_bar);
+  read(l, "layers", "legend", s.layers.legend);
+  read(l, "layers", "density", s.layers.density);
+  read(l, "layers", "attention", s.layers.attention);
   knobs_from_json(section(root, "knobs"), "knobs", s.knobs);
   const json& cmp = section(root, "compare");
   read(cmp, "compare", "on", s.compare.on);
@@ -153,6 +189,28 @@ ViewState state_from_json(const json& root) {
   read(p, "panels", "scorer", s.panels.scorer);
   read(p, "panels", "failures", s.panels.failures);
   read(p, "panels", "export", s.panels.export_panel);
+  if (root.contains("source")) {
+    const json& src = root.at("source");
+    if (!src.is_object()) fail("view state: source: expected an object");
+    SourceState& o = s.source;
+    o.recorded = true;
+    read(src, "source", "model", o.model);
+    read(src, "source", "scene", o.scene);
+    read(src, "source", "data_dir", o.data_dir);
+    read(src, "source", "fold", o.fold);
+    read(src, "source", "split", o.split);
+    read(src, "source", "index", o.index);
+    read(src, "source", "agent", o.agent);
+    if (o.index < 0) fail("view state: source.index must be ≥ 0, not " + std::to_string(o.index));
+    if (o.model.empty()) fail("view state: source.model: expected the weights file's path");
+    if (o.scene.empty() && o.data_dir.empty() && !src.contains("fold"))
+      fail("view state: source: expected a scene, or a data_dir with fold and split");
+    if (src.contains("edited_scene")) {
+      if (!src.at("edited_scene").is_object())
+        fail("view state: source.edited_scene: expected a scene object");
+      o.edited_scene = src.at("edited_scene").dump();
+    }
+  }
   return s;
 }
 

@@ -19,6 +19,9 @@ struct Layers {
   bool suppressed = true;  // at "selected", with the link to the suppressor
   bool omega = true;       // ω circles round kept endpoints (NMS, endpoint distance)
   bool colour_bar = true;
+  bool legend = true;      // what each mark means, in the canvas corner
+  bool density = false;    // kernel density contours of the samples at the shown step
+  bool attention = true;   // the picked candidate's scorer attention, when one is picked
 };
 
 struct Knobs {
@@ -56,6 +59,18 @@ struct Panels {
   bool export_panel = false;
 };
 
+// What is open, so a saved state reopens it alone: the model, the scene file or dataset split,
+// the window, and an edited window's scene (the JSON text of dice::Scene; empty = unedited).
+struct SourceState {
+  bool recorded = false;  // false: the state predates this field; keep whatever is open
+  std::string model;
+  std::string scene;
+  std::string data_dir, fold = "eth", split = "test";
+  int index = 0;
+  int64_t agent = -1;
+  std::string edited_scene;
+};
+
 struct ViewState {
   Camera camera;
   int position = -1;   // timeline: trace step s, then "scored", then "selected"; −1 = last
@@ -65,6 +80,9 @@ struct ViewState {
   int highlight = -1;  // sample picked in the scorer table or by clicking
   bool edit = false;   // mouse edits the scene: drag history points, draw neighbours
   bool colour_by_score = true;
+  std::string colour_scale = "rank";  // rank | probability | robust | range (view_logic.h)
+  std::string density_of = "endpoints";  // endpoints | samples (every point of every sample)
+  int attention_head = -1;               // −1: averaged over the scorer's heads
   bool playing = false;
   bool loop = true;
   double speed = 2.0;  // timeline positions per second
@@ -72,6 +90,7 @@ struct ViewState {
   Knobs knobs;
   Compare compare;
   Panels panels;
+  SourceState source;
 };
 
 nlohmann::json state_to_json(const ViewState& state);

@@ -1,0 +1,196 @@
+#include "app/view/view_logic.h"
+
+#include <algorithm>
+#include <cctype>
+#include <cmath>
+#include <cstdio>
+#include <numeric>
+#include <sstream>
+
+#include "core/base/common.h"
+
+namespace dice::view {
+
+void KeyQueue::push(int key, int action, int mods) {
+  if (action != 1 && action != 2) return;
+  events_.push_back({key, mods, action == 2});
+}
+
+std::vector<KeyEvent> KeyQueue::drain() {
+  std::vector<KeyEvent> out;
+  out.swap(events_);
+  return out;
+}
+
+std::vector<int> divisors(int H) {
+  std::vector<int> out;
+  for (int d = 1; d <= H; ++d)
+    if (H % d == 0) out.push_back(d);
+  return out;
+}
+
+int step_divisor(int H, int S, int direction) {
+  if (H < 1) return std::max(1, S);
+  const std::vector<int> all = divisors(H);
+  if (direction > 0) {
+    for (int d : all)
+      if (d > S) return d;
+    return H;
+  }
+  for (auto it = all.rbegin(); it != all.rend(); ++it)
+    if (*it < S) return *it;
+  return 1;
+}
+
+int nearest_divisor(int H, int S) {
+  if (H < 1) return std::max(1, S);
+  int best = 1;
+  for (int d : divisors(H))
+    if (std::abs(d - S) < std::abs(best - S)) best = d;  // ties: the smaller, fewer network calls
+  return best;
+}
+
+ColourScale parse_colour_scale(const std::string& name) {
+  if (name == "rank") return ColourScale::rank;
+  if (name == "probability" || name == "p") return ColourScale::probability;
+  if (name == "robust") return ColourScale::robust;
+  if (name == "range" || name == "minmax") return ColourScale::range;
+  fail("colour scale '" + name + "': expected rank, probability, robust or range");
+}
+
+const char* colour_scale_name(ColourScale s) {
+  switch (s) {
+    case ColourScale::rank:
+      return "rank";
+    case ColourScale::probability:
+      return "probability";
+    case ColourScale::robust:
+      return "robust";
+    default:
+      return "range";
+  }
+}
+
+const char* colour_scale_label(ColourScale s) {
+  switch (s) {
+    case ColourScale::rank:
+      return "score rank (0 = worst)";
+    case ColourScale::probability:
+      return "softmax p";
+    case ColourScale::robust:
+      return "score Ŝ, 5–95 %";
+    default:
+      return "score Ŝ, min–max";
+  }
+}
+
+namespace {
+
+double percentile(std::vector<double> sorted, double q) {
+  if (sorted.empty()) return 0;
+  const double at = q * (sorted.size() - 1);
+  const size_t i = static_cast<size_t>(std::floor(at));
+  const size_t j = std::min(sorted.size() - 1, i + 1);
+  return sorted[i] + (at - i) * (sorted[j] - sorted[i]);
+}
+
+}  // namespace
+
+ColourMapping colour_mapping(const std::vector<float>& scores, const std::vector<float>& probs,
+                             ColourScale scale) {
+  ColourMapping m;
+  const size_t M = scores.size();
+  if (M == 0) return m;
+  for (float s : scores)
+    if (!std::isfinite(s)) return m;
+  m.unit.resize(M);
+  switch (scale) {
+    case ColourScale::rank: {
+      std::vector<size_t> order(M);
+      std::iota(order.begin(), order.end(), 0);
+      std::stable_sort(order.begin(), order.end(),
+                       [&](size_t a, size_t b) { return scores[a] < scores[b]; });
+      // Equal scores share the rank of the first of them, so ties get one colour.
+      size_t rank = 0;
+      for (size_t r = 0; r < M; ++r) {
+        if (r > 0 && scores[order[r]] != scores[order[r - 1]]) rank = r;
+        m.unit[order[r]] = M > 1 ? static_cast<double>(rank) / (M - 1) : 1.0;
+      }
+      m.low = 0;
+      m.high = static_cast<double>(M > 0 ? M - 1 : 0);
+      m.quantity = "score rank";
+      break;
+    }
+    case ColourScale::probability: {
+      if (probs.size() != M) {
+        m.unit.clear();
+        return m;
+      }
+      const double top = *std::max_element(probs.begin(), probs.end());
+      for (size_t j = 0; j < M; ++j) m.unit[j] = top > 0 ? probs[j] / top : 0.5;
+      m.low = 0;
+      m.high = top;
+      m.quantity = "p";
+      break;
+    }
+    case ColourScale::robust:
+    case ColourScale::range: {
+      std::vector<double> sorted(scores.begin(), scores.end());
+      std::sort(sorted.begin(), sorted.end());
+      const bool robust = scale == ColourScale::robust;
+      m.low = robust ? percentile(sorted, 0.05) : sorted.front();
+      m.high = robust ? percentile(sorted, 0.95) : sorted.back();
+      for (size_t j = 0; j < M; ++j)
+        m.unit[j] =
+            m.high > m.low ? std::clamp((scores[j] - m.low) / (m.high - m.low), 0.0, 1.0) : 0.5;
+      m.quantity = "score Ŝ";
+      break;
+    }
+  }
+  return m;
+}
+
+std::string gui_wording(const std::string& message) {
+  static const std::pair<const char*, const char*> kNames[] = {
+      {"--samples: ", "M samples: "}, {"--steps: ", "DDIM steps S: "}, {"--k: ", "K kept: "},
+      {"--omega: ", "ω: "},           {"--seed: ", "seed: "},          {"--eta-ddim: ", "η_DDIM: "},
+      {"--select: ", "selector: "},   {"--sampler: ", "sampler: "}};
+  std::string out = message;
+  for (const auto& [flag, knob] : kNames) {
+    const std::string f = flag;
+    for (size_t at = out.find(f); at != std::string::npos; at = out.find(f, at))
+      out.replace(at, f.size(), knob);
+  }
+  return out;
+}
+
+bool matches_query(const std::string& label, const std::string& query) {
+  auto lower = [](std::string s) {
+    for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    return s;
+  };
+  const std::string text = lower(label);
+  std::istringstream words(lower(query));
+  for (std::string w; words >> w;)
+    if (text.find(w) == std::string::npos) return false;
+  return true;
+}
+
+double eta_seconds(int done, int total, double elapsed) {
+  if (done <= 0 || total <= 0 || elapsed <= 0) return -1;
+  return elapsed / done * std::max(0, total - done);
+}
+
+std::string format_duration(double seconds) {
+  char text[48];
+  const long s = std::lround(std::max(0.0, seconds));
+  if (s < 60)
+    std::snprintf(text, sizeof text, "%ld s", s);
+  else if (s < 3600)
+    std::snprintf(text, sizeof text, "%ld min %02ld s", s / 60, s % 60);
+  else
+    std::snprintf(text, sizeof text, "%ld h %02ld min", s / 3600, (s % 3600) / 60);
+  return text;
+}
+
+}  // namespace dice::view

@@ -1,0 +1,65 @@
+// The viewer's decisions that need no window: the key-event queue, the DDIM-step walk over the
+// divisors of H, the score colour scales, GUI wording of core errors, the agent-list filter
+// and the failure finder's ETA. Plain C++ (no GL, no ImGui), so tests/ links it directly.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace dice::view {
+
+// Key presses as GLFW delivers them, one entry per press or repeat, queued by the callback and
+// drained once per frame. ImGui 1.86 samples key state once a frame, so a press and release
+// inside one slow frame would vanish and a long press would repeat at the frame rate; the
+// queue keeps exactly the presses and the OS's repeats.
+struct KeyEvent {
+  int key = 0;
+  int mods = 0;
+  bool repeat = false;
+};
+
+class KeyQueue {
+ public:
+  // GLFW's action codes: 0 release, 1 press, 2 repeat. Releases carry no command.
+  void push(int key, int action, int mods);
+  std::vector<KeyEvent> drain();
+  bool empty() const { return events_.empty(); }
+
+ private:
+  std::vector<KeyEvent> events_;
+};
+
+// DDIM steps S must divide H (the sub-sequence is every (H/S)-th step). The next divisor of H
+// above (direction > 0) or below S, clamped to [1, H]; the divisor nearest a typed value.
+int step_divisor(int H, int S, int direction);
+int nearest_divisor(int H, int S);
+std::vector<int> divisors(int H);
+
+// How a score becomes a colour. Min–max lets one outlier decide the colours; rank spreads the
+// M samples evenly; probability uses the softmax p_j on [0, max p]; robust maps the 5th–95th
+// percentile range and clamps the rest.
+enum class ColourScale { rank, probability, robust, range };
+ColourScale parse_colour_scale(const std::string& name);  // throws dice::Error
+const char* colour_scale_name(ColourScale scale);
+const char* colour_scale_label(ColourScale scale);  // for the legend: what 0 and 1 mean
+
+struct ColourMapping {
+  std::vector<double> unit;  // per sample, in [0, 1]; empty when the scores are unusable
+  double low = 0, high = 1;  // what 0 and 1 stand for, in the scale's own quantity
+  std::string quantity;      // "score rank", "p", "score Ŝ"
+};
+ColourMapping colour_mapping(const std::vector<float>& scores, const std::vector<float>& probs,
+                             ColourScale scale);
+
+// Core messages name CLI flags ("--steps: …"); in the window they name the knob the user sees.
+std::string gui_wording(const std::string& message);
+
+// The agent list's search: every word of the query must occur in the label (case-insensitive).
+bool matches_query(const std::string& label, const std::string& query);
+
+// Seconds left at the current rate; negative when there is nothing to go on yet.
+double eta_seconds(int done, int total, double elapsed_seconds);
+std::string format_duration(double seconds);  // "42 s", "3 min 05 s", "1 h 02 min"
+
+}  // namespace dice::view
