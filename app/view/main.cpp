@@ -6,6 +6,7 @@
 #include <backends/imgui_impl_opengl3.h>
 #include <imgui.h>
 
+#include <algorithm>
 #include <cfloat>
 #include <chrono>
 #include <cstdio>
@@ -13,6 +14,7 @@
 #include <filesystem>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "app/view/frame_target.h"
 #include "app/view/gl_context_glfw.h"
@@ -25,15 +27,19 @@ namespace {
 const char* kUsage = R"(dice-view: the interactive inspector of dice predictions
 
   dice-view [--model FILE] [--scene FILE | --data DIR --fold F [--split S]] [--index I]
-            [--state FILE] [--script "CMD; CMD; …" | --script FILE] [--window-size WxH]
-            [--ui-scale X]
+            [--state FILE] [--save-state-on-exit FILE] [--script "CMD; CMD; …" | --script FILE]
+            [--window-size WxH] [--ui-scale X] [--probe FILE]
 
 With --state, the state's model, source, window and edits are reopened (unless --model, --scene
 or --data say otherwise). Without --model the bundled assets/models/eth.safetensors (paper size, ETH fold) is opened; without
 a source, the bundled assets/scenes/pedestrians.json.
 
-Keys: Space play/pause · ←/→ step · Home/End · ↑/↓ previous/next agent · X x̂0 · G ghost · F fit
-· E edit mode · Esc cancel "add a neighbour"
+--save-state-on-exit writes the view state (with what is open) when the window closes and on
+Ctrl+S; --state reopens it. --probe writes, every frame that changes it, the screen rectangles
+of the main widgets and the view state as JSON (what the real-input GUI test reads).
+
+Keys: Space play/pause · ←/→ step · Home/End · ↑/↓ previous/next agent · X x̂0 · G ghost · D density
+· F fit · E edit mode · Esc cancel "add a neighbour" / unpick · Ctrl+S save state · Ctrl+Q quit
 Mouse: drag to pan, wheel to zoom, hover a trajectory for its numbers, click to pick it, click
 a neighbour's ring to make it the target. Edit mode: drag a history point to move it, right-click
 a neighbour to remove it, "add a neighbour" then drag from its first to its last position.
@@ -86,6 +92,10 @@ Args parse_args(int argc, char** argv, const std::string& assets) {
       a.view.source.index = static_cast<int>(index);
     } else if (flag == "--state") {
       a.view.state_path = value();
+    } else if (flag == "--save-state-on-exit") {
+      a.view.save_state_path = value();
+    } else if (flag == "--probe") {
+      a.view.probe_path = value();
     } else if (flag == "--script") {
       const std::string v = value();
       std::error_code ec;
@@ -141,12 +151,49 @@ void load_font(const std::string& assets, double ui_scale) {
 struct Input {
   KeyQueue keys;
   uint64_t events = 0;
+  // ImGui 1.86 reads io.KeysDown once per frame: a key pressed and released between two
+  // frames (a quick tap of Enter at 10 frames/s) would never reach a text field. Such a key is
+  // held down for one frame and released at the next.
+  std::vector<int> pressed_since_frame, held_one_frame, release_next_frame;
 };
 Input* g_input = nullptr;
 
 void on_key(GLFWwindow*, int key, int, int action, int mods) {
-  g_input->keys.push(key, action, mods);
-  ++g_input->events;
+  Input& in = *g_input;
+  in.keys.push(key, action, mods);
+  ++in.events;
+  if (action == GLFW_PRESS) in.pressed_since_frame.push_back(key);
+  if (action == GLFW_RELEASE &&
+      std::find(in.pressed_since_frame.begin(), in.pressed_since_frame.end(), key) !=
+          in.pressed_since_frame.end())
+    in.held_one_frame.push_back(key);
+}
+
+void sync_modifiers(ImGuiIO& io) {  // as ImGui's GLFW backend computes them
+  io.KeyCtrl = io.KeysDown[GLFW_KEY_LEFT_CONTROL] || io.KeysDown[GLFW_KEY_RIGHT_CONTROL];
+  io.KeyShift = io.KeysDown[GLFW_KEY_LEFT_SHIFT] || io.KeysDown[GLFW_KEY_RIGHT_SHIFT];
+  io.KeyAlt = io.KeysDown[GLFW_KEY_LEFT_ALT] || io.KeysDown[GLFW_KEY_RIGHT_ALT];
+  io.KeySuper = io.KeysDown[GLFW_KEY_LEFT_SUPER] || io.KeysDown[GLFW_KEY_RIGHT_SUPER];
+}
+
+// Between glfwPollEvents and ImGui::NewFrame: last frame's taps are released, this frame's are
+// held down so ImGui sees each of them for exactly one frame.
+void hold_taps(Input& in, ImGuiIO& io) {
+  const int n = static_cast<int>(IM_ARRAYSIZE(io.KeysDown));
+  for (int key : in.release_next_frame)
+    if (key >= 0 && key < n && std::find(in.pressed_since_frame.begin(),
+                                         in.pressed_since_frame.end(),
+                                         key) == in.pressed_since_frame.end())
+      io.KeysDown[key] = false;
+  in.release_next_frame.clear();
+  for (int key : in.held_one_frame)
+    if (key >= 0 && key < n) {
+      io.KeysDown[key] = true;
+      in.release_next_frame.push_back(key);
+    }
+  in.held_one_frame.clear();
+  in.pressed_since_frame.clear();
+  sync_modifiers(io);
 }
 void on_char(GLFWwindow*, unsigned int) { ++g_input->events; }
 void on_cursor(GLFWwindow*, double, double) { ++g_input->events; }
@@ -221,6 +268,8 @@ int run(int argc, char** argv) {
         last = std::chrono::steady_clock::now();
         continue;
       }
+      hold_taps(input, io);
+      if (!input.release_next_frame.empty()) settle = std::max(settle, 1);  // the release frame
       for (const KeyEvent& e : input.keys.drain()) view.key_event(e);
       const auto now = std::chrono::steady_clock::now();
       const double dt = std::chrono::duration<double>(now - last).count();
@@ -242,6 +291,7 @@ int run(int argc, char** argv) {
       view.after_frame(target);
       glfwSwapBuffers(window);
     }
+    view.save_on_exit();
     exit_code = view.exit_code();
   }
   ImGui_ImplOpenGL3_Shutdown();

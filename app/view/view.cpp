@@ -15,6 +15,8 @@
 #include "app/view/frame_target.h"
 #include "render/image_io.h"
 
+#include <nlohmann/json.hpp>
+
 namespace dice::view {
 
 namespace {
@@ -336,7 +338,22 @@ void View::frame(double seconds_since_last) {
 void View::key_event(const KeyEvent& e) {
   // Typing into a field is not a shortcut.
   if (ImGui::GetCurrentContext() && ImGui::GetIO().WantTextInput) return;
-  if (e.mods & (GLFW_MOD_CONTROL | GLFW_MOD_ALT | GLFW_MOD_SUPER)) return;
+  if (e.mods & GLFW_MOD_CONTROL) {
+    if (e.key == GLFW_KEY_Q) quit_ = true;
+    if (e.key == GLFW_KEY_S && !e.repeat) {
+      const std::string path = options_.save_state_path.empty()
+                                   ? std::string(export_field_) + ".state.json"
+                                   : options_.save_state_path;
+      try {
+        save_state(state_for_saving(), path);
+        last_export_ = "wrote " + path;
+      } catch (const std::exception& ex) {
+        report(ex.what());
+      }
+    }
+    return;
+  }
+  if (e.mods & (GLFW_MOD_ALT | GLFW_MOD_SUPER)) return;
   // Toggles ignore the OS's auto-repeat: holding X must not flicker x̂0 on and off.
   const bool first = !e.repeat;
   switch (e.key) {
@@ -403,6 +420,53 @@ double View::idle_wait_seconds(bool hidden) const {
   return 5.0;
 }
 
+void View::save_on_exit() {
+  if (options_.save_state_path.empty()) return;
+  try {
+    save_state(state_for_saving(), options_.save_state_path);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "dice-view: %s\n", e.what());
+    exit_code_ = 1;
+  }
+}
+
+void View::probe(const std::string& name) {
+  if (options_.probe_path.empty()) return;
+  const ImVec2 a = ImGui::GetItemRectMin(), b = ImGui::GetItemRectMax();
+  probe_rect(name, a.x, a.y, b.x, b.y);
+}
+
+void View::probe_rect(const std::string& name, double x0, double y0, double x1, double y1) {
+  if (options_.probe_path.empty()) return;
+  probes_.push_back({name, {x0, y0, x1, y1}});
+}
+
+void View::write_probe() {
+  if (options_.probe_path.empty()) return;
+  nlohmann::json j;
+  nlohmann::json widgets = nlohmann::json::object();
+  for (const auto& [name, r] : probes_) widgets[name] = {r[0], r[1], r[2], r[3]};
+  probes_.clear();
+  j["widgets"] = widgets;
+  j["state"] = state_to_json(state_for_saving());
+  j["status"] = {{"prediction", prediction_ != nullptr},
+                 {"predicting", worker_.busy() || worker_b_.busy()},
+                 {"evaluating", evaluating()},
+                 {"evaluated_agents", eval_result_ ? eval_result_->agents : 0},
+                 {"windows", windows_.size()},
+                 {"M", prediction_ ? prediction_->options.M : 0},
+                 {"K", prediction_ ? static_cast<int>(prediction_->selection.kept.size()) : 0},
+                 {"messages", messages_}};
+  const std::string text = j.dump(1) + "\n";
+  if (text == probe_written_) return;
+  try {
+    write_file_atomic(options_.probe_path, text);
+    probe_written_ = text;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "dice-view: --probe: %s\n", e.what());
+  }
+}
+
 void View::background_tick() {
   poll_prediction();
   poll_compare();
@@ -411,12 +475,17 @@ void View::background_tick() {
 
 void View::menu_bar() {
   if (!ImGui::BeginMainMenuBar()) return;
-  if (ImGui::BeginMenu("Panels")) {
+  const bool panels_menu = ImGui::BeginMenu("Panels");
+  probe("menu.Panels");
+  if (panels_menu) {
     ImGui::MenuItem("Open, knobs, layers", nullptr, &state_.panels.open);
     ImGui::MenuItem("Timeline", nullptr, &state_.panels.timeline);
     ImGui::MenuItem("Scorer", nullptr, &state_.panels.scorer);
+    probe("menu.Panels.Scorer");
     ImGui::MenuItem("Failure finder", nullptr, &state_.panels.failures);
+    probe("menu.Panels.Failure finder");
     ImGui::MenuItem("Export", nullptr, &state_.panels.export_panel);
+    probe("menu.Panels.Export");
     ImGui::EndMenu();
   }
   if (ImGui::BeginMenu("View")) {
@@ -487,7 +556,9 @@ void View::layout_and_draw_panels() {
         auto tab = [&](const char* name, bool open, bool was_open, auto&& draw) {
           if (!open) return;
           const ImGuiTabItemFlags f = was_open ? 0 : ImGuiTabItemFlags_SetSelected;
-          if (ImGui::BeginTabItem(name, nullptr, f)) {
+          const bool selected = ImGui::BeginTabItem(name, nullptr, f);
+          probe(std::string("tab.") + name);
+          if (selected) {
             draw();
             ImGui::EndTabItem();
           }
@@ -537,6 +608,7 @@ void View::draw_canvas(double device_scale, int framebuffer_width, int framebuff
 }
 
 void View::after_frame(const FrameTarget& target) {
+  write_probe();
   if (pending_screenshot_.empty()) return;
   // Tables and auto-sized windows that appeared with the last command settle over a few
   // frames; capture once they have.

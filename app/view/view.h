@@ -5,6 +5,7 @@
 // dice::evaluate, never from the UI.
 #pragma once
 
+#include <array>
 #include <atomic>
 #include <chrono>
 #include <cstdint>
@@ -42,6 +43,8 @@ struct ViewOptions {
   Source source;
   std::string state_path;           // restore this view state first
   bool source_given = false;        // --model/--scene/--data given: they win over the state's
+  std::string save_state_path;      // written on exit and on Ctrl+S
+  std::string probe_path;           // widgets' screen rectangles + the state, for GUI tests
   std::vector<std::string> script;  // commands run after the first frames
   std::string assets_dir;
   // Wakes the event loop from another thread (glfwPostEmptyEvent) when a result is ready.
@@ -100,8 +103,10 @@ int matching_position(const Prediction& a, int position_a, const Prediction& b);
 
 // The knob widgets (IDs scoped by the caller); says which kind of re-run a change needs.
 // H is the model's step count: S walks the divisors of H only.
+// `probe` (may be empty) names the widgets for --probe.
+using ProbeFn = std::function<void(const std::string&)>;
 void knob_widgets(Knobs& knobs, KnobDrafts& drafts, int H, float ui_scale, bool& resample,
-                  bool& reselect_only);
+                  bool& reselect_only, const ProbeFn& probe = {});
 // A script's `set KNOB VALUE`: true when the sampler must re-run, false for selection only.
 bool set_knob(Knobs& knobs, const std::string& knob, const std::string& value);
 
@@ -134,6 +139,8 @@ class View {
   double idle_wait_seconds(bool hidden) const;
   // Takes finished predictions and evaluations while the window is hidden (nothing is drawn).
   void background_tick();
+  // Writes --save-state-on-exit's file (the event loop calls it once the window closes).
+  void save_on_exit();
   // A script drives the window: the real pointer (wherever Xvfb left it) must not hover.
   bool scripted() const { return !script_.empty(); }
   int exit_code() const { return exit_code_; }
@@ -158,6 +165,11 @@ class View {
   void load_source_state(const SourceState& source);  // a restored state's model, data, edits
   SourceState source_state() const;
   ViewState state_for_saving() const;  // state_ with what is open recorded
+
+  // --probe: names the last ImGui item (or a rectangle) so a GUI test can find it on screen.
+  void probe(const std::string& name);
+  void probe_rect(const std::string& name, double x0, double y0, double x1, double y1);
+  void write_probe();
 
   // view_open.cpp
   void open_panel();
@@ -275,6 +287,8 @@ class View {
   double play_clock_ = 0;
 
   std::vector<std::string> messages_;
+  std::vector<std::pair<std::string, std::array<double, 4>>> probes_;
+  std::string probe_written_;
   KnobDrafts drafts_, drafts_b_;
   Panels shown_panels_;  // last frame's panels: a tab that just opened is brought forward
 

@@ -509,6 +509,10 @@ void View::canvas_panel(const render::Rect& area) {
     ImGui::End();
     return;
   }
+  probe_rect("canvas", area.x, area.y, area.x + area.w, area.y + area.h);
+  for (const auto& n : canvas_.neighbours)
+    probe_rect("canvas.neighbour." + std::to_string(n.id), n.pixel.x, n.pixel.y, n.pixel.x,
+               n.pixel.y);
   ImGui::SetCursorScreenPos(ImVec2(static_cast<float>(area.x), static_cast<float>(area.y)));
   ImGui::InvisibleButton("##scene", ImVec2(static_cast<float>(area.w), static_cast<float>(area.h)),
                          ImGuiButtonFlags_MouseButtonLeft | ImGuiButtonFlags_MouseButtonMiddle);

@@ -6,6 +6,8 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <map>
+#include <tuple>
 #include <numeric>
 
 #include "app/view/view.h"
@@ -50,14 +52,15 @@ void View::start_evaluation() {
   with_future.require_future = true;
   const std::vector<SampleRef> scored = enumerate_windows(scenes_, with_future);
   eval_windows_.clear();
+  // univ has 24 334 windows: a lookup, not a search per window.
+  std::map<std::tuple<int, int, int>, int> browse_index;
+  for (int i = 0; i < static_cast<int>(windows_.size()); ++i) {
+    const SampleRef& w = windows_[i];
+    browse_index.emplace(std::make_tuple(w.scene, w.agent, w.current), i);
+  }
   for (const SampleRef& r : scored) {
-    for (int i = 0; i < static_cast<int>(windows_.size()); ++i) {
-      const SampleRef& w = windows_[i];
-      if (w.scene == r.scene && w.agent == r.agent && w.current == r.current) {
-        eval_windows_.push_back(i);
-        break;
-      }
-    }
+    const auto at = browse_index.find(std::make_tuple(r.scene, r.agent, r.current));
+    if (at != browse_index.end()) eval_windows_.push_back(at->second);
   }
   if (scored.empty() || eval_windows_.size() != scored.size()) {
     eval_.running = false;
@@ -111,6 +114,7 @@ void View::poll_evaluation() {
 void View::failures_panel() {
   ImGui::SetNextItemWidth(100 * static_cast<float>(ui_scale));
   ImGui::InputInt("limit (0 = all)", &eval_limit_);
+  probe("failures.limit");
   ImGui::SameLine();
   ImGui::SetNextItemWidth(100 * static_cast<float>(ui_scale));
   ImGui::InputInt("stride", &eval_stride_);
@@ -120,6 +124,7 @@ void View::failures_panel() {
   const bool busy = evaluating();
   if (busy) ImGui::BeginDisabled();
   if (ImGui::Button("Evaluate the split")) start_evaluation();
+  probe("failures.evaluate");
   if (busy) ImGui::EndDisabled();
   ImGui::SameLine();
   ImGui::TextDisabled("with the current knobs, K = %d", state_.knobs.K);
@@ -140,6 +145,7 @@ void View::failures_panel() {
                        ImVec2(-cancel_w - ImGui::GetStyle().ItemSpacing.x, 0), text);
     ImGui::SameLine();
     if (ImGui::Button("Cancel")) eval_.cancel = true;
+    probe("failures.cancel");
   } else if (!eval_note_.empty()) {
     ImGui::TextDisabled("%s", eval_note_.c_str());
   }
@@ -218,33 +224,41 @@ void View::failures_panel() {
     const double va = value(column, a), vb = value(column, b);
     return ascending ? va < vb : va > vb;
   });
-  for (int i : rows) {
-    const AgentEval& a = r.per_agent[i];
-    ImGui::TableNextRow();
-    ImGui::TableNextColumn();
-    char label[32];
-    const int window =
-        a.index < static_cast<int>(eval_windows_.size()) ? eval_windows_[a.index] : -1;
-    std::snprintf(label, sizeof label, "%d", window);
-    if (ImGui::Selectable(label, window == source_.index, ImGuiSelectableFlags_SpanAllColumns))
-      open_window(window);
-    ImGui::TableNextColumn();
-    ImGui::Text("%lld", static_cast<long long>(a.agent));
-    ImGui::TableNextColumn();
-    ImGui::Text("%lld", static_cast<long long>(a.frame));
-    ImGui::TableNextColumn();
-    ImGui::Text("%.2f", a.min_fde.empty() ? 0.0 : a.min_fde[0]);
-    ImGui::TableNextColumn();
-    ImGui::Text("%.2f", a.oracle_fde);
-    ImGui::TableNextColumn();
-    ImGui::Text("%.2f", regret(i));
-    ImGui::TableNextColumn();
-    ImGui::Text("%d", a.oracle_rank);
-    ImGui::TableNextColumn();
-    if (std::isnan(a.rank_corr))
-      ImGui::TextDisabled("–");
-    else
-      ImGui::Text("%.2f", a.rank_corr);
+  // univ's test split has 24 334 windows: only the visible rows are laid out.
+  ImGuiListClipper clipper;
+  clipper.Begin(static_cast<int>(rows.size()));
+  while (clipper.Step()) {
+    for (int shown = clipper.DisplayStart; shown < clipper.DisplayEnd; ++shown) {
+      const int i = rows[shown];
+      const AgentEval& a = r.per_agent[i];
+      ImGui::TableNextRow();
+      ImGui::TableNextColumn();
+      char label[32];
+      const int window =
+          a.index < static_cast<int>(eval_windows_.size()) ? eval_windows_[a.index] : -1;
+      std::snprintf(label, sizeof label, "%d", window);
+      if (ImGui::Selectable(label, window == source_.index, ImGuiSelectableFlags_SpanAllColumns))
+        open_window(window);
+      if (shown < 20 && ImGui::IsItemVisible())
+        probe("failures.row." + std::to_string(shown) + ".window." + std::to_string(window));
+      ImGui::TableNextColumn();
+      ImGui::Text("%lld", static_cast<long long>(a.agent));
+      ImGui::TableNextColumn();
+      ImGui::Text("%lld", static_cast<long long>(a.frame));
+      ImGui::TableNextColumn();
+      ImGui::Text("%.2f", a.min_fde.empty() ? 0.0 : a.min_fde[0]);
+      ImGui::TableNextColumn();
+      ImGui::Text("%.2f", a.oracle_fde);
+      ImGui::TableNextColumn();
+      ImGui::Text("%.2f", regret(i));
+      ImGui::TableNextColumn();
+      ImGui::Text("%d", a.oracle_rank);
+      ImGui::TableNextColumn();
+      if (std::isnan(a.rank_corr))
+        ImGui::TextDisabled("–");
+      else
+        ImGui::Text("%.2f", a.rank_corr);
+    }
   }
   ImGui::EndTable();
 }

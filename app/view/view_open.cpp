@@ -105,13 +105,14 @@ namespace {
 // pressed; the −/+ buttons (custom, so they can walk any sequence) apply at once.
 // Returns true when `value` changed.
 bool drafted_int(const char* label, int& value, int& draft, bool& editing, int lo, int hi,
-                 const std::function<int(int, int)>& step, float ui_scale) {
+                 const std::function<int(int, int)>& step, float ui_scale, const ProbeFn& probe) {
   if (!editing) draft = value;
   const float button = ImGui::GetFrameHeight();
   const float spacing = ImGui::GetStyle().ItemInnerSpacing.x;
   ImGui::PushID(label);
   ImGui::SetNextItemWidth(std::max(40.f * ui_scale, ImGui::CalcItemWidth() - 2 * (button + spacing)));
   ImGui::InputInt("##value", &draft, 0, 0);
+  if (probe) probe(std::string("knob.") + label);
   editing = ImGui::IsItemActive();
   // Enter in a one-line field also deactivates it.
   const bool typed = ImGui::IsItemDeactivated();
@@ -127,8 +128,10 @@ bool drafted_int(const char* label, int& value, int& draft, bool& editing, int l
   if (typed) commit(step(draft, 0));
   ImGui::SameLine(0, spacing);
   if (ImGui::Button("-", ImVec2(button, button))) commit(step(value, -1));
+  if (probe) probe(std::string("knob.") + label + ".-");
   ImGui::SameLine(0, spacing);
   if (ImGui::Button("+", ImVec2(button, button))) commit(step(value, +1));
+  if (probe) probe(std::string("knob.") + label + ".+");
   ImGui::SameLine(0, spacing);
   ImGui::TextUnformatted(label);
   ImGui::PopID();
@@ -138,7 +141,7 @@ bool drafted_int(const char* label, int& value, int& draft, bool& editing, int l
 }  // namespace
 
 void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& resample,
-                  bool& reselect_only) {
+                  bool& reselect_only, const ProbeFn& probe) {
   ImGui::TextDisabled("re-run the sampler");
   // M steps by 10 (by 1 below 10), like the usual counts 1, 5, 10, 20, 100.
   auto m_step = [](int v, int direction) {
@@ -146,7 +149,8 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
     const int by = (direction > 0 ? v : v - 1) < 10 ? 1 : 10;
     return v + direction * by;
   };
-  resample |= drafted_int("M samples", k.M, drafts.M, drafts.editing_M, 1, 5000, m_step, ui_scale);
+  resample |= drafted_int("M samples", k.M, drafts.M, drafts.editing_M, 1, 5000, m_step, ui_scale,
+                          probe);
   const bool ddpm = k.sampler == "ddpm";
   if (ddpm) ImGui::BeginDisabled();
   // S must divide H: the buttons walk the divisors, a typed value snaps to the nearest one.
@@ -154,7 +158,7 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
     return direction == 0 ? nearest_divisor(H, v) : step_divisor(H, v, direction);
   };
   resample |= drafted_int("DDIM steps S", k.steps, drafts.steps, drafts.editing_steps, 1,
-                          std::max(1, H), s_step, ui_scale);
+                          std::max(1, H), s_step, ui_scale, probe);
   if (ImGui::IsItemHovered() || drafts.editing_steps)
     ImGui::SetTooltip("S must divide H = %d: the steps are every (H/S)-th of the schedule", H);
   if (ddpm) ImGui::EndDisabled();
@@ -166,7 +170,7 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
   int seed = static_cast<int>(std::min<uint64_t>(k.seed, 2147483647));
   auto seed_step = [](int v, int direction) { return v + direction; };
   if (drafted_int("seed", seed, drafts.seed, drafts.editing_seed, 0, 2147483647, seed_step,
-                  ui_scale)) {
+                  ui_scale, probe)) {
     k.seed = static_cast<uint64_t>(seed);
     resample = true;
   }
@@ -174,6 +178,7 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
   // K is the user's choice and is never clamped to M: with K > M all M are kept (shown below),
   // and K comes back into force when M grows again.
   reselect_only |= ImGui::SliderInt("K kept", &k.K, 1, std::max({20, k.M, k.K}));
+  if (probe) probe("knob.K");
   k.K = std::max(1, k.K);
   if (k.K > k.M) ImGui::TextColored(ImVec4(0.85f, 0.37f, 0.0f, 1), "K = %d > M = %d: all M kept", k.K, k.M);
   int selector = k.selector == "random" ? 1 : k.selector == "clustering" ? 2 : 0;
@@ -191,7 +196,8 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
 void View::knobs_section() {
   bool resample = false, reselect_only = false;
   knob_widgets(state_.knobs, drafts_, model_ ? model_->config().H : 0,
-               static_cast<float>(ui_scale), resample, reselect_only);
+               static_cast<float>(ui_scale), resample, reselect_only,
+               [this](const std::string& name) { probe(name); });
   if (resample)
     request_prediction();
   else if (reselect_only)
@@ -242,14 +248,19 @@ void View::open_panel() {
   ImGui::PushItemWidth(-ImGui::GetFontSize() * 7.5f);
   if (ImGui::CollapsingHeader("Source", ImGuiTreeNodeFlags_DefaultOpen)) {
     ImGui::InputText("model", model_field_, sizeof model_field_);
+    probe("open.model");
     ImGui::RadioButton("scene file", &source_kind_, 0);
+    probe("open.scene file");
     ImGui::SameLine();
     ImGui::RadioButton("dataset", &source_kind_, 1);
+    probe("open.dataset");
     static const char* kSplits[] = {"train", "val", "test"};
     if (source_kind_ == 0) {
       ImGui::InputText("scene", scene_field_, sizeof scene_field_);
+      probe("open.scene");
     } else {
       ImGui::InputText("data dir", data_field_, sizeof data_field_);
+      probe("open.data dir");
       const auto& folds = fold_names();
       // The combos choose what Open will open; what is open stays in source_ until then.
       if (open_fold_.empty()) open_fold_ = source_.fold;
@@ -265,7 +276,9 @@ void View::open_panel() {
         ImGui::EndCombo();
       }
     }
-    if (ImGui::Button("Open")) {
+    const bool open_clicked = ImGui::Button("Open");
+    probe("open.Open");
+    if (open_clicked) {
       if (source_.model_path != model_field_ || !model_) load_model(model_field_);
       Source wanted = source_;
       if (source_kind_ == 0) {
@@ -290,6 +303,7 @@ void View::open_panel() {
                         source_description_.c_str(), windows_.size());
     ImGui::InputTextWithHint("##agent search", "search: agent 12, frame 340, scene name…",
                              agent_query_, sizeof agent_query_);
+    probe("agents.search");
     if (agent_query_applied_ != agent_query_) agents_filter_dirty_ = true;
     refilter_agents();
     if (agents_shown_.size() != windows_.size())
@@ -307,6 +321,7 @@ void View::open_panel() {
           open_window(i);
           agents_scrolled_to_ = i;  // clicked where it is: the list must not move under the cursor
         }
+        if (ImGui::IsItemVisible()) probe("agents.row." + std::to_string(i));
       }
     }
     // Keep the open window in sight when the keyboard (or the failure finder) moves it, and

@@ -219,12 +219,14 @@ void View::scorer_panel() {
       if (ImGui::Selectable(id, state_.highlight == j, ImGuiSelectableFlags_SpanAllColumns))
         state_.highlight = state_.highlight == j ? -1 : j;
       if (ImGui::IsItemHovered()) mouse_hover_ = j;
+      probe("scorer.row." + std::to_string(j));
       ImGui::TableNextColumn();
       if (scored) ImGui::Text("%.4f", p.scores[j]);
       ImGui::TableNextColumn();
       if (d) ImGui::Text("%d", d->rank);
       ImGui::TableNextColumn();
       if (truth) ImGui::Text("%.3f", p.metrics.psi_all[j]);
+      probe("scorer.psi." + std::to_string(j));
       ImGui::TableNextColumn();
       if (truth) ImGui::Text("%.3f", p.metrics.ade_all[j]);
       ImGui::TableNextColumn();

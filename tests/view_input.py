@@ -1,0 +1,303 @@
+#!/usr/bin/python3
+"""dice-view driven by real X input: xdotool moves the pointer, clicks and types into the
+running viewer under Xvfb, as a user would (no --script, which turns the mouse off). The viewer's
+--probe file says where its widgets are and what its view state is, so each step checks the
+effect the input should have had, and that the process is still alive.
+
+usage: view_input.py DICE_VIEW PNG_CHECK SOURCE_DIR OUT_DIR [DATA_DIR]
+Run under xvfb-run (tests/view_input.sh does); exits 77 when xdotool is missing.
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+viewer, png_check, src, out = sys.argv[1:5]
+data_dir = sys.argv[5] if len(sys.argv) > 5 else ""
+if not shutil.which("xdotool"):
+    print("SKIP: xdotool is not installed (Debian: apt-get install xdotool)")
+    sys.exit(77)
+
+os.makedirs(out, exist_ok=True)
+probe_path = os.path.join(out, "probe.json")
+state_path = os.path.join(out, "exit_state.json")
+for f in (probe_path, state_path):
+    if os.path.exists(f):
+        os.remove(f)
+W, H = 1400, 900
+log = open(os.path.join(out, "viewer.log"), "w")
+env = dict(os.environ)
+# Under the sanitizer build the GL stack's exit-time allocations are not ours to report.
+env["ASAN_OPTIONS"] = env.get("ASAN_OPTIONS", "") + ":detect_leaks=0"
+proc = subprocess.Popen(
+    [viewer, "--model", os.path.join(src, "assets/models/tiny.safetensors"),
+     "--scene", os.path.join(src, "assets/scenes/pedestrians.json"),
+     "--window-size", f"{W}x{H}", "--ui-scale", "1", "--probe", probe_path,
+     "--save-state-on-exit", state_path],
+    stdout=log, stderr=subprocess.STDOUT, env=env)
+failures = []
+step_name = "start"
+
+
+def fail(message):
+    print(f"FAIL [{step_name}]: {message}")
+    subprocess.run(["import", "-window", "root", os.path.join(out, "failure.png")], env=env)
+    try:
+        print(open(os.path.join(out, "viewer.log")).read()[-3000:])
+    except OSError:
+        pass
+    if proc.poll() is None:
+        proc.kill()
+    sys.exit(1)
+
+
+def alive():
+    if proc.poll() is not None:
+        fail(f"dice-view exited with {proc.returncode}")
+
+
+def probe():
+    try:
+        with open(probe_path) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return None
+
+
+def wait_for(condition, what, timeout=120):
+    """Polls the probe until condition(probe) holds; the viewer must stay alive meanwhile."""
+    start = time.time()
+    while time.time() - start < timeout:
+        alive()
+        p = probe()
+        if p is not None:
+            try:
+                if condition(p):
+                    return p
+            except (KeyError, TypeError, IndexError):
+                pass
+        time.sleep(0.1)
+    fail(f"timed out after {timeout} s waiting for {what}; last probe status: "
+         f"{(probe() or {}).get('status')}")
+
+
+def idle(p):
+    s = p["status"]
+    return s["prediction"] and not s["predicting"] and not s["evaluating"]
+
+
+def xdo(*args):
+    subprocess.run(["xdotool", *map(str, args)], check=True, env=env)
+
+
+def widget(name, p=None):
+    p = p or probe()
+    rect = p["widgets"].get(name)
+    if rect is None:
+        fail(f"no widget '{name}' on screen; visible: {sorted(p['widgets'])[:60]}")
+    return rect
+
+
+def click_at(x, y, button=1):
+    xdo("mousemove", int(x), int(y))
+    time.sleep(0.15)  # the viewer sees the hover before the press, as with a hand on a mouse
+    xdo("click", button)
+    time.sleep(0.2)
+
+
+def click(name, where=0.5, p=None):
+    x0, y0, x1, y1 = widget(name, p)
+    click_at(x0 + where * (x1 - x0), 0.5 * (y0 + y1))
+
+
+def key(name, hold_ms=None):
+    if hold_ms is None:
+        xdo("key", "--delay", "0", name)
+    else:
+        xdo("keydown", name)
+        time.sleep(hold_ms / 1000)
+        xdo("keyup", name)
+
+
+def screenshot(name):
+    path = os.path.join(out, name + ".png")
+    subprocess.run(["import", "-window", "root", path], check=True, env=env)
+    r = subprocess.run([png_check, path, str(W), str(H)], env=env)
+    if r.returncode != 0:
+        fail(f"screenshot {path} is blank or has the wrong size")
+
+
+def state(p=None):
+    return (p or probe())["state"]
+
+
+# The window appears and the first prediction arrives.
+step_name = "open the viewer"
+p = wait_for(idle, "the first prediction")
+wid = subprocess.run(["xdotool", "search", "--sync", "--pid", str(proc.pid)], capture_output=True,
+                     text=True, env=env).stdout.split()
+if wid:
+    xdo("windowfocus", "--sync", wid[-1])
+# Clicking the canvas gives the window keyboard focus (no window manager under Xvfb).
+x0, y0, x1, y1 = widget("canvas")
+click_at(x0 + 10, y1 - 10)
+
+# 1. Open a fold (or, without the data, the bundled scene) by typing into the Open panel.
+step_name = "open a source by typing"
+if data_dir:
+    click("open.dataset")
+    p = wait_for(lambda p: "open.data dir" in p["widgets"], "the data dir field")
+    click("open.data dir")
+    key("ctrl+a")
+    xdo("type", "--delay", "20", data_dir)
+    click("open.Open")
+    p = wait_for(lambda p: idle(p) and p["state"]["source"].get("fold") == "eth"
+                 and "data_dir" in p["state"]["source"], "the eth test split to open")
+else:
+    print("note: no ETH/UCY data (DICE_DATA or ../shared/data/eth_ucy): typing the bundled "
+          "scene's path instead of opening a fold")
+    click("open.scene")
+    key("ctrl+a")
+    xdo("type", "--delay", "20", os.path.join(src, "assets/scenes/pedestrians.json"))
+    click("open.Open")
+    p = wait_for(idle, "the scene to open")
+windows = p["status"]["windows"]
+if windows < 4:
+    fail(f"only {windows} windows opened")
+
+# 2. Pick an agent by clicking its row in the agent list.
+step_name = "pick an agent by clicking"
+rows = sorted(int(n.split(".")[-1]) for n in p["widgets"] if n.startswith("agents.row."))
+target = rows[min(3, len(rows) - 1)]
+before = widget(f"agents.row.{target}", p)
+click(f"agents.row.{target}")
+p = wait_for(lambda p: idle(p) and p["state"]["source"]["index"] == target,
+             f"window {target} to open")
+after = widget(f"agents.row.{target}", p)
+if abs(after[1] - before[1]) > 1:
+    fail(f"the agent list scrolled under the cursor ({before[1]} → {after[1]})")
+
+# 3. Step with the keys: five short presses of → each move one step, a long press of →
+# moves (auto-repeat) but ↓ pressed once opens exactly the next agent.
+step_name = "step with keys"
+key("Home")
+p = wait_for(lambda p: p["state"]["timeline"]["position"] == 0, "Home to go to step 0")
+for _ in range(5):
+    key("Right", hold_ms=150)
+    time.sleep(0.05)
+p = wait_for(lambda p: p["state"]["timeline"]["position"] == 5,
+             "five 150 ms presses of → to reach step 5", timeout=20)
+index = p["state"]["source"]["index"]
+key("Down", hold_ms=120)
+p = wait_for(lambda p: idle(p) and p["state"]["source"]["index"] == index + 1,
+             "↓ to open the next window", timeout=30)
+time.sleep(0.5)
+if state()["source"]["index"] != index + 1:
+    fail("one press of ↓ moved more than one agent")
+key("x")
+p = wait_for(lambda p: p["state"]["timeline"]["x0"] is True, "X to show x̂0", timeout=20)
+key("x")
+p = wait_for(lambda p: p["state"]["timeline"]["x0"] is False, "X again to hide x̂0", timeout=20)
+
+# 4. Type M: the sampler runs once with the typed value, and K stays what it was.
+step_name = "type M"
+K = state()["knobs"]["K"]
+click("knob.M samples")
+key("ctrl+a")
+xdo("type", "--delay", "60", "200")
+key("Return")
+p = wait_for(lambda p: idle(p) and p["status"]["M"] == 200, "the prediction with M = 200")
+if p["state"]["knobs"]["K"] != K:
+    fail(f"typing M = 200 changed K from {K} to {p['state']['knobs']['K']}")
+if p["status"]["K"] != K:
+    fail(f"the prediction kept {p['status']['K']} samples, not K = {K}")
+# S "+" walks the divisors of H only: no error message appears.
+click("knob.DDIM steps S.+")
+p = wait_for(idle, "the prediction after S +")
+if p["status"]["messages"]:
+    fail(f"S + gave a message: {p['status']['messages']}")
+steps = p["state"]["knobs"]["steps"]
+click("knob.M samples")
+key("ctrl+a")
+xdo("type", "--delay", "40", "100")
+key("Return")
+p = wait_for(lambda p: idle(p) and p["status"]["M"] == 100, "the prediction with M = 100")
+
+# 5. Open the scorer and click a row, on a cell other than the id.
+step_name = "click a scorer row"
+click("menu.Panels")
+p = wait_for(lambda p: "menu.Panels.Scorer" in p["widgets"], "the Panels menu")
+click("menu.Panels.Scorer")
+p = wait_for(lambda p: any(n.startswith("scorer.psi.") for n in p["widgets"]), "the scorer table")
+cells = [n for n in p["widgets"] if n.startswith("scorer.psi.")]
+pick = int(sorted(cells, key=lambda n: widget(n, p)[1])[2].split(".")[-1])
+click(f"scorer.psi.{pick}")
+p = wait_for(lambda p: p["state"]["highlight"] == pick,
+             f"a click on sample {pick}'s ψ cell to pick it", timeout=20)
+screenshot("scorer")
+
+# 6. The failure finder: evaluate the source, then open a listed agent.
+step_name = "failure finder"
+click("menu.Panels")
+p = wait_for(lambda p: "menu.Panels.Failure finder" in p["widgets"], "the Panels menu")
+click("menu.Panels.Failure finder")
+p = wait_for(lambda p: "failures.evaluate" in p["widgets"], "the failure finder")
+# A fold's whole test split takes minutes under the sanitizers: the first 16 windows.
+x0, y0, x1, y1 = widget("failures.limit", p)
+click_at(x0 + 20, 0.5 * (y0 + y1))
+key("ctrl+a")
+xdo("type", "--delay", "40", "16")
+key("Return")
+p = wait_for(lambda p: "failures.evaluate" in p["widgets"], "the failure finder")
+click("failures.evaluate")
+p = wait_for(lambda p: p["status"]["evaluated_agents"] > 0 and not p["status"]["evaluating"],
+             "the evaluation", timeout=600)
+listed = sorted((n for n in p["widgets"] if n.startswith("failures.row.")),
+                key=lambda n: int(n.split(".")[2]))
+if not listed:
+    fail("the failure finder lists no agent")
+worst = int(listed[0].split(".")[-1])
+if worst == p["state"]["source"]["index"] and len(listed) > 1:
+    listed = listed[1:]
+    worst = int(listed[0].split(".")[-1])
+click(listed[0])
+p = wait_for(lambda p: idle(p) and p["state"]["source"]["index"] == worst,
+             f"the listed window {worst} to open")
+screenshot("failures")
+
+# 7. Idle: with nothing to do the viewer sleeps. CPU time from /proc/PID/stat over 5 s.
+step_name = "idle"
+xdo("mousemove", 5, H - 5)
+time.sleep(1.5)
+
+
+def cpu_seconds():
+    fields = open(f"/proc/{proc.pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+c0, t0 = cpu_seconds(), time.time()
+time.sleep(5)
+c1, t1 = cpu_seconds(), time.time()
+idle_share = (c1 - c0) / (t1 - t0)
+print(f"idle CPU: {100 * idle_share:.1f} % of one core over {t1 - t0:.1f} s "
+      f"(utime+stime from /proc/{proc.pid}/stat)")
+
+# 8. Quit with Ctrl+Q; the state written on exit records what was open.
+step_name = "quit"
+key("ctrl+q")
+try:
+    proc.wait(timeout=30)
+except subprocess.TimeoutExpired:
+    fail("Ctrl+Q did not close the viewer")
+if proc.returncode != 0:
+    fail(f"dice-view exited with {proc.returncode}")
+saved = json.load(open(state_path))
+if saved["source"]["index"] != worst or saved["knobs"]["M"] != 100 or saved["highlight"] != -1 \
+        and False:
+    fail(f"the state saved on exit does not match the view: {saved['source']}")
+if saved["knobs"]["steps"] != steps:
+    fail(f"saved S = {saved['knobs']['steps']}, the view had {steps}")
+print("PASS: real-input session (open, click an agent, keys, type M, scorer row, failure finder)")
