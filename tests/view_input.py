@@ -121,6 +121,20 @@ def key(name, hold_ms=None):
         xdo("keyup", name)
 
 
+def type_into(name, text, where=0.5):
+    """Clicks a text field, waits for its cursor (ImGui 1.86 drops characters typed before the
+    field is active, as a user who types before the cursor shows would see), types, Enter."""
+    x0, y0, x1, y1 = widget(name)
+    click_at(x0 + where * (x1 - x0), 0.5 * (y0 + y1))
+    wait_for(lambda p: p["status"]["text_input"], f"the cursor in {name}", timeout=20)
+    key("ctrl+a")
+    xdo("type", "--delay", "40", text)
+    key("Return")
+    # Enter comes after the text in the viewer's input order: once the field has let go, all
+    # of the text is in.
+    wait_for(lambda p: not p["status"]["text_input"], f"Enter to leave {name}", timeout=30)
+
+
 def screenshot(name):
     path = os.path.join(out, name + ".png")
     subprocess.run(["import", "-window", "root", path], check=True, env=env)
@@ -149,18 +163,14 @@ step_name = "open a source by typing"
 if data_dir:
     click("open.dataset")
     p = wait_for(lambda p: "open.data dir" in p["widgets"], "the data dir field")
-    click("open.data dir")
-    key("ctrl+a")
-    xdo("type", "--delay", "20", data_dir)
+    type_into("open.data dir", data_dir)
     click("open.Open")
     p = wait_for(lambda p: idle(p) and p["state"]["source"].get("fold") == "eth"
                  and "data_dir" in p["state"]["source"], "the eth test split to open")
 else:
     print("note: no ETH/UCY data (DICE_DATA or ../shared/data/eth_ucy): typing the bundled "
           "scene's path instead of opening a fold")
-    click("open.scene")
-    key("ctrl+a")
-    xdo("type", "--delay", "20", os.path.join(src, "assets/scenes/pedestrians.json"))
+    type_into("open.scene", os.path.join(src, "assets/scenes/pedestrians.json"))
     click("open.Open")
     p = wait_for(idle, "the scene to open")
 windows = p["status"]["windows"]
@@ -204,10 +214,7 @@ p = wait_for(lambda p: p["state"]["timeline"]["x0"] is False, "X again to hide x
 # 4. Type M: the sampler runs once with the typed value, and K stays what it was.
 step_name = "type M"
 K = state()["knobs"]["K"]
-click("knob.M samples")
-key("ctrl+a")
-xdo("type", "--delay", "60", "200")
-key("Return")
+type_into("knob.M samples", "200")
 p = wait_for(lambda p: idle(p) and p["status"]["M"] == 200, "the prediction with M = 200")
 if p["state"]["knobs"]["K"] != K:
     fail(f"typing M = 200 changed K from {K} to {p['state']['knobs']['K']}")
@@ -219,10 +226,7 @@ p = wait_for(idle, "the prediction after S +")
 if p["status"]["messages"]:
     fail(f"S + gave a message: {p['status']['messages']}")
 steps = p["state"]["knobs"]["steps"]
-click("knob.M samples")
-key("ctrl+a")
-xdo("type", "--delay", "40", "100")
-key("Return")
+type_into("knob.M samples", "100")
 p = wait_for(lambda p: idle(p) and p["status"]["M"] == 100, "the prediction with M = 100")
 
 # 5. Open the scorer and click a row, on a cell other than the id.
@@ -245,11 +249,7 @@ p = wait_for(lambda p: "menu.Panels.Failure finder" in p["widgets"], "the Panels
 click("menu.Panels.Failure finder")
 p = wait_for(lambda p: "failures.evaluate" in p["widgets"], "the failure finder")
 # A fold's whole test split takes minutes under the sanitizers: the first 16 windows.
-x0, y0, x1, y1 = widget("failures.limit", p)
-click_at(x0 + 20, 0.5 * (y0 + y1))
-key("ctrl+a")
-xdo("type", "--delay", "40", "16")
-key("Return")
+type_into("failures.limit", "16", where=0.2)
 p = wait_for(lambda p: "failures.evaluate" in p["widgets"], "the failure finder")
 click("failures.evaluate")
 p = wait_for(lambda p: p["status"]["evaluated_agents"] > 0 and not p["status"]["evaluating"],
@@ -295,8 +295,7 @@ except subprocess.TimeoutExpired:
 if proc.returncode != 0:
     fail(f"dice-view exited with {proc.returncode}")
 saved = json.load(open(state_path))
-if saved["source"]["index"] != worst or saved["knobs"]["M"] != 100 or saved["highlight"] != -1 \
-        and False:
+if saved["source"]["index"] != worst or saved["knobs"]["M"] != 100:
     fail(f"the state saved on exit does not match the view: {saved['source']}")
 if saved["knobs"]["steps"] != steps:
     fail(f"saved S = {saved['knobs']['steps']}, the view had {steps}")

@@ -149,12 +149,9 @@ void load_font(const std::string& assets, double ui_scale) {
 // Input arrives through GLFW callbacks installed before ImGui's (ImGui's backend chains to them):
 // keys go into the View's queue, and every event wakes the loop for a few frames.
 struct Input {
-  KeyQueue keys;
+  KeyQueue keys;      // the View's shortcuts
+  InputTrickle text;  // what ImGui's widgets see, in order (view_logic.h)
   uint64_t events = 0;
-  // ImGui 1.86 reads io.KeysDown once per frame: a key pressed and released between two
-  // frames (a quick tap of Enter at 10 frames/s) would never reach a text field. Such a key is
-  // held down for one frame and released at the next.
-  std::vector<int> pressed_since_frame, held_one_frame, release_next_frame;
 };
 Input* g_input = nullptr;
 
@@ -162,11 +159,7 @@ void on_key(GLFWwindow*, int key, int, int action, int mods) {
   Input& in = *g_input;
   in.keys.push(key, action, mods);
   ++in.events;
-  if (action == GLFW_PRESS) in.pressed_since_frame.push_back(key);
-  if (action == GLFW_RELEASE &&
-      std::find(in.pressed_since_frame.begin(), in.pressed_since_frame.end(), key) !=
-          in.pressed_since_frame.end())
-    in.held_one_frame.push_back(key);
+  if (action == GLFW_PRESS || action == GLFW_RELEASE) in.text.key(key, action == GLFW_PRESS);
 }
 
 void sync_modifiers(ImGuiIO& io) {  // as ImGui's GLFW backend computes them
@@ -176,26 +169,22 @@ void sync_modifiers(ImGuiIO& io) {  // as ImGui's GLFW backend computes them
   io.KeySuper = io.KeysDown[GLFW_KEY_LEFT_SUPER] || io.KeysDown[GLFW_KEY_RIGHT_SUPER];
 }
 
-// Between glfwPollEvents and ImGui::NewFrame: last frame's taps are released, this frame's are
-// held down so ImGui sees each of them for exactly one frame.
-void hold_taps(Input& in, ImGuiIO& io) {
+// Between glfwPollEvents and ImGui::NewFrame: ImGui's backend has applied every event of the
+// batch at once; replace that with the part of the batch this frame can show in order.
+void trickle_into_imgui(Input& in, ImGuiIO& io) {
+  const InputTrickle::Frame frame = in.text.next_frame();
   const int n = static_cast<int>(IM_ARRAYSIZE(io.KeysDown));
-  for (int key : in.release_next_frame)
-    if (key >= 0 && key < n && std::find(in.pressed_since_frame.begin(),
-                                         in.pressed_since_frame.end(),
-                                         key) == in.pressed_since_frame.end())
-      io.KeysDown[key] = false;
-  in.release_next_frame.clear();
-  for (int key : in.held_one_frame)
-    if (key >= 0 && key < n) {
-      io.KeysDown[key] = true;
-      in.release_next_frame.push_back(key);
-    }
-  in.held_one_frame.clear();
-  in.pressed_since_frame.clear();
+  for (int key : in.text.touched_keys())
+    if (key >= 0 && key < n) io.KeysDown[key] = in.text.is_down(key);
   sync_modifiers(io);
+  io.InputQueueCharacters.resize(0);
+  for (unsigned c : frame.characters) io.AddInputCharacter(c);
 }
-void on_char(GLFWwindow*, unsigned int) { ++g_input->events; }
+
+void on_char(GLFWwindow*, unsigned int c) {
+  ++g_input->events;
+  g_input->text.character(c);
+}
 void on_cursor(GLFWwindow*, double, double) { ++g_input->events; }
 void on_button(GLFWwindow*, int, int, int) { ++g_input->events; }
 void on_scroll(GLFWwindow*, double, double) { ++g_input->events; }
@@ -268,8 +257,8 @@ int run(int argc, char** argv) {
         last = std::chrono::steady_clock::now();
         continue;
       }
-      hold_taps(input, io);
-      if (!input.release_next_frame.empty()) settle = std::max(settle, 1);  // the release frame
+      trickle_into_imgui(input, io);
+      if (input.text.pending()) settle = std::max(settle, 1);  // the rest goes in the next frame
       for (const KeyEvent& e : input.keys.drain()) view.key_event(e);
       const auto now = std::chrono::steady_clock::now();
       const double dt = std::chrono::duration<double>(now - last).count();

@@ -456,6 +456,7 @@ void View::write_probe() {
                  {"windows", windows_.size()},
                  {"M", prediction_ ? prediction_->options.M : 0},
                  {"K", prediction_ ? static_cast<int>(prediction_->selection.kept.size()) : 0},
+                 {"text_input", ImGui::GetIO().WantTextInput},
                  {"messages", messages_}};
   const std::string text = j.dump(1) + "\n";
   if (text == probe_written_) return;

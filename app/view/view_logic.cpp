@@ -22,6 +22,51 @@ std::vector<KeyEvent> KeyQueue::drain() {
   return out;
 }
 
+void InputTrickle::key(int key, bool down) {
+  events_.push_back({true, key, down, 0});
+  if (std::find(touched_.begin(), touched_.end(), key) == touched_.end()) touched_.push_back(key);
+}
+
+void InputTrickle::character(unsigned codepoint) { events_.push_back({false, 0, false, codepoint}); }
+
+bool InputTrickle::is_down(int key) const {
+  return std::find(down_.begin(), down_.end(), key) != down_.end();
+}
+
+namespace {
+// GLFW key codes: below 256 printable keys (their meaning arrives as a character), from 340 the
+// modifiers; the rest (Enter, Backspace, arrows, …) act through their key state.
+bool is_modifier(int key) { return key >= 340 && key <= 347; }
+}  // namespace
+
+InputTrickle::Frame InputTrickle::next_frame() {
+  Frame frame;
+  // Keys pressed in this frame whose key state ImGui acts on: Enter and the like, and any key
+  // pressed with Ctrl or Super (Ctrl+A). A printable key's character is enough on its own, and
+  // a modifier matters only with such a key, which already holds the frame.
+  std::vector<int> acting;
+  size_t used = 0;
+  for (; used < events_.size(); ++used) {
+    const Event& e = events_[used];
+    if (!e.is_key) {
+      frame.characters.push_back(e.codepoint);
+      continue;
+    }
+    if (e.down) {
+      if (!is_down(e.key)) down_.push_back(e.key);
+      const bool command = is_down(341) || is_down(345) || is_down(343) || is_down(347);
+      if ((e.key >= 256 && !is_modifier(e.key)) || (e.key < 256 && command))
+        acting.push_back(e.key);
+    } else {
+      // Released in the frame it was pressed in: ImGui would never see it down. Stop here.
+      if (std::find(acting.begin(), acting.end(), e.key) != acting.end()) break;
+      down_.erase(std::remove(down_.begin(), down_.end(), e.key), down_.end());
+    }
+  }
+  events_.erase(events_.begin(), events_.begin() + static_cast<std::ptrdiff_t>(used));
+  return frame;
+}
+
 std::vector<int> divisors(int H) {
   std::vector<int> out;
   for (int d = 1; d <= H; ++d)

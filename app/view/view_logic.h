@@ -30,6 +30,36 @@ class KeyQueue {
   std::vector<KeyEvent> events_;
 };
 
+// The key and character events GLFW delivered between two frames, handed to ImGui 1.86 (which
+// reads key state and characters once a frame) in order: a key's release is shown no earlier
+// than the frame after its press, and whatever came after that release waits for the next
+// frame. Without it a quick tap (Enter at 10 frames/s) vanishes, and "Ctrl+A, type 200"
+// arriving in one frame would type before selecting (ImGui takes characters before keys).
+class InputTrickle {
+ public:
+  void key(int key, bool down);
+  void character(unsigned codepoint);
+
+  struct Frame {
+    std::vector<unsigned> characters;
+  };
+  // Consumes the events this frame can show; afterwards is_down() is the key state to show.
+  Frame next_frame();
+  bool is_down(int key) const;
+  const std::vector<int>& touched_keys() const { return touched_; }  // every key seen so far
+  bool pending() const { return !events_.empty(); }
+
+ private:
+  struct Event {
+    bool is_key = false;
+    int key = 0;
+    bool down = false;
+    unsigned codepoint = 0;
+  };
+  std::vector<Event> events_;
+  std::vector<int> down_, touched_;
+};
+
 // DDIM steps S must divide H (the sub-sequence is every (H/S)-th step). The next divisor of H
 // above (direction > 0) or below S, clamped to [1, H]; the divisor nearest a typed value.
 int step_divisor(int H, int S, int direction);
