@@ -42,6 +42,9 @@ bool* layer_flag(Layers& l, const std::string& name) {
   if (name == "suppressed") return &l.suppressed;
   if (name == "omega") return &l.omega;
   if (name == "colourbar" || name == "colour_bar" || name == "colorbar") return &l.colour_bar;
+  if (name == "legend") return &l.legend;
+  if (name == "density") return &l.density;
+  if (name == "attention") return &l.attention;
   return nullptr;
 }
 
@@ -530,7 +533,7 @@ void View::layout_and_draw_panels() {
   const Panels& p = state_.panels;
   const float left_w = p.open ? std::min(340.f * static_cast<float>(ui_scale), 0.3f * W) : 0;
   const int right_count = p.scorer + p.failures + p.export_panel;
-  const float right_w = right_count ? std::min(500.f * static_cast<float>(ui_scale), 0.38f * W) : 0;
+  const float right_w = right_count ? std::min(460.f * static_cast<float>(ui_scale), 0.34f * W) : 0;
   const float bottom_h = p.timeline ? 122.f * static_cast<float>(ui_scale) : 0;
   const float middle_w = std::max(64.f, W - left_w - right_w);
 
@@ -828,6 +831,18 @@ bool View::script_command(const std::string& line) {
     wanted.split = w.size() > 3 ? w[3] : "test";
     wanted.index = 0;
     load_source(wanted);
+  } else if (cmd == "colour-scale" || cmd == "color-scale") {
+    parse_colour_scale(arg(1));  // refuses an unknown name
+    state_.colour_scale = arg(1) == "p" ? "probability" : arg(1) == "minmax" ? "range" : arg(1);
+  } else if (cmd == "density") {
+    if (arg(1) == "off") {
+      state_.layers.density = false;
+    } else if (arg(1) == "endpoints" || arg(1) == "samples") {
+      state_.layers.density = true;
+      state_.density_of = arg(1);
+    } else {
+      fail("density endpoints | samples | off");
+    }
   } else if (cmd == "wait") {
     settle_frames_ = static_cast<int>(number(arg(1), "wait"));
     return false;
@@ -835,7 +850,7 @@ bool View::script_command(const std::string& line) {
     fail(
         "unknown command (quit, screenshot, step, toggle, layer, panel, hide, view, fit, zoom, "
         "set, edit-point, add-neighbour, remove-neighbour, reset-scene, compare, compare-model, "
-        "compare-set, follow, highlight, hover, replay, agent, "
+        "compare-set, follow, highlight, hover, replay, agent, colour-scale, density, "
         "evaluate, export, save-state, load-state, open-model, open-scene, open-data, wait)");
   }
   return true;

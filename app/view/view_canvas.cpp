@@ -12,6 +12,7 @@
 #include <variant>
 
 #include "app/view/view.h"
+#include "render/density.h"
 #include "render/style.h"
 
 namespace dice::view {
@@ -22,6 +23,9 @@ using render::Point;
 using Path = std::vector<Point>;
 
 Point to_point(const Vec2& v) { return {v.x(), v.y()}; }
+
+// Density contours: a dark blue that reads over viridis and the grey suppressed lines.
+const Color kDensityColour = render::rgb_hex(0x1F3A93);
 
 struct Scene2D {  // what the prediction shows besides the samples, in the camera's frame
   Point target;
@@ -75,20 +79,30 @@ std::vector<Path> paths_of(const std::vector<float>& flat, int M, int T, Point s
   return out;
 }
 
-struct ScoreRange {
-  double low = 0, high = 1;
-  bool valid = false;
-  double unit(double s) const { return high > low ? (s - low) / (high - low) : 0.5; }
-};
+// The top of viridis is a light yellow that vanishes on the light panel: the canvas uses the
+// ramp up to here, so the best-scored lines stay the most saturated, not the faintest.
+constexpr double kViridisTop = 0.85;
 
-ScoreRange score_range(const Prediction& p) {
-  ScoreRange r;
-  if (p.scores.empty() || static_cast<int>(p.scores.size()) != p.options.M) return r;
-  const auto [lo, hi] = std::minmax_element(p.scores.begin(), p.scores.end());
-  r.low = *lo;
-  r.high = *hi;
-  r.valid = std::isfinite(r.low) && std::isfinite(r.high);
-  return r;
+ColourMapping score_colours(const Prediction& p, const ViewState& s) {
+  if (p.scores.empty() || static_cast<int>(p.scores.size()) != p.options.M) return {};
+  return colour_mapping(p.scores, p.probs, parse_colour_scale(s.colour_scale));
+}
+
+// The density of the shown step's points, recomputed only when they change (a frame redraws
+// the canvas at every mouse move; the estimate costs a few milliseconds).
+const render::DensityMap& cached_density(const std::vector<Point>& points) {
+  static std::vector<Point> last_points;
+  static render::DensityMap last;
+  static bool valid = false;
+  const bool same = valid && points.size() == last_points.size() &&
+                    std::equal(points.begin(), points.end(), last_points.begin(),
+                               [](const Point& a, const Point& b) { return a.x == b.x && a.y == b.y; });
+  if (!same) {
+    last = render::density_contours(points, {0.25, 0.5, 0.75});
+    last_points = points;
+    valid = true;
+  }
+  return last;
 }
 
 // The box that holds what is known and where the final samples end, padded.
@@ -159,8 +173,9 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   const int M = p.options.M, T = p.config.T_f;
   const std::vector<Path> finals =
       paths_of(frame == render::View::agent ? p.traj_local : p.traj_world, M, T, g.target);
-  const ScoreRange range = score_range(p);
-  const bool bar = s.layers.colour_bar && s.colour_by_score && range.valid;
+  const ColourMapping colours = score_colours(p, s);
+  const bool by_score = s.colour_by_score && !colours.unit.empty();
+  const bool bar = s.layers.colour_bar && by_score;
 
   const double left = 46, bottom = 34, top = 30, right = bar ? 78 : 12;
   render::Panel panel;
@@ -211,12 +226,12 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   }
 
   auto colour_of = [&](int j) {
-    return s.colour_by_score && range.valid ? render::viridis(range.unit(p.scores[j])) : st.samples;
+    return by_score ? render::viridis(kViridisTop * colours.unit[j]) : st.samples;
   };
   // Lowest score first, so the best are drawn on top.
   std::vector<int> order(M);
   std::iota(order.begin(), order.end(), 0);
-  if (range.valid)
+  if (static_cast<int>(p.scores.size()) == M)
     std::stable_sort(order.begin(), order.end(),
                      [&](int a, int b) { return p.scores[a] < p.scores[b]; });
 
@@ -270,7 +285,7 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
     if (s.layers.kept) {
       for (int j : order) {
         if (!is_kept(j) || !decided(j)) continue;
-        const Color c = s.colour_by_score && range.valid ? colour_of(j) : st.kept;
+        const Color c = by_score ? colour_of(j) : st.kept;
         paint.path(shown[j], st.kept_width, c);
         paint.disc(shown[j].back(), st.kept_width * 2.2, c);
       }
@@ -279,6 +294,26 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
       // The candidate NMS looks at next: thick, orange.
       for (int j = 0; j < static_cast<int>(decisions.size()); ++j)
         if (decisions[j].rank == replay) paint.path(shown[j], 3.0, st.target);
+    }
+  }
+
+  // Density of the shown points: the highest-density regions holding 25, 50 and 75 %.
+  double density_bandwidth = 0;
+  if (s.layers.density && M >= 2) {
+    std::vector<Point> points;
+    for (const Path& path : shown) {
+      if (s.density_of == "samples") {
+        for (size_t t = 1; t < path.size(); ++t) points.push_back(path[t]);
+      } else if (!path.empty()) {
+        points.push_back(path.back());
+      }
+    }
+    const render::DensityMap& map = cached_density(points);
+    density_bandwidth = map.bandwidth;
+    for (size_t k = 0; k < map.levels.size(); ++k) {
+      const double width = 1.0 + 0.5 * (map.levels.size() - 1 - k);  // innermost thickest
+      for (const Path& line : map.levels[k].lines)
+        paint.path(line, width, kDensityColour.with_alpha(static_cast<float>(0.95 - 0.2 * k)));
     }
   }
 
@@ -338,13 +373,28 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   if (bar) {
     render::ColorBar cb;
     cb.rect = {v.x + v.w + 14, v.y + 18, 14, std::min(260.0, std::max(60.0, v.h - 40))};
-    cb.colors = render::viridis_ramp(64);
-    cb.low = range.low;
-    cb.high = range.high;
-    cb.label = "score Ŝ";
+    for (int i = 0; i < 64; ++i) cb.colors.push_back(render::viridis(kViridisTop * i / 63.0));
+    cb.low = colours.low;
+    cb.high = colours.high;
+    cb.label = colour_scale_label(parse_colour_scale(s.colour_scale));
     cb.text_size = st.label_size;
     cb.text_color = st.text;
     list.add(cb);
+  }
+
+  if (s.layers.legend) {
+    std::vector<render::LegendEntry> entries =
+        render::legend_entries(st, position == S + 1, by_score);
+    if (by_score)  // the legend's sample swatch in the canvas's ramp
+      for (render::LegendEntry& e : entries)
+        if (e.label.find("by score") != std::string::npos)
+          e.color = render::viridis(kViridisTop * (position == S + 1 ? 0.9 : 0.6));
+    if (density_bandwidth > 0) {
+      char label[96];
+      std::snprintf(label, sizeof label, "density 25/50/75 %% (h %.2f m)", density_bandwidth);
+      entries.push_back({render::LegendEntry::Kind::line, kDensityColour, label});
+    }
+    render::draw_legend(list, entries, {v.x + 8, v.y + 8}, st, id);
   }
 
   for (int j = 0; j < M; ++j) out.hits.push_back({j, paint.pixels(shown[j])});

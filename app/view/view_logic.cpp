@@ -119,13 +119,13 @@ const char* colour_scale_name(ColourScale s) {
 const char* colour_scale_label(ColourScale s) {
   switch (s) {
     case ColourScale::rank:
-      return "score rank (0 = worst)";
+      return "Ŝ rank";
     case ColourScale::probability:
       return "softmax p";
     case ColourScale::robust:
-      return "score Ŝ, 5–95 %";
+      return "Ŝ, 5–95 %";
     default:
-      return "score Ŝ, min–max";
+      return "score Ŝ";
   }
 }
 

@@ -221,6 +221,25 @@ void View::layers_section() {
   ImGui::Checkbox("colour bar", &l.colour_bar);
   ImGui::SameLine(140 * static_cast<float>(ui_scale));
   ImGui::Checkbox("by score", &state_.colour_by_score);
+  ImGui::Checkbox("legend", &l.legend);
+  ImGui::SameLine(140 * static_cast<float>(ui_scale));
+  ImGui::Checkbox("density (D)", &l.density);
+  probe("layers.density");
+  {
+    static const char* kScales[] = {"rank", "probability", "robust", "range"};
+    static const char* kScaleNames[] = {"rank (even spread)", "softmax probability",
+                                        "robust (5–95 %)", "min–max"};
+    int scale = 0;
+    for (int i = 0; i < 4; ++i)
+      if (state_.colour_scale == kScales[i]) scale = i;
+    if (ImGui::Combo("colour scale", &scale, kScaleNames, 4)) state_.colour_scale = kScales[scale];
+    probe("layers.colour scale");
+    if (l.density) {
+      int of = state_.density_of == "samples" ? 1 : 0;
+      if (ImGui::Combo("density of", &of, "endpoints\0every sample point\0"))
+        state_.density_of = of ? "samples" : "endpoints";
+    }
+  }
   int frame = state_.camera.frame == "agent" ? 1 : 0;
   bool frame_changed = ImGui::RadioButton("world", &frame, 0);
   ImGui::SameLine();
