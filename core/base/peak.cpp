@@ -8,8 +8,9 @@
 #include <vector>
 
 #include "core/base/common.h"
+#include "core/base/precision.h"
 
-#if defined(__AVX512F__) || defined(__FMA__)
+#if defined(__AVX512F__) || defined(__FMA__) || (defined(__x86_64__) && defined(__GNUC__))
 #include <immintrin.h>
 #endif
 
@@ -84,7 +85,7 @@ constexpr const char* kKernelName = "scalar";
 #endif
 
 struct ThreadResult {
-  double fmas = 0;
+  double flops = 0;
   double seconds = 0;
 };
 
@@ -119,16 +120,57 @@ ThreadResult run_chains(double seconds, const std::atomic<bool>& start) {
   g_sink = g_sink + sum_lanes(total);
 
   ThreadResult result;
-  result.fmas = double(bursts) * kIterationsPerBurst * kChains * kLanes;
+  result.flops = 2.0 * double(bursts) * kIterationsPerBurst * kChains * kLanes;
   result.seconds = std::chrono::duration<double>(now - begin).count();
   return result;
 }
 
-}  // namespace
+#if defined(__x86_64__) && defined(__GNUC__)
+// vdpbf16ps chains: compiled for AVX512-BF16 whatever the build targets, called only where the
+// CPU has it. 16 chains, as for AVX-512 FMAs: the instruction's latency and pipes are alike.
+#define DICE_BF16_CHAINS(X) \
+  X(0) X(1) X(2) X(3) X(4) X(5) X(6) X(7) X(8) X(9) X(10) X(11) X(12) X(13) X(14) X(15)
+__attribute__((target("avx512f,avx512bw,avx512bf16"))) ThreadResult run_bf16_chains(
+    double seconds, const std::atomic<bool>& start) {
+  while (!start.load(std::memory_order_acquire)) std::this_thread::yield();
+  // Tiny products (about 1e-12 per step) keep the sums far from overflow for any duration.
+  const __m512 af = _mm512_set1_ps(g_addend), bf = _mm512_set1_ps(g_addend);
+  const __m512bh a = _mm512_cvtne2ps_pbh(af, af), b = _mm512_cvtne2ps_pbh(bf, bf);
+#define DICE_DECLARE_CHAIN(i) __m512 c##i = _mm512_set1_ps(0.1f * i);
+  DICE_BF16_CHAINS(DICE_DECLARE_CHAIN)
+#undef DICE_DECLARE_CHAIN
+  using Clock = std::chrono::steady_clock;
+  const auto begin = Clock::now();
+  const auto deadline = begin + std::chrono::duration<double>(seconds);
+  long bursts = 0;
+  Clock::time_point now;
+  do {
+    for (long i = 0; i < kIterationsPerBurst; ++i) {
+#define DICE_STEP_CHAIN(i) c##i = _mm512_dpbf16_ps(c##i, a, b);
+      DICE_BF16_CHAINS(DICE_STEP_CHAIN)
+#undef DICE_STEP_CHAIN
+    }
+    ++bursts;
+    now = Clock::now();
+  } while (now < deadline);
+  __m512 total = _mm512_setzero_ps();
+#define DICE_ADD_CHAIN(i) total = _mm512_add_ps(total, c##i);
+  DICE_BF16_CHAINS(DICE_ADD_CHAIN)
+#undef DICE_ADD_CHAIN
+  alignas(64) float lanes[16];
+  _mm512_store_ps(lanes, total);
+  float sum = 0;
+  for (float x : lanes) sum += x;
+  g_sink = g_sink + sum;
+  ThreadResult result;
+  result.flops = 64.0 * double(bursts) * kIterationsPerBurst * 16;  // 32 pairs: 64 flops
+  result.seconds = std::chrono::duration<double>(now - begin).count();
+  return result;
+}
+#endif
 
-std::string fma_peak_kernel_name() { return kKernelName; }
-
-double measure_fma_peak_gflops(int threads, double seconds) {
+template <class Chains>
+double measure_peak(int threads, double seconds, Chains chains) {
   if (threads < 1)
     fail("peak measurement: threads must be at least 1 (got " + std::to_string(threads) + ")");
   if (!(seconds > 0) || !std::isfinite(seconds))
@@ -138,7 +180,7 @@ double measure_fma_peak_gflops(int threads, double seconds) {
   // on some CPUs power up only after the first vector instructions.
   {
     std::atomic<bool> go{true};
-    run_chains(std::min(0.02, seconds), go);
+    chains(std::min(0.02, seconds), go);
   }
 
   std::atomic<bool> start{false};
@@ -146,15 +188,33 @@ double measure_fma_peak_gflops(int threads, double seconds) {
   std::vector<std::thread> workers;
   workers.reserve(threads);
   for (int t = 0; t < threads; ++t)
-    workers.emplace_back([&, t] { results[t] = run_chains(seconds, start); });
+    workers.emplace_back([&, t] { results[t] = chains(seconds, start); });
   start.store(true, std::memory_order_release);
   for (auto& w : workers) w.join();
 
   // Each thread's own rate, summed: a thread that starts late does not dilute the others.
   double gflops = 0;
   for (const ThreadResult& r : results)
-    if (r.seconds > 0) gflops += 2.0 * r.fmas / r.seconds * 1e-9;
+    if (r.seconds > 0) gflops += r.flops / r.seconds * 1e-9;
   return gflops;
+}
+
+}  // namespace
+
+std::string fma_peak_kernel_name() { return kKernelName; }
+
+double measure_fma_peak_gflops(int threads, double seconds) {
+  return measure_peak(threads, seconds, run_chains);
+}
+
+double measure_bf16_peak_gflops(int threads, double seconds) {
+  if (!bf16_available())
+    fail("bf16 peak measurement: BF16 is not available (no AVX512-BF16, or DICE_DISABLE_BF16)");
+#if defined(__x86_64__) && defined(__GNUC__)
+  return measure_peak(threads, seconds, run_bf16_chains);
+#else
+  return 0;
+#endif
 }
 
 std::string cpu_model_name() {

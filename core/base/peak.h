@@ -11,6 +11,11 @@ namespace dice {
 // scalar) for about `seconds`. Throws Error when threads < 1 or seconds <= 0.
 double measure_fma_peak_gflops(int threads, double seconds = 0.2);
 
+// BF16 dot-product throughput in GFLOP/s of `threads` threads running independent vdpbf16ps
+// chains (32 products and 32 sums per instruction): the ceiling of `--precision bf16`. Throws
+// Error where bf16_available() (precision.h) is false, and as measure_fma_peak_gflops.
+double measure_bf16_peak_gflops(int threads, double seconds = 0.2);
+
 // The widest FMA path compiled in: "avx512", "avx2-fma" or "scalar".
 std::string fma_peak_kernel_name();
 

@@ -220,6 +220,9 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
   sel.distance = parse_distance(o["distance"].one_of({"endpoint", "ade"}));
   sel.cluster_radius = o["cluster_radius"].number_in(1e-300, 1e9, "> 0 (metres)");
   sel.seed = o["select_seed"].unsigned_integer();
+  // Absent in fp32 traces (and in every trace older than the option).
+  if (o.value.is_object() && o.value.contains("precision"))
+    opt.precision = parse_precision(o["precision"].one_of({"fp32", "bf16"}));
 
   const Field s = root["sample"];
   p.sample.scene_name = s["scene"].string();

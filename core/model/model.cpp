@@ -8,13 +8,15 @@
 #include <algorithm>
 #include <cmath>
 #include <map>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
 
+#include "core/base/rng.h"
 #include "core/io/json_strict.h"
 #include "core/model/nn.h"
-#include "core/base/rng.h"
+#include "core/model/nn_bf16.h"
 
 namespace dice {
 
@@ -319,7 +321,9 @@ double scorer_flops(const ModelConfig& c, int M) {
 
 struct DenoiserWorkspace {
   std::vector<float> x, qkv, attn, tmp, hidden, head3, head4;
-  void reserve(const ModelConfig& c) {
+  // The bf16 path's GEMM inputs: x and attn rounded, the FFN hidden written as bf16 directly.
+  std::vector<uint16_t> xb, attnb, hiddenb;
+  void reserve(const ModelConfig& c, Precision precision) {
     const size_t R = static_cast<size_t>(kTileSamples) * c.T_f;
     auto grow = [](std::vector<float>& v, size_t n) {
       if (v.size() < n) v.resize(n);
@@ -331,6 +335,14 @@ struct DenoiserWorkspace {
     grow(hidden, R * c.ffn);
     grow(head3, R * c.head_widths[0]);
     grow(head4, R * c.head_widths[1]);
+    if (precision == Precision::bf16) {
+      auto grow_b = [](std::vector<uint16_t>& v, size_t n) {
+        if (v.size() < n) v.resize(n);
+      };
+      grow_b(xb, R * bf16_row_width(c.d_model));
+      grow_b(attnb, R * bf16_row_width(c.d_model));
+      grow_b(hiddenb, R * bf16_row_width(c.ffn));
+    }
   }
 };
 
@@ -344,6 +356,12 @@ struct DenoiserLayer {
   const float *n1w, *n1b, *n2w, *n2b;
 };
 
+// The four GEMMs of a transformer layer in bf16. The CSL layers stay fp32: concat1 reads the
+// 2-wide noisy sample, the last writes ε̂ itself, and together they are about 1 % of the FLOPs.
+struct DenoiserLayerBf16 {
+  PackedLinearBf16 qkv, out, lin1, lin2;
+};
+
 namespace {
 // The packed and looked-up weights; DiceModel::Impl is this (a named type the helpers below can
 // take, since Impl itself is private to DiceModel).
@@ -354,6 +372,23 @@ struct Network {
   std::vector<float> pe_tile;  // kTileSamples·T_f × D: the PE table repeated for each sample
 
   const float* p(const std::string& name) const { return weights->tensors.at(name).data.data(); }
+
+  // Made on the first bf16 call (most runs never ask for it), from the fp32 packs' [O, I] copies;
+  // call_once makes concurrent first calls (eval's agent threads) safe.
+  const std::vector<DenoiserLayerBf16>& bf16_layers() const {
+    std::call_once(bf16_once, [this] {
+      auto pack = [](const PackedLinear& l) {
+        return pack_linear_bf16(l.weight.data(), l.bias.data(), l.I, l.O);
+      };
+      for (const DenoiserLayer& l : layers)
+        bf16_packed.push_back({pack(l.qkv), pack(l.out), pack(l.lin1), pack(l.lin2)});
+    });
+    return bf16_packed;
+  }
+
+ private:
+  mutable std::once_flag bf16_once;
+  mutable std::vector<DenoiserLayerBf16> bf16_packed;
 };
 }  // namespace
 
@@ -612,9 +647,11 @@ struct CslContext {
   std::vector<float> ctx, gate1, shift1, gate3, shift3, gate4, shift4, gate_out, shift_out;
 };
 
+// `bf16`: the transformer layers' weights in bf16 (null: all fp32).
 void run_tile(float* eps_out, const float* y, int S, const ModelConfig& c, const Network& m,
-              const CslContext& g, DenoiserWorkspace& ws) {
-  const int R = S * c.T_f, D = c.d_model;
+              const CslContext& g, const std::vector<DenoiserLayerBf16>* bf16,
+              DenoiserWorkspace& ws) {
+  const int R = S * c.T_f, D = c.d_model, Db = bf16_row_width(D), Fb = bf16_row_width(c.ffn);
   float* x = ws.x.data();
   Epilogue e1;
   e1.col_scale = g.gate1.data();
@@ -622,20 +659,39 @@ void run_tile(float* eps_out, const float* y, int S, const ModelConfig& c, const
   e1.residual = m.pe_tile.data();
   e1.ldr = D;
   linear_packed(x, D, y, 2, R, m.concat1.layer, e1);
-  for (const DenoiserLayer& l : m.layers) {
+  Epilogue add_x;
+  add_x.residual = x;
+  add_x.ldr = D;
+  Epilogue relu;
+  relu.relu = true;
+  for (size_t i = 0; i < m.layers.size(); ++i) {
+    const DenoiserLayer& l = m.layers[i];
     // Post-norm (PyTorch TransformerEncoderLayer default): x = LN1(x + SA(x)); x = LN2(x + FFN(x)).
-    linear_packed(ws.qkv.data(), 3 * D, x, D, R, l.qkv);
+    // In bf16 only the GEMM operands are rounded: the residual x, attention, softmax and layer
+    // norms stay fp32.
+    if (bf16) {
+      const DenoiserLayerBf16& lb = (*bf16)[i];
+      to_bf16_rows(ws.xb.data(), Db, x, D, R, D);
+      linear_packed_bf16(ws.qkv.data(), 3 * D, ws.xb.data(), Db, R, lb.qkv);
+    } else {
+      linear_packed(ws.qkv.data(), 3 * D, x, D, R, l.qkv);
+    }
     attention_forward(ws.attn.data(), D, nullptr, ws.qkv.data(), 3 * D, ws.qkv.data() + D, 3 * D,
                       ws.qkv.data() + 2 * D, 3 * D, nullptr, S, c.T_f, c.T_f, D, c.heads);
-    Epilogue add_x;
-    add_x.residual = x;
-    add_x.ldr = D;
-    linear_packed(ws.tmp.data(), D, ws.attn.data(), D, R, l.out, add_x);
-    layernorm_forward(x, nullptr, nullptr, ws.tmp.data(), l.n1w, l.n1b, R, D);
-    Epilogue relu;
-    relu.relu = true;
-    linear_packed(ws.hidden.data(), c.ffn, x, D, R, l.lin1, relu);
-    linear_packed(ws.tmp.data(), D, ws.hidden.data(), c.ffn, R, l.lin2, add_x);
+    if (bf16) {
+      const DenoiserLayerBf16& lb = (*bf16)[i];
+      to_bf16_rows(ws.attnb.data(), Db, ws.attn.data(), D, R, D);
+      linear_packed_bf16(ws.tmp.data(), D, ws.attnb.data(), Db, R, lb.out, add_x);
+      layernorm_forward(x, nullptr, nullptr, ws.tmp.data(), l.n1w, l.n1b, R, D);
+      to_bf16_rows(ws.xb.data(), Db, x, D, R, D);
+      linear_packed_bf16_to_bf16(ws.hiddenb.data(), Fb, ws.xb.data(), Db, R, lb.lin1, relu);
+      linear_packed_bf16(ws.tmp.data(), D, ws.hiddenb.data(), Fb, R, lb.lin2, add_x);
+    } else {
+      linear_packed(ws.tmp.data(), D, ws.attn.data(), D, R, l.out, add_x);
+      layernorm_forward(x, nullptr, nullptr, ws.tmp.data(), l.n1w, l.n1b, R, D);
+      linear_packed(ws.hidden.data(), c.ffn, x, D, R, l.lin1, relu);
+      linear_packed(ws.tmp.data(), D, ws.hidden.data(), c.ffn, R, l.lin2, add_x);
+    }
     layernorm_forward(x, nullptr, nullptr, ws.tmp.data(), l.n2w, l.n2b, R, D);
   }
   const int w0 = c.head_widths[0], w1 = c.head_widths[1];
@@ -663,7 +719,7 @@ void csl_gates(std::vector<float>& gate, std::vector<float>& shift, const CslPac
 }  // namespace
 
 void DiceModel::denoise(const float* y, int M, int eta, const float* context, float* eps_out,
-                        int threads) const {
+                        int threads, Precision precision) const {
   const ModelConfig& c = config_;
   if (M < 0) fail("denoise: negative sample count " + std::to_string(M));
   if (eta < 1 || eta > c.H)
@@ -671,6 +727,9 @@ void DiceModel::denoise(const float* y, int M, int eta, const float* context, fl
   if (threads < 1) fail("denoise: thread count must be ≥ 1 (got " + std::to_string(threads) + ")");
   if (M == 0) return;
   const Impl& m = *impl_;
+  precision = effective_precision(precision);
+  const std::vector<DenoiserLayerBf16>* bf16 =
+      precision == Precision::bf16 ? &m.bf16_layers() : nullptr;
 
   // Caller-thread buffers: resized once, then reused by every later call.
   thread_local CslContext g;
@@ -698,11 +757,11 @@ void DiceModel::denoise(const float* y, int M, int eta, const float* context, fl
 #pragma omp parallel num_threads(team)
   {
     thread_local DenoiserWorkspace ws;
-    ws.reserve(c);
+    ws.reserve(c, precision);
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < tiles; ++t) {
       const int s0 = t * kTileSamples, S = std::min(kTileSamples, M - s0);
-      run_tile(eps_out + s0 * per_sample, y + s0 * per_sample, S, c, m, *gates, ws);
+      run_tile(eps_out + s0 * per_sample, y + s0 * per_sample, S, c, m, *gates, bf16, ws);
     }
   }
 }

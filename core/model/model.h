@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "core/base/common.h"
+#include "core/base/precision.h"
 #include "core/data/frames.h"
 #include "core/io/safetensors.h"
 
@@ -135,9 +136,11 @@ class DiceModel {
   // Context C (d_context floats) for one agent.
   void encode(const ModelInput& input, float* context_out) const;
   // ε̂ for M samples at step η: y and eps_out are M×T_f×2 in model units (y / data_scale).
-  // `threads` splits the samples; results do not depend on it.
+  // `threads` splits the samples; results do not depend on it. Precision::bf16 runs the
+  // transformer layers' GEMMs in BF16 (weights converted on the first such call, then kept);
+  // where bf16_available() is false it runs fp32 (callers report that: precision.h).
   void denoise(const float* y, int M, int eta, const float* context, float* eps_out,
-               int threads = 1) const;
+               int threads = 1, Precision precision = Precision::fp32) const;
   // Raw scores Ŝ (M floats, softmax not applied) for M candidates; traj is M×T_f×2 agent-frame
   // positions in metres.
   void score(const float* traj, int M, const float* context, float* scores_out) const;

@@ -116,6 +116,7 @@ Prediction predict(const DiceModel& model, const AgentSample& sample, const Pred
   p.config = config;
   p.model_source = model_source;
   p.options = options;
+  p.options.precision = effective_precision(options.precision);
   p.sample = sample;
   p.frame = make_agent_frame(sample.history);
   p.input = make_model_input(sample, p.frame);
@@ -137,9 +138,10 @@ Prediction predict(const DiceModel& model, const AgentSample& sample, const Pred
   const Schedule schedule = Schedule::linear(config.H, config.beta_1, config.beta_H);
   const float* context = p.context.data();
   const int threads = options.threads;
+  const Precision precision = p.options.precision;
   start = Clock::now();
   p.sampling = run_sampler(schedule, sc, [&](const float* y, int m, int eta, float* eps) {
-    model.denoise(y, m, eta, context, eps, threads);
+    model.denoise(y, m, eta, context, eps, threads, precision);
   });
   p.timing.denoiser_ms = ms_since(start);
 
@@ -233,6 +235,8 @@ std::string prediction_to_trace_json(const Prediction& p) {
                   {"distance", o.select.distance == TrajDistance::endpoint ? "endpoint" : "ade"},
                   {"cluster_radius", o.select.cluster_radius},
                   {"select_seed", o.select.seed}};
+  // Written only for bf16, so fp32 traces keep the bytes of traces made before the option.
+  if (o.precision == Precision::bf16) j["options"]["precision"] = precision_name(o.precision);
   json nbrs = json::array();
   for (const Neighbour& n : p.sample.neighbours) {
     nbrs.push_back({{"id", n.id}, {"history", points(n.history)}, {"valid", n.valid}});

@@ -32,6 +32,9 @@ struct PredictOptions {
   double eta_ddim = 0.0;
   uint64_t seed = 0;
   int threads = 1;
+  // The denoiser's GEMMs (model.h). A Prediction records the precision that ran: fp32 where
+  // bf16 was asked for on a CPU without it.
+  Precision precision = Precision::fp32;
   bool record_trace = true;
   SelectOptions select;
 };
