@@ -15,8 +15,10 @@ struct CliResult {
   std::string output;  // stdout and stderr together
 };
 
-inline CliResult run_dice(const std::string& arguments) {
-  const std::string command = std::string(DICE_CLI_PATH) + " " + arguments + " 2>&1";
+// `environment`: assignments for the command only, e.g. "DICE_DISABLE_BF16=1".
+inline CliResult run_dice(const std::string& arguments, const std::string& environment = "") {
+  const std::string command = (environment.empty() ? "" : "env " + environment + " ") +
+                              std::string(DICE_CLI_PATH) + " " + arguments + " 2>&1";
   CliResult r;
   FILE* pipe = popen(command.c_str(), "r");
   if (!pipe) return r;

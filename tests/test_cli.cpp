@@ -102,7 +102,7 @@ TEST_CASE("dice data prints the standard split sizes") {
 TEST_CASE("dice bench writes a table of rows") {
   const CliResult r = run_dice("bench --model " + kTiny +
                                " --samples 8 --ddpm-samples 0 --threads 1 --repeats 1"
-                               " --json cli_bench.json");
+                               " --precision fp32 --json cli_bench.json");
   INFO(r.output);
   REQUIRE(r.status == 0);
   const auto j = nlohmann::json::parse(dice::read_file("cli_bench.json"));

@@ -119,11 +119,86 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
   return r;
 }
 
+// "fp32,bf16" → the precisions, in the order given.
+std::vector<Precision> precision_list(const std::string& text) {
+  std::vector<Precision> out;
+  size_t start = 0;
+  while (true) {
+    const size_t comma = text.find(',', start);
+    out.push_back(parse_precision(text.substr(start, comma - start)));
+    if (comma == std::string::npos) break;
+    start = comma + 1;
+  }
+  return out;
+}
+
+// ε̂ of bf16 against fp32 at every step of one fp32 DDIM run, both evaluated on that run's y_η
+// (so the errors do not compound), and how far the final samples of a whole bf16 run land from
+// the fp32 run's (same seed, so the same starting noise).
+nlohmann::ordered_json bench_eps_error(const DiceModel& model, const AgentSample& sample, int M,
+                                       int steps, int threads) {
+  const ModelConfig& c = model.config();
+  PredictOptions o;
+  o.M = M;
+  o.steps = steps;
+  o.threads = threads;
+  o.select.K = std::min(20, M);
+  const Prediction ref = predict(model, sample, o);
+  o.precision = Precision::bf16;
+  o.record_trace = false;
+  const Prediction low = predict(model, sample, o);
+  std::printf("\nbf16 against fp32, M = %d, DDIM %d (ε̂ on the fp32 run's y_η; model units)\n", M,
+              steps);
+  std::printf("%4s %4s | %10s %10s %10s\n", "step", "η", "rms(ε̂)", "rel. rms Δ", "max |Δ|");
+  nlohmann::ordered_json rows = nlohmann::ordered_json::array();
+  std::vector<float> eps(static_cast<size_t>(M) * c.T_f * 2);
+  for (size_t s = 0; s < ref.sampling.steps.size(); ++s) {
+    const TraceStep& st = ref.sampling.steps[s];
+    model.denoise(st.y.data(), M, st.eta, ref.context.data(), eps.data(), threads, Precision::bf16);
+    double sq = 0, sq_diff = 0, max_diff = 0;
+    for (size_t i = 0; i < eps.size(); ++i) {
+      const double d = double(eps[i]) - st.eps[i];
+      sq += double(st.eps[i]) * st.eps[i];
+      sq_diff += d * d;
+      max_diff = std::max(max_diff, std::abs(d));
+    }
+    const double rms = std::sqrt(sq / eps.size()), rel = std::sqrt(sq_diff / sq);
+    std::printf("%4zu %4d | %10.4f %10.2e %10.2e\n", s, st.eta, rms, rel, max_diff);
+    rows.push_back({{"step", s},
+                    {"eta", st.eta},
+                    {"rms_eps", rms},
+                    {"relative_rms_error", rel},
+                    {"max_abs_error", max_diff}});
+  }
+  const int T = c.T_f;
+  double mean_end = 0, max_end = 0;
+  for (int m = 0; m < M; ++m) {
+    const size_t i = (static_cast<size_t>(m) * T + T - 1) * 2;
+    const double d = std::hypot(double(low.traj_local[i]) - ref.traj_local[i],
+                                double(low.traj_local[i + 1]) - ref.traj_local[i + 1]);
+    mean_end += d / M;
+    max_end = std::max(max_end, d);
+  }
+  std::printf(
+      "final samples, bf16 run against fp32 run: endpoint moved %.4f m on average, %.4f m "
+      "at most; minADE_%d %.4f vs %.4f, minFDE_%d %.4f vs %.4f m\n",
+      mean_end, max_end, o.select.K, low.metrics.min_ade, ref.metrics.min_ade, o.select.K,
+      low.metrics.min_fde, ref.metrics.min_fde);
+  return {{"M", M},
+          {"steps", steps},
+          {"per_step", rows},
+          {"endpoint_shift_mean_m", mean_end},
+          {"endpoint_shift_max_m", max_end},
+          {"min_ade", {{"fp32", ref.metrics.min_ade}, {"bf16", low.metrics.min_ade}}},
+          {"min_fde", {{"fp32", ref.metrics.min_fde}, {"bf16", low.metrics.min_fde}}}};
+}
+
 }  // namespace
 
 int cmd_bench(const Tokens& tokens) {
   const std::vector<FlagSpec> flags = {
-      {"model", true, "weights file (default: the paper's size with random weights)", PathRole::input},
+      {"model", true, "weights file (default: the paper's size with random weights)",
+       PathRole::input},
       {"json", true, "write the results here", PathRole::output},
       {"threads", true, "comma-separated thread counts (default 1,2)"},
       {"samples", true, "comma-separated M for DDIM (default 20,50,100,200,500)"},
@@ -131,7 +206,11 @@ int cmd_bench(const Tokens& tokens) {
       {"ddpm-samples", true, "comma-separated M for DDPM (default 20,100; 0 = none)"},
       {"repeats", true, "timed runs per row (default 5; DDPM rows use 3)"},
       {"neighbours", true, "neighbours of the bench agent (default 8)"},
-      {"train", false, "also time training steps: stage 1 (batch 32) and stage 2 (32 agents x M 100)"},
+      {"precision", true,
+       "comma-separated fp32 | bf16: a row for each (default fp32,bf16; bf16 needs AVX512-BF16), "
+       "then bf16's ε̂ error against fp32"},
+      {"train", false,
+       "also time training steps: stage 1 (batch 32) and stage 2 (32 agents x M 100)"},
       {"train-only", false, "only the training rows"},
       {"help", false, "this text"}};
   Args args("bench", tokens, flags);
@@ -155,17 +234,36 @@ int cmd_bench(const Tokens& tokens) {
   const int repeats = static_cast<int>(args.integer("repeats", 5, 1, 1000));
   const AgentSample sample =
       bench_sample(config, static_cast<int>(args.integer("neighbours", 8, 0, 1000)));
+  // Where bf16 cannot run its rows are left out with the note (fp32 rows labelled bf16 would
+  // mislead).
+  std::vector<Precision> precisions =
+      args.has("precision") ? precision_list(args.required("precision"))
+                            : std::vector<Precision>{Precision::fp32, Precision::bf16};
+  const bool want_bf16 =
+      std::find(precisions.begin(), precisions.end(), Precision::bf16) != precisions.end();
+  if (want_bf16 && !bf16_available()) {
+    notice(precision_fallback_note(Precision::bf16) + ": fp32 rows only");
+    precisions.erase(std::remove(precisions.begin(), precisions.end(), Precision::bf16),
+                     precisions.end());
+  }
+  const bool bf16 =
+      std::find(precisions.begin(), precisions.end(), Precision::bf16) != precisions.end();
 
   struct Row {
     std::string sampler;
     int steps, M, threads;
+    Precision precision;
   };
+  // The precisions of one configuration side by side, so their ratio comes from one moment of
+  // a machine whose load may change.
   std::vector<Row> rows;
   for (int64_t th : thread_list) {
     for (int64_t S : steps_list)
-      for (int64_t M : ddim_list) rows.push_back({"ddim", int(S), int(M), int(th)});
+      for (int64_t M : ddim_list)
+        for (Precision pr : precisions) rows.push_back({"ddim", int(S), int(M), int(th), pr});
     for (int64_t M : ddpm_list)
-      if (M > 0) rows.push_back({"ddpm", config.H, int(M), int(th)});
+      if (M > 0)
+        for (Precision pr : precisions) rows.push_back({"ddpm", config.H, int(M), int(th), pr});
   }
 
   nlohmann::ordered_json out;
@@ -178,14 +276,23 @@ int cmd_bench(const Tokens& tokens) {
     std::printf("fp32 FMA peak, %lld thread(s): %.1f GFLOP/s\n", static_cast<long long>(th), peak);
   }
   out["machine"]["fma_peak_gflops"] = peaks;
+  nlohmann::ordered_json bf16_peaks;
+  if (bf16)
+    for (int64_t th : thread_list) {
+      const double peak = measure_bf16_peak_gflops(int(th));
+      bf16_peaks[std::to_string(th)] = peak;
+      std::printf("bf16 dot-product peak, %lld thread(s): %.1f GFLOP/s\n",
+                  static_cast<long long>(th), peak);
+    }
+  if (bf16) out["machine"]["bf16_peak_gflops"] = bf16_peaks;
   out["model"] = {{"source", model_source}, {"config", nlohmann::json::parse(config.to_json_text())}};
   std::printf("model: %s (d_model %d, %d layers, FFN %d)\n\n", model_source.c_str(), config.d_model,
               config.layers, config.ffn);
   if (args.has("train-only")) rows.clear();
   if (!rows.empty())
-    std::printf("%-6s %5s %5s %3s | %9s | %7s %7s %7s %7s | %7s %7s %6s\n", "sampler", "steps",
-                "M", "thr", "median ms", "enc %", "den %", "score %", "sel %", "GFLOP", "GFLOP/s",
-                "peak%");
+    std::printf("%-6s %5s %5s %3s %4s | %9s %6s | %7s %7s %7s %7s | %7s %7s %6s\n", "sampler",
+                "steps", "M", "thr", "prec", "median ms", "×fp32", "enc %", "den %", "score %",
+                "sel %", "GFLOP", "GFLOP/s", "peak%");
   nlohmann::ordered_json table = nlohmann::ordered_json::array();
   for (const Row& r : rows) {
     PredictOptions o;
@@ -193,6 +300,7 @@ int cmd_bench(const Tokens& tokens) {
     o.sampler = parse_sampler(r.sampler);
     o.steps = r.steps;
     o.threads = r.threads;
+    o.precision = r.precision;
     o.record_trace = false;
     o.select.K = std::min(20, r.M);
     const int reps = r.sampler == "ddpm" ? std::min(repeats, 3) : repeats;
@@ -212,15 +320,31 @@ int cmd_bench(const Tokens& tokens) {
     const double gflop = (encoder_flops(config, n, 0) + r.steps * denoiser_flops(config, r.M) +
                           scorer_flops(config, r.M)) * 1e-9;
     const double gflops = gflop / (t * 1e-3);
-    const double peak = peaks[std::to_string(r.threads)].get<double>();
+    // A bf16 row against the bf16 ceiling (its encoder, scorer, attention and norms are fp32,
+    // so it cannot reach it).
+    const double peak =
+        (r.precision == Precision::bf16 ? bf16_peaks : peaks)[std::to_string(r.threads)]
+            .get<double>();
     auto share = [&](const std::vector<double>& v) { return 100.0 * median(v) / t; };
-    std::printf("%-7s %5d %5d %3d | %9.2f | %7.1f %7.1f %7.1f %7.1f | %7.2f %7.1f %6.1f\n",
-                r.sampler.c_str(), r.steps, r.M, r.threads, t, share(enc), share(den), share(sco),
-                share(sel), gflop, gflops, 100.0 * gflops / peak);
+    // The speed-up over the fp32 row of the same configuration, when it ran just before.
+    double speedup = 0;
+    if (r.precision != Precision::fp32 && !table.empty()) {
+      const auto& prev = table.back();
+      if (prev["precision"] == "fp32" && prev["sampler"] == r.sampler && prev["M"] == r.M &&
+          prev["steps"] == r.steps && prev["threads"] == r.threads)
+        speedup = prev["median_ms"].get<double>() / t;
+    }
+    char ratio[16] = "-";
+    if (speedup > 0) std::snprintf(ratio, sizeof ratio, "%.2f", speedup);
+    std::printf("%-7s %5d %5d %3d %4s | %9.2f %6s | %7.1f %7.1f %7.1f %7.1f | %7.2f %7.1f %6.1f\n",
+                r.sampler.c_str(), r.steps, r.M, r.threads, precision_name(r.precision), t, ratio,
+                share(enc), share(den), share(sco), share(sel), gflop, gflops,
+                100.0 * gflops / peak);
     table.push_back({{"sampler", r.sampler},
                      {"steps", r.steps},
                      {"M", r.M},
                      {"threads", r.threads},
+                     {"precision", precision_name(r.precision)},
                      {"repeats", reps},
                      {"median_ms", t},
                      {"encoder_ms", median(enc)},
@@ -230,8 +354,12 @@ int cmd_bench(const Tokens& tokens) {
                      {"gflop", gflop},
                      {"gflops", gflops},
                      {"fraction_of_peak", gflops / peak}});
+    if (speedup > 0) table.back()["speedup_over_fp32"] = speedup;
   }
   out["rows"] = table;
+  if (bf16 && !args.has("train-only"))
+    out["bf16_error"] = bench_eps_error(model, sample, 100, static_cast<int>(steps_list.front()),
+                                        static_cast<int>(thread_list.back()));
   if (args.has("train") || args.has("train-only")) {
     std::printf("\n%-9s %5s %4s %3s | %9s | %9s %8s %6s\n", "training", "batch", "M", "thr",
                 "median ms", "agents/s", "GFLOP/s", "peak%");

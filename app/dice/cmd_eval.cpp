@@ -164,8 +164,9 @@ nlohmann::ordered_json result_json(const nlohmann::ordered_json& run, const Eval
 
 void print_result(const std::string& what, const PredictOptions& o, double input_scale,
                   const EvalResult& r) {
-  std::printf("%s: %d agents, M = %d, %s %d steps", what.c_str(), r.agents, o.M,
-              o.sampler == SamplerKind::ddim ? "DDIM" : "DDPM", o.steps);
+  std::printf("%s: %d agents, M = %d, %s %d steps (%s)", what.c_str(), r.agents, o.M,
+              o.sampler == SamplerKind::ddim ? "DDIM" : "DDPM", o.steps,
+              precision_name(o.precision));
   if (input_scale != 1.0) std::printf(", input × %.3g (errors in recording metres)", input_scale);
   std::printf(", %.1f s (%.1f agents/s on %d threads)\n", r.wall_seconds, r.agents_per_second,
               r.threads);
@@ -291,6 +292,9 @@ int cmd_eval_merge(const Tokens& tokens) {
     o.steps = static_cast<int>(integer_of(run.at("steps"), files.front() + ": run.steps", 1));
     o.sampler = parse_sampler(run.at("sampler").get<std::string>());
     input_scale = run.at("input_scale").get<double>();
+    if (run.contains("precision"))
+      o.precision = parse_precision(run.at("precision").get<std::string>(),
+                                    files.front() + ": run.precision");
   } catch (const nlohmann::json::exception& e) {
     fail(files.front() + ": run: " + e.what());
   }
@@ -392,6 +396,7 @@ int cmd_eval(const Tokens& tokens) {
   run["samples"] = o.M;
   run["sampler"] = o.sampler == SamplerKind::ddim ? "ddim" : "ddpm";
   run["steps"] = o.steps;
+  run["precision"] = precision_name(o.precision);
   run["eta_ddim"] = o.eta_ddim;
   run["seed"] = o.seed;
   run["select"] = selector_name(o.select.selector);

@@ -34,7 +34,7 @@ int cmd_predict(const Tokens& tokens) {
               static_cast<unsigned long long>(options.seed), s.K, selector_name(s.selector));
   if (s.selector == SelectorKind::nms) std::printf(" (ω = %.3g m)", s.omega);
   if (s.selector == SelectorKind::clustering) std::printf(" (r = %.3g m)", s.cluster_radius);
-  std::printf("\n");
+  std::printf("; denoiser GEMMs in %s\n", precision_name(p.options.precision));
   if (p.has_truth) {
     const AgentMetrics& m = p.metrics;
     std::printf("minADE_%d %.3f  minFDE_%d %.3f  miss %s  | oracle of %d: ADE %.3f FDE %.3f  | "

@@ -17,6 +17,9 @@ const std::vector<FlagSpec> kPredictFlags = {
     {"seed", true, "noise seed (default 0)"},
     {"select-seed", true, "seed of the random selector (default: --seed)"},
     {"threads", true, "threads for the denoiser (default 1)"},
+    {"precision", true,
+     "fp32 | bf16: the denoiser's GEMMs in BF16 (AVX512-BF16; else fp32 with a note) (default "
+     "fp32)"},
 };
 
 PredictOptions predict_options_from(const Args& args, const ModelConfig& config) {
@@ -35,6 +38,10 @@ PredictOptions predict_options_from(const Args& args, const ModelConfig& config)
   o.select.distance = parse_distance(args.str("distance", "endpoint"));
   o.select.cluster_radius = args.number("radius", 1.0);
   o.select.seed = args.seed("select-seed", o.seed);
+  // Resolved here, so the note comes once, before any work, and what is recorded is what runs.
+  const Precision requested = parse_precision(args.str("precision", "fp32"));
+  if (const std::string note = precision_fallback_note(requested); !note.empty()) notice(note);
+  o.precision = effective_precision(requested);
   validate_options(o, config);
   return o;
 }
