@@ -12,9 +12,10 @@
 #include <new>
 #include <vector>
 
+#include "core/base/rng.h"
 #include "core/model/model.h"
 #include "core/model/nn.h"
-#include "core/base/rng.h"
+#include "core/model/nn_bf16.h"
 
 static std::atomic<long> g_allocations{0};
 
@@ -42,37 +43,42 @@ int main(int argc, char** argv) {
   dice::normal_fill(context.data(), context.size(), 7, 0);
   std::printf("avx512 kernel: %s\n", dice::linear_packed_uses_avx512() ? "yes" : "no");
   // quiet-ms = CPU-ms / threads and quiet-GFLOP/s from it: the estimate for an idle machine.
-  std::printf("%6s %8s %10s %10s %10s %12s %12s %10s %12s\n", "M", "threads", "ms median", "ms min",
-              "GFLOP/s", "allocs/call", "cpu-ms/call", "quiet-ms", "quiet-GFLOP/s");
+  std::vector<dice::Precision> precisions = {dice::Precision::fp32};
+  if (dice::bf16_available()) precisions.push_back(dice::Precision::bf16);
+  std::printf("%6s %8s %5s %10s %10s %10s %12s %12s %10s %12s\n", "M", "threads", "prec",
+              "ms median", "ms min", "GFLOP/s", "allocs/call", "cpu-ms/call", "quiet-ms",
+              "quiet-GFLOP/s");
   for (int M : {20, 100, 500}) {
     std::vector<float> y(static_cast<size_t>(M) * config.T_f * 2), eps(y.size());
     dice::normal_fill(y.data(), y.size(), 3, 0);
-    for (int threads : {1, 2}) {
-      for (int w = 0; w < 3; ++w)
-        model.denoise(y.data(), M, 100, context.data(), eps.data(), threads);
+    for (int threads : {1, 2})
+      for (dice::Precision precision : precisions) {
+        for (int w = 0; w < 3; ++w)
+          model.denoise(y.data(), M, 100, context.data(), eps.data(), threads, precision);
 
-      std::vector<double> ms, cpu;
-      ms.reserve(repeats);
-      cpu.reserve(repeats);
-      const long before = g_allocations.load();
-      for (int r = 0; r < repeats; ++r) {
-        const auto t0 = std::chrono::steady_clock::now();
-        const double c0 = cpu_ms();
-        model.denoise(y.data(), M, 1 + r % config.H, context.data(), eps.data(), threads);
-        cpu.push_back(cpu_ms() - c0);
-        ms.push_back(
-            std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
-                .count());
+        std::vector<double> ms, cpu;
+        ms.reserve(repeats);
+        cpu.reserve(repeats);
+        const long before = g_allocations.load();
+        for (int r = 0; r < repeats; ++r) {
+          const auto t0 = std::chrono::steady_clock::now();
+          const double c0 = cpu_ms();
+          model.denoise(y.data(), M, 1 + r % config.H, context.data(), eps.data(), threads,
+                        precision);
+          cpu.push_back(cpu_ms() - c0);
+          ms.push_back(
+              std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
+                  .count());
+        }
+        const double allocs = double(g_allocations.load() - before) / repeats;
+        std::sort(ms.begin(), ms.end());
+        std::sort(cpu.begin(), cpu.end());
+        const double med = ms[ms.size() / 2], cpu_med = cpu[cpu.size() / 2];
+        const double flops = dice::denoiser_flops(config, M);
+        std::printf("%6d %8d %5s %10.3f %10.3f %10.1f %12.2f %12.3f %10.3f %12.1f\n", M, threads,
+                    dice::precision_name(precision), med, ms[0], flops / med * 1e-6, allocs,
+                    cpu_med, cpu_med / threads, flops / cpu_med * 1e-6 * threads);
       }
-      const double allocs = double(g_allocations.load() - before) / repeats;
-      std::sort(ms.begin(), ms.end());
-      std::sort(cpu.begin(), cpu.end());
-      const double med = ms[ms.size() / 2], cpu_med = cpu[cpu.size() / 2];
-      const double flops = dice::denoiser_flops(config, M);
-      std::printf("%6d %8d %10.3f %10.3f %10.1f %12.2f %12.3f %10.3f %12.1f\n", M, threads, med,
-                  ms[0], flops / med * 1e-6, allocs, cpu_med, cpu_med / threads,
-                  flops / cpu_med * 1e-6 * threads);
-    }
   }
   // The packed linear alone on one tile (120 rows), best of many runs.
   for (auto [I, O] :
@@ -90,6 +96,19 @@ int main(int argc, char** argv) {
                       std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     }
     std::printf("linear_packed %d×%d·%d×%d: best %.1f GFLOP/s\n", R, I, I, O,
+                2.0 * R * I * O / best * 1e-9);
+    if (!dice::bf16_available()) continue;
+    std::vector<uint16_t> xb(static_cast<size_t>(R) * I);
+    dice::to_bf16_rows(xb.data(), I, x.data(), I, R, I);
+    const dice::PackedLinearBf16 layer_bf16 = dice::pack_linear_bf16(w.data(), nullptr, I, O);
+    best = 1e9;
+    for (int r = 0; r < 2000; ++r) {
+      const auto t0 = std::chrono::steady_clock::now();
+      dice::linear_packed_bf16(out.data(), O, xb.data(), I, R, layer_bf16);
+      best = std::min(best,
+                      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    }
+    std::printf("linear_packed_bf16 %d×%d·%d×%d: best %.1f GFLOP/s\n", R, I, I, O,
                 2.0 * R * I * O / best * 1e-9);
   }
   std::printf("GFLOP per call at M=100: %.3f\n", dice::denoiser_flops(config, 100) * 1e-9);
