@@ -51,7 +51,7 @@ world|agent, fit, zoom F, set M|steps|seed|sampler|K|omega|selector VALUE, compa
 compare-model FILE|same, compare-set KNOB VALUE (B's knobs), colour-scale rank|probability|robust|range,
 density endpoints|samples|off, edit-point I X Y (world metres),
 add-neighbour X0 Y0 X1 Y1, remove-neighbour ID, reset-scene, follow J, highlight J,
-hover J, replay N|off, agent I, evaluate [limit N] [stride S], export png|svg|panel|trace|state|scene
+hover J, replay N|off, agent I, evaluate [limit N] [stride S], export png|svg|panel|trace|video|state|scene
 FILE, save-state FILE, load-state FILE, open-model FILE, open-scene FILE, open-data DIR FOLD
 [SPLIT], wait N, screenshot FILE.png, quit.
 Layers: lanes, neighbours, history, truth, samples, kept, suppressed, omega, colourbar, legend,

@@ -804,12 +804,14 @@ bool View::script_command(const std::string& line) {
       export_panel_figure(path);
     else if (kind == "trace")
       export_trace(path);
+    else if (kind == "video")
+      export_video(path);
     else if (kind == "state")
       save_state(state_for_saving(), path);
     else if (kind == "scene")
       export_scene(path);
     else
-      fail("export png | svg | panel | trace | state | scene FILE");
+      fail("export png | svg | panel | trace | video | state | scene FILE");
   } else if (cmd == "save-state") {
     save_state(state_for_saving(), arg(1));
   } else if (cmd == "load-state") {

@@ -5,6 +5,7 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <memory>
 
 #include "app/view/view.h"
 #include "render/image_io.h"
@@ -43,7 +44,7 @@ render::FigureOptions panel_options(const Prediction& p, const ViewState& s, dou
 }  // namespace
 
 std::string dice_render_command(const Source& source, const Prediction& p, const ViewState& s,
-                                const std::string& out) {
+                                const std::string& out, const std::string& layout) {
   const PredictOptions& o = p.options;
   std::string c = "dice render --model " + quoted(source.model_path);
   if (!source.scene_path.empty()) {
@@ -61,7 +62,11 @@ std::string dice_render_command(const Source& source, const Prediction& p, const
                 static_cast<unsigned long long>(o.seed), o.select.K,
                 selector_name(o.select.selector), o.select.omega);
   c += knobs;
-  c += " --layout panel --view " + s.camera.frame;
+  c += " --layout " + layout + " --view " + s.camera.frame;
+  if (layout == "video") {
+    if (s.x0) c += " --x0";
+    return c + " --out " + quoted(out);
+  }
   const render::FigureOptions f = panel_options(p, s, 0, 0);
   if (f.step >= 0) c += " --step " + std::to_string(f.step);
   if (s.x0 && f.step >= 0) c += " --x0";
@@ -123,6 +128,41 @@ void View::export_panel_figure(const std::string& path) {
                  dice_render_command(command_source(path), *prediction_, state_, path);
 }
 
+void View::export_video(const std::string& path) {
+  if (!prediction_) fail("nothing to export yet");
+  const std::filesystem::path target(path);
+  const std::string ext = target.extension().string();
+  if (ext != ".avi" && ext != ".mp4") fail(path + ": a video is .avi (MJPG) or .mp4");
+  make_parent_dir(path);
+  // The same frames, size and timing as `dice render --layout video` (2 fps, the selection held
+  // 4 frames), so the command shown beside it makes this file again.
+  render::FigureOptions o = panel_options(*prediction_, state_, 1000, 750);
+  o.step = -1;
+  const double fps = 2;
+  const int hold = 4;
+  const std::vector<render::DrawList> frames = render::video_frames(*prediction_, o);
+  // Written beside the target under a temporary name, then renamed: an old file survives a
+  // failure.
+  const std::string temporary =
+      (target.parent_path() / ("." + target.stem().string() + ".partial" + ext)).string();
+  try {
+    std::unique_ptr<render::VideoWriter> video;
+    for (size_t f = 0; f < frames.size(); ++f) {
+      const render::Image image = renderer_.render(frames[f], 1.0);
+      if (!video) video = std::make_unique<render::VideoWriter>(temporary, image.width, image.height, fps);
+      for (int r = 0; r < (f + 1 == frames.size() ? hold : 1); ++r) video->write(image);
+    }
+    if (video) video->close();
+    std::filesystem::rename(temporary, path);
+  } catch (...) {
+    std::error_code ignored;
+    std::filesystem::remove(temporary, ignored);
+    throw;
+  }
+  last_export_ = "wrote " + path + " (" + std::to_string(frames.size()) + " frames) — the same as: " +
+                 dice_render_command(command_source(path), *prediction_, state_, path, "video");
+}
+
 void View::export_trace(const std::string& path) {
   if (!prediction_) fail("nothing to export yet");
   make_parent_dir(path);
@@ -151,6 +191,9 @@ void View::export_panel() {
   if (ImGui::Button("panel PNG")) attempt([&] { export_panel_figure(stem + "_panel.png"); });
   ImGui::SameLine();
   if (ImGui::Button("panel SVG")) attempt([&] { export_panel_figure(stem + "_panel.svg"); });
+  if (ImGui::Button("timeline video")) attempt([&] { export_video(stem + ".avi"); });
+  probe("export.video");
+  ImGui::SameLine();
   if (ImGui::Button("trace JSON")) attempt([&] { export_trace(stem + ".trace.json"); });
   ImGui::SameLine();
   if (ImGui::Button("scene JSON"))
