@@ -234,6 +234,91 @@ TEST_CASE("config JSON round-trips and rejects bad fields by name") {
   REQUIRE(error_of([] { ModelConfig::from_json_text("{", "cfg.json"); }).find("cfg.json") == 0);
 }
 
+TEST_CASE("scorer_design: absent reads as paper, residual round-trips, bad values are refused") {
+  const ModelConfig c = ModelConfig::tiny();
+  // Files written before the field existed have no "scorer_design": they are paper scorers.
+  REQUIRE(c.to_json_text().find("scorer_design") == std::string::npos);
+  REQUIRE(ModelConfig::from_json_text(c.to_json_text(), "old.json").scorer_design ==
+          ScorerDesign::paper);
+  ModelConfig r = c;
+  r.scorer_design = ScorerDesign::residual;
+  const std::string text = r.to_json_text();
+  REQUIRE(text.find("\"scorer_design\": \"residual\"") != std::string::npos);
+  const ModelConfig back = ModelConfig::from_json_text(text, "cfg");
+  REQUIRE(back.scorer_design == ScorerDesign::residual);
+  REQUIRE(back.to_json_text() == text);
+  // The two designs have different tensors; the residual one has no eq. 9 projections.
+  std::set<std::string> names;
+  for (const auto& s : param_specs(r)) names.insert(s.name);
+  REQUIRE(names.count("scorer.embed.weight"));
+  REQUIRE(names.count("scorer.block.attn.in_proj_weight"));
+  REQUIRE(!names.count("scorer.attn.q_proj.weight"));
+  for (const auto& s : param_specs(r))
+    if (s.name == "scorer.embed.weight") REQUIRE(s.shape[1] == scorer_input_width(r));
+  REQUIRE(scorer_input_width(r) == 6 * c.T_f + kScorerScalarFeatures + c.d_context);
+
+  auto with = [&](const std::string& field) {
+    std::string t = c.to_json_text();
+    t.replace(t.find("\"H\":"), 4, field + ", \"H\":");
+    return error_of([&] { ModelConfig::from_json_text(t, "cfg.json"); });
+  };
+  REQUIRE(with("\"scorer_design\": \"paper\"").empty());
+  REQUIRE(with("\"scorer_design\": \"resnet\"")
+              .find("field \"scorer_design\" must be \"paper\" or \"residual\"") !=
+          std::string::npos);
+  REQUIRE(with("\"scorer_design\": 1").find("\"scorer_design\"") != std::string::npos);
+  REQUIRE(with("\"scorer_design\": \"residual\", \"scorer_offsets\": true")
+              .find("\"scorer_offsets\" applies to the paper scorer only") != std::string::npos);
+  REQUIRE(error_of([] { parse_scorer_design("x", "--scorer-design"); })
+              .find("--scorer-design: expected \"paper\" or \"residual\"") == 0);
+}
+
+TEST_CASE("residual scorer inputs: positions, offsets, CV offsets, set and CV scalars, C") {
+  ModelConfig c = ModelConfig::tiny();
+  c.scorer_design = ScorerDesign::residual;
+  c.T_f = 2;
+  c.T_p = 3;
+  c.d_context = 2;
+  c.scorer_scale = 2.0;
+  const int M = 2, in = scorer_input_width(c);
+  // Candidate 0 is the CV extrapolation of a last step (1, 0); candidate 1 sits 2 m to its left.
+  const std::vector<float> traj = {1, 0, 2, 0, 1, 2, 2, 2};
+  const std::vector<float> history = {0, 0, 0.5f, 0, 1, 0};
+  const std::vector<float> ctx = {7, -7};
+  std::vector<float> rows(static_cast<size_t>(M) * in);
+  scorer_input_rows(c, traj.data(), M, ctx.data(), history.data(), rows.data());
+  const float* r0 = rows.data();
+  const float* r1 = rows.data() + in;
+  // positions / scale
+  REQUIRE(r1[1] == Approx(1.0));
+  // offsets from the mean (y mean 1): −1 m and +1 m, / scale
+  REQUIRE(r0[4 + 1] == Approx(-0.5));
+  REQUIRE(r1[4 + 1] == Approx(0.5));
+  // offsets from the CV extrapolation (1, 0), (2, 0): zero for candidate 0, 2 m in y for 1
+  for (int i = 0; i < 4; ++i) REQUIRE(r0[8 + i] == Approx(0.0).margin(1e-7));
+  REQUIRE(r1[8 + 1] == Approx(1.0));
+  REQUIRE(r1[8 + 3] == Approx(1.0));
+  const int o = 6 * c.T_f;
+  // mean ADE and endpoint distance to the other candidate: 2 m each, / scale
+  REQUIRE(r0[o] == Approx(1.0));
+  REQUIRE(r0[o + 1] == Approx(1.0));
+  // densities exp(−d²/(2h²)) at h = 0.2, 0.4, 0.8 m for d = 2 m
+  for (int b = 0; b < kScorerDensityCount; ++b) {
+    const double h = kScorerDensityBandwidths[b] * c.scorer_scale;
+    REQUIRE(r0[o + 2 + b] == Approx(std::exp(-0.5 * 4 / (h * h))).margin(1e-7));
+  }
+  // ADE / FDE to CV: 0 and 0 for candidate 0, 2 m and 2 m for candidate 1; CV travel 1·T_f m
+  REQUIRE(r0[o + 5] == Approx(0.0).margin(1e-7));
+  REQUIRE(r1[o + 5] == Approx(1.0));
+  REQUIRE(r1[o + 6] == Approx(1.0));
+  REQUIRE(r1[o + 7] == Approx(1.0));
+  REQUIRE(r1[in - 2] == 7.0f);
+  REQUIRE(r1[in - 1] == -7.0f);
+  REQUIRE(error_of([&] {
+            scorer_input_rows(c, traj.data(), M, ctx.data(), nullptr, rows.data());
+          }).find("history") != std::string::npos);
+}
+
 TEST_CASE("schedule_beta is linear from beta_1 to beta_H") {
   const ModelConfig c = ModelConfig::paper();
   REQUIRE(schedule_beta(c, 1) == c.beta_1);
@@ -360,17 +445,68 @@ TEST_CASE("encode is invariant to neighbour order and changes when neighbours ch
 }
 
 TEST_CASE("score gives one raw score per candidate, permutation-equivariant") {
-  const ModelConfig c = ModelConfig::tiny();
+  ModelConfig c = ModelConfig::tiny();
+  c.scorer_design = GENERATE(ScorerDesign::paper, ScorerDesign::residual);
+  INFO("scorer_design " << scorer_design_name(c.scorer_design));
   const DiceModel model(c, perturbed_weights(c, 6));
   const int M = 9;
-  const auto traj = randn(M * c.T_f * 2, 20, 3.0f), ctx = randn(c.d_context, 21);
+  const auto traj = randn(M * c.T_f * 2, 20, 3.0f), ctx = randn(c.d_context, 21),
+             hist = randn(c.T_p * 2, 22, 0.5f);
   std::vector<float> s(M), sr(M), traj_rev(traj.size());
-  model.score(traj.data(), M, ctx.data(), s.data());
+  model.score(traj.data(), M, ctx.data(), hist.data(), s.data());
   for (int j = 0; j < M; ++j)
     std::copy_n(traj.data() + (M - 1 - j) * c.T_f * 2, c.T_f * 2, traj_rev.data() + j * c.T_f * 2);
-  model.score(traj_rev.data(), M, ctx.data(), sr.data());
+  model.score(traj_rev.data(), M, ctx.data(), hist.data(), sr.data());
   for (int j = 0; j < M; ++j) REQUIRE(sr[j] == Approx(s[M - 1 - j]).margin(1e-5));
   REQUIRE(s[0] != s[1]);
+  if (c.scorer_design == ScorerDesign::paper) {
+    // The paper scorer reads no history: the short form gives the same scores.
+    std::vector<float> s4(M);
+    model.score(traj.data(), M, ctx.data(), s4.data());
+    REQUIRE(s4 == s);
+  } else {
+    REQUIRE(error_of([&] { model.score(traj.data(), M, ctx.data(), s.data()); })
+                .find("history") != std::string::npos);
+    // The CV features make the history matter.
+    const auto other = randn(c.T_p * 2, 23, 0.5f);
+    std::vector<float> s2(M);
+    model.score(traj.data(), M, ctx.data(), other.data(), s2.data());
+    REQUIRE(s2 != s);
+  }
+}
+
+TEST_CASE("score_with_attention: heads×M×M softmax rows, the same scores as score()") {
+  ModelConfig c = ModelConfig::tiny();
+  c.scorer_design = GENERATE(ScorerDesign::paper, ScorerDesign::residual);
+  INFO("scorer_design " << scorer_design_name(c.scorer_design));
+  const DiceModel model(c, perturbed_weights(c, 7));
+  REQUIRE(model.scorer_heads() == c.scorer_heads);
+  const int M = 11, h = model.scorer_heads();
+  const auto traj = randn(M * c.T_f * 2, 30, 3.0f), ctx = randn(c.d_context, 31),
+             hist = randn(c.T_p * 2, 32, 0.5f);
+  std::vector<float> s(M), sa(M), attn;
+  model.score(traj.data(), M, ctx.data(), hist.data(), s.data());
+  model.score_with_attention(traj.data(), M, ctx.data(), hist.data(), sa.data(), &attn);
+  REQUIRE(sa == s);
+  REQUIRE(attn.size() == static_cast<size_t>(h) * M * M);
+  double spread = 0;
+  for (int r = 0; r < h * M; ++r) {
+    double sum = 0;
+    for (int j = 0; j < M; ++j) {
+      const float w = attn[static_cast<size_t>(r) * M + j];
+      REQUIRE(w >= 0.0f);
+      sum += w;
+      spread = std::max(spread, std::abs(w - 1.0 / M));
+    }
+    REQUIRE(sum == Approx(1.0).epsilon(1e-5));
+  }
+  // Perturbed weights give non-uniform attention (rows that merely sum to 1 could be 1/M).
+  REQUIRE(spread > 1e-3);
+  // A null output is allowed; M = 0 gives an empty map.
+  model.score_with_attention(traj.data(), M, ctx.data(), hist.data(), sa.data(), nullptr);
+  REQUIRE(sa == s);
+  model.score_with_attention(traj.data(), 0, ctx.data(), hist.data(), sa.data(), &attn);
+  REQUIRE(attn.empty());
 }
 
 TEST_CASE("flop counts grow linearly in M for the denoiser") {

@@ -37,6 +37,16 @@ std::string shape_text(const std::vector<int64_t>& shape) {
 
 // ---------------------------------------------------------------- config
 
+const char* scorer_design_name(ScorerDesign d) {
+  return d == ScorerDesign::residual ? "residual" : "paper";
+}
+
+ScorerDesign parse_scorer_design(const std::string& name, const std::string& what) {
+  if (name == "paper") return ScorerDesign::paper;
+  if (name == "residual") return ScorerDesign::residual;
+  fail(what + ": expected \"paper\" or \"residual\" (got \"" + printable(name, 40) + "\")");
+}
+
 std::string ModelConfig::to_json_text() const {
   json j;
   j["name"] = name;
@@ -60,6 +70,8 @@ std::string ModelConfig::to_json_text() const {
   j["scorer_ffn"] = scorer_ffn;
   j["scorer_scale"] = scorer_scale;
   if (scorer_offsets) j["scorer_offsets"] = true;  // absent = the paper's inputs (older files)
+  // Absent = paper, so files written before the field existed read as what they are.
+  if (scorer_design != ScorerDesign::paper) j["scorer_design"] = scorer_design_name(scorer_design);
   j["H"] = H;
   j["beta_1"] = beta_1;
   j["beta_H"] = beta_H;
@@ -140,6 +152,17 @@ ModelConfig ModelConfig::from_json_text(const std::string& text, const std::stri
     const json& v = field("scorer_offsets");
     if (!v.is_boolean()) bad("scorer_offsets", "true or false");
     c.scorer_offsets = v.get<bool>();
+  }
+  if (j.contains("scorer_design")) {
+    const json& v = field("scorer_design");
+    if (!v.is_string() || (v.get<std::string>() != "paper" && v.get<std::string>() != "residual"))
+      bad("scorer_design", "\"paper\" or \"residual\"");
+    c.scorer_design = parse_scorer_design(v.get<std::string>(), "scorer_design");
+    // The residual design always reads the offsets; the flag would suggest a choice it lacks.
+    if (c.scorer_design == ScorerDesign::residual && c.scorer_offsets)
+      fail(source_name +
+           ": model config field \"scorer_offsets\" applies to the paper scorer only (the "
+           "residual design always reads the offsets); remove it or set scorer_design \"paper\"");
   }
   c.H = get_int("H", 1, 100000);
   c.beta_1 = get_real("beta_1", 0, 1, true, true, "in (0, 1)");
@@ -276,6 +299,15 @@ std::vector<ParamSpec> param_specs(const ModelConfig& c) {
   s.csl("denoiser.concat4", c.head_widths[1], c.head_widths[0], ctx, "denoiser: head CSL w0→w1");
   s.csl("denoiser.linear", 2, c.head_widths[1], ctx, "denoiser: output CSL w1→2 (ε̂)");
   const int sin = scorer_input_width(c);
+  if (c.scorer_design == ScorerDesign::residual) {
+    const int d = c.scorer_d;
+    s.linear("scorer.embed", d, sin,
+             "scorer: input embedding of [τ̂, τ̂ − mean τ̂, τ̂ − CV, set and CV scalars, C]");
+    s.block("scorer.block", "attn", d, c.scorer_ffn, "scorer block");
+    s.norm("scorer.norm", d, "scorer: final");
+    s.linear("scorer.head", 1, d, "scorer: head to one raw score");
+    return s.specs;
+  }
   for (const char* p : {"q_proj", "k_proj", "v_proj"})
     s.linear(std::string("scorer.attn.") + p, c.scorer_d, sin,
              std::string("scorer: ") + p[0] +
@@ -312,7 +344,82 @@ double encoder_flops(const ModelConfig& c, int N, int L) {
 
 double scorer_flops(const ModelConfig& c, int M) {
   const double in = scorer_input_width(c), d = c.scorer_d, f = c.scorer_ffn;
+  if (c.scorer_design == ScorerDesign::residual)
+    return 2 * (M * (in * d + 4 * d * d + 2 * d * f + d) + 2.0 * M * M * d);
   return 2 * (M * (3 * in * d + d * d + 2 * d * f + d) + 2.0 * M * M * d);
+}
+
+// ---------------------------------------------------------------- scorer inputs
+
+void scorer_input_rows(const ModelConfig& c, const float* traj, int M, const float* context,
+                       const float* history, float* rows) {
+  const int T = c.T_f, T2 = 2 * T, in = scorer_input_width(c);
+  const bool residual = c.scorer_design == ScorerDesign::residual;
+  if (residual && !history)
+    fail("scorer inputs: the residual scorer reads the agent's history (constant-velocity "
+         "features); none was given");
+  const float inv = static_cast<float>(1.0 / c.scorer_scale);
+  const bool offsets = residual || c.scorer_offsets;
+  std::vector<float> mean(offsets ? T2 : 0, 0.f);
+  if (offsets && M > 0) {
+    for (int j = 0; j < M; ++j)
+      for (int i = 0; i < T2; ++i) mean[i] += traj[static_cast<size_t>(j) * T2 + i];
+    for (float& m : mean) m /= static_cast<float>(M);
+  }
+  // Constant velocity: the last history displacement repeated, so step t sits at t·x_last.
+  std::vector<float> cv(residual ? T2 : 0);
+  float cv_travel = 0;
+  if (residual) {
+    const float vx = history[2 * (c.T_p - 1)], vy = history[2 * (c.T_p - 1) + 1];
+    for (int t = 0; t < T; ++t) {
+      cv[2 * t] = static_cast<float>(t + 1) * vx;
+      cv[2 * t + 1] = static_cast<float>(t + 1) * vy;
+    }
+    cv_travel = std::sqrt(vx * vx + vy * vy) * static_cast<float>(T) * inv;
+  }
+  auto point_dist = [](const float* a, const float* b) {
+    const float dx = a[0] - b[0], dy = a[1] - b[1];
+    return std::sqrt(dx * dx + dy * dy);
+  };
+  for (int j = 0; j < M; ++j) {
+    float* row = rows + static_cast<size_t>(j) * in;
+    const float* t = traj + static_cast<size_t>(j) * T2;
+    int o = 0;
+    for (int i = 0; i < T2; ++i) row[o++] = t[i] * inv;
+    if (offsets)
+      for (int i = 0; i < T2; ++i) row[o++] = (t[i] - mean[i]) * inv;
+    if (residual) {
+      for (int i = 0; i < T2; ++i) row[o++] = (t[i] - cv[i]) * inv;
+      // Set features: how typical this sample is among the others (mean ADE, mean endpoint
+      // distance, endpoint kernel densities), the quantities centrality ranks by.
+      float ade_sum = 0, end_sum = 0;
+      float dens[kScorerDensityCount] = {};
+      const float* end_j = t + T2 - 2;
+      for (int k = 0; k < M; ++k) {
+        if (k == j) continue;
+        const float* u = traj + static_cast<size_t>(k) * T2;
+        float ade = 0;
+        for (int s = 0; s < T; ++s) ade += point_dist(t + 2 * s, u + 2 * s);
+        ade_sum += ade / static_cast<float>(T);
+        const float e = point_dist(end_j, u + T2 - 2);
+        end_sum += e;
+        for (int b = 0; b < kScorerDensityCount; ++b) {
+          const float h = static_cast<float>(kScorerDensityBandwidths[b] * c.scorer_scale);
+          dens[b] += std::exp(-0.5f * (e * e) / (h * h));
+        }
+      }
+      const float others = M > 1 ? 1.f / static_cast<float>(M - 1) : 0.f;
+      row[o++] = ade_sum * others * inv;
+      row[o++] = end_sum * others * inv;
+      for (int b = 0; b < kScorerDensityCount; ++b) row[o++] = dens[b] * others;
+      float cv_ade = 0;
+      for (int s = 0; s < T; ++s) cv_ade += point_dist(t + 2 * s, cv.data() + 2 * s);
+      row[o++] = cv_ade / static_cast<float>(T) * inv;
+      row[o++] = point_dist(end_j, cv.data() + T2 - 2) * inv;
+      row[o++] = cv_travel;
+    }
+    for (int i = 0; i < c.d_context; ++i) row[o++] = context[i];
+  }
 }
 
 // ---------------------------------------------------------------- model
@@ -483,9 +590,10 @@ DiceModel DiceModel::random(const ModelConfig& config, uint64_t seed) {
 namespace {
 
 // x + MHA(LN1 x, kv) then x + FFN(LN2 x), in place on x (B·Tq rows of d).
+// cache (may be null) keeps the attention weights for a caller that shows them.
 void pre_ln_block(float* x, const float* kv, const uint8_t* mask, int B, int Tq, int Tk, int d,
                   int heads, int f, const Network& m, const std::string& p,
-                  const std::string& attn) {
+                  const std::string& attn, MhaCache* cache = nullptr) {
   const size_t nq = static_cast<size_t>(B) * Tq;
   std::vector<float> ln(nq * d), delta(nq * d);
   layernorm_forward(ln.data(), nullptr, nullptr, x, m.p(p + ".norm1.weight"),
@@ -493,7 +601,7 @@ void pre_ln_block(float* x, const float* kv, const uint8_t* mask, int B, int Tq,
   // Self-attention reads its keys from the normalised queries.
   const float* keys = kv ? kv : ln.data();
   const std::string a = p + "." + attn;
-  mha_forward(delta.data(), nullptr, ln.data(), keys, m.p(a + ".in_proj_weight"),
+  mha_forward(delta.data(), cache, ln.data(), keys, m.p(a + ".in_proj_weight"),
               m.p(a + ".in_proj_bias"), m.p(a + ".out_proj.weight"), m.p(a + ".out_proj.bias"),
               mask, B, Tq, Tk, d, heads);
   for (size_t i = 0; i < nq * d; ++i) x[i] += delta[i];
@@ -710,14 +818,46 @@ void DiceModel::denoise(const float* y, int M, int eta, const float* context, fl
 // ---------------------------------------------------------------- scorer
 
 void DiceModel::score(const float* traj, int M, const float* context, float* scores_out) const {
+  if (config_.scorer_design == ScorerDesign::residual)
+    fail("score: the residual scorer reads the agent's history; pass it (score with history)");
+  score_with_attention(traj, M, context, nullptr, scores_out, nullptr);
+}
+
+void DiceModel::score(const float* traj, int M, const float* context, const float* history,
+                      float* scores_out) const {
+  score_with_attention(traj, M, context, history, scores_out, nullptr);
+}
+
+void DiceModel::score_with_attention(const float* traj, int M, const float* context,
+                                     const float* history, float* scores_out,
+                                     std::vector<float>* attention_out) const {
   const ModelConfig& c = config_;
   const Impl& m = *impl_;
   if (M < 0) fail("score: negative sample count " + std::to_string(M));
+  if (attention_out) attention_out->assign(static_cast<size_t>(c.scorer_heads) * M * M, 0.f);
   if (M == 0) return;
   const int in = scorer_input_width(c), d = c.scorer_d;
   std::vector<float> S(static_cast<size_t>(M) * in);
-  scorer_input_rows(c, traj, M, context, S.data());
+  scorer_input_rows(c, traj, M, context, history, S.data());
   const size_t Md = static_cast<size_t>(M) * d;
+
+  if (c.scorer_design == ScorerDesign::residual) {
+    // E = embed(S); one pre-LN block over the M rows; LN; head. The row's own embedding reaches
+    // the head through the residual path, which eq. 9 lacks.
+    std::vector<float> x(Md), z(Md);
+    linear_forward(x.data(), S.data(), m.p("scorer.embed.weight"), m.p("scorer.embed.bias"), M, in,
+                   d);
+    MhaCache cache;
+    pre_ln_block(x.data(), nullptr, nullptr, 1, M, M, d, c.scorer_heads, c.scorer_ffn, m,
+                 "scorer.block", "attn", &cache);
+    layernorm_forward(z.data(), nullptr, nullptr, x.data(), m.p("scorer.norm.weight"),
+                      m.p("scorer.norm.bias"), M, d);
+    linear_forward(scores_out, z.data(), m.p("scorer.head.weight"), m.p("scorer.head.bias"), M, d,
+                   1);
+    if (attention_out) std::copy(cache.probs.begin(), cache.probs.end(), attention_out->begin());
+    return;
+  }
+
   std::vector<float> q(Md), k(Md), v(Md), a(Md), A(Md),
       hidden(static_cast<size_t>(M) * c.scorer_ffn), H(Md);
   linear_forward(q.data(), S.data(), m.p("scorer.attn.q_proj.weight"),
@@ -726,8 +866,8 @@ void DiceModel::score(const float* traj, int M, const float* context, float* sco
                  m.p("scorer.attn.k_proj.bias"), M, in, d);
   linear_forward(v.data(), S.data(), m.p("scorer.attn.v_proj.weight"),
                  m.p("scorer.attn.v_proj.bias"), M, in, d);
-  attention_forward(a.data(), d, nullptr, q.data(), d, k.data(), d, v.data(), d, nullptr, 1, M, M,
-                    d, c.scorer_heads);
+  attention_forward(a.data(), d, attention_out ? attention_out->data() : nullptr, q.data(), d,
+                    k.data(), d, v.data(), d, nullptr, 1, M, M, d, c.scorer_heads);
   linear_forward(A.data(), a.data(), m.p("scorer.attn.out_proj.weight"),
                  m.p("scorer.attn.out_proj.bias"), M, d, d);
   ffn_forward(H.data(), hidden.data(), A.data(), m.p("scorer.mlp.0.weight"),

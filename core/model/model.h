@@ -17,6 +17,11 @@ namespace dice {
 // A model config file (`--config FILE`) is a few hundred bytes; the reader takes at most this.
 constexpr uint64_t kMaxConfigFileBytes = uint64_t(1) << 20;
 
+enum class ScorerDesign { paper, residual };
+const char* scorer_design_name(ScorerDesign d);
+// "paper" | "residual"; throws Error naming `what` otherwise.
+ScorerDesign parse_scorer_design(const std::string& name, const std::string& what);
+
 struct ModelConfig {
   // data
   int T_p = 8, T_f = 12;
@@ -43,6 +48,10 @@ struct ModelConfig {
   // Not in the paper (eq. 6 feeds s_j = τ̂_j ⊕ C): also feed each candidate's offset from the
   // mean of the M candidates, so the scorer sees where a sample lies in the set directly.
   bool scorer_offsets = false;
+  // Which scorer network (docs/model.md): the paper's eq. 9 (H = A + MLP(A), A = MHA(S)), or a
+  // residual transformer block over embedded rows with set and constant-velocity features, which
+  // learns where eq. 9 does not (issue 10). Absent from a config file = paper.
+  ScorerDesign scorer_design = ScorerDesign::paper;
   // diffusion
   int H = 200;
   double beta_1 = 1e-4, beta_H = 0.05;
@@ -77,35 +86,31 @@ double denoiser_flops(const ModelConfig& config, int M);
 double encoder_flops(const ModelConfig& config, int N, int L);  // N neighbours, L lane segments
 double scorer_flops(const ModelConfig& config, int M);
 
-// Width of a scorer input row: 2·T_f (+ 2·T_f offsets) + d_context.
+// Kernel bandwidths of the residual scorer's endpoint densities, as fractions of scorer_scale
+// (0.5, 1 and 2 m at the default 5 m): a few scales, since a good sample sits in a dense region
+// of the set at some scale but not necessarily at a fixed one.
+constexpr double kScorerDensityBandwidths[] = {0.1, 0.2, 0.4};
+constexpr int kScorerDensityCount = 3;
+// The residual scorer's per-candidate scalars: mean ADE and mean endpoint distance to the other
+// candidates, the endpoint densities, ADE and FDE to the constant-velocity extrapolation, and
+// the CV travel over the horizon.
+constexpr int kScorerScalarFeatures = 2 + kScorerDensityCount + 3;
+
+// Width of a scorer input row. Paper: 2·T_f (+ 2·T_f offsets) + d_context. Residual: 6·T_f
+// (positions, offsets from the set mean, offsets from the CV extrapolation) + the scalars +
+// d_context.
 inline int scorer_input_width(const ModelConfig& c) {
+  if (c.scorer_design == ScorerDesign::residual)
+    return 6 * c.T_f + kScorerScalarFeatures + c.d_context;
   return (c.scorer_offsets ? 4 : 2) * c.T_f + c.d_context;
 }
 
-// The scorer's input rows, M × scorer_input_width: [τ̂_j/scale, (τ̂_j − mean τ̂)/scale if
-// scorer_offsets, C]. Float arithmetic, then converted, so training (S = float) and inference
-// build identical rows.
-template <class S>
+// The scorer's input rows, M × scorer_input_width (docs/model.md, "Scorer inputs"). traj: M×T_f×2
+// agent-frame positions, metres; history: T_p×2 agent-frame history displacements, metres
+// (ModelInput::x), read only by the residual design's constant-velocity features (may be null
+// for the paper design). Float arithmetic, so training and inference build identical rows.
 void scorer_input_rows(const ModelConfig& c, const float* traj, int M, const float* context,
-                       S* rows) {
-  const int T2 = 2 * c.T_f, in = scorer_input_width(c);
-  const float inv = static_cast<float>(1.0 / c.scorer_scale);
-  std::vector<float> mean(c.scorer_offsets ? T2 : 0, 0.f);
-  if (c.scorer_offsets && M > 0) {
-    for (int j = 0; j < M; ++j)
-      for (int i = 0; i < T2; ++i) mean[i] += traj[static_cast<size_t>(j) * T2 + i];
-    for (float& m : mean) m /= static_cast<float>(M);
-  }
-  for (int j = 0; j < M; ++j) {
-    S* row = rows + static_cast<size_t>(j) * in;
-    const float* t = traj + static_cast<size_t>(j) * T2;
-    int o = 0;
-    for (int i = 0; i < T2; ++i) row[o++] = static_cast<S>(t[i] * inv);
-    if (c.scorer_offsets)
-      for (int i = 0; i < T2; ++i) row[o++] = static_cast<S>((t[i] - mean[i]) * inv);
-    for (int i = 0; i < c.d_context; ++i) row[o++] = static_cast<S>(context[i]);
-  }
-}
+                       const float* history, float* rows);
 
 // Scratch buffers of one denoiser thread, sized for one tile of samples (so never by M); each
 // thread keeps its own (thread_local in model.cpp), so the step loop allocates nothing after
@@ -139,8 +144,18 @@ class DiceModel {
   void denoise(const float* y, int M, int eta, const float* context, float* eps_out,
                int threads = 1) const;
   // Raw scores Ŝ (M floats, softmax not applied) for M candidates; traj is M×T_f×2 agent-frame
-  // positions in metres.
+  // positions in metres, history the agent's T_p×2 history displacements (ModelInput::x.data()),
+  // which the residual design needs and the paper design ignores (null allowed there).
+  void score(const float* traj, int M, const float* context, const float* history,
+             float* scores_out) const;
+  // The paper design only (no history): fails for the residual design.
   void score(const float* traj, int M, const float* context, float* scores_out) const;
+  // score() that also returns the scorer's attention weights, scorer_heads() × M × M row-major:
+  // entry [h][i][j] is the softmax weight candidate i's query puts on candidate j in head h, so
+  // every row sums to 1. Scores are identical to score()'s. attention_out may be null.
+  void score_with_attention(const float* traj, int M, const float* context, const float* history,
+                            float* scores_out, std::vector<float>* attention_out) const;
+  int scorer_heads() const { return config_.scorer_heads; }
 
  private:
   ModelConfig config_;

@@ -148,7 +148,7 @@ Prediction predict(const DiceModel& model, const AgentSample& sample, const Pred
 
   start = Clock::now();
   p.scores.assign(M, 0.f);
-  model.score(p.traj_local.data(), M, context, p.scores.data());
+  model.score(p.traj_local.data(), M, context, p.input.x.data(), p.scores.data());
   p.probs.assign(M, 0.f);
   {
     double top = -INFINITY, sum = 0;

@@ -590,11 +590,15 @@ struct ScorerSlice {
     const int T = c.T_f, dc = c.d_context, in = scorer_input_width(c), d = c.scorer_d, R = Bs * M;
     ensure(rows, static_cast<size_t>(R) * in);
     ensure(target, static_cast<size_t>(R));
+    if (c.scorer_design != ScorerDesign::paper)
+      fail("stage-2 graph: only the paper scorer can be trained so far");
+    std::vector<float> scratch(static_cast<size_t>(M) * in);
     for (int b = 0; b < Bs; ++b) {
       const size_t first = static_cast<size_t>(b0 + b) * M;
       scorer_input_rows(c, batch.traj.data() + first * 2 * T, M,
-                        batch.context.data() + static_cast<size_t>(b0 + b) * dc,
-                        rows.data() + static_cast<size_t>(b) * M * in);
+                        batch.context.data() + static_cast<size_t>(b0 + b) * dc, nullptr,
+                        scratch.data());
+      std::copy(scratch.begin(), scratch.end(), rows.data() + static_cast<size_t>(b) * M * in);
       for (int j = 0; j < M; ++j)
         target[static_cast<size_t>(b) * M + j] = static_cast<S>(batch.target[first + j]);
     }
