@@ -159,6 +159,35 @@ TEST_CASE("softmax cross-entropy backward matches finite differences", "[grad]")
   REQUIRE(max_rel_error(loss, {{"logits", &z, dz}}) < kTol);
 }
 
+TEST_CASE("pairwise rank (RankNet) loss: value and backward against finite differences",
+          "[grad]") {
+  const int G = 3, C = 6;
+  Vec z = randv(G * C, 12, 3.0);
+  Vec psi = randv(G * C, 13);
+  psi[2] = psi[4];  // a tie: that pair is skipped
+  for (int c = 0; c < C; ++c) psi[2 * C + c] = 1.0;  // a group of ties only: no pairs, loss 0
+  // Value: the first group by hand.
+  double want = 0;
+  int pairs = 0;
+  for (int j = 0; j < C; ++j)
+    for (int k = 0; k < C; ++k)
+      if (psi[j] < psi[k]) want += std::log1p(std::exp(z[k] - z[j])), ++pairs;
+  REQUIRE(pairs == C * (C - 1) / 2 - 1);
+  REQUIRE(grad::pairwise_rank_forward(z.data(), psi.data(), 1, C) == Approx(want / pairs));
+  REQUIRE(grad::pairwise_rank_forward(z.data() + 2 * C, psi.data() + 2 * C, 1, C) == 0.0);
+  // Scores ordered as ψ (better = higher) cost less than the reverse order.
+  Vec good(C), bad(C), q(C);
+  for (int c = 0; c < C; ++c) q[c] = c, good[c] = -3.0 * c, bad[c] = 3.0 * c;
+  REQUIRE(grad::pairwise_rank_forward(good.data(), q.data(), 1, C) <
+          0.1 * grad::pairwise_rank_forward(bad.data(), q.data(), 1, C));
+  const double dloss = 0.7;
+  auto loss = [&] { return dloss * grad::pairwise_rank_forward(z.data(), psi.data(), G, C); };
+  Vec dz(G * C, 0);
+  grad::pairwise_rank_backward(dz.data(), z.data(), psi.data(), dloss, G, C);
+  for (int c = 0; c < C; ++c) REQUIRE(dz[2 * C + c] == 0.0);
+  REQUIRE(max_rel_error(loss, {{"scores", &z, dz}}) < kTol);
+}
+
 TEST_CASE("attention_backward matches finite differences with masks, strides and dropout",
           "[grad]") {
   const int B = 3, Tq = 2, Tk = 5, D = 6, heads = 2, ld = D + 3;  // strided rows

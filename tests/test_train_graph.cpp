@@ -91,10 +91,14 @@ ScorerBatch make_stage2(const ModelConfig& c, int B, int M, uint64_t stream) {
   s.traj = randn(static_cast<size_t>(B) * M * c.T_f * 2, stream + 1, 3.0f);
   const auto truth = randn(static_cast<size_t>(B) * c.T_f * 2, stream + 2, 3.0f);
   for (int b = 0; b < B; ++b) {
-    const auto t = scorer_target(s.traj.data() + static_cast<size_t>(b) * M * c.T_f * 2, M, c.T_f,
-                                 truth.data() + static_cast<size_t>(b) * c.T_f * 2, c.lambda, 5.0);
+    const float* tr = s.traj.data() + static_cast<size_t>(b) * M * c.T_f * 2;
+    const float* gt = truth.data() + static_cast<size_t>(b) * c.T_f * 2;
+    const auto t = scorer_target(tr, M, c.T_f, gt, c.lambda, 5.0);
     s.target.insert(s.target.end(), t.begin(), t.end());
+    for (int j = 0; j < M; ++j)
+      s.psi.push_back(static_cast<float>(psi(tr + j * c.T_f * 2, gt, c.T_f, c.lambda)));
   }
+  s.history = randn(static_cast<size_t>(B) * c.T_p * 2, stream + 3, 0.7f);
   return s;
 }
 
@@ -272,8 +276,10 @@ TEST_CASE("stage-1 graph forward equals DiceModel::encode and ::denoise", "[grad
 TEST_CASE("stage-2 graph forward equals DiceModel::score and its loss is the mean cross-entropy",
           "[grad]") {
   ModelConfig c = ModelConfig::tiny();
-  c.scorer_offsets = GENERATE(false, true);
-  INFO("scorer_offsets " << c.scorer_offsets);
+  const int variant = GENERATE(0, 1, 2);  // paper, paper with offsets, residual
+  c.scorer_offsets = variant == 1;
+  if (variant == 2) c.scorer_design = ScorerDesign::residual;
+  INFO("variant " << variant);
   const DiceModel model = perturbed_model(c, 6);
   const ParamSet params = ParamSet::from_model(model);
   const int B = 5, M = 7;
@@ -284,7 +290,7 @@ TEST_CASE("stage-2 graph forward equals DiceModel::score and its loss is the mea
   for (int b = 0; b < B; ++b) {
     std::vector<float> sc(M);
     model.score(batch.traj.data() + b * M * c.T_f * 2, M, batch.context.data() + b * c.d_context,
-                sc.data());
+                batch.history.data() + b * c.T_p * 2, sc.data());
     double mx = -1e30, sum = 0;
     for (int j = 0; j < M; ++j) {
       REQUIRE(std::abs(graph.last_scores()[b * M + j] - sc[j]) <= 1e-5f * (1 + std::abs(sc[j])));
@@ -325,6 +331,135 @@ TEST_CASE("stage-2 whole-model gradient check (scorer cross-entropy) on every te
   WARN("stage 2: worst relative error, directional " << dir << ", single entries " << entry);
   REQUIRE(dir < 1e-5);
   REQUIRE(entry < 1e-4);
+}
+
+TEST_CASE("residual scorer whole-model gradient check, CE and rank losses, dropout off and on",
+          "[grad]") {
+  ModelConfig c = small_config(false);
+  c.scorer_design = ScorerDesign::residual;
+  const ScorerLoss loss = GENERATE(ScorerLoss::ce, ScorerLoss::rank);
+  const bool dropout = GENERATE(false, true);
+  INFO("loss " << scorer_loss_name(loss) << " dropout " << dropout);
+  const ParamSet params = ParamSet::from_model(perturbed_model(c, 19));
+  const ScorerBatch batch = make_stage2(c, 3, 6, 290);
+  const Rng masks(78);
+  const Rng* rng = dropout ? &masks : nullptr;
+  REQUIRE(scorer_loss_f64(c, to_double(params.values), batch, nullptr, rng, loss) > 0);
+  const auto [dir, entry] = check_all_tensors(params, 2, [&](const DVecs& v, DVecs* g) {
+    return scorer_loss_f64(c, v, batch, g, rng, loss);
+  });
+  WARN("residual scorer (" << scorer_loss_name(loss) << ", dropout " << dropout
+                           << "): worst directional " << dir << ", single entries " << entry);
+  REQUIRE(dir < 1e-5);
+  REQUIRE(entry < 1e-4);
+}
+
+TEST_CASE("float residual graph gives the double graph's gradients with 1 and 2 threads",
+          "[grad]") {
+  ModelConfig c = small_config(false);
+  c.scorer_design = ScorerDesign::residual;
+  ParamSet params = ParamSet::from_model(perturbed_model(c, 20));
+  const ScorerBatch sb = make_stage2(c, 5, 6, 310);
+  for (ScorerLoss loss : {ScorerLoss::ce, ScorerLoss::rank}) {
+    auto values = to_double(params.values);
+    std::vector<std::vector<double>> g;
+    for (const auto& t : values) g.emplace_back(t.size(), 0.0);
+    const double l = scorer_loss_f64(c, values, sb, &g, nullptr, loss);
+    for (int threads : {1, 2}) {
+      Rng rng(1);
+      params.zero_grads();
+      ScorerTrainGraph scorer(c, threads, loss);
+      REQUIRE(rel(scorer.forward_backward(params, sb, false, rng), l) < 1e-5);
+      for (size_t i = 0; i < values.size(); ++i) {
+        double num = 0, den = 0;
+        for (size_t j = 0; j < values[i].size(); ++j) {
+          num += (params.grads[i][j] - g[i][j]) * (params.grads[i][j] - g[i][j]);
+          den += g[i][j] * g[i][j];
+        }
+        INFO(params.specs[i].name << " threads " << threads);
+        REQUIRE(std::sqrt(num) <= 1e-3 * std::sqrt(den) + 1e-6);
+      }
+    }
+  }
+}
+
+namespace {
+
+// Agents whose future continues the last history step at constant velocity (plus 0.3 m noise),
+// with candidates scattered around the truth at spreads from 0.2 to 3 m: the good candidates
+// are the ones near the CV extrapolation, learnable from the scorer's inputs but not written
+// into them as a score.
+ScorerBatch cv_world(const ModelConfig& c, int B, int M, uint64_t stream) {
+  ScorerBatch s;
+  s.B = B;
+  s.M = M;
+  const int T = c.T_f;
+  s.context = randn(static_cast<size_t>(B) * c.d_context, stream);
+  s.history = randn(static_cast<size_t>(B) * c.T_p * 2, stream + 1, 0.5f);
+  const auto noise = randn(static_cast<size_t>(B) * T * 2, stream + 2, 0.3f);
+  const auto scatter = randn(static_cast<size_t>(B) * M * T * 2, stream + 3);
+  const auto spread = randn(static_cast<size_t>(B) * M, stream + 4);
+  for (int b = 0; b < B; ++b) {
+    const float vx = s.history[(b * c.T_p + c.T_p - 1) * 2], vy = s.history[(b * c.T_p + c.T_p - 1) * 2 + 1];
+    std::vector<float> truth(T * 2);
+    for (int t = 0; t < T; ++t) {
+      truth[t * 2] = (t + 1) * vx + noise[(b * T + t) * 2];
+      truth[t * 2 + 1] = (t + 1) * vy + noise[(b * T + t) * 2 + 1];
+    }
+    for (int j = 0; j < M; ++j) {
+      const float r = 0.2f + 2.8f / (1.0f + std::exp(-2.0f * spread[b * M + j]));
+      for (int i = 0; i < T * 2; ++i)
+        s.traj.push_back(truth[i] + r * scatter[(static_cast<size_t>(b) * M + j) * T * 2 + i]);
+    }
+    const float* tr = s.traj.data() + static_cast<size_t>(b) * M * T * 2;
+    const auto t = scorer_target(tr, M, T, truth.data(), c.lambda, 1.0);
+    s.target.insert(s.target.end(), t.begin(), t.end());
+    for (int j = 0; j < M; ++j)
+      s.psi.push_back(static_cast<float>(psi(tr + j * T * 2, truth.data(), T, c.lambda)));
+  }
+  return s;
+}
+
+double mean_spearman(const std::vector<float>& scores, const ScorerBatch& b) {
+  double sum = 0;
+  for (int a = 0; a < b.B; ++a) {
+    std::vector<double> sc(b.M), neg_psi(b.M);
+    for (int j = 0; j < b.M; ++j) sc[j] = scores[a * b.M + j], neg_psi[j] = -b.psi[a * b.M + j];
+    sum += spearman(sc, neg_psi);
+  }
+  return sum / b.B;
+}
+
+}  // namespace
+
+TEST_CASE("the residual scorer learns to rank held-out agents (CE and rank losses)", "[grad]") {
+  ModelConfig c = ModelConfig::tiny();
+  c.scorer_design = ScorerDesign::residual;
+  c.dropout = 0;
+  const ScorerLoss loss = GENERATE(ScorerLoss::ce, ScorerLoss::rank);
+  INFO("loss " << scorer_loss_name(loss));
+  ParamSet params = ParamSet::from_model(DiceModel::random(c, 21));
+  const ScorerBatch train = cv_world(c, 48, 16, 400), held_out = cv_world(c, 48, 16, 900);
+  AdamWConfig ac;
+  ac.lr = 3e-3;
+  AdamW opt(ac, params.refs({"scorer."}));
+  ScorerTrainGraph graph(c, 1, loss);
+  Rng rng(2);
+  const double first = graph.forward(params, held_out);
+  const double rho_before = mean_spearman(graph.last_scores(), held_out);
+  for (int step = 0; step < 150; ++step) {
+    params.zero_grads();
+    graph.forward_backward(params, train, false, rng);
+    opt.clip_gradients();
+    opt.step(ac.lr);
+  }
+  const double last = graph.forward(params, held_out);
+  const double rho_after = mean_spearman(graph.last_scores(), held_out);
+  WARN("residual scorer, " << scorer_loss_name(loss) << ": held-out loss " << first << " → "
+                           << last << ", Spearman ρ " << rho_before << " → " << rho_after);
+  REQUIRE(last < 0.9 * first);
+  REQUIRE(rho_after > 0.5);
+  REQUIRE(rho_after > rho_before + 0.3);
 }
 
 TEST_CASE("gradient check with dropout on (fixed masks) for both stages", "[grad]") {
@@ -465,6 +600,20 @@ TEST_CASE("bad batches are refused with a message", "[grad]") {
   d.batch.y0.pop_back();
   REQUIRE_THROWS_AS(graph.forward(params, d.batch), Error);
   ScorerBatch sb = make_stage2(c, 2, 3, 180);
+  {
+    ScorerBatch no_psi = sb;
+    no_psi.psi.clear();
+    REQUIRE_NOTHROW(ScorerTrainGraph(c).forward(params, no_psi));  // CE reads no ψ
+    REQUIRE_THROWS_WITH(ScorerTrainGraph(c, 1, ScorerLoss::rank).forward(params, no_psi),
+                        Catch::Contains("rank loss needs"));
+    ModelConfig r = c;
+    r.scorer_design = ScorerDesign::residual;
+    const ParamSet rp = ParamSet::from_model(DiceModel::random(r, 13));
+    ScorerBatch no_history = sb;
+    no_history.history.clear();
+    REQUIRE_THROWS_WITH(ScorerTrainGraph(r).forward(rp, no_history),
+                        Catch::Contains("residual scorer needs"));
+  }
   sb.target.pop_back();
   ScorerTrainGraph scorer(c);
   REQUIRE_THROWS_AS(scorer.forward(params, sb), Error);

@@ -177,6 +177,63 @@ void softmax_cross_entropy_backward(S* dlogits, const S* probs, const S* target,
   }
 }
 
+// ---------------------------------------------------------------- pairwise ranking
+
+namespace {
+// log(1 + e^x) without overflow for large x or cancellation for very negative x.
+inline double softplus(double x) { return std::max(x, 0.0) + std::log1p(std::exp(-std::abs(x))); }
+inline double sigmoid(double x) {
+  return x >= 0 ? 1.0 / (1.0 + std::exp(-x)) : std::exp(x) / (1.0 + std::exp(x));
+}
+int64_t ordered_pairs(const double* psi, int C) {
+  int64_t n = 0;
+  for (int j = 0; j < C; ++j)
+    for (int k = 0; k < C; ++k) n += psi[j] < psi[k];
+  return n;
+}
+}  // namespace
+
+template <typename S>
+double pairwise_rank_forward(const S* scores, const S* psi, int G, int C) {
+  double total = 0;
+  std::vector<double> q(C);
+  for (int g = 0; g < G; ++g) {
+    const S* s = scores + static_cast<size_t>(g) * C;
+    for (int c = 0; c < C; ++c) q[c] = static_cast<double>(psi[static_cast<size_t>(g) * C + c]);
+    const int64_t pairs = ordered_pairs(q.data(), C);
+    if (pairs == 0) continue;
+    double sum = 0;
+    for (int j = 0; j < C; ++j)
+      for (int k = 0; k < C; ++k)
+        if (q[j] < q[k]) sum += softplus(-(static_cast<double>(s[j]) - static_cast<double>(s[k])));
+    total += sum / static_cast<double>(pairs);
+  }
+  return total;
+}
+
+template <typename S>
+void pairwise_rank_backward(S* dscores, const S* scores, const S* psi, double dloss, int G, int C) {
+  std::vector<double> q(C), d(C);
+  for (int g = 0; g < G; ++g) {
+    const S* s = scores + static_cast<size_t>(g) * C;
+    for (int c = 0; c < C; ++c) q[c] = static_cast<double>(psi[static_cast<size_t>(g) * C + c]);
+    const int64_t pairs = ordered_pairs(q.data(), C);
+    if (pairs == 0) continue;
+    std::fill(d.begin(), d.end(), 0.0);
+    for (int j = 0; j < C; ++j)
+      for (int k = 0; k < C; ++k)
+        if (q[j] < q[k]) {
+          // d softplus(−(s_j − s_k)) / d s_j = −σ(s_k − s_j), and the opposite for s_k.
+          const double w = sigmoid(static_cast<double>(s[k]) - static_cast<double>(s[j]));
+          d[j] -= w;
+          d[k] += w;
+        }
+    const double scale = dloss / static_cast<double>(pairs);
+    S* ds = dscores + static_cast<size_t>(g) * C;
+    for (int c = 0; c < C; ++c) ds[c] += static_cast<S>(scale * d[c]);
+  }
+}
+
 // ---------------------------------------------------------------- attention
 
 template <typename S>
@@ -526,6 +583,8 @@ void add_rows_backward(S* dtable, const S* dx, int G, int rows, int offset, int 
   template void dropout_backward<S>(S*, const S*, const uint8_t*, size_t, double);                 \
   template double softmax_cross_entropy_forward<S>(S*, const S*, const S*, int, int);              \
   template void softmax_cross_entropy_backward<S>(S*, const S*, const S*, double, int, int);       \
+  template double pairwise_rank_forward<S>(const S*, const S*, int, int);                         \
+  template void pairwise_rank_backward<S>(S*, const S*, const S*, double, int, int);              \
   template void attention_forward<S>(S*, int, S*, const uint8_t*, double, const S*, int, const S*, \
                                      int, const S*, int, const uint8_t*, int, int, int, int, int); \
   template void attention_backward<S>(S*, int, S*, int, S*, int, const S*, int, const S*,          \

@@ -72,6 +72,16 @@ template <typename S>
 void softmax_cross_entropy_backward(S* dlogits, const S* probs, const S* target, double dloss,
                                     int G, int C);
 
+// ---- Pairwise ranking loss (RankNet) over G groups of C scores ----
+// In each group, every pair (j, k) with psi_j < psi_k (j the better candidate; ties skipped)
+// costs softplus(−(s_j − s_k)) = log(1 + e^{−(s_j − s_k)}); a group's loss is the mean over its
+// pairs (0 when it has none). Returns Σ_g of the group losses.
+template <typename S>
+double pairwise_rank_forward(const S* scores, const S* psi, int G, int C);
+// dscores += dloss·∂(group loss)/∂scores; dloss is dL/d(loss of one group).
+template <typename S>
+void pairwise_rank_backward(S* dscores, const S* scores, const S* psi, double dloss, int G, int C);
+
 // ---- Scaled dot-product attention over B groups, h heads of D/h ----
 // As attention_forward of core/model/nn.h (masked keys weigh 0; a query with every key masked gets
 // output 0 and probs 0). probs (B×h×Tq×Tk) is required: it is the softmax BEFORE dropout.

@@ -111,7 +111,12 @@ struct NetIndex {
   std::vector<BlockIdx> temporal, denoiser;
   int cls = 0, tpos = 0, tnw = 0, tnb = 0;
   CslIdx c1, c3, c4, cout;
-  int qw, qb, kw, kb, vw, vb, ow, ob, m0w, m0b, m2w, m2b, dw, db;
+  // paper scorer
+  int qw = -1, qb = -1, kw = -1, kb = -1, vw = -1, vb = -1, ow = -1, ob = -1, m0w = -1, m0b = -1,
+      m2w = -1, m2b = -1, dw = -1, db = -1;
+  // residual scorer
+  BlockIdx sblock{};
+  int sew = -1, seb = -1, snw = -1, snb = -1, shw = -1, shb = -1;
 
   explicit NetIndex(const ModelConfig& c) {
     std::map<std::string, int> at;
@@ -172,6 +177,13 @@ struct NetIndex {
     c3 = csl("denoiser.concat3");
     c4 = csl("denoiser.concat4");
     cout = csl("denoiser.linear");
+    if (c.scorer_design == ScorerDesign::residual) {
+      sew = I("scorer.embed.weight"), seb = I("scorer.embed.bias");
+      sblock = block("scorer.block", "attn");
+      snw = I("scorer.norm.weight"), snb = I("scorer.norm.bias");
+      shw = I("scorer.head.weight"), shb = I("scorer.head.bias");
+      return;
+    }
     qw = I("scorer.attn.q_proj.weight"), qb = I("scorer.attn.q_proj.bias");
     kw = I("scorer.attn.k_proj.weight"), kb = I("scorer.attn.k_proj.bias");
     vw = I("scorer.attn.v_proj.weight"), vb = I("scorer.attn.v_proj.bias");
@@ -576,32 +588,58 @@ struct DenoiserSlice {
 template <typename S>
 struct ScorerSlice {
   int Bs = 0, M = 0;
+  // paper design
   const uint8_t* keep_mlp = nullptr;
-  std::vector<S> rows, q, k, v, probs, a, A, m, H, score, score_probs, target;
+  std::vector<S> q, k, v, probs, a, A, m, H;
   std::vector<uint8_t> keep_probs, keep_m;
   const uint8_t* probs_keep = nullptr;
   grad::FfnSaved<S> mlp;
-  std::vector<S> dscore, dH, dA, dm, da, dq, dk, dv;
+  std::vector<S> dH, dA, dm, da, dq, dk, dv;
+  // residual design
+  PreLnBlock<S> block;
+  std::vector<S> x, z, zmean, zrstd, dz, dx;
+  // both
+  std::vector<float> row_scratch;
+  std::vector<S> rows, score, score_probs, target, psi, dscore;
 
-  // Returns Σ over the slice's agents of the cross-entropy.
+  // Returns Σ over the slice's agents of the loss.
   double forward(const ModelConfig& c, const NetIndex& ix, const Params<S>& P,
-                 const ScorerBatch& batch, int b0, int b1, double p, Rng* rng) {
+                 const ScorerBatch& batch, int b0, int b1, double p, Rng* rng, ScorerLoss loss) {
     Bs = b1 - b0, M = batch.M;
-    const int T = c.T_f, dc = c.d_context, in = scorer_input_width(c), d = c.scorer_d, R = Bs * M;
+    const int T = c.T_f, dc = c.d_context, in = scorer_input_width(c), R = Bs * M;
+    const bool residual = c.scorer_design == ScorerDesign::residual;
     ensure(rows, static_cast<size_t>(R) * in);
     ensure(target, static_cast<size_t>(R));
-    if (c.scorer_design != ScorerDesign::paper)
-      fail("stage-2 graph: only the paper scorer can be trained so far");
-    std::vector<float> scratch(static_cast<size_t>(M) * in);
+    if (loss == ScorerLoss::rank) ensure(psi, static_cast<size_t>(R));
+    ensure(row_scratch, static_cast<size_t>(M) * in);
     for (int b = 0; b < Bs; ++b) {
       const size_t first = static_cast<size_t>(b0 + b) * M;
       scorer_input_rows(c, batch.traj.data() + first * 2 * T, M,
-                        batch.context.data() + static_cast<size_t>(b0 + b) * dc, nullptr,
-                        scratch.data());
-      std::copy(scratch.begin(), scratch.end(), rows.data() + static_cast<size_t>(b) * M * in);
-      for (int j = 0; j < M; ++j)
+                        batch.context.data() + static_cast<size_t>(b0 + b) * dc,
+                        residual ? batch.history.data() + static_cast<size_t>(b0 + b) * c.T_p * 2
+                                 : nullptr,
+                        row_scratch.data());
+      std::copy(row_scratch.data(), row_scratch.data() + static_cast<size_t>(M) * in,
+                rows.data() + static_cast<size_t>(b) * M * in);
+      for (int j = 0; j < M; ++j) {
         target[static_cast<size_t>(b) * M + j] = static_cast<S>(batch.target[first + j]);
+        if (loss == ScorerLoss::rank)
+          psi[static_cast<size_t>(b) * M + j] = static_cast<S>(batch.psi[first + j]);
+      }
     }
+    ensure(score, R);
+    if (residual)
+      forward_residual(c, ix, P, p, rng);
+    else
+      forward_paper(c, ix, P, p, rng);
+    if (loss == ScorerLoss::rank) return grad::pairwise_rank_forward(score.data(), psi.data(), Bs, M);
+    return grad::softmax_cross_entropy_forward(ensure(score_probs, R), score.data(), target.data(),
+                                               Bs, M);
+  }
+
+  void forward_paper(const ModelConfig& c, const NetIndex& ix, const Params<S>& P, double p,
+                     Rng* rng) {
+    const int in = scorer_input_width(c), d = c.scorer_d, R = Bs * M;
     const size_t nd = static_cast<size_t>(R) * d;
     grad::linear_forward(ensure(q, nd), rows.data(), P(ix.qw), P(ix.qb), R, in, d);
     grad::linear_forward(ensure(k, nd), rows.data(), P(ix.kw), P(ix.kb), R, in, d);
@@ -617,18 +655,55 @@ struct ScorerSlice {
     grad::dropout_apply(m.data(), m.data(), keep_mlp, nd, p);
     ensure(H, nd);
     for (size_t i = 0; i < nd; ++i) H[i] = A[i] + m[i];
-    grad::linear_forward(ensure(score, R), H.data(), P(ix.dw), P(ix.db), R, d, 1);
-    return grad::softmax_cross_entropy_forward(ensure(score_probs, R), score.data(), target.data(),
-                                               Bs, M);
+    grad::linear_forward(score.data(), H.data(), P(ix.dw), P(ix.db), R, d, 1);
+  }
+
+  // x = embed(rows); pre-LN block over each agent's M rows; z = LN(x); score = head(z).
+  void forward_residual(const ModelConfig& c, const NetIndex& ix, const Params<S>& P, double p,
+                        Rng* rng) {
+    const int in = scorer_input_width(c), d = c.scorer_d, R = Bs * M;
+    const size_t nd = static_cast<size_t>(R) * d;
+    grad::linear_forward(ensure(x, nd), rows.data(), P(ix.sew), P(ix.seb), R, in, d);
+    block.forward(x.data(), nullptr, nullptr, Bs, M, M, d, c.scorer_heads, c.scorer_ffn, P,
+                  ix.sblock, p, rng);
+    grad::layernorm_forward(ensure(z, nd), ensure(zmean, R), ensure(zrstd, R), x.data(), P(ix.snw),
+                            P(ix.snb), R, d);
+    grad::linear_forward(score.data(), z.data(), P(ix.shw), P(ix.shb), R, d, 1);
   }
 
   void backward(const ModelConfig& c, const NetIndex& ix, const Params<S>& P, double dloss,
-                double p) {
+                double p, ScorerLoss loss) {
+    const int R = Bs * M;
+    zero(dscore, R);
+    if (loss == ScorerLoss::rank)
+      grad::pairwise_rank_backward(dscore.data(), score.data(), psi.data(), dloss, Bs, M);
+    else
+      grad::softmax_cross_entropy_backward(dscore.data(), score_probs.data(), target.data(), dloss,
+                                           Bs, M);
+    if (c.scorer_design == ScorerDesign::residual)
+      backward_residual(c, ix, P, p);
+    else
+      backward_paper(c, ix, P, p);
+  }
+
+  void backward_residual(const ModelConfig& c, const NetIndex& ix, const Params<S>& P, double p) {
     const int in = scorer_input_width(c), d = c.scorer_d, R = Bs * M;
     const size_t nd = static_cast<size_t>(R) * d;
-    zero(dscore, R);
-    grad::softmax_cross_entropy_backward(dscore.data(), score_probs.data(), target.data(), dloss,
-                                         Bs, M);
+    zero(dz, nd);
+    grad::linear_backward(dz.data(), P.d(ix.shw), P.d(ix.shb), dscore.data(), z.data(), P(ix.shw),
+                          R, d, 1);
+    zero(dx, nd);
+    grad::layernorm_backward(dx.data(), P.d(ix.snw), P.d(ix.snb), dz.data(), x.data(), zmean.data(),
+                             zrstd.data(), P(ix.snw), R, d);
+    block.backward(dx.data(), static_cast<S*>(nullptr), P, ix.sblock, p);
+    // The rows are data (candidates and the frozen C): parameter gradients only.
+    grad::linear_backward(static_cast<S*>(nullptr), P.d(ix.sew), P.d(ix.seb), dx.data(),
+                          rows.data(), P(ix.sew), R, in, d);
+  }
+
+  void backward_paper(const ModelConfig& c, const NetIndex& ix, const Params<S>& P, double p) {
+    const int in = scorer_input_width(c), d = c.scorer_d, R = Bs * M;
+    const size_t nd = static_cast<size_t>(R) * d;
     zero(dH, nd);
     grad::linear_backward(dH.data(), P.d(ix.dw), P.d(ix.db), dscore.data(), H.data(), P(ix.dw), R,
                           d, 1);
@@ -685,12 +760,18 @@ void check_denoiser_batch(const ModelConfig& c, const DenoiserBatch& batch) {
   }
 }
 
-void check_scorer_batch(const ModelConfig& c, const ScorerBatch& batch) {
+void check_scorer_batch(const ModelConfig& c, const ScorerBatch& batch, ScorerLoss loss) {
   const size_t B = batch.B, M = batch.M;
   if (batch.B < 0 || batch.M < 1 || batch.context.size() != B * c.d_context ||
       batch.traj.size() != B * M * c.T_f * 2 || batch.target.size() != B * M)
     fail("scorer batch: B = " + std::to_string(batch.B) + ", M = " + std::to_string(batch.M) +
          " need M ≥ 1, B·d_c context values, B·M·T_f·2 trajectory values and B·M targets");
+  if (loss == ScorerLoss::rank && batch.psi.size() != B * M)
+    fail("scorer batch: the rank loss needs B·M = " + std::to_string(B * M) + " ψ values (got " +
+         std::to_string(batch.psi.size()) + ")");
+  if (c.scorer_design == ScorerDesign::residual && batch.history.size() != B * c.T_p * 2)
+    fail("scorer batch: the residual scorer needs B·T_p·2 = " + std::to_string(B * c.T_p * 2) +
+         " history values (got " + std::to_string(batch.history.size()) + ")");
 }
 
 // Slices [first, last) of B for thread t of n: contiguous, in order.
@@ -860,22 +941,26 @@ struct DenoiserEngine {
 template <typename S>
 struct ScorerEngine {
   Runner<S, ScorerSlice<S>> runner;
+  ScorerLoss loss;
   std::vector<float> scores;
 
-  ScorerEngine(const ModelConfig& c, int threads) : runner(c, threads, true) {}
+  ScorerEngine(const ModelConfig& c, int threads, ScorerLoss l = ScorerLoss::ce)
+      : runner(c, threads, true), loss(l) {}
 
   double run(const ScorerBatch& batch, bool training, Rng& rng) {
     const ModelConfig& c = runner.config;
-    check_scorer_batch(c, batch);
+    check_scorer_batch(c, batch, loss);
     const int B = batch.B;
     if (B == 0) return 0;
     const double p = training ? c.dropout : 0.0;
     const double ce = runner.run(
         B, training, rng,
         [&](ScorerSlice<S>& s, int b0, int b1, const Params<S>& P, Rng* r) {
-          return s.forward(c, runner.ix, P, batch, b0, b1, p, r);
+          return s.forward(c, runner.ix, P, batch, b0, b1, p, r, loss);
         },
-        [&](ScorerSlice<S>& s, const Params<S>& P) { s.backward(c, runner.ix, P, 1.0 / B, p); });
+        [&](ScorerSlice<S>& s, const Params<S>& P) {
+          s.backward(c, runner.ix, P, 1.0 / B, p, loss);
+        });
     scores.resize(static_cast<size_t>(B) * batch.M);
     size_t o = 0;
     for (const auto& s : runner.slices) {
@@ -920,8 +1005,8 @@ struct ScorerTrainGraph::Impl : ScorerEngine<float> {
   using ScorerEngine<float>::ScorerEngine;
 };
 
-ScorerTrainGraph::ScorerTrainGraph(const ModelConfig& config, int threads)
-    : impl_(std::make_unique<Impl>(config, threads)) {}
+ScorerTrainGraph::ScorerTrainGraph(const ModelConfig& config, int threads, ScorerLoss loss)
+    : impl_(std::make_unique<Impl>(config, threads, loss)) {}
 ScorerTrainGraph::~ScorerTrainGraph() = default;
 
 double ScorerTrainGraph::forward_backward(ParamSet& params, const ScorerBatch& batch, bool training,
@@ -942,11 +1027,11 @@ const std::vector<float>& ScorerTrainGraph::last_scores() const { return impl_->
 // ---------------------------------------------------------------- double twins
 
 namespace {
-template <typename Engine, typename Batch>
+template <typename Engine, typename Batch, typename... Extra>
 double run_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
-               const Batch& batch, std::vector<std::vector<double>>* grads,
-               const Rng* dropout_rng) {
-  Engine engine(config, 1);
+               const Batch& batch, std::vector<std::vector<double>>* grads, const Rng* dropout_rng,
+               Extra... extra) {
+  Engine engine(config, 1, extra...);
   engine.runner.bind(values, grads, "double-precision graph");
   Rng rng = dropout_rng ? *dropout_rng : Rng(0);  // a copy: the same masks on every call
   return engine.run(batch, dropout_rng != nullptr, rng);
@@ -961,11 +1046,19 @@ double denoiser_loss_f64(const ModelConfig& config, const std::vector<std::vecto
 
 double scorer_loss_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
                        const ScorerBatch& batch, std::vector<std::vector<double>>* grads,
-                       const Rng* dropout_rng) {
-  return run_f64<ScorerEngine<double>>(config, values, batch, grads, dropout_rng);
+                       const Rng* dropout_rng, ScorerLoss loss) {
+  return run_f64<ScorerEngine<double>>(config, values, batch, grads, dropout_rng, loss);
 }
 
 // ---------------------------------------------------------------- scorer target
+
+const char* scorer_loss_name(ScorerLoss l) { return l == ScorerLoss::rank ? "rank" : "ce"; }
+
+ScorerLoss parse_scorer_loss(const std::string& name) {
+  if (name == "ce") return ScorerLoss::ce;
+  if (name == "rank") return ScorerLoss::rank;
+  fail("--scorer-loss: expected ce or rank, got '" + printable(name, 40) + "'");
+}
 
 std::vector<float> scorer_target(const float* traj, int M, int T, const float* truth, double lambda,
                                  double tau) {

@@ -72,14 +72,23 @@ struct ScorerBatch {
   std::vector<float> context;  // B×d_c encoder outputs
   std::vector<float> traj;     // B×M×T×2 agent-frame positions, metres
   std::vector<float> target;   // B×M target distribution, each row sums to 1
+  std::vector<float> psi;      // B×M ψ_j = ADE + λ·FDE (the rank loss; may be empty for CE)
+  std::vector<float> history;  // B×T_p×2 history displacements (the residual design's CV)
 };
+
+// The stage-2 objective (docs/model.md, "Scorer loss"): the paper's cross-entropy against
+// softmax(−ψ/τ) (eq. 13), or RankNet over the ψ-ordered pairs of each agent's candidates.
+enum class ScorerLoss { ce, rank };
+const char* scorer_loss_name(ScorerLoss l);
+ScorerLoss parse_scorer_loss(const std::string& name);  // "ce" | "rank", else Error naming --scorer-loss
 
 class ScorerTrainGraph {
  public:
-  explicit ScorerTrainGraph(const ModelConfig& config, int threads = 1);
+  explicit ScorerTrainGraph(const ModelConfig& config, int threads = 1,
+                            ScorerLoss loss = ScorerLoss::ce);
   ~ScorerTrainGraph();
-  // Mean over agents of the cross-entropy −Σ_j target_j log softmax(Ŝ)_j (eq. 13). Adds
-  // gradients into the scorer tensors only.
+  // Mean over agents of the loss: CE −Σ_j target_j log softmax(Ŝ)_j (eq. 13), or the mean
+  // pairwise RankNet loss. Adds gradients into the scorer tensors only.
   double forward_backward(ParamSet& params, const ScorerBatch& batch, bool training, Rng& rng);
   double forward(const ParamSet& params, const ScorerBatch& batch);
   const std::vector<float>& last_scores() const;  // B×M raw scores
@@ -99,7 +108,7 @@ double denoiser_loss_f64(const ModelConfig& config, const std::vector<std::vecto
                          const Rng* dropout_rng = nullptr);
 double scorer_loss_f64(const ModelConfig& config, const std::vector<std::vector<double>>& values,
                        const ScorerBatch& batch, std::vector<std::vector<double>>* grads,
-                       const Rng* dropout_rng = nullptr);
+                       const Rng* dropout_rng = nullptr, ScorerLoss loss = ScorerLoss::ce);
 
 // The scorer's training target for one agent: softmax(−ψ/τ) over its M candidates, with
 // ψ_j = ADE_j + λ·FDE_j against the ground truth (traj M×T×2, truth T×2, metres).
