@@ -416,6 +416,19 @@ TEST_CASE("flags: impossible values are one-line errors naming the flag") {
        "--tau"},
       {"train --data /tmp --fold eth --stage denoiser --out /tmp/x.safetensors --tau 0.1",
        "--tau: only stage 2"},
+      {"train --data /tmp --fold eth --stage scorer --init " + kTiny +
+           " --out /tmp/x.safetensors --scorer-design resnet",
+       "--scorer-design: expected \"paper\" or \"residual\""},
+      {"train --data /tmp --fold eth --stage scorer --init " + kTiny +
+           " --out /tmp/x.safetensors --scorer-loss hinge",
+       "--scorer-loss: expected ce or rank"},
+      {"train --data /tmp --fold eth --stage scorer --init " + kTiny +
+           " --out /tmp/x.safetensors --candidates test",
+       "--candidates: expected train or val"},
+      {"train --data /tmp --fold eth --stage denoiser --out /tmp/x.safetensors --scorer-loss rank",
+       "--scorer-loss: only stage 2"},
+      {"train --data /tmp --fold eth --stage denoiser --out /tmp/x.safetensors --candidates val",
+       "--candidates: only stage 2"},
   };
   for (const Case& c : cases) {
     INFO(c.args);

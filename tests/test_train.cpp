@@ -114,3 +114,66 @@ TEST_CASE("stage 1 lowers the validation loss; stage 2 trains the scorer on it",
   REQUIRE(sr.finished);
   REQUIRE(std::isfinite(sr.last_val_loss));
 }
+
+TEST_CASE("stage 2 trains the residual scorer with the rank loss on val-split candidates",
+          "[train]") {
+  TrainOptions o = small_run("train_stage1_for_residual.safetensors");
+  o.epochs = 1;
+  REQUIRE(train(o).finished);
+
+  TrainOptions s = small_run("train_residual.safetensors");
+  s.stage = TrainStage::scorer;
+  s.init = "train_stage1_for_residual.safetensors";
+  s.epochs = 2;
+  s.samples = 8;
+  s.steps = 5;
+  s.limit = 0;
+  s.val_limit = 100000;
+  s.scorer_design = "residual";
+  s.scorer_loss = ScorerLoss::rank;
+  s.candidates = CandidateSource::val;
+  const TrainReport full = train(s);
+  REQUIRE(full.finished);
+  REQUIRE(std::isfinite(full.last_val_loss));
+  const DiceModel m = DiceModel::load("train_residual.safetensors");
+  REQUIRE(m.config().scorer_design == ScorerDesign::residual);
+  // The frozen stage-1 tensors are the init's, bit for bit.
+  const TensorFile init = read_safetensors("train_stage1_for_residual.safetensors");
+  for (const auto& [name, t] : m.weights().tensors)
+    if (name.rfind("scorer.", 0) != 0) REQUIRE(t.data == init.tensors.at(name).data);
+    else REQUIRE(!init.tensors.count(name));  // a fresh residual scorer, none of eq. 9's tensors
+
+  // The log: every fifth block of windows held out, validation ρ recorded.
+  std::ifstream log("train_residual.safetensors.log.jsonl");
+  std::string line, start, epoch;
+  while (std::getline(log, line)) {
+    if (line.find("\"event\":\"start\"") != std::string::npos) start = line;
+    if (line.find("\"event\":\"epoch\"") != std::string::npos) epoch = line;
+  }
+  auto number = [](const std::string& l, const std::string& key) {
+    const size_t at = l.find("\"" + key + "\":");
+    REQUIRE(at != std::string::npos);
+    return std::stod(l.substr(at + key.size() + 3));
+  };
+  const double fit = number(start, "train_agents"), held = number(start, "val_agents");
+  REQUIRE(held > 0);
+  REQUIRE(fit >= 3 * held);
+  REQUIRE(fit <= 5 * held + 4 * kHoldoutBlock);
+  REQUIRE(start.find("\"scorer_loss\":\"rank\"") != std::string::npos);
+  REQUIRE(number(epoch, "val_rank_corr") > -1.0);
+
+  // Stopped and resumed with the same flags: the same weights; other flags are refused by name.
+  TrainOptions part = s;
+  part.out = "train_residual_split.safetensors";
+  for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((part.out + suffix).c_str());
+  part.stop_after_steps = 3;
+  REQUIRE_FALSE(train(part).finished);
+  TrainOptions other = part;
+  other.resume = true;
+  other.scorer_loss = ScorerLoss::ce;
+  REQUIRE_THROWS_WITH(train(other), Catch::Contains("scorer_loss"));
+  part.stop_after_steps = 0;
+  part.resume = true;
+  REQUIRE(train(part).finished);
+  require_same_tensors("train_residual.safetensors", "train_residual_split.safetensors");
+}

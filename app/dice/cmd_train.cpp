@@ -35,6 +35,9 @@ int cmd_train(const Tokens& tokens) {
       {"steps", true, "stage 2: DDIM steps to draw them (default 10)"},
       {"scorer-offsets", false, "stage 2: also feed the scorer each candidate's offset from the mean (not in the paper)"},
       {"tau", true, "stage 2: target softmax(-psi/tau) temperature in metres (default: the config's, 1)"},
+      {"scorer-design", true, "stage 2: paper (eq. 9) | residual (docs/model.md); default: the --init model's"},
+      {"scorer-loss", true, "stage 2: ce (softmax(-psi/tau) target, the paper) | rank (pairwise RankNet); default ce"},
+      {"candidates", true, "stage 2: train | val: draw the candidates for the training split's agents, or for the validation split's (agents stage 1 never saw; every fifth block of 20 windows held out); default train"},
       {"help", false, "this text"}};
   Args args("train", tokens, flags);
   if (args.has("help")) {
@@ -82,6 +85,15 @@ int cmd_train(const Tokens& tokens) {
     if (!(o.tau > 0) || !std::isfinite(o.tau)) fail("--tau: expected a temperature > 0 (metres), got " + args.str("tau", ""));
     if (o.stage != TrainStage::scorer) fail("--tau: only stage 2 (--stage scorer) uses the scorer temperature");
   }
+  for (const char* stage2_only : {"scorer-design", "scorer-loss", "candidates"})
+    if (args.has(stage2_only) && o.stage != TrainStage::scorer)
+      fail(std::string("--") + stage2_only + ": only stage 2 (--stage scorer) trains the scorer");
+  if (args.has("scorer-design")) {
+    o.scorer_design = args.str("scorer-design", "");
+    parse_scorer_design(o.scorer_design, "--scorer-design");
+  }
+  if (args.has("scorer-loss")) o.scorer_loss = parse_scorer_loss(args.str("scorer-loss", ""));
+  if (args.has("candidates")) o.candidates = parse_candidate_source(args.str("candidates", ""));
   if (o.stage == TrainStage::scorer && o.init.empty())
     fail("--init: stage 2 (--stage scorer) needs the stage-1 weights file");
 

@@ -38,9 +38,10 @@ bool file_exists(const std::string& path) {
 }
 
 // Every n-th window so a limited run still sees the whole split, not its first recording.
-std::vector<SampleRef> spread(const std::vector<SampleRef>& all, int limit) {
+template <typename Item>
+std::vector<Item> spread(const std::vector<Item>& all, int limit) {
   if (limit <= 0 || static_cast<int>(all.size()) <= limit) return all;
-  std::vector<SampleRef> out;
+  std::vector<Item> out;
   const double step = double(all.size()) / limit;
   for (int i = 0; i < limit; ++i) out.push_back(all[static_cast<size_t>(i * step)]);
   return out;
@@ -106,7 +107,17 @@ json options_fingerprint(const TrainOptions& o, int epochs) {
           {"samples", o.samples},
           {"steps", o.steps},
           {"tau", o.tau},
-          {"scorer_offsets", o.scorer_offsets}};
+          {"scorer_offsets", o.scorer_offsets},
+          {"scorer_design", o.scorer_design},
+          {"scorer_loss", scorer_loss_name(o.scorer_loss)},
+          {"candidates", o.candidates == CandidateSource::val ? "val" : "train"}};
+}
+
+// Fingerprint fields added after checkpoints already existed, with the value an older
+// checkpoint (which lacks them) was written with.
+const json& fingerprint_defaults() {
+  static const json d = {{"scorer_design", ""}, {"scorer_loss", "ce"}, {"candidates", "train"}};
+  return d;
 }
 
 using RunState = TrainState;
@@ -192,6 +203,10 @@ RunState load_checkpoint(const std::string& path, ParamSet& params, AdamW& opt,
   const json saved = parse_json_strict(meta("train_options"), path + ": train_options");
   if (!saved.is_object()) fail(path + ": train_options: expected a JSON object");
   for (auto it = fingerprint.begin(); it != fingerprint.end(); ++it) {
+    const json& defaults = fingerprint_defaults();
+    if (!saved.contains(it.key()) && defaults.contains(it.key()) &&
+        defaults[it.key()] == it.value())
+      continue;
     if (!saved.contains(it.key()) || saved[it.key()] != it.value())
       fail(path + ": was written with " + it.key() + " = " +
            (saved.contains(it.key()) ? json_snippet(saved[it.key()]) : "(none)") +
@@ -286,6 +301,9 @@ struct CandidateSet {
   std::vector<float> traj;     // A×M×T×2 agent-frame positions
   std::vector<float> target;   // A×M
   std::vector<float> truth;    // A×T×2
+  std::vector<float> psi;      // A×M ψ_j against the truth (rank loss, validation ρ)
+  std::vector<float> history;  // A×T_p×2 history displacements (residual scorer's CV)
+  int Tp = 0;
   size_t agents() const { return dc ? context.size() / dc : 0; }
 };
 
@@ -305,6 +323,9 @@ CandidateSet draw_candidates(const DiceModel& model, const AgentSet& set, const 
   cs.traj.resize(A * M * T * 2);
   cs.truth.resize(A * T * 2);
   cs.target.resize(A * M);
+  cs.psi.resize(A * M);
+  cs.Tp = c.T_p;
+  cs.history.resize(A * c.T_p * 2);
   ::mkdir(dir.c_str(), 0755);
   const size_t chunk = 256;
   const Schedule schedule = Schedule::linear(c.H, c.beta_1, c.beta_H);
@@ -374,6 +395,10 @@ CandidateSet draw_candidates(const DiceModel& model, const AgentSet& set, const 
     const std::vector<float> target = scorer_target(cs.traj.data() + a * M * T * 2, M, T,
                                                     cs.truth.data() + a * T * 2, c.lambda, c.tau);
     std::copy(target.begin(), target.end(), cs.target.begin() + a * M);
+    for (int j = 0; j < M; ++j)
+      cs.psi[a * M + j] = static_cast<float>(
+          psi(cs.traj.data() + (a * M + j) * T * 2, cs.truth.data() + a * T * 2, T, c.lambda));
+    std::copy_n(set.inputs[a].x.data(), c.T_p * 2, cs.history.begin() + a * c.T_p * 2);
   }
   return cs;
 }
@@ -385,11 +410,16 @@ void fill_scorer_batch(ScorerBatch& b, const CandidateSet& cs, const int* idx, i
   b.context.resize(static_cast<size_t>(n) * dc);
   b.traj.resize(static_cast<size_t>(n) * M * T * 2);
   b.target.resize(static_cast<size_t>(n) * M);
+  b.psi.resize(static_cast<size_t>(n) * M);
+  const size_t H = static_cast<size_t>(cs.Tp) * 2;
+  b.history.resize(n * H);
   for (int i = 0; i < n; ++i) {
     const size_t a = idx[i];
     std::copy_n(cs.context.data() + a * dc, dc, b.context.data() + i * dc);
     std::copy_n(cs.traj.data() + a * M * T * 2, M * T * 2, b.traj.data() + size_t(i) * M * T * 2);
     std::copy_n(cs.target.data() + a * M, M, b.target.data() + size_t(i) * M);
+    std::copy_n(cs.psi.data() + a * M, M, b.psi.data() + size_t(i) * M);
+    std::copy_n(cs.history.data() + a * H, H, b.history.data() + i * H);
   }
 }
 
@@ -398,13 +428,13 @@ struct ScorerValidation {
 };
 
 ScorerValidation validate_scorer(ScorerTrainGraph& graph, const ParamSet& params,
-                                 const CandidateSet& cs, double lambda, int batch) {
+                                 const CandidateSet& cs, int batch) {
   ScorerBatch b;
   ScorerValidation v;
   std::vector<int> idx(cs.agents());
   for (size_t i = 0; i < idx.size(); ++i) idx[i] = static_cast<int>(i);
   int corr_n = 0;
-  const int M = cs.M, T = cs.T;
+  const int M = cs.M;
   for (size_t s = 0; s < idx.size(); s += batch) {
     const int n = static_cast<int>(std::min<size_t>(batch, idx.size() - s));
     fill_scorer_batch(b, cs, idx.data() + s, n);
@@ -415,7 +445,7 @@ ScorerValidation validate_scorer(ScorerTrainGraph& graph, const ParamSet& params
       std::vector<double> sc(M), neg_psi(M);
       for (int j = 0; j < M; ++j) {
         sc[j] = scores[size_t(i) * M + j];
-        neg_psi[j] = -psi(cs.traj.data() + (a * M + j) * T * 2, cs.truth.data() + a * T * 2, T, lambda);
+        neg_psi[j] = -cs.psi[a * M + j];
       }
       const double r = spearman(sc, neg_psi);
       if (std::isfinite(r)) {
@@ -436,6 +466,12 @@ ModelConfig stage1_config(const std::string& which) {
 }
 
 }  // namespace
+
+CandidateSource parse_candidate_source(const std::string& name) {
+  if (name == "train") return CandidateSource::train;
+  if (name == "val") return CandidateSource::val;
+  fail("--candidates: expected train or val, got '" + printable(name, 40) + "'");
+}
 
 TrainStage parse_stage(const std::string& name) {
   if (name == "denoiser") return TrainStage::denoiser;
@@ -469,22 +505,43 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
     if (o.init.empty()) fail("--init: stage 2 needs the stage-1 weights (dice train --stage denoiser)");
     params = ParamSet::from_model(DiceModel::load(o.init));
     if (o.tau > 0) params.config.tau = o.tau;  // the written weights record the τ they were trained with
-    if (o.scorer_offsets && !params.config.scorer_offsets) {
-      // Wider scorer inputs: a freshly initialised scorer on the frozen stage-1 tensors.
-      ModelConfig wide = params.config;
-      wide.scorer_offsets = true;
-      ParamSet fresh = ParamSet::from_model(DiceModel::random(wide, o.seed));
+    ModelConfig wanted = params.config;
+    if (!o.scorer_design.empty())
+      wanted.scorer_design = parse_scorer_design(o.scorer_design, "--scorer-design");
+    if (o.scorer_offsets && wanted.scorer_design == ScorerDesign::residual)
+      fail("--scorer-offsets: applies to the paper scorer only (the residual design always reads "
+           "the offsets)");
+    if (wanted.scorer_design == ScorerDesign::residual) wanted.scorer_offsets = false;
+    if (o.scorer_offsets) wanted.scorer_offsets = true;
+    if (wanted.scorer_design != params.config.scorer_design ||
+        wanted.scorer_offsets != params.config.scorer_offsets) {
+      // Another scorer (or wider inputs): a freshly initialised one on the frozen stage-1 tensors.
+      ParamSet fresh = ParamSet::from_model(DiceModel::random(wanted, o.seed));
       for (size_t i = 0; i < fresh.specs.size(); ++i)
         if (fresh.specs[i].name.rfind("scorer.", 0) != 0)
           fresh.values[i] = params.values[params.index(fresh.specs[i].name)];
       params = std::move(fresh);
     }
-    train_set = load_agents(o, Split::train, params.config, o.limit);
+    if (o.candidates == CandidateSource::train)
+      train_set = load_agents(o, Split::train, params.config, o.limit);
   }
   const ModelConfig& c = params.config;
-  val_set = o.scene.empty() ? load_agents(o, Split::val, c, o.val_limit) : train_set;
-  if (o.scene.empty() == false && o.val_limit > 0 && static_cast<int>(val_set.inputs.size()) > o.val_limit)
-    val_set.inputs.resize(o.val_limit);
+  if (!stage1 && o.candidates == CandidateSource::val) {
+    // Both parts from the validation split (a scene file: its windows), block-interleaved.
+    AgentSet all = load_agents(o, Split::val, c, 0);
+    AgentSet fit, held;
+    for (size_t i = 0; i < all.inputs.size(); ++i)
+      ((i / kHoldoutBlock) % 5 == 4 ? held : fit).inputs.push_back(std::move(all.inputs[i]));
+    if (fit.inputs.empty() || held.inputs.empty())
+      fail("--candidates val: the validation split has " + std::to_string(all.inputs.size()) +
+           " windows, too few to hold out every fifth block of " + std::to_string(kHoldoutBlock));
+    train_set.inputs = spread(fit.inputs, o.limit);
+    val_set.inputs = spread(held.inputs, o.val_limit);
+  } else {
+    val_set = o.scene.empty() ? load_agents(o, Split::val, c, o.val_limit) : train_set;
+    if (o.scene.empty() == false && o.val_limit > 0 && static_cast<int>(val_set.inputs.size()) > o.val_limit)
+      val_set.inputs.resize(o.val_limit);
+  }
 
   AdamWConfig ac;
   ac.lr = o.lr;
@@ -503,6 +560,7 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
     log.write({{"event", "resume"}, {"epoch", state.epoch}, {"global_step", state.global_step}});
   } else {
     log.write({{"event", "start"}, {"stage", stage1 ? "denoiser" : "scorer"}, {"options", fingerprint},
+               {"scorer_design", scorer_design_name(c.scorer_design)},
                {"train_agents", train_set.inputs.size()}, {"val_agents", val_set.inputs.size()},
                {"data_scale", c.data_scale}});
   }
@@ -525,9 +583,11 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
   } else {
     const DiceModel frozen = params.to_model();
     const std::string dir = o.out + ".samples";
-    train_cands = draw_candidates(frozen, train_set, o, dir, "train", progress);
-    val_cands = draw_candidates(frozen, val_set, o, dir, "val", progress);
-    sgraph = std::make_unique<ScorerTrainGraph>(c, o.threads);
+    // Distinct cache names per source: the chunks' keys do not say which agents they hold.
+    const bool from_val = o.candidates == CandidateSource::val;
+    train_cands = draw_candidates(frozen, train_set, o, dir, from_val ? "valfit" : "train", progress);
+    val_cands = draw_candidates(frozen, val_set, o, dir, from_val ? "valheld" : "val", progress);
+    sgraph = std::make_unique<ScorerTrainGraph>(c, o.threads, o.scorer_loss);
   }
 
   const double flops_per_agent = training_flops_per_agent(c, train_set, stage1, o.samples);
@@ -608,7 +668,7 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
       state.last_val = validation_loss_denoiser(*dgraph, params, val_set, c, o.seed, o.batch);
       entry["val_loss"] = state.last_val;
     } else {
-      const ScorerValidation v = validate_scorer(*sgraph, params, val_cands, c.lambda, o.batch);
+      const ScorerValidation v = validate_scorer(*sgraph, params, val_cands, o.batch);
       state.last_val = v.loss;
       entry["val_loss"] = v.loss;
       entry["val_rank_corr"] = std::isfinite(v.rank_corr) ? json(v.rank_corr) : json(nullptr);

@@ -11,11 +11,20 @@
 
 #include "core/data/dataset.h"
 #include "core/model/model.h"
+#include "core/train/train_graph.h"
 
 namespace dice {
 
 enum class TrainStage { denoiser, scorer };
 TrainStage parse_stage(const std::string& name);  // "denoiser" | "scorer"
+
+// Where stage 2 draws its candidates: the agents stage 1 trained on, or the validation split's
+// (agents the denoiser never saw, whose samples look like those at test time). With val, the
+// split's windows are cut into blocks of kHoldoutBlock; every fifth block is held out for the
+// scorer's validation and the rest train it, so the two parts share no window.
+enum class CandidateSource { train, val };
+CandidateSource parse_candidate_source(const std::string& name);  // "train" | "val"
+constexpr int kHoldoutBlock = 20;
 
 struct TrainOptions {
   TrainStage stage = TrainStage::denoiser;
@@ -41,6 +50,9 @@ struct TrainOptions {
   int steps = 10;                // DDIM steps used to draw them
   double tau = 0;                // > 0: scorer target temperature τ in metres (else the config's)
   bool scorer_offsets = false;   // stage 2: give the scorer the candidates' offsets from their mean
+  std::string scorer_design;     // stage 2: "paper" | "residual"; empty = the --init model's
+  ScorerLoss scorer_loss = ScorerLoss::ce;
+  CandidateSource candidates = CandidateSource::train;
 };
 
 struct TrainReport {
