@@ -357,6 +357,12 @@ def build_model(args, world):
     net = load_model(args.init).train()
     if not stage1:
         c = net.config
+        if c.scorer_design != "paper":
+            # The modules mirror the residual scorer for inference; this trainer's candidate
+            # cache lacks the agents' histories its constant-velocity features read.
+            raise TrainError(f"{args.init}: scorer_design \"{c.scorer_design}\": python/train.py "
+                             "trains the paper scorer only; train this one with `dice train "
+                             "--stage scorer --scorer-design residual`")
         if args.tau > 0:
             net.config = c = c.copy(tau=args.tau)
         if args.scorer_offsets and not c.scorer_offsets:

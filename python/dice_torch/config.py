@@ -9,6 +9,11 @@ from dataclasses import dataclass, field, fields, replace
 
 INF = math.inf
 
+# The residual scorer's endpoint-density bandwidths as fractions of scorer_scale, and its count
+# of per-candidate scalars (C++: kScorerDensityBandwidths, kScorerScalarFeatures).
+SCORER_DENSITY_BANDWIDTHS = (0.1, 0.2, 0.4)
+SCORER_SCALAR_FEATURES = 2 + len(SCORER_DENSITY_BANDWIDTHS) + 3
+
 
 class ConfigError(ValueError):
     pass
@@ -39,6 +44,8 @@ class ModelConfig:
     # Not in the paper: the scorer's rows also carry each candidate's offset from the mean of
     # the M candidates (docs/model.md). Written only when true, as the C++ does.
     scorer_offsets: bool = False
+    # "paper" (eq. 9) or "residual" (docs/model.md); written only when not "paper".
+    scorer_design: str = "paper"
     H: int = 200
     beta_1: float = 1e-4
     beta_H: float = 0.05
@@ -58,6 +65,8 @@ class ModelConfig:
                            head_widths=[16, 8], scorer_d=32, scorer_heads=2, scorer_ffn=64)
 
     def scorer_input_width(self):
+        if self.scorer_design == "residual":
+            return 6 * self.T_f + SCORER_SCALAR_FEATURES + self.d_context
         return (4 if self.scorer_offsets else 2) * self.T_f + self.d_context
 
     def copy(self, **changes):
@@ -82,6 +91,8 @@ class ModelConfig:
             value = getattr(self, f.name)
             if key == "scorer_offsets" and not value:
                 continue  # absent = the paper's inputs (older files)
+            if key == "scorer_design" and value == "paper":
+                continue  # absent = the paper's scorer (older files)
             yield key, value
 
     @staticmethod
@@ -156,6 +167,15 @@ class ModelConfig:
         c.scorer_scale = get_real("scorer_scale", 0, INF, True, True, "> 0")
         if "scorer_offsets" in j:
             c.scorer_offsets = get_bool("scorer_offsets")
+        if "scorer_design" in j:
+            v = get("scorer_design")
+            if v not in ("paper", "residual"):
+                bad("scorer_design", '"paper" or "residual"')
+            c.scorer_design = v
+            if v == "residual" and c.scorer_offsets:
+                raise ConfigError(f'{source}: model config field "scorer_offsets" applies to the '
+                                  "paper scorer only (the residual design always reads the "
+                                  'offsets); remove it or set scorer_design "paper"')
         c.H = get_int("H", 1)
         c.beta_1 = get_real("beta_1", 0, 1, True, True, "in (0, 1)")
         c.beta_H = get_real("beta_H", 0, 1, True, True, "in (0, 1)")

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-from .config import ModelConfig
+from .config import SCORER_DENSITY_BANDWIDTHS, ModelConfig
 
 LAYERNORM_EPS = 1e-5
 
@@ -227,17 +227,47 @@ def schedule_beta(c: ModelConfig, eta):
 
 # ---- scorers: one class per architecture, chosen from the config by `scorer_architecture`.
 
-def scorer_input_rows(c: ModelConfig, traj, context):
-    """[τ̂_j/scale, (τ̂_j − mean τ̂)/scale if scorer_offsets, C] per candidate, in float as the
-    C++ `scorer_input_rows`. traj [B, M, T_f, 2] metres, context [B, d_c] → [B, M, width]."""
+def scorer_input_rows(c: ModelConfig, traj, context, history=None):
+    """The scorer's rows per candidate, in float as the C++ `scorer_input_rows`. Paper:
+    [τ̂_j/scale, (τ̂_j − mean τ̂)/scale if scorer_offsets, C]. Residual: [τ̂_j, τ̂_j − mean τ̂,
+    τ̂_j − CV] / scale, the set scalars (mean ADE and endpoint distance to the others, endpoint
+    densities), the CV scalars (ADE, FDE to CV, CV travel), C. traj [B, M, T_f, 2] metres,
+    context [B, d_c], history [B, T_p, 2] displacements (metres; residual only) → [B, M, width]."""
     B, M = traj.shape[:2]
+    T = c.T_f
     flat = traj.reshape(B, M, -1)
     inv = torch.tensor(1.0 / c.scorer_scale, dtype=torch.float32).to(flat.dtype)
+    residual = c.scorer_design == "residual"
     parts = [flat * inv]
-    if c.scorer_offsets:
+    if c.scorer_offsets or residual:
         # Sum in candidate order then divide by M in float: the C++ rounding.
         mean = flat.sum(dim=1, keepdim=True) / float(M)
         parts.append((flat - mean) * inv)
+    if residual:
+        if history is None:
+            raise ValueError("the residual scorer reads the agent's history (constant-velocity "
+                             "features); none was given")
+        v = history[:, -1, :].to(flat.dtype)                                # [B, 2]
+        steps = torch.arange(1, T + 1, dtype=flat.dtype, device=flat.device)
+        cv = steps[None, :, None] * v[:, None, :]                          # [B, T, 2]
+        to_cv = traj - cv[:, None]
+        parts.append(to_cv.reshape(B, M, -1) * inv)
+        d = torch.sqrt(((traj[:, :, None] - traj[:, None, :]) ** 2).sum(-1))  # [B, M, M, T]
+        self_pair = torch.eye(M, dtype=torch.bool, device=flat.device)
+        others = 1.0 / (M - 1) if M > 1 else 0.0
+        ade = (d.sum(-1) / float(T)).masked_fill(self_pair, 0.0)
+        end = d[..., -1]
+        scalars = [ade.sum(-1) * others * inv, end.masked_fill(self_pair, 0.0).sum(-1) * others * inv]
+        for b in SCORER_DENSITY_BANDWIDTHS:
+            h = torch.tensor(b * c.scorer_scale, dtype=torch.float32).to(flat.dtype)
+            k = torch.exp(-0.5 * (end * end) / (h * h)).masked_fill(self_pair, 0.0)
+            scalars.append(k.sum(-1) * others)
+        dcv = torch.sqrt((to_cv ** 2).sum(-1))                             # [B, M, T]
+        scalars.append(dcv.sum(-1) / float(T) * inv)
+        scalars.append(dcv[..., -1] * inv)
+        travel = torch.sqrt((v ** 2).sum(-1)) * float(T) * inv             # [B]
+        scalars.append(travel[:, None].expand(B, M))
+        parts.append(torch.stack(scalars, dim=-1))
     parts.append(context[:, None, :].expand(B, M, context.shape[-1]))
     return torch.cat(parts, dim=-1)
 
@@ -270,22 +300,44 @@ class AttentionScorer(nn.Module):
         self.down = nn.Linear(c.scorer_d, 1)
         self.drop = nn.Dropout(c.dropout)
 
-    def forward(self, traj, context):
-        """traj [B, M, T_f, 2] agent-frame positions (metres) → raw scores [B, M]."""
+    def forward(self, traj, context, history=None):
+        """traj [B, M, T_f, 2] agent-frame positions (metres) → raw scores [B, M]. The paper's
+        scorer reads no history."""
         a = self.attn(scorer_input_rows(self.config, traj, context))
         # Dropout inside the MLP and on its output; A itself is the residual (C++ train graph).
         h = a + self.drop(self.mlp[2](self.drop(self.mlp[1](self.mlp[0](a)))))
         return self.down(h)[..., 0]
 
 
-SCORER_ARCHITECTURES = {AttentionScorer.architecture: AttentionScorer}
+class ResidualScorer(nn.Module):
+    """The residual scorer (docs/model.md): embed each row, one pre-LN transformer block over the
+    M rows, LayerNorm, a linear head. Each row reaches its score through the residual path."""
+
+    architecture = "residual"
+
+    def __init__(self, c: ModelConfig):
+        super().__init__()
+        self.config = c
+        self.embed = nn.Linear(c.scorer_input_width(), c.scorer_d)
+        self.block = PreLNBlock(c.scorer_d, c.scorer_heads, c.scorer_ffn, c.dropout, "attn")
+        self.norm = nn.LayerNorm(c.scorer_d, eps=LAYERNORM_EPS)
+        self.head = nn.Linear(c.scorer_d, 1)
+
+    def forward(self, traj, context, history=None):
+        """traj [B, M, T_f, 2] metres, context [B, d_c], history [B, T_p, 2] → scores [B, M]."""
+        x = self.embed(scorer_input_rows(self.config, traj, context, history))
+        return self.head(self.norm(self.block(x)))[..., 0]
+
+
+SCORER_ARCHITECTURES = {AttentionScorer.architecture: AttentionScorer,
+                        ResidualScorer.architecture: ResidualScorer}
 
 
 def scorer_architecture(c: ModelConfig):
-    """Which scorer class a config asks for. Today every dice config is the attention scorer
-    (`scorer_offsets` only widens its input rows); a new architecture adds a config field on
-    both sides, is chosen here and registered in SCORER_ARCHITECTURES."""
-    return AttentionScorer.architecture
+    """Which scorer class a config asks for: `scorer_design` "paper" is the attention scorer of
+    eq. 9 (`scorer_offsets` only widens its rows), "residual" the residual one."""
+    return ResidualScorer.architecture if c.scorer_design == "residual" else \
+        AttentionScorer.architecture
 
 
 class DiceNet(nn.Module):

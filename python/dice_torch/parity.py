@@ -112,7 +112,7 @@ def check_trace(net, trace, scene_path=None, index=None, tol=None, log=print, sc
     local = P.model_units_to_local(np.array(trace["samples"]["y0"], np.float32), c.data_scale)
     record("samples.local", _rel(local, local_c), 1e-6)
     record("samples.world", _rel(P.local_to_world(local_c, frame), trace["samples"]["world"]), 1e-6)
-    scores = P.score(net, local_c, ctx)
+    scores = P.score(net, local_c, ctx, model_input["x"])
     record("scores", _rel(scores, trace["scores"]), tol.get("scores", 5e-5))
 
     # Selection and metrics from the C++ scores, so a near-tie cannot flip an order.

@@ -26,11 +26,15 @@ def denoise(net, y, eta, context):
 
 
 @torch.no_grad()
-def score(net, local, context):
+def score(net, local, context, history=None):
+    """Raw scores of M candidates local [M, T_f, 2]; history [T_p, 2] (the model input's x,
+    metres) feeds the residual scorer's constant-velocity features."""
     dev = next(net.parameters()).device
     traj = torch.as_tensor(np.asarray(local, np.float32), device=dev)[None]
     ctx = torch.as_tensor(np.asarray(context, np.float32), device=dev)[None]
-    return net.scorer(traj, ctx)[0].cpu().numpy()
+    hist = None if history is None else \
+        torch.as_tensor(np.asarray(history, np.float32), device=dev)[None]
+    return net.scorer(traj, ctx, hist)[0].cpu().numpy()
 
 
 def model_units_to_local(y, scale):
@@ -69,7 +73,7 @@ def predict(net, sample, M=100, steps=10, sampler="ddim", eta_ddim=0.0, seed=0, 
     y0, trace = run_sampler(Schedule.of(c), lambda y, eta: denoise(net, y, eta, context), M,
                             c.T_f, sampler, gamma, eta_ddim, seed)
     local = model_units_to_local(y0, c.data_scale)
-    scores = score(net, local, context)
+    scores = score(net, local, context, model_input["x"])
     kept, decisions = run_selection(local, scores, K, selector, omega, distance, cluster_radius,
                                     select_seed)
     out = {"frame": frame, "context": context, "steps": trace, "y0": y0, "local": local,

@@ -1,8 +1,9 @@
 """CTest: the PyTorch modules reproduce `dice predict` traces of the C++ build.
 
 usage: test_parity.py DICE_BINARY SOURCE_DIR WORK_DIR
-Cases: the bundled tiny and ETH models on the bundled pedestrian scene; a map model (random
-weights, use_map and scorer_offsets) on a `dice synth --kind road` scene with lanes; DDIM,
+Cases: the bundled tiny and ETH models on the bundled pedestrian scene; a residual-scorer model
+(random weights) on the same scene; a map model (random weights, use_map and scorer_offsets) on
+a `dice synth --kind road` scene with lanes; DDIM,
 DDPM and DDIM with eta_ddim > 0; NMS, clustering and random selection.
 """
 import json
@@ -45,6 +46,14 @@ def main():
         json.dump(base, f)
     map_model = os.path.join(work, "map.safetensors")
     run([dice, "model", "init", "--config", config_path, "--seed", "7", "--out", map_model])
+    # The residual scorer (scorer_design "residual"), tiny widths, random weights.
+    residual_cfg = dict(base, name="dice-residual-test", use_map=False, scorer_design="residual")
+    del residual_cfg["scorer_offsets"]
+    residual_path = os.path.join(work, "residual_config.json")
+    with open(residual_path, "w") as f:
+        json.dump(residual_cfg, f)
+    residual_model = os.path.join(work, "residual.safetensors")
+    run([dice, "model", "init", "--config", residual_path, "--seed", "8", "--out", residual_model])
     road = os.path.join(work, "road.json")
     run([dice, "synth", "--kind", "road", "--seed", "3", "--out", road])
 
@@ -63,6 +72,8 @@ def main():
         ("map + offsets, DDIM 20, eta_ddim 1", map_model, road, 2,
          ["--samples", "20", "--steps", "20", "--eta-ddim", "1", "--k", "8", "--omega", "2.0",
           "--distance", "ade"]),
+        ("residual scorer, DDIM 10", residual_model, pedestrians, 4,
+         ["--samples", "24", "--steps", "10", "--k", "8", "--omega", "1.0"]),
         ("map + offsets, DDPM 100", map_model, road, 6,
          ["--samples", "8", "--sampler", "ddpm", "--steps", "100", "--k", "3", "--omega", "1.0"]),
     ]
