@@ -269,8 +269,9 @@ TEST_CASE("scorer_design: absent reads as paper, residual round-trips, bad value
   REQUIRE(with("\"scorer_design\": 1").find("\"scorer_design\"") != std::string::npos);
   REQUIRE(with("\"scorer_design\": \"residual\", \"scorer_offsets\": true")
               .find("\"scorer_offsets\" applies to the paper scorer only") != std::string::npos);
-  REQUIRE(error_of([] { parse_scorer_design("x", "--scorer-design"); })
-              .find("--scorer-design: expected \"paper\" or \"residual\"") == 0);
+  REQUIRE(error_of([] {
+            parse_scorer_design("x", "--scorer-design");
+          }).find("--scorer-design: expected \"paper\" or \"residual\"") == 0);
 }
 
 TEST_CASE("residual scorer inputs: positions, offsets, CV offsets, set and CV scalars, C") {
@@ -465,8 +466,8 @@ TEST_CASE("score gives one raw score per candidate, permutation-equivariant") {
     model.score(traj.data(), M, ctx.data(), s4.data());
     REQUIRE(s4 == s);
   } else {
-    REQUIRE(error_of([&] { model.score(traj.data(), M, ctx.data(), s.data()); })
-                .find("history") != std::string::npos);
+    REQUIRE(error_of([&] { model.score(traj.data(), M, ctx.data(), s.data()); }).find("history") !=
+            std::string::npos);
     // The CV features make the history matter.
     const auto other = randn(c.T_p * 2, 23, 0.5f);
     std::vector<float> s2(M);

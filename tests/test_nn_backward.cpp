@@ -159,12 +159,11 @@ TEST_CASE("softmax cross-entropy backward matches finite differences", "[grad]")
   REQUIRE(max_rel_error(loss, {{"logits", &z, dz}}) < kTol);
 }
 
-TEST_CASE("pairwise rank (RankNet) loss: value and backward against finite differences",
-          "[grad]") {
+TEST_CASE("pairwise rank (RankNet) loss: value and backward against finite differences", "[grad]") {
   const int G = 3, C = 6;
   Vec z = randv(G * C, 12, 3.0);
   Vec psi = randv(G * C, 13);
-  psi[2] = psi[4];  // a tie: that pair is skipped
+  psi[2] = psi[4];                                   // a tie: that pair is skipped
   for (int c = 0; c < C; ++c) psi[2 * C + c] = 1.0;  // a group of ties only: no pairs, loss 0
   // Value: the first group by hand.
   double want = 0;

@@ -140,8 +140,10 @@ TEST_CASE("stage 2 trains the residual scorer with the rank loss on val-split ca
   // The frozen stage-1 tensors are the init's, bit for bit.
   const TensorFile init = read_safetensors("train_stage1_for_residual.safetensors");
   for (const auto& [name, t] : m.weights().tensors)
-    if (name.rfind("scorer.", 0) != 0) REQUIRE(t.data == init.tensors.at(name).data);
-    else REQUIRE(!init.tensors.count(name));  // a fresh residual scorer, none of eq. 9's tensors
+    if (name.rfind("scorer.", 0) != 0)
+      REQUIRE(t.data == init.tensors.at(name).data);
+    else
+      REQUIRE(!init.tensors.count(name));  // a fresh residual scorer, none of eq. 9's tensors
 
   // The log: every fifth block of windows held out, validation ρ recorded.
   std::ifstream log("train_residual.safetensors.log.jsonl");

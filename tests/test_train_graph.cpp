@@ -400,7 +400,8 @@ ScorerBatch cv_world(const ModelConfig& c, int B, int M, uint64_t stream) {
   const auto scatter = randn(static_cast<size_t>(B) * M * T * 2, stream + 3);
   const auto spread = randn(static_cast<size_t>(B) * M, stream + 4);
   for (int b = 0; b < B; ++b) {
-    const float vx = s.history[(b * c.T_p + c.T_p - 1) * 2], vy = s.history[(b * c.T_p + c.T_p - 1) * 2 + 1];
+    const float vx = s.history[(b * c.T_p + c.T_p - 1) * 2],
+                vy = s.history[(b * c.T_p + c.T_p - 1) * 2 + 1];
     std::vector<float> truth(T * 2);
     for (int t = 0; t < T; ++t) {
       truth[t * 2] = (t + 1) * vx + noise[(b * T + t) * 2];
@@ -455,8 +456,8 @@ TEST_CASE("the residual scorer learns to rank held-out agents (CE and rank losse
   }
   const double last = graph.forward(params, held_out);
   const double rho_after = mean_spearman(graph.last_scores(), held_out);
-  WARN("residual scorer, " << scorer_loss_name(loss) << ": held-out loss " << first << " → "
-                           << last << ", Spearman ρ " << rho_before << " → " << rho_after);
+  WARN("residual scorer, " << scorer_loss_name(loss) << ": held-out loss " << first << " → " << last
+                           << ", Spearman ρ " << rho_before << " → " << rho_after);
   REQUIRE(last < 0.9 * first);
   REQUIRE(rho_after > 0.5);
   REQUIRE(rho_after > rho_before + 0.3);

@@ -83,6 +83,9 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
     sbatch.traj.resize(static_cast<size_t>(B) * M * T * 2);
     normal_fill(sbatch.traj.data(), sbatch.traj.size(), 8, 0);
     sbatch.target.assign(static_cast<size_t>(B) * M, 1.0f / M);
+    // The residual scorer reads the history (its constant-velocity features).
+    for (int b = 0; b < B; ++b)
+      sbatch.history.insert(sbatch.history.end(), input.x.data(), input.x.data() + c.T_p * 2);
   }
   // Only the graph of the stage timed: each sizes its workspaces for the whole model.
   std::unique_ptr<DenoiserTrainGraph> dgraph;

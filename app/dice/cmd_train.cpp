@@ -33,11 +33,18 @@ int cmd_train(const Tokens& tokens) {
       {"val-limit", true, "validation agents (default 1000)"},
       {"samples", true, "stage 2: M candidates per agent (default 100)"},
       {"steps", true, "stage 2: DDIM steps to draw them (default 10)"},
-      {"scorer-offsets", false, "stage 2: also feed the scorer each candidate's offset from the mean (not in the paper)"},
-      {"tau", true, "stage 2: target softmax(-psi/tau) temperature in metres (default: the config's, 1)"},
-      {"scorer-design", true, "stage 2: paper (eq. 9) | residual (docs/model.md); default: the --init model's"},
-      {"scorer-loss", true, "stage 2: ce (softmax(-psi/tau) target, the paper) | rank (pairwise RankNet); default ce"},
-      {"candidates", true, "stage 2: train | val: draw the candidates for the training split's agents, or for the validation split's (agents stage 1 never saw; every fifth block of 20 windows held out); default train"},
+      {"scorer-offsets", false,
+       "stage 2: also feed the scorer each candidate's offset from the mean (not in the paper)"},
+      {"tau", true,
+       "stage 2: target softmax(-psi/tau) temperature in metres (default: the config's, 1)"},
+      {"scorer-design", true,
+       "stage 2: paper (eq. 9) | residual (docs/model.md); default: the --init model's"},
+      {"scorer-loss", true,
+       "stage 2: ce (softmax(-psi/tau) target, the paper) | rank (pairwise RankNet); default ce"},
+      {"candidates", true,
+       "stage 2: train | val: draw the candidates for the training split's agents, or for the "
+       "validation split's (agents stage 1 never saw; every fifth block of 20 windows held out); "
+       "default train"},
       {"help", false, "this text"}};
   Args args("train", tokens, flags);
   if (args.has("help")) {

@@ -356,8 +356,9 @@ void scorer_input_rows(const ModelConfig& c, const float* traj, int M, const flo
   const int T = c.T_f, T2 = 2 * T, in = scorer_input_width(c);
   const bool residual = c.scorer_design == ScorerDesign::residual;
   if (residual && !history)
-    fail("scorer inputs: the residual scorer reads the agent's history (constant-velocity "
-         "features); none was given");
+    fail(
+        "scorer inputs: the residual scorer reads the agent's history (constant-velocity "
+        "features); none was given");
   const float inv = static_cast<float>(1.0 / c.scorer_scale);
   const bool offsets = residual || c.scorer_offsets;
   std::vector<float> mean(offsets ? T2 : 0, 0.f);
@@ -592,8 +593,8 @@ namespace {
 // x + MHA(LN1 x, kv) then x + FFN(LN2 x), in place on x (B·Tq rows of d).
 // cache (may be null) keeps the attention weights for a caller that shows them.
 void pre_ln_block(float* x, const float* kv, const uint8_t* mask, int B, int Tq, int Tk, int d,
-                  int heads, int f, const Network& m, const std::string& p,
-                  const std::string& attn, MhaCache* cache = nullptr) {
+                  int heads, int f, const Network& m, const std::string& p, const std::string& attn,
+                  MhaCache* cache = nullptr) {
   const size_t nq = static_cast<size_t>(B) * Tq;
   std::vector<float> ln(nq * d), delta(nq * d);
   layernorm_forward(ln.data(), nullptr, nullptr, x, m.p(p + ".norm1.weight"),

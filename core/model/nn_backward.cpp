@@ -583,8 +583,8 @@ void add_rows_backward(S* dtable, const S* dx, int G, int rows, int offset, int 
   template void dropout_backward<S>(S*, const S*, const uint8_t*, size_t, double);                 \
   template double softmax_cross_entropy_forward<S>(S*, const S*, const S*, int, int);              \
   template void softmax_cross_entropy_backward<S>(S*, const S*, const S*, double, int, int);       \
-  template double pairwise_rank_forward<S>(const S*, const S*, int, int);                         \
-  template void pairwise_rank_backward<S>(S*, const S*, const S*, double, int, int);              \
+  template double pairwise_rank_forward<S>(const S*, const S*, int, int);                          \
+  template void pairwise_rank_backward<S>(S*, const S*, const S*, double, int, int);               \
   template void attention_forward<S>(S*, int, S*, const uint8_t*, double, const S*, int, const S*, \
                                      int, const S*, int, const uint8_t*, int, int, int, int, int); \
   template void attention_backward<S>(S*, int, S*, int, S*, int, const S*, int, const S*,          \

@@ -509,8 +509,9 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
     if (!o.scorer_design.empty())
       wanted.scorer_design = parse_scorer_design(o.scorer_design, "--scorer-design");
     if (o.scorer_offsets && wanted.scorer_design == ScorerDesign::residual)
-      fail("--scorer-offsets: applies to the paper scorer only (the residual design always reads "
-           "the offsets)");
+      fail(
+          "--scorer-offsets: applies to the paper scorer only (the residual design always reads "
+          "the offsets)");
     if (wanted.scorer_design == ScorerDesign::residual) wanted.scorer_offsets = false;
     if (o.scorer_offsets) wanted.scorer_offsets = true;
     if (wanted.scorer_design != params.config.scorer_design ||
@@ -539,7 +540,8 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
     val_set.inputs = spread(held.inputs, o.val_limit);
   } else {
     val_set = o.scene.empty() ? load_agents(o, Split::val, c, o.val_limit) : train_set;
-    if (o.scene.empty() == false && o.val_limit > 0 && static_cast<int>(val_set.inputs.size()) > o.val_limit)
+    if (o.scene.empty() == false && o.val_limit > 0 &&
+        static_cast<int>(val_set.inputs.size()) > o.val_limit)
       val_set.inputs.resize(o.val_limit);
   }
 
@@ -559,9 +561,12 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
     state = load_checkpoint(ckpt, params, opt, fingerprint, epochs, steps_per_epoch);
     log.write({{"event", "resume"}, {"epoch", state.epoch}, {"global_step", state.global_step}});
   } else {
-    log.write({{"event", "start"}, {"stage", stage1 ? "denoiser" : "scorer"}, {"options", fingerprint},
+    log.write({{"event", "start"},
+               {"stage", stage1 ? "denoiser" : "scorer"},
+               {"options", fingerprint},
                {"scorer_design", scorer_design_name(c.scorer_design)},
-               {"train_agents", train_set.inputs.size()}, {"val_agents", val_set.inputs.size()},
+               {"train_agents", train_set.inputs.size()},
+               {"val_agents", val_set.inputs.size()},
                {"data_scale", c.data_scale}});
   }
 
@@ -585,7 +590,8 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
     const std::string dir = o.out + ".samples";
     // Distinct cache names per source: the chunks' keys do not say which agents they hold.
     const bool from_val = o.candidates == CandidateSource::val;
-    train_cands = draw_candidates(frozen, train_set, o, dir, from_val ? "valfit" : "train", progress);
+    train_cands =
+        draw_candidates(frozen, train_set, o, dir, from_val ? "valfit" : "train", progress);
     val_cands = draw_candidates(frozen, val_set, o, dir, from_val ? "valheld" : "val", progress);
     sgraph = std::make_unique<ScorerTrainGraph>(c, o.threads, o.scorer_loss);
   }

@@ -614,11 +614,11 @@ struct ScorerSlice {
     ensure(row_scratch, static_cast<size_t>(M) * in);
     for (int b = 0; b < Bs; ++b) {
       const size_t first = static_cast<size_t>(b0 + b) * M;
-      scorer_input_rows(c, batch.traj.data() + first * 2 * T, M,
-                        batch.context.data() + static_cast<size_t>(b0 + b) * dc,
-                        residual ? batch.history.data() + static_cast<size_t>(b0 + b) * c.T_p * 2
-                                 : nullptr,
-                        row_scratch.data());
+      scorer_input_rows(
+          c, batch.traj.data() + first * 2 * T, M,
+          batch.context.data() + static_cast<size_t>(b0 + b) * dc,
+          residual ? batch.history.data() + static_cast<size_t>(b0 + b) * c.T_p * 2 : nullptr,
+          row_scratch.data());
       std::copy(row_scratch.data(), row_scratch.data() + static_cast<size_t>(M) * in,
                 rows.data() + static_cast<size_t>(b) * M * in);
       for (int j = 0; j < M; ++j) {
@@ -632,7 +632,8 @@ struct ScorerSlice {
       forward_residual(c, ix, P, p, rng);
     else
       forward_paper(c, ix, P, p, rng);
-    if (loss == ScorerLoss::rank) return grad::pairwise_rank_forward(score.data(), psi.data(), Bs, M);
+    if (loss == ScorerLoss::rank)
+      return grad::pairwise_rank_forward(score.data(), psi.data(), Bs, M);
     return grad::softmax_cross_entropy_forward(ensure(score_probs, R), score.data(), target.data(),
                                                Bs, M);
   }

@@ -80,7 +80,8 @@ struct ScorerBatch {
 // softmax(−ψ/τ) (eq. 13), or RankNet over the ψ-ordered pairs of each agent's candidates.
 enum class ScorerLoss { ce, rank };
 const char* scorer_loss_name(ScorerLoss l);
-ScorerLoss parse_scorer_loss(const std::string& name);  // "ce" | "rank", else Error naming --scorer-loss
+ScorerLoss parse_scorer_loss(
+    const std::string& name);  // "ce" | "rank", else Error naming --scorer-loss
 
 class ScorerTrainGraph {
  public:
