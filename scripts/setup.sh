@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# Installs the Debian 12 packages dice builds with. Safe to run again: apt-get skips what is there.
+# Installs the Debian 12 packages dice builds and tests with (xdotool and imagemagick: the
+# real-input GUI test types, clicks and takes screenshots under Xvfb). Safe to run again:
+# apt-get skips what is there.
 set -euo pipefail
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 PACKAGES=(cmake ninja-build g++ pkg-config
   libeigen3-dev nlohmann-json3-dev catch2
   libopencv-dev libimgui-dev libglfw3-dev libosmesa6-dev libstb-dev
-  xvfb xauth fonts-dejavu-core
+  xvfb xauth fonts-dejavu-core xdotool imagemagick
   clang-14 libclang-rt-14-dev libomp-14-dev
   python3-torch python3-numpy)
 missing=()

@@ -267,6 +267,20 @@ p = wait_for(lambda p: idle(p) and p["state"]["source"]["index"] == worst,
              f"the listed window {worst} to open")
 screenshot("failures")
 
+# 6b. A whole-split evaluation shows its ETA and stops on Cancel, listing what it finished.
+step_name = "cancel an evaluation"
+type_into("failures.limit", "0", where=0.2)
+click("failures.evaluate")
+p = wait_for(lambda p: "failures.cancel" in p["widgets"] and p["status"]["evaluation_done"] >= 2,
+             "the evaluation to start")
+click("failures.cancel")
+p = wait_for(lambda p: not p["status"]["evaluating"], "Cancel to stop the evaluation", timeout=60)
+done = p["status"]["evaluated_agents"]
+if not 0 < done < p["status"]["windows"]:
+    fail(f"after Cancel {done} of {p['status']['windows']} agents are listed")
+if p["status"]["messages"]:
+    fail(f"Cancel gave a problem message: {p['status']['messages']}")
+
 # 7. Idle: with nothing to do the viewer sleeps. CPU time from /proc/PID/stat over 5 s.
 step_name = "idle"
 xdo("mousemove", 5, H - 5)

@@ -18,10 +18,12 @@ export LSAN_OPTIONS="${LSAN_OPTIONS:+$LSAN_OPTIONS:}suppressions=$src/tests/lsan
 export ASAN_OPTIONS="${ASAN_OPTIONS:+$ASAN_OPTIONS:}detect_leaks=0"
 script="step 3; toggle x0; toggle ghost; follow 5; screenshot $out/steps.png;
 step selected; panel scorer; replay 12; screenshot $out/scorer.png;
-replay off; hide scorer; evaluate limit 6; screenshot $out/failures.png;
+replay off; highlight 3; density endpoints; colour-scale robust; screenshot $out/attention.png;
+density off; highlight off; colour-scale rank; hide scorer; evaluate limit 6; screenshot $out/failures.png;
 compare-set steps 5; compare-set omega 2; compare on; step 3; screenshot $out/compare.png;
 export png $out/compare_view.png; compare off; step selected;
 export png $out/view.png; export svg $out/view.svg; export panel $out/panel.png; export trace $out/trace.json;
+export video $out/timeline.avi;
 edit-point 3 17.0 8.5; add-neighbour 12 3 15 6; remove-neighbour 6; step selected; screenshot $out/edited.png;
 export panel $out/edited_panel.png;
 save-state $out/state.json; load-state $out/state.json; reset-scene; quit"
@@ -32,10 +34,10 @@ if [ $status -ne 0 ]; then
   echo "FAIL: dice-view exited with $status"
   exit 1
 fi
-for shot in steps scorer failures compare edited; do
+for shot in steps scorer attention failures compare edited; do
   "$check" "$out/$shot.png" 1200 800 || exit 1
 done
-for f in view.svg trace.json state.json compare_view.png; do
+for f in view.svg trace.json state.json compare_view.png timeline.avi; do
   [ -s "$out/$f" ] || { echo "FAIL: $out/$f was not written"; exit 1; }
 done
 # The viewer's panel export and `dice render` share one renderer: the same bytes.
@@ -43,6 +45,12 @@ done
   --index 0 --samples 100 --steps 10 --sampler ddim --seed 0 --k 20 --select nms --omega 1 \
   --layout panel --view world --out "$out/panel_cli.png" >/dev/null || exit 1
 cmp "$out/panel.png" "$out/panel_cli.png" || { echo "FAIL: panel export differs from dice render"; exit 1; }
+# The viewer's video export is `dice render --layout video` of the same prediction (the script
+# toggled x̂0 on, so the per-step frames show x̂0).
+"$dice" render --model "$src/assets/models/tiny.safetensors" --scene "$src/assets/scenes/pedestrians.json" \
+  --index 0 --samples 100 --steps 10 --sampler ddim --seed 0 --k 20 --select nms --omega 1 \
+  --layout video --view world --x0 --out "$out/timeline_cli.avi" >/dev/null || exit 1
+cmp "$out/timeline.avi" "$out/timeline_cli.avi" || { echo "FAIL: video export differs from dice render"; exit 1; }
 # An edited window (history point moved, neighbour added and removed) is exported as a scene
 # file beside the figure; `dice render` on that scene draws the same bytes.
 [ -s "$out/edited_panel.scene.json" ] || { echo "FAIL: the edited scene was not written"; exit 1; }
@@ -51,6 +59,19 @@ cmp "$out/panel.png" "$out/panel_cli.png" || { echo "FAIL: panel export differs 
   --layout panel --view world --out "$out/edited_cli.png" >/dev/null || exit 1
 cmp "$out/edited_panel.png" "$out/edited_cli.png" || { echo "FAIL: edited panel differs from dice render"; exit 1; }
 cmp -s "$out/edited_panel.png" "$out/panel.png" && { echo "FAIL: the edit did not change the prediction"; exit 1; }
+# The saved state records the model, the scene, the window and the edits: --state alone
+# reopens the edited window (the same panel bytes), and a failed Open keeps what is shown.
+xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --state "$out/state.json" --window-size 1200x800 \
+  --script "export panel $out/restored_panel.png; open-scene $out/missing.json;
+            save-state $out/after_failed_open.json; quit"
+status=$?
+[ $status -eq 0 ] || { echo "FAIL: dice-view --state exited with $status"; exit 1; }
+cmp "$out/edited_panel.png" "$out/restored_panel.png" ||
+  { echo "FAIL: --state alone did not reopen the edited window"; exit 1; }
+grep -q '"scene": ".*pedestrians.json"' "$out/after_failed_open.json" ||
+  { echo "FAIL: a failed Open changed the recorded source"; exit 1; }
+grep -q '"edited_scene"' "$out/after_failed_open.json" ||
+  { echo "FAIL: a failed Open dropped the edits"; exit 1; }
 # A broken scene must open as a message in the window, not crash.
 printf '{"version": 1, "agents": [' > "$out/broken.json"
 xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \

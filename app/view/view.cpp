@@ -456,6 +456,7 @@ void View::write_probe() {
                  {"predicting", worker_.busy() || worker_b_.busy()},
                  {"evaluating", evaluating()},
                  {"evaluated_agents", eval_result_ ? eval_result_->agents : 0},
+                 {"evaluation_done", eval_.done.load()},
                  {"windows", windows_.size()},
                  {"M", prediction_ ? prediction_->options.M : 0},
                  {"K", prediction_ ? static_cast<int>(prediction_->selection.kept.size()) : 0},

@@ -81,6 +81,16 @@ struct CanvasDrawing {
   double fitted_pixels_per_metre = 1;
 };
 
+// The picked candidate's scorer attention over the M candidates (one head or the mean).
+struct AttentionOverlay {
+  int from = -1;               // the query candidate; −1: nothing to draw
+  int head = -1;               // −1: mean of heads
+  std::vector<float> weights;  // M, summing to 1
+};
+// Row `from` of a heads × M × M attention tensor: one head's, or the mean of all (head −1).
+std::vector<float> attention_row(const std::vector<float>& attention, int heads, int M, int from,
+                                 int head);
+
 // Timeline positions: trace steps 0 … S−1, then "scored", then "selected".
 int timeline_length(const Prediction& p);
 int scored_position(const Prediction& p);
@@ -92,7 +102,8 @@ std::string position_name(const Prediction& p, int position);
 // replaces the agent caption in the title (side-by-side comparison).
 CanvasDrawing build_canvas(const Prediction& p, const ViewState& state, const render::Rect& area,
                            double page_w, double page_h, int replay, int hover,
-                           const std::string& label = "");
+                           const std::string& label = "",
+                           const AttentionOverlay& attention = AttentionOverlay{});
 
 // Appends `from`'s panels and items to `into` (clip indices follow the panels).
 void append_draw_list(render::DrawList& into, const render::DrawList& from);
@@ -115,7 +126,7 @@ std::vector<std::string> split_script(const std::string& text);
 
 // The `dice render` command that reproduces the view's prediction and step as a panel figure.
 std::string dice_render_command(const Source& source, const Prediction& p, const ViewState& s,
-                                const std::string& out);
+                                const std::string& out, const std::string& layout = "panel");
 
 class View {
  public:
@@ -224,6 +235,11 @@ class View {
   // view_scorer.cpp
   void scorer_panel();
 
+  // view_attention.cpp
+  const std::vector<float>* attention();  // heads × M × M for prediction_, or null
+  AttentionOverlay attention_overlay();
+  void attention_section();
+
   // view_failures.cpp
   void failures_panel();
   void start_evaluation();
@@ -236,6 +252,7 @@ class View {
   void export_view_svg(const std::string& path);
   void export_panel_figure(const std::string& path);
   void export_trace(const std::string& path);
+  void export_video(const std::string& path);  // the timeline, as `dice render --layout video`
   render::DrawList export_list() const;
   Source command_source(const std::string& panel_path) const;  // an edit reads its scene file
 
@@ -290,7 +307,11 @@ class View {
   std::vector<std::pair<std::string, std::array<double, 4>>> probes_;
   std::string probe_written_;
   KnobDrafts drafts_, drafts_b_;
-  Panels shown_panels_;  // last frame's panels: a tab that just opened is brought forward
+  Panels shown_panels_;
+  const Prediction* attention_for_ = nullptr;
+  std::vector<float> attention_;
+  std::string attention_error_;
+  AttentionOverlay attention_overlay_;  // this frame's, for compose_canvases (const)  // last frame's panels: a tab that just opened is brought forward
 
   // Failure finder: dice::evaluate on its own thread.
   struct Evaluation {

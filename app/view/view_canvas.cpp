@@ -26,6 +26,8 @@ Point to_point(const Vec2& v) { return {v.x(), v.y()}; }
 
 // Density contours: a dark blue that reads over viridis and the grey suppressed lines.
 const Color kDensityColour = render::rgb_hex(0x1F3A93);
+// Attention lines: magenta, a hue neither viridis, the truth (orange) nor the history uses.
+const Color kAttentionColour = render::rgb_hex(0xC2185B);
 
 struct Scene2D {  // what the prediction shows besides the samples, in the camera's frame
   Point target;
@@ -159,7 +161,7 @@ class Painter {
 
 CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render::Rect& area,
                            double page_w, double page_h, int replay, int hover,
-                           const std::string& label) {
+                           const std::string& label, const AttentionOverlay& attention) {
   const render::Style& st = render::default_style();
   const render::View frame = render::parse_view(s.camera.frame);
   CanvasDrawing out;
@@ -350,6 +352,32 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   }
   paint.disc(g.target, st.marker_size, st.target, st.history, 1.0);
 
+  // The picked candidate's attention: a line from its endpoint to each candidate it attends to,
+  // width and opacity by weight relative to the strongest, and a ring on each key.
+  const bool show_attention = attention.from >= 0 && attention.from < M &&
+                              static_cast<int>(attention.weights.size()) == M && position >= S;
+  if (show_attention) {
+    // The strongest keys only: a near-uniform query (the paper's scorer at init) would
+    // otherwise draw M lines of one width. Width and opacity relative to the strongest.
+    constexpr int kKeysShown = 8;
+    std::vector<int> keys(M);
+    std::iota(keys.begin(), keys.end(), 0);
+    std::stable_sort(keys.begin(), keys.end(), [&](int a, int b) {
+      return attention.weights[a] > attention.weights[b];
+    });
+    keys.resize(std::min(M, kKeysShown));
+    const float top = attention.weights[keys.front()];
+    const Point from = shown[attention.from].back();
+    for (auto it = keys.rbegin(); it != keys.rend(); ++it) {  // strongest drawn last, on top
+      const int j = *it;
+      const double w = top > 0 ? attention.weights[j] / top : 0;
+      const Point to = shown[j].back();
+      const Color c = kAttentionColour.with_alpha(static_cast<float>(0.3 + 0.65 * w));
+      if (j != attention.from) paint.path({from, to}, 0.6 + 2.6 * w, c);
+      paint.disc(to, 3 + 7 * w, {0, 0, 0, 0}, c, 1.4);
+    }
+  }
+
   // Picked and hovered trajectories go on top with a dark outline so they read on any colour.
   for (int j : {s.highlight, hover}) {
     if (j < 0 || j >= M) continue;
@@ -394,6 +422,12 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
       std::snprintf(label, sizeof label, "density 25/50/75 %% (h %.2f m)", density_bandwidth);
       entries.push_back({render::LegendEntry::Kind::line, kDensityColour, label});
     }
+    if (show_attention) {
+      const std::string head =
+          attention.head < 0 ? "mean of heads" : "head " + std::to_string(attention.head);
+      entries.push_back({render::LegendEntry::Kind::ring, kAttentionColour,
+                         "attention of " + std::to_string(attention.from) + ": top 8 (" + head + ")"});
+    }
     render::draw_legend(list, entries, {v.x + 8, v.y + 8}, st, id);
   }
 
@@ -435,7 +469,8 @@ CanvasDrawing View::compose_canvases(const render::Rect& area, double page_w, do
                                      int hover_a, int hover_b, CanvasDrawing* b) const {
   const int replay = state_.panels.scorer ? replay_ : -1;
   if (!comparing() || !b)
-    return build_canvas(*prediction_, state_, area, page_w, page_h, replay, hover_a);
+    return build_canvas(*prediction_, state_, area, page_w, page_h, replay, hover_a, "",
+                        attention_overlay_);
   const double half = std::floor(area.w / 2);
   const render::Rect left{area.x, area.y, half, area.h};
   const render::Rect right{area.x + half, area.y, area.w - half, area.h};
@@ -473,7 +508,8 @@ CanvasDrawing View::compose_canvases(const render::Rect& area, double page_w, do
     s->camera.centre_y = centre_y;
     s->camera.pixels_per_metre = ppm;
   }
-  CanvasDrawing a = build_canvas(*prediction_, sa, left, page_w, page_h, replay, hover_a, label_a);
+  CanvasDrawing a =
+      build_canvas(*prediction_, sa, left, page_w, page_h, replay, hover_a, label_a, attention_overlay_);
   *b = build_canvas(*prediction_b_, sb, right, page_w, page_h, -1, hover_b, label_b);
   a.fitted_centre = b->fitted_centre = {centre_x, centre_y};
   a.fitted_pixels_per_metre = b->fitted_pixels_per_metre = ppm;
@@ -551,6 +587,7 @@ void View::canvas_panel(const render::Rect& area) {
   const ImGuiIO& io = ImGui::GetIO();
   try {
     canvas_b_ = CanvasDrawing{};
+    attention_overlay_ = attention_overlay();
     canvas_ = compose_canvases(area, io.DisplaySize.x, io.DisplaySize.y,
                                hover_ >= 0 ? hover_ : mouse_hover_, mouse_hover_b_, &canvas_b_);
     canvas_ready_ = true;
@@ -623,22 +660,25 @@ void View::canvas_panel(const render::Rect& area) {
         }
       }
     } else if (neighbour >= 0) {
-      ImGui::SetTooltip("agent %lld — click to make it the target",
-                        static_cast<long long>(neighbour));
-      if (ImGui::IsMouseReleased(ImGuiMouseButton_Left) && io.MouseDragMaxDistanceSqr[0] < 16) {
-        const SampleRef here = windows_[source_.index];
-        bool found = false;
-        for (int i = 0; i < static_cast<int>(windows_.size()) && !found; ++i) {
-          const SampleRef& r = windows_[i];
-          if (r.scene == here.scene && r.frame == here.frame &&
-              scenes_[r.scene].agents[r.agent].id == neighbour) {
-            open_window(i);
-            found = true;
-          }
-        }
-        if (!found)
-          report("agent " + std::to_string(neighbour) + " has no complete history window at " +
-                 "frame " + std::to_string(here.frame));
+      // Only a neighbour with a complete history window at this frame can be the target.
+      const SampleRef here = windows_[source_.index];
+      int window = -1;
+      for (int i = 0; i < static_cast<int>(windows_.size()) && window < 0; ++i) {
+        const SampleRef& r = windows_[i];
+        if (r.scene == here.scene && r.frame == here.frame &&
+            scenes_[r.scene].agents[r.agent].id == neighbour)
+          window = i;
+      }
+      if (edit_scene_ || window < 0) {
+        ImGui::SetTooltip(edit_scene_ ? "agent %lld (an edited window: reset the scene to browse)"
+                                      : "agent %lld — no complete %d-step history at this frame, "
+                                        "so it cannot be the target",
+                          static_cast<long long>(neighbour), spec_.T_p);
+      } else {
+        ImGui::SetTooltip("agent %lld — click to make it the target",
+                          static_cast<long long>(neighbour));
+        if (ImGui::IsMouseReleased(ImGuiMouseButton_Left) && io.MouseDragMaxDistanceSqr[0] < 16)
+          open_window(window);
       }
     } else if (under_mouse >= 0 && in_b) {
       mouse_hover_b_ = under_mouse;

@@ -88,6 +88,9 @@ void View::scorer_panel() {
       ImGui::TextDisabled("step through the candidates in score order");
   }
 
+  if (ImGui::CollapsingHeader("Attention of the picked candidate", ImGuiTreeNodeFlags_DefaultOpen))
+    attention_section();
+
   // Score against ψ.
   const float plot_h = std::max(120.f, ImGui::GetContentRegionAvail().y * 0.38f);
   const ImVec2 origin = ImGui::GetCursorScreenPos();

@@ -117,8 +117,8 @@ void View::timeline_panel() {
   }
   ImGui::Dummy(ImVec2(0, ImGui::GetTextLineHeight() + 8));
   ImGui::TextDisabled(
-      "Space play/pause · ←/→ step · Home/End · ↑/↓ agent · X x̂0 · G ghost · "
-      "F fit");
+      "Space play/pause · ←/→ step · Home/End · ↑/↓ agent · X x̂0 · G ghost · D density · "
+      "F fit · Esc unpick · Ctrl+S save state");
 }
 
 }  // namespace dice::view
