@@ -535,7 +535,9 @@ void View::layout_and_draw_panels() {
   const float left_w = p.open ? std::min(340.f * static_cast<float>(ui_scale), 0.3f * W) : 0;
   const int right_count = p.scorer + p.failures + p.export_panel;
   const float right_w = right_count ? std::min(460.f * static_cast<float>(ui_scale), 0.34f * W) : 0;
-  const float bottom_h = p.timeline ? 122.f * static_cast<float>(ui_scale) : 0;
+  // The timeline is as tall as its rows (they wrap in a narrow window), measured last frame.
+  const float bottom_h =
+      p.timeline ? std::clamp(timeline_height_, 122.f * static_cast<float>(ui_scale), 0.4f * H) : 0;
   const float middle_w = std::max(64.f, W - left_w - right_w);
 
   auto place = [&](float x, float y, float w, float h) {

@@ -308,6 +308,7 @@ class View {
   std::string probe_written_;
   KnobDrafts drafts_, drafts_b_;
   Panels shown_panels_;
+  float timeline_height_ = 0;  // the timeline's content height last frame
   const Prediction* attention_for_ = nullptr;
   std::vector<float> attention_;
   std::string attention_error_;

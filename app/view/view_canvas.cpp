@@ -13,6 +13,7 @@
 
 #include "app/view/view.h"
 #include "render/density.h"
+#include "render/font.h"
 #include "render/style.h"
 
 namespace dice::view {
@@ -210,6 +211,12 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   if (position < S) panel.title += s.x0 ? "  x̂₀" : "  y_η";
   if (position == S + 1 && replay >= 0)
     panel.title += "  NMS replay " + std::to_string(replay) + "/" + std::to_string(M);
+  // A narrow canvas keeps the part that changes with the timeline (the menu bar has the rest).
+  if (render::default_font().text_width(panel.title, st.title_size) > v.w) {
+    panel.title = (label.empty() ? "" : label.substr(0, label.find(" · ")) + " — ") +
+                  position_name(p, position);
+    if (position < S) panel.title += s.x0 ? "  x̂₀" : "  y_η";
+  }
   const int id = list.add_panel(panel);
   out.transform = panel.transform;
   out.viewport = v;

@@ -7,6 +7,7 @@
 #include <filesystem>
 #include <memory>
 
+#include "app/view/imgui_flow.h"
 #include "app/view/view.h"
 #include "render/image_io.h"
 #include "render/svg_backend.h"
@@ -184,34 +185,34 @@ void View::export_panel() {
       report(e.what());
     }
   };
-  if (ImGui::Button("view PNG")) attempt([&] { export_view_png(stem + ".png"); });
-  ImGui::SameLine();
-  if (ImGui::Button("view SVG")) attempt([&] { export_view_svg(stem + ".svg"); });
-  ImGui::SameLine();
-  if (ImGui::Button("panel PNG")) attempt([&] { export_panel_figure(stem + "_panel.png"); });
-  ImGui::SameLine();
-  if (ImGui::Button("panel SVG")) attempt([&] { export_panel_figure(stem + "_panel.svg"); });
-  if (ImGui::Button("timeline video")) attempt([&] { export_video(stem + ".avi"); });
+  // One row of buttons that wraps on a narrow panel.
+  bool first = true;
+  auto button = [&](const char* label) {
+    if (!first) flow(button_width(label));
+    first = false;
+    return ImGui::Button(label);
+  };
+  if (button("view PNG")) attempt([&] { export_view_png(stem + ".png"); });
+  if (button("view SVG")) attempt([&] { export_view_svg(stem + ".svg"); });
+  if (button("panel PNG")) attempt([&] { export_panel_figure(stem + "_panel.png"); });
+  if (button("panel SVG")) attempt([&] { export_panel_figure(stem + "_panel.svg"); });
+  if (button("timeline video")) attempt([&] { export_video(stem + ".avi"); });
   probe("export.video");
-  ImGui::SameLine();
-  if (ImGui::Button("trace JSON")) attempt([&] { export_trace(stem + ".trace.json"); });
-  ImGui::SameLine();
-  if (ImGui::Button("scene JSON"))
+  if (button("trace JSON")) attempt([&] { export_trace(stem + ".trace.json"); });
+  if (button("scene JSON"))
     attempt([&] {
       make_parent_dir(stem + ".scene.json");
       export_scene(stem + ".scene.json");
       last_export_ = "wrote " + stem + ".scene.json (this window as a scene: dice predict --scene FILE --agent " +
                      std::to_string(sample_.agent_id) + ")";
     });
-  ImGui::SameLine();
-  if (ImGui::Button("save view state"))
+  if (button("save view state"))
     attempt([&] {
       make_parent_dir(stem + ".state.json");
       save_state(state_for_saving(), stem + ".state.json");
       last_export_ = "wrote " + stem + ".state.json";
     });
-  ImGui::SameLine();
-  if (ImGui::Button("load view state"))
+  if (button("load view state"))
     attempt([&] {
       apply_loaded_state(load_state(stem + ".state.json"));
       last_export_ = "read " + stem + ".state.json";

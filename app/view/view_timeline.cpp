@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "app/view/imgui_flow.h"
 #include "app/view/view.h"
 
 namespace dice::view {
@@ -65,24 +66,25 @@ void View::timeline_panel() {
   const int S = static_cast<int>(p.sampling.steps.size());
   int pos = position();
 
+  const float scale = static_cast<float>(ui_scale);
   if (ImGui::Button(state_.playing ? "Pause" : "Play")) state_.playing = !state_.playing;
   ImGui::SameLine();
   if (ImGui::ArrowButton("##back", ImGuiDir_Left)) step_by(-1);
   ImGui::SameLine();
   if (ImGui::ArrowButton("##forward", ImGuiDir_Right)) step_by(+1);
-  ImGui::SameLine();
+  flow(checkbox_width("loop"));
   ImGui::Checkbox("loop", &state_.loop);
-  ImGui::SameLine();
-  ImGui::SetNextItemWidth(120 * static_cast<float>(ui_scale));
+  flow(120 * scale + ImGui::CalcTextSize(" steps/s").x);
+  ImGui::SetNextItemWidth(120 * scale);
   float speed = static_cast<float>(state_.speed);
   if (ImGui::SliderFloat("steps/s", &speed, 0.25f, 20.f, "%.2f", ImGuiSliderFlags_Logarithmic))
     state_.speed = speed;
-  ImGui::SameLine();
+  flow(checkbox_width("x̂0 (else y_η)"));
   ImGui::Checkbox("x̂0 (else y_η)", &state_.x0);
-  ImGui::SameLine();
+  flow(checkbox_width("ghost"));
   ImGui::Checkbox("ghost", &state_.ghost);
-  ImGui::SameLine();
-  ImGui::SetNextItemWidth(90 * static_cast<float>(ui_scale));
+  flow(90 * scale + ImGui::CalcTextSize(" follow").x);
+  ImGui::SetNextItemWidth(90 * scale);
   int follow = state_.follow;
   if (ImGui::InputInt("follow", &follow)) state_.follow = std::clamp(follow, -1, p.options.M - 1);
 
@@ -116,9 +118,12 @@ void View::timeline_panel() {
     dl->AddText(ImVec2(left, y + 6), colour, tick.c_str());
   }
   ImGui::Dummy(ImVec2(0, ImGui::GetTextLineHeight() + 8));
-  ImGui::TextDisabled(
+  ImGui::PushStyleColor(ImGuiCol_Text, ImGui::GetStyle().Colors[ImGuiCol_TextDisabled]);
+  ImGui::TextWrapped(
       "Space play/pause · ←/→ step · Home/End · ↑/↓ agent · X x̂0 · G ghost · D density · "
       "F fit · Esc unpick · Ctrl+S save state");
+  ImGui::PopStyleColor();
+  timeline_height_ = ImGui::GetCursorPosY() + ImGui::GetStyle().WindowPadding.y;
 }
 
 }  // namespace dice::view
