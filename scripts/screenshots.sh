@@ -57,6 +57,10 @@ if command -v xvfb-run > /dev/null; then
     compare-model assets/models/tiny-eth.safetensors; compare on; step selected;
     screenshot screenshots/view_compare.png; compare off; toggle edit; edit-point 4 6.8 9.4;
     add-neighbour 2 7 4.5 9.5; step selected; screenshot screenshots/view_edit.png; quit"
+  xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view --index 40 \
+    --window-size 1600x1000 --script "step selected; panel scorer; highlight 3;
+    screenshot screenshots/view_attention.png; highlight off; step 5; density endpoints;
+    colour-scale robust; screenshot screenshots/view_density.png; quit"
 else
   echo "screenshots: xvfb-run not found; the viewer's screenshots were left as they are"
 fi
