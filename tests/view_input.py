@@ -298,6 +298,11 @@ c1, t1 = cpu_seconds(), time.time()
 idle_share = (c1 - c0) / (t1 - t0)
 print(f"idle CPU: {100 * idle_share:.1f} % of one core over {t1 - t0:.1f} s "
       f"(utime+stime from /proc/{proc.pid}/stat)")
+# Not a speed check: a loop that polls and redraws instead of waiting for events keeps a core
+# busy (software GL, well over 90 %); waiting, it wakes a few times in 5 s. Half a core is far
+# from both, on a fast machine or under the sanitizers.
+if idle_share > 0.5:
+    fail(f"idle, the viewer used {100 * idle_share:.0f} % of a core: the loop is not waiting")
 
 # 8. Quit with Ctrl+Q; the state written on exit records what was open.
 step_name = "quit"
