@@ -189,8 +189,9 @@ after = widget(f"agents.row.{target}", p)
 if abs(after[1] - before[1]) > 1:
     fail(f"the agent list scrolled under the cursor ({before[1]} → {after[1]})")
 
-# 3. Step with the keys: five short presses of → each move one step, a long press of →
-# moves (auto-repeat) but ↓ pressed once opens exactly the next agent.
+# 3. Step with the keys: five short presses of → each move one step (at a low frame rate a
+# press and release fell between frames and vanished), and a 400 ms press of ↓ opens exactly
+# the next agent (it used to repeat at the frame rate).
 step_name = "step with keys"
 key("Home")
 p = wait_for(lambda p: p["state"]["timeline"]["position"] == 0, "Home to go to step 0")
@@ -200,7 +201,7 @@ for _ in range(5):
 p = wait_for(lambda p: p["state"]["timeline"]["position"] == 5,
              "five 150 ms presses of → to reach step 5", timeout=20)
 index = p["state"]["source"]["index"]
-key("Down", hold_ms=120)
+key("Down", hold_ms=400)  # below X's auto-repeat delay (660 ms): one press, one agent
 p = wait_for(lambda p: idle(p) and p["state"]["source"]["index"] == index + 1,
              "↓ to open the next window", timeout=30)
 time.sleep(0.5)
