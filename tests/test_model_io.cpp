@@ -4,6 +4,8 @@
 
 #include "core/model/model.h"
 #include "core/io/safetensors.h"
+#include "core/sampling/predict.h"
+#include <nlohmann/json.hpp>
 
 using namespace dice;
 
@@ -64,4 +66,71 @@ TEST_CASE("the bundled tiny model loads with the tiny config and equals dice mod
   tiny.denoise(y.data(), 3, 7, ctx.data(), eps.data());
   for (float v : ctx) REQUIRE(std::isfinite(v));
   for (float v : eps) REQUIRE(std::isfinite(v));
+}
+
+TEST_CASE("recorded selection settings: saved, loaded back, optional, validated") {
+  DiceModel a = DiceModel::random(ModelConfig::tiny(), 4);
+  // A file without them (every file before them): none, and the built-in defaults apply.
+  a.save("model_io_nosel.safetensors");
+  const DiceModel plain = DiceModel::load("model_io_nosel.safetensors");
+  CHECK(!plain.selection_defaults());
+  const SelectOptions builtin = default_select_options(plain);
+  CHECK(builtin.selector == SelectorKind::nms);
+  CHECK(builtin.omega == 1.0);
+  CHECK(builtin.cluster_radius == 1.0);
+  CHECK(builtin.distance == TrajDistance::endpoint);
+
+  SelectionSettings s;
+  s.selector = SelectorKind::clustering;
+  s.omega = 0.35;
+  s.cluster_radius = 1.25;
+  s.distance = TrajDistance::ade;
+  s.chosen_on = "zara1 val, test case";
+  a.set_selection_defaults(s);
+  a.save("model_io_sel.safetensors");
+  const DiceModel b = DiceModel::load("model_io_sel.safetensors");
+  REQUIRE(b.selection_defaults());
+  CHECK(*b.selection_defaults() == s);
+  CHECK(b.content_hash_verified());  // the hash covers the new entry
+  const SelectOptions o = default_select_options(b);
+  CHECK(o.selector == SelectorKind::clustering);
+  CHECK(o.omega == 0.35);
+  CHECK(o.cluster_radius == 1.25);
+  CHECK(o.distance == TrajDistance::ade);
+  // The tensors are untouched: the same bytes as the file without the entry.
+  for (const auto& [name, t] : plain.weights().tensors)
+    REQUIRE(b.weights().tensors.at(name).data == t.data);
+
+  // Saved again without them: gone.
+  DiceModel c = DiceModel::load("model_io_sel.safetensors");
+  c.set_selection_defaults(std::nullopt);
+  c.save("model_io_sel_cleared.safetensors");
+  CHECK(!DiceModel::load("model_io_sel_cleared.safetensors").selection_defaults());
+
+  // A bad entry names the file and the field.
+  const auto refuse = [&](const std::string& text, const std::string& fragment) {
+    TensorFile f = read_safetensors("model_io_sel.safetensors");
+    f.metadata["dice_selection"] = text;
+    write_safetensors(f, "model_io_badsel.safetensors");
+    INFO(text);
+    REQUIRE_THROWS_WITH(DiceModel::load("model_io_badsel.safetensors"),
+                        Catch::Contains("model_io_badsel.safetensors") &&
+                            Catch::Contains(fragment));
+  };
+  const std::string good = s.to_json_text();
+  CHECK(SelectionSettings::from_json_text(good, "x") == s);
+  refuse("[1]", "must be a JSON object");
+  refuse("{", "invalid JSON");
+  nlohmann::json j = nlohmann::json::parse(good);
+  j["omega"] = 0;
+  refuse(j.dump(), "\"omega\" must be a distance > 0");
+  j = nlohmann::json::parse(good);
+  j["selector"] = "best";
+  refuse(j.dump(), "\"selector\" must be nms | random | clustering");
+  j = nlohmann::json::parse(good);
+  j.erase("chosen_on");
+  refuse(j.dump(), "lacks field \"chosen_on\"");
+  j = nlohmann::json::parse(good);
+  j["k"] = 20;
+  refuse(j.dump(), "unknown field \"k\"");
 }

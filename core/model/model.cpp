@@ -580,12 +580,14 @@ DiceModel::~DiceModel() = default;
 DiceModel::DiceModel(DiceModel&& other) noexcept
     : config_(std::move(other.config_)),
       weights_(std::move(other.weights_)),
+      selection_(std::move(other.selection_)),
       impl_(std::move(other.impl_)) {
   if (impl_) impl_->weights = &weights_;
 }
 DiceModel& DiceModel::operator=(DiceModel&& other) noexcept {
   config_ = std::move(other.config_);
   weights_ = std::move(other.weights_);
+  selection_ = std::move(other.selection_);
   impl_ = std::move(other.impl_);
   if (impl_) impl_->weights = &weights_;
   return *this;

@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -12,6 +13,7 @@
 #include "core/base/precision.h"
 #include "core/data/frames.h"
 #include "core/io/safetensors.h"
+#include "core/sampling/select.h"
 
 namespace dice {
 
@@ -135,6 +137,14 @@ class DiceModel {
 
   const ModelConfig& config() const { return config_; }
   const TensorFile& weights() const { return weights_; }
+  // The selection settings the file records (metadata "dice_selection"), chosen on validation
+  // for this file's scorer; none for a file without them (then SelectionSettings{} applies).
+  // Training writes a new file without them: an ω chosen for other weights is not a choice.
+  const std::optional<SelectionSettings>& selection_defaults() const { return selection_; }
+  // Recorded by the next save(); std::nullopt removes them.
+  void set_selection_defaults(std::optional<SelectionSettings> settings) {
+    selection_ = std::move(settings);
+  }
   // True when the file this model was loaded from carried a content hash and it matched.
   bool content_hash_verified() const { return weights_.content_hash_verified; }
 
@@ -163,6 +173,7 @@ class DiceModel {
  private:
   ModelConfig config_;
   TensorFile weights_;
+  std::optional<SelectionSettings> selection_;
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };

@@ -6,6 +6,8 @@ namespace dice {
 
 namespace {
 const char* kFormat = "dice-model-v1";
+// Optional, so files written before it load as before (with the built-in selection defaults).
+const char* kSelectionKey = "dice_selection";
 }
 
 DiceModel DiceModel::load(const std::string& path) {
@@ -22,14 +24,20 @@ DiceModel DiceModel::from_tensor_file(TensorFile file, const std::string& path) 
   if (config_text == file.metadata.end())
     fail(path + ": metadata lacks \"dice_config\" (the model config); re-run `dice train`");
   const ModelConfig config = ModelConfig::from_json_text(config_text->second, path);
+  std::optional<SelectionSettings> selection;
+  if (const auto it = file.metadata.find(kSelectionKey); it != file.metadata.end())
+    selection = SelectionSettings::from_json_text(it->second, path);
   file.metadata.clear();
-  return DiceModel(config, std::move(file), path);
+  DiceModel model(config, std::move(file), path);
+  model.set_selection_defaults(std::move(selection));
+  return model;
 }
 
 void DiceModel::save(const std::string& path) const {
   TensorFile file = weights_;
   file.metadata["format"] = kFormat;
   file.metadata["dice_config"] = config_.to_json_text();
+  if (selection_) file.metadata[kSelectionKey] = selection_->to_json_text();
   write_safetensors(file, path);
 }
 

@@ -25,6 +25,16 @@ std::vector<float> positions_to_flat(const std::vector<Vec2>& points) {
 
 }  // namespace
 
+SelectOptions default_select_options(const DiceModel& model) {
+  const SelectionSettings s = model.selection_defaults().value_or(SelectionSettings{});
+  SelectOptions o;
+  o.selector = s.selector;
+  o.omega = s.omega;
+  o.cluster_radius = s.cluster_radius;
+  o.distance = s.distance;
+  return o;
+}
+
 void validate_options(const PredictOptions& o, const ModelConfig& config) {
   if (o.M < 1) fail("--samples: M = " + std::to_string(o.M) + " must be at least 1");
   if (o.threads < 1) fail("--threads: must be at least 1");

@@ -25,6 +25,11 @@ struct SelectOptions {
   uint64_t seed = 0;              // for the random selector
 };
 
+// SelectOptions from a model's recorded selection (DiceModel::selection_defaults), or the
+// built-in SelectionSettings{} for a file without one; K and seed keep SelectOptions' defaults.
+// What the CLI and the viewer start from before their flags and knobs.
+SelectOptions default_select_options(const DiceModel& model);
+
 struct PredictOptions {
   int M = 100;                    // samples drawn
   int steps = 10;                 // DDIM steps S (γ = H / S); DDPM walks all H

@@ -2,10 +2,13 @@
 
 #include <algorithm>
 #include <cmath>
+#include <nlohmann/json.hpp>
 #include <numeric>
+#include <set>
 
 #include "core/base/common.h"
 #include "core/base/rng.h"
+#include "core/io/json_strict.h"
 
 namespace dice {
 
@@ -32,6 +35,64 @@ TrajDistance parse_distance(const std::string& name) {
 }
 
 const char* distance_name(TrajDistance d) { return d == TrajDistance::ade ? "ade" : "endpoint"; }
+
+std::string SelectionSettings::to_json_text() const {
+  nlohmann::ordered_json j;
+  j["selector"] = selector_name(selector);
+  j["omega"] = omega;
+  j["cluster_radius"] = cluster_radius;
+  j["distance"] = distance_name(distance);
+  j["chosen_on"] = chosen_on;
+  return j.dump();
+}
+
+SelectionSettings SelectionSettings::from_json_text(const std::string& text,
+                                                    const std::string& source) {
+  const std::string what = source + ": selection settings (metadata \"dice_selection\")";
+  const nlohmann::json j = parse_json_strict(text, what);
+  if (!j.is_object()) fail(what + " must be a JSON object");
+  const std::set<std::string> known = {"selector", "omega", "cluster_radius", "distance",
+                                       "chosen_on"};
+  for (const auto& item : j.items())
+    if (!known.count(item.key()))
+      fail(what + ": unknown field \"" + printable(item.key()) +
+           "\" (expected selector, omega, cluster_radius, distance, chosen_on)");
+  auto field = [&](const char* key) -> const nlohmann::json& {
+    if (!j.contains(key)) fail(what + " lacks field \"" + key + "\"");
+    return j.at(key);
+  };
+  auto bad = [&](const char* key, const std::string& expected) {
+    fail(what + ": field \"" + key + "\" must be " + expected + " (got " +
+         json_snippet(j.at(key)) + ")");
+  };
+  auto name = [&](const char* key, std::initializer_list<const char*> valid) {
+    const nlohmann::json& v = field(key);
+    std::string list;
+    bool ok = false;
+    for (const char* n : valid) {
+      list += (list.empty() ? "" : " | ") + std::string(n);
+      ok = ok || (v.is_string() && v.get<std::string>() == n);
+    }
+    if (!ok) bad(key, list);
+    return v.get<std::string>();
+  };
+  auto metres = [&](const char* key) {
+    const nlohmann::json& v = field(key);
+    if (!v.is_number() || !std::isfinite(v.get<double>()) || !(v.get<double>() > 0))
+      bad(key, "a distance > 0 in metres");
+    return v.get<double>();
+  };
+  SelectionSettings s;
+  s.selector = parse_selector(name("selector", {"nms", "random", "clustering"}));
+  s.omega = metres("omega");
+  s.cluster_radius = metres("cluster_radius");
+  s.distance = parse_distance(name("distance", {"endpoint", "ade"}));
+  const nlohmann::json& chosen = field("chosen_on");
+  if (!chosen.is_string() || chosen.get<std::string>().empty())
+    bad("chosen_on", "a non-empty string (where and how the values were chosen)");
+  s.chosen_on = chosen.get<std::string>();
+  return s;
+}
 
 static double point_distance(const float* a, const float* b) {
   return std::hypot(double(a[0]) - b[0], double(a[1]) - b[1]);

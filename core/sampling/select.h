@@ -32,6 +32,30 @@ struct Selection {
 
 const char* distance_name(TrajDistance d);
 
+// The selection a weights file recommends (metadata "dice_selection", docs/model.md): chosen on
+// a validation split for that file's scorer, and the default of `dice predict/eval/render` and
+// the viewer, which flags override. Default-constructed, it is the built-in default a file
+// without the entry gets (nms, ω = 1 m, r = 1 m, endpoint distance), so old files behave as
+// before.
+struct SelectionSettings {
+  SelectorKind selector = SelectorKind::nms;
+  double omega = 1.0;           // NMS threshold, metres
+  double cluster_radius = 1.0;  // clustering ADE radius, metres
+  // ω means different things under the two distances, so the one it was chosen with goes along.
+  TrajDistance distance = TrajDistance::endpoint;
+  // Where and how the values were chosen (split, windows, criterion), for `dice model info`:
+  // empty only in the built-in default.
+  std::string chosen_on;
+
+  std::string to_json_text() const;
+  // Strict: every field present and valid, nothing else; errors start with `source`.
+  static SelectionSettings from_json_text(const std::string& text, const std::string& source);
+  bool operator==(const SelectionSettings& o) const {
+    return selector == o.selector && omega == o.omega && cluster_radius == o.cluster_radius &&
+           distance == o.distance && chosen_on == o.chosen_on;
+  }
+};
+
 // endpoint: L2 between the final points; ade: mean over the T steps of the pointwise L2.
 double traj_distance(const float* a, const float* b, int T, TrajDistance d);
 
