@@ -138,6 +138,10 @@ void require_identical(const EvalResult& a, const EvalResult& b) {
   CHECK(a.mean_rank_corr == b.mean_rank_corr);
   CHECK(a.mean_centrality_rank_corr == b.mean_centrality_rank_corr);
   CHECK(a.medoid_ade == b.medoid_ade);
+  CHECK(a.cv_ade == b.cv_ade);
+  CHECK(a.cv_fde == b.cv_fde);
+  CHECK(a.cv_set_min_ade == b.cv_set_min_ade);
+  CHECK(a.cv_set_min_fde == b.cv_set_min_fde);
   REQUIRE(a.per_agent.size() == b.per_agent.size());
   for (size_t i = 0; i < a.per_agent.size(); ++i) {
     const AgentEval &x = a.per_agent[i], &y = b.per_agent[i];
@@ -147,6 +151,8 @@ void require_identical(const EvalResult& a, const EvalResult& b) {
     CHECK(x.oracle_fde == y.oracle_fde);
     CHECK(x.oracle_rank == y.oracle_rank);
     CHECK(x.medoid_fde == y.medoid_fde);
+    CHECK(x.cv_ade == y.cv_ade);
+    CHECK(x.cv_set_min_fde == y.cv_set_min_fde);
   }
 }
 
@@ -212,4 +218,75 @@ TEST_CASE("a cancelled evaluation stops early with the agents it finished") {
     if (done == 3) cancel = true;
   }, &cancel);
   CHECK(r.agents == 3);
+}
+
+namespace {
+
+// One pedestrian at 0.5 m per step along +x for the T_p observed steps; then on along +x
+// (straight) or, from the current position, along +y (a right-angle turn).
+std::vector<Scene> one_walker(const ModelConfig& c, bool turn) {
+  Scene s;
+  s.name = turn ? "turn" : "straight";
+  AgentTrack a;
+  a.id = 7;
+  for (int t = 0; t < c.T_p + c.T_f; ++t) {
+    const double k = t - (c.T_p - 1);  // steps after the current one
+    TrackPoint q;
+    q.frame = 10 * t;
+    q.x = turn && k > 0 ? 0 : 0.5 * k;
+    q.y = turn && k > 0 ? 0.5 * k : 0;
+    a.points.push_back(q);
+  }
+  s.agents.push_back(a);
+  return {s};
+}
+
+EvalResult evaluate_walker(const DiceModel& model, bool turn) {
+  const std::vector<Scene> scenes = one_walker(model.config(), turn);
+  WindowSpec spec;
+  spec.T_p = model.config().T_p;
+  spec.T_f = model.config().T_f;
+  EvalOptions eo;
+  eo.predict.M = 20;
+  eo.predict.steps = 5;
+  eo.Ks = {20};
+  return evaluate(model, scenes, enumerate_windows(scenes, spec), eo);
+}
+
+}  // namespace
+
+TEST_CASE("evaluate: the constant-velocity reference on a straight and a turning walker") {
+  const DiceModel model = DiceModel::random(ModelConfig::tiny(), 11);
+  const int T = model.config().T_f;
+  const EvalResult straight = evaluate_walker(model, false);
+  REQUIRE(straight.agents == 1);
+  CHECK(straight.cv_ade == 0);
+  CHECK(straight.cv_fde == 0);
+  CHECK(straight.cv_set_min_ade == 0);  // the set holds the plain CV
+  CHECK(straight.cv_set_min_fde == 0);
+
+  // A right-angle turn: step t of the CV is 0.5·t m from the truth along the diagonal, so
+  // ADE = 0.5·√2·(T + 1)/2 and FDE = 0.5·√2·T. The set's nearest member is the one turned +30°
+  // (60° from the truth) at speed × 0.5: 0.5·t·√(0.25 − 0.5 + 1) from step t.
+  const EvalResult turn = evaluate_walker(model, true);
+  REQUIRE(turn.agents == 1);
+  CHECK(turn.cv_ade == Approx(0.5 * std::sqrt(2.0) * (T + 1) / 2).epsilon(1e-6));
+  CHECK(turn.cv_fde == Approx(0.5 * std::sqrt(2.0) * T).epsilon(1e-6));
+  CHECK(turn.cv_set_min_ade == Approx(0.5 * std::sqrt(0.75) * (T + 1) / 2).epsilon(1e-6));
+  CHECK(turn.cv_set_min_fde == Approx(0.5 * std::sqrt(0.75) * T).epsilon(1e-6));
+  // Means of one agent are that agent's numbers.
+  CHECK(turn.per_agent[0].cv_fde == turn.cv_fde);
+
+  // MID's input scaling: the reference is reported in the recording's metres too.
+  const std::vector<Scene> scenes = one_walker(model.config(), true);
+  WindowSpec spec;
+  spec.T_p = model.config().T_p;
+  spec.T_f = T;
+  EvalOptions eo;
+  eo.predict.M = 20;
+  eo.predict.steps = 5;
+  eo.Ks = {20};
+  eo.input_scale = 0.6;
+  const EvalResult scaled = evaluate(model, scenes, enumerate_windows(scenes, spec), eo);
+  CHECK(scaled.cv_fde == Approx(turn.cv_fde).epsilon(1e-5));
 }

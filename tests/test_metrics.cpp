@@ -126,3 +126,34 @@ TEST_CASE("centrality_scores: minus the mean ADE to the other candidates") {
   CHECK(dice::centrality_scores(two.data(), 1, 2) == std::vector<double>{0.0});
   CHECK_THROWS(dice::centrality_scores(two.data(), 0, 2));
 }
+
+TEST_CASE("constant velocity: the last step repeated, and the fixed set of 20 around it") {
+  float cv[2 * 3];
+  constant_velocity(0.5, -0.25, 3, cv);
+  CHECK(std::vector<float>(cv, cv + 6) == std::vector<float>{0.5f, -0.25f, 1.f, -0.5f, 1.5f, -0.75f});
+  // A straight line at constant speed is its own CV extrapolation.
+  const std::vector<float> straight = {0.5f, -0.25f, 1.f, -0.5f, 1.5f, -0.75f};
+  CHECK(ade(cv, straight.data(), 3) == 0);
+  CHECK(fde(cv, straight.data(), 3) == 0);
+
+  const int T = 4;
+  std::vector<float> set(kCvSetSize * T * 2);
+  constant_velocity_set(1.0, 0.0, T, set.data());
+  // The plain CV is a member, bit for bit.
+  float plain[2 * T];
+  constant_velocity(1.0, 0.0, T, plain);
+  CHECK(std::vector<float>(set.begin() + kCvPlainMember * T * 2,
+                           set.begin() + (kCvPlainMember + 1) * T * 2) ==
+        std::vector<float>(plain, plain + 2 * T));
+  // Member 0: turned by −30°, speed × 0.5; the last member: +30°, × 1.25.
+  const double r = M_PI / 6;
+  CHECK(set[2 * (T - 1)] == Approx(T * 0.5 * std::cos(r)));
+  CHECK(set[2 * (T - 1) + 1] == Approx(-T * 0.5 * std::sin(r)));
+  const float* last = set.data() + (kCvSetSize - 1) * T * 2;
+  CHECK(last[2 * (T - 1)] == Approx(T * 1.25 * std::cos(r)));
+  CHECK(last[2 * (T - 1) + 1] == Approx(T * 1.25 * std::sin(r)));
+  // A standing agent: every member stands.
+  constant_velocity_set(0, 0, T, set.data());
+  for (float v : set) CHECK(v == 0);
+  CHECK_THROWS(constant_velocity(1, 0, 0, cv));
+}

@@ -73,6 +73,23 @@ bool evaluate_agent(const DiceModel& model, const std::vector<Scene>& scenes, co
       for (float score : p.scores) a.oracle_rank += score > oracle_score ? 1 : 0;
     }
   }
+  {
+    // From the history the model saw, back in the recording's metres like everything above.
+    const int T = config.T_f, last = config.T_p - 1;
+    const double inv = 1.0 / scale;
+    const double vx = p.input.x(last, 0) * inv, vy = p.input.x(last, 1) * inv;
+    std::vector<float> cv(static_cast<size_t>(kCvSetSize) * T * 2);
+    constant_velocity(vx, vy, T, cv.data());
+    a.cv_ade = ade(cv.data(), p.truth_local.data(), T);
+    a.cv_fde = fde(cv.data(), p.truth_local.data(), T);
+    constant_velocity_set(vx, vy, T, cv.data());
+    a.cv_set_min_ade = a.cv_set_min_fde = INFINITY;
+    for (int j = 0; j < kCvSetSize; ++j) {
+      const float* member = cv.data() + static_cast<size_t>(j) * T * 2;
+      a.cv_set_min_ade = std::min(a.cv_set_min_ade, ade(member, p.truth_local.data(), T));
+      a.cv_set_min_fde = std::min(a.cv_set_min_fde, fde(member, p.truth_local.data(), T));
+    }
+  }
   for (const AgentAtK& e : a.at[0]) {
     a.min_ade.push_back(e.min_ade);
     a.min_fde.push_back(e.min_fde);
@@ -127,6 +144,10 @@ EvalResult reduce_agent_evals(std::vector<AgentEval> agents,
     }
     r.medoid_ade += a.medoid_ade;
     r.medoid_fde += a.medoid_fde;
+    r.cv_ade += a.cv_ade;
+    r.cv_fde += a.cv_fde;
+    r.cv_set_min_ade += a.cv_set_min_ade;
+    r.cv_set_min_fde += a.cv_set_min_fde;
   }
   r.agents = static_cast<int>(agents.size());
   if (r.agents > 0) {
@@ -143,6 +164,10 @@ EvalResult reduce_agent_evals(std::vector<AgentEval> agents,
     r.oracle_fde *= inv;
     r.medoid_ade *= inv;
     r.medoid_fde *= inv;
+    r.cv_ade *= inv;
+    r.cv_fde *= inv;
+    r.cv_set_min_ade *= inv;
+    r.cv_set_min_fde *= inv;
   }
   r.at_k = r.selections.empty() ? std::vector<EvalAtK>{} : r.selections[0].at_k;
   r.mean_centrality_rank_corr = central_n > 0 ? central_sum / central_n : NAN;

@@ -60,6 +60,10 @@ struct AgentEval {
   double rank_corr = 0;              // NaN when undefined
   double centrality_rank_corr = 0;   // Spearman(centrality_scores, −ψ); NaN when undefined
   double medoid_ade = 0, medoid_fde = 0;  // of the most central candidate
+  // The constant-velocity reference (metrics.h): ADE/FDE of the one CV prediction, and
+  // minADE/minFDE over the fixed 20-member CV set. No model involved.
+  double cv_ade = 0, cv_fde = 0;
+  double cv_set_min_ade = 0, cv_set_min_fde = 0;
   int oracle_rank = 0;               // score rank of the oracle (best-ψ) candidate, 0 = top
   std::vector<std::vector<AgentAtK>> at;  // [selection][K], selections as in EvalResult
 };
@@ -74,6 +78,10 @@ struct EvalResult {
   // the mean ADE/FDE of its top-1 (the medoid), beside the scorer's.
   double mean_centrality_rank_corr = 0;
   double medoid_ade = 0, medoid_fde = 0;
+  // The constant-velocity reference, means over agents: the standard ADE/FDE of one CV
+  // prediction, and minADE20/minFDE20 of the fixed CV set (kCvSetSize members).
+  double cv_ade = 0, cv_fde = 0;
+  double cv_set_min_ade = 0, cv_set_min_fde = 0;
   int agents = 0;
   double wall_seconds = 0;
   double agents_per_second = 0;

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <iterator>
 #include <limits>
 #include <numeric>
 #include <string>
@@ -35,6 +36,28 @@ double max_pointwise(const float* pred, const float* gt, int T) {
   double worst = 0;
   for (int t = 0; t < T; ++t) worst = std::max(worst, point_error(pred, gt, t));
   return worst;
+}
+
+void constant_velocity(double vx, double vy, int T, float* out) {
+  check_steps(T);
+  for (int t = 0; t < T; ++t) {
+    out[2 * t] = static_cast<float>((t + 1) * vx);
+    out[2 * t + 1] = static_cast<float>((t + 1) * vy);
+  }
+}
+
+void constant_velocity_set(double vx, double vy, int T, float* out) {
+  static_assert(std::size(kCvHeadingsDeg) * std::size(kCvSpeedFactors) == kCvSetSize);
+  static_assert(kCvHeadingsDeg[kCvPlainMember / 4] == 0 && kCvSpeedFactors[kCvPlainMember % 4] == 1);
+  int member = 0;
+  for (double degrees : kCvHeadingsDeg) {
+    const double a = degrees * M_PI / 180, c = std::cos(a), s = std::sin(a);
+    for (double factor : kCvSpeedFactors) {
+      constant_velocity(factor * (c * vx - s * vy), factor * (s * vx + c * vy), T,
+                        out + static_cast<size_t>(member) * T * 2);
+      ++member;
+    }
+  }
 }
 
 double psi(const float* pred, const float* gt, int T, double lambda) {

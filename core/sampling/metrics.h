@@ -34,6 +34,22 @@ struct AgentMetrics {
 // should clear. M = 1 gives {0}.
 std::vector<double> centrality_scores(const float* traj, int M, int T);
 
+// The constant-velocity reference (docs/eval.md): v = the last observed displacement (position
+// at the current step minus the one before, metres per step: ModelInput::x's last row, the
+// extrapolation the residual scorer reads) repeated, so future step t = 1…T sits at t·v from
+// the current position. out: T×2, positions relative to the current one (agent frame if v is).
+void constant_velocity(double vx, double vy, int T, float* out);
+
+// A fixed K = 20 set of constant-velocity extrapolations, so the CV reference can be scored by
+// minADE20/minFDE20 like a sampler: v turned by each of kCvHeadingsDeg and scaled by each of
+// kCvSpeedFactors (heading-major: member h·4 + s). The grid was fixed before any evaluation and
+// is never tuned; it holds the plain CV (0°, ×1) as member kCvPlainMember.
+constexpr double kCvHeadingsDeg[] = {-30, -15, 0, 15, 30};
+constexpr double kCvSpeedFactors[] = {0.5, 0.75, 1.0, 1.25};
+constexpr int kCvSetSize = 20;
+constexpr int kCvPlainMember = 2 * 4 + 2;
+void constant_velocity_set(double vx, double vy, int T, float* out);  // kCvSetSize×T×2
+
 // traj: M×T×2; kept: indices; scores may be empty (then rank_corr = NaN). A miss is a final
 // (or max pointwise) error strictly greater than the threshold. Oracle ADE and FDE are minimised
 // independently over all M; oracle_index is the argmin of ψ (ties to the lower index). Throws on
