@@ -34,7 +34,8 @@ json run_eval(const std::string& extra, const std::string& out) {
 // The numbers of an evaluation (what a merge must reproduce), without timings and layout.
 json numbers(const json& j) {
   json n;
-  for (const char* key : {"agents", "at_k", "selections", "oracle", "mean_rank_corr", "centrality"})
+  for (const char* key : {"agents", "at_k", "selections", "oracle", "mean_rank_corr", "centrality",
+                          "constant_velocity"})
     n[key] = j.at(key);
   return n;
 }
@@ -71,6 +72,10 @@ TEST_CASE("dice eval --shard i/n and dice eval merge give exactly the unsharded 
   CHECK(numbers(m) == numbers(whole));
   CHECK(m["per_agent"] == whole["per_agent"]);
   CHECK(m["merged_shards"] == 3);
+  // The constant-velocity reference is in both and was summed from the shards' agents.
+  CHECK(whole["constant_velocity"]["set_K"] == 20);
+  CHECK(m["constant_velocity"]["fde"].get<double>() > 0);
+  CHECK(m["per_agent"][0].contains("cv_set_min_fde"));
 
   // Refusals: a missing shard, a shard twice, a shard of another run, bad --shard values.
   const std::string s0 = dir + "/s0.json", s1 = dir + "/s1.json", s2 = dir + "/s2.json";

@@ -3,6 +3,7 @@
 #include <chrono>
 #include <cstdint>
 #include <limits>
+#include <optional>
 #include <tuple>
 #include <cstdio>
 #include <cstdlib>
@@ -57,6 +58,70 @@ std::string selection_label(const SelectOptions& s) {
   return buf;
 }
 
+// The --selections spelling of one selection: "nms:0.5", "clustering:1", "random".
+std::string selection_spec(const SelectOptions& s) {
+  char buf[64];
+  if (s.selector == SelectorKind::random) return "random";
+  std::snprintf(buf, sizeof buf, "%s:%.6g", selector_name(s.selector),
+                s.selector == SelectorKind::nms ? s.omega : s.cluster_radius);
+  return buf;
+}
+
+// What --write-selection records, all by the lowest minFDE at the largest K (ties to the
+// earlier entry): ω of the best nms entry, r of the best clustering entry, and the selector of
+// the best entry overall. A parameter no entry swept keeps the model's value (recorded or
+// built-in), and chosen_on says so, with where, on what and by which rule.
+SelectionSettings choose_selection(const EvalResult& r, const SelectOptions& base,
+                                   const std::string& where, const EvalOptions& eo,
+                                   size_t windows) {
+  if (r.agents == 0) fail("--write-selection: no agent was evaluated, so nothing can be chosen");
+  size_t largest = 0;
+  for (size_t i = 0; i < r.selections[0].at_k.size(); ++i)
+    if (r.selections[0].at_k[i].K > r.selections[0].at_k[largest].K) largest = i;
+  const auto fde_of = [&](size_t s) { return r.selections[s].at_k[largest].min_fde; };
+  const auto best_of = [&](std::optional<SelectorKind> kind) {
+    std::optional<size_t> best;
+    for (size_t s = 0; s < r.selections.size(); ++s)
+      if ((!kind || r.selections[s].select.selector == *kind) &&
+          (!best || fde_of(s) < fde_of(*best)))
+        best = s;
+    return best;
+  };
+  const size_t overall = *best_of(std::nullopt);
+  const auto nms = best_of(SelectorKind::nms), clustering = best_of(SelectorKind::clustering);
+  SelectionSettings out;
+  out.selector = r.selections[overall].select.selector;
+  out.omega = nms ? r.selections[*nms].select.omega : base.omega;
+  out.cluster_radius = clustering ? r.selections[*clustering].select.cluster_radius
+                                  : base.cluster_radius;
+  out.distance = base.distance;
+  const int K = r.selections[0].at_k[largest].K;
+  const PredictOptions& o = eo.predict;
+  const std::string scaled =
+      eo.input_scale != 1.0 ? ", input x " + std::to_string(eo.input_scale) : "";
+  char buf[512];
+  std::snprintf(buf, sizeof buf,
+                "%s, %d of %zu windows (stride %d, limit %d), M = %d %s %d steps seed %llu%s; "
+                "by the lowest minFDE%d: selector %s (%.4f m)",
+                where.c_str(), r.agents, windows, eo.stride, eo.limit, o.M,
+                o.sampler == SamplerKind::ddim ? "DDIM" : "DDPM", o.steps,
+                static_cast<unsigned long long>(o.seed), scaled.c_str(), K,
+                selection_spec(r.selections[overall].select).c_str(), fde_of(overall));
+  std::string text = buf;
+  std::snprintf(buf, sizeof buf, nms ? ", ω of the nms entries (%.4f m)" : ", ω not swept",
+                nms ? fde_of(*nms) : 0.0);
+  text += buf;
+  std::snprintf(buf, sizeof buf,
+                clustering ? ", r of the clustering entries (%.4f m)" : ", r not swept",
+                clustering ? fde_of(*clustering) : 0.0);
+  text += buf;
+  text += "; entries ";
+  for (size_t s = 0; s < r.selections.size(); ++s)
+    text += (s ? ", " : "") + selection_spec(r.selections[s].select);
+  out.chosen_on = text;
+  return out;
+}
+
 nlohmann::ordered_json at_k_json(const std::vector<EvalAtK>& at_k) {
   nlohmann::ordered_json rows = nlohmann::ordered_json::array();
   for (const EvalAtK& e : at_k)
@@ -99,6 +164,8 @@ nlohmann::ordered_json agent_json(const AgentEval& a) {
           {"rank_corr", number_or_null(a.rank_corr)},
           {"centrality_rank_corr", number_or_null(a.centrality_rank_corr)},
           {"medoid_ade", a.medoid_ade}, {"medoid_fde", a.medoid_fde},
+          {"cv_ade", a.cv_ade}, {"cv_fde", a.cv_fde},
+          {"cv_set_min_ade", a.cv_set_min_ade}, {"cv_set_min_fde", a.cv_set_min_fde},
           {"at", at}};
 }
 
@@ -118,6 +185,10 @@ AgentEval agent_from_json(const nlohmann::json& j, const std::string& where) {
     a.centrality_rank_corr = number_from(j.at("centrality_rank_corr"), where + ".centrality_rank_corr");
     a.medoid_ade = j.at("medoid_ade").get<double>();
     a.medoid_fde = j.at("medoid_fde").get<double>();
+    a.cv_ade = j.at("cv_ade").get<double>();
+    a.cv_fde = j.at("cv_fde").get<double>();
+    a.cv_set_min_ade = j.at("cv_set_min_ade").get<double>();
+    a.cv_set_min_fde = j.at("cv_set_min_fde").get<double>();
     for (const auto& row : j.at("at")) {
       std::vector<AgentAtK> per_selection;
       for (const auto& e : row) {
@@ -154,6 +225,11 @@ nlohmann::ordered_json result_json(const nlohmann::ordered_json& run, const Eval
   j["centrality"] = {{"mean_rank_corr", number_or_null(r.mean_centrality_rank_corr)},
                      {"top1_ade", r.medoid_ade},
                      {"top1_fde", r.medoid_fde}};
+  j["constant_velocity"] = {{"ade", r.cv_ade},
+                            {"fde", r.cv_fde},
+                            {"set_K", kCvSetSize},
+                            {"set_min_ade", r.cv_set_min_ade},
+                            {"set_min_fde", r.cv_set_min_fde}};
   if (per_agent) {
     nlohmann::ordered_json per = nlohmann::ordered_json::array();
     for (const AgentEval& a : r.per_agent) per.push_back(agent_json(a));
@@ -182,6 +258,10 @@ void print_result(const std::string& what, const PredictOptions& o, double input
   std::printf("reference without parameters (centrality, -mean ADE to the other samples): rank "
               "correlation %.3f, its top-1 ADE %.3f FDE %.3f\n",
               r.mean_centrality_rank_corr, r.medoid_ade, r.medoid_fde);
+  std::printf("reference without a model (constant velocity, the last observed step repeated): "
+              "ADE %.3f FDE %.3f; as a fixed set of %d (headings 0, ±15°, ±30°, speeds ×0.5 … "
+              "×1.25): minADE %.3f minFDE %.3f\n",
+              r.cv_ade, r.cv_fde, kCvSetSize, r.cv_set_min_ade, r.cv_set_min_fde);
 }
 
 // "i/n" → (i, n) with 0 <= i < n.
@@ -334,6 +414,11 @@ int cmd_eval(const Tokens& tokens) {
                             {"selections", true,
                              "several selections on the same samples, e.g. nms:0.5,nms:1,clustering:0.5,random "
                              "(replaces --select/--omega/--radius)"},
+                            {"write-selection", true,
+                             "with --selections on a train or val split: write a copy of the "
+                             "model recording the one with the lowest minFDE at the largest K "
+                             "(docs/eval.md)",
+                             PathRole::output},
                             {"input-scale", true,
                              "multiply scene coordinates by S before the model, report metres of the "
                              "recording (MID's ETH convention: 0.6; default 1)"},
@@ -347,9 +432,9 @@ int cmd_eval(const Tokens& tokens) {
     return 0;
   }
   const std::string model_path = args.required("model");
-  const DiceModel model = DiceModel::load(model_path);
+  DiceModel model = DiceModel::load(model_path);
   EvalOptions eo;
-  eo.predict = predict_options_from(args, model.config());
+  eo.predict = predict_options_from(args, model);
   eo.threads = static_cast<int>(args.integer("threads", 0, 0, 1024));
   std::vector<int64_t> ks = args.integer_list("ks", {1, 5, 10, 20}, 1, 100000);
   eo.Ks.assign(ks.begin(), ks.end());
@@ -366,6 +451,21 @@ int cmd_eval(const Tokens& tokens) {
     std::vector<SelectOptions> all = parse_selections(*list, eo.predict.select);
     eo.predict.select = all.front();
     eo.extra_selections.assign(all.begin() + 1, all.end());
+  }
+  const std::optional<std::string> write_selection = args.value("write-selection");
+  if (write_selection) {
+    // Settings chosen here become every later run's default, so they must not see the windows
+    // the model is reported on.
+    if (args.has("scene"))
+      fail("--write-selection: choose on a dataset split (--fold F --split val), not a scene file");
+    if (parse_split(args.str("split", "test")) == Split::test)
+      fail("--write-selection: refusing to choose selection settings on the test split; pass "
+           "--split val");
+    if (!args.has("selections"))
+      fail("--write-selection: give the candidates with --selections, e.g. "
+           "nms:0.5,nms:1,clustering:1");
+    if (args.has("shard"))
+      fail("--write-selection: a shard sees part of the split; choose on an unsharded run");
   }
   std::vector<Scene> scenes;
   std::string what;
@@ -416,6 +516,12 @@ int cmd_eval(const Tokens& tokens) {
                               {"omega", so.omega},
                               {"cluster_radius", so.cluster_radius}});
   run["selections"] = run_selections;
+  run["model_selection"] = model.selection_defaults()
+                               ? nlohmann::ordered_json::parse(
+                                     model.selection_defaults()->to_json_text())
+                               : nlohmann::ordered_json(nullptr);
+  if (const std::string note = recorded_selection_note(model); !note.empty())
+    std::printf("%s\n", note.c_str());
 
   const bool sharded = args.has("shard");
   Progress bar("eval " + what +
@@ -443,6 +549,14 @@ int cmd_eval(const Tokens& tokens) {
       j["run"] = run;
     }
     write_file_atomic(*path, j.dump(2) + "\n");
+  }
+  if (write_selection) {
+    const SelectionSettings chosen =
+        choose_selection(r, default_select_options(model), what, eo, windows.size());
+    model.set_selection_defaults(chosen);
+    model.save(*write_selection);
+    std::printf("wrote %s: the weights of %s; %s\n", write_selection->c_str(), model_path.c_str(),
+                recorded_selection_note(model).c_str());
   }
   return 0;
 }

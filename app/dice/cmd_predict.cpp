@@ -19,7 +19,7 @@ int cmd_predict(const Tokens& tokens) {
   }
   const std::string model_path = args.required("model");
   const DiceModel model = DiceModel::load(model_path);
-  const PredictOptions options = predict_options_from(args, model.config());
+  const PredictOptions options = predict_options_from(args, model);
   const ChosenSample chosen = choose_sample(args, model.config());
   const Prediction p = predict(model, chosen.sample, options, model_path);
   if (auto out = args.value("json")) write_trace(p, *out);
@@ -28,6 +28,8 @@ int cmd_predict(const Tokens& tokens) {
   std::printf("%s\n", chosen.description.c_str());
   std::printf("model %s (%s), %d neighbours\n", model_path.c_str(), model.config().name.c_str(),
               static_cast<int>(chosen.sample.neighbours.size()));
+  if (const std::string note = recorded_selection_note(model); !note.empty())
+    std::printf("%s\n", note.c_str());
   std::printf("sampled M = %d with %s %d steps (seed %llu), kept K = %d by %s", options.M,
               options.sampler == SamplerKind::ddim ? "DDIM" : "DDPM",
               options.sampler == SamplerKind::ddim ? options.steps : model.config().H,

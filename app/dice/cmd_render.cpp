@@ -93,11 +93,13 @@ int cmd_render(const Tokens& tokens) {
   } else {
     const std::string model_path = args.required("model");
     const DiceModel model = DiceModel::load(model_path);
-    PredictOptions options = predict_options_from(args, model.config());
+    PredictOptions options = predict_options_from(args, model);
     options.record_trace = true;
     const ChosenSample chosen = choose_sample(args, model.config());
     predictions.push_back(predict(model, chosen.sample, options, model_path));
     std::printf("%s\n", chosen.description.c_str());
+    if (const std::string note = recorded_selection_note(model); !note.empty())
+      std::printf("%s\n", note.c_str());
   }
   const double input_ms = ms_since(start);
   const Prediction& first = predictions.front();

@@ -1,6 +1,7 @@
 #include "app/dice/options.h"
 
 #include <algorithm>
+#include <cstdio>
 
 namespace dice::cli {
 
@@ -10,10 +11,12 @@ const std::vector<FlagSpec> kPredictFlags = {
     {"sampler", true, "ddim | ddpm (default ddim)"},
     {"eta-ddim", true, "DDIM stochasticity η in [0, 1] (default 0)"},
     {"k", true, "K, trajectories kept (default 20, or M when M < 20; eval: --ks)"},
-    {"select", true, "nms | random | clustering (default nms)"},
-    {"omega", true, "NMS threshold ω in metres (default 1.0)"},
-    {"distance", true, "NMS distance: endpoint | ade (default endpoint)"},
-    {"radius", true, "clustering ADE radius r in metres (default 1.0)"},
+    {"select", true, "nms | random | clustering (default: the model's recorded selector, else nms)"},
+    {"omega", true, "NMS threshold ω in metres (default: the model's recorded ω, else 1.0)"},
+    {"distance", true,
+     "NMS distance: endpoint | ade (default: the model's recorded one, else endpoint)"},
+    {"radius", true,
+     "clustering ADE radius r in metres (default: the model's recorded r, else 1.0)"},
     {"seed", true, "noise seed (default 0)"},
     {"select-seed", true, "seed of the random selector (default: --seed)"},
     {"threads", true, "threads for the denoiser (default 1)"},
@@ -22,7 +25,9 @@ const std::vector<FlagSpec> kPredictFlags = {
      "fp32)"},
 };
 
-PredictOptions predict_options_from(const Args& args, const ModelConfig& config) {
+PredictOptions predict_options_from(const Args& args, const DiceModel& model) {
+  const ModelConfig& config = model.config();
+  const SelectOptions recorded = default_select_options(model);
   PredictOptions o;
   o.M = static_cast<int>(args.integer("samples", 100, 1, 100000));
   o.sampler = parse_sampler(args.str("sampler", "ddim"));
@@ -33,10 +38,12 @@ PredictOptions predict_options_from(const Args& args, const ModelConfig& config)
   o.threads = static_cast<int>(args.integer("threads", 1, 1, 256));
   // Without --k: 20, or all M when fewer are drawn (an explicit --k above M stays an error).
   o.select.K = static_cast<int>(args.integer("k", std::min(20, o.M), 1, 100000));
-  o.select.selector = parse_selector(args.str("select", "nms"));
-  o.select.omega = args.number("omega", 1.0);
-  o.select.distance = parse_distance(args.str("distance", "endpoint"));
-  o.select.cluster_radius = args.number("radius", 1.0);
+  o.select.selector =
+      args.has("select") ? parse_selector(args.required("select")) : recorded.selector;
+  o.select.omega = args.number("omega", recorded.omega);
+  o.select.distance =
+      args.has("distance") ? parse_distance(args.required("distance")) : recorded.distance;
+  o.select.cluster_radius = args.number("radius", recorded.cluster_radius);
   o.select.seed = args.seed("select-seed", o.seed);
   // Resolved here, so the note comes once, before any work, and what is recorded is what runs.
   const Precision requested = parse_precision(args.str("precision", "fp32"));
@@ -44,6 +51,22 @@ PredictOptions predict_options_from(const Args& args, const ModelConfig& config)
   o.precision = effective_precision(requested);
   validate_options(o, config);
   return o;
+}
+
+}  // namespace dice::cli
+
+namespace dice::cli {
+
+std::string recorded_selection_note(const DiceModel& model) {
+  const auto& s = model.selection_defaults();
+  if (!s) return "";
+  char buf[160];
+  std::snprintf(buf, sizeof buf, "%s (ω = %.3g m, %s distance; r = %.3g m)",
+                selector_name(s->selector), s->omega, distance_name(s->distance),
+                s->cluster_radius);
+  return std::string("selection recorded in the model (flags override it): ") + buf +
+         ", chosen on " +
+         s->chosen_on;
 }
 
 }  // namespace dice::cli

@@ -7,6 +7,10 @@ namespace dice::cli {
 
 // The sampling and selection flags shared by predict, render and eval.
 extern const std::vector<FlagSpec> kPredictFlags;
-PredictOptions predict_options_from(const Args& args, const ModelConfig& config);
+// Selector, ω, distance and r default to the model's recorded selection (default_select_options);
+// each flag overrides its own field only.
+PredictOptions predict_options_from(const Args& args, const DiceModel& model);
+// One line naming the recorded selection and where it was chosen, or "" for a file without one.
+std::string recorded_selection_note(const DiceModel& model);
 
 }  // namespace dice::cli
