@@ -603,6 +603,7 @@ def train(args):
     finished = state["epoch"] >= epochs
     if finished and world.main:
         net.config_text = None
+        net.selection_text = None  # an ω chosen for the weights trained from is no choice here
         save_model(net, args.out)
         log.write({"event": "finished", "epochs": epochs, "global_step": state["global_step"],
                    "val_loss": state["last_val"],

@@ -7,6 +7,10 @@ from .config import ModelConfig
 from .model import DiceNet
 
 FORMAT = "dice-model-v1"
+# The selection settings chosen on validation for these weights (docs/model.md, "Recorded
+# selection"). Python does not use them; it carries the text through unchanged, so a file read
+# and written again keeps them byte for byte. dice validates them when it loads the file.
+SELECTION_KEY = "dice_selection"
 
 
 class WeightsError(ValueError):
@@ -50,6 +54,11 @@ def _shape(shape):
 
 def read_weights(path):
     """(config, {name: float32 ndarray}, config_text) of a dice weights file, checked."""
+    config, tensors, metadata = _read_checked(path)
+    return config, tensors, metadata["dice_config"]
+
+
+def _read_checked(path):
     tensors, metadata = safetensors_io.read(path)
     fmt = metadata.get("format")
     if fmt != FORMAT:
@@ -61,16 +70,19 @@ def read_weights(path):
                            "`dice train`")
     config = ModelConfig.from_json_text(metadata["dice_config"], path)
     check_tensors(config, tensors, path)
-    return config, tensors, metadata["dice_config"]
+    return config, tensors, metadata
 
 
 def load_model(path, device="cpu"):
     """A DiceNet with the file's weights (eval mode). net.config_text keeps the stored JSON so
-    saving an unchanged config writes the same bytes."""
-    config, tensors, text = read_weights(path)
+    saving an unchanged config writes the same bytes; net.selection_text the recorded selection
+    settings (None when the file has none), which belong to these weights: set it to None
+    before saving weights that were changed."""
+    config, tensors, metadata = _read_checked(path)
     net = DiceNet(config)
     net.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in tensors.items()}, strict=True)
-    net.config_text = text
+    net.config_text = metadata["dice_config"]
+    net.selection_text = metadata.get(SELECTION_KEY)
     return net.to(device).eval()
 
 
@@ -86,7 +98,11 @@ def save_model(net, path):
     tensors = {k: v.detach().to("cpu", torch.float32).numpy()
                for k, v in net.state_dict().items()}
     check_tensors(net.config, tensors, path)
-    safetensors_io.write(path, tensors, {"format": FORMAT, "dice_config": config_json(net)})
+    metadata = {"format": FORMAT, "dice_config": config_json(net)}
+    selection = getattr(net, "selection_text", None)
+    if selection is not None:
+        metadata[SELECTION_KEY] = selection
+    safetensors_io.write(path, tensors, metadata)
 
 
 TORCH_FORMAT = "dice-torch-v1"
@@ -96,8 +112,11 @@ def save_torch_file(net, path):
     """torch.save of the state dict and the config JSON, written atomically."""
     import io
     buffer = io.BytesIO()
-    torch.save({"format": TORCH_FORMAT, "dice_config": config_json(net),
-                "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}, buffer)
+    blob = {"format": TORCH_FORMAT, "dice_config": config_json(net),
+            "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}
+    if getattr(net, "selection_text", None) is not None:
+        blob[SELECTION_KEY] = net.selection_text
+    torch.save(blob, buffer)
     safetensors_io.write_atomic(path, buffer.getvalue())
 
 
@@ -115,4 +134,8 @@ def load_torch_file(path, device="cpu"):
     net = DiceNet(config)
     net.load_state_dict(blob["state_dict"], strict=True)
     net.config_text = blob["dice_config"]
+    selection = blob.get(SELECTION_KEY)
+    if selection is not None and not isinstance(selection, str):
+        raise WeightsError(f'{path}: "{SELECTION_KEY}" must be a string (the JSON dice writes)')
+    net.selection_text = selection
     return net.to(device).eval()

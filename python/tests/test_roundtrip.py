@@ -139,9 +139,17 @@ def main():
     code, out = run([dice, "model", "init", "--config", map_config, "--seed", "9", "--out",
                      map_model])
     check(code == 0, f"dice model init map config ({out.strip()})")
+    # A file with recorded selection settings (metadata "dice_selection"): Python carries them.
+    selection_model = os.path.join(work, "selection.safetensors")
+    code, out = run([dice, "model", "set-selection", "--model",
+                     os.path.join(models, "tiny.safetensors"),
+                     "--select", "clustering", "--omega", "0.75", "--radius", "1.5",
+                     "--chosen-on", "round-trip test (no split)", "--out", selection_model])
+    check(code == 0, f"dice model set-selection ({out.strip()})")
 
     for src in [os.path.join(models, n) for n in
-                ("tiny.safetensors", "tiny-eth.safetensors", "eth.safetensors")] + [map_model]:
+                ("tiny.safetensors", "tiny-eth.safetensors", "eth.safetensors")] + [
+                    map_model, selection_model]:
         name = os.path.basename(src)
         out = os.path.join(work, "py_" + name)
         save_model(load_model(src), out)
@@ -173,6 +181,14 @@ def main():
             check(f1.read() == f2.read(),
                   f"init_like_dice(seed {seed}) = dice model init --config "
                   f"{os.path.basename(cfg)} --seed {seed}, byte for byte")
+
+    _, sel_meta = tensor_bytes(selection_model)
+    check(json.loads(sel_meta.get("dice_selection", "{}")).get("selector") == "clustering",
+          "the set-selection file carries dice_selection (so the round trips above test it)")
+    code, out = run([dice, "model", "info", "--model",
+                     os.path.join(work, "py_selection.safetensors")])
+    check(code == 0 and '"cluster_radius":1.5' in out and "round-trip test" in out,
+          "dice model info reads the selection of a Python-written file")
 
     net = load_model(os.path.join(models, "tiny-eth.safetensors"))
     net.config = net.config.copy(tau=0.25, name="changed-by-python")
