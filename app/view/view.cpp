@@ -107,6 +107,7 @@ View::View(render::GlContext& context, ViewOptions options)
   }
   const SourceState restored = state_.source;
   state_.source = SourceState{};
+  keep_state_knobs_ = !options_.state_path.empty();
   if (restored.recorded && !options_.source_given) {
     load_source_state(restored);
   } else {
@@ -187,6 +188,7 @@ SelectOptions View::select_options_for(const Knobs& k) {
   so.selector = parse_selector(k.selector);
   so.K = k.K;
   so.omega = k.omega;
+  so.cluster_radius = k.radius;
   so.distance = TrajDistance::endpoint;
   so.seed = k.seed;
   return so;

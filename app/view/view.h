@@ -308,6 +308,7 @@ class View {
   std::string probe_written_;
   KnobDrafts drafts_, drafts_b_;
   Panels shown_panels_;
+  bool keep_state_knobs_ = false;  // the first model load after --state keeps the state's knobs
   float timeline_height_ = 0;  // the timeline's content height last frame
   const Prediction* attention_for_ = nullptr;
   std::vector<float> attention_;

@@ -63,6 +63,10 @@ std::string dice_render_command(const Source& source, const Prediction& p, const
                 static_cast<unsigned long long>(o.seed), o.select.K,
                 selector_name(o.select.selector), o.select.omega);
   c += knobs;
+  if (o.select.selector == SelectorKind::clustering) {
+    std::snprintf(knobs, sizeof knobs, " --radius %g", o.select.cluster_radius);
+    c += knobs;
+  }
   c += " --layout " + layout + " --view " + s.camera.frame;
   if (layout == "video") {
     if (s.x0) c += " --x0";

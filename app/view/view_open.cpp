@@ -15,6 +15,17 @@ void View::load_model(const std::string& path) {
     auto model = std::make_shared<const DiceModel>(DiceModel::load(path));
     model_ = std::move(model);
     source_.model_path = path;
+    // The selection chosen on validation and recorded in the file is where the knobs start
+    // (a restored view state keeps its own knobs).
+    if (const auto& chosen = model_->selection_defaults(); chosen && !keep_state_knobs_) {
+      state_.knobs.selector = selector_name(chosen->selector);
+      state_.knobs.omega = chosen->omega;
+      state_.knobs.radius = chosen->cluster_radius;
+      if (chosen->distance != TrajDistance::endpoint)
+        report("the model's recorded ω was chosen with the ADE distance; the viewer's NMS uses "
+               "endpoint distance, so ω may need adjusting");
+    }
+    keep_state_knobs_ = false;
     std::snprintf(model_field_, sizeof model_field_, "%s", path.c_str());
   } catch (const std::exception& e) {
     // The old model (if any) stays: a typo should not throw away a working view.
@@ -190,6 +201,13 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
   if (ImGui::SliderFloat("ω (m)", &omega, 0.0f, 5.0f, "%.2f")) {
     k.omega = omega;
     reselect_only = true;
+  }
+  if (k.selector == "clustering") {
+    float radius = static_cast<float>(k.radius);
+    if (ImGui::SliderFloat("cluster r (m)", &radius, 0.05f, 5.0f, "%.2f")) {
+      k.radius = radius;
+      reselect_only = true;
+    }
   }
 }
 

@@ -57,7 +57,8 @@ const json& section(const json& root, const char* name) {
 
 json knobs_to_json(const Knobs& k) {
   return {{"M", k.M}, {"steps", k.steps},       {"sampler", k.sampler}, {"seed", k.seed},
-          {"K", k.K}, {"selector", k.selector}, {"omega", k.omega}};
+          {"K", k.K}, {"selector", k.selector}, {"omega", k.omega},
+          {"radius", k.radius}};
 }
 
 void knobs_from_json(const json& k, const char* name, Knobs& out) {
@@ -68,6 +69,7 @@ void knobs_from_json(const json& k, const char* name, Knobs& out) {
   read(k, name, "K", out.K);
   read(k, name, "selector", out.selector);
   read(k, name, "omega", out.omega);
+  read(k, name, "radius", out.radius);
 }
 
 }  // namespace

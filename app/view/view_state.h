@@ -34,6 +34,7 @@ struct Knobs {
   int K = 20;
   std::string selector = "nms";
   double omega = 1.0;
+  double radius = 1.0;  // clustering's ADE radius r
 };
 
 // A second prediction B of the same agent beside A, locked to A's step and camera: another
