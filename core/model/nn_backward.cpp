@@ -10,7 +10,14 @@
 
 #include <Eigen/Core>
 #include <algorithm>
+#include <array>
 #include <cmath>
+#include <type_traits>
+#include <utility>
+
+#ifdef __AVX512F__
+#include <immintrin.h>
+#endif
 
 namespace dice {
 namespace grad {
@@ -28,11 +35,105 @@ template <typename S>
 using CRowVec = Eigen::Map<const Eigen::Matrix<S, 1, Eigen::Dynamic>>;
 }  // namespace
 
+// ---------------------------------------------------------------- float GEMM
+
+#ifdef __AVX512F__
+namespace {
+// The training GEMMs in float: C[m×n] (row stride ldc) = or += Σ_k A(m, k)·B(k, n), with
+// A(m, k) = a[m·a_rs + k·a_ks] (so Aᵀ is the same kernel with the strides swapped) and B row-major
+// (ldb). One register tile is MR rows × 32 columns (2·MR zmm accumulators, as in core/model/nn.cpp)
+// and each sum runs over k in index order, so every output is the same whatever the tile, the
+// row count or where the buffers sit: a resumed run repeats an uninterrupted one bit for bit.
+template <int MR>
+inline void gemm_tile(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const float* b,
+                      int ldb, int K, int cols, const float* bias, bool accumulate) {
+  __m512 acc0[MR], acc1[MR];
+#pragma GCC unroll 16
+  for (int r = 0; r < MR; ++r) {
+    acc0[r] = _mm512_setzero_ps();
+    acc1[r] = _mm512_setzero_ps();
+  }
+  const __mmask16 m0 = cols >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << cols) - 1);
+  const __mmask16 m1 = cols >= 32   ? __mmask16(0xFFFF)
+                       : cols <= 16 ? __mmask16(0)
+                                    : __mmask16((1u << (cols - 16)) - 1);
+  for (int k = 0; k < K; ++k) {
+    const float* bk = b + static_cast<size_t>(k) * ldb;
+    const __m512 w0 = _mm512_maskz_loadu_ps(m0, bk);
+    const __m512 w1 = _mm512_maskz_loadu_ps(m1, bk + 16);
+    const float* ak = a + static_cast<size_t>(k) * a_ks;
+#pragma GCC unroll 16
+    for (int r = 0; r < MR; ++r) {
+      const __m512 x = _mm512_set1_ps(ak[r * a_rs]);
+      acc0[r] = _mm512_fmadd_ps(x, w0, acc0[r]);
+      acc1[r] = _mm512_fmadd_ps(x, w1, acc1[r]);
+    }
+  }
+  __m512 b0 = _mm512_setzero_ps(), b1 = b0;
+  if (bias) {
+    b0 = _mm512_maskz_loadu_ps(m0, bias);
+    b1 = _mm512_maskz_loadu_ps(m1, bias + 16);
+  }
+#pragma GCC unroll 16
+  for (int r = 0; r < MR; ++r) {
+    float* o = c + static_cast<size_t>(r) * ldc;
+    __m512 v0 = acc0[r], v1 = acc1[r];
+    if (bias) {
+      v0 = _mm512_add_ps(v0, b0);
+      v1 = _mm512_add_ps(v1, b1);
+    }
+    if (accumulate) {
+      v0 = _mm512_add_ps(_mm512_maskz_loadu_ps(m0, o), v0);
+      v1 = _mm512_add_ps(_mm512_maskz_loadu_ps(m1, o + 16), v1);
+    }
+    _mm512_mask_storeu_ps(o, m0, v0);
+    _mm512_mask_storeu_ps(o + 16, m1, v1);
+  }
+}
+
+using GemmTile = void (*)(float*, int, const float*, size_t, size_t, const float*, int, int, int,
+                          const float*, bool);
+template <int... MR>
+constexpr std::array<GemmTile, sizeof...(MR)> make_tiles(std::integer_sequence<int, MR...>) {
+  return {&gemm_tile<MR + 1>...};
+}
+constexpr int kTileRows = 12, kTileCols = 32;
+constexpr auto kTiles = make_tiles(std::make_integer_sequence<int, kTileRows>{});
+
+void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const float* b, int ldb,
+              int M, int N, int K, const float* bias, bool accumulate) {
+  // Row blocks outer: a block's A rows stay in L1 while B (a weight, ≤ 256 KiB) streams from L2.
+  for (int m0 = 0; m0 < M; m0 += kTileRows) {
+    const int rows = std::min(kTileRows, M - m0);
+    for (int n0 = 0; n0 < N; n0 += kTileCols)
+      kTiles[rows - 1](c + static_cast<size_t>(m0) * ldc + n0, ldc, a + m0 * a_rs, a_rs, a_ks,
+                       b + n0, ldb, K, std::min(kTileCols, N - n0), bias ? bias + n0 : nullptr,
+                       accumulate);
+  }
+}
+
+// Wᵀ of a [O, I] weight, for the forward's B operand. One buffer per thread, grown once.
+const float* transposed(const float* w, int O, int I) {
+  thread_local std::vector<float> buffer;
+  float* t = ensure(buffer, static_cast<size_t>(O) * I);
+  for (int o = 0; o < O; ++o)
+    for (int i = 0; i < I; ++i) t[static_cast<size_t>(i) * O + o] = w[static_cast<size_t>(o) * I + i];
+  return t;
+}
+}  // namespace
+#endif
+
 // ---------------------------------------------------------------- linear
 
 template <typename S>
 void linear_forward(S* out, const S* in, const S* weight, const S* bias, int R, int I, int O) {
   if (R == 0) return;
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>) {
+    gemm_f32(out, O, in, I, 1, transposed(weight, O, I), O, R, O, I, bias, false);
+    return;
+  }
+#endif
   Map<S> y(out, R, O);
   y.noalias() = CMap<S>(in, R, I) * CMap<S>(weight, O, I).transpose();
   if (bias) y.rowwise() += CRowVec<S>(bias, O);
@@ -42,9 +143,18 @@ template <typename S>
 void linear_backward(S* din, S* dweight, S* dbias, const S* dout, const S* in, const S* weight,
                      int R, int I, int O) {
   if (R == 0) return;
-  CMap<S> dy(dout, R, O);
-  if (din) Map<S>(din, R, I).noalias() += dy * CMap<S>(weight, O, I);
-  if (dweight) Map<S>(dweight, O, I).noalias() += dy.transpose() * CMap<S>(in, R, I);
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>) {
+    // din[R×I] += dout[R×O]·W[O×I]; dweight[O×I] += doutᵀ·in (A = dout read down its columns).
+    if (din) gemm_f32(din, I, dout, O, 1, weight, I, R, I, O, nullptr, true);
+    if (dweight) gemm_f32(dweight, I, dout, 1, O, in, I, O, I, R, nullptr, true);
+  } else
+#endif
+  {
+    CMap<S> dy(dout, R, O);
+    if (din) Map<S>(din, R, I).noalias() += dy * CMap<S>(weight, O, I);
+    if (dweight) Map<S>(dweight, O, I).noalias() += dy.transpose() * CMap<S>(in, R, I);
+  }
   // An explicit row loop: Eigen's vectorised column sum peels by buffer alignment, so its
   // rounding would change with where the workspace happens to sit (and a resumed run would
   // drift from an uninterrupted one).
