@@ -2,6 +2,7 @@
 // achieved GFLOP/s against the FMA peak measured in the same run.
 #include <algorithm>
 #include <chrono>
+#include <ctime>
 #include <memory>
 #include <cmath>
 #include <cstdio>
@@ -52,7 +53,16 @@ struct TrainRow {
   std::string stage;
   int batch = 0, M = 0, threads = 0;
   double median_ms = 0, agents_per_second = 0, gflops = 0;
+  double quiet_ms = 0;  // median process CPU ms per step / threads
 };
+
+// Process CPU time: on a shared machine CPU-ms / threads estimates a step's wall time on an idle
+// one (an upper bound: it counts OpenMP's spin at barriers), as bench/bench_denoiser does.
+double process_cpu_ms() {
+  timespec t{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  return t.tv_sec * 1e3 + t.tv_nsec * 1e-6;
+}
 
 TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, bool stage1, int B,
                           int M, int threads, int repeats) {
@@ -94,9 +104,10 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
     dgraph = std::make_unique<DenoiserTrainGraph>(c, threads);
   else
     sgraph = std::make_unique<ScorerTrainGraph>(c, threads);
-  std::vector<double> ms;
+  std::vector<double> ms, cpu;
   for (int i = 0; i <= repeats; ++i) {  // step 0 is the warm-up
     const auto start = std::chrono::steady_clock::now();
+    const double cpu0 = process_cpu_ms();
     if (stage1)
       dgraph->forward_backward(params, dbatch, true, rng);
     else
@@ -106,7 +117,7 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
     opt.zero_grad();
     const double t =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
-    if (i > 0) ms.push_back(t);
+    if (i > 0) ms.push_back(t), cpu.push_back(process_cpu_ms() - cpu0);
   }
   TrainRow r;
   r.stage = stage1 ? "denoiser" : "scorer";
@@ -114,6 +125,7 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
   r.M = stage1 ? 1 : M;
   r.threads = threads;
   r.median_ms = median(ms);
+  r.quiet_ms = median(cpu) / threads;
   r.agents_per_second = B / (r.median_ms * 1e-3);
   const double flops = stage1 ? 3 * (encoder_flops(c, static_cast<int>(sample.neighbours.size()), 0) +
                                      denoiser_flops(c, 1))
@@ -364,21 +376,22 @@ int cmd_bench(const Tokens& tokens) {
     out["bf16_error"] = bench_eps_error(model, sample, 100, static_cast<int>(steps_list.front()),
                                         static_cast<int>(thread_list.back()));
   if (args.has("train") || args.has("train-only")) {
-    std::printf("\n%-9s %5s %4s %3s | %9s | %9s %8s %6s\n", "training", "batch", "M", "thr",
-                "median ms", "agents/s", "GFLOP/s", "peak%");
+    std::printf("\n%-9s %5s %4s %3s | %9s | %9s %8s %6s | %8s %9s\n", "training", "batch", "M",
+                "thr", "median ms", "agents/s", "GFLOP/s", "peak%", "quiet ms", "quiet a/s");
     nlohmann::ordered_json train_rows = nlohmann::ordered_json::array();
     for (int64_t th : thread_list)
       for (const bool stage1 : {true, false}) {
         const TrainRow r = bench_train_step(model, sample, stage1, 32, 100, int(th), repeats);
         const double peak = peaks[std::to_string(th)].get<double>();
-        std::printf("%-9s %5d %4d %3d | %9.2f | %9.1f %8.1f %6.1f\n", r.stage.c_str(), r.batch,
-                    r.M, r.threads, r.median_ms, r.agents_per_second, r.gflops,
-                    100.0 * r.gflops / peak);
+        std::printf("%-9s %5d %4d %3d | %9.2f | %9.1f %8.1f %6.1f | %8.2f %9.1f\n",
+                    r.stage.c_str(), r.batch, r.M, r.threads, r.median_ms, r.agents_per_second,
+                    r.gflops, 100.0 * r.gflops / peak, r.quiet_ms, r.batch / (r.quiet_ms * 1e-3));
         train_rows.push_back({{"stage", r.stage}, {"batch", r.batch}, {"M", r.M},
                               {"threads", r.threads}, {"repeats", repeats},
                               {"median_ms", r.median_ms},
                               {"agents_per_second", r.agents_per_second}, {"gflops", r.gflops},
-                              {"fraction_of_peak", r.gflops / peak}});
+                              {"fraction_of_peak", r.gflops / peak},
+                              {"quiet_ms", r.quiet_ms}});
       }
     out["train_rows"] = train_rows;
   }

@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <functional>
 #include <type_traits>
 #include <utility>
 
@@ -100,28 +101,79 @@ constexpr std::array<GemmTile, sizeof...(MR)> make_tiles(std::integer_sequence<i
 constexpr int kTileRows = 12, kTileCols = 32;
 constexpr auto kTiles = make_tiles(std::make_integer_sequence<int, kTileRows>{});
 
+// K runs in chunks of kDepth, each added into C: a chunk of B (kDepth rows) stays in L2 while
+// every row block reuses it. Without the chunks a weight gradient over thousands of rows (the
+// neighbour tokens) streams all of B from memory once per row block. The chunk size is a
+// constant, so the sum order still depends on nothing but K.
+constexpr int kDepth = 256;
+
 void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const float* b, int ldb,
               int M, int N, int K, const float* bias, bool accumulate) {
-  // Row blocks outer: a block's A rows stay in L1 while B (a weight, ≤ 256 KiB) streams from L2.
-  for (int m0 = 0; m0 < M; m0 += kTileRows) {
-    const int rows = std::min(kTileRows, M - m0);
-    for (int n0 = 0; n0 < N; n0 += kTileCols)
-      kTiles[rows - 1](c + static_cast<size_t>(m0) * ldc + n0, ldc, a + m0 * a_rs, a_rs, a_ks,
-                       b + n0, ldb, K, std::min(kTileCols, N - n0), bias ? bias + n0 : nullptr,
-                       accumulate);
+  for (int k0 = 0; k0 < K || k0 == 0; k0 += kDepth) {
+    const int depth = std::min(kDepth, K - k0);
+    const float* ak = a + static_cast<size_t>(k0) * a_ks;
+    const float* bk = b + static_cast<size_t>(k0) * ldb;
+    const bool add = accumulate || k0 > 0;
+    const float* chunk_bias = k0 == 0 ? bias : nullptr;
+    // Row blocks outer: a block's A rows stay in L1 while the B chunk streams from L2.
+    for (int m0 = 0; m0 < M; m0 += kTileRows) {
+      const int rows = std::min(kTileRows, M - m0);
+      for (int n0 = 0; n0 < N; n0 += kTileCols)
+        kTiles[rows - 1](c + static_cast<size_t>(m0) * ldc + n0, ldc, ak + m0 * a_rs, a_rs, a_ks,
+                         bk + n0, ldb, depth, std::min(kTileCols, N - n0),
+                         chunk_bias ? chunk_bias + n0 : nullptr, add);
+    }
   }
 }
 
-// Wᵀ of a [O, I] weight, for the forward's B operand. One buffer per thread, grown once.
-const float* transposed(const float* w, int O, int I) {
+thread_local const WeightTransposes* tls_transposes = nullptr;
+
+// Wᵀ of a [O, I] weight as the forward's B operand and its row stride: from the table when it
+// holds the weight (or the block of rows it starts at), else transposed into a per-thread
+// buffer that grows once.
+const float* transposed(const float* w, int O, int I, int& ldb) {
+  if (const WeightTransposes* table = tls_transposes) {
+    const auto& e = table->entries;
+    auto it = std::upper_bound(e.begin(), e.end(), w, [](const float* p, const auto& entry) {
+      return std::less<const float*>()(p, entry.w);
+    });
+    if (it != e.begin()) {
+      const auto& entry = *(it - 1);
+      const size_t offset = static_cast<size_t>(w - entry.w);
+      const size_t row = offset / entry.I;
+      if (entry.I == I && offset % entry.I == 0 && row + O <= static_cast<size_t>(entry.O)) {
+        ldb = entry.O;
+        return entry.t + row;
+      }
+    }
+  }
   thread_local std::vector<float> buffer;
   float* t = ensure(buffer, static_cast<size_t>(O) * I);
-  for (int o = 0; o < O; ++o)
-    for (int i = 0; i < I; ++i) t[static_cast<size_t>(i) * O + o] = w[static_cast<size_t>(o) * I + i];
+  transpose(t, w, O, I);
+  ldb = O;
   return t;
 }
 }  // namespace
 #endif
+
+void set_weight_transposes(const WeightTransposes* table) {
+#ifdef __AVX512F__
+  tls_transposes = table;
+#else
+  (void)table;
+#endif
+}
+
+void transpose(float* t, const float* w, int O, int I) {
+  constexpr int kBlock = 16;  // a 16×16 block of each side stays in L1
+  for (int o0 = 0; o0 < O; o0 += kBlock)
+    for (int i0 = 0; i0 < I; i0 += kBlock) {
+      const int o1 = std::min(O, o0 + kBlock), i1 = std::min(I, i0 + kBlock);
+      for (int o = o0; o < o1; ++o)
+        for (int i = i0; i < i1; ++i)
+          t[static_cast<size_t>(i) * O + o] = w[static_cast<size_t>(o) * I + i];
+    }
+}
 
 // ---------------------------------------------------------------- linear
 
@@ -130,7 +182,9 @@ void linear_forward(S* out, const S* in, const S* weight, const S* bias, int R, 
   if (R == 0) return;
 #ifdef __AVX512F__
   if constexpr (std::is_same_v<S, float>) {
-    gemm_f32(out, O, in, I, 1, transposed(weight, O, I), O, R, O, I, bias, false);
+    int ldb = 0;
+    const float* wt = transposed(weight, O, I, ldb);
+    gemm_f32(out, O, in, I, 1, wt, ldb, R, O, I, bias, false);
     return;
   }
 #endif

@@ -15,6 +15,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <functional>
 #include <map>
 #include <type_traits>
 
@@ -796,8 +797,12 @@ struct Runner {
     if (t < 1) fail("training graph: thread count must be ≥ 1 (got " + std::to_string(t) + ")");
     slices.resize(t);
     thread_grads.resize(t);
-    for (const ParamSpec& s : param_specs(c))
+    for (const ParamSpec& s : param_specs(c)) {
       trained.push_back((s.name.rfind("scorer.", 0) == 0) == scorer);
+      const bool matrix = trained.back() && s.shape.size() == 2;
+      rows.push_back(matrix ? static_cast<int>(s.shape[0]) : 0);
+      cols.push_back(matrix ? static_cast<int>(s.shape[1]) : 0);
+    }
   }
 
   // Points the runner at a parameter set (and its gradients, or null), checking every tensor's
@@ -842,18 +847,41 @@ struct Runner {
       for (size_t i = 0; i < P.g.size(); ++i)
         P.g[i] = !trained[i] ? nullptr : direct ? grad_ptrs[i] : thread_grads[t][i].data();
     }
+    constexpr bool fast = std::is_same_v<S, float>;
+    if constexpr (fast) {
+      transposes.resize(count);
+      table.entries.clear();
+      for (size_t i = 0; i < count; ++i)
+        if (rows[i] > 0) {
+          ensure(transposes[i], static_cast<size_t>(rows[i]) * cols[i]);
+          table.entries.push_back({value_ptrs[i], rows[i], cols[i], transposes[i].data()});
+        }
+      std::sort(table.entries.begin(), table.entries.end(), [](const auto& a, const auto& b) {
+        return std::less<const float*>()(a.w, b.w);
+      });
+    }
 #pragma omp parallel num_threads(team)
     {
       // Eigen must not open its own team inside ours (a one-thread region is not "parallel"
       // to it): one Eigen thread per worker.
       omp_set_num_threads(1);
       const int t = omp_get_thread_num();
+      if constexpr (fast) {
+        // Every weight transposed once per step, the tensors dealt out round-robin.
+        for (size_t e = t; e < table.entries.size(); e += team) {
+          const auto& entry = table.entries[e];
+          grad::transpose(const_cast<float*>(entry.t), entry.w, entry.O, entry.I);
+        }
+#pragma omp barrier
+        grad::set_weight_transposes(&table);
+      }
       Rng local(seeds[t]);
       const int b0 = slice_begin(B, t, team), b1 = slice_begin(B, t + 1, team);
       if (b1 > b0) {
         partial[t] = body(slices[t], b0, b1, thread_params[t], training ? &local : nullptr);
         if (with_grads) back(slices[t], thread_params[t]);
       }
+      if constexpr (fast) grad::set_weight_transposes(nullptr);
     }
     if (with_grads && !direct)
       for (int t = 0; t < team; ++t)
@@ -871,6 +899,9 @@ struct Runner {
   std::vector<S*> grad_ptrs;
   std::vector<Params<S>> thread_params;
   std::vector<bool> trained;  // by spec index
+  std::vector<int> rows, cols;  // shape of each trained matrix (0 for the rest)
+  std::vector<std::vector<float>> transposes;  // float graphs: Wᵀ of every trained matrix
+  grad::WeightTransposes table;
   std::vector<double> partial;
 
   const std::vector<size_t>& config_sizes() {
