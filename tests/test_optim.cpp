@@ -1,6 +1,8 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <string>
+#include <vector>
 
 #include "core/train/optim.h"
 
@@ -58,4 +60,41 @@ TEST_CASE("learning-rate schedule warms up then follows a cosine") {
   REQUIRE(scheduled_lr(1.0, 9, 10, 110) == Approx(1.0));
   REQUIRE(scheduled_lr(1.0, 60, 10, 110) == Approx(0.01 + 0.99 * 0.5));
   REQUIRE(scheduled_lr(1.0, 110, 10, 110) == Approx(0.01));
+}
+
+TEST_CASE("AdamW with 2 threads updates every element exactly as with 1") {
+  // Odd sizes so the thread shares split inside tensors and leave uneven remainders.
+  const size_t sizes[] = {1, 7, 1001};
+  std::vector<std::vector<float>> w[2], g[2];
+  std::vector<float> all1, all2;
+  for (int run = 0; run < 2; ++run) {
+    std::vector<ParamRef> refs;
+    for (size_t k = 0; k < 3; ++k) {
+      w[run].emplace_back(sizes[k]);
+      g[run].emplace_back(sizes[k]);
+    }
+    for (size_t k = 0; k < 3; ++k)
+      refs.push_back({"t" + std::to_string(k), w[run][k].data(), g[run][k].data(), sizes[k],
+                      k != 1});
+    AdamWConfig c;
+    c.weight_decay = 0.01;
+    AdamW opt(c, refs);
+    opt.set_threads(run == 0 ? 1 : 2);
+    for (size_t k = 0; k < 3; ++k)
+      for (size_t i = 0; i < sizes[k]; ++i) w[run][k][i] = std::sin(0.37f * (i + 11 * k));
+    for (int step = 0; step < 5; ++step) {
+      for (size_t k = 0; k < 3; ++k)
+        for (size_t i = 0; i < sizes[k]; ++i)
+          g[run][k][i] = std::cos(0.91f * (i + 3 * k + step)) * w[run][k][i];
+      opt.step(1e-2);
+      opt.zero_grad();
+      for (size_t k = 0; k < 3; ++k)
+        for (float x : g[run][k]) REQUIRE(x == 0.f);
+    }
+    for (size_t k = 0; k < 3; ++k)
+      (run == 0 ? all1 : all2).insert((run == 0 ? all1 : all2).end(), w[run][k].begin(),
+                                      w[run][k].end());
+  }
+  REQUIRE(all1 == all2);
+  REQUIRE(w[0][2][500] != std::sin(0.37f * (500 + 22)));  // the steps did move the weights
 }

@@ -71,6 +71,7 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
   AdamWConfig ac;
   AdamW opt(ac, params.refs(stage1 ? std::vector<std::string>{"encoder.", "denoiser."}
                                    : std::vector<std::string>{"scorer."}));
+  opt.set_threads(threads);
   const ModelInput input = make_model_input(sample, make_agent_frame(sample.history));
   const int T = c.T_f;
   Rng rng(7);

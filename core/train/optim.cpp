@@ -1,5 +1,8 @@
 #include "core/train/optim.h"
 
+#include <omp.h>
+
+#include <algorithm>
 #include <cmath>
 
 #include "core/base/common.h"
@@ -39,24 +42,34 @@ void AdamW::step(double lr) {
   ++t_;
   const double b1 = config_.beta1, b2 = config_.beta2;
   const double c1 = 1.0 - std::pow(b1, double(t_)), c2 = 1.0 - std::pow(b2, double(t_));
-  for (size_t k = 0; k < params_.size(); ++k) {
-    const ParamRef& p = params_[k];
-    float* m = m_[k].data();
-    float* v = v_[k].data();
-    const double decay = p.decay ? lr * config_.weight_decay : 0.0;
-    for (size_t i = 0; i < p.size; ++i) {
-      const double g = p.grad[i];
-      m[i] = static_cast<float>(b1 * m[i] + (1 - b1) * g);
-      v[i] = static_cast<float>(b2 * v[i] + (1 - b2) * g * g);
-      const double update = (m[i] / c1) / (std::sqrt(v[i] / c2) + config_.eps);
-      // decoupled decay: shrink the weight itself, not the gradient
-      p.value[i] = static_cast<float>(p.value[i] * (1.0 - decay) - lr * update);
+#pragma omp parallel num_threads(threads_)
+  {
+    const int team = omp_get_num_threads(), t = omp_get_thread_num();
+    for (size_t k = 0; k < params_.size(); ++k) {
+      const ParamRef& p = params_[k];
+      float* m = m_[k].data();
+      float* v = v_[k].data();
+      const double decay = p.decay ? lr * config_.weight_decay : 0.0;
+      const size_t i0 = p.size * t / team, i1 = p.size * (t + 1) / team;
+      for (size_t i = i0; i < i1; ++i) {
+        const double g = p.grad[i];
+        m[i] = static_cast<float>(b1 * m[i] + (1 - b1) * g);
+        v[i] = static_cast<float>(b2 * v[i] + (1 - b2) * g * g);
+        const double update = (m[i] / c1) / (std::sqrt(v[i] / c2) + config_.eps);
+        // decoupled decay: shrink the weight itself, not the gradient
+        p.value[i] = static_cast<float>(p.value[i] * (1.0 - decay) - lr * update);
+      }
     }
   }
 }
 
 void AdamW::zero_grad() {
-  for (const ParamRef& p : params_) std::fill(p.grad, p.grad + p.size, 0.f);
+#pragma omp parallel num_threads(threads_)
+  {
+    const int team = omp_get_num_threads(), t = omp_get_thread_num();
+    for (const ParamRef& p : params_)
+      std::fill(p.grad + p.size * t / team, p.grad + p.size * (t + 1) / team, 0.f);
+  }
 }
 
 void AdamW::save_state(TensorFile& out) const {

@@ -36,6 +36,10 @@ class AdamW {
   double clip_gradients();
   void step(double lr);
   void zero_grad();
+  // Threads for step and zero_grad: each thread takes the same contiguous share of every
+  // tensor, and every element's update is independent, so the result is bitwise the same for
+  // any count. clip_gradients' norm stays one sum in a fixed order.
+  void set_threads(int threads) { threads_ = threads < 1 ? 1 : threads; }
   int64_t steps_taken() const { return t_; }
   const std::vector<ParamRef>& params() const { return params_; }
 
@@ -49,6 +53,7 @@ class AdamW {
   std::vector<ParamRef> params_;
   std::vector<std::vector<float>> m_, v_;
   int64_t t_ = 0;
+  int threads_ = 1;
 };
 
 }  // namespace dice

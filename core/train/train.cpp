@@ -551,6 +551,7 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
   ac.clip_norm = o.clip;
   AdamW opt(ac, params.refs(stage1 ? std::vector<std::string>{"encoder.", "denoiser."}
                                    : std::vector<std::string>{"scorer."}));
+  opt.set_threads(o.threads);
   const json fingerprint = options_fingerprint(o, epochs);
   RunState state;
   state.data_rng = hash_key(o.seed, 0xda7aull, 0);
