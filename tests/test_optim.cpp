@@ -1,5 +1,4 @@
 #include <catch2/catch.hpp>
-
 #include <cmath>
 #include <string>
 #include <vector>
@@ -74,8 +73,8 @@ TEST_CASE("AdamW with 2 threads updates every element exactly as with 1") {
       g[run].emplace_back(sizes[k]);
     }
     for (size_t k = 0; k < 3; ++k)
-      refs.push_back({"t" + std::to_string(k), w[run][k].data(), g[run][k].data(), sizes[k],
-                      k != 1});
+      refs.push_back(
+          {"t" + std::to_string(k), w[run][k].data(), g[run][k].data(), sizes[k], k != 1});
     AdamWConfig c;
     c.weight_decay = 0.01;
     AdamW opt(c, refs);
@@ -92,8 +91,8 @@ TEST_CASE("AdamW with 2 threads updates every element exactly as with 1") {
         for (float x : g[run][k]) REQUIRE(x == 0.f);
     }
     for (size_t k = 0; k < 3; ++k)
-      (run == 0 ? all1 : all2).insert((run == 0 ? all1 : all2).end(), w[run][k].begin(),
-                                      w[run][k].end());
+      (run == 0 ? all1 : all2)
+          .insert((run == 0 ? all1 : all2).end(), w[run][k].begin(), w[run][k].end());
   }
   REQUIRE(all1 == all2);
   REQUIRE(w[0][2][500] != std::sin(0.37f * (500 + 22)));  // the steps did move the weights

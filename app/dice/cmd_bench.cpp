@@ -2,10 +2,10 @@
 // achieved GFLOP/s against the FMA peak measured in the same run.
 #include <algorithm>
 #include <chrono>
-#include <ctime>
-#include <memory>
 #include <cmath>
 #include <cstdio>
+#include <ctime>
+#include <memory>
 #include <nlohmann/json.hpp>
 
 #include "app/dice/commands.h"
@@ -82,7 +82,8 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
     dbatch.y0.resize(static_cast<size_t>(B) * T * 2);
     for (int b = 0; b < B; ++b)
       for (int i = 0; i < T * 2; ++i)
-        dbatch.y0[static_cast<size_t>(b) * T * 2 + i] = static_cast<float>(input.y.data()[i] / c.data_scale);
+        dbatch.y0[static_cast<size_t>(b) * T * 2 + i] =
+            static_cast<float>(input.y.data()[i] / c.data_scale);
     dbatch.eta.resize(B);
     for (int b = 0; b < B; ++b) dbatch.eta[b] = 1 + (b * 37) % c.H;
     dbatch.eps.resize(dbatch.y0.size());
@@ -128,9 +129,10 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
   r.median_ms = median(ms);
   r.quiet_ms = median(cpu) / threads;
   r.agents_per_second = B / (r.median_ms * 1e-3);
-  const double flops = stage1 ? 3 * (encoder_flops(c, static_cast<int>(sample.neighbours.size()), 0) +
-                                     denoiser_flops(c, 1))
-                              : 3 * scorer_flops(c, M);
+  const double flops = stage1
+                           ? 3 * (encoder_flops(c, static_cast<int>(sample.neighbours.size()), 0) +
+                                  denoiser_flops(c, 1))
+                           : 3 * scorer_flops(c, M);
   r.gflops = r.agents_per_second * flops * 1e-9;
   return r;
 }
@@ -301,7 +303,8 @@ int cmd_bench(const Tokens& tokens) {
                   static_cast<long long>(th), peak);
     }
   if (bf16) out["machine"]["bf16_peak_gflops"] = bf16_peaks;
-  out["model"] = {{"source", model_source}, {"config", nlohmann::json::parse(config.to_json_text())}};
+  out["model"] = {{"source", model_source},
+                  {"config", nlohmann::json::parse(config.to_json_text())}};
   std::printf("model: %s (d_model %d, %d layers, FFN %d)\n\n", model_source.c_str(), config.d_model,
               config.layers, config.ffn);
   if (args.has("train-only")) rows.clear();
@@ -334,7 +337,8 @@ int cmd_bench(const Tokens& tokens) {
     const double t = median(total);
     const int n = int(sample.neighbours.size());
     const double gflop = (encoder_flops(config, n, 0) + r.steps * denoiser_flops(config, r.M) +
-                          scorer_flops(config, r.M)) * 1e-9;
+                          scorer_flops(config, r.M)) *
+                         1e-9;
     const double gflops = gflop / (t * 1e-3);
     // A bf16 row against the bf16 ceiling (its encoder, scorer, attention and norms are fp32,
     // so it cannot reach it).
@@ -384,13 +388,17 @@ int cmd_bench(const Tokens& tokens) {
       for (const bool stage1 : {true, false}) {
         const TrainRow r = bench_train_step(model, sample, stage1, 32, 100, int(th), repeats);
         const double peak = peaks[std::to_string(th)].get<double>();
-        std::printf("%-9s %5d %4d %3d | %9.2f | %9.1f %8.1f %6.1f | %8.2f %9.1f\n",
-                    r.stage.c_str(), r.batch, r.M, r.threads, r.median_ms, r.agents_per_second,
-                    r.gflops, 100.0 * r.gflops / peak, r.quiet_ms, r.batch / (r.quiet_ms * 1e-3));
-        train_rows.push_back({{"stage", r.stage}, {"batch", r.batch}, {"M", r.M},
-                              {"threads", r.threads}, {"repeats", repeats},
+        std::printf("%-9s %5d %4d %3d | %9.2f | %9.1f %8.1f %6.1f | %8.2f %9.1f\n", r.stage.c_str(),
+                    r.batch, r.M, r.threads, r.median_ms, r.agents_per_second, r.gflops,
+                    100.0 * r.gflops / peak, r.quiet_ms, r.batch / (r.quiet_ms * 1e-3));
+        train_rows.push_back({{"stage", r.stage},
+                              {"batch", r.batch},
+                              {"M", r.M},
+                              {"threads", r.threads},
+                              {"repeats", repeats},
                               {"median_ms", r.median_ms},
-                              {"agents_per_second", r.agents_per_second}, {"gflops", r.gflops},
+                              {"agents_per_second", r.agents_per_second},
+                              {"gflops", r.gflops},
                               {"fraction_of_peak", r.gflops / peak},
                               {"quiet_ms", r.quiet_ms}});
       }

@@ -8,8 +8,8 @@
 // both; callers zero a gradient buffer once before the backward that fills it. A null gradient
 // pointer means "not wanted" (e.g. the gradient of input data).
 //
-// The forwards compute exactly what the inference ops of core/model/nn.h compute (same formulas, same
-// masking rules); they differ in keeping their intermediates and in the per-group CSL context.
+// The forwards compute exactly what the inference ops of core/model/nn.h compute (same formulas,
+// same masking rules); they differ in keeping their intermediates and in the per-group CSL context.
 //
 // Dimension letters: R rows (tokens), I input width, O output width, D model width, F hidden
 // width, B attention groups, Tq / Tk query / key tokens per group, h heads, G context groups

@@ -95,8 +95,9 @@ void AdamW::load_state(const TensorFile& in, const std::string& source) {
         fail(source + ": checkpoint has no optimiser tensor " + name +
              "; it was not written by this training stage (start without --resume)");
       if (it->second.data.size() != p.size)
-        fail(source + ": optimiser tensor " + name + " has " + std::to_string(it->second.data.size()) +
-             " values, expected " + std::to_string(p.size));
+        fail(source + ": optimiser tensor " + name + " has " +
+             std::to_string(it->second.data.size()) + " values, expected " +
+             std::to_string(p.size));
       // A second moment below zero would make the update √v NaN on the first resumed step.
       if (which[0] == 'v')
         for (size_t i = 0; i < it->second.data.size(); ++i)
@@ -111,7 +112,8 @@ void AdamW::load_state(const TensorFile& in, const std::string& source) {
   const std::string& digits = it->second;
   if (digits.empty() || digits.size() > 15 ||
       digits.find_first_not_of("0123456789") != std::string::npos)
-    fail(source + ": checkpoint metadata adam_steps: expected a step count (0 to 10^15 - 1), found \"" +
+    fail(source +
+         ": checkpoint metadata adam_steps: expected a step count (0 to 10^15 - 1), found \"" +
          printable(digits, 40) + "\"");
   t_ = std::stoll(digits);
 }

@@ -26,7 +26,8 @@ struct AdamWConfig {
 };
 
 // Linear warm-up for `warmup` steps, then cosine from lr down to lr·final_fraction at `total`.
-double scheduled_lr(double lr, int64_t step, int64_t warmup, int64_t total, double final_fraction = 0.01);
+double scheduled_lr(double lr, int64_t step, int64_t warmup, int64_t total,
+                    double final_fraction = 0.01);
 
 class AdamW {
  public:

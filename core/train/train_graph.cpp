@@ -1,5 +1,5 @@
-// Training graphs (core/train/train_graph.h): the stage-1 network (encoder + denoiser) and the stage-2
-// scorer over a whole batch, forward with everything saved, then the backward into the
+// Training graphs (core/train/train_graph.h): the stage-1 network (encoder + denoiser) and the
+// stage-2 scorer over a whole batch, forward with everything saved, then the backward into the
 // parameter gradients. Templated over the scalar S so the double instantiation can serve
 // finite-difference gradient checks of the very code that trains.
 //
@@ -7,7 +7,7 @@
 // lanes padded to the slice maximum, dc context width, D denoiser width, F FFN width, M
 // candidates, d scorer width.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // Eigen + AVX-512, GCC bug 105593
-#pragma GCC diagnostic ignored "-Wuninitialized"       // the same, at -O2
+#pragma GCC diagnostic ignored "-Wuninitialized"        // the same, at -O2
 
 #include "core/train/train_graph.h"
 
@@ -19,9 +19,9 @@
 #include <map>
 #include <type_traits>
 
+#include "core/model/nn_backward.h"
 #include "core/sampling/diffusion.h"
 #include "core/sampling/metrics.h"
-#include "core/model/nn_backward.h"
 
 namespace dice {
 
@@ -837,7 +837,7 @@ struct Runner {
       for (int t = 0; t < team; ++t) {
         thread_grads[t].resize(count);
         for (size_t i = 0; i < count; ++i)
-          thread_grads[t][i].assign(trained[i] ? config_sizes()[i] : 0, S(0));
+          ensure(thread_grads[t][i], trained[i] ? config_sizes()[i] : 0);
       }
     thread_params.resize(threads);
     for (int t = 0; t < team; ++t) {
@@ -856,9 +856,8 @@ struct Runner {
           ensure(transposes[i], static_cast<size_t>(rows[i]) * cols[i]);
           table.entries.push_back({value_ptrs[i], rows[i], cols[i], transposes[i].data()});
         }
-      std::sort(table.entries.begin(), table.entries.end(), [](const auto& a, const auto& b) {
-        return std::less<const float*>()(a.w, b.w);
-      });
+      std::sort(table.entries.begin(), table.entries.end(),
+                [](const auto& a, const auto& b) { return std::less<const float*>()(a.w, b.w); });
     }
 #pragma omp parallel num_threads(team)
     {
@@ -875,6 +874,8 @@ struct Runner {
 #pragma omp barrier
         grad::set_weight_transposes(&table);
       }
+      if (with_grads && !direct)
+        for (auto& g : thread_grads[t]) std::fill(g.begin(), g.end(), S(0));
       Rng local(seeds[t]);
       const int b0 = slice_begin(B, t, team), b1 = slice_begin(B, t + 1, team);
       if (b1 > b0) {
@@ -882,14 +883,20 @@ struct Runner {
         if (with_grads) back(slices[t], thread_params[t]);
       }
       if constexpr (fast) grad::set_weight_transposes(nullptr);
-    }
-    if (with_grads && !direct)
-      for (int t = 0; t < team; ++t)
+      if (with_grads && !direct) {
+        // Each thread reduces one fixed share of every tensor, adding the slices' gradients in
+        // thread order: per element the same sums as one serial loop, for any team.
+#pragma omp barrier
         for (size_t i = 0; i < count; ++i) {
+          const size_t n = thread_grads[0][i].size(), j0 = n * t / team, j1 = n * (t + 1) / team;
           S* dst = grad_ptrs[i];
-          const std::vector<S>& src = thread_grads[t][i];
-          for (size_t j = 0; j < src.size(); ++j) dst[j] += src[j];
+          for (int s = 0; s < team; ++s) {
+            const S* src = thread_grads[s][i].data();
+            for (size_t j = j0; j < j1; ++j) dst[j] += src[j];
+          }
         }
+      }
+    }
     double total = 0;
     for (double v : partial) total += v;
     return total;
@@ -898,8 +905,8 @@ struct Runner {
   std::vector<const S*> value_ptrs;
   std::vector<S*> grad_ptrs;
   std::vector<Params<S>> thread_params;
-  std::vector<bool> trained;  // by spec index
-  std::vector<int> rows, cols;  // shape of each trained matrix (0 for the rest)
+  std::vector<bool> trained;                   // by spec index
+  std::vector<int> rows, cols;                 // shape of each trained matrix (0 for the rest)
   std::vector<std::vector<float>> transposes;  // float graphs: Wᵀ of every trained matrix
   grad::WeightTransposes table;
   std::vector<double> partial;
