@@ -61,9 +61,11 @@ TEST_CASE("learning-rate schedule warms up then follows a cosine") {
   REQUIRE(scheduled_lr(1.0, 110, 10, 110) == Approx(0.01));
 }
 
-TEST_CASE("AdamW with 2 threads updates every element exactly as with 1") {
+TEST_CASE("AdamW with 2 threads clips and updates every element exactly as with 1") {
   // Odd sizes so the thread shares split inside tensors and leave uneven remainders.
-  const size_t sizes[] = {1, 7, 1001};
+  // 9001 spans three of clip_gradients' norm chunks.
+  const size_t sizes[] = {1, 7, 9001};
+  std::vector<double> norms[2];
   std::vector<std::vector<float>> w[2], g[2];
   std::vector<float> all1, all2;
   for (int run = 0; run < 2; ++run) {
@@ -85,6 +87,7 @@ TEST_CASE("AdamW with 2 threads updates every element exactly as with 1") {
       for (size_t k = 0; k < 3; ++k)
         for (size_t i = 0; i < sizes[k]; ++i)
           g[run][k][i] = std::cos(0.91f * (i + 3 * k + step)) * w[run][k][i];
+      norms[run].push_back(opt.clip_gradients());
       opt.step(1e-2);
       opt.zero_grad();
       for (size_t k = 0; k < 3; ++k)
@@ -95,5 +98,7 @@ TEST_CASE("AdamW with 2 threads updates every element exactly as with 1") {
           .insert((run == 0 ? all1 : all2).end(), w[run][k].begin(), w[run][k].end());
   }
   REQUIRE(all1 == all2);
+  REQUIRE(norms[0] == norms[1]);
+  REQUIRE(norms[0][0] > 1.0);  // above the default clip norm: the scaling ran
   REQUIRE(w[0][2][500] != std::sin(0.37f * (500 + 22)));  // the steps did move the weights
 }

@@ -26,14 +26,37 @@ AdamW::AdamW(const AdamWConfig& config, std::vector<ParamRef> params)
 }
 
 double AdamW::clip_gradients() {
+  // The squared norm as partial sums over fixed chunks of each tensor, added in chunk order:
+  // the chunks do not depend on the thread count, so neither does the norm, to the last bit.
+  constexpr size_t kChunk = 4096;
+  chunk_begin_.clear();
+  size_t chunks = 0;
+  for (const ParamRef& p : params_) {
+    chunk_begin_.push_back(chunks);
+    chunks += (p.size + kChunk - 1) / kChunk;
+  }
+  chunk_sq_.assign(chunks, 0.0);
+#pragma omp parallel for schedule(static) num_threads(threads_)
+  for (size_t k = 0; k < params_.size(); ++k) {
+    const ParamRef& p = params_[k];
+    for (size_t c = 0; c * kChunk < p.size; ++c) {
+      double sq = 0;
+      for (size_t i = c * kChunk; i < std::min(p.size, (c + 1) * kChunk); ++i)
+        sq += double(p.grad[i]) * p.grad[i];
+      chunk_sq_[chunk_begin_[k] + c] = sq;
+    }
+  }
   double sq = 0;
-  for (const ParamRef& p : params_)
-    for (size_t i = 0; i < p.size; ++i) sq += double(p.grad[i]) * p.grad[i];
+  for (double c : chunk_sq_) sq += c;
   const double norm = std::sqrt(sq);
   if (config_.clip_norm > 0 && norm > config_.clip_norm) {
     const float s = static_cast<float>(config_.clip_norm / (norm + 1e-12));
-    for (const ParamRef& p : params_)
-      for (size_t i = 0; i < p.size; ++i) p.grad[i] *= s;
+#pragma omp parallel num_threads(threads_)
+    {
+      const int team = omp_get_num_threads(), t = omp_get_thread_num();
+      for (const ParamRef& p : params_)
+        for (size_t i = p.size * t / team; i < p.size * (t + 1) / team; ++i) p.grad[i] *= s;
+    }
   }
   return norm;
 }

@@ -37,9 +37,9 @@ class AdamW {
   double clip_gradients();
   void step(double lr);
   void zero_grad();
-  // Threads for step and zero_grad: each thread takes the same contiguous share of every
-  // tensor, and every element's update is independent, so the result is bitwise the same for
-  // any count. clip_gradients' norm stays one sum in a fixed order.
+  // Threads for clip_gradients, step and zero_grad: elementwise work is split into contiguous
+  // shares and the norm into fixed chunks summed in order, so results are bitwise the same for
+  // any count.
   void set_threads(int threads) { threads_ = threads < 1 ? 1 : threads; }
   int64_t steps_taken() const { return t_; }
   const std::vector<ParamRef>& params() const { return params_; }
@@ -55,6 +55,8 @@ class AdamW {
   std::vector<std::vector<float>> m_, v_;
   int64_t t_ = 0;
   int threads_ = 1;
+  std::vector<size_t> chunk_begin_;  // clip_gradients' scratch, grown once
+  std::vector<double> chunk_sq_;
 };
 
 }  // namespace dice
