@@ -8,8 +8,8 @@
 // both; callers zero a gradient buffer once before the backward that fills it. A null gradient
 // pointer means "not wanted" (e.g. the gradient of input data).
 //
-// The forwards compute exactly what the inference ops of core/model/nn.h compute (same formulas, same
-// masking rules); they differ in keeping their intermediates and in the per-group CSL context.
+// The forwards compute exactly what the inference ops of core/model/nn.h compute (same formulas,
+// same masking rules); they differ in keeping their intermediates and in the per-group CSL context.
 //
 // Dimension letters: R rows (tokens), I input width, O output width, D model width, F hidden
 // width, B attention groups, Tq / Tk query / key tokens per group, h heads, G context groups
@@ -31,6 +31,25 @@ inline T* ensure(std::vector<T>& v, size_t n) {
   if (v.size() < n) v.resize(n);
   return v.data();
 }
+
+// ---- Transposed weights for the float forwards ----
+// The float linear_forward multiplies by Wᵀ stored row-major. Transposing a weight on every
+// call costs about as much as the GEMM at a training slice's row counts, so a graph transposes
+// each weight once per step into a table and points its threads at it; linear_forward<float>
+// finds a weight there, or a block of its rows (in_proj's k/v rows), and transposes only what
+// the table lacks. Entries must be sorted by w and must not overlap.
+struct WeightTransposes {
+  struct Entry {
+    const float* w;  // [O, I]
+    int O, I;
+    const float* t;  // [I, O]
+  };
+  std::vector<Entry> entries;
+};
+// Thread-local; null (the default) = transpose on every call.
+void set_weight_transposes(const WeightTransposes* table);
+// t[I×O] = wᵀ of w[O×I], in cache blocks.
+void transpose(float* t, const float* w, int O, int I);
 
 // ---- Linear: out[R×O] = in[R×I]·Wᵀ + b (b may be null) ----
 template <typename S>

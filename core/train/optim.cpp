@@ -1,5 +1,8 @@
 #include "core/train/optim.h"
 
+#include <omp.h>
+
+#include <algorithm>
 #include <cmath>
 
 #include "core/base/common.h"
@@ -23,14 +26,37 @@ AdamW::AdamW(const AdamWConfig& config, std::vector<ParamRef> params)
 }
 
 double AdamW::clip_gradients() {
+  // The squared norm as partial sums over fixed chunks of each tensor, added in chunk order:
+  // the chunks do not depend on the thread count, so neither does the norm, to the last bit.
+  constexpr size_t kChunk = 4096;
+  chunk_begin_.clear();
+  size_t chunks = 0;
+  for (const ParamRef& p : params_) {
+    chunk_begin_.push_back(chunks);
+    chunks += (p.size + kChunk - 1) / kChunk;
+  }
+  chunk_sq_.assign(chunks, 0.0);
+#pragma omp parallel for schedule(static) num_threads(threads_)
+  for (size_t k = 0; k < params_.size(); ++k) {
+    const ParamRef& p = params_[k];
+    for (size_t c = 0; c * kChunk < p.size; ++c) {
+      double sq = 0;
+      for (size_t i = c * kChunk; i < std::min(p.size, (c + 1) * kChunk); ++i)
+        sq += double(p.grad[i]) * p.grad[i];
+      chunk_sq_[chunk_begin_[k] + c] = sq;
+    }
+  }
   double sq = 0;
-  for (const ParamRef& p : params_)
-    for (size_t i = 0; i < p.size; ++i) sq += double(p.grad[i]) * p.grad[i];
+  for (double c : chunk_sq_) sq += c;
   const double norm = std::sqrt(sq);
   if (config_.clip_norm > 0 && norm > config_.clip_norm) {
     const float s = static_cast<float>(config_.clip_norm / (norm + 1e-12));
-    for (const ParamRef& p : params_)
-      for (size_t i = 0; i < p.size; ++i) p.grad[i] *= s;
+#pragma omp parallel num_threads(threads_)
+    {
+      const int team = omp_get_num_threads(), t = omp_get_thread_num();
+      for (const ParamRef& p : params_)
+        for (size_t i = p.size * t / team; i < p.size * (t + 1) / team; ++i) p.grad[i] *= s;
+    }
   }
   return norm;
 }
@@ -39,24 +65,34 @@ void AdamW::step(double lr) {
   ++t_;
   const double b1 = config_.beta1, b2 = config_.beta2;
   const double c1 = 1.0 - std::pow(b1, double(t_)), c2 = 1.0 - std::pow(b2, double(t_));
-  for (size_t k = 0; k < params_.size(); ++k) {
-    const ParamRef& p = params_[k];
-    float* m = m_[k].data();
-    float* v = v_[k].data();
-    const double decay = p.decay ? lr * config_.weight_decay : 0.0;
-    for (size_t i = 0; i < p.size; ++i) {
-      const double g = p.grad[i];
-      m[i] = static_cast<float>(b1 * m[i] + (1 - b1) * g);
-      v[i] = static_cast<float>(b2 * v[i] + (1 - b2) * g * g);
-      const double update = (m[i] / c1) / (std::sqrt(v[i] / c2) + config_.eps);
-      // decoupled decay: shrink the weight itself, not the gradient
-      p.value[i] = static_cast<float>(p.value[i] * (1.0 - decay) - lr * update);
+#pragma omp parallel num_threads(threads_)
+  {
+    const int team = omp_get_num_threads(), t = omp_get_thread_num();
+    for (size_t k = 0; k < params_.size(); ++k) {
+      const ParamRef& p = params_[k];
+      float* m = m_[k].data();
+      float* v = v_[k].data();
+      const double decay = p.decay ? lr * config_.weight_decay : 0.0;
+      const size_t i0 = p.size * t / team, i1 = p.size * (t + 1) / team;
+      for (size_t i = i0; i < i1; ++i) {
+        const double g = p.grad[i];
+        m[i] = static_cast<float>(b1 * m[i] + (1 - b1) * g);
+        v[i] = static_cast<float>(b2 * v[i] + (1 - b2) * g * g);
+        const double update = (m[i] / c1) / (std::sqrt(v[i] / c2) + config_.eps);
+        // decoupled decay: shrink the weight itself, not the gradient
+        p.value[i] = static_cast<float>(p.value[i] * (1.0 - decay) - lr * update);
+      }
     }
   }
 }
 
 void AdamW::zero_grad() {
-  for (const ParamRef& p : params_) std::fill(p.grad, p.grad + p.size, 0.f);
+#pragma omp parallel num_threads(threads_)
+  {
+    const int team = omp_get_num_threads(), t = omp_get_thread_num();
+    for (const ParamRef& p : params_)
+      std::fill(p.grad + p.size * t / team, p.grad + p.size * (t + 1) / team, 0.f);
+  }
 }
 
 void AdamW::save_state(TensorFile& out) const {
@@ -82,8 +118,9 @@ void AdamW::load_state(const TensorFile& in, const std::string& source) {
         fail(source + ": checkpoint has no optimiser tensor " + name +
              "; it was not written by this training stage (start without --resume)");
       if (it->second.data.size() != p.size)
-        fail(source + ": optimiser tensor " + name + " has " + std::to_string(it->second.data.size()) +
-             " values, expected " + std::to_string(p.size));
+        fail(source + ": optimiser tensor " + name + " has " +
+             std::to_string(it->second.data.size()) + " values, expected " +
+             std::to_string(p.size));
       // A second moment below zero would make the update √v NaN on the first resumed step.
       if (which[0] == 'v')
         for (size_t i = 0; i < it->second.data.size(); ++i)
@@ -98,7 +135,8 @@ void AdamW::load_state(const TensorFile& in, const std::string& source) {
   const std::string& digits = it->second;
   if (digits.empty() || digits.size() > 15 ||
       digits.find_first_not_of("0123456789") != std::string::npos)
-    fail(source + ": checkpoint metadata adam_steps: expected a step count (0 to 10^15 - 1), found \"" +
+    fail(source +
+         ": checkpoint metadata adam_steps: expected a step count (0 to 10^15 - 1), found \"" +
          printable(digits, 40) + "\"");
   t_ = std::stoll(digits);
 }

@@ -26,7 +26,8 @@ struct AdamWConfig {
 };
 
 // Linear warm-up for `warmup` steps, then cosine from lr down to lr·final_fraction at `total`.
-double scheduled_lr(double lr, int64_t step, int64_t warmup, int64_t total, double final_fraction = 0.01);
+double scheduled_lr(double lr, int64_t step, int64_t warmup, int64_t total,
+                    double final_fraction = 0.01);
 
 class AdamW {
  public:
@@ -36,6 +37,10 @@ class AdamW {
   double clip_gradients();
   void step(double lr);
   void zero_grad();
+  // Threads for clip_gradients, step and zero_grad: elementwise work is split into contiguous
+  // shares and the norm into fixed chunks summed in order, so results are bitwise the same for
+  // any count.
+  void set_threads(int threads) { threads_ = threads < 1 ? 1 : threads; }
   int64_t steps_taken() const { return t_; }
   const std::vector<ParamRef>& params() const { return params_; }
 
@@ -49,6 +54,9 @@ class AdamW {
   std::vector<ParamRef> params_;
   std::vector<std::vector<float>> m_, v_;
   int64_t t_ = 0;
+  int threads_ = 1;
+  std::vector<size_t> chunk_begin_;  // clip_gradients' scratch, grown once
+  std::vector<double> chunk_sq_;
 };
 
 }  // namespace dice

@@ -1,5 +1,5 @@
-// Training graphs (core/train/train_graph.h): the stage-1 network (encoder + denoiser) and the stage-2
-// scorer over a whole batch, forward with everything saved, then the backward into the
+// Training graphs (core/train/train_graph.h): the stage-1 network (encoder + denoiser) and the
+// stage-2 scorer over a whole batch, forward with everything saved, then the backward into the
 // parameter gradients. Templated over the scalar S so the double instantiation can serve
 // finite-difference gradient checks of the very code that trains.
 //
@@ -7,7 +7,7 @@
 // lanes padded to the slice maximum, dc context width, D denoiser width, F FFN width, M
 // candidates, d scorer width.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // Eigen + AVX-512, GCC bug 105593
-#pragma GCC diagnostic ignored "-Wuninitialized"       // the same, at -O2
+#pragma GCC diagnostic ignored "-Wuninitialized"        // the same, at -O2
 
 #include "core/train/train_graph.h"
 
@@ -15,12 +15,13 @@
 
 #include <algorithm>
 #include <cmath>
+#include <functional>
 #include <map>
 #include <type_traits>
 
+#include "core/model/nn_backward.h"
 #include "core/sampling/diffusion.h"
 #include "core/sampling/metrics.h"
-#include "core/model/nn_backward.h"
 
 namespace dice {
 
@@ -796,8 +797,12 @@ struct Runner {
     if (t < 1) fail("training graph: thread count must be ≥ 1 (got " + std::to_string(t) + ")");
     slices.resize(t);
     thread_grads.resize(t);
-    for (const ParamSpec& s : param_specs(c))
+    for (const ParamSpec& s : param_specs(c)) {
       trained.push_back((s.name.rfind("scorer.", 0) == 0) == scorer);
+      const bool matrix = trained.back() && s.shape.size() == 2;
+      rows.push_back(matrix ? static_cast<int>(s.shape[0]) : 0);
+      cols.push_back(matrix ? static_cast<int>(s.shape[1]) : 0);
+    }
   }
 
   // Points the runner at a parameter set (and its gradients, or null), checking every tensor's
@@ -832,7 +837,7 @@ struct Runner {
       for (int t = 0; t < team; ++t) {
         thread_grads[t].resize(count);
         for (size_t i = 0; i < count; ++i)
-          thread_grads[t][i].assign(trained[i] ? config_sizes()[i] : 0, S(0));
+          ensure(thread_grads[t][i], trained[i] ? config_sizes()[i] : 0);
       }
     thread_params.resize(threads);
     for (int t = 0; t < team; ++t) {
@@ -842,26 +847,56 @@ struct Runner {
       for (size_t i = 0; i < P.g.size(); ++i)
         P.g[i] = !trained[i] ? nullptr : direct ? grad_ptrs[i] : thread_grads[t][i].data();
     }
+    constexpr bool fast = std::is_same_v<S, float>;
+    if constexpr (fast) {
+      transposes.resize(count);
+      table.entries.clear();
+      for (size_t i = 0; i < count; ++i)
+        if (rows[i] > 0) {
+          ensure(transposes[i], static_cast<size_t>(rows[i]) * cols[i]);
+          table.entries.push_back({value_ptrs[i], rows[i], cols[i], transposes[i].data()});
+        }
+      std::sort(table.entries.begin(), table.entries.end(),
+                [](const auto& a, const auto& b) { return std::less<const float*>()(a.w, b.w); });
+    }
 #pragma omp parallel num_threads(team)
     {
       // Eigen must not open its own team inside ours (a one-thread region is not "parallel"
       // to it): one Eigen thread per worker.
       omp_set_num_threads(1);
       const int t = omp_get_thread_num();
+      if constexpr (fast) {
+        // Every weight transposed once per step, the tensors dealt out round-robin.
+        for (size_t e = t; e < table.entries.size(); e += team) {
+          const auto& entry = table.entries[e];
+          grad::transpose(const_cast<float*>(entry.t), entry.w, entry.O, entry.I);
+        }
+#pragma omp barrier
+        grad::set_weight_transposes(&table);
+      }
+      if (with_grads && !direct)
+        for (auto& g : thread_grads[t]) std::fill(g.begin(), g.end(), S(0));
       Rng local(seeds[t]);
       const int b0 = slice_begin(B, t, team), b1 = slice_begin(B, t + 1, team);
       if (b1 > b0) {
         partial[t] = body(slices[t], b0, b1, thread_params[t], training ? &local : nullptr);
         if (with_grads) back(slices[t], thread_params[t]);
       }
-    }
-    if (with_grads && !direct)
-      for (int t = 0; t < team; ++t)
+      if constexpr (fast) grad::set_weight_transposes(nullptr);
+      if (with_grads && !direct) {
+        // Each thread reduces one fixed share of every tensor, adding the slices' gradients in
+        // thread order: per element the same sums as one serial loop, for any team.
+#pragma omp barrier
         for (size_t i = 0; i < count; ++i) {
+          const size_t n = thread_grads[0][i].size(), j0 = n * t / team, j1 = n * (t + 1) / team;
           S* dst = grad_ptrs[i];
-          const std::vector<S>& src = thread_grads[t][i];
-          for (size_t j = 0; j < src.size(); ++j) dst[j] += src[j];
+          for (int s = 0; s < team; ++s) {
+            const S* src = thread_grads[s][i].data();
+            for (size_t j = j0; j < j1; ++j) dst[j] += src[j];
+          }
         }
+      }
+    }
     double total = 0;
     for (double v : partial) total += v;
     return total;
@@ -870,7 +905,10 @@ struct Runner {
   std::vector<const S*> value_ptrs;
   std::vector<S*> grad_ptrs;
   std::vector<Params<S>> thread_params;
-  std::vector<bool> trained;  // by spec index
+  std::vector<bool> trained;                   // by spec index
+  std::vector<int> rows, cols;                 // shape of each trained matrix (0 for the rest)
+  std::vector<std::vector<float>> transposes;  // float graphs: Wᵀ of every trained matrix
+  grad::WeightTransposes table;
   std::vector<double> partial;
 
   const std::vector<size_t>& config_sizes() {
