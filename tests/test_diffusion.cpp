@@ -3,7 +3,9 @@
 // GCC 12 reports false (maybe-)uninitialized warnings inside its own AVX-512 intrinsics when
 // Eigen's kernels are inlined with -march=native (GCC bug 105593); this file is not affected.
 #pragma GCC diagnostic push
+#ifndef __clang__  // clang has no such warning group and would warn about the pragma
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 #pragma GCC diagnostic ignored "-Wuninitialized"
 #include <Eigen/Dense>
 #pragma GCC diagnostic pop

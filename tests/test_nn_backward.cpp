@@ -10,7 +10,9 @@
 // wrong term, which is O(1).
 //
 // Letters: R rows, I in, O out, D width, F hidden, B groups, Tq / Tk tokens, G context groups.
+#ifndef __clang__  // clang has no such warning group and would warn about the pragma
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // Eigen + AVX-512, GCC bug 105593
+#endif
 #pragma GCC diagnostic ignored "-Wuninitialized"       // the same, at -O2
 #include <algorithm>
 #include <catch2/catch.hpp>

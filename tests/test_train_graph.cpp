@@ -4,7 +4,9 @@
 //
 // Letters: B agents, M candidates, T = T_f, T_p history steps, N neighbours, L lanes, dc
 // context width.
+#ifndef __clang__  // clang has no such warning group and would warn about the pragma
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // Eigen + AVX-512, GCC bug 105593
+#endif
 #pragma GCC diagnostic ignored "-Wuninitialized"       // the same, at -O2
 #include <catch2/catch.hpp>
 #include <chrono>

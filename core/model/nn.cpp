@@ -2,7 +2,9 @@
 // GCC 12 reports its own _mm512_undefined_ps() placeholder inside AVX-512 intrinsics (ours and
 // Eigen's GEMM packing) as "may be used uninitialized", a known false positive (GCC bug 105593).
 // It must be silenced before the intrinsic headers are first included.
+#ifndef __clang__  // clang has no such warning group and would warn about the pragma
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 #pragma GCC diagnostic ignored "-Wuninitialized"
 
 #include "core/model/nn.h"

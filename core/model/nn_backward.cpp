@@ -3,7 +3,9 @@
 // GCC 12 flags Eigen's AVX-512 packing (and, in double, its GEMM kernels) as "may be used
 // uninitialized", a known false positive (GCC bug 105593); it must be silenced before the
 // intrinsic headers are first included.
+#ifndef __clang__  // clang has no such warning group and would warn about the pragma
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 #pragma GCC diagnostic ignored "-Wuninitialized"  // the same placeholder at -O2 (sanitizer builds)
 
 #include "core/model/nn_backward.h"

@@ -1,6 +1,8 @@
 // GCC 12 reports its own _mm512_undefined_* placeholders inside AVX-512 intrinsics as "may be
 // used uninitialized" (GCC bug 105593); silenced before the intrinsic headers, as in nn.cpp.
+#ifndef __clang__  // clang has no such warning group and would warn about the pragma
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 #pragma GCC diagnostic ignored "-Wuninitialized"
 
 #include "core/model/nn_bf16.h"

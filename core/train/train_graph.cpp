@@ -6,7 +6,9 @@
 // Letters: B agents (Bs in one thread's slice), T = T_f, T_p history steps, N / L neighbours /
 // lanes padded to the slice maximum, dc context width, D denoiser width, F FFN width, M
 // candidates, d scorer width.
+#ifndef __clang__  // clang has no such warning group and would warn about the pragma
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // Eigen + AVX-512, GCC bug 105593
+#endif
 #pragma GCC diagnostic ignored "-Wuninitialized"        // the same, at -O2
 
 #include "core/train/train_graph.h"
