@@ -121,13 +121,29 @@ def key(name, hold_ms=None):
         xdo("keyup", name)
 
 
+def frames_pass(n):
+    """Waits until the viewer has drawn n more frames."""
+    start = probe()["status"]["frame"]
+    wait_for(lambda p: p["status"]["frame"] >= start + n, f"{n} frames", timeout=30)
+
+
 def type_into(name, text, where=0.5):
     """Clicks a text field, waits for its cursor (ImGui 1.86 drops characters typed before the
-    field is active, as a user who types before the cursor shows would see), types, Enter."""
+    field is active, as a user who types before the cursor shows would see), selects all, types,
+    Enter. A few frames pass between the steps, as they do between a person's movements: a
+    click still held in ImGui's eyes drags the selection back to the pointer."""
     x0, y0, x1, y1 = widget(name)
     click_at(x0 + where * (x1 - x0), 0.5 * (y0 + y1))
     wait_for(lambda p: p["status"]["text_input"], f"the cursor in {name}", timeout=20)
-    key("ctrl+a")
+    frames_pass(3)
+    # Ctrl held across frames, as a hand holds it (an instantaneous Ctrl+A from xdotool is
+    # not always seen as a chord: a known gap, see the closing note of session 4).
+    xdo("keydown", "ctrl")
+    frames_pass(2)
+    key("a")
+    frames_pass(2)
+    xdo("keyup", "ctrl")
+    frames_pass(2)
     xdo("type", "--delay", "40", text)
     key("Return")
     # Enter comes after the text in the viewer's input order: once the field has let go, all
@@ -170,9 +186,13 @@ if data_dir:
 else:
     print("note: no ETH/UCY data (DICE_DATA or ../shared/data/eth_ucy): typing the bundled "
           "scene's path instead of opening a fold")
-    type_into("open.scene", os.path.join(src, "assets/scenes/pedestrians.json"))
+    scene = os.path.join(src, "assets/scenes/pedestrians.json")
+    type_into("open.scene", scene)
     click("open.Open")
     p = wait_for(idle, "the scene to open")
+    if os.path.realpath(p["state"]["source"].get("scene", "")) != os.path.realpath(scene) \
+            or p["status"]["messages"]:
+        fail(f"the typed scene did not open: {p['state']['source']} {p['status']['messages']}")
 windows = p["status"]["windows"]
 if windows < 4:
     fail(f"only {windows} windows opened")
@@ -251,6 +271,8 @@ click("menu.Panels.Failure finder")
 p = wait_for(lambda p: "failures.evaluate" in p["widgets"], "the failure finder")
 # A fold's whole test split takes minutes under the sanitizers: the first 16 windows.
 type_into("failures.limit", "16", where=0.2)
+if probe()["status"]["eval_limit"] != 16:
+    fail(f"typed limit 16, the field holds {probe()['status']['eval_limit']}")
 p = wait_for(lambda p: "failures.evaluate" in p["widgets"], "the failure finder")
 click("failures.evaluate")
 p = wait_for(lambda p: p["status"]["evaluated_agents"] > 0 and not p["status"]["evaluating"],
@@ -271,6 +293,8 @@ screenshot("failures")
 # 6b. A whole-split evaluation shows its ETA and stops on Cancel, listing what it finished.
 step_name = "cancel an evaluation"
 type_into("failures.limit", "0", where=0.2)
+if probe()["status"]["eval_limit"] != 0:
+    fail(f"typed limit 0, the field holds {probe()['status']['eval_limit']}")
 click("failures.evaluate")
 p = wait_for(lambda p: "failures.cancel" in p["widgets"] and p["status"]["evaluation_done"] >= 2,
              "the evaluation to start")

@@ -459,6 +459,8 @@ void View::write_probe() {
                  {"evaluating", evaluating()},
                  {"evaluated_agents", eval_result_ ? eval_result_->agents : 0},
                  {"evaluation_done", eval_.done.load()},
+                 {"eval_limit", eval_limit_},
+                 {"frame", frames_},
                  {"windows", windows_.size()},
                  {"M", prediction_ ? prediction_->options.M : 0},
                  {"K", prediction_ ? static_cast<int>(prediction_->selection.kept.size()) : 0},
