@@ -841,8 +841,7 @@ bool View::script_command(const std::string& line) {
     wanted.index = 0;
     load_source(wanted);
   } else if (cmd == "colour-scale" || cmd == "color-scale") {
-    parse_colour_scale(arg(1));  // refuses an unknown name
-    state_.colour_scale = arg(1) == "p" ? "probability" : arg(1) == "minmax" ? "range" : arg(1);
+    state_.colour_scale = colour_scale_name(parse_colour_scale(arg(1)));  // refuses unknown names
   } else if (cmd == "density") {
     if (arg(1) == "off") {
       state_.layers.density = false;

@@ -87,7 +87,11 @@ struct AttentionOverlay {
   int head = -1;               // −1: mean of heads
   std::vector<float> weights;  // M, summing to 1
 };
-// Row `from` of a heads × M × M attention tensor: one head's, or the mean of all (head −1).
+// One head's M × M attention of a heads × M × M tensor, or the mean of all heads (head −1);
+// empty when the sizes do not fit.
+std::vector<float> attention_matrix(const std::vector<float>& attention, int heads, int M,
+                                    int head);
+// Row `from` of attention_matrix.
 std::vector<float> attention_row(const std::vector<float>& attention, int heads, int M, int from,
                                  int head);
 

@@ -14,20 +14,29 @@
 
 namespace dice::view {
 
-std::vector<float> attention_row(const std::vector<float>& attention, int heads, int M, int from,
-                                 int head) {
-  std::vector<float> row;
-  if (heads < 1 || M < 1 || from < 0 || from >= M ||
+std::vector<float> attention_matrix(const std::vector<float>& attention, int heads, int M,
+                                    int head) {
+  std::vector<float> out;
+  if (heads < 1 || M < 1 || head >= heads ||
       attention.size() != static_cast<size_t>(heads) * M * M)
-    return row;
-  row.assign(M, 0.f);
+    return out;
+  const size_t MM = static_cast<size_t>(M) * M;
+  out.assign(MM, 0.f);
   const int h0 = head >= 0 ? head : 0, h1 = head >= 0 ? head + 1 : heads;
   for (int h = h0; h < h1; ++h)
-    for (int j = 0; j < M; ++j)
-      row[j] += attention[(static_cast<size_t>(h) * M + from) * M + j];
+    for (size_t k = 0; k < MM; ++k) out[k] += attention[h * MM + k];
   if (head < 0)
-    for (float& w : row) w /= static_cast<float>(heads);
-  return row;
+    for (float& w : out) w /= static_cast<float>(heads);
+  return out;
+}
+
+std::vector<float> attention_row(const std::vector<float>& attention, int heads, int M, int from,
+                                 int head) {
+  if (from < 0 || from >= M) return {};
+  const std::vector<float> all = attention_matrix(attention, heads, M, head);
+  if (all.empty()) return {};
+  return std::vector<float>(all.begin() + static_cast<size_t>(from) * M,
+                            all.begin() + static_cast<size_t>(from + 1) * M);
 }
 
 const std::vector<float>* View::attention() {
@@ -93,11 +102,14 @@ void View::attention_section() {
         state_.attention_head = h;
     ImGui::EndCombo();
   }
+  // One head, or the mean of all: the picked row and the map below both read it.
+  const std::vector<float> mean = attention_matrix(*a, heads, M, state_.attention_head);
   const int from = state_.highlight;
-  if (from < 0 || from >= M) {
+  if (from < 0 || from >= M || mean.empty()) {
     ImGui::TextDisabled("pick a candidate (click it, or a row below) to see what it attends to");
   } else {
-    const std::vector<float> row = attention_row(*a, heads, M, from, state_.attention_head);
+    const std::vector<float> row(mean.begin() + static_cast<size_t>(from) * M,
+                                 mean.begin() + static_cast<size_t>(from + 1) * M);
     std::vector<int> order(M);
     std::iota(order.begin(), order.end(), 0);
     std::stable_sort(order.begin(), order.end(), [&](int x, int y) { return row[x] > row[y]; });
@@ -127,16 +139,8 @@ void View::attention_section() {
   probe("scorer.attention map");
   ImDrawList* dl = ImGui::GetWindowDrawList();
   const float cell = side / M;
-  float top = 0;
-  std::vector<float> mean(static_cast<size_t>(M) * M, 0.f);
-  const int h0 = state_.attention_head >= 0 ? state_.attention_head : 0;
-  const int h1 = state_.attention_head >= 0 ? state_.attention_head + 1 : heads;
-  for (int h = h0; h < h1; ++h)
-    for (size_t k = 0; k < mean.size(); ++k) mean[k] += (*a)[static_cast<size_t>(h) * M * M + k];
-  for (float& v : mean) {
-    v /= static_cast<float>(h1 - h0);
-    top = std::max(top, v);
-  }
+  if (mean.empty()) return;
+  const float top = *std::max_element(mean.begin(), mean.end());
   dl->AddRectFilled(origin, ImVec2(origin.x + side, origin.y + side), IM_COL32(250, 250, 250, 255));
   for (int r = 0; r < M; ++r) {
     for (int c = 0; c < M; ++c) {

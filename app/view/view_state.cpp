@@ -5,6 +5,7 @@
 #include <type_traits>
 
 #include "core/base/common.h"
+#include "app/view/view_logic.h"
 #include "core/io/json_strict.h"
 
 namespace dice::view {
@@ -155,10 +156,11 @@ ViewState state_from_json(const json& root) {
   read(root, "", "edit_mode", s.edit);
   read(root, "", "colour_by_score", s.colour_by_score);
   read(root, "", "colour_scale", s.colour_scale);
-  if (s.colour_scale != "rank" && s.colour_scale != "probability" && s.colour_scale != "robust" &&
-      s.colour_scale != "range")
-    fail("view state: colour_scale must be rank, probability, robust or range, not '" +
-         printable(s.colour_scale, 40) + "'");
+  try {
+    s.colour_scale = colour_scale_name(parse_colour_scale(s.colour_scale));
+  } catch (const Error& e) {
+    fail(std::string("view state: ") + e.what());
+  }
   read(root, "", "density_of", s.density_of);
   if (s.density_of != "endpoints" && s.density_of != "samples")
     fail("view state: density_of must be endpoints or samples, not '" +
