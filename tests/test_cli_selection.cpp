@@ -228,3 +228,40 @@ TEST_CASE("eval --write-selection on a val split records the lowest minFDE at th
     REQUIRE(b.weights().tensors.at(name).data == t.data);
   CHECK(b.content_hash_verified());
 }
+
+TEST_CASE("eval --part held evaluates the val windows dice train --candidates val holds out") {
+  const std::string base = "eval --model " + kTiny + " --samples 4 --steps 5 --ks 1 ";
+  require_one_line_error(run_dice(base + "--scene " + kScene + " --part held"),
+                         {"--part", "--split val"});
+  require_one_line_error(run_dice(base + "--fold zara1 --split test --part held"),
+                         {"--part", "--split val"});
+  require_one_line_error(run_dice(base + "--fold zara1 --split val --part some"),
+                         {"--part", "held or fit"});
+  const std::string data = data_dir_or_empty();
+  if (data.empty()) {
+    WARN("ETH/UCY data not found (set DICE_DATA): skipped");
+    return;
+  }
+  const std::string dir = fresh_dir("part");
+  const auto agents = [&](const std::string& extra, const std::string& name) {
+    const std::string out = dir + "/" + name + ".json";
+    const CliResult r = run_dice(base + "--data " + data + " --fold zara1 --split val --per-agent " +
+                                 extra + " --json " + out);
+    INFO(r.output);
+    REQUIRE(r.status == 0);
+    std::vector<std::string> where;
+    const json j = json::parse(dice::read_file(out));
+    for (const json& a : j["per_agent"])
+      where.push_back(a["scene"].get<std::string>() + "/" + std::to_string(a["agent"].get<int>()) +
+                      "@" + std::to_string(a["frame"].get<int>()));
+    return where;
+  };
+  // Blocks of 20 windows, every fifth held out: windows 80..82 are the first three held ones,
+  // 0..2 the first three of the fitted part.
+  const std::vector<std::string> all = agents("--limit 83", "all");
+  REQUIRE(all.size() == 83);
+  const std::vector<std::string> held = agents("--part held --limit 3", "held");
+  const std::vector<std::string> fit = agents("--part fit --limit 3", "fit");
+  CHECK(held == std::vector<std::string>(all.begin() + 80, all.end()));
+  CHECK(fit == std::vector<std::string>(all.begin(), all.begin() + 3));
+}

@@ -14,6 +14,7 @@
 #include "app/dice/progress.h"
 #include "core/sampling/evaluate.h"
 #include "core/io/json_strict.h"
+#include "core/train/train.h"
 
 namespace dice::cli {
 namespace {
@@ -406,6 +407,9 @@ int cmd_eval(const Tokens& tokens) {
                             {"ks", true, "comma-separated K values (default 1,5,10,20)"},
                             {"limit", true, "only the first N agents (after --stride)"},
                             {"stride", true, "every n-th agent (default 1)"},
+                            {"part", true,
+                             "with --split val: held | fit, only the windows dice train "
+                             "--candidates val holds out for the scorer (held) or trains it on (fit)"},
                             {"shard", true,
                              "i/n: every n-th of those agents from offset i, a partial result for "
                              "`dice eval merge` (docs/eval.md)"},
@@ -467,6 +471,15 @@ int cmd_eval(const Tokens& tokens) {
     if (args.has("shard"))
       fail("--write-selection: a shard sees part of the split; choose on an unsharded run");
   }
+  const std::optional<std::string> part = args.value("part");
+  if (part) {
+    // The partition of `dice train --candidates val`: selection settings chosen on the held part
+    // have not seen the windows a val-trained scorer fitted.
+    if (*part != "held" && *part != "fit")
+      fail("--part: expected held or fit, got '" + *part + "'");
+    if (args.has("scene") || parse_split(args.str("split", "test")) != Split::val)
+      fail("--part: the scorer's held-out blocks are blocks of the validation split; pass --split val");
+  }
   std::vector<Scene> scenes;
   std::string what;
   nlohmann::ordered_json run;
@@ -489,7 +502,16 @@ int cmd_eval(const Tokens& tokens) {
   WindowSpec spec;
   spec.T_p = model.config().T_p;
   spec.T_f = model.config().T_f;
-  const std::vector<SampleRef> windows = enumerate_windows(scenes, spec);
+  std::vector<SampleRef> windows = enumerate_windows(scenes, spec);
+  if (part) {
+    const bool held = *part == "held";
+    std::vector<SampleRef> kept;
+    for (size_t i = 0; i < windows.size(); ++i)
+      if (in_scorer_holdout(i) == held) kept.push_back(windows[i]);
+    windows = std::move(kept);
+    run["part"] = *part;
+    what += " (" + *part + " part)";
+  }
 
   const PredictOptions& o = eo.predict;
   run["model"] = model_path;

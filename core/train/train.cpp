@@ -532,7 +532,7 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
     AgentSet all = load_agents(o, Split::val, c, 0);
     AgentSet fit, held;
     for (size_t i = 0; i < all.inputs.size(); ++i)
-      ((i / kHoldoutBlock) % 5 == 4 ? held : fit).inputs.push_back(std::move(all.inputs[i]));
+      (in_scorer_holdout(i) ? held : fit).inputs.push_back(std::move(all.inputs[i]));
     if (fit.inputs.empty() || held.inputs.empty())
       fail("--candidates val: the validation split has " + std::to_string(all.inputs.size()) +
            " windows, too few to hold out every fifth block of " + std::to_string(kHoldoutBlock));

@@ -25,6 +25,12 @@ TrainStage parse_stage(const std::string& name);  // "denoiser" | "scorer"
 enum class CandidateSource { train, val };
 CandidateSource parse_candidate_source(const std::string& name);  // "train" | "val"
 constexpr int kHoldoutBlock = 20;
+// Whether window i (in enumerate_windows order of the validation split) is in a held-out block.
+// `dice eval --part held` evaluates exactly these, so the selection settings are chosen on
+// windows the scorer did not train on.
+inline bool in_scorer_holdout(size_t window_index) {
+  return (window_index / kHoldoutBlock) % 5 == 4;
+}
 
 struct TrainOptions {
   TrainStage stage = TrainStage::denoiser;
