@@ -8,6 +8,7 @@
 
 #include "core/io/safetensors.h"
 #include "core/data/synthetic.h"
+#include "core/model/model.h"
 #include "core/train/train.h"
 
 using namespace dice;
@@ -82,6 +83,64 @@ TEST_CASE("resuming with different flags is refused by name", "[train]") {
   o.resume = true;
   o.batch = 4;
   REQUIRE_THROWS_WITH(train(o), Catch::Contains("batch"));
+}
+
+TEST_CASE("speed augmentation: resumable, changes training, refused on resume with another range",
+          "[train]") {
+  TrainOptions plain = small_run("train_speed_plain.safetensors");
+  plain.epochs = 1;
+  REQUIRE(train(plain).finished);
+
+  TrainOptions full = small_run("train_speed_full.safetensors");
+  full.epochs = 1;
+  full.speed_min = 0.5;
+  full.speed_max = 2.0;
+  REQUIRE(train(full).finished);
+  // Scaled agents are other training data: the weights differ from the plain run's.
+  const TensorFile a = read_safetensors("train_speed_plain.safetensors"),
+                   b = read_safetensors("train_speed_full.safetensors");
+  bool any_differs = false;
+  for (const auto& [name, t] : a.tensors) any_differs |= t.data != b.tensors.at(name).data;
+  CHECK(any_differs);
+
+  TrainOptions first = small_run("train_speed_split.safetensors");
+  first.epochs = 1;
+  first.speed_min = 0.5;
+  first.speed_max = 2.0;
+  first.stop_after_steps = 3;
+  REQUIRE_FALSE(train(first).finished);
+  TrainOptions other = first;
+  other.resume = true;
+  other.stop_after_steps = 0;
+  other.speed_max = 3.0;
+  REQUIRE_THROWS_WITH(train(other), Catch::Contains("augment_speed"));
+  TrainOptions rest = first;
+  rest.resume = true;
+  rest.stop_after_steps = 0;
+  REQUIRE(train(rest).finished);
+  require_same_tensors("train_speed_full.safetensors", "train_speed_split.safetensors");
+
+  TrainOptions bad = small_run("train_speed_bad.safetensors");
+  bad.speed_min = 2.0;
+  bad.speed_max = 1.0;
+  REQUIRE_THROWS_WITH(train(bad), Catch::Contains("--augment-speed"));
+}
+
+TEST_CASE("stage 1 with --init goes on from the weights, keeping their config", "[train]") {
+  TrainOptions first = small_run("train_init_a.safetensors");
+  first.epochs = 1;
+  REQUIRE(train(first).finished);
+  TrainOptions more = small_run("train_init_b.safetensors");
+  more.epochs = 1;
+  more.init = "train_init_a.safetensors";
+  more.config = "paper";  // ignored with --init: the init model's (tiny) config stays
+  REQUIRE(train(more).finished);
+  const DiceModel a = DiceModel::load("train_init_a.safetensors"),
+                  b = DiceModel::load("train_init_b.safetensors");
+  CHECK(b.config().d_model == a.config().d_model);
+  CHECK(b.config().data_scale == a.config().data_scale);
+  CHECK(b.weights().tensors.at("denoiser.concat1._layer.weight").data !=
+        a.weights().tensors.at("denoiser.concat1._layer.weight").data);
 }
 
 TEST_CASE("stage 1 lowers the validation loss; stage 2 trains the scorer on it", "[train]") {

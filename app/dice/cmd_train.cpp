@@ -1,5 +1,6 @@
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 
 #include "app/dice/commands.h"
 #include "app/dice/progress.h"
@@ -17,7 +18,9 @@ int cmd_train(const Tokens& tokens) {
       {"out", true, "weights to write; checkpoint OUT.ckpt, log OUT.log.jsonl", PathRole::output},
       {"resume", false, "continue from OUT.ckpt when it exists"},
       {"config", true, "stage 1 model: tiny | paper | JSON file (default paper)", PathRole::input},
-      {"init", true, "stage 2: the stage-1 weights", PathRole::input},
+      {"init", true,
+       "stage 2: the stage-1 weights; stage 1: weights to train further (their config is kept)",
+       PathRole::input},
       {"epochs", true, "default 80 (denoiser) / 20 (scorer)"},
       {"batch", true, "agents per step (default 32)"},
       {"lr", true, "AdamW learning rate (default 5e-4)"},
@@ -31,6 +34,9 @@ int cmd_train(const Tokens& tokens) {
       {"stop-after-steps", true, "checkpoint and stop after N optimiser steps"},
       {"limit", true, "only N training agents (spread over the split)"},
       {"val-limit", true, "validation agents (default 1000)"},
+      {"augment-speed", true,
+       "stage 1: LO:HI, scale every training agent by a log-uniform factor in [LO, HI] (the same "
+       "motion at another speed; not in the paper)"},
       {"samples", true, "stage 2: M candidates per agent (default 100)"},
       {"steps", true, "stage 2: DDIM steps to draw them (default 10)"},
       {"scorer-offsets", false,
@@ -101,6 +107,24 @@ int cmd_train(const Tokens& tokens) {
   }
   if (args.has("scorer-loss")) o.scorer_loss = parse_scorer_loss(args.str("scorer-loss", ""));
   if (args.has("candidates")) o.candidates = parse_candidate_source(args.str("candidates", ""));
+  if (auto speed = args.value("augment-speed")) {
+    const size_t colon = speed->find(':');
+    char* end = nullptr;
+    bool ok = colon != std::string::npos;
+    if (ok) {
+      const std::string lo = speed->substr(0, colon), hi = speed->substr(colon + 1);
+      o.speed_min = std::strtod(lo.c_str(), &end);
+      ok = !lo.empty() && *end == 0;
+      o.speed_max = std::strtod(hi.c_str(), &end);
+      ok = ok && !hi.empty() && *end == 0;
+    }
+    if (!ok || !(o.speed_min > 0) || !(o.speed_max >= o.speed_min) || !std::isfinite(o.speed_max))
+      fail("--augment-speed: expected LO:HI with 0 < LO <= HI (e.g. 0.5:2), got '" + *speed + "'");
+    if (o.stage != TrainStage::denoiser)
+      fail("--augment-speed: only stage 1 (--stage denoiser) trains on scaled agents");
+  }
+  if (o.stage == TrainStage::denoiser && args.has("init") && args.has("config"))
+    fail("--config: with --init, stage 1 goes on with the init model's config; give one of them");
   if (o.stage == TrainStage::scorer && o.init.empty())
     fail("--init: stage 2 (--stage scorer) needs the stage-1 weights file");
 

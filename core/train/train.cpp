@@ -110,13 +110,17 @@ json options_fingerprint(const TrainOptions& o, int epochs) {
           {"scorer_offsets", o.scorer_offsets},
           {"scorer_design", o.scorer_design},
           {"scorer_loss", scorer_loss_name(o.scorer_loss)},
-          {"candidates", o.candidates == CandidateSource::val ? "val" : "train"}};
+          {"candidates", o.candidates == CandidateSource::val ? "val" : "train"},
+          {"augment_speed", o.speed_max > 0 ? json::array({o.speed_min, o.speed_max}) : json(nullptr)}};
 }
 
 // Fingerprint fields added after checkpoints already existed, with the value an older
 // checkpoint (which lacks them) was written with.
 const json& fingerprint_defaults() {
-  static const json d = {{"scorer_design", ""}, {"scorer_loss", "ce"}, {"candidates", "train"}};
+  static const json d = {{"scorer_design", ""},
+                         {"scorer_loss", "ce"},
+                         {"candidates", "train"},
+                         {"augment_speed", nullptr}};
   return d;
 }
 
@@ -258,18 +262,35 @@ std::vector<int> epoch_order(size_t n, uint64_t seed, int epoch) {
 }
 
 // Fills a stage-1 batch: y0 from the inputs, η ~ U{1..H} and ε ~ N(0, I) from rng.
+// Every coordinate of an agent's input times s: the same motion at s times the speed.
+void scale_model_input(ModelInput& in, double s) {
+  for (Mat* m : {&in.x, &in.nbr_disp, &in.nbr_rel, &in.lane_vec, &in.lane_rel, &in.y}) *m *= static_cast<Mat::Scalar>(s);
+}
+
+// speed_max > 0: each agent scaled by a log-uniform factor in [speed_min, speed_max], drawn from
+// rng before the agent's η and ε (so a run without augmentation draws what it always drew).
 void fill_denoiser_batch(DenoiserBatch& b, const AgentSet& set, const int* idx, int n,
-                         const ModelConfig& c, Rng& rng) {
+                         const ModelConfig& c, Rng& rng, double speed_min = 0,
+                         double speed_max = 0) {
   const int T = c.T_f;
   b.inputs.resize(n);
   b.y0.resize(static_cast<size_t>(n) * T * 2);
   b.eta.resize(n);
   b.eps.resize(b.y0.size());
+  const bool augment = speed_max > 0;
+  if (augment) b.scaled.resize(n);
   const float inv_scale = static_cast<float>(1.0 / c.data_scale);
   for (int i = 0; i < n; ++i) {
-    const ModelInput& in = set.inputs[idx[i]];
-    b.inputs[i] = &in;
-    for (int k = 0; k < T * 2; ++k) b.y0[i * T * 2 + k] = in.y.data()[k] * inv_scale;
+    const ModelInput* in = &set.inputs[idx[i]];
+    if (augment) {
+      const double u = rng.uniform();
+      const double s = std::exp(std::log(speed_min) + u * (std::log(speed_max) - std::log(speed_min)));
+      b.scaled[i] = *in;
+      scale_model_input(b.scaled[i], s);
+      in = &b.scaled[i];
+    }
+    b.inputs[i] = in;
+    for (int k = 0; k < T * 2; ++k) b.y0[i * T * 2 + k] = in->y.data()[k] * inv_scale;
     b.eta[i] = 1 + static_cast<int>(rng.below(static_cast<uint64_t>(c.H)));
     for (int k = 0; k < T * 2; ++k) b.eps[i * T * 2 + k] = static_cast<float>(rng.normal());
   }
@@ -487,6 +508,10 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
   if (o.batch < 1) fail("--batch: must be at least 1");
   if (!(o.lr > 0)) fail("--lr: must be > 0");
   const bool stage1 = o.stage == TrainStage::denoiser;
+  if (o.speed_max > 0 &&
+      !(o.speed_min > 0 && o.speed_min <= o.speed_max && std::isfinite(o.speed_max)))
+    fail("--augment-speed: expected LO:HI with 0 < LO <= HI");
+  if (o.speed_max > 0 && !stage1) fail("--augment-speed: only stage 1 (--stage denoiser) trains on scaled agents");
   const int epochs = o.epochs > 0 ? o.epochs : (stage1 ? 80 : 20);
   const std::string ckpt = o.out + ".ckpt";
   JsonLog log(o.out + ".log.jsonl");
@@ -494,7 +519,12 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
   // The model: a fresh config for stage 1, the stage-1 weights for stage 2.
   ParamSet params;
   AgentSet train_set, val_set;
-  if (stage1) {
+  if (stage1 && !o.init.empty()) {
+    // Going on from trained weights: their config (and the data scale they were trained with)
+    // stays, so the result is the same model trained further.
+    params = ParamSet::from_model(DiceModel::load(o.init));
+    train_set = load_agents(o, Split::train, params.config, o.limit);
+  } else if (stage1) {
     ModelConfig c = stage1_config(o.config);
     train_set = load_agents(o, Split::train, c, o.limit);
     c.data_scale = rms_displacement(train_set);  // deterministic, so a resumed run agrees
@@ -615,7 +645,8 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
       double loss;
       if (stage1) {
         Rng data(state.data_rng);
-        fill_denoiser_batch(dbatch, train_set, order.data() + first, n, c, data);
+        fill_denoiser_batch(dbatch, train_set, order.data() + first, n, c, data, o.speed_min,
+                            o.speed_max);
         state.data_rng = data.state;
         loss = dgraph->forward_backward(params, dbatch, true, dropout);
       } else {

@@ -39,7 +39,8 @@ struct TrainOptions {
   std::string out;         // final weights; the checkpoint is out + ".ckpt", the log out + ".log.jsonl"
   bool resume = false;
   std::string config = "paper";  // stage 1: tiny | paper | a JSON config file
-  std::string init;              // stage 2: the stage-1 weights file
+  std::string init;              // stage 2: the stage-1 weights file; stage 1: weights to go on
+                                 // training from (their config and data scale are kept)
   int epochs = 0;                // 0: the paper's 80 (stage 1) / 20 (stage 2)
   int batch = 32;
   double lr = 5e-4, weight_decay = 1e-4, clip = 1.0;
@@ -51,6 +52,10 @@ struct TrainOptions {
   int64_t stop_after_steps = 0;  // > 0: checkpoint and stop after this many optimiser steps
   int limit = 0;                 // use only the first N training agents (evenly spread)
   int val_limit = 1000;          // validation agents (evenly spread)
+  // stage 1: speed augmentation. When speed_max > 0, every training agent of every step is
+  // scaled (history, future, neighbours, lanes) by s drawn log-uniform in [speed_min, speed_max]:
+  // a scene 2× faster is the same scene with 2× the coordinates per step. Validation is not scaled.
+  double speed_min = 0, speed_max = 0;
   // stage 2
   int samples = 100;             // M candidates per agent
   int steps = 10;                // DDIM steps used to draw them

@@ -46,6 +46,7 @@ struct DenoiserBatch {
   std::vector<float> y0;                  // B×T×2 clean future displacements / data_scale
   std::vector<int> eta;                   // B steps in 1..H
   std::vector<float> eps;                 // B×T×2 the noise ε drawn for y_η
+  std::vector<ModelInput> scaled;         // speed-augmented copies that inputs may point at
 };
 
 class DenoiserTrainGraph {

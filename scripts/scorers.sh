@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# Stage 2 of the bundled fold models with the residual scorer (issue 10): for each fold, a fresh
+# residual scorer on the frozen stage-1 tensors of assets/models/FOLD.safetensors, trained on the
+# candidates of the fold's val split (agents stage 1 never saw; every fifth block of 20 windows
+# held out), then the selector, ω and r chosen on exactly those held-out windows
+# (`dice eval --part held --write-selection`) and recorded in the weights file.
+# usage: scripts/scorers.sh [FOLD …]   (default: all five; DATA=… overrides the data path,
+#        LOSS=ce|rank (rank), EPOCHS=N (20), THREADS=2, INSTALL=0 keeps assets/models as it is)
+# Resumable: every step skips what an earlier run finished, training resumes from its checkpoint.
+# Writes runs/FOLD/…; with INSTALL=1 copies the model to assets/models/FOLD.safetensors and its
+# logs to assets/models/logs/FOLD.stage2.log.jsonl and FOLD.selection.json.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DATA="$(realpath "${DATA:-${DICE_DATA:-../shared/data/eth_ucy}}")"
+THREADS="${THREADS:-2}"
+LOSS="${LOSS:-rank}"
+EPOCHS="${EPOCHS:-20}"
+INSTALL="${INSTALL:-1}"
+DICE="$(realpath "${DICE:-build/app/dice}")"
+[ -x "$DICE" ] || { echo "scorers: build first (scripts/setup.sh, then cmake --build build)"; exit 1; }
+SWEEP=nms:0.3,nms:0.5,nms:0.7,nms:1,nms:1.5,nms:2,clustering:0.3,clustering:0.5,clustering:1,random
+folds=("$@")
+[ ${#folds[@]} -gt 0 ] || folds=(eth hotel univ zara1 zara2)
+for F in "${folds[@]}"; do
+  RUN=runs/$F
+  mkdir -p "$RUN"
+  STAGE1=$RUN/stage1.safetensors
+  # The stage-1 tensors of the bundled model, kept apart so installing the result cannot change
+  # the --init of a resumed run.
+  [ -f "$STAGE1" ] || cp "assets/models/$F.safetensors" "$STAGE1"
+  if [ ! -f "$RUN/$F.safetensors" ]; then
+    "$DICE" train --data "$DATA" --fold "$F" --stage scorer --init "$STAGE1" \
+      --scorer-design residual --scorer-loss "$LOSS" --candidates val --val-limit 2000 \
+      --samples 100 --steps 10 --epochs "$EPOCHS" --seed 1 --threads "$THREADS" --resume \
+      --out "$RUN/$F.safetensors"
+  fi
+  if [ ! -f "$RUN/$F.selected.safetensors" ]; then
+    "$DICE" eval --model "$RUN/$F.safetensors" --data "$DATA" --fold "$F" --split val --part held \
+      --samples 100 --steps 10 --ks 20 --threads "$THREADS" --selections "$SWEEP" \
+      --json "$RUN/$F.selection.json" --write-selection "$RUN/$F.selected.safetensors"
+  fi
+  if [ "$INSTALL" = 1 ]; then
+    mkdir -p assets/models/logs
+    cp "$RUN/$F.selected.safetensors" "assets/models/$F.safetensors.tmp"
+    mv "assets/models/$F.safetensors.tmp" "assets/models/$F.safetensors"
+    cp "$RUN/$F.safetensors.log.jsonl" "assets/models/logs/$F.stage2.log.jsonl"
+    cp "$RUN/$F.selection.json" "assets/models/logs/$F.selection.json"
+    echo "scorers: installed assets/models/$F.safetensors"
+  fi
+done
