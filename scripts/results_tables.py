@@ -33,10 +33,11 @@ def pair(a, f):
     return f"{a:.3f} / {f:.3f}"
 
 
-def results(out="out/results"):
+def results(out="out/results", logs="assets/models/logs"):
     have = [f for f in FOLDS if os.path.exists(f"{out}/{f}_test.json")]
-    t1, t3, val = [], [], []
+    t1, t3, cv, val = [], [], [], []
     sums = [0.0, 0.0]
+    val_header = None
     for f in have:
         r = load(f"{out}/{f}_test.json")
         nms, clus, rnd = r["selections"][:3]
@@ -44,25 +45,33 @@ def results(out="out/results"):
         c = at20(rnd)
         stride = r.get("stride", 1)
         agents = f"{r['agents']}" + (f" (every {stride}th)" if stride > 1 else "")
+        prec = "" if r.get("precision", "fp32") == "fp32" else f" ({r['precision']})"
         p = PAPER_T1[f]
-        t1.append(f"| {f} | {agents} | ω = {nms['omega']:g} | **{pair(a['min_ade'], a['min_fde'])}** | "
+        t1.append(f"| {f} | {agents}{prec} | ω = {nms['omega']:g} | **{pair(a['min_ade'], a['min_fde'])}** | "
                   f"{a['miss_rate']:.3f} | {pair(r['oracle']['min_ade'], r['oracle']['min_fde'])} | "
                   f"{p[0]:.2f} / {p[1]:.2f} |")
         sums[0] += a["min_ade"]
         sums[1] += a["min_fde"]
         cen = r.get("centrality", {})
+        gain = 100 * (1 - a["min_fde"] / c["min_fde"]) if c["min_fde"] > 0 else float("nan")
         (pr, pc), pn = PAPER_T3[f], PAPER_T1[f]
         t3.append(f"| {f} | {pair(c['min_ade'], c['min_fde'])} | r = {clus['cluster_radius']:g}: "
                   f"{pair(b['min_ade'], b['min_fde'])} | ω = {nms['omega']:g}: {pair(a['min_ade'], a['min_fde'])} | "
+                  f"{gain:+.1f} % | "
                   f"{pr[0]:.2f}/{pr[1]:.2f} · {pc[0]:.2f}/{pc[1]:.2f} · {pn[0]:.2f}/{pn[1]:.2f} | "
                   f"{r['mean_rank_corr']:.2f} | {cen.get('mean_rank_corr', float('nan')):.2f} |")
-        v = load(f"{out}/{f}_val.json")
-        cells = []
-        for s in v["selections"]:
-            k = at20(s)
-            cells.append(f"{s['label']}: {pair(k['min_ade'], k['min_fde'])}")
-        val.append(f"| {f} ({v['agents']}) | " + " | ".join(c.split(": ")[1] for c in cells) + " |")
-        val_header = "| fold (val agents) | " + " | ".join(c.split(": ")[0] for c in cells) + " |"
+        k1 = [k for k in nms["at_k"] if k["K"] == 1]
+        v = r.get("constant_velocity")
+        if v:
+            cv.append(f"| {f} | {pair(v['ade'], v['fde'])} | {pair(v['set_min_ade'], v['set_min_fde'])} | "
+                      f"{pair(cen['top1_ade'], cen['top1_fde'])} | "
+                      + (f"{pair(k1[0]['min_ade'], k1[0]['min_fde'])} |" if k1 else "– |"))
+        sel_path = f"{logs}/{f}.selection.json"
+        if os.path.exists(sel_path):
+            s = load(sel_path)
+            cells = [(e["label"], at20(e)) for e in s["selections"]]
+            val.append(f"| {f} ({s['agents']}) | " + " | ".join(pair(k['min_ade'], k['min_fde']) for _, k in cells) + " |")
+            val_header = "| fold (held-out val agents) | " + " | ".join(l for l, _ in cells) + " |"
     if have:
         n = len(have)
         pa = sum(PAPER_T1[f][0] for f in have) / n
@@ -73,11 +82,16 @@ def results(out="out/results"):
     print("|---|---|---|---|---|---|---|")
     print("\n".join(t1))
     print("\nTable 3: selection methods on the same samples (minADE20 / minFDE20), rank correlations\n")
-    print("| fold | random | clustering | scoring + NMS | paper: random · clustering · scoring + NMS | scorer ρ | centrality ρ |")
-    print("|---|---|---|---|---|---|---|")
+    print("| fold | random | clustering | scoring + NMS | NMS minFDE20 vs random | paper: random · clustering · scoring + NMS | scorer ρ | centrality ρ |")
+    print("|---|---|---|---|---|---|---|---|")
     print("\n".join(t3))
+    if cv:
+        print("\nReferences without a learned ranking (ADE / FDE, test)\n")
+        print("| fold | constant velocity (one) | CV as a fixed set of 20 (min) | most central sample (top-1) | scorer top-1 (K = 1) |")
+        print("|---|---|---|---|---|")
+        print("\n".join(cv))
     if val:
-        print("\nValidation sweeps (every 10th val window, minADE20 / minFDE20)\n")
+        print("\nSelection sweeps on the held-out val windows (minADE20 / minFDE20; assets/models/logs/F.selection.json)\n")
         print(val_header)
         print("|" + "---|" * (len(val_header.split("|")) - 2))
         print("\n".join(val))
@@ -115,17 +129,29 @@ def fig3(fold, out="out/fig3"):
          samples_ms, True)
 
 
+def selection_of(model):
+    """The selection entry the weights file records (its safetensors metadata)."""
+    import struct
+    with open(model, "rb") as f:
+        n = struct.unpack("<Q", f.read(8))[0]
+        meta = json.loads(f.read(n)).get("__metadata__", {})
+    s = json.loads(meta["dice_selection"]) if "dice_selection" in meta else None
+    if not s:
+        return "–"
+    return f"{s['selector']}, ω = {s['omega']:g}, r = {s['cluster_radius']:g}"
+
+
 def cards(logs="assets/models/logs"):
     """One row per fold model from its training logs (the model cards' table)."""
     print("| fold | train agents | data_scale | stage 1 epochs | val ε-MSE first → last | "
-          "stage 1 wall | stage 2 agents × M | val ρ first → last | val CE last (ln 100 = 4.605) | stage 2 wall |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "stage 1 wall | stage 2 scorer, loss, candidates | stage 2 agents × M | val ρ first → last | val loss last | stage 2 wall | selection (chosen on val) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for f in FOLDS:
         cells = [f]
         for stage in (1, 2):
             path = f"{logs}/{f}.stage{stage}.log.jsonl"
             if not os.path.exists(path):
-                cells += ["–"] * (5 if stage == 1 else 4)
+                cells += ["–"] * (5 if stage == 1 else 6)
                 continue
             ev = [json.loads(line) for line in open(path)]
             start = [e for e in ev if e.get("event") == "start"][0]
@@ -137,9 +163,18 @@ def cards(logs="assets/models/logs"):
                           f"{ep[0]['val_loss']:.4f} → {ep[-1]['val_loss']:.4f}", wall]
             else:
                 m = start["options"]["samples"]
-                cells += [f"{start['train_agents']} × {m}",
+                opt = start["options"]
+                cells += [f"{start.get('scorer_design', 'paper') or 'paper'}, {opt.get('scorer_loss', 'ce')}, "
+                          f"{opt.get('candidates', 'train')}-split",
+                          f"{start['train_agents']} × {m}",
                           f"{ep[0]['val_rank_corr']:.3f} → {ep[-1]['val_rank_corr']:.3f}",
                           f"{ep[-1]['val_loss']:.4f}", wall]
+        sel = f"{logs}/{f}.selection.json"
+        if os.path.exists(sel):
+            model = f"assets/models/{f}.safetensors"
+            cells.append(selection_of(model))
+        else:
+            cells.append("–")
         print("| " + " | ".join(cells) + " |")
 
 

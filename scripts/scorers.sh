@@ -5,7 +5,8 @@
 # held out), then the selector, ω and r chosen on exactly those held-out windows
 # (`dice eval --part held --write-selection`) and recorded in the weights file.
 # usage: scripts/scorers.sh [FOLD …]   (default: all five; DATA=… overrides the data path,
-#        LOSS=ce|rank (rank), EPOCHS=N (20), THREADS=2, INSTALL=0 keeps assets/models as it is)
+#        LOSS=ce|rank (rank), EPOCHS=N (20), THREADS=2, INSTALL=0 keeps assets/models as it is;
+#        for one fold: FROM=FILE takes the stage-1 tensors from FILE, RUN_DIR=DIR works there)
 # Resumable: every step skips what an earlier run finished, training resumes from its checkpoint.
 # Writes runs/FOLD/…; with INSTALL=1 copies the model to assets/models/FOLD.safetensors and its
 # logs to assets/models/logs/FOLD.stage2.log.jsonl and FOLD.selection.json.
@@ -22,12 +23,12 @@ SWEEP=nms:0.3,nms:0.5,nms:0.7,nms:1,nms:1.5,nms:2,clustering:0.3,clustering:0.5,
 folds=("$@")
 [ ${#folds[@]} -gt 0 ] || folds=(eth hotel univ zara1 zara2)
 for F in "${folds[@]}"; do
-  RUN=runs/$F
+  RUN="${RUN_DIR:-runs/$F}"
   mkdir -p "$RUN"
   STAGE1=$RUN/stage1.safetensors
   # The stage-1 tensors of the bundled model, kept apart so installing the result cannot change
   # the --init of a resumed run.
-  [ -f "$STAGE1" ] || cp "assets/models/$F.safetensors" "$STAGE1"
+  [ -f "$STAGE1" ] || cp "${FROM:-assets/models/$F.safetensors}" "$STAGE1"
   if [ ! -f "$RUN/$F.safetensors" ]; then
     "$DICE" train --data "$DATA" --fold "$F" --stage scorer --init "$STAGE1" \
       --scorer-design residual --scorer-loss "$LOSS" --candidates val --val-limit 2000 \

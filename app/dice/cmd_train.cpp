@@ -133,8 +133,12 @@ int cmd_train(const Tokens& tokens) {
   const double peak = measure_fma_peak_gflops(o.threads);
   Progress bar(o.stage == TrainStage::denoiser ? "denoiser" : "scorer");
   int shown_epoch = -2;
+  int64_t shown_steps = -1;
   const TrainReport r = train(o, [&](const TrainProgress& p) {
-    if (p.epoch != shown_epoch) {
+    // A new bar per epoch, and per candidate draw (stage 2 draws the fitted agents, then the
+    // held-out ones): each bar's rate and ETA are its own.
+    if (p.epoch != shown_epoch || p.steps != shown_steps) {
+      shown_steps = p.steps;
       bar.finish();
       bar = Progress(p.epoch < 0 ? std::string("drawing candidates")
                                  : "epoch " + std::to_string(p.epoch + 1) + "/" +
