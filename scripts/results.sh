@@ -6,7 +6,7 @@
 # usage: scripts/results.sh [FOLD …]   (default: all five; DATA=… overrides the data path,
 #        TEST_STRIDE_univ=4 etc. evaluate every n-th test window of a fold, THREADS=2,
 #        PRECISION=bf16 the denoiser's GEMMs in BF16)
-# Writes out/results/FOLD_test.json; an existing file is kept (delete it to re-run).
+# Writes out/results/FOLD_test.json (and eth_test_x0.6.json); an existing file is kept (delete it to re-run).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA="${DATA:-${DICE_DATA:-../shared/data/eth_ucy}}"
@@ -28,5 +28,13 @@ for F in "${folds[@]}"; do
       --samples 100 --steps 10 --threads "$THREADS" --precision "$PRECISION" \
       --selections nms,clustering,random --json "$OUT/${F}_test.json.tmp"
     mv "$OUT/${F}_test.json.tmp" "$OUT/${F}_test.json"
+  fi
+  # ETH also in MID's convention: test coordinates × 0.6 before the model (research/peers.md
+  # §1.8); the tables show the errors both back in the recording's metres and left scaled.
+  if [ "$F" = eth ] && [ ! -f "$OUT/eth_test_x0.6.json" ]; then
+    "$DICE" eval --model "$MODEL" --data "$DATA" --fold eth --split test --input-scale 0.6 \
+      --samples 100 --steps 10 --threads "$THREADS" --precision "$PRECISION" \
+      --selections nms,clustering,random --json "$OUT/eth_test_x0.6.json.tmp"
+    mv "$OUT/eth_test_x0.6.json.tmp" "$OUT/eth_test_x0.6.json"
   fi
 done

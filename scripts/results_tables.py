@@ -90,6 +90,19 @@ def results(out="out/results", logs="assets/models/logs"):
         print("| fold | constant velocity (one) | CV as a fixed set of 20 (min) | most central sample (top-1) | scorer top-1 (K = 1) |")
         print("|---|---|---|---|---|")
         print("\n".join(cv))
+    mid = f"{out}/eth_test_x0.6.json"
+    if os.path.exists(mid) and os.path.exists(f"{out}/eth_test.json"):
+        print("\nETH test in two conventions (minADE20 / minFDE20)\n")
+        print("| input | errors in | scoring + NMS | clustering | random | oracle of 100 |")
+        print("|---|---|---|---|---|---|")
+        for path, label in ((f"{out}/eth_test.json", "as recorded"), (mid, "× 0.6 (MID)")):
+            r = load(path)
+            scale = r.get("input_scale", 1.0)
+            rows = [(at20(x)["min_ade"], at20(x)["min_fde"]) for x in r["selections"][:3]]
+            rows.append((r["oracle"]["min_ade"], r["oracle"]["min_fde"]))
+            units = [("the recording's metres", 1.0)] + ([("the scaled space (× 0.6)", scale)] if scale != 1.0 else [])
+            for unit, k in units:
+                print(f"| {label} | {unit} | " + " | ".join(pair(a * k, f * k) for a, f in rows) + " |")
     if val:
         print("\nSelection sweeps on the held-out val windows (minADE20 / minFDE20; assets/models/logs/F.selection.json)\n")
         print(val_header)

@@ -23,6 +23,7 @@ TEST_CASE("view state round trips through JSON") {
   s.follow = 3;
   s.knobs.M = 64;
   s.knobs.seed = 12345678901234ull;
+  s.knobs.precision = "bf16";
   s.layers.suppressed = false;
   const ViewState back = dice::view::state_from_json(dice::view::state_to_json(s));
   CHECK(back.camera.frame == "agent");
@@ -31,6 +32,7 @@ TEST_CASE("view state round trips through JSON") {
   CHECK(back.follow == 3);
   CHECK(back.knobs.M == 64);
   CHECK(back.knobs.seed == 12345678901234ull);
+  CHECK(back.knobs.precision == "bf16");
   CHECK(!back.layers.suppressed);
 }
 
@@ -38,6 +40,8 @@ TEST_CASE("view state refuses integers out of range or written as floats, naming
   CHECK_THROWS_WITH(parse(R"({"version": 19223372036854775807})"),
                     Catch::Contains("view state: version: expected an integer in"));
   CHECK_THROWS_WITH(parse(R"({"knobs": {"M": 1e300}})"), Catch::Contains("knobs.M: expected an integer"));
+  CHECK_THROWS_WITH(parse(R"({"knobs": {"precision": "fp16"}})"),
+                    Catch::Contains("view state: knobs.precision: unknown precision"));
   CHECK_THROWS_WITH(parse(R"({"knobs": {"M": 2.5}})"), Catch::Contains("knobs.M"));
   CHECK_THROWS_WITH(parse(R"({"knobs": {"M": 4294967296}})"), Catch::Contains("knobs.M"));
   CHECK_THROWS_WITH(parse(R"({"knobs": {"seed": -1}})"), Catch::Contains("knobs.seed"));

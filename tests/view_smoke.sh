@@ -24,6 +24,7 @@ compare-set steps 5; compare-set omega 2; compare on; step 3; screenshot $out/co
 export png $out/compare_view.png; compare off; step selected;
 export png $out/view.png; export svg $out/view.svg; export panel $out/panel.png; export trace $out/trace.json;
 export video $out/timeline.avi;
+set precision bf16; export panel $out/panel_bf16.png; set precision fp32;
 edit-point 3 17.0 8.5; add-neighbour 12 3 15 6; remove-neighbour 6; step selected; screenshot $out/edited.png;
 export panel $out/edited_panel.png;
 save-state $out/state.json; load-state $out/state.json; reset-scene; quit"
@@ -51,6 +52,11 @@ cmp "$out/panel.png" "$out/panel_cli.png" || { echo "FAIL: panel export differs 
   --index 0 --samples 100 --steps 10 --sampler ddim --seed 0 --k 20 --select nms --omega 1 \
   --layout video --view world --x0 --out "$out/timeline_cli.avi" >/dev/null || exit 1
 cmp "$out/timeline.avi" "$out/timeline_cli.avi" || { echo "FAIL: video export differs from dice render"; exit 1; }
+# The precision knob reaches the prediction as --precision does (fp32 where the CPU lacks BF16).
+"$dice" render --model "$src/assets/models/tiny.safetensors" --scene "$src/assets/scenes/pedestrians.json" \
+  --index 0 --samples 100 --steps 10 --sampler ddim --seed 0 --k 20 --select nms --omega 1 \
+  --precision bf16 --layout panel --view world --out "$out/panel_bf16_cli.png" >/dev/null 2>&1 || exit 1
+cmp "$out/panel_bf16.png" "$out/panel_bf16_cli.png" || { echo "FAIL: bf16 panel export differs from dice render --precision bf16"; exit 1; }
 # An edited window (history point moved, neighbour added and removed) is exported as a scene
 # file beside the figure; `dice render` on that scene draws the same bytes.
 [ -s "$out/edited_panel.scene.json" ] || { echo "FAIL: the edited scene was not written"; exit 1; }

@@ -13,6 +13,7 @@
 #include <sstream>
 
 #include "app/view/frame_target.h"
+#include "core/base/precision.h"
 #include "render/image_io.h"
 
 #include <nlohmann/json.hpp>
@@ -203,6 +204,7 @@ PredictOptions View::predict_options_for(const Knobs& k, const DiceModel& model)
   // DDPM walks every step of the schedule; S is only a DDIM knob.
   o.steps = o.sampler == SamplerKind::ddpm ? model.config().H : k.steps;
   o.seed = k.seed;
+  o.precision = effective_precision(parse_precision(k.precision, "precision"));
   o.threads = 1;
   o.record_trace = true;
   o.select = select_options_for(k);
@@ -225,6 +227,8 @@ bool set_knob(Knobs& k, const std::string& knob, const std::string& value) {
     k.seed = static_cast<uint64_t>(number(value, "seed"));
   else if (knob == "sampler")
     k.sampler = value;
+  else if (knob == "precision")
+    k.precision = precision_name(parse_precision(value, "precision"));
   else if (knob == "K")
     k.K = static_cast<int>(number(value, "K"));
   else if (knob == "omega")
@@ -232,8 +236,9 @@ bool set_knob(Knobs& k, const std::string& knob, const std::string& value) {
   else if (knob == "selector")
     k.selector = value;
   else
-    fail("no knob '" + knob + "' (M, steps, seed, sampler, K, omega, selector)");
-  return knob == "M" || knob == "steps" || knob == "seed" || knob == "sampler";
+    fail("no knob '" + knob + "' (M, steps, seed, sampler, precision, K, omega, selector)");
+  return knob == "M" || knob == "steps" || knob == "seed" || knob == "sampler" ||
+         knob == "precision";
 }
 
 void View::apply_loaded_state(const ViewState& with_source) {
@@ -258,7 +263,8 @@ void View::apply_loaded_state(const ViewState& with_source) {
   const ViewState before = state_;
   state_ = loaded;
   auto sampler_knobs_differ = [](const Knobs& a, const Knobs& b) {
-    return a.M != b.M || a.steps != b.steps || a.seed != b.seed || a.sampler != b.sampler;
+    return a.M != b.M || a.steps != b.steps || a.seed != b.seed || a.sampler != b.sampler ||
+           a.precision != b.precision;
   };
   if (state_.compare.model != before.compare.model) load_compare_model(state_.compare.model);
   if (sampler_knobs_differ(before.knobs, state_.knobs))

@@ -63,6 +63,7 @@ std::string dice_render_command(const Source& source, const Prediction& p, const
                 static_cast<unsigned long long>(o.seed), o.select.K,
                 selector_name(o.select.selector), o.select.omega);
   c += knobs;
+  if (o.precision == Precision::bf16) c += " --precision bf16";
   if (o.select.selector == SelectorKind::clustering) {
     std::snprintf(knobs, sizeof knobs, " --radius %g", o.select.cluster_radius);
     c += knobs;

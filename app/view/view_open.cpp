@@ -7,6 +7,7 @@
 #include <functional>
 
 #include "app/view/view.h"
+#include "core/base/precision.h"
 
 namespace dice::view {
 
@@ -178,6 +179,20 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
     k.sampler = sampler ? "ddpm" : "ddim";
     resample = true;
   }
+  // BF16 only where the CPU runs it; elsewhere the combo stays at fp32 and says why.
+  int precision = k.precision == "bf16" ? 1 : 0;
+  const bool have_bf16 = bf16_available();
+  if (!have_bf16) ImGui::BeginDisabled();
+  if (ImGui::Combo("precision", &precision, "fp32\0bf16 (denoiser GEMMs)\0")) {
+    k.precision = precision ? "bf16" : "fp32";
+    resample = true;
+  }
+  if (!have_bf16) ImGui::EndDisabled();
+  if (ImGui::IsItemHovered(ImGuiHoveredFlags_AllowWhenDisabled))
+    ImGui::SetTooltip(have_bf16 ? "bf16: the denoiser's matrix products in bfloat16 with float "
+                                  "accumulation, about 1.7x faster (docs/performance.md)"
+                                : "this CPU has no AVX512-BF16 (or DICE_DISABLE_BF16 is set): "
+                                  "fp32 only");
   int seed = static_cast<int>(std::min<uint64_t>(k.seed, 2147483647));
   auto seed_step = [](int v, int direction) { return v + direction; };
   if (drafted_int("seed", seed, drafts.seed, drafts.editing_seed, 0, 2147483647, seed_step,

@@ -7,6 +7,7 @@
 #include "core/base/common.h"
 #include "app/view/view_logic.h"
 #include "core/io/json_strict.h"
+#include "core/base/precision.h"
 
 namespace dice::view {
 
@@ -59,7 +60,7 @@ const json& section(const json& root, const char* name) {
 json knobs_to_json(const Knobs& k) {
   return {{"M", k.M}, {"steps", k.steps},       {"sampler", k.sampler}, {"seed", k.seed},
           {"K", k.K}, {"selector", k.selector}, {"omega", k.omega},
-          {"radius", k.radius}};
+          {"radius", k.radius}, {"precision", k.precision}};
 }
 
 void knobs_from_json(const json& k, const char* name, Knobs& out) {
@@ -71,6 +72,8 @@ void knobs_from_json(const json& k, const char* name, Knobs& out) {
   read(k, name, "selector", out.selector);
   read(k, name, "omega", out.omega);
   read(k, name, "radius", out.radius);
+  read(k, name, "precision", out.precision);
+  parse_precision(out.precision, std::string("view state: ") + name + ".precision");
 }
 
 }  // namespace

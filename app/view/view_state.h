@@ -30,6 +30,7 @@ struct Knobs {
   int steps = 10;
   std::string sampler = "ddim";
   uint64_t seed = 0;
+  std::string precision = "fp32";  // fp32 | bf16: the denoiser's GEMMs (falls back to fp32)
   // Re-run only the selection when changed.
   int K = 20;
   std::string selector = "nms";
