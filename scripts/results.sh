@@ -21,6 +21,9 @@ folds=("$@")
 for F in "${folds[@]}"; do
   MODEL=assets/models/$F.safetensors
   [ -f "$MODEL" ] || { echo "results: $MODEL is missing (docs/training.md trains it)"; exit 1; }
+  # The tables call ω and r "chosen on val": a model without recorded settings has none.
+  "$DICE" model info --model "$MODEL" | head -1 | grep -q '"selector"' ||
+    { echo "results: $MODEL records no selection settings (scripts/scorers.sh $F chooses them on val)"; exit 1; }
   stride_var="TEST_STRIDE_$F"
   STRIDE="${!stride_var:-1}"
   if [ ! -f "$OUT/${F}_test.json" ]; then

@@ -29,6 +29,11 @@ def at20(sel):
     return row[0] if row else sel["at_k"][-1]
 
 
+def num(x, fmt=".2f"):
+    """A number of the eval JSON, which writes null where it is undefined (no agents)."""
+    return "–" if x is None else format(x, fmt)
+
+
 def pair(a, f):
     return f"{a:.3f} / {f:.3f}"
 
@@ -59,7 +64,7 @@ def results(out="out/results", logs="assets/models/logs"):
                   f"{pair(b['min_ade'], b['min_fde'])} | ω = {nms['omega']:g}: {pair(a['min_ade'], a['min_fde'])} | "
                   f"{gain:+.1f} % | "
                   f"{pr[0]:.2f}/{pr[1]:.2f} · {pc[0]:.2f}/{pc[1]:.2f} · {pn[0]:.2f}/{pn[1]:.2f} | "
-                  f"{r['mean_rank_corr']:.2f} | {cen.get('mean_rank_corr', float('nan')):.2f} |")
+                  f"{num(r['mean_rank_corr'])} | {num(cen.get('mean_rank_corr'))} |")
         k1 = [k for k in nms["at_k"] if k["K"] == 1]
         v = r.get("constant_velocity")
         if v:
@@ -180,7 +185,7 @@ def cards(logs="assets/models/logs"):
                 cells += [f"{start.get('scorer_design', 'paper') or 'paper'}, {opt.get('scorer_loss', 'ce')}, "
                           f"{opt.get('candidates', 'train')}-split",
                           f"{start['train_agents']} × {m}",
-                          f"{ep[0]['val_rank_corr']:.3f} → {ep[-1]['val_rank_corr']:.3f}",
+                          f"{num(ep[0]['val_rank_corr'], '.3f')} → {num(ep[-1]['val_rank_corr'], '.3f')}",
                           f"{ep[-1]['val_loss']:.4f}", wall]
         sel = f"{logs}/{f}.selection.json"
         if os.path.exists(sel):

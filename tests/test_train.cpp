@@ -237,4 +237,13 @@ TEST_CASE("stage 2 trains the residual scorer with the rank loss on val-split ca
   part.resume = true;
   REQUIRE(train(part).finished);
   require_same_tensors("train_residual.safetensors", "train_residual_split.safetensors");
+
+  // --scorer-design on a model whose scorer is already residual starts a fresh one: the same
+  // weights as the run from the stage-1 model (a re-run on an installed model is reproducible).
+  TrainOptions again = s;
+  again.init = "train_residual.safetensors";
+  again.out = "train_residual_again.safetensors";
+  for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((again.out + suffix).c_str());
+  REQUIRE(train(again).finished);
+  require_same_tensors("train_residual.safetensors", "train_residual_again.safetensors");
 }

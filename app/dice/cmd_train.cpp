@@ -133,11 +133,11 @@ int cmd_train(const Tokens& tokens) {
   const double peak = measure_fma_peak_gflops(o.threads);
   Progress bar(o.stage == TrainStage::denoiser ? "denoiser" : "scorer");
   int shown_epoch = -2;
-  int64_t shown_steps = -1;
+  int64_t shown_steps = -1, last_step = 0;
   const TrainReport r = train(o, [&](const TrainProgress& p) {
     // A new bar per epoch, and per candidate draw (stage 2 draws the fitted agents, then the
     // held-out ones): each bar's rate and ETA are its own.
-    if (p.epoch != shown_epoch || p.steps != shown_steps) {
+    if (p.epoch != shown_epoch || p.steps != shown_steps || p.step < last_step) {
       shown_steps = p.steps;
       bar.finish();
       bar = Progress(p.epoch < 0 ? std::string("drawing candidates")
@@ -145,6 +145,7 @@ int cmd_train(const Tokens& tokens) {
                                        std::to_string(p.epochs));
       shown_epoch = p.epoch;
     }
+    last_step = p.step;
     char extra[128];
     if (p.epoch < 0)
       std::snprintf(extra, sizeof extra, "%.1f agents/s", p.agents_per_second);

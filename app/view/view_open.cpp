@@ -180,8 +180,8 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
     resample = true;
   }
   // BF16 only where the CPU runs it; elsewhere the combo stays at fp32 and says why.
-  int precision = k.precision == "bf16" ? 1 : 0;
   const bool have_bf16 = bf16_available();
+  int precision = have_bf16 && k.precision == "bf16" ? 1 : 0;
   if (!have_bf16) ImGui::BeginDisabled();
   if (ImGui::Combo("precision", &precision, "fp32\0bf16 (denoiser GEMMs)\0")) {
     k.precision = precision ? "bf16" : "fp32";

@@ -544,9 +544,12 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
           "the offsets)");
     if (wanted.scorer_design == ScorerDesign::residual) wanted.scorer_offsets = false;
     if (o.scorer_offsets) wanted.scorer_offsets = true;
-    if (wanted.scorer_design != params.config.scorer_design ||
+    // --scorer-design or --scorer-offsets asks for a fresh scorer even when the --init model's
+    // is already of that kind (a re-run on an installed model must not go on training it).
+    if (!o.scorer_design.empty() || o.scorer_offsets ||
+        wanted.scorer_design != params.config.scorer_design ||
         wanted.scorer_offsets != params.config.scorer_offsets) {
-      // Another scorer (or wider inputs): a freshly initialised one on the frozen stage-1 tensors.
+      // A freshly initialised scorer on the frozen stage-1 tensors.
       ParamSet fresh = ParamSet::from_model(DiceModel::random(wanted, o.seed));
       for (size_t i = 0; i < fresh.specs.size(); ++i)
         if (fresh.specs[i].name.rfind("scorer.", 0) != 0)
