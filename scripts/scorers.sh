@@ -11,17 +11,26 @@
 # Writes runs/FOLD/…; with INSTALL=1 copies the model to assets/models/FOLD.safetensors and its
 # logs to assets/models/logs/FOLD.stage2.log.jsonl and FOLD.selection.json.
 set -euo pipefail
+# Paths given by the caller are the caller's (resolved before the cd); the defaults are the
+# repository's.
+[ -n "${DATA:-${DICE_DATA:-}}" ] && DATA="$(realpath -m "${DATA:-$DICE_DATA}")"
+[ -n "${FROM:-}" ] && FROM="$(realpath -m "$FROM")"
+[ -n "${RUN_DIR:-}" ] && RUN_DIR="$(realpath -m "$RUN_DIR")"
+[ -n "${DICE:-}" ] && DICE="$(realpath -m "$DICE")"
 cd "$(dirname "$0")/.."
-DATA="$(realpath "${DATA:-${DICE_DATA:-../shared/data/eth_ucy}}")"
+DATA="${DATA:-$(realpath -m ../shared/data/eth_ucy)}"
 THREADS="${THREADS:-2}"
 LOSS="${LOSS:-rank}"
 EPOCHS="${EPOCHS:-20}"
 INSTALL="${INSTALL:-1}"
-DICE="$(realpath "${DICE:-build/app/dice}")"
+DICE="${DICE:-$(realpath -m build/app/dice)}"
 [ -x "$DICE" ] || { echo "scorers: build first (scripts/setup.sh, then cmake --build build)"; exit 1; }
 SWEEP=nms:0.3,nms:0.5,nms:0.7,nms:1,nms:1.5,nms:2,clustering:0.3,clustering:0.5,clustering:1,random
 folds=("$@")
 [ ${#folds[@]} -gt 0 ] || folds=(eth hotel univ zara1 zara2)
+if [ ${#folds[@]} -gt 1 ] && [ -n "${FROM:-}${RUN_DIR:-}" ]; then
+  echo "scorers: FROM and RUN_DIR are for one fold (the folds would share one stage-1 file)"; exit 1
+fi
 for F in "${folds[@]}"; do
   RUN="${RUN_DIR:-runs/$F}"
   mkdir -p "$RUN"
