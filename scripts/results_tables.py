@@ -2,7 +2,7 @@
 """Markdown tables for docs/results.md from the JSON that scripts/results.sh and scripts/fig3.sh
 wrote (out/results, out/fig3). Prints to stdout; nothing here computes a model quantity.
 
-usage: python3 scripts/results_tables.py [--fig3 FOLD | --cards]
+usage: python3 scripts/results_tables.py [--fig3 FOLD | --cards | --eth-transfer | --ablation]
 """
 import json
 import os
@@ -196,9 +196,61 @@ def cards(logs="assets/models/logs"):
         print("| " + " | ".join(cells) + " |")
 
 
+def eth_transfer(out="out/eth_transfer", logs="assets/models/logs"):
+    """ETH stage 1 as bundled before, trained 8 more epochs without and with speed augmentation:
+    the selections that need no scorer, on the fold's val split and on ETH test."""
+    print("| ETH stage 1 | val ε-MSE (1000 val windows) | val: random · clustering r 0.3 · oracle of 100 | "
+          "test: random · clustering r 0.3 · oracle of 100 |")
+    print("|---|---|---|---|")
+    val_loss = {"base": None, "ctl": None, "aug": None}
+    for name, path in (("base", f"{logs}/eth.stage1.log.jsonl"), ("ctl", "runs/eth-ctl/stage1.safetensors.log.jsonl"),
+                       ("aug", f"{logs}/eth.stage1-augment.log.jsonl")):
+        if os.path.exists(path):
+            ep = [json.loads(line) for line in open(path)]
+            ep = [e for e in ep if e.get("event") == "epoch"]
+            if ep:
+                val_loss[name] = ep[-1]["val_loss"]
+    labels = {"base": "bundled before (40 epochs)", "ctl": "+ 8 epochs, lr 2e-4",
+              "aug": "+ 8 epochs, lr 2e-4, speed × [0.5, 2]"}
+    for name in ("base", "ctl", "aug"):
+        cells = []
+        for split in ("val", "test"):
+            path = f"{out}/{name}_{split}.json"
+            if not os.path.exists(path):
+                cells.append("–")
+                continue
+            r = load(path)
+            rows = [at20(x) for x in r["selections"][:2]]
+            cells.append(" · ".join(pair(k["min_ade"], k["min_fde"]) for k in rows) + " · " +
+                         pair(r["oracle"]["min_ade"], r["oracle"]["min_fde"]) + f" ({r['agents']})")
+        loss = "–" if val_loss[name] is None else f"{val_loss[name]:.4f}"
+        print(f"| {labels[name]} | {loss} | {cells[0]} | {cells[1]} |")
+
+
+def ablation(out="out/ablation"):
+    """zara1 scorers on the same samples (every 4th test window)."""
+    print("| scorer | test ρ | centrality ρ | top-1 (K = 1) ADE / FDE | NMS ω 0.5 | NMS ω 1 | clustering r 0.3 | random |")
+    print("|---|---|---|---|---|---|---|---|")
+    labels = {"paper": "paper (eq. 9), training-split candidates, CE (bundled before)",
+              "ce": "residual, val-split candidates, CE", "rank": "residual, val-split candidates, rank (bundled)"}
+    for name in ("paper", "ce", "rank"):
+        path = f"{out}/zara1_{name}.json"
+        if not os.path.exists(path):
+            continue
+        r = load(path)
+        k1 = [k for k in r["selections"][0]["at_k"] if k["K"] == 1][0]
+        cells = [pair(at20(x)["min_ade"], at20(x)["min_fde"]) for x in r["selections"][:4]]
+        print(f"| {labels[name]} | {num(r['mean_rank_corr'])} | {num(r['centrality']['mean_rank_corr'])} | "
+              f"{pair(k1['min_ade'], k1['min_fde'])} | " + " | ".join(cells) + " |")
+
+
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--cards":
         cards()
+    elif len(sys.argv) > 1 and sys.argv[1] == "--eth-transfer":
+        eth_transfer()
+    elif len(sys.argv) > 1 and sys.argv[1] == "--ablation":
+        ablation()
     elif len(sys.argv) > 2 and sys.argv[1] == "--fig3":
         fig3(sys.argv[2])
     else:
