@@ -3,6 +3,7 @@
 #include <catch2/catch.hpp>
 
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
 #include <string>
 
@@ -43,6 +44,7 @@ TrainOptions small_run(const std::string& out) {
   o.checkpoint_seconds = 1e9;
   o.seed = 5;
   for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((out + suffix).c_str());
+  std::filesystem::remove_all(out + ".samples");
   return o;
 }
 
@@ -246,4 +248,22 @@ TEST_CASE("stage 2 trains the residual scorer with the rank loss on val-split ca
   for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((again.out + suffix).c_str());
   REQUIRE(train(again).finished);
   require_same_tensors("train_residual.safetensors", "train_residual_again.safetensors");
+
+  // A stage 1 retrained into the same file: the cached candidates of the old one are not reused
+  // (the cache is keyed by the stage-1 tensors, not by the --init path).
+  TrainOptions longer = o;
+  longer.epochs = 2;
+  REQUIRE(train(longer).finished);
+  TrainOptions stale = s;
+  stale.out = "train_residual_stale.safetensors";
+  for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((stale.out + suffix).c_str());
+  std::filesystem::remove_all(stale.out + ".samples");
+  std::filesystem::copy("train_residual.safetensors.samples", stale.out + ".samples");
+  REQUIRE(train(stale).finished);
+  TrainOptions fresh = s;
+  fresh.out = "train_residual_fresh.safetensors";
+  for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((fresh.out + suffix).c_str());
+  std::filesystem::remove_all(fresh.out + ".samples");
+  REQUIRE(train(fresh).finished);
+  require_same_tensors("train_residual_stale.safetensors", "train_residual_fresh.safetensors");
 }

@@ -342,6 +342,16 @@ CandidateSet draw_candidates(const DiceModel& model, const AgentSet& set, const 
   const size_t A = set.inputs.size();
   cs.context.resize(A * dc);
   cs.traj.resize(A * M * T * 2);
+  // The candidates depend on the frozen stage-1 tensors, not on the --init path: a stage 1
+  // retrained into the same file must not reuse candidates drawn from the old one.
+  Sha256 stage1;
+  for (const auto& [name, t] : model.weights().tensors)
+    if (name.rfind("scorer.", 0) != 0) {
+      stage1.update(name.data(), name.size() + 1);
+      stage1.update(t.data.data(), t.data.size() * sizeof(float));
+    }
+  stage1.update(&c.data_scale, sizeof c.data_scale);
+  const std::string stage1_hash = stage1.hex_digest();
   cs.truth.resize(A * T * 2);
   cs.target.resize(A * M);
   cs.psi.resize(A * M);
@@ -361,7 +371,7 @@ CandidateSet draw_candidates(const DiceModel& model, const AgentSet& set, const 
   for (size_t first = 0, ci = 0; first < A; first += chunk, ++ci) {
     const size_t n = std::min(chunk, A - first);
     const std::string path = dir + "/" + tag + "_" + std::to_string(ci) + ".safetensors";
-    const std::string key = json{{"init", o.init}, {"samples", M}, {"steps", o.steps},
+    const std::string key = json{{"stage1_sha256", stage1_hash}, {"samples", M}, {"steps", o.steps},
                                  {"seed", o.seed}, {"first", first}, {"count", n}}
                                 .dump();
     bool loaded = false;
