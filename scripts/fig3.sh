@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# The paper's Fig. 3 on one fold: minADE20/minFDE20 (scoring + NMS with the ω chosen on the
-# fold's validation split, and random selection) against the DDIM step count S at M = 100 and
+# The paper's Fig. 3 on one fold: minADE20/minFDE20 (scoring + NMS with the ω recorded in the
+# weights, chosen on the fold's validation split, and random selection) against the DDIM step count S at M = 100 and
 # against the sample count M at S = 10, plus the latency of each setting from `dice bench` with
 # the same model (run it on a quiet machine: the bench measures, the evaluation does not).
-# usage: scripts/fig3.sh [FOLD] [OMEGA]   (default eth, ω from out/results/FOLD_choice.txt, else 1)
+# usage: scripts/fig3.sh [FOLD] [OMEGA]   (default eth and the ω the model records)
 #        STRIDE=2 evaluates every 2nd test window; THREADS=2; DATA=… the data path;
 #        SKIP_BENCH=1 leaves the latency bench for later (it needs a quiet machine).
 # Writes out/fig3/FOLD_steps_S.json, FOLD_samples_M.json and FOLD_bench_{steps,samples}.json.
@@ -17,18 +17,16 @@ DICE="${DICE:-build/app/dice}"
 MODEL=assets/models/$F.safetensors
 OUT=out/fig3
 mkdir -p "$OUT"
+# Without OMEGA: the ω the weights file records (chosen on val by scripts/scorers.sh).
 OMEGA="${2:-}"
-if [ -z "$OMEGA" ] && [ -f "out/results/${F}_choice.txt" ]; then
-  OMEGA=$(sed -n 's/.*ω = \([0-9.]*\) m.*/\1/p' "out/results/${F}_choice.txt")
-fi
-OMEGA="${OMEGA:-1}"
-echo "fig3: fold $F, ω = $OMEGA m, every ${STRIDE}th test window"
+NMS=nms${OMEGA:+:$OMEGA}
+echo "fig3: fold $F, $NMS (no value: the model's recorded ω), every ${STRIDE}th test window"
 run() {  # name, extra flags…
   local name=$1
   shift
   [ -f "$OUT/${F}_$name.json" ] && return
   "$DICE" eval --model "$MODEL" --data "$DATA" --fold "$F" --split test --stride "$STRIDE" \
-    --ks 20 --threads "$THREADS" --selections "nms:$OMEGA,random" "$@" --json "$OUT/${F}_$name.json.tmp"
+    --ks 20 --threads "$THREADS" --selections "$NMS,random" "$@" --json "$OUT/${F}_$name.json.tmp"
   mv "$OUT/${F}_$name.json.tmp" "$OUT/${F}_$name.json"
 }
 for S in 2 5 10 20 50 100 200; do run "steps_$S" --samples 100 --steps "$S"; done
