@@ -29,6 +29,12 @@ std::string synthetic_scene_file() {
   return path;
 }
 
+// A run's outputs from an earlier test run (weights, checkpoint, log, stage-2 candidate cache).
+void remove_run_outputs(const std::string& out) {
+  for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((out + suffix).c_str());
+  std::filesystem::remove_all(out + ".samples");
+}
+
 TrainOptions small_run(const std::string& out) {
   TrainOptions o;
   o.stage = TrainStage::denoiser;
@@ -43,8 +49,7 @@ TrainOptions small_run(const std::string& out) {
   o.lr = 2e-3;
   o.checkpoint_seconds = 1e9;
   o.seed = 5;
-  for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((out + suffix).c_str());
-  std::filesystem::remove_all(out + ".samples");
+  remove_run_outputs(out);
   return o;
 }
 
@@ -228,7 +233,7 @@ TEST_CASE("stage 2 trains the residual scorer with the rank loss on val-split ca
   // Stopped and resumed with the same flags: the same weights; other flags are refused by name.
   TrainOptions part = s;
   part.out = "train_residual_split.safetensors";
-  for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((part.out + suffix).c_str());
+  remove_run_outputs(part.out);
   part.stop_after_steps = 3;
   REQUIRE_FALSE(train(part).finished);
   TrainOptions other = part;
@@ -245,7 +250,7 @@ TEST_CASE("stage 2 trains the residual scorer with the rank loss on val-split ca
   TrainOptions again = s;
   again.init = "train_residual.safetensors";
   again.out = "train_residual_again.safetensors";
-  for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((again.out + suffix).c_str());
+  remove_run_outputs(again.out);
   REQUIRE(train(again).finished);
   require_same_tensors("train_residual.safetensors", "train_residual_again.safetensors");
 
@@ -256,14 +261,12 @@ TEST_CASE("stage 2 trains the residual scorer with the rank loss on val-split ca
   REQUIRE(train(longer).finished);
   TrainOptions stale = s;
   stale.out = "train_residual_stale.safetensors";
-  for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((stale.out + suffix).c_str());
-  std::filesystem::remove_all(stale.out + ".samples");
+  remove_run_outputs(stale.out);
   std::filesystem::copy("train_residual.safetensors.samples", stale.out + ".samples");
   REQUIRE(train(stale).finished);
   TrainOptions fresh = s;
   fresh.out = "train_residual_fresh.safetensors";
-  for (const char* suffix : {"", ".ckpt", ".log.jsonl"}) std::remove((fresh.out + suffix).c_str());
-  std::filesystem::remove_all(fresh.out + ".samples");
+  remove_run_outputs(fresh.out);
   REQUIRE(train(fresh).finished);
   require_same_tensors("train_residual_stale.safetensors", "train_residual_fresh.safetensors");
 }

@@ -128,17 +128,20 @@ uint64_t Args::seed(const std::string& name, uint64_t fallback) const {
   return s;
 }
 
-double Args::number(const std::string& name, double fallback) const {
-  auto v = value(name);
-  if (!v) return fallback;
+double parse_finite_number(const std::string& text, const std::string& flag) {
   errno = 0;
   char* end = nullptr;
-  const double d = std::strtod(v->c_str(), &end);
-  const char first = v->empty() ? '\0' : (*v)[0];
+  const double d = std::strtod(text.c_str(), &end);
+  const char first = text.empty() ? '\0' : text[0];
   const bool plain_start = (first >= '0' && first <= '9') || first == '-' || first == '.';
   if (!plain_start || *end != '\0' || errno == ERANGE || !std::isfinite(d))
-    fail("--" + name + ": expected a finite number, got '" + *v + "'");
+    fail(flag + ": expected a finite number, got '" + text + "'");
   return d;
+}
+
+double Args::number(const std::string& name, double fallback) const {
+  auto v = value(name);
+  return v ? parse_finite_number(*v, "--" + name) : fallback;
 }
 
 std::vector<int64_t> Args::integer_list(const std::string& name,

@@ -21,6 +21,10 @@ struct FlagSpec {
   PathRole path = PathRole::none;  // input values may be comma-separated lists
 };
 
+// A finite number written plainly (digits, sign or point first; no "inf", "nan" or spaces), or
+// a one-line error naming `flag`: what Args::number reads, for values that hold several numbers.
+double parse_finite_number(const std::string& text, const std::string& flag);
+
 // Fails when `output` and `input` name one existing file (the message names both flags).
 void refuse_same_file(const std::string& output_flag, const std::string& output,
                       const std::string& input_flag, const std::string& input);

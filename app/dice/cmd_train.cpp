@@ -1,6 +1,5 @@
 #include <cmath>
 #include <cstdio>
-#include <cstdlib>
 
 #include "app/dice/commands.h"
 #include "app/dice/progress.h"
@@ -108,20 +107,13 @@ int cmd_train(const Tokens& tokens) {
   if (args.has("scorer-loss")) o.scorer_loss = parse_scorer_loss(args.str("scorer-loss", ""));
   if (args.has("candidates")) o.candidates = parse_candidate_source(args.str("candidates", ""));
   if (auto speed = args.value("augment-speed")) {
+    // The range and the stage are checked by train(), which every caller goes through.
     const size_t colon = speed->find(':');
-    char* end = nullptr;
-    bool ok = colon != std::string::npos;
-    if (ok) {
-      const std::string lo = speed->substr(0, colon), hi = speed->substr(colon + 1);
-      o.speed_min = std::strtod(lo.c_str(), &end);
-      ok = !lo.empty() && *end == 0;
-      o.speed_max = std::strtod(hi.c_str(), &end);
-      ok = ok && !hi.empty() && *end == 0;
-    }
-    if (!ok || !(o.speed_min > 0) || !(o.speed_max >= o.speed_min) || !std::isfinite(o.speed_max))
-      fail("--augment-speed: expected LO:HI with 0 < LO <= HI (e.g. 0.5:2), got '" + *speed + "'");
-    if (o.stage != TrainStage::denoiser)
-      fail("--augment-speed: only stage 1 (--stage denoiser) trains on scaled agents");
+    if (colon == std::string::npos)
+      fail("--augment-speed: expected LO:HI (e.g. 0.5:2), got '" + *speed + "'");
+    o.speed_min = parse_finite_number(speed->substr(0, colon), "--augment-speed LO");
+    o.speed_max = parse_finite_number(speed->substr(colon + 1), "--augment-speed HI");
+    if (!(o.speed_max > 0)) fail("--augment-speed: expected LO:HI with 0 < LO <= HI, got '" + *speed + "'");
   }
   if (o.stage == TrainStage::denoiser && args.has("init") && args.has("config"))
     fail("--config: with --init, stage 1 goes on with the init model's config; give one of them");
