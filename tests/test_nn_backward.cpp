@@ -260,6 +260,72 @@ TEST_CASE("mha_backward (self and cross, key mask, dropout) matches finite diffe
   }
 }
 
+TEST_CASE("ragged key groups give the padded, masked attention's values and gradients",
+          "[grad]") {
+  // Group sizes 3, 0 and 2 (the empty one attends to nothing) against the same keys padded to
+  // Tk = 3 with the padding masked; then a finite-difference check of ragged cross-attention.
+  const int B = 3, Tq = 2, Tk = 3, D = 6, heads = 2;
+  const std::vector<int> count = {3, 0, 2}, begin = {0, 3, 3, 5};
+  const int rows = begin[B];
+  Vec q = randv(B * Tq * D, 40), packed = randv(rows * D, 41), w = randv(B * Tq * D, 42);
+  Vec padded(B * Tk * D, 0.0);
+  std::vector<uint8_t> mask(B * Tk, 0);
+  for (int b = 0; b < B; ++b)
+    for (int j = 0; j < count[b]; ++j) {
+      mask[b * Tk + j] = 1;
+      std::copy_n(packed.data() + (begin[b] + j) * D, D, padded.data() + (b * Tk + j) * D);
+    }
+  Vec out_pad(B * Tq * D), out_rag(B * Tq * D), probs_pad(B * heads * Tq * Tk),
+      probs_rag(rows * heads * Tq);
+  grad::attention_forward(out_pad.data(), D, probs_pad.data(), nullptr, 0.0, q.data(), D,
+                          padded.data(), D, padded.data(), D, mask.data(), B, Tq, Tk, D, heads);
+  grad::attention_forward(out_rag.data(), D, probs_rag.data(), nullptr, 0.0, q.data(), D,
+                          packed.data(), D, packed.data(), D, nullptr, B, Tq, 0, D, heads,
+                          begin.data());
+  REQUIRE(out_rag == out_pad);
+  Vec dq_pad(q.size(), 0), dk_pad(padded.size(), 0), dv_pad(padded.size(), 0);
+  Vec dq_rag(q.size(), 0), dk_rag(packed.size(), 0), dv_rag(packed.size(), 0);
+  grad::attention_backward(dq_pad.data(), D, dk_pad.data(), D, dv_pad.data(), D, w.data(), D,
+                           probs_pad.data(), nullptr, 0.0, q.data(), D, padded.data(), D,
+                           padded.data(), D, B, Tq, Tk, D, heads);
+  grad::attention_backward(dq_rag.data(), D, dk_rag.data(), D, dv_rag.data(), D, w.data(), D,
+                           probs_rag.data(), nullptr, 0.0, q.data(), D, packed.data(), D,
+                           packed.data(), D, B, Tq, 0, D, heads, begin.data());
+  REQUIRE(dq_rag == dq_pad);
+  for (int b = 0; b < B; ++b)
+    for (int j = 0; j < count[b]; ++j)
+      for (int d = 0; d < D; ++d) {
+        REQUIRE(dk_rag[(begin[b] + j) * D + d] == dk_pad[(b * Tk + j) * D + d]);
+        REQUIRE(dv_rag[(begin[b] + j) * D + d] == dv_pad[(b * Tk + j) * D + d]);
+      }
+  for (int i = 0; i < Tq * D; ++i) REQUIRE(dq_rag[Tq * D + i] == 0);  // the empty group
+
+  Vec Win = randv(3 * D * D, 43, 0.5), bin = randv(3 * D, 44), Wo = randv(D * D, 45, 0.5),
+      bo = randv(D, 46);
+  grad::MhaSaved<double> saved;
+  auto loss = [&] {
+    Rng rng(5);  // the same dropout mask at every evaluation
+    Vec out(B * Tq * D);
+    grad::mha_forward(out.data(), saved, q.data(), packed.data(), Win.data(), bin.data(),
+                      Wo.data(), bo.data(), nullptr, B, Tq, 0, D, heads, 0.25, &rng,
+                      begin.data());
+    return dot(w, out.data());
+  };
+  loss();
+  REQUIRE(saved.probs.size() >= static_cast<size_t>(rows * heads * Tq));
+  Vec dq(q.size(), 0), dkv(packed.size(), 0), dWin(Win.size(), 0), dbin(bin.size(), 0),
+      dWo(Wo.size(), 0), dbo(bo.size(), 0);
+  grad::mha_backward(dq.data(), dkv.data(), dWin.data(), dbin.data(), dWo.data(), dbo.data(),
+                     w.data(), saved, q.data(), packed.data(), Win.data(), Wo.data(), B, Tq, 0, D,
+                     heads, 0.25, begin.data());
+  REQUIRE(max_rel_error(loss, {{"query", &q, dq},
+                               {"key_value", &packed, dkv},
+                               {"in_proj_weight", &Win, dWin},
+                               {"in_proj_bias", &bin, dbin},
+                               {"out_weight", &Wo, dWo},
+                               {"out_bias", &bo, dbo}}) < kTol);
+}
+
 TEST_CASE("ffn_backward (with dropout inside) matches finite differences", "[grad]") {
   const int R = 5, D = 4, F = 9;
   Vec x = randv(R * D, 30), w1 = randv(F * D, 31), b1 = randv(F, 32), w2 = randv(D * F, 33),

@@ -111,19 +111,38 @@ constexpr int kDepth = 256;
 
 void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const float* b, int ldb,
               int M, int N, int K, const float* bias, bool accumulate) {
+  // The weight-gradient shape (A read down its columns, B the layer input with a row stride of
+  // its width) copies each chunk of B into contiguous 32-column panels first: the tile then
+  // streams one panel instead of striding across the rows of all of B (1.2-1.6× at the
+  // training shapes). The forward's B, a transposed weight, is already contiguous enough.
+  const bool pack = a_ks != 1 && N > kTileCols;
+  thread_local std::vector<float> panels;
   for (int k0 = 0; k0 < K || k0 == 0; k0 += kDepth) {
     const int depth = std::min(kDepth, K - k0);
     const float* ak = a + static_cast<size_t>(k0) * a_ks;
     const float* bk = b + static_cast<size_t>(k0) * ldb;
     const bool add = accumulate || k0 > 0;
     const float* chunk_bias = k0 == 0 ? bias : nullptr;
+    if (pack) {
+      const int count = (N + kTileCols - 1) / kTileCols;
+      float* out = ensure(panels, static_cast<size_t>(count) * depth * kTileCols);
+      for (int p = 0; p < count; ++p) {
+        const int cols = std::min(kTileCols, N - p * kTileCols);
+        float* panel = out + static_cast<size_t>(p) * depth * kTileCols;
+        for (int k = 0; k < depth; ++k)
+          std::copy_n(bk + static_cast<size_t>(k) * ldb + p * kTileCols, cols,
+                      panel + static_cast<size_t>(k) * kTileCols);
+      }
+    }
     // Row blocks outer: a block's A rows stay in L1 while the B chunk streams from L2.
     for (int m0 = 0; m0 < M; m0 += kTileRows) {
       const int rows = std::min(kTileRows, M - m0);
-      for (int n0 = 0; n0 < N; n0 += kTileCols)
+      for (int n0 = 0; n0 < N; n0 += kTileCols) {
+        const float* bt = pack ? panels.data() + static_cast<size_t>(n0) * depth : bk + n0;
         kTiles[rows - 1](c + static_cast<size_t>(m0) * ldc + n0, ldc, ak + m0 * a_rs, a_rs, a_ks,
-                         bk + n0, ldb, depth, std::min(kTileCols, N - n0),
+                         bt, pack ? kTileCols : ldb, depth, std::min(kTileCols, N - n0),
                          chunk_bias ? chunk_bias + n0 : nullptr, add);
+      }
     }
   }
 }
@@ -402,25 +421,40 @@ void pairwise_rank_backward(S* dscores, const S* scores, const S* psi, double dl
 
 // ---------------------------------------------------------------- attention
 
+namespace {
+// Where group b's keys and its softmax rows sit: Tk keys each, or rows [begin[b], begin[b + 1])
+// of the keys when begin is given (ragged groups, no padding). Either way the probabilities of
+// group b start at first(b)·h·Tq and hold h·Tq rows of count(b).
+struct KeyGroups {
+  const int* begin;
+  int Tk;
+  size_t first(int b) const { return begin ? static_cast<size_t>(begin[b]) : static_cast<size_t>(b) * Tk; }
+  int count(int b) const { return begin ? begin[b + 1] - begin[b] : Tk; }
+};
+}  // namespace
+
 template <typename S>
 void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, double p, const S* q,
                        int ldq, const S* k, int ldk, const S* v, int ldv, const uint8_t* key_mask,
-                       int B, int Tq, int Tk, int D, int heads) {
+                       int B, int Tq, int Tk, int D, int heads, const int* key_begin) {
   const int dh = D / heads;
   const S scale = S(1) / std::sqrt(static_cast<S>(dh));
   const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
+  const KeyGroups groups{key_begin, Tk};
   for (int b = 0; b < B; ++b) {
-    const uint8_t* mask = key_mask ? key_mask + static_cast<size_t>(b) * Tk : nullptr;
+    const size_t first = groups.first(b);
+    const int n = groups.count(b);
+    const uint8_t* mask = key_mask ? key_mask + first : nullptr;
     for (int hh = 0; hh < heads; ++hh) {
       for (int i = 0; i < Tq; ++i) {
         const S* qi = q + static_cast<size_t>(b * Tq + i) * ldq + hh * dh;
         S* oi = out + static_cast<size_t>(b * Tq + i) * ldo + hh * dh;
-        const size_t row = ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk;
+        const size_t row = first * heads * Tq + static_cast<size_t>(hh * Tq + i) * n;
         S* pi = probs + row;
         S mx = -INFINITY;
-        for (int j = 0; j < Tk; ++j) {
+        for (int j = 0; j < n; ++j) {
           if (mask && !mask[j]) continue;
-          const S* kj = k + static_cast<size_t>(b * Tk + j) * ldk + hh * dh;
+          const S* kj = k + (first + j) * ldk + hh * dh;
           S s = 0;
           for (int d = 0; d < dh; ++d) s += qi[d] * kj[d];
           pi[j] = s * scale;
@@ -428,21 +462,21 @@ void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, doub
         }
         for (int d = 0; d < dh; ++d) oi[d] = 0;
         if (mx == -INFINITY) {  // no key to attend: output 0, nothing flows back
-          std::fill(pi, pi + Tk, S(0));
+          std::fill(pi, pi + n, S(0));
           continue;
         }
         S sum = 0;
-        for (int j = 0; j < Tk; ++j) {
+        for (int j = 0; j < n; ++j) {
           pi[j] = (mask && !mask[j]) ? S(0) : std::exp(pi[j] - mx);
           sum += pi[j];
         }
         const S inv = S(1) / sum;
-        for (int j = 0; j < Tk; ++j) {
+        for (int j = 0; j < n; ++j) {
           pi[j] *= inv;
           S w = pi[j];
           if (prob_keep) w = prob_keep[row + j] ? w * keep_scale : S(0);
           if (w == 0) continue;
-          const S* vj = v + static_cast<size_t>(b * Tk + j) * ldv + hh * dh;
+          const S* vj = v + (first + j) * ldv + hh * dh;
           for (int d = 0; d < dh; ++d) oi[d] += w * vj[d];
         }
       }
@@ -454,28 +488,31 @@ template <typename S>
 void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const S* dout, int lddo,
                         const S* probs, const uint8_t* prob_keep, double p, const S* q, int ldq,
                         const S* k, int ldk, const S* v, int ldv, int B, int Tq, int Tk, int D,
-                        int heads) {
+                        int heads, const int* key_begin) {
   const int dh = D / heads;
   const S scale = S(1) / std::sqrt(static_cast<S>(dh));
   const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
+  const KeyGroups groups{key_begin, Tk};
   thread_local std::vector<S> dprob_buffer;
-  S* dprob = ensure(dprob_buffer, static_cast<size_t>(Tk));
-  for (int b = 0; b < B; ++b)
+  for (int b = 0; b < B; ++b) {
+    const size_t first = groups.first(b);
+    const int n = groups.count(b);
+    S* dprob = ensure(dprob_buffer, static_cast<size_t>(std::max(n, 1)));
     for (int hh = 0; hh < heads; ++hh)
       for (int i = 0; i < Tq; ++i) {
-        const size_t row = ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk;
+        const size_t row = first * heads * Tq + static_cast<size_t>(hh * Tq + i) * n;
         const S* pi = probs + row;
         const S* doi = dout + static_cast<size_t>(b * Tq + i) * lddo + hh * dh;
         const S* qi = q + static_cast<size_t>(b * Tq + i) * ldq + hh * dh;
         S* dqi = dq + static_cast<size_t>(b * Tq + i) * lddq + hh * dh;
         // dP = dO·Vᵀ through the dropout mask; dV += P'ᵀ·dO with P' the dropped weights.
         S dot = 0;
-        for (int j = 0; j < Tk; ++j) {
+        for (int j = 0; j < n; ++j) {
           dprob[j] = 0;
           if (pi[j] == 0) continue;  // masked key (or a fully masked query): no gradient
           const S dropped = prob_keep ? (prob_keep[row + j] ? keep_scale : S(0)) : S(1);
-          const S* vj = v + static_cast<size_t>(b * Tk + j) * ldv + hh * dh;
-          S* dvj = dv + static_cast<size_t>(b * Tk + j) * lddv + hh * dh;
+          const S* vj = v + (first + j) * ldv + hh * dh;
+          S* dvj = dv + (first + j) * lddv + hh * dh;
           if (dropped != 0) {
             S s = 0;
             const S w = pi[j] * dropped;
@@ -488,17 +525,18 @@ void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const
           dot += dprob[j] * pi[j];
         }
         // Softmax: dS = P ⊙ (dP − Σ_j dP·P), then the scaled q·k products.
-        for (int j = 0; j < Tk; ++j) {
+        for (int j = 0; j < n; ++j) {
           if (pi[j] == 0) continue;
           const S ds = pi[j] * (dprob[j] - dot) * scale;
-          const S* kj = k + static_cast<size_t>(b * Tk + j) * ldk + hh * dh;
-          S* dkj = dk + static_cast<size_t>(b * Tk + j) * lddk + hh * dh;
+          const S* kj = k + (first + j) * ldk + hh * dh;
+          S* dkj = dk + (first + j) * lddk + hh * dh;
           for (int d = 0; d < dh; ++d) {
             dqi[d] += ds * kj[d];
             dkj[d] += ds * qi[d];
           }
         }
       }
+  }
 }
 
 // ---------------------------------------------------------------- multi-head attention
@@ -507,8 +545,8 @@ template <typename S>
 void mha_forward(S* out, MhaSaved<S>& saved, const S* query, const S* key_value,
                  const S* in_proj_weight, const S* in_proj_bias, const S* out_weight,
                  const S* out_bias, const uint8_t* key_mask, int B, int Tq, int Tk, int D,
-                 int heads, double p, Rng* rng) {
-  const int Rq = B * Tq, Rk = B * Tk;
+                 int heads, double p, Rng* rng, const int* key_begin) {
+  const int Rq = B * Tq, Rk = key_begin ? key_begin[B] : B * Tk;
   saved.self = key_value == nullptr;
   const S *q, *k, *v;
   int ldq, ldk;
@@ -528,13 +566,13 @@ void mha_forward(S* out, MhaSaved<S>& saved, const S* query, const S* key_value,
     ldq = D;
     ldk = 2 * D;
   }
-  const size_t np = static_cast<size_t>(B) * heads * Tq * Tk;
-  S* probs = ensure(saved.probs, np);
+  const size_t np = static_cast<size_t>(key_begin ? Rk : B * Tk) * heads * Tq;
+  S* probs = ensure(saved.probs, std::max<size_t>(np, 1));
   saved.dropout = rng != nullptr && p > 0;
-  if (saved.dropout) dropout_mask(ensure(saved.prob_keep, np), np, p, *rng);
+  if (saved.dropout) dropout_mask(ensure(saved.prob_keep, std::max<size_t>(np, 1)), np, p, *rng);
   S* attn = ensure(saved.attn, static_cast<size_t>(Rq) * D);
   attention_forward(attn, D, probs, saved.dropout ? saved.prob_keep.data() : nullptr, p, q, ldq, k,
-                    ldk, v, ldk, key_mask, B, Tq, Tk, D, heads);
+                    ldk, v, ldk, key_mask, B, Tq, Tk, D, heads, key_begin);
   linear_forward(out, attn, out_weight, out_bias, Rq, D, D);
 }
 
@@ -542,8 +580,8 @@ template <typename S>
 void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias, S* dout_weight,
                   S* dout_bias, const S* dout, MhaSaved<S>& saved, const S* query,
                   const S* key_value, const S* in_proj_weight, const S* out_weight, int B, int Tq,
-                  int Tk, int D, int heads, double p) {
-  const int Rq = B * Tq, Rk = B * Tk;
+                  int Tk, int D, int heads, double p, const int* key_begin) {
+  const int Rq = B * Tq, Rk = key_begin ? key_begin[B] : B * Tk;
   S* dattn = ensure(saved.dattn, static_cast<size_t>(Rq) * D);
   std::fill(dattn, dattn + static_cast<size_t>(Rq) * D, S(0));
   linear_backward(dattn, dout_weight, dout_bias, dout, saved.attn.data(), out_weight, Rq, D, D);
@@ -567,7 +605,7 @@ void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias
   const S* qb = saved.qkv.data();
   const S* kv = qb + nq;
   attention_backward(dq, D, dkv, 2 * D, dkv + D, 2 * D, dattn, D, saved.probs.data(), keep, p, qb,
-                     D, kv, 2 * D, kv + D, 2 * D, B, Tq, Tk, D, heads);
+                     D, kv, 2 * D, kv + D, 2 * D, B, Tq, Tk, D, heads, key_begin);
   linear_backward(dquery, din_proj_weight, din_proj_bias, dq, query, in_proj_weight, Rq, D, D);
   const size_t kv_rows = static_cast<size_t>(D) * D;
   linear_backward(dkey_value, din_proj_weight ? din_proj_weight + kv_rows : nullptr,
@@ -752,14 +790,17 @@ void add_rows_backward(S* dtable, const S* dx, int G, int rows, int offset, int 
   template double pairwise_rank_forward<S>(const S*, const S*, int, int);                          \
   template void pairwise_rank_backward<S>(S*, const S*, const S*, double, int, int);               \
   template void attention_forward<S>(S*, int, S*, const uint8_t*, double, const S*, int, const S*, \
-                                     int, const S*, int, const uint8_t*, int, int, int, int, int); \
+                                     int, const S*, int, const uint8_t*, int, int, int, int, int, \
+                                     const int*);                                                 \
   template void attention_backward<S>(S*, int, S*, int, S*, int, const S*, int, const S*,          \
                                       const uint8_t*, double, const S*, int, const S*, int,        \
-                                      const S*, int, int, int, int, int, int);                     \
+                                      const S*, int, int, int, int, int, int, const int*);         \
   template void mha_forward<S>(S*, MhaSaved<S>&, const S*, const S*, const S*, const S*, const S*, \
-                               const S*, const uint8_t*, int, int, int, int, int, double, Rng*);   \
+                               const S*, const uint8_t*, int, int, int, int, int, double, Rng*,   \
+                               const int*);                                                       \
   template void mha_backward<S>(S*, S*, S*, S*, S*, S*, const S*, MhaSaved<S>&, const S*,          \
-                                const S*, const S*, const S*, int, int, int, int, int, double);    \
+                                const S*, const S*, const S*, int, int, int, int, int, double,    \
+                                const int*);                                                      \
   template void ffn_forward<S>(S*, FfnSaved<S>&, const S*, const S*, const S*, const S*, const S*, \
                                int, int, int, double, Rng*);                                       \
   template void ffn_backward<S>(S*, S*, S*, S*, S*, const S*, FfnSaved<S>&, const S*, const S*,    \

@@ -105,16 +105,20 @@ void pairwise_rank_backward(S* dscores, const S* scores, const S* psi, double dl
 // As attention_forward of core/model/nn.h (masked keys weigh 0; a query with every key masked gets
 // output 0 and probs 0). probs (B×h×Tq×Tk) is required: it is the softmax BEFORE dropout.
 // prob_keep (same size) applies dropout to the weights; null = none.
+// key_begin (B + 1 offsets, optional) makes the groups ragged: group b's keys are rows
+// key_begin[b] … key_begin[b + 1] − 1 of k and v (Tk is then unused; key_mask, if given, is
+// indexed by key row), and probs holds h·Tq·key_begin[B] values, group b's from
+// h·Tq·key_begin[b]. The encoder passes only the valid neighbour steps this way, no padding.
 template <typename S>
 void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, double p, const S* q,
                        int ldq, const S* k, int ldk, const S* v, int ldv, const uint8_t* key_mask,
-                       int B, int Tq, int Tk, int D, int heads);
+                       int B, int Tq, int Tk, int D, int heads, const int* key_begin = nullptr);
 // Masked keys and fully masked queries get zero gradients through probs = 0.
 template <typename S>
 void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const S* dout, int lddo,
                         const S* probs, const uint8_t* prob_keep, double p, const S* q, int ldq,
                         const S* k, int ldk, const S* v, int ldv, int B, int Tq, int Tk, int D,
-                        int heads);
+                        int heads, const int* key_begin = nullptr);
 
 // ---- Multi-head attention (nn.MultiheadAttention, in_proj [3D, D] rows q, k, v) ----
 template <typename S>
@@ -127,18 +131,19 @@ struct MhaSaved {
   std::vector<S> dattn, dqkv;  // backward scratch
 };
 // key_value null = self-attention (keys are the query rows, Tk = Tq). rng null = no dropout
-// on the attention weights, otherwise p.
+// on the attention weights, otherwise p. key_begin: ragged key groups, as for attention_forward
+// (key_value then has key_begin[B] rows).
 template <typename S>
 void mha_forward(S* out, MhaSaved<S>& saved, const S* query, const S* key_value,
                  const S* in_proj_weight, const S* in_proj_bias, const S* out_weight,
                  const S* out_bias, const uint8_t* key_mask, int B, int Tq, int Tk, int D,
-                 int heads, double p, Rng* rng);
+                 int heads, double p, Rng* rng, const int* key_begin = nullptr);
 // dquery += ∂/∂query; dkey_value += ∂/∂key_value (cross only; self puts both into dquery).
 template <typename S>
 void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias, S* dout_weight,
                   S* dout_bias, const S* dout, MhaSaved<S>& saved, const S* query,
                   const S* key_value, const S* in_proj_weight, const S* out_weight, int B, int Tq,
-                  int Tk, int D, int heads, double p);
+                  int Tk, int D, int heads, double p, const int* key_begin = nullptr);
 
 // ---- FFN = linear2(dropout(relu(linear1(x)))) ----
 template <typename S>

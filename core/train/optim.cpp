@@ -1,3 +1,8 @@
+// GCC 12 flags the AVX-512 intrinsics' undefined-source placeholders as "may be used
+// uninitialized", a known false positive (GCC bug 105593; see core/model/nn_backward.cpp).
+#ifndef __clang__
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 #include "core/train/optim.h"
 
 #include <omp.h>
@@ -5,9 +10,73 @@
 #include <algorithm>
 #include <cmath>
 
+#ifdef __AVX512F__
+#include <immintrin.h>
+#endif
+
 #include "core/base/common.h"
 
 namespace dice {
+
+namespace {
+
+// Σ x² in double over 8 lanes (lane i % 8 of the buffer), the lanes then added in order: the
+// order depends on nothing but n, and the vector sum no longer waits on one add chain.
+double sum_of_squares(const float* x, size_t n) {
+  double lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  size_t i = 0;
+#ifdef __AVX512F__
+  __m512d acc = _mm512_setzero_pd();
+  for (; i + 8 <= n; i += 8) {
+    const __m512d v = _mm512_cvtps_pd(_mm256_loadu_ps(x + i));
+    acc = _mm512_fmadd_pd(v, v, acc);
+  }
+  _mm512_storeu_pd(lane, acc);
+#endif
+  for (; i < n; ++i) lane[i % 8] = std::fma(double(x[i]), double(x[i]), lane[i % 8]);
+  double sum = 0;
+  for (double l : lane) sum += l;
+  return sum;
+}
+
+struct AdamWFactors {
+  float beta1, one_minus_beta1, beta2, one_minus_beta2, inv_c1, inv_sqrt_c2, eps, lr, keep;
+};
+
+// m ← β₁m + (1−β₁)g; v ← β₂v + (1−β₂)g²; w ← w·keep − lr·(m/c₁)/(√v/√c₂ + ε), in float, 16
+// elements at a time with the tail masked: every element gets the same instructions whatever
+// its position, so a thread's share changes nothing.
+void adamw_update(float* w, float* m, float* v, const float* g, size_t n, const AdamWFactors& f) {
+#ifdef __AVX512F__
+  const __m512 b1 = _mm512_set1_ps(f.beta1), a1 = _mm512_set1_ps(f.one_minus_beta1);
+  const __m512 b2 = _mm512_set1_ps(f.beta2), a2 = _mm512_set1_ps(f.one_minus_beta2);
+  const __m512 ic1 = _mm512_set1_ps(f.inv_c1), isc2 = _mm512_set1_ps(f.inv_sqrt_c2);
+  const __m512 eps = _mm512_set1_ps(f.eps), lr = _mm512_set1_ps(f.lr);
+  const __m512 keep = _mm512_set1_ps(f.keep);
+  for (size_t i = 0; i < n; i += 16) {
+    const __mmask16 k = n - i >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - i)) - 1);
+    const __m512 gi = _mm512_maskz_loadu_ps(k, g + i);
+    const __m512 mi = _mm512_fmadd_ps(b1, _mm512_maskz_loadu_ps(k, m + i), _mm512_mul_ps(a1, gi));
+    const __m512 vi = _mm512_fmadd_ps(b2, _mm512_maskz_loadu_ps(k, v + i),
+                                      _mm512_mul_ps(a2, _mm512_mul_ps(gi, gi)));
+    const __m512 denom = _mm512_fmadd_ps(_mm512_sqrt_ps(vi), isc2, eps);
+    const __m512 update = _mm512_div_ps(_mm512_mul_ps(mi, ic1), denom);
+    const __m512 wi = _mm512_fnmadd_ps(lr, update, _mm512_mul_ps(_mm512_maskz_loadu_ps(k, w + i), keep));
+    _mm512_mask_storeu_ps(m + i, k, mi);
+    _mm512_mask_storeu_ps(v + i, k, vi);
+    _mm512_mask_storeu_ps(w + i, k, wi);
+  }
+#else
+  for (size_t i = 0; i < n; ++i) {
+    m[i] = std::fma(f.beta1, m[i], f.one_minus_beta1 * g[i]);
+    v[i] = std::fma(f.beta2, v[i], f.one_minus_beta2 * (g[i] * g[i]));
+    const float update = (m[i] * f.inv_c1) / std::fma(std::sqrt(v[i]), f.inv_sqrt_c2, f.eps);
+    w[i] = std::fma(-f.lr, update, w[i] * f.keep);
+  }
+#endif
+}
+
+}  // namespace
 
 double scheduled_lr(double lr, int64_t step, int64_t warmup, int64_t total, double final_fraction) {
   if (warmup > 0 && step < warmup) return lr * double(step + 1) / double(warmup);
@@ -39,12 +108,9 @@ double AdamW::clip_gradients() {
 #pragma omp parallel for schedule(static) num_threads(threads_)
   for (size_t k = 0; k < params_.size(); ++k) {
     const ParamRef& p = params_[k];
-    for (size_t c = 0; c * kChunk < p.size; ++c) {
-      double sq = 0;
-      for (size_t i = c * kChunk; i < std::min(p.size, (c + 1) * kChunk); ++i)
-        sq += double(p.grad[i]) * p.grad[i];
-      chunk_sq_[chunk_begin_[k] + c] = sq;
-    }
+    for (size_t c = 0; c * kChunk < p.size; ++c)
+      chunk_sq_[chunk_begin_[k] + c] =
+          sum_of_squares(p.grad + c * kChunk, std::min(kChunk, p.size - c * kChunk));
   }
   double sq = 0;
   for (double c : chunk_sq_) sq += c;
@@ -65,23 +131,24 @@ void AdamW::step(double lr) {
   ++t_;
   const double b1 = config_.beta1, b2 = config_.beta2;
   const double c1 = 1.0 - std::pow(b1, double(t_)), c2 = 1.0 - std::pow(b2, double(t_));
+  AdamWFactors f;
+  f.beta1 = static_cast<float>(b1);
+  f.one_minus_beta1 = static_cast<float>(1 - b1);
+  f.beta2 = static_cast<float>(b2);
+  f.one_minus_beta2 = static_cast<float>(1 - b2);
+  f.inv_c1 = static_cast<float>(1 / c1);
+  f.inv_sqrt_c2 = static_cast<float>(1 / std::sqrt(c2));
+  f.eps = static_cast<float>(config_.eps);
+  f.lr = static_cast<float>(lr);
 #pragma omp parallel num_threads(threads_)
   {
     const int team = omp_get_num_threads(), t = omp_get_thread_num();
     for (size_t k = 0; k < params_.size(); ++k) {
       const ParamRef& p = params_[k];
-      float* m = m_[k].data();
-      float* v = v_[k].data();
-      const double decay = p.decay ? lr * config_.weight_decay : 0.0;
+      AdamWFactors fk = f;
+      fk.keep = static_cast<float>(1.0 - (p.decay ? lr * config_.weight_decay : 0.0));
       const size_t i0 = p.size * t / team, i1 = p.size * (t + 1) / team;
-      for (size_t i = i0; i < i1; ++i) {
-        const double g = p.grad[i];
-        m[i] = static_cast<float>(b1 * m[i] + (1 - b1) * g);
-        v[i] = static_cast<float>(b2 * v[i] + (1 - b2) * g * g);
-        const double update = (m[i] / c1) / (std::sqrt(v[i] / c2) + config_.eps);
-        // decoupled decay: shrink the weight itself, not the gradient
-        p.value[i] = static_cast<float>(p.value[i] * (1.0 - decay) - lr * update);
-      }
+      adamw_update(p.value + i0, m_[k].data() + i0, v_[k].data() + i0, p.grad + i0, i1 - i0, fk);
     }
   }
 }

@@ -246,6 +246,7 @@ template <typename S>
 struct PreLnBlock {
   int R = 0, B = 0, Tq = 0, Tk = 0, d = 0, heads = 0, f = 0;
   const S* kv = nullptr;
+  const int* key_begin = nullptr;
   const uint8_t *keep_attn = nullptr, *keep_ffn = nullptr;
   std::vector<S> x_in, ln1, mean1, rstd1, delta, x_mid, ln2, mean2, rstd2, dtmp, dln;
   std::vector<uint8_t> keep_a, keep_f;
@@ -253,14 +254,16 @@ struct PreLnBlock {
   grad::FfnSaved<S> ffn;
 
   void forward(S* x, const S* keys, const uint8_t* mask, int B_, int Tq_, int Tk_, int d_,
-               int heads_, int f_, const Params<S>& P, const BlockIdx& ix, double p, Rng* rng) {
+               int heads_, int f_, const Params<S>& P, const BlockIdx& ix, double p, Rng* rng,
+               const int* key_begin_ = nullptr) {
     B = B_, Tq = Tq_, Tk = Tk_, d = d_, heads = heads_, f = f_, R = B * Tq, kv = keys;
+    key_begin = key_begin_;
     const size_t n = static_cast<size_t>(R) * d;
     std::copy(x, x + n, ensure(x_in, n));
     grad::layernorm_forward(ensure(ln1, n), ensure(mean1, R), ensure(rstd1, R), x_in.data(),
                             P(ix.n1w), P(ix.n1b), R, d);
     grad::mha_forward(ensure(delta, n), mha, ln1.data(), kv, P(ix.in_w), P(ix.in_b), P(ix.out_w),
-                      P(ix.out_b), mask, B, Tq, kv ? Tk : Tq, d, heads, p, rng);
+                      P(ix.out_b), mask, B, Tq, kv ? Tk : Tq, d, heads, p, rng, key_begin);
     keep_attn = maybe_mask(keep_a, n, p, rng);
     grad::dropout_apply(delta.data(), delta.data(), keep_attn, n, p);
     S* mid = ensure(x_mid, n);
@@ -289,7 +292,7 @@ struct PreLnBlock {
     zero(dln, n);
     grad::mha_backward(dln.data(), dkv, P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w), P.d(ix.out_b),
                        dtmp.data(), mha, ln1.data(), kv, P(ix.in_w), P(ix.out_w), B, Tq,
-                       kv ? Tk : Tq, d, heads, p);
+                       kv ? Tk : Tq, d, heads, p, key_begin);
     grad::layernorm_backward(dx, P.d(ix.n1w), P.d(ix.n1b), dln.data(), x_in.data(), mean1.data(),
                              rstd1.data(), P(ix.n1w), R, d);
   }
@@ -371,10 +374,14 @@ struct CslOp {
 
 template <typename S>
 struct DenoiserSlice {
-  int Bs = 0, Nmax = 0, Lmax = 0;
+  int Bs = 0;
+  size_t nrows = 0, lrows = 0;  // valid neighbour steps and lanes of the slice, packed
   std::vector<S> xs, nd, nr, lv, lr, cemb, nemb, lemb, xa, tok, cls_in, cls_mean, cls_rstd, C, ctx,
       y, h, x, h3, h4, eps_hat, eps;
-  std::vector<uint8_t> nmask, lmask, keep_pe;
+  // Query group g's keys are rows nbr_begin[g] … nbr_begin[g + 1] − 1 (g = b·T_p + t: the
+  // neighbours valid at step t of agent b, in neighbour order); lanes likewise per agent.
+  std::vector<int> nbr_begin, lane_begin;
+  std::vector<uint8_t> keep_pe;
   const uint8_t* pe_keep = nullptr;
   grad::EmbedSaved<S> center, nbr, lane;
   PreLnBlock<S> aa, al;
@@ -393,35 +400,40 @@ struct DenoiserSlice {
     temporal.resize(c.enc_temporal_layers);
     layers.resize(c.layers);
 
-    // Encoder inputs: history steps as Bs·T_p rows, neighbours (b, t, n) so step t of agent b
-    // is one contiguous key group; padding rows are zero and masked.
-    Nmax = Lmax = 0;
-    for (int b = b0; b < b1; ++b) {
-      Nmax = std::max(Nmax, batch.inputs[b]->N);
-      Lmax = std::max(Lmax, batch.inputs[b]->L);
+    // Encoder inputs: history steps as Bs·T_p rows; the neighbour steps valid at step t of
+    // agent b as one contiguous key group (only those: a masked key weighs 0 and gets no
+    // gradient, so leaving the invalid ones out changes nothing but the work, about half).
+    const int Rc = Bs * Tp;
+    ensure(xs, static_cast<size_t>(Rc) * 2);
+    int* nb = ensure(nbr_begin, static_cast<size_t>(Rc) + 1);
+    nrows = 0;
+    for (int b = 0; b < Bs; ++b) {
+      const ModelInput& in = *batch.inputs[b0 + b];
+      for (int t = 0; t < Tp; ++t) {
+        nb[b * Tp + t] = static_cast<int>(nrows);
+        for (int n = 0; n < in.N; ++n) nrows += in.nbr_valid[static_cast<size_t>(n) * Tp + t] != 0;
+      }
     }
-    ensure(xs, static_cast<size_t>(Bs) * Tp * 2);
-    const size_t nrows = static_cast<size_t>(Bs) * Tp * Nmax;
-    zero(nd, std::max<size_t>(nrows * 2, 1));
-    zero(nr, std::max<size_t>(nrows * 2, 1));
-    ensure(nmask, std::max<size_t>(nrows, 1));
-    std::fill(nmask.data(), nmask.data() + nrows, uint8_t{0});
+    nb[Rc] = static_cast<int>(nrows);
+    ensure(nd, std::max<size_t>(nrows * 2, 1));
+    ensure(nr, std::max<size_t>(nrows * 2, 1));
     for (int b = 0; b < Bs; ++b) {
       const ModelInput& in = *batch.inputs[b0 + b];
       for (int t = 0; t < Tp; ++t)
         for (int k = 0; k < 2; ++k)
           xs[(static_cast<size_t>(b) * Tp + t) * 2 + k] = static_cast<S>(in.x(t, k) * scale);
-      for (int n = 0; n < in.N; ++n)
-        for (int t = 0; t < Tp; ++t) {
-          const size_t row = (static_cast<size_t>(b) * Tp + t) * Nmax + n;
-          nmask[row] = in.nbr_valid[static_cast<size_t>(n) * Tp + t] != 0;
+      for (int t = 0; t < Tp; ++t) {
+        size_t row = static_cast<size_t>(nb[b * Tp + t]);
+        for (int n = 0; n < in.N; ++n) {
+          if (!in.nbr_valid[static_cast<size_t>(n) * Tp + t]) continue;
           for (int k = 0; k < 2; ++k) {
             nd[row * 2 + k] = static_cast<S>(in.nbr_disp(n * Tp + t, k) * scale);
             nr[row * 2 + k] = static_cast<S>(in.nbr_rel(n * Tp + t, k) * scale);
           }
+          ++row;
         }
+      }
     }
-    const int Rc = Bs * Tp;
     grad::embed_forward(ensure(cemb, static_cast<size_t>(Rc) * dc), center, xs.data(),
                         static_cast<const S*>(nullptr), embed_weights(P, ix.center), Rc, dc);
     // Non-null even with no neighbour anywhere: a null key pointer would mean self-attention.
@@ -431,8 +443,8 @@ struct DenoiserSlice {
                           static_cast<int>(nrows), dc);
     std::copy(cemb.data(), cemb.data() + static_cast<size_t>(Rc) * dc,
               ensure(xa, static_cast<size_t>(Rc) * dc));
-    aa.forward(xa.data(), nemb.data(), nmask.data(), Rc, 1, Nmax, dc, c.enc_heads, c.enc_ffn, P,
-               ix.aa, p, rng);
+    aa.forward(xa.data(), nemb.data(), nullptr, Rc, 1, 0, dc, c.enc_heads, c.enc_ffn, P, ix.aa, p,
+               rng, nbr_begin.data());
 
     // Temporal transformer: Bs groups of [c_0 … c_{T_p−1}, cls] plus the learned positions.
     const int Tt = Tp + 1;
@@ -453,16 +465,19 @@ struct DenoiserSlice {
                             ensure(cls_rstd, Bs), cls_in.data(), P(ix.tnw), P(ix.tnb), Bs, dc);
 
     if (c.use_map) {
-      const size_t lrows = static_cast<size_t>(Bs) * Lmax;
-      zero(lv, std::max<size_t>(lrows * 2, 1));
-      zero(lr, std::max<size_t>(lrows * 2, 1));
-      ensure(lmask, std::max<size_t>(lrows, 1));
-      std::fill(lmask.data(), lmask.data() + lrows, uint8_t{0});
+      int* lb = ensure(lane_begin, static_cast<size_t>(Bs) + 1);
+      lrows = 0;
+      for (int b = 0; b < Bs; ++b) {
+        lb[b] = static_cast<int>(lrows);
+        lrows += static_cast<size_t>(batch.inputs[b0 + b]->L);
+      }
+      lb[Bs] = static_cast<int>(lrows);
+      ensure(lv, std::max<size_t>(lrows * 2, 1));
+      ensure(lr, std::max<size_t>(lrows * 2, 1));
       for (int b = 0; b < Bs; ++b) {
         const ModelInput& in = *batch.inputs[b0 + b];
         for (int l = 0; l < in.L; ++l) {
-          const size_t row = static_cast<size_t>(b) * Lmax + l;
-          lmask[row] = 1;
+          const size_t row = static_cast<size_t>(lb[b]) + l;
           for (int k = 0; k < 2; ++k) {
             lv[row * 2 + k] = static_cast<S>(in.lane_vec(l, k) * scale);
             lr[row * 2 + k] = static_cast<S>(in.lane_rel(l, k) * scale);
@@ -473,8 +488,8 @@ struct DenoiserSlice {
       if (lrows > 0)
         grad::embed_forward(lemb.data(), lane, lv.data(), lr.data(), embed_weights(P, ix.lane),
                             static_cast<int>(lrows), dc);
-      al.forward(C.data(), lemb.data(), lmask.data(), Bs, 1, Lmax, dc, c.enc_heads, c.enc_ffn, P,
-                 ix.al, p, rng);
+      al.forward(C.data(), lemb.data(), nullptr, Bs, 1, 0, dc, c.enc_heads, c.enc_ffn, P, ix.al, p,
+                 rng, lane_begin.data());
     }
 
     // Denoiser on Bs·T token rows; each agent's ctx = [β_η, sin β_η, cos β_η, C_b].
@@ -551,7 +566,6 @@ struct DenoiserSlice {
       std::copy_n(dctx.data() + static_cast<size_t>(b) * Cw + 3, dc,
                   dC.data() + static_cast<size_t>(b) * dc);
     if (c.use_map) {
-      const size_t lrows = static_cast<size_t>(Bs) * Lmax;
       zero(dlemb, std::max<size_t>(lrows * dc, 1));
       al.backward(dC.data(), dlemb.data(), P, ix.al, p);
       if (lrows > 0)
@@ -575,7 +589,6 @@ struct DenoiserSlice {
     for (int b = 0; b < Bs; ++b)
       std::copy_n(dtok.data() + static_cast<size_t>(b) * Tt * dc, static_cast<size_t>(Tp) * dc,
                   dxa.data() + static_cast<size_t>(b) * Tp * dc);
-    const size_t nrows = static_cast<size_t>(Bs) * Tp * Nmax;
     zero(dnemb, std::max<size_t>(nrows * dc, 1));
     aa.backward(dxa.data(), dnemb.data(), P, ix.aa, p);
     if (nrows > 0)
