@@ -112,6 +112,16 @@ TEST_CASE("layernorm_backward matches finite differences", "[grad]") {
   REQUIRE(max_rel_error(loss, {{"x", &x, dx}, {"gamma", &g, dg}, {"beta", &be, dbe}}) < kTol);
 }
 
+TEST_CASE("dropout_mask draws exactly what rng.uniform() >= p draws, and leaves the same state") {
+  for (size_t n : {0, 5, 8, 37, 1000}) {
+    Rng vec(123), ref(123);
+    std::vector<uint8_t> keep(n, 7);
+    grad::dropout_mask(keep.data(), n, 0.3, vec);
+    for (size_t i = 0; i < n; ++i) REQUIRE(keep[i] == (ref.uniform() >= 0.3 ? 1 : 0));
+    REQUIRE(vec.state == ref.state);
+  }
+}
+
 TEST_CASE("relu and dropout backward match finite differences", "[grad]") {
   const size_t n = 11;
   Vec x = randv(n, 9), w = randv(n, 10);

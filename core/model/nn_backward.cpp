@@ -111,11 +111,10 @@ constexpr int kDepth = 256;
 
 void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const float* b, int ldb,
               int M, int N, int K, const float* bias, bool accumulate) {
-  // The weight-gradient shape (A read down its columns, B the layer input with a row stride of
-  // its width) copies each chunk of B into contiguous 32-column panels first: the tile then
-  // streams one panel instead of striding across the rows of all of B (1.2-1.6× at the
-  // training shapes). The forward's B, a transposed weight, is already contiguous enough.
-  const bool pack = a_ks != 1 && N > kTileCols;
+  // Each chunk of B is first copied into contiguous 32-column panels: the tile then streams one
+  // panel instead of striding across the rows of all of B. At the training shapes, with the
+  // caches cold as they are inside a training step, 1.2-1.6× (the weight gradients most).
+  const bool pack = N > kTileCols;
   thread_local std::vector<float> panels;
   for (int k0 = 0; k0 < K || k0 == 0; k0 += kDepth) {
     const int depth = std::min(kDepth, K - k0);
@@ -242,9 +241,74 @@ void linear_backward(S* din, S* dweight, S* dbias, const S* dout, const S* in, c
 
 // ---------------------------------------------------------------- layernorm
 
+namespace {
+#ifdef __AVX512F__
+// Float rows whose width is a multiple of 16, 16 lanes at a time; each row's sums are lane
+// partials reduced in one fixed order, so a row's result depends on nothing but the row.
+void layernorm_forward_avx512(float* out, float* mean, float* rstd, const float* in,
+                              const float* gamma, const float* beta, int R, int D) {
+  for (int r = 0; r < R; ++r) {
+    const float* x = in + static_cast<size_t>(r) * D;
+    float* y = out + static_cast<size_t>(r) * D;
+    __m512 acc = _mm512_setzero_ps();
+    for (int d = 0; d < D; d += 16) acc = _mm512_add_ps(acc, _mm512_loadu_ps(x + d));
+    const float mu = _mm512_reduce_add_ps(acc) / D;
+    const __m512 vmu = _mm512_set1_ps(mu);
+    acc = _mm512_setzero_ps();
+    for (int d = 0; d < D; d += 16) {
+      const __m512 c = _mm512_sub_ps(_mm512_loadu_ps(x + d), vmu);
+      acc = _mm512_fmadd_ps(c, c, acc);
+    }
+    const float rs = 1.0f / std::sqrt(_mm512_reduce_add_ps(acc) / D + 1e-5f);
+    const __m512 vrs = _mm512_set1_ps(rs);
+    for (int d = 0; d < D; d += 16) {
+      const __m512 n = _mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + d), vmu), vrs);
+      _mm512_storeu_ps(y + d, _mm512_fmadd_ps(n, _mm512_loadu_ps(gamma + d), _mm512_loadu_ps(beta + d)));
+    }
+    if (mean) mean[r] = mu;
+    if (rstd) rstd[r] = rs;
+  }
+}
+
+void layernorm_backward_avx512(float* din, float* dgamma, float* dbeta, const float* dout,
+                               const float* in, const float* mean, const float* rstd,
+                               const float* gamma, int R, int D) {
+  for (int r = 0; r < R; ++r) {
+    const float* x = in + static_cast<size_t>(r) * D;
+    const float* dy = dout + static_cast<size_t>(r) * D;
+    const __m512 vmu = _mm512_set1_ps(mean[r]), vrs = _mm512_set1_ps(rstd[r]);
+    __m512 sg = _mm512_setzero_ps(), sgn = _mm512_setzero_ps();
+    for (int d = 0; d < D; d += 16) {
+      const __m512 n = _mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + d), vmu), vrs);
+      const __m512 dyd = _mm512_loadu_ps(dy + d);
+      const __m512 g = _mm512_mul_ps(dyd, _mm512_loadu_ps(gamma + d));
+      sg = _mm512_add_ps(sg, g);
+      sgn = _mm512_fmadd_ps(g, n, sgn);
+      if (dgamma) _mm512_storeu_ps(dgamma + d, _mm512_fmadd_ps(dyd, n, _mm512_loadu_ps(dgamma + d)));
+      if (dbeta) _mm512_storeu_ps(dbeta + d, _mm512_add_ps(_mm512_loadu_ps(dbeta + d), dyd));
+    }
+    if (!din) continue;
+    const __m512 mg = _mm512_set1_ps(_mm512_reduce_add_ps(sg) / D);
+    const __m512 mgn = _mm512_set1_ps(_mm512_reduce_add_ps(sgn) / D);
+    float* dx = din + static_cast<size_t>(r) * D;
+    for (int d = 0; d < D; d += 16) {
+      const __m512 n = _mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + d), vmu), vrs);
+      const __m512 g = _mm512_mul_ps(_mm512_loadu_ps(dy + d), _mm512_loadu_ps(gamma + d));
+      const __m512 t = _mm512_sub_ps(_mm512_sub_ps(g, mg), _mm512_mul_ps(n, mgn));
+      _mm512_storeu_ps(dx + d, _mm512_fmadd_ps(vrs, t, _mm512_loadu_ps(dx + d)));
+    }
+  }
+}
+#endif
+}  // namespace
+
 template <typename S>
 void layernorm_forward(S* out, S* mean, S* rstd, const S* in, const S* gamma, const S* beta, int R,
                        int D) {
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>)
+    if (D % 16 == 0) return layernorm_forward_avx512(out, mean, rstd, in, gamma, beta, R, D);
+#endif
   for (int r = 0; r < R; ++r) {
     const S* x = in + static_cast<size_t>(r) * D;
     S* y = out + static_cast<size_t>(r) * D;
@@ -263,6 +327,11 @@ void layernorm_forward(S* out, S* mean, S* rstd, const S* in, const S* gamma, co
 template <typename S>
 void layernorm_backward(S* din, S* dgamma, S* dbeta, const S* dout, const S* in, const S* mean,
                         const S* rstd, const S* gamma, int R, int D) {
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>)
+    if (D % 16 == 0)
+      return layernorm_backward_avx512(din, dgamma, dbeta, dout, in, mean, rstd, gamma, R, D);
+#endif
   for (int r = 0; r < R; ++r) {
     const S* x = in + static_cast<size_t>(r) * D;
     const S* dy = dout + static_cast<size_t>(r) * D;
@@ -301,7 +370,35 @@ void relu_backward(S* din, const S* dout, const S* out, size_t n) {
 }
 
 void dropout_mask(uint8_t* keep, size_t n, double p, Rng& rng) {
-  for (size_t i = 0; i < n; ++i) keep[i] = rng.uniform() >= p;
+  size_t i = 0;
+#if defined(__AVX512F__) && defined(__AVX512DQ__) && defined(__AVX512BW__) && defined(__AVX512VL__)
+  // Eight draws at a time, the very values rng.uniform() would return one by one (the Rng is a
+  // counter: draw j hashes state + (j + 1)·γ), compared with p in the same double arithmetic.
+  constexpr uint64_t kGamma = 0x9E3779B97F4A7C15ull;
+  const __m512i step = _mm512_set1_epi64(static_cast<long long>(8 * kGamma));
+  const __m512i gamma = _mm512_set1_epi64(static_cast<long long>(kGamma));
+  const __m512i c1 = _mm512_set1_epi64(static_cast<long long>(0xBF58476D1CE4E5B9ull));
+  const __m512i c2 = _mm512_set1_epi64(static_cast<long long>(0x94D049BB133111EBull));
+  const __m512d half = _mm512_set1_pd(0.5), unit = _mm512_set1_pd(1.0 / 9007199254740992.0);
+  const __m512d vp = _mm512_set1_pd(p);
+  const __m128i one = _mm_set1_epi8(1);
+  __m512i counter = _mm512_add_epi64(
+      _mm512_set1_epi64(static_cast<long long>(rng.state)),
+      _mm512_mullo_epi64(_mm512_setr_epi64(1, 2, 3, 4, 5, 6, 7, 8), gamma));
+  for (; i + 8 <= n; i += 8) {
+    __m512i z = _mm512_add_epi64(counter, gamma);  // splitmix64's own first step
+    z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64(z, 30)), c1);
+    z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64(z, 27)), c2);
+    z = _mm512_xor_si512(z, _mm512_srli_epi64(z, 31));
+    const __m512d u =
+        _mm512_mul_pd(_mm512_add_pd(_mm512_cvtepu64_pd(_mm512_srli_epi64(z, 11)), half), unit);
+    const __mmask8 kept = _mm512_cmp_pd_mask(u, vp, _CMP_GE_OQ);
+    _mm_storel_epi64(reinterpret_cast<__m128i*>(keep + i), _mm_maskz_mov_epi8(kept, one));
+    counter = _mm512_add_epi64(counter, step);
+  }
+  rng.state += static_cast<uint64_t>(i) * kGamma;
+#endif
+  for (; i < n; ++i) keep[i] = rng.uniform() >= p;
 }
 
 template <typename S>
@@ -428,9 +525,44 @@ namespace {
 struct KeyGroups {
   const int* begin;
   int Tk;
-  size_t first(int b) const { return begin ? static_cast<size_t>(begin[b]) : static_cast<size_t>(b) * Tk; }
+  size_t first(int b) const {
+    return begin ? static_cast<size_t>(begin[b]) : static_cast<size_t>(b) * Tk;
+  }
   int count(int b) const { return begin ? begin[b + 1] - begin[b] : Tk; }
 };
+
+// The head-width inner loops: Σ a·b and y += w·x. In float with a head width that is a multiple
+// of 16 they run 16 lanes wide (the dot's lanes then summed by one reduction, a fixed order);
+// otherwise, and in the double twins, one element at a time.
+template <typename S>
+inline S head_dot(const S* a, const S* b, int dh) {
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>)
+    if (dh % 16 == 0) {
+      __m512 acc = _mm512_mul_ps(_mm512_loadu_ps(a), _mm512_loadu_ps(b));
+      for (int d = 16; d < dh; d += 16)
+        acc = _mm512_fmadd_ps(_mm512_loadu_ps(a + d), _mm512_loadu_ps(b + d), acc);
+      return _mm512_reduce_add_ps(acc);
+    }
+#endif
+  S s = 0;
+  for (int d = 0; d < dh; ++d) s += a[d] * b[d];
+  return s;
+}
+
+template <typename S>
+inline void head_axpy(S* y, S w, const S* x, int dh) {
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>)
+    if (dh % 16 == 0) {
+      const __m512 ww = _mm512_set1_ps(w);
+      for (int d = 0; d < dh; d += 16)
+        _mm512_storeu_ps(y + d, _mm512_fmadd_ps(ww, _mm512_loadu_ps(x + d), _mm512_loadu_ps(y + d)));
+      return;
+    }
+#endif
+  for (int d = 0; d < dh; ++d) y[d] += w * x[d];
+}
 }  // namespace
 
 template <typename S>
@@ -454,10 +586,7 @@ void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, doub
         S mx = -INFINITY;
         for (int j = 0; j < n; ++j) {
           if (mask && !mask[j]) continue;
-          const S* kj = k + (first + j) * ldk + hh * dh;
-          S s = 0;
-          for (int d = 0; d < dh; ++d) s += qi[d] * kj[d];
-          pi[j] = s * scale;
+          pi[j] = head_dot(qi, k + (first + j) * ldk + hh * dh, dh) * scale;
           mx = std::max(mx, pi[j]);
         }
         for (int d = 0; d < dh; ++d) oi[d] = 0;
@@ -476,8 +605,7 @@ void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, doub
           S w = pi[j];
           if (prob_keep) w = prob_keep[row + j] ? w * keep_scale : S(0);
           if (w == 0) continue;
-          const S* vj = v + (first + j) * ldv + hh * dh;
-          for (int d = 0; d < dh; ++d) oi[d] += w * vj[d];
+          head_axpy(oi, w, v + (first + j) * ldv + hh * dh, dh);
         }
       }
     }
@@ -514,13 +642,8 @@ void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const
           const S* vj = v + (first + j) * ldv + hh * dh;
           S* dvj = dv + (first + j) * lddv + hh * dh;
           if (dropped != 0) {
-            S s = 0;
-            const S w = pi[j] * dropped;
-            for (int d = 0; d < dh; ++d) {
-              s += doi[d] * vj[d];
-              dvj[d] += w * doi[d];
-            }
-            dprob[j] = s * dropped;
+            head_axpy(dvj, pi[j] * dropped, doi, dh);
+            dprob[j] = head_dot(doi, vj, dh) * dropped;
           }
           dot += dprob[j] * pi[j];
         }
@@ -528,12 +651,8 @@ void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const
         for (int j = 0; j < n; ++j) {
           if (pi[j] == 0) continue;
           const S ds = pi[j] * (dprob[j] - dot) * scale;
-          const S* kj = k + (first + j) * ldk + hh * dh;
-          S* dkj = dk + (first + j) * lddk + hh * dh;
-          for (int d = 0; d < dh; ++d) {
-            dqi[d] += ds * kj[d];
-            dkj[d] += ds * qi[d];
-          }
+          head_axpy(dqi, ds, k + (first + j) * ldk + hh * dh, dh);
+          head_axpy(dk + (first + j) * lddk + hh * dh, ds, qi, dh);
         }
       }
   }

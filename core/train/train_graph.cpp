@@ -838,18 +838,24 @@ struct Runner {
   }
 
   // body(slice, b0, b1, params, rng) → partial sum; back(slice, params) does the backward.
-  // Gradients go to the bound buffers when bind() was given some.
+  // Gradients go to the bound buffers when bind() was given some. cost (B entries, optional):
+  // each agent's expected work, so the contiguous slices carry about equal shares of it rather
+  // than equal agent counts (the encoder's work grows with the neighbour count).
   template <typename Body, typename Back>
-  double run(int B, bool training, Rng& rng, Body body, Back back) {
+  double run(int B, bool training, Rng& rng, Body body, Back back,
+             const std::vector<double>* cost = nullptr) {
     const bool with_grads = !grad_ptrs.empty();
     const size_t count = value_ptrs.size();
     const int team = std::max(1, std::min(threads, B));
     seeds.resize(team);
     partial.assign(team, 0.0);
+    split(B, team, cost);
     for (int t = 0; t < team; ++t) seeds[t] = training ? rng.next_u64() : 0;
-    const bool direct = team == 1;  // one slice adds straight into the caller's buffers
-    if (with_grads && !direct)
-      for (int t = 0; t < team; ++t) {
+    // Thread 0 adds straight into the caller's buffers, the others into their own, which are
+    // then added in thread order: with the caller's buffers zeroed (as a training step has
+    // them), the same sums as if every slice had its own.
+    if (with_grads)
+      for (int t = 1; t < team; ++t) {
         thread_grads[t].resize(count);
         for (size_t i = 0; i < count; ++i)
           ensure(thread_grads[t][i], trained[i] ? config_sizes()[i] : 0);
@@ -860,7 +866,7 @@ struct Runner {
       P.v.assign(value_ptrs.begin(), value_ptrs.end());
       P.g.resize(with_grads ? count : 0);
       for (size_t i = 0; i < P.g.size(); ++i)
-        P.g[i] = !trained[i] ? nullptr : direct ? grad_ptrs[i] : thread_grads[t][i].data();
+        P.g[i] = !trained[i] ? nullptr : t == 0 ? grad_ptrs[i] : thread_grads[t][i].data();
     }
     constexpr bool fast = std::is_same_v<S, float>;
     if constexpr (fast) {
@@ -889,23 +895,24 @@ struct Runner {
 #pragma omp barrier
         grad::set_weight_transposes(&table);
       }
-      if (with_grads && !direct)
+      if (with_grads && t > 0)
         for (auto& g : thread_grads[t]) std::fill(g.begin(), g.end(), S(0));
       Rng local(seeds[t]);
-      const int b0 = slice_begin(B, t, team), b1 = slice_begin(B, t + 1, team);
+      const int b0 = bounds[t], b1 = bounds[t + 1];
+      slices[t].Bs = 0;  // an empty slice must not leave a stale size behind
       if (b1 > b0) {
         partial[t] = body(slices[t], b0, b1, thread_params[t], training ? &local : nullptr);
         if (with_grads) back(slices[t], thread_params[t]);
       }
       if constexpr (fast) grad::set_weight_transposes(nullptr);
-      if (with_grads && !direct) {
+      if (with_grads && team > 1) {
         // Each thread reduces one fixed share of every tensor, adding the slices' gradients in
         // thread order: per element the same sums as one serial loop, for any team.
 #pragma omp barrier
         for (size_t i = 0; i < count; ++i) {
-          const size_t n = thread_grads[0][i].size(), j0 = n * t / team, j1 = n * (t + 1) / team;
+          const size_t n = thread_grads[1][i].size(), j0 = n * t / team, j1 = n * (t + 1) / team;
           S* dst = grad_ptrs[i];
-          for (int s = 0; s < team; ++s) {
+          for (int s = 1; s < team; ++s) {
             const S* src = thread_grads[s][i].data();
             for (size_t j = j0; j < j1; ++j) dst[j] += src[j];
           }
@@ -917,6 +924,26 @@ struct Runner {
     return total;
   }
 
+  // bounds[t] … bounds[t + 1] − 1: thread t's agents. Without costs, equal counts; with them,
+  // each boundary where the running cost comes closest to its share (a function of the batch
+  // and the team only, so a resumed run splits as the uninterrupted one did).
+  void split(int B, int team, const std::vector<double>* cost) {
+    bounds.assign(team + 1, B);
+    for (int t = 0; t < team; ++t) bounds[t] = slice_begin(B, t, team);
+    if (!cost || team == 1) return;
+    double total = 0;
+    for (int b = 0; b < B; ++b) total += (*cost)[b];
+    double run_cost = 0;
+    int b = 0;
+    for (int t = 1; t < team; ++t) {
+      const double target = total * t / team;
+      while (b < B && run_cost + (*cost)[b] <= target) run_cost += (*cost)[b++];
+      if (b < B && target - run_cost > run_cost + (*cost)[b] - target) run_cost += (*cost)[b++];
+      bounds[t] = std::max(b, bounds[t - 1]);
+    }
+  }
+
+  std::vector<int> bounds;
   std::vector<const S*> value_ptrs;
   std::vector<S*> grad_ptrs;
   std::vector<Params<S>> thread_params;
@@ -958,6 +985,7 @@ struct DenoiserEngine {
   Schedule schedule;
   std::vector<S> pe;
   std::vector<float> eps_hat, context;
+  std::vector<double> cost;
 
   DenoiserEngine(const ModelConfig& c, int threads)
       : runner(c, threads, false),
@@ -971,12 +999,23 @@ struct DenoiserEngine {
     const int B = static_cast<int>(batch.inputs.size());
     if (B == 0) return 0;
     const double n = static_cast<double>(B) * c.T_f * 2, p = training ? c.dropout : 0.0;
+    // Work per agent: the denoiser and the temporal encoder are fixed, the neighbour part grows
+    // with the valid neighbour steps (the rows the attention keys come from).
+    const double per_step = (encoder_flops(c, 1, 0) - encoder_flops(c, 0, 0)) / c.T_p;
+    cost.resize(B);
+    for (int b = 0; b < B; ++b) {
+      const ModelInput& in = *batch.inputs[b];
+      size_t steps = 0;
+      for (uint8_t v : in.nbr_valid) steps += v != 0;
+      cost[b] = denoiser_flops(c, 1) + encoder_flops(c, 0, in.L) + per_step * steps;
+    }
     const double sq = runner.run(
         B, training, rng,
         [&](DenoiserSlice<S>& s, int b0, int b1, const Params<S>& P, Rng* r) {
           return s.forward(c, runner.ix, P, schedule, pe, batch, b0, b1, p, r);
         },
-        [&](DenoiserSlice<S>& s, const Params<S>& P) { s.backward(c, runner.ix, P, 1.0 / n, p); });
+        [&](DenoiserSlice<S>& s, const Params<S>& P) { s.backward(c, runner.ix, P, 1.0 / n, p); },
+        &cost);
     eps_hat.resize(static_cast<size_t>(B) * c.T_f * 2);
     context.resize(static_cast<size_t>(B) * c.d_context);
     size_t e = 0, k = 0;
