@@ -127,10 +127,17 @@ void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const
       float* out = ensure(panels, static_cast<size_t>(count) * depth * kTileCols);
       for (int p = 0; p < count; ++p) {
         const int cols = std::min(kTileCols, N - p * kTileCols);
+        const __mmask16 m0 = cols >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << cols) - 1);
+        const __mmask16 m1 = cols >= 32   ? __mmask16(0xFFFF)
+                             : cols <= 16 ? __mmask16(0)
+                                          : __mmask16((1u << (cols - 16)) - 1);
         float* panel = out + static_cast<size_t>(p) * depth * kTileCols;
-        for (int k = 0; k < depth; ++k)
-          std::copy_n(bk + static_cast<size_t>(k) * ldb + p * kTileCols, cols,
-                      panel + static_cast<size_t>(k) * kTileCols);
+        const float* src = bk + p * kTileCols;
+        for (int k = 0; k < depth; ++k) {  // 32 floats a row: inline, a call per row costs more
+          const float* row = src + static_cast<size_t>(k) * ldb;
+          _mm512_storeu_ps(panel + k * kTileCols, _mm512_maskz_loadu_ps(m0, row));
+          _mm512_storeu_ps(panel + k * kTileCols + 16, _mm512_maskz_loadu_ps(m1, row + 16));
+        }
       }
     }
     // Row blocks outer: a block's A rows stay in L1 while the B chunk streams from L2.
