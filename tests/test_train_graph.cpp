@@ -275,6 +275,35 @@ TEST_CASE("stage-1 graph forward equals DiceModel::encode and ::denoise", "[grad
   }
 }
 
+TEST_CASE("a batch's speed factors equal scaled copies of its inputs, bit for bit", "[grad]") {
+  ModelConfig c = ModelConfig::tiny();
+  c.use_map = true;
+  const ParamSet params = ParamSet::from_model(perturbed_model(c, 6));
+  const Stage1Data d = make_stage1(c, 5, 60);
+  DenoiserBatch by_factor = d.batch, by_copy = d.batch;
+  const std::vector<float> speed = {0.5f, 1.0f, 1.7f, 2.0f, 0.61f};
+  std::vector<ModelInput> copies = d.inputs;
+  by_factor.speed = speed;
+  for (size_t b = 0; b < copies.size(); ++b) {
+    for (Mat* m : {&copies[b].x, &copies[b].nbr_disp, &copies[b].nbr_rel, &copies[b].lane_vec,
+                   &copies[b].lane_rel})
+      *m *= speed[b];
+    by_copy.inputs[b] = &copies[b];
+  }
+  for (int threads : {1, 2}) {
+    DenoiserTrainGraph g1(c, threads), g2(c, threads);
+    REQUIRE(g1.forward(params, by_factor) == g2.forward(params, by_copy));
+    REQUIRE(g1.last_eps_hat() == g2.last_eps_hat());
+    REQUIRE(g1.last_context() == g2.last_context());
+    DenoiserTrainGraph plain(c, threads);
+    plain.forward(params, d.batch);
+    REQUIRE(plain.last_context() != g1.last_context());
+  }
+  by_factor.speed.pop_back();
+  DenoiserTrainGraph g(c, 1);
+  REQUIRE_THROWS_WITH(g.forward(params, by_factor), Catch::Contains("speed factors"));
+}
+
 TEST_CASE("stage-2 graph forward equals DiceModel::score and its loss is the mean cross-entropy",
           "[grad]") {
   ModelConfig c = ModelConfig::tiny();

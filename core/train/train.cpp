@@ -262,13 +262,10 @@ std::vector<int> epoch_order(size_t n, uint64_t seed, int epoch) {
 }
 
 // Fills a stage-1 batch: y0 from the inputs, η ~ U{1..H} and ε ~ N(0, I) from rng.
-// Every coordinate of an agent's input times s: the same motion at s times the speed.
-void scale_model_input(ModelInput& in, double s) {
-  for (Mat* m : {&in.x, &in.nbr_disp, &in.nbr_rel, &in.lane_vec, &in.lane_rel, &in.y}) *m *= static_cast<Mat::Scalar>(s);
-}
-
-// speed_max > 0: each agent scaled by a log-uniform factor in [speed_min, speed_max], drawn from
-// rng before the agent's η and ε (so a run without augmentation draws what it always drew).
+// speed_max > 0: each agent scaled by a log-uniform factor in [speed_min, speed_max] (the same
+// motion at another speed: every coordinate of its input and its future × the factor, which the
+// graph applies as it reads the input, so nothing is copied), drawn from rng before the agent's
+// η and ε (so a run without augmentation draws what it always drew).
 void fill_denoiser_batch(DenoiserBatch& b, const AgentSet& set, const int* idx, int n,
                          const ModelConfig& c, Rng& rng, double speed_min = 0,
                          double speed_max = 0) {
@@ -278,19 +275,19 @@ void fill_denoiser_batch(DenoiserBatch& b, const AgentSet& set, const int* idx, 
   b.eta.resize(n);
   b.eps.resize(b.y0.size());
   const bool augment = speed_max > 0;
-  if (augment) b.scaled.resize(n);
+  b.speed.resize(augment ? n : 0);
   const float inv_scale = static_cast<float>(1.0 / c.data_scale);
   for (int i = 0; i < n; ++i) {
     const ModelInput* in = &set.inputs[idx[i]];
+    float sf = 1.0f;
     if (augment) {
       const double u = rng.uniform();
       const double s = std::exp(std::log(speed_min) + u * (std::log(speed_max) - std::log(speed_min)));
-      b.scaled[i] = *in;
-      scale_model_input(b.scaled[i], s);
-      in = &b.scaled[i];
+      sf = static_cast<float>(s);
+      b.speed[i] = sf;
     }
     b.inputs[i] = in;
-    for (int k = 0; k < T * 2; ++k) b.y0[i * T * 2 + k] = in->y.data()[k] * inv_scale;
+    for (int k = 0; k < T * 2; ++k) b.y0[i * T * 2 + k] = (in->y.data()[k] * sf) * inv_scale;
     b.eta[i] = 1 + static_cast<int>(rng.below(static_cast<uint64_t>(c.H)));
     for (int k = 0; k < T * 2; ++k) b.eps[i * T * 2 + k] = static_cast<float>(rng.normal());
   }

@@ -372,6 +372,10 @@ struct CslOp {
 
 // ---------------------------------------------------------------- stage 1 on one slice
 
+inline float agent_speed(const DenoiserBatch& batch, int b) {
+  return batch.speed.empty() ? 1.0f : batch.speed[static_cast<size_t>(b)];
+}
+
 template <typename S>
 struct DenoiserSlice {
   int Bs = 0;
@@ -419,16 +423,19 @@ struct DenoiserSlice {
     ensure(nr, std::max<size_t>(nrows * 2, 1));
     for (int b = 0; b < Bs; ++b) {
       const ModelInput& in = *batch.inputs[b0 + b];
+      const float sf = agent_speed(batch, b0 + b);
+      // × the agent's speed factor in float first: what a scaled copy of the input would hold.
+      auto read = [&](float v) { return static_cast<S>(static_cast<float>(v * sf) * scale); };
       for (int t = 0; t < Tp; ++t)
         for (int k = 0; k < 2; ++k)
-          xs[(static_cast<size_t>(b) * Tp + t) * 2 + k] = static_cast<S>(in.x(t, k) * scale);
+          xs[(static_cast<size_t>(b) * Tp + t) * 2 + k] = read(in.x(t, k));
       for (int t = 0; t < Tp; ++t) {
         size_t row = static_cast<size_t>(nb[b * Tp + t]);
         for (int n = 0; n < in.N; ++n) {
           if (!in.nbr_valid[static_cast<size_t>(n) * Tp + t]) continue;
           for (int k = 0; k < 2; ++k) {
-            nd[row * 2 + k] = static_cast<S>(in.nbr_disp(n * Tp + t, k) * scale);
-            nr[row * 2 + k] = static_cast<S>(in.nbr_rel(n * Tp + t, k) * scale);
+            nd[row * 2 + k] = read(in.nbr_disp(n * Tp + t, k));
+            nr[row * 2 + k] = read(in.nbr_rel(n * Tp + t, k));
           }
           ++row;
         }
@@ -476,11 +483,13 @@ struct DenoiserSlice {
       ensure(lr, std::max<size_t>(lrows * 2, 1));
       for (int b = 0; b < Bs; ++b) {
         const ModelInput& in = *batch.inputs[b0 + b];
+        const float sf = agent_speed(batch, b0 + b);
+        auto read = [&](float v) { return static_cast<S>(static_cast<float>(v * sf) * scale); };
         for (int l = 0; l < in.L; ++l) {
           const size_t row = static_cast<size_t>(lb[b]) + l;
           for (int k = 0; k < 2; ++k) {
-            lv[row * 2 + k] = static_cast<S>(in.lane_vec(l, k) * scale);
-            lr[row * 2 + k] = static_cast<S>(in.lane_rel(l, k) * scale);
+            lv[row * 2 + k] = read(in.lane_vec(l, k));
+            lr[row * 2 + k] = read(in.lane_rel(l, k));
           }
         }
       }
@@ -757,7 +766,12 @@ void check_denoiser_batch(const ModelConfig& c, const DenoiserBatch& batch) {
     fail("denoiser batch: " + std::to_string(B) + " agents need y0 and eps of B·T_f·2 = " +
          std::to_string(n) + " values and B steps (got " + std::to_string(batch.y0.size()) + ", " +
          std::to_string(batch.eps.size()) + ", " + std::to_string(batch.eta.size()) + ")");
+  if (!batch.speed.empty() && batch.speed.size() != B)
+    fail("denoiser batch: " + std::to_string(B) + " agents need none or B speed factors (got " +
+         std::to_string(batch.speed.size()) + ")");
   for (size_t b = 0; b < B; ++b) {
+    if (!batch.speed.empty() && !(batch.speed[b] > 0 && std::isfinite(batch.speed[b])))
+      fail("denoiser batch agent " + std::to_string(b) + ": speed factor must be finite and > 0");
     const ModelInput* in = batch.inputs[b];
     const std::string who = "denoiser batch agent " + std::to_string(b) + ": ";
     if (!in) fail(who + "no input");

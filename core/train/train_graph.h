@@ -46,7 +46,9 @@ struct DenoiserBatch {
   std::vector<float> y0;                  // B×T×2 clean future displacements / data_scale
   std::vector<int> eta;                   // B steps in 1..H
   std::vector<float> eps;                 // B×T×2 the noise ε drawn for y_η
-  std::vector<ModelInput> scaled;         // speed-augmented copies that inputs may point at
+  // Speed augmentation: B factors (empty = none). The graph reads every coordinate of agent b's
+  // input (history, neighbours, lanes) × speed[b]; y0 must already hold the scaled future.
+  std::vector<float> speed;
 };
 
 class DenoiserTrainGraph {
