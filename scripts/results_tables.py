@@ -232,8 +232,9 @@ def ablation(out="out/ablation"):
     print("| scorer | test ρ | centrality ρ | top-1 (K = 1) ADE / FDE | NMS ω 0.5 | NMS ω 1 | clustering r 0.3 | random |")
     print("|---|---|---|---|---|---|---|---|")
     labels = {"paper": "paper (eq. 9), training-split candidates, CE (bundled before)",
-              "ce": "residual, val-split candidates, CE", "rank": "residual, val-split candidates, rank (bundled)"}
-    for name in ("paper", "ce", "rank"):
+              "ce": "residual, val-split candidates, CE", "rank": "residual, val-split candidates, rank (bundled)",
+              "train": "residual, training-split candidates (as many agents), rank"}
+    for name in ("paper", "ce", "rank", "train"):
         path = f"{out}/zara1_{name}.json"
         if not os.path.exists(path):
             continue
