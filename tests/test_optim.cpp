@@ -35,6 +35,31 @@ TEST_CASE("decoupled weight decay shrinks weights with zero gradient, not biases
   REQUIRE(b[0] == 1.f);
 }
 
+TEST_CASE("a weight decay of lr·wd ≈ 5e-8 per step follows the exact AdamW, not float rounding") {
+  // Float weights cannot hold 1 − 5e-8 as a factor (it rounds to 1 or to 1 − 2⁻²⁴): the decay
+  // must ride along with the update. Against AdamW in double over 3000 steps, at the default
+  // lr·wd (5e-8) and at one below half a float step (2e-8).
+  for (double lr : {5e-4, 2e-4}) {
+    std::vector<float> w = {0.6f, -0.8f, 0.9f}, g(3);
+    std::vector<double> wd(w.begin(), w.end()), m(3, 0), v(3, 0);
+    AdamWConfig c;
+    c.weight_decay = 1e-4;
+    AdamW opt(c, {{"w", w.data(), g.data(), 3, true}});
+    for (int t = 1; t <= 3000; ++t) {
+      for (int i = 0; i < 3; ++i) g[i] = static_cast<float>(1e-3 * std::sin(0.7 * t + i));
+      opt.step(lr);
+      const double c1 = 1 - std::pow(c.beta1, t), c2 = 1 - std::pow(c.beta2, t);
+      for (int i = 0; i < 3; ++i) {
+        m[i] = c.beta1 * m[i] + (1 - c.beta1) * g[i];
+        v[i] = c.beta2 * v[i] + (1 - c.beta2) * double(g[i]) * g[i];
+        wd[i] = wd[i] * (1 - lr * c.weight_decay) -
+                lr * (m[i] / c1) / (std::sqrt(v[i] / c2) + c.eps);
+      }
+    }
+    for (int i = 0; i < 3; ++i) REQUIRE(std::abs(w[i] - wd[i]) < 1e-5);
+  }
+}
+
 TEST_CASE("clipping bounds the global norm; state round-trips") {
   std::vector<float> w = {0.f, 0.f}, g = {3.f, 4.f};
   AdamWConfig c;

@@ -10,6 +10,8 @@
 
 #include "core/model/nn_backward.h"
 
+#include "core/base/common.h"
+
 #include <Eigen/Core>
 #include <algorithm>
 #include <array>
@@ -674,6 +676,8 @@ void mha_forward(S* out, MhaSaved<S>& saved, const S* query, const S* key_value,
                  int heads, double p, Rng* rng, const int* key_begin) {
   const int Rq = B * Tq, Rk = key_begin ? key_begin[B] : B * Tk;
   saved.self = key_value == nullptr;
+  if (saved.self && key_begin)
+    fail("mha_forward: ragged key groups (key_begin) are for cross-attention only");
   const S *q, *k, *v;
   int ldq, ldk;
   if (saved.self) {

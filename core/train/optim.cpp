@@ -40,19 +40,21 @@ double sum_of_squares(const float* x, size_t n) {
 }
 
 struct AdamWFactors {
-  float beta1, one_minus_beta1, beta2, one_minus_beta2, inv_c1, inv_sqrt_c2, eps, lr, keep;
+  float beta1, one_minus_beta1, beta2, one_minus_beta2, inv_c1, inv_sqrt_c2, eps, lr, decay;
 };
 
-// m ← β₁m + (1−β₁)g; v ← β₂v + (1−β₂)g²; w ← w·keep − lr·(m/c₁)/(√v/√c₂ + ε), in float, 16
-// elements at a time with the tail masked: every element gets the same instructions whatever
-// its position, so a thread's share changes nothing.
+// m ← β₁m + (1−β₁)g; v ← β₂v + (1−β₂)g²; w ← w − (decay·w + lr·(m/c₁)/(√v/√c₂ + ε)), in float,
+// 16 elements at a time with the tail masked: every element gets the same instructions whatever
+// its position, so a thread's share changes nothing. The decay (lr·wd, about 5e-8) joins the
+// update before the one subtraction from w: as a factor (1 − decay) it would round to 1 or to
+// 1 − 2⁻²⁴, switching the decay off or doubling it.
 void adamw_update(float* w, float* m, float* v, const float* g, size_t n, const AdamWFactors& f) {
 #ifdef __AVX512F__
   const __m512 b1 = _mm512_set1_ps(f.beta1), a1 = _mm512_set1_ps(f.one_minus_beta1);
   const __m512 b2 = _mm512_set1_ps(f.beta2), a2 = _mm512_set1_ps(f.one_minus_beta2);
   const __m512 ic1 = _mm512_set1_ps(f.inv_c1), isc2 = _mm512_set1_ps(f.inv_sqrt_c2);
   const __m512 eps = _mm512_set1_ps(f.eps), lr = _mm512_set1_ps(f.lr);
-  const __m512 keep = _mm512_set1_ps(f.keep);
+  const __m512 decay = _mm512_set1_ps(f.decay);
   for (size_t i = 0; i < n; i += 16) {
     const __mmask16 k = n - i >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - i)) - 1);
     const __m512 gi = _mm512_maskz_loadu_ps(k, g + i);
@@ -61,7 +63,8 @@ void adamw_update(float* w, float* m, float* v, const float* g, size_t n, const 
                                       _mm512_mul_ps(a2, _mm512_mul_ps(gi, gi)));
     const __m512 denom = _mm512_fmadd_ps(_mm512_sqrt_ps(vi), isc2, eps);
     const __m512 update = _mm512_div_ps(_mm512_mul_ps(mi, ic1), denom);
-    const __m512 wi = _mm512_fnmadd_ps(lr, update, _mm512_mul_ps(_mm512_maskz_loadu_ps(k, w + i), keep));
+    const __m512 wold = _mm512_maskz_loadu_ps(k, w + i);
+    const __m512 wi = _mm512_sub_ps(wold, _mm512_fmadd_ps(decay, wold, _mm512_mul_ps(lr, update)));
     _mm512_mask_storeu_ps(m + i, k, mi);
     _mm512_mask_storeu_ps(v + i, k, vi);
     _mm512_mask_storeu_ps(w + i, k, wi);
@@ -71,7 +74,7 @@ void adamw_update(float* w, float* m, float* v, const float* g, size_t n, const 
     m[i] = std::fma(f.beta1, m[i], f.one_minus_beta1 * g[i]);
     v[i] = std::fma(f.beta2, v[i], f.one_minus_beta2 * (g[i] * g[i]));
     const float update = (m[i] * f.inv_c1) / std::fma(std::sqrt(v[i]), f.inv_sqrt_c2, f.eps);
-    w[i] = std::fma(-f.lr, update, w[i] * f.keep);
+    w[i] = w[i] - std::fma(f.decay, w[i], f.lr * update);
   }
 #endif
 }
@@ -146,7 +149,7 @@ void AdamW::step(double lr) {
     for (size_t k = 0; k < params_.size(); ++k) {
       const ParamRef& p = params_[k];
       AdamWFactors fk = f;
-      fk.keep = static_cast<float>(1.0 - (p.decay ? lr * config_.weight_decay : 0.0));
+      fk.decay = static_cast<float>(p.decay ? lr * config_.weight_decay : 0.0);
       const size_t i0 = p.size * t / team, i1 = p.size * (t + 1) / team;
       adamw_update(p.value + i0, m_[k].data() + i0, v_[k].data() + i0, p.grad + i0, i1 - i0, fk);
     }

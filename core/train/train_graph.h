@@ -4,7 +4,7 @@
 // forwards agree.
 //
 // Letters: B agents in the batch, M candidates per agent (stage 2), T = T_f, N neighbours
-// (padded to the batch maximum, masked), D widths as in docs/model.md.
+// (only their valid steps are packed, as ragged key groups), D widths as in docs/model.md.
 #pragma once
 
 #include <cstdint>
@@ -56,7 +56,9 @@ class DenoiserTrainGraph {
   explicit DenoiserTrainGraph(const ModelConfig& config, int threads = 1);
   ~DenoiserTrainGraph();
   // ε-MSE of eq. 11 (mean over B·T·2) with y_η = √ᾱ y0 + √(1−ᾱ) ε. Adds dLoss/dθ into
-  // params.grads (encoder and denoiser tensors). Dropout is on when training.
+  // params.grads (encoder and denoiser tensors; with more than one thread the sums are those of
+  // per-thread buffers only when params.grads starts at zero, as a training step has it).
+  // Dropout is on when training.
   double forward_backward(ParamSet& params, const DenoiserBatch& batch, bool training, Rng& rng);
   // Loss only (validation): no dropout, no gradients.
   double forward(const ParamSet& params, const DenoiserBatch& batch);
