@@ -404,6 +404,12 @@ int cmd_eval(const Tokens& tokens) {
                             {"split", true, "train | val | test (default test)"},
                             {"scene", true, "evaluate the windows of a scene file instead",
                              PathRole::input},
+                            {"scenes", true,
+                             "evaluate a split of a scene set instead: DIR/train, DIR/val, "
+                             "DIR/test of scene files (--split, default test)"},
+                            {"no-lanes", false,
+                             "remove every lane before predicting (the same windows without the "
+                             "map: what the map branch adds)"},
                             {"ks", true, "comma-separated K values (default 1,5,10,20)"},
                             {"limit", true, "only the first N agents (after --stride)"},
                             {"stride", true, "every n-th agent (default 1)"},
@@ -484,11 +490,20 @@ int cmd_eval(const Tokens& tokens) {
   std::string what;
   nlohmann::ordered_json run;
   if (args.has("scene")) {
-    if (args.has("data") || args.has("fold") || args.has("split"))
+    if (args.has("data") || args.has("fold") || args.has("split") || args.has("scenes"))
       fail("--scene: give either --scene FILE or --data DIR --fold F --split S, not both");
     scenes.push_back(read_scene_json(args.required("scene")));
     what = scenes[0].name;
     run["scene"] = args.required("scene");
+  } else if (args.has("scenes")) {
+    if (args.has("data") || args.has("fold"))
+      fail("--scenes: give either --scenes DIR or --data DIR --fold F, not both");
+    const std::string dir = args.required("scenes");
+    const Split split = parse_split(args.str("split", "test"));
+    scenes = load_scene_set(dir, split);
+    what = dir + " " + split_name(split);
+    run["scenes"] = dir;
+    run["split"] = split_name(split);
   } else {
     const std::string dir = resolve_data_dir(args.str("data", ""));
     if (dir.empty()) fail("--data: no ETH/UCY directory given and DICE_DATA is not set");
@@ -499,6 +514,11 @@ int cmd_eval(const Tokens& tokens) {
     run["fold"] = fold;
     run["split"] = split_name(split);
   }
+  if (args.has("no-lanes")) {
+    for (Scene& s : scenes) s.lanes.clear();
+    what += ", lanes removed";
+  }
+  run["lanes"] = !args.has("no-lanes");
   WindowSpec spec;
   spec.T_p = model.config().T_p;
   spec.T_f = model.config().T_f;

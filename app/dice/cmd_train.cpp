@@ -13,6 +13,9 @@ int cmd_train(const Tokens& tokens) {
       {"data", true, "ETH/UCY directory (default: $DICE_DATA)"},
       {"fold", true, "eth | hotel | univ | zara1 | zara2"},
       {"scene", true, "train on a scene file instead (tests, synthetic data)", PathRole::input},
+      {"scenes", true,
+       "train on a scene set instead: DIR/train, DIR/val (validation) and DIR/test hold scene "
+       "files (dice synth --count N --out-dir DIR)"},
       {"stage", true, "denoiser (stage 1: encoder + denoiser) | scorer (stage 2)"},
       {"out", true, "weights to write; checkpoint OUT.ckpt, log OUT.log.jsonl", PathRole::output},
       {"resume", false, "continue from OUT.ckpt when it exists"},
@@ -59,7 +62,12 @@ int cmd_train(const Tokens& tokens) {
   TrainOptions o;
   o.stage = parse_stage(args.required("stage"));
   o.scene = args.str("scene", "");
-  if (o.scene.empty()) {
+  o.scene_set = args.str("scenes", "");
+  if (!o.scene.empty() && !o.scene_set.empty())
+    fail("--scenes: give either --scene FILE or --scenes DIR, not both");
+  if ((!o.scene.empty() || !o.scene_set.empty()) && (args.has("data") || args.has("fold")))
+    fail("--data/--fold: not with --scene or --scenes (one source of training data)");
+  if (o.scene.empty() && o.scene_set.empty()) {
     o.data_dir = resolve_data_dir(args.str("data", ""));
     if (o.data_dir.empty()) fail("--data: no ETH/UCY directory given and DICE_DATA is not set");
     o.fold = args.required("fold");

@@ -413,6 +413,28 @@ std::vector<Scene> load_split(const std::string& data_dir, const std::string& fo
   return scenes;
 }
 
+std::vector<Scene> load_scene_set(const std::string& dir, Split split) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  if (dir.empty()) fail("--scenes: no scene-set directory given");
+  if (!fs::is_directory(dir, ec)) fail(dir + ": scene-set directory not found");
+  const fs::path folder = fs::path(dir) / split_name(split);
+  if (!fs::is_directory(folder, ec))
+    fail(folder.string() + ": scene set has no " + split_name(split) +
+         " folder (expected DIR/train, DIR/val and DIR/test holding scene JSON files)");
+  std::vector<std::string> files;
+  for (const auto& entry : fs::directory_iterator(folder, ec))
+    if (entry.is_regular_file() && entry.path().extension() == ".json")
+      files.push_back(entry.path().string());
+  if (ec) fail(folder.string() + ": cannot list the folder (" + ec.message() + ")");
+  if (files.empty()) fail(folder.string() + ": no scene files (*.json) in this split");
+  std::sort(files.begin(), files.end());
+  std::vector<Scene> scenes;
+  scenes.reserve(files.size());
+  for (const std::string& f : files) scenes.push_back(read_scene_json(f));
+  return scenes;
+}
+
 std::string resolve_data_dir(const std::string& flag_value) {
   if (!flag_value.empty()) return flag_value;
   const char* from_env = std::getenv("DICE_DATA");

@@ -80,6 +80,11 @@ const std::vector<std::string>& fold_names();  // eth, hotel, univ, zara1, zara2
 Fold fold_by_name(const std::string& name);    // throws on an unknown fold
 std::vector<Scene> load_split(const std::string& data_dir, const std::string& fold, Split split);
 
+// A scene set: DIR/train, DIR/val and DIR/test, each a folder of scene JSON files (docs/scene.md;
+// `dice synth --count N --out-dir DIR` writes one). The split's files are read in name order;
+// a missing or empty split folder is an error naming it.
+std::vector<Scene> load_scene_set(const std::string& dir, Split split);
+
 // The data directory: the flag if given, else $DICE_DATA, else "" (callers report it missing).
 std::string resolve_data_dir(const std::string& flag_value);
 

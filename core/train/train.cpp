@@ -55,6 +55,8 @@ AgentSet load_agents(const TrainOptions& o, Split split, const ModelConfig& c, i
   std::vector<Scene> scenes;
   if (!o.scene.empty()) {
     scenes.push_back(read_scene_json(o.scene));
+  } else if (!o.scene_set.empty()) {
+    scenes = load_scene_set(o.scene_set, split);
   } else {
     scenes = load_split(o.data_dir, o.fold, split);
   }
@@ -72,7 +74,7 @@ AgentSet load_agents(const TrainOptions& o, Split split, const ModelConfig& c, i
   }
   if (set.inputs.empty())
     fail(std::string("no ") + split_name(split) + " windows of " + std::to_string(c.T_p + c.T_f) +
-         " steps in " + (o.scene.empty() ? o.fold : o.scene));
+         " steps in " + (!o.scene.empty() ? o.scene : !o.scene_set.empty() ? o.scene_set : o.fold));
   return set;
 }
 
@@ -93,6 +95,7 @@ json options_fingerprint(const TrainOptions& o, int epochs) {
   return {{"stage", o.stage == TrainStage::denoiser ? "denoiser" : "scorer"},
           {"fold", o.fold},
           {"scene", o.scene},
+          {"scenes", o.scene_set},
           {"config", o.config},
           {"init", o.init},
           {"epochs", epochs},
@@ -120,6 +123,7 @@ const json& fingerprint_defaults() {
   static const json d = {{"scorer_design", ""},
                          {"scorer_loss", "ce"},
                          {"candidates", "train"},
+                         {"scenes", ""},
                          {"augment_speed", nullptr}};
   return d;
 }
@@ -510,8 +514,10 @@ TrainStage parse_stage(const std::string& name) {
 TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
   const auto start = Clock::now();
   if (o.out.empty()) fail("--out: required");
-  if (o.scene.empty() && (o.data_dir.empty() || o.fold.empty()))
-    fail("training data: pass --data DIR --fold F (or --scene FILE)");
+  const int sources = int(!o.scene.empty()) + int(!o.scene_set.empty()) +
+                      int(!o.data_dir.empty() || !o.fold.empty());
+  if (sources != 1 || (o.scene.empty() && o.scene_set.empty() && (o.data_dir.empty() || o.fold.empty())))
+    fail("training data: pass one of --data DIR --fold F, --scene FILE or --scenes DIR");
   if (o.batch < 1) fail("--batch: must be at least 1");
   if (!(o.lr > 0)) fail("--lr: must be > 0");
   const bool stage1 = o.stage == TrainStage::denoiser;
@@ -536,7 +542,10 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
     train_set = load_agents(o, Split::train, c, o.limit);
     c.data_scale = rms_displacement(train_set);  // deterministic, so a resumed run agrees
     if (!o.scene.empty()) c.dt = read_scene_json(o.scene).dt;
-    c.name = "dice-" + (o.scene.empty() ? o.fold : std::string("scene")) + "-" + o.config;
+    if (!o.scene_set.empty()) c.dt = load_scene_set(o.scene_set, Split::train).front().dt;
+    c.name = "dice-" +
+             (!o.scene.empty() ? std::string("scene") : !o.scene_set.empty() ? std::string("scenes") : o.fold) +
+             "-" + o.config;
     params = ParamSet::from_model(DiceModel::random(c, o.seed));
   } else {
     if (o.init.empty()) fail("--init: stage 2 needs the stage-1 weights (dice train --stage denoiser)");

@@ -34,8 +34,9 @@ inline bool in_scorer_holdout(size_t window_index) {
 
 struct TrainOptions {
   TrainStage stage = TrainStage::denoiser;
-  // data: an ETH/UCY fold, or a scene file (tests, synthetic data)
-  std::string data_dir, fold, scene;
+  // data: an ETH/UCY fold, a scene file (tests, synthetic data; it is also the validation
+  // data), or a scene set (a folder with train/, val/ and test/ scene files, core/data/dataset.h)
+  std::string data_dir, fold, scene, scene_set;
   std::string out;         // final weights; the checkpoint is out + ".ckpt", the log out + ".log.jsonl"
   bool resume = false;
   std::string config = "paper";  // stage 1: tiny | paper | a JSON config file
