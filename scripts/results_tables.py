@@ -202,17 +202,19 @@ def eth_transfer(out="out/eth_transfer", logs="assets/models/logs"):
     print("| ETH stage 1 | val ε-MSE (1000 val windows) | val: random · clustering r 0.3 · oracle of 100 | "
           "test: random · clustering r 0.3 · oracle of 100 |")
     print("|---|---|---|---|")
-    val_loss = {"base": None, "ctl": None, "aug": None}
+    val_loss = {"base": None, "ctl": None, "aug": None, "e80": None}
     for name, path in (("base", f"{logs}/eth.stage1.log.jsonl"), ("ctl", "runs/eth-ctl/stage1.safetensors.log.jsonl"),
-                       ("aug", f"{logs}/eth.stage1-augment.log.jsonl")):
+                       ("aug", f"{logs}/eth.stage1-augment.log.jsonl"),
+                       ("e80", "runs/eth80/stage1.safetensors.log.jsonl")):
         if os.path.exists(path):
             ep = [json.loads(line) for line in open(path)]
             ep = [e for e in ep if e.get("event") == "epoch"]
             if ep:
                 val_loss[name] = ep[-1]["val_loss"]
     labels = {"base": "bundled before (40 epochs)", "ctl": "+ 8 epochs, lr 2e-4",
-              "aug": "+ 8 epochs, lr 2e-4, speed × [0.5, 2]"}
-    for name in ("base", "ctl", "aug"):
+              "aug": "+ 8 epochs, lr 2e-4, speed × [0.5, 2]",
+              "e80": "80 epochs from scratch, speed × [0.5, 2] throughout (scripts/stage1_80.sh)"}
+    for name in ("base", "ctl", "aug", "e80"):
         cells = []
         for split in ("val", "test"):
             path = f"{out}/{name}_{split}.json"
