@@ -250,6 +250,32 @@ steps = p["state"]["knobs"]["steps"]
 type_into("knob.M samples", "100")
 p = wait_for(lambda p: idle(p) and p["status"]["M"] == 100, "the prediction with M = 100")
 
+# 4b. The precision combo: a click opens it, a click on its "bf16" line switches the denoiser to
+# bf16 and predicts again; then back to fp32. Without AVX512-BF16 the combo is disabled: a click
+# changes nothing.
+step_name = "pick bf16 in the precision combo"
+p = probe()
+if p["status"]["precision"] != "fp32":
+    fail(f"the prediction ran in {p['status']['precision']}, not the default fp32")
+click("knob.precision", 0.5, p)
+if p["status"]["bf16_available"]:
+    for want in ("bf16", "fp32"):
+        wait_for(lambda p: f"knob.precision.{want}" in p["widgets"], "the open precision list",
+                 timeout=20)
+        frames_pass(3)  # a popup's first frame lays it out hidden, at a provisional place
+        click(f"knob.precision.{want}")
+        p = wait_for(lambda p: idle(p) and p["state"]["knobs"]["precision"] == want
+                     and p["status"]["precision"] == want, f"a prediction in {want}")
+        if p["status"]["messages"]:
+            fail(f"switching to {want} gave a message: {p['status']['messages']}")
+        if want == "bf16":
+            click("knob.precision", 0.5, p)
+else:
+    print("note: this CPU has no AVX512-BF16: the precision combo is disabled")
+    frames_pass(5)
+    if state()["knobs"]["precision"] != "fp32":
+        fail("a click on the disabled precision combo changed the precision")
+
 # 5. Open the scorer and click a row, on a cell other than the id.
 step_name = "click a scorer row"
 click("menu.Panels")

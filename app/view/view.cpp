@@ -470,6 +470,8 @@ void View::write_probe() {
                  {"windows", windows_.size()},
                  {"M", prediction_ ? prediction_->options.M : 0},
                  {"K", prediction_ ? static_cast<int>(prediction_->selection.kept.size()) : 0},
+                 {"precision", prediction_ ? precision_name(prediction_->options.precision) : ""},
+                 {"bf16_available", bf16_available()},
                  {"text_input", ImGui::GetIO().WantTextInput},
                  {"messages", messages_}};
   const std::string text = j.dump(1) + "\n";

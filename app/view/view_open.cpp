@@ -183,9 +183,20 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
   const bool have_bf16 = bf16_available();
   int precision = have_bf16 && k.precision == "bf16" ? 1 : 0;
   if (!have_bf16) ImGui::BeginDisabled();
-  if (ImGui::Combo("precision", &precision, "fp32\0bf16 (denoiser GEMMs)\0")) {
-    k.precision = precision ? "bf16" : "fp32";
-    resample = true;
+  // BeginCombo rather than Combo, so each line of the open list has a probe name (the real-input
+  // test picks "bf16" by clicking it).
+  static const char* const precision_names[] = {"fp32", "bf16 (denoiser GEMMs)"};
+  if (ImGui::BeginCombo("precision", precision_names[precision])) {
+    for (int i = 0; i < 2; ++i) {
+      if (ImGui::Selectable(precision_names[i], precision == i) && i != precision) {
+        k.precision = i ? "bf16" : "fp32";
+        resample = true;
+      }
+      if (probe) probe(std::string("knob.precision.") + (i ? "bf16" : "fp32"));
+    }
+    ImGui::EndCombo();
+  } else if (probe) {
+    probe("knob.precision");  // the closed combo (once open, the last item is its list)
   }
   if (!have_bf16) ImGui::EndDisabled();
   if (ImGui::IsItemHovered(ImGuiHoveredFlags_AllowWhenDisabled))
