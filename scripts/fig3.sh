@@ -6,7 +6,7 @@
 # usage: scripts/fig3.sh [FOLD] [OMEGA]   (default eth and the ω the model records)
 #        STRIDE=2 evaluates every 2nd test window; THREADS=2; DATA=… the data path;
 #        SKIP_BENCH=1 leaves the latency bench for later (it needs a quiet machine).
-# Writes out/fig3/FOLD_steps_S.json, FOLD_samples_M.json and FOLD_bench_{steps,samples}.json.
+# Writes docs/data/fig3/FOLD_steps_S.json, FOLD_samples_M.json and FOLD_bench_{steps,samples}.json.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 F="${1:-eth}"
@@ -15,7 +15,7 @@ THREADS="${THREADS:-2}"
 STRIDE="${STRIDE:-1}"
 DICE="${DICE:-build/app/dice}"
 MODEL=assets/models/$F.safetensors
-OUT=out/fig3
+OUT=docs/data/fig3
 mkdir -p "$OUT"
 # Without OMEGA: the ω the weights file records (chosen on val by scripts/scorers.sh).
 OMEGA="${2:-}"

@@ -6,14 +6,14 @@
 # usage: scripts/results.sh [FOLD …]   (default: all five; DATA=… overrides the data path,
 #        TEST_STRIDE_univ=4 etc. evaluate every n-th test window of a fold, THREADS=2,
 #        PRECISION=bf16 the denoiser's GEMMs in BF16)
-# Writes out/results/FOLD_test.json (and eth_test_x0.6.json); an existing file is kept (delete it to re-run).
+# Writes docs/data/results/FOLD_test.json (and eth_test_x0.6.json); an existing file is kept (delete it to re-run).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA="${DATA:-${DICE_DATA:-../shared/data/eth_ucy}}"
 THREADS="${THREADS:-2}"
 PRECISION="${PRECISION:-fp32}"
 DICE="${DICE:-build/app/dice}"
-OUT=out/results
+OUT=docs/data/results
 mkdir -p "$OUT"
 [ -x "$DICE" ] || { echo "results: build first (scripts/setup.sh, then cmake --build build)"; exit 1; }
 folds=("$@")

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Markdown tables for docs/results.md from the JSON that scripts/results.sh and scripts/fig3.sh
-wrote (out/results, out/fig3). Prints to stdout; nothing here computes a model quantity.
+wrote (docs/data/results, docs/data/fig3). Prints to stdout; nothing here computes a model quantity.
 
 usage: python3 scripts/results_tables.py [--fig3 FOLD | --cards | --eth-transfer | --ablation]
 """
@@ -38,7 +38,7 @@ def pair(a, f):
     return f"{a:.3f} / {f:.3f}"
 
 
-def results(out="out/results", logs="assets/models/logs"):
+def results(out="docs/data/results", logs="assets/models/logs"):
     have = [f for f in FOLDS if os.path.exists(f"{out}/{f}_test.json")]
     t1, t3, cv, val = [], [], [], []
     sums = [0.0, 0.0]
@@ -115,7 +115,7 @@ def results(out="out/results", logs="assets/models/logs"):
         print("\n".join(val))
 
 
-def fig3(fold, out="out/fig3"):
+def fig3(fold, out="docs/data/fig3"):
     def bench_ms(path, key):
         if not os.path.exists(path):
             return {}
@@ -196,7 +196,7 @@ def cards(logs="assets/models/logs"):
         print("| " + " | ".join(cells) + " |")
 
 
-def eth_transfer(out="out/eth_transfer", logs="assets/models/logs"):
+def eth_transfer(out="docs/data/eth_transfer", logs="assets/models/logs"):
     """ETH stage 1 as bundled before, trained 8 more epochs without and with speed augmentation:
     the selections that need no scorer, on the fold's val split and on ETH test."""
     print("| ETH stage 1 | val ε-MSE (1000 val windows) | val: random · clustering r 0.3 · oracle of 100 | "
@@ -229,7 +229,7 @@ def eth_transfer(out="out/eth_transfer", logs="assets/models/logs"):
         print(f"| {labels[name]} | {loss} | {cells[0]} | {cells[1]} |")
 
 
-def ablation(out="out/ablation"):
+def ablation(out="docs/data/ablation"):
     """zara1 scorers on the same samples (every 4th test window)."""
     print("| scorer | test ρ | centrality ρ | top-1 (K = 1) ADE / FDE | NMS ω 0.5 | NMS ω 1 | clustering r 0.3 | random |")
     print("|---|---|---|---|---|---|---|---|")
