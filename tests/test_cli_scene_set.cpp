@@ -53,6 +53,24 @@ TEST_CASE("dice synth --out-dir writes a scene set split 3:1:1 and never into a 
   require_one_line_error(run_dice("synth --kind road --count 4 --out-dir " + dir + "-small"),
                          {"--count"});
   require_one_line_error(run_dice("synth --kind road --count 5 --out x.json"), {"--count"});
+  // Written whole: no staging folder is left beside the set.
+  for (const auto& entry : fs::directory_iterator(fs::path(dir).parent_path()))
+    REQUIRE(entry.path().filename().string().find(".tmp-") == std::string::npos);
+  // An empty directory may be the target (it is replaced).
+  const std::string empty = dir + "-empty";
+  fs::create_directories(empty);
+  REQUIRE(run_dice("synth --kind road --count 5 --seed 3 --steps 40 --out-dir " + empty).status == 0);
+  REQUIRE(fs::exists(empty + "/train/road-3.json"));
+
+  // One time base per set: a scene with another dt is refused by name.
+  dice::Scene odd = val[0];
+  odd.name = "road-odd";
+  odd.dt = 0.25;
+  dice::write_scene_json(odd, dir + "/val/road-odd.json");
+  REQUIRE_THROWS_WITH(dice::load_scene_set(dir, dice::Split::val),
+                      Catch::Contains("road-odd.json") && Catch::Contains("one time base"));
+  fs::remove(dir + "/val/road-odd.json");
+
   fs::remove_all(dir + "/test");
   REQUIRE_THROWS_WITH(dice::load_scene_set(dir, dice::Split::test),
                       Catch::Contains("no test folder"));
@@ -101,4 +119,7 @@ TEST_CASE("a map model trains on a scene set; dice eval --no-lanes removes exact
   require_one_line_error(run_dice("eval --model " + model + " --scenes " + base +
                                   "/none --json " + base + "/bad.json"),
                          {"scene-set directory not found"});
+  // A result inside the set would be read as a scene by the next load of that split.
+  require_one_line_error(run_dice(common + set + "/test/result.json"), {"--json", "inside the scene set"});
+  REQUIRE_FALSE(fs::exists(set + "/test/result.json"));
 }

@@ -270,3 +270,36 @@ TEST_CASE("stage 2 trains the residual scorer with the rank loss on val-split ca
   REQUIRE(train(fresh).finished);
   require_same_tensors("train_residual_stale.safetensors", "train_residual_fresh.safetensors");
 }
+
+TEST_CASE("stage 2: cached candidates are not reused for other agents at the same output path",
+          "[train]") {
+  TrainOptions o = small_run("train_stage1_for_cache.safetensors");
+  o.epochs = 1;
+  REQUIRE(train(o).finished);
+  TrainOptions a = small_run("train_cache_a.safetensors");
+  a.stage = TrainStage::scorer;
+  a.init = o.out;
+  a.epochs = 1;
+  a.samples = 8;
+  a.steps = 5;
+  REQUIRE(train(a).finished);
+
+  // Another scene with as many windows: the chunks' names and counts are the same, the agents
+  // are not.
+  PedestrianSceneOptions po;
+  po.seed = 4;
+  po.groups = 10;
+  po.steps = 120;
+  write_scene_json(make_pedestrian_scene(po), "train_test_scene_other.json");
+  TrainOptions reused = a;
+  reused.scene = "train_test_scene_other.json";
+  reused.out = "train_cache_b.safetensors";
+  remove_run_outputs(reused.out);
+  std::filesystem::copy("train_cache_a.safetensors.samples", reused.out + ".samples");
+  REQUIRE(train(reused).finished);
+  TrainOptions fresh = reused;
+  fresh.out = "train_cache_fresh.safetensors";
+  remove_run_outputs(fresh.out);
+  REQUIRE(train(fresh).finished);
+  require_same_tensors("train_cache_b.safetensors", "train_cache_fresh.safetensors");
+}

@@ -7,6 +7,7 @@
 #include <tuple>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <nlohmann/json.hpp>
 
 #include "app/dice/commands.h"
@@ -491,7 +492,7 @@ int cmd_eval(const Tokens& tokens) {
   nlohmann::ordered_json run;
   if (args.has("scene")) {
     if (args.has("data") || args.has("fold") || args.has("split") || args.has("scenes"))
-      fail("--scene: give either --scene FILE or --data DIR --fold F --split S, not both");
+      fail("--scene: give one of --scene FILE, --scenes DIR or --data DIR --fold F, not two");
     scenes.push_back(read_scene_json(args.required("scene")));
     what = scenes[0].name;
     run["scene"] = args.required("scene");
@@ -500,6 +501,17 @@ int cmd_eval(const Tokens& tokens) {
       fail("--scenes: give either --scenes DIR or --data DIR --fold F, not both");
     const std::string dir = args.required("scenes");
     const Split split = parse_split(args.str("split", "test"));
+    // Every *.json in a split's folder is read as a scene: a result written there would break
+    // the next load of that split.
+    if (args.has("json")) {
+      namespace fs = std::filesystem;
+      std::error_code ec;
+      const std::string set_root = fs::weakly_canonical(dir, ec).string() + "/";
+      const std::string out = fs::weakly_canonical(args.str("json", ""), ec).string();
+      if (!ec && out.compare(0, set_root.size(), set_root) == 0)
+        fail("--json: " + args.str("json", "") + " is inside the scene set " + dir +
+             " (its folders are read as scenes); write the result elsewhere");
+    }
     scenes = load_scene_set(dir, split);
     what = dir + " " + split_name(split);
     run["scenes"] = dir;

@@ -2,6 +2,8 @@
 #include <filesystem>
 #include <system_error>
 
+#include <unistd.h>
+
 #include "app/dice/commands.h"
 #include "core/data/synthetic.h"
 
@@ -74,16 +76,32 @@ int cmd_synth(const Tokens& tokens) {
   if (fs::exists(dir, ec) && !(fs::is_directory(dir, ec) && fs::is_empty(dir, ec)))
     fail("--out-dir: " + dir + " exists and is not an empty directory (a scene set is written "
          "whole, so nothing already there is mixed in or overwritten)");
+  // The set is written into a sibling folder and renamed into place at the end, so an
+  // interrupted run leaves no partial set that `--scenes` would read as a smaller one.
+  const fs::path target = fs::path(dir).lexically_normal();
+  const fs::path staging = target.parent_path() /
+                           (target.filename().string() + ".tmp-" + std::to_string(::getpid()));
+  fs::remove_all(staging, ec);
   int in_split[3] = {0, 0, 0};
-  for (int k = 0; k < count; ++k) {
-    const int split = k % 5 == 3 ? 1 : k % 5 == 4 ? 2 : 0;
-    static const char* const names[] = {"train", "val", "test"};
-    const fs::path folder = fs::path(dir) / names[split];
-    fs::create_directories(folder, ec);
-    if (ec) fail("--out-dir: cannot create " + folder.string() + " (" + ec.message() + ")");
-    const Scene scene = make(seed + static_cast<uint64_t>(k));
-    write_scene_json(scene, (folder / (scene.name + ".json")).string());
-    ++in_split[split];
+  try {
+    for (int k = 0; k < count; ++k) {
+      const int split = k % 5 == 3 ? 1 : k % 5 == 4 ? 2 : 0;
+      static const char* const names[] = {"train", "val", "test"};
+      const fs::path folder = staging / names[split];
+      fs::create_directories(folder, ec);
+      if (ec) fail("--out-dir: cannot create " + folder.string() + " (" + ec.message() + ")");
+      const Scene scene = make(seed + static_cast<uint64_t>(k));
+      write_scene_json(scene, (folder / (scene.name + ".json")).string());
+      ++in_split[split];
+    }
+    // rename(2) replaces an empty directory; a non-empty one was refused above.
+    fs::rename(staging, target, ec);
+    if (ec) fail("--out-dir: cannot rename " + staging.string() + " to " + target.string() + " (" +
+                 ec.message() + ")");
+  } catch (...) {
+    std::error_code ignored;
+    fs::remove_all(staging, ignored);
+    throw;
   }
   std::printf("wrote %s: %d train, %d val, %d test scenes of kind %s (seeds %llu-%llu)\n",
               dir.c_str(), in_split[0], in_split[1], in_split[2], kind.c_str(),

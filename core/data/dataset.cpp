@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <charconv>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <numeric>
@@ -431,7 +432,20 @@ std::vector<Scene> load_scene_set(const std::string& dir, Split split) {
   std::sort(files.begin(), files.end());
   std::vector<Scene> scenes;
   scenes.reserve(files.size());
-  for (const std::string& f : files) scenes.push_back(read_scene_json(f));
+  auto seconds = [](double v) {
+    char text[32];
+    std::snprintf(text, sizeof text, "%g", v);
+    return std::string(text);
+  };
+  for (const std::string& f : files) {
+    scenes.push_back(read_scene_json(f));
+    // One time base per set: windows count steps, so a set mixing frame rates would mix speeds.
+    if (scenes.back().dt != scenes.front().dt || scenes.back().frame_step != scenes.front().frame_step)
+      fail(f + ": dt " + seconds(scenes.back().dt) + " s, frame_step " +
+           std::to_string(scenes.back().frame_step) + ", but " + files.front() + " has dt " +
+           seconds(scenes.front().dt) + " s, frame_step " +
+           std::to_string(scenes.front().frame_step) + " (a scene set has one time base)");
+  }
   return scenes;
 }
 

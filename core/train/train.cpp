@@ -329,6 +329,28 @@ struct CandidateSet {
   size_t agents() const { return dc ? context.size() / dc : 0; }
 };
 
+// SHA-256 of what the encoder reads for agents [first, first + n) of `set`.
+std::string inputs_digest(const AgentSet& set, size_t first, size_t n) {
+  Sha256 h;
+  auto add = [&h](const Mat& m) {
+    const int64_t dims[2] = {static_cast<int64_t>(m.rows()), static_cast<int64_t>(m.cols())};
+    h.update(dims, sizeof dims);
+    h.update(m.data(), static_cast<size_t>(m.size()) * sizeof(*m.data()));
+  };
+  for (size_t a = first; a < first + n; ++a) {
+    const ModelInput& in = set.inputs[a];
+    add(in.x);
+    add(in.nbr_disp);
+    add(in.nbr_rel);
+    const uint64_t valid = in.nbr_valid.size();
+    h.update(&valid, sizeof valid);
+    h.update(in.nbr_valid.data(), in.nbr_valid.size());
+    add(in.lane_vec);
+    add(in.lane_rel);
+  }
+  return h.hex_digest();
+}
+
 // Draws (or reads back) the candidates of `set` in chunks under `dir`, so an interrupted run
 // keeps every chunk it finished.
 CandidateSet draw_candidates(const DiceModel& model, const AgentSet& set, const TrainOptions& o,
@@ -372,8 +394,11 @@ CandidateSet draw_candidates(const DiceModel& model, const AgentSet& set, const 
   for (size_t first = 0, ci = 0; first < A; first += chunk, ++ci) {
     const size_t n = std::min(chunk, A - first);
     const std::string path = dir + "/" + tag + "_" + std::to_string(ci) + ".safetensors";
-    const std::string key = json{{"stage1_sha256", stage1_hash}, {"samples", M}, {"steps", o.steps},
-                                 {"seed", o.seed}, {"first", first}, {"count", n}}
+    // The agents' inputs join the key: the same output path with another scene, scene set or
+    // --limit must not pair cached samples with another agent's truth.
+    const std::string key = json{{"stage1_sha256", stage1_hash}, {"inputs_sha256", inputs_digest(set, first, n)},
+                                 {"samples", M}, {"steps", o.steps}, {"seed", o.seed},
+                                 {"first", first}, {"count", n}}
                                 .dump();
     bool loaded = false;
     if (file_exists(path)) {
