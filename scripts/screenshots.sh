@@ -45,6 +45,13 @@ panel_trace="$WORK/trace_$PANEL_ROW.json"  # one of the rows
 "$DICE" render --trace "$panel_trace" --layout panel --step 6 --width 960 --height 720 \
   --out screenshots/video_frame.png
 
+# The map branch: the bundled road scene with the map model (its recorded selection), a vehicle
+# approaching a junction with turn lanes.
+"$DICE" predict --model assets/models/tiny-road.safetensors --scene assets/scenes/road.json \
+  --index 1300 --samples 100 --steps 10 --k 20 --seed 0 --json "$WORK/trace_road.json" > /dev/null
+"$DICE" render --trace "$WORK/trace_road.json" --layout panel --width 1200 --height 900 \
+  --out screenshots/road_panel.png
+
 # The viewer's scripted screenshots (the command in the README).
 if command -v xvfb-run > /dev/null; then
   xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view --index 40 \

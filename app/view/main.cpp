@@ -20,6 +20,7 @@
 #include "app/view/gl_context_glfw.h"
 #include "app/view/view.h"
 #include "core/base/common.h"
+#include "core/data/scene.h"
 
 namespace dice::view {
 namespace {
@@ -31,8 +32,9 @@ const char* kUsage = R"(dice-view: the interactive inspector of dice predictions
             [--window-size WxH] [--ui-scale X] [--probe FILE]
 
 With --state, the state's model, source, window and edits are reopened (unless --model, --scene
-or --data say otherwise). Without --model the bundled assets/models/eth.safetensors (paper size, ETH fold) is opened; without
-a source, the bundled assets/scenes/pedestrians.json.
+or --data say otherwise). Without --model the bundled assets/models/eth.safetensors (paper size, ETH fold) is opened, or
+for a scene with lanes the bundled map model assets/models/tiny-road.safetensors; without a
+source, the bundled assets/scenes/pedestrians.json.
 
 --save-state-on-exit writes the view state (with what is open) when the window closes and on
 Ctrl+S; --state reopens it. --probe writes, every frame that changes it, the screen rectangles
@@ -118,8 +120,21 @@ Args parse_args(int argc, char** argv, const std::string& assets) {
     fail("--scene and --data: give one source");
   a.view.source_given = !a.view.source.model_path.empty() || !a.view.source.scene_path.empty() ||
                         !a.view.source.data_dir.empty();
-  if (a.view.source.model_path.empty())
+  if (a.view.source.model_path.empty()) {
     a.view.source.model_path = assets + "/models/eth.safetensors";
+    // A scene with lanes opens with the bundled map model, trained on synthetic roads: the ETH
+    // model has no map branch and has never seen a vehicle.
+    const std::string road_model = assets + "/models/tiny-road.safetensors";
+    std::error_code ec;
+    if (!a.view.source.scene_path.empty() && std::filesystem::is_regular_file(road_model, ec)) {
+      try {
+        if (!read_scene_json(a.view.source.scene_path).lanes.empty())
+          a.view.source.model_path = road_model;
+      } catch (const std::exception&) {
+        // An unreadable scene is reported, by file and line, when the view opens it.
+      }
+    }
+  }
   if (a.view.source.scene_path.empty() && a.view.source.data_dir.empty())
     a.view.source.scene_path = assets + "/scenes/pedestrians.json";
   a.view.script = split_script(script);
