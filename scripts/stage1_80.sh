@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Stage 1 at the paper's 80 epochs for each fold (issue 10), one fold after another, resumable:
 # each run checkpoints into runs/F80/stage1.safetensors.ckpt every 2 minutes and continues from
-# it with --resume, and a fold whose log says "finished" is skipped. Run it again after an
-# interruption (or a session's end); it picks up where it stopped.
+# it with --resume. A finished fold's weights and log are copied to assets/models/stage1/
+# (F80.safetensors, F80.log.jsonl), where they outlive the runs/ folder of one machine; a fold
+# found there is skipped. Run it again after an interruption; it picks up where it stopped.
 #
 # The ETH fold trains with speed augmentation from the first step (--augment-speed 0.5:2, not
 # in the paper): the ETH test recording is faster than the four it trains on (docs/results.md).
@@ -20,17 +21,24 @@ threads="${THREADS:-2}"
 [ -d "$data" ] || { echo "stage1_80.sh: no ETH/UCY data at $data (set DATA)" >&2; exit 1; }
 folds=("$@")
 [ ${#folds[@]} -gt 0 ] || folds=(eth univ zara2 zara1 hotel)
+kept="$root/assets/models/stage1"
 for fold in "${folds[@]}"; do
-  dir="$root/runs/${fold}80"
-  mkdir -p "$dir"
-  if [ -f "$dir/stage1.safetensors" ] && grep -q '"event":"finished"' "$dir/stage1.safetensors.log.jsonl" 2>/dev/null; then
-    echo "stage1_80.sh: $fold done ($dir/stage1.safetensors)"
+  if [ -f "$kept/${fold}80.safetensors" ]; then
+    echo "stage1_80.sh: $fold done ($kept/${fold}80.safetensors)"
     continue
   fi
+  dir="$root/runs/${fold}80"
+  mkdir -p "$dir"
   extra=()
   [ "$fold" = eth ] && extra=(--augment-speed 0.5:2)
   echo "stage1_80.sh: $fold -> $dir/stage1.safetensors"
   (cd "$dir" && "$dice" train --data "$data" --fold "$fold" --stage denoiser --config paper \
     --epochs 80 --seed 1 --threads "$threads" --checkpoint-every 120 --val-limit 1000 \
     "${extra[@]}" --resume --out stage1.safetensors)
+  grep -q '"event":"finished"' "$dir/stage1.safetensors.log.jsonl"
+  mkdir -p "$kept"
+  cp "$dir/stage1.safetensors" "$kept/${fold}80.safetensors.tmp"
+  cp "$dir/stage1.safetensors.log.jsonl" "$kept/${fold}80.log.jsonl"
+  mv "$kept/${fold}80.safetensors.tmp" "$kept/${fold}80.safetensors"
+  echo "stage1_80.sh: $fold finished, kept as $kept/${fold}80.safetensors"
 done

@@ -78,6 +78,13 @@ grep -q '"scene": ".*pedestrians.json"' "$out/after_failed_open.json" ||
   { echo "FAIL: a failed Open changed the recorded source"; exit 1; }
 grep -q '"edited_scene"' "$out/after_failed_open.json" ||
   { echo "FAIL: a failed Open dropped the edits"; exit 1; }
+# Without --model a scene with lanes opens with the bundled map model, a scene without with ETH's.
+xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --scene "$src/assets/scenes/road.json" \
+  --window-size 800x600 --script "save-state $out/road_default.json; quit"
+status=$?
+[ $status -eq 0 ] || { echo "FAIL: dice-view on the road scene exited with $status"; exit 1; }
+grep -q '"model": ".*tiny-road.safetensors"' "$out/road_default.json" ||
+  { echo "FAIL: the road scene did not open with assets/models/tiny-road.safetensors"; exit 1; }
 # A broken scene must open as a message in the window, not crash.
 printf '{"version": 1, "agents": [' > "$out/broken.json"
 xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \
