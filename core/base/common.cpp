@@ -336,6 +336,7 @@ void Sha256::block(const unsigned char* p) {
 }
 
 void Sha256::update(const void* data, size_t bytes) {
+  if (bytes == 0) return;  // an empty buffer may be a null pointer, which memcpy must not get
   const auto* p = static_cast<const unsigned char*>(data);
   total_bytes_ += bytes;
   if (buffered_ > 0) {
