@@ -3,7 +3,9 @@
 # each run checkpoints into runs/F80/stage1.safetensors.ckpt every 2 minutes and continues from
 # it with --resume. A finished fold's weights and log are copied to assets/models/stage1/
 # (F80.safetensors, F80.log.jsonl), where they outlive the runs/ folder of one machine; a fold
-# found there is skipped. Run it again after an interruption; it picks up where it stopped.
+# found there is skipped. Run it again after an interruption; it picks up where it stopped. To
+# carry an unfinished run to another machine, copy its checkpoint and log to
+# assets/models/stage1/F80.ckpt and F80.log.jsonl and commit them: the next run resumes from it.
 #
 # The ETH fold trains with speed augmentation from the first step (--augment-speed 0.5:2, not
 # in the paper): the ETH test recording is faster than the four it trains on (docs/results.md).
@@ -29,6 +31,13 @@ for fold in "${folds[@]}"; do
   fi
   dir="$root/runs/${fold}80"
   mkdir -p "$dir"
+  # A run that a session's end cut off is kept as its checkpoint and log in assets/models/stage1/
+  # (F80.ckpt, F80.log.jsonl); a fresh machine resumes from there.
+  if [ ! -f "$dir/stage1.safetensors.ckpt" ] && [ -f "$kept/${fold}80.ckpt" ]; then
+    cp "$kept/${fold}80.ckpt" "$dir/stage1.safetensors.ckpt"
+    cp "$kept/${fold}80.log.jsonl" "$dir/stage1.safetensors.log.jsonl"
+    echo "stage1_80.sh: $fold resumes from $kept/${fold}80.ckpt"
+  fi
   extra=()
   [ "$fold" = eth ] && extra=(--augment-speed 0.5:2)
   echo "stage1_80.sh: $fold -> $dir/stage1.safetensors"
@@ -40,5 +49,6 @@ for fold in "${folds[@]}"; do
   cp "$dir/stage1.safetensors" "$kept/${fold}80.safetensors.tmp"
   cp "$dir/stage1.safetensors.log.jsonl" "$kept/${fold}80.log.jsonl"
   mv "$kept/${fold}80.safetensors.tmp" "$kept/${fold}80.safetensors"
+  rm -f "$kept/${fold}80.ckpt"
   echo "stage1_80.sh: $fold finished, kept as $kept/${fold}80.safetensors"
 done
