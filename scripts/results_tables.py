@@ -205,7 +205,7 @@ def eth_transfer(out="docs/data/eth_transfer", logs="assets/models/logs"):
     val_loss = {"base": None, "ctl": None, "aug": None, "e80": None}
     for name, path in (("base", f"{logs}/eth.stage1.log.jsonl"), ("ctl", "runs/eth-ctl/stage1.safetensors.log.jsonl"),
                        ("aug", f"{logs}/eth.stage1-augment.log.jsonl"),
-                       ("e80", "runs/eth80/stage1.safetensors.log.jsonl")):
+                       ("e80", "assets/models/stage1/eth80.log.jsonl")):
         if os.path.exists(path):
             ep = [json.loads(line) for line in open(path)]
             ep = [e for e in ep if e.get("event") == "epoch"]
