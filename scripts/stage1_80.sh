@@ -34,17 +34,22 @@ for fold in "${folds[@]}"; do
   # A run that a session's end cut off is kept as its checkpoint and log in assets/models/stage1/
   # (F80.ckpt, F80.log.jsonl); a fresh machine resumes from there.
   if [ ! -f "$dir/stage1.safetensors.ckpt" ] && [ -f "$kept/${fold}80.ckpt" ]; then
+    [ -f "$kept/${fold}80.log.jsonl" ] ||
+      { echo "stage1_80.sh: $kept/${fold}80.ckpt has no ${fold}80.log.jsonl beside it" >&2; exit 1; }
     cp "$kept/${fold}80.ckpt" "$dir/stage1.safetensors.ckpt"
     cp "$kept/${fold}80.log.jsonl" "$dir/stage1.safetensors.log.jsonl"
     echo "stage1_80.sh: $fold resumes from $kept/${fold}80.ckpt"
   fi
-  extra=()
-  [ "$fold" = eth ] && extra=(--augment-speed 0.5:2)
-  echo "stage1_80.sh: $fold -> $dir/stage1.safetensors"
-  (cd "$dir" && "$dice" train --data "$data" --fold "$fold" --stage denoiser --config paper \
-    --epochs 80 --seed 1 --threads "$threads" --checkpoint-every 120 --val-limit 1000 \
-    "${extra[@]}" --resume --out stage1.safetensors)
-  grep -q '"event":"finished"' "$dir/stage1.safetensors.log.jsonl"
+  finished() { [ -f "$dir/stage1.safetensors" ] && grep -q '"event":"finished"' "$dir/stage1.safetensors.log.jsonl" 2>/dev/null; }
+  if ! finished; then
+    extra=()
+    [ "$fold" = eth ] && extra=(--augment-speed 0.5:2)
+    echo "stage1_80.sh: $fold -> $dir/stage1.safetensors"
+    (cd "$dir" && "$dice" train --data "$data" --fold "$fold" --stage denoiser --config paper \
+      --epochs 80 --seed 1 --threads "$threads" --checkpoint-every 120 --val-limit 1000 \
+      "${extra[@]}" --resume --out stage1.safetensors)
+    finished || { echo "stage1_80.sh: $fold stopped before its 80th epoch (run again to resume)" >&2; exit 1; }
+  fi
   mkdir -p "$kept"
   cp "$dir/stage1.safetensors" "$kept/${fold}80.safetensors.tmp"
   cp "$dir/stage1.safetensors.log.jsonl" "$kept/${fold}80.log.jsonl"

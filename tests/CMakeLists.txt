@@ -7,7 +7,9 @@ target_compile_definitions(dice_tests PRIVATE
   DICE_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/../shared/data/eth_ucy"
   DICE_CLI_PATH="$<TARGET_FILE:dice>")
 add_dependencies(dice_tests dice)
-catch_discover_tests(dice_tests)
+# -w NoTests: a test that runs no test case fails. catch_discover_tests splits a name at ';' (a
+# CMake list), and the halves, matching no test case, used to pass without running anything.
+catch_discover_tests(dice_tests EXTRA_ARGS -w NoTests)
 
 # The renderer's tests: their own binary, so they build and run on draw lists and images alone.
 file(GLOB DICE_RENDER_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/render_test_*.cpp)
@@ -19,7 +21,7 @@ target_link_libraries(dice_render_tests PRIVATE dice_render opencv_core opencv_i
 target_compile_definitions(dice_render_tests PRIVATE
   DICE_GOLDEN_DIR="${PROJECT_SOURCE_DIR}/tests/golden"
   DICE_SCREENSHOT_DIR="${PROJECT_SOURCE_DIR}/screenshots")
-catch_discover_tests(dice_render_tests)
+catch_discover_tests(dice_render_tests EXTRA_ARGS -w NoTests)
 
 # dice-view under Xvfb: scripted steps, panels and screenshots (skipped without xvfb-run).
 add_executable(dice_png_check ${CMAKE_CURRENT_SOURCE_DIR}/png_check.cpp)

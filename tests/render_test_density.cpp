@@ -47,7 +47,7 @@ TEST_CASE("the 50 % and 90 % density contours of a Gaussian cloud have the theor
   }
 }
 
-TEST_CASE("two separated modes give two contours; degenerate input gives none") {
+TEST_CASE("two separated modes give two contours, degenerate input gives none") {
   auto points = normal_cloud(500, 0.3, {0, 0}, 1);
   const auto other = normal_cloud(500, 0.3, {6, 0}, 2);
   points.insert(points.end(), other.begin(), other.end());

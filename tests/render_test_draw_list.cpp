@@ -62,7 +62,7 @@ TEST_CASE("a right-angle miter join sits on the diagonal at √2 half-widths", "
   CHECK(strip[5].y == Approx(10));
 }
 
-TEST_CASE("bevel joins add two vertices; sharp turns fall back to bevels", "[render]") {
+TEST_CASE("bevel joins add two vertices, sharp turns fall back to bevels", "[render]") {
   const std::vector<Point> bevel = stroke_strip({{0, 0}, {10, 0}, {10, 10}}, 2, Join::bevel, false);
   REQUIRE(bevel.size() == 8);
   // Outer side: the ends of both segments' offsets, inner side: the miter point twice.
@@ -98,7 +98,7 @@ TEST_CASE("dashes split the arc length by the pattern", "[render]") {
   CHECK(dash_polyline({{0, 0}, {5, 0}}, {}, false).size() == 1);
 }
 
-TEST_CASE("round caps close the ends; a stroke covers its own length", "[render]") {
+TEST_CASE("round caps close the ends, a stroke covers its own length", "[render]") {
   std::vector<Point> butt, round;
   tessellate_stroke({{0, 0}, {10, 0}}, 4, Join::miter, Cap::butt, {}, false, butt);
   tessellate_stroke({{0, 0}, {10, 0}}, 4, Join::miter, Cap::round, {}, false, round);

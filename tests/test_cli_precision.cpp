@@ -16,7 +16,7 @@ const std::string kPredict =
     "predict --model " + kTiny + " --scene " + kScene + " --samples 12 --k 4";
 }  // namespace
 
-TEST_CASE("a trace records bf16 and reads it back; fp32 traces keep their old bytes", "[trace]") {
+TEST_CASE("a trace records bf16 and reads it back, fp32 traces keep their old bytes", "[trace]") {
   dice::Prediction p = hand_made_prediction();
   const std::string fp32 = dice::prediction_to_trace_json(p);
   CHECK(fp32.find("precision") == std::string::npos);

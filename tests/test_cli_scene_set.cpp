@@ -70,13 +70,26 @@ TEST_CASE("dice synth --out-dir writes a scene set split 3:1:1 and never into a 
   REQUIRE_THROWS_WITH(dice::load_scene_set(dir, dice::Split::val),
                       Catch::Contains("road-odd.json") && Catch::Contains("one time base"));
   fs::remove(dir + "/val/road-odd.json");
+  // Against the train split's time base too: a whole split at another dt is refused.
+  for (const auto& entry : fs::directory_iterator(dir + "/val")) {
+    dice::Scene scene = dice::read_scene_json(entry.path().string());
+    scene.dt = 0.25;
+    dice::write_scene_json(scene, entry.path().string());
+  }
+  REQUIRE_THROWS_WITH(dice::load_scene_set(dir, dice::Split::val),
+                      Catch::Contains("/train/") && Catch::Contains("one time base"));
+  // A trailing slash names the same directory (the staging folder is beside it, not inside).
+  const std::string slash = dir + "-slash/";
+  REQUIRE(run_dice("synth --kind road --count 5 --seed 3 --steps 40 --out-dir " + slash).status == 0);
+  REQUIRE(fs::exists(slash + "train/road-3.json"));
+  require_one_line_error(run_dice("synth --kind road --count 5 --out-dir ."), {"--out-dir"});
 
   fs::remove_all(dir + "/test");
   REQUIRE_THROWS_WITH(dice::load_scene_set(dir, dice::Split::test),
                       Catch::Contains("no test folder"));
 }
 
-TEST_CASE("a map model trains on a scene set; dice eval --no-lanes removes exactly the lanes") {
+TEST_CASE("a map model trains on a scene set, dice eval --no-lanes removes exactly the lanes") {
   const std::string base = fresh_dir("cli_scene_set", "train");
   const std::string set = base + "/roads";
   REQUIRE(run_dice("synth --kind road --count 5 --seed 1 --steps 40 --vehicles 8 --out-dir " + set)

@@ -53,7 +53,7 @@ json eval_json(const std::string& model, const std::string& extra, const std::st
 
 }  // namespace
 
-TEST_CASE("dice model set-selection records the settings; info shows them; the tensors stay") {
+TEST_CASE("dice model set-selection records the settings, info shows them, the tensors stay") {
   const std::string dir = fresh_dir("set");
   const std::string model = recorded_model(dir);
   const CliResult info = run_dice("model info --model " + model);

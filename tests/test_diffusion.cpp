@@ -495,7 +495,7 @@ TEST_CASE("sampling is deterministic and sample j does not depend on M") {
   }
 }
 
-TEST_CASE("stochastic samplers differ from the deterministic one; invalid configs throw") {
+TEST_CASE("stochastic samplers differ from the deterministic one, invalid configs throw") {
   const Schedule s = mid_schedule();
   SamplerConfig c;
   c.M = 2;

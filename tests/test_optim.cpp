@@ -60,7 +60,7 @@ TEST_CASE("a weight decay of lr·wd ≈ 5e-8 per step follows the exact AdamW, n
   }
 }
 
-TEST_CASE("clipping bounds the global norm; state round-trips") {
+TEST_CASE("clipping bounds the global norm, state round-trips") {
   std::vector<float> w = {0.f, 0.f}, g = {3.f, 4.f};
   AdamWConfig c;
   c.clip_norm = 1.0;

@@ -71,7 +71,7 @@ TEST_CASE("NMS walks by score and suppresses within omega") {
   }
 }
 
-TEST_CASE("NMS: exactly omega apart suppresses; the first kept in kept order is recorded") {
+TEST_CASE("NMS: exactly omega apart suppresses, the first kept in kept order is recorded") {
   // 0 at x=0 kept, 1 at x=4 kept (> ω = 3), 2 at x=2 is within ω of both: recorded is 0,
   // the first kept, even though 1 is equally near.
   const std::vector<float> traj = straight_lines({{0, 0}, {4, 0}, {2, 0}, {3, 0}});
@@ -103,7 +103,7 @@ TEST_CASE("NMS fills by score among the suppressed when too few pass") {
   REQUIRE(strict.kept == std::vector<int>{1});
 }
 
-TEST_CASE("NMS: ties in score go to the lower index; omega = 0 keeps the top K by score") {
+TEST_CASE("NMS: ties in score go to the lower index, omega = 0 keeps the top K by score") {
   const std::vector<float> traj = straight_lines({{0, 0}, {1, 0}, {2, 0}, {3, 0}});
   const std::vector<float> scores = {1, 2, 2, 2};
   const Selection sel = select_nms(traj.data(), 4, 2, scores.data(), 3, 0.0);

@@ -150,7 +150,7 @@ TEST_CASE("stage 1 with --init goes on from the weights, keeping their config", 
         a.weights().tensors.at("denoiser.concat1._layer.weight").data);
 }
 
-TEST_CASE("stage 1 lowers the validation loss; stage 2 trains the scorer on it", "[train]") {
+TEST_CASE("stage 1 lowers the validation loss, stage 2 trains the scorer on it", "[train]") {
   TrainOptions o = small_run("train_loss.safetensors");
   o.epochs = 6;
   const TrainReport r = train(o);

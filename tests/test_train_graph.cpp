@@ -199,7 +199,7 @@ ModelConfig small_config(bool map) {
 
 }  // namespace
 
-TEST_CASE("ParamSet round-trips through a model file; refs carry the decay flags", "[grad]") {
+TEST_CASE("ParamSet round-trips through a model file, refs carry the decay flags", "[grad]") {
   const ModelConfig c = ModelConfig::tiny();
   const DiceModel model = perturbed_model(c, 3);
   ParamSet p = ParamSet::from_model(model);

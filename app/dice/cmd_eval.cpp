@@ -505,10 +505,10 @@ int cmd_eval(const Tokens& tokens) {
     // the next load of that split.
     if (args.has("json")) {
       namespace fs = std::filesystem;
-      std::error_code ec;
-      const std::string set_root = fs::weakly_canonical(dir, ec).string() + "/";
-      const std::string out = fs::weakly_canonical(args.str("json", ""), ec).string();
-      if (!ec && out.compare(0, set_root.size(), set_root) == 0)
+      std::error_code set_ec, out_ec;
+      const std::string set_root = fs::weakly_canonical(dir, set_ec).string() + "/";
+      const std::string out = fs::weakly_canonical(args.str("json", ""), out_ec).string();
+      if (!set_ec && !out_ec && out.compare(0, set_root.size(), set_root) == 0)
         fail("--json: " + args.str("json", "") + " is inside the scene set " + dir +
              " (its folders are read as scenes); write the result elsewhere");
     }

@@ -78,7 +78,10 @@ int cmd_synth(const Tokens& tokens) {
          "whole, so nothing already there is mixed in or overwritten)");
   // The set is written into a sibling folder and renamed into place at the end, so an
   // interrupted run leaves no partial set that `--scenes` would read as a smaller one.
-  const fs::path target = fs::path(dir).lexically_normal();
+  fs::path target = fs::path(dir).lexically_normal();
+  if (target.filename().empty()) target = target.parent_path();  // "runs/roads/"
+  if (target.empty() || target.filename() == "." || target.filename() == "..")
+    fail("--out-dir: '" + dir + "' does not name a new directory");
   const fs::path staging = target.parent_path() /
                            (target.filename().string() + ".tmp-" + std::to_string(::getpid()));
   fs::remove_all(staging, ec);

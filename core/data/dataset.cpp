@@ -7,6 +7,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <numeric>
+#include <optional>
 #include <string_view>
 #include <unordered_map>
 
@@ -423,28 +424,45 @@ std::vector<Scene> load_scene_set(const std::string& dir, Split split) {
   if (!fs::is_directory(folder, ec))
     fail(folder.string() + ": scene set has no " + split_name(split) +
          " folder (expected DIR/train, DIR/val and DIR/test holding scene JSON files)");
-  std::vector<std::string> files;
-  for (const auto& entry : fs::directory_iterator(folder, ec))
-    if (entry.is_regular_file() && entry.path().extension() == ".json")
-      files.push_back(entry.path().string());
-  if (ec) fail(folder.string() + ": cannot list the folder (" + ec.message() + ")");
+  auto scene_files = [](const fs::path& in) {
+    std::error_code list_ec;
+    std::vector<std::string> found;
+    for (const auto& entry : fs::directory_iterator(in, list_ec))
+      if (entry.is_regular_file() && entry.path().extension() == ".json")
+        found.push_back(entry.path().string());
+    if (list_ec) fail(in.string() + ": cannot list the folder (" + list_ec.message() + ")");
+    std::sort(found.begin(), found.end());
+    return found;
+  };
+  const std::vector<std::string> files = scene_files(folder);
   if (files.empty()) fail(folder.string() + ": no scene files (*.json) in this split");
-  std::sort(files.begin(), files.end());
-  std::vector<Scene> scenes;
-  scenes.reserve(files.size());
   auto seconds = [](double v) {
     char text[32];
     std::snprintf(text, sizeof text, "%g", v);
     return std::string(text);
   };
+  // One time base per set, the train split's (the model's dt comes from it): windows count
+  // steps, so a set mixing frame rates would mix speeds.
+  std::string reference_file = files.front();
+  std::optional<Scene> reference;
+  const fs::path train_folder = fs::path(dir) / split_name(Split::train);
+  if (split != Split::train && fs::is_directory(train_folder, ec)) {
+    const std::vector<std::string> train_files = scene_files(train_folder);
+    if (!train_files.empty()) {
+      reference_file = train_files.front();
+      reference = read_scene_json(reference_file);
+    }
+  }
+  std::vector<Scene> scenes;
+  scenes.reserve(files.size());
   for (const std::string& f : files) {
     scenes.push_back(read_scene_json(f));
-    // One time base per set: windows count steps, so a set mixing frame rates would mix speeds.
-    if (scenes.back().dt != scenes.front().dt || scenes.back().frame_step != scenes.front().frame_step)
+    if (!reference) reference = scenes.front();
+    if (scenes.back().dt != reference->dt || scenes.back().frame_step != reference->frame_step)
       fail(f + ": dt " + seconds(scenes.back().dt) + " s, frame_step " +
-           std::to_string(scenes.back().frame_step) + ", but " + files.front() + " has dt " +
-           seconds(scenes.front().dt) + " s, frame_step " +
-           std::to_string(scenes.front().frame_step) + " (a scene set has one time base)");
+           std::to_string(scenes.back().frame_step) + ", but " + reference_file + " has dt " +
+           seconds(reference->dt) + " s, frame_step " + std::to_string(reference->frame_step) +
+           " (a scene set has one time base)");
   }
   return scenes;
 }
