@@ -53,6 +53,23 @@ TrainOptions small_run(const std::string& out) {
   return o;
 }
 
+void require_same_tensors(const std::string& a, const std::string& b);
+
+// Stage 2 run `run` twice: at `given_out` with the candidate cache of the earlier run
+// `cache_owner` copied in, and at `fresh_out` from nothing. The cache must not be reused, so both
+// end with the same weights.
+void require_cache_not_reused(const std::string& cache_owner, TrainOptions run,
+                              const std::string& given_out, const std::string& fresh_out) {
+  run.out = given_out;
+  remove_run_outputs(run.out);
+  std::filesystem::copy(cache_owner + ".samples", run.out + ".samples");
+  REQUIRE(train(run).finished);
+  run.out = fresh_out;
+  remove_run_outputs(run.out);
+  REQUIRE(train(run).finished);
+  require_same_tensors(given_out, fresh_out);
+}
+
 void require_same_tensors(const std::string& a, const std::string& b) {
   const TensorFile fa = read_safetensors(a), fb = read_safetensors(b);
   REQUIRE(fa.tensors.size() == fb.tensors.size());
@@ -259,16 +276,8 @@ TEST_CASE("stage 2 trains the residual scorer with the rank loss on val-split ca
   TrainOptions longer = o;
   longer.epochs = 2;
   REQUIRE(train(longer).finished);
-  TrainOptions stale = s;
-  stale.out = "train_residual_stale.safetensors";
-  remove_run_outputs(stale.out);
-  std::filesystem::copy("train_residual.safetensors.samples", stale.out + ".samples");
-  REQUIRE(train(stale).finished);
-  TrainOptions fresh = s;
-  fresh.out = "train_residual_fresh.safetensors";
-  remove_run_outputs(fresh.out);
-  REQUIRE(train(fresh).finished);
-  require_same_tensors("train_residual_stale.safetensors", "train_residual_fresh.safetensors");
+  require_cache_not_reused("train_residual.safetensors", s, "train_residual_stale.safetensors",
+                           "train_residual_fresh.safetensors");
 }
 
 TEST_CASE("stage 2: cached candidates are not reused for other agents at the same output path",
@@ -291,15 +300,7 @@ TEST_CASE("stage 2: cached candidates are not reused for other agents at the sam
   po.groups = 10;
   po.steps = 120;
   write_scene_json(make_pedestrian_scene(po), "train_test_scene_other.json");
-  TrainOptions reused = a;
-  reused.scene = "train_test_scene_other.json";
-  reused.out = "train_cache_b.safetensors";
-  remove_run_outputs(reused.out);
-  std::filesystem::copy("train_cache_a.safetensors.samples", reused.out + ".samples");
-  REQUIRE(train(reused).finished);
-  TrainOptions fresh = reused;
-  fresh.out = "train_cache_fresh.safetensors";
-  remove_run_outputs(fresh.out);
-  REQUIRE(train(fresh).finished);
-  require_same_tensors("train_cache_b.safetensors", "train_cache_fresh.safetensors");
+  TrainOptions other = a;
+  other.scene = "train_test_scene_other.json";
+  require_cache_not_reused(a.out, other, "train_cache_b.safetensors", "train_cache_fresh.safetensors");
 }
