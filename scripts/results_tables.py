@@ -168,6 +168,11 @@ def cards(logs="assets/models/logs"):
         cells = [f]
         for stage in (1, 2):
             path = f"{logs}/{f}.stage{stage}.log.jsonl"
+            # A fold retrained at 80 epochs keeps its stage-1 log beside its weights
+            # (scripts/stage1_80.sh); its older log is renamed F.stage1-e40.log.jsonl.
+            kept80 = f"assets/models/stage1/{f}80.log.jsonl"
+            if stage == 1 and not os.path.exists(path) and os.path.exists(kept80):
+                path = kept80
             if not os.path.exists(path):
                 cells += ["–"] * (5 if stage == 1 else 6)
                 continue
@@ -203,7 +208,7 @@ def eth_transfer(out="docs/data/eth_transfer", logs="assets/models/logs"):
           "test: random · clustering r 0.3 · oracle of 100 |")
     print("|---|---|---|---|")
     val_loss = {"base": None, "ctl": None, "aug": None, "e80": None}
-    for name, path in (("base", f"{logs}/eth.stage1.log.jsonl"), ("ctl", "runs/eth-ctl/stage1.safetensors.log.jsonl"),
+    for name, path in (("base", f"{logs}/eth.stage1-e40.log.jsonl"), ("ctl", "runs/eth-ctl/stage1.safetensors.log.jsonl"),
                        ("aug", f"{logs}/eth.stage1-augment.log.jsonl"),
                        ("e80", "assets/models/stage1/eth80.log.jsonl")):
         if os.path.exists(path):
