@@ -3,7 +3,12 @@
 wrote (docs/data/results, docs/data/fig3). Prints to stdout; nothing here computes a model quantity.
 
 usage: python3 scripts/results_tables.py [--fig3 FOLD | --cards | --eth-transfer | --ablation]
+       python3 scripts/results_tables.py --write   (rewrites the generated blocks in place: the
+       80-epoch tables of docs/results.md, the fold tables of assets/models/README.md and
+       docs/training.md)
 """
+import contextlib
+import io
 import json
 import os
 import sys
@@ -252,8 +257,35 @@ def ablation(out="docs/data/ablation"):
               f"{pair(k1['min_ade'], k1['min_fde'])} | " + " | ".join(cells) + " |")
 
 
+def printed(fn):
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        fn()
+    return buf.getvalue()
+
+
+def write_blocks():
+    """Each block sits between <!-- NAME --> and <!-- /NAME --> lines; the file is replaced by a
+    rename so an error leaves it as it was."""
+    blocks = (("docs/results.md", "TABLES80", results), ("assets/models/README.md", "CARDTABLE", cards),
+              ("docs/training.md", "FOLDTABLE", cards))
+    for path, name, fn in blocks:
+        text = open(path).read()
+        begin, end = f"<!-- {name} -->\n", f"<!-- /{name} -->"
+        if begin not in text or end not in text:
+            sys.exit(f"results_tables: {path} has no {begin.strip()} … {end} block")
+        a = text.index(begin) + len(begin)
+        b = text.index(end)
+        with open(path + ".tmp", "w") as f:
+            f.write(text[:a] + printed(fn) + text[b:])
+        os.replace(path + ".tmp", path)
+        print(f"results_tables: rewrote {name} in {path}")
+
+
 if __name__ == "__main__":
-    if len(sys.argv) > 1 and sys.argv[1] == "--cards":
+    if len(sys.argv) > 1 and sys.argv[1] == "--write":
+        write_blocks()
+    elif len(sys.argv) > 1 and sys.argv[1] == "--cards":
         cards()
     elif len(sys.argv) > 1 and sys.argv[1] == "--eth-transfer":
         eth_transfer()
