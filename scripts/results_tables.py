@@ -46,6 +46,7 @@ def pair(a, f):
 def results(out="docs/data/results", logs="assets/models/logs"):
     have = [f for f in FOLDS if os.path.exists(f"{out}/{f}_test.json")]
     t1, t3, cv, val = [], [], [], []
+    targets = {"rho": [], "gain": [], "clus": []}  # issue 10's per-fold targets
     sums = [0.0, 0.0]
     val_header = None
     for f in have:
@@ -70,6 +71,12 @@ def results(out="docs/data/results", logs="assets/models/logs"):
                   f"{gain:+.1f} % | "
                   f"{pr[0]:.2f}/{pr[1]:.2f} · {pc[0]:.2f}/{pc[1]:.2f} · {pn[0]:.2f}/{pn[1]:.2f} | "
                   f"{num(r['mean_rank_corr'])} | {num(cen.get('mean_rank_corr'))} |")
+        rho, crho = r["mean_rank_corr"], cen.get("mean_rank_corr")
+        met = rho is not None and crho is not None and rho > crho
+        targets["rho"].append((f"{num(rho)} {'>' if met else '≤'} {num(crho)}", met))
+        targets["gain"].append((f"{gain:.1f} %", gain >= 10))
+        met = a["min_fde"] <= b["min_fde"]
+        targets["clus"].append((f"{a['min_fde']:.3f} {'≤' if met else '>'} {b['min_fde']:.3f}", met))
         k1 = [k for k in nms["at_k"] if k["K"] == 1]
         v = r.get("constant_velocity")
         if v:
@@ -100,6 +107,15 @@ def results(out="docs/data/results", logs="assets/models/logs"):
         print("| fold | constant velocity (one) | CV as a fixed set of 20 (min) | most central sample (top-1) | scorer top-1 (K = 1) |")
         print("|---|---|---|---|---|")
         print("\n".join(cv))
+    if have:
+        print("\nIssue 10's targets, fold by fold (test)\n")
+        print("| target | " + " | ".join(have) + " | met |")
+        print("|---|" + "---|" * (len(have) + 1))
+        for key, label in (("rho", "scorer ρ above centrality's"),
+                           ("gain", "scoring + NMS minFDE20 ≥ 10 % below random-K"),
+                           ("clus", "scoring + NMS no worse than clustering (minFDE20)")):
+            cells = [f"**{t}**" if m else t for t, m in targets[key]]
+            print(f"| {label} | " + " | ".join(cells) + f" | {sum(m for _, m in targets[key])} of {len(have)} |")
     mid = f"{out}/eth_test_x0.6.json"
     if os.path.exists(mid) and os.path.exists(f"{out}/eth_test.json"):
         print("\nETH test in two conventions (minADE20 / minFDE20)\n")
