@@ -190,7 +190,7 @@ def cards(logs="assets/models/logs"):
         for stage in (1, 2):
             path = f"{logs}/{f}.stage{stage}.log.jsonl"
             # A fold retrained at 80 epochs keeps its stage-1 log beside its weights
-            # (scripts/stage1_80.sh); its older log is renamed F.stage1-e40.log.jsonl.
+            # (scripts/stage1_80.sh); its older log is renamed F.stage1-eN.log.jsonl.
             kept80 = f"assets/models/stage1/{f}80.log.jsonl"
             if stage == 1 and not os.path.exists(path) and os.path.exists(kept80):
                 path = kept80
@@ -285,6 +285,7 @@ def write_blocks():
     rename so an error leaves it as it was."""
     blocks = (("docs/results.md", "TABLES80", results), ("assets/models/README.md", "CARDTABLE", cards),
               ("docs/training.md", "FOLDTABLE", cards))
+    tables = {fn: printed(fn) for fn in {fn for _, _, fn in blocks}}  # the cards serve two files
     for path, name, fn in blocks:
         text = open(path).read()
         begin, end = f"<!-- {name} -->\n", f"<!-- /{name} -->"
@@ -293,7 +294,7 @@ def write_blocks():
         a = text.index(begin) + len(begin)
         b = text.index(end)
         with open(path + ".tmp", "w") as f:
-            f.write(text[:a] + printed(fn) + text[b:])
+            f.write(text[:a] + tables[fn] + text[b:])
         os.replace(path + ".tmp", path)
         print(f"results_tables: rewrote {name} in {path}")
 
