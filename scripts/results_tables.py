@@ -3,9 +3,10 @@
 wrote (docs/data/results, docs/data/fig3). Prints to stdout; nothing here computes a model quantity.
 
 usage: python3 scripts/results_tables.py [--fig3 FOLD | --cards | --eth-transfer | --ablation]
-       python3 scripts/results_tables.py --write   (rewrites the generated blocks in place: the
-       80-epoch tables of docs/results.md, the fold tables of assets/models/README.md and
-       docs/training.md)
+       python3 scripts/results_tables.py --write [BLOCK ...]   (rewrites the generated blocks in place: the
+       80-epoch tables, the scorer ablation and Fig. 3 of docs/results.md,
+       the fold tables of assets/models/README.md and docs/training.md; with names, only
+       those: TABLES80, ABLATION, FIG3, CARDTABLE, FOLDTABLE)
 """
 import contextlib
 import io
@@ -259,10 +260,12 @@ def ablation(out="docs/data/ablation"):
     """zara1 scorers on the same samples (every 4th test window)."""
     print("| scorer | test ρ | centrality ρ | top-1 (K = 1) ADE / FDE | NMS ω 0.5 | NMS ω 1 | clustering r 0.3 | random |")
     print("|---|---|---|---|---|---|---|---|")
-    labels = {"paper": "paper (eq. 9), training-split candidates, CE (bundled before)",
-              "ce": "residual, val-split candidates, CE", "rank": "residual, val-split candidates, rank (bundled)",
-              "train": "residual, training-split candidates (as many agents), rank"}
-    for name in ("paper", "ce", "rank", "train"):
+    labels = {"paper": "paper (eq. 9), CE, training-split candidates (the paper's recipe)",
+              "paper-val": "paper (eq. 9), CE, val-split candidates",
+              "ce": "residual, CE, val-split candidates",
+              "rank": "residual, rank, val-split candidates (bundled)",
+              "train": "residual, rank, training-split candidates (as many agents)"}
+    for name in labels:
         path = f"{out}/zara1_{name}.json"
         if not os.path.exists(path):
             continue
@@ -280,11 +283,19 @@ def printed(fn):
     return buf.getvalue()
 
 
-def write_blocks():
+def write_blocks(only=()):
     """Each block sits between <!-- NAME --> and <!-- /NAME --> lines; the file is replaced by a
-    rename so an error leaves it as it was."""
-    blocks = (("docs/results.md", "TABLES80", results), ("assets/models/README.md", "CARDTABLE", cards),
-              ("docs/training.md", "FOLDTABLE", cards))
+    rename so an error leaves it as it was. With names, only those blocks (for example while a
+    Fig. 3 run has not written its JSON yet)."""
+    def fig3_eth():
+        fig3("eth")
+    blocks = (("docs/results.md", "TABLES80", results), ("docs/results.md", "ABLATION", ablation),
+              ("docs/results.md", "FIG3", fig3_eth),
+              ("assets/models/README.md", "CARDTABLE", cards), ("docs/training.md", "FOLDTABLE", cards))
+    unknown = set(only) - {name for _, name, _ in blocks}
+    if unknown:
+        sys.exit(f"results_tables: no block named {', '.join(sorted(unknown))}")
+    blocks = [b for b in blocks if not only or b[1] in only]
     tables = {fn: printed(fn) for fn in {fn for _, _, fn in blocks}}  # the cards serve two files
     for path, name, fn in blocks:
         text = open(path).read()
@@ -301,7 +312,7 @@ def write_blocks():
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--write":
-        write_blocks()
+        write_blocks(sys.argv[2:])
     elif len(sys.argv) > 1 and sys.argv[1] == "--cards":
         cards()
     elif len(sys.argv) > 1 and sys.argv[1] == "--eth-transfer":
