@@ -18,8 +18,9 @@ DICE="$(realpath -m build/app/dice)"
 [ -x "$DICE" ] || { echo "ablation: build first (scripts/setup.sh, then cmake --build build)"; exit 1; }
 STAGE1=assets/models/stage1/zara180.safetensors
 [ -f "$STAGE1" ] || { echo "ablation: $STAGE1 is missing (scripts/stage1_80.sh zara1 trains it)"; exit 1; }
-# As many training-split agents as the val split's fitted part has (assets/models/logs/zara1.stage2.log.jsonl: train_agents).
-LIMIT=4160
+# As many training-split agents as the bundled scorer's val-split fitted part had.
+LIMIT=$(grep -o '"train_agents":[0-9]*' assets/models/logs/zara1.stage2.log.jsonl | head -n 1 | cut -d: -f2)
+[ -n "$LIMIT" ] || { echo "ablation: assets/models/logs/zara1.stage2.log.jsonl names no train_agents"; exit 1; }
 OUT=docs/data/ablation
 mkdir -p "$OUT" runs/ablation
 # name design loss source
@@ -31,15 +32,16 @@ for spec in "${runs[@]}"; do
   mkdir -p "$dir"
   model=$dir/zara1.safetensors
   if [ ! -f "$model" ]; then
-    # The first finished run of a source lends its candidates to the others (same stage 1,
-    # agents, M, S and seed, so the cache keys match and the draw is skipped).
-    if [ ! -d "$model.samples" ]; then
-      for other in runs/ablation/*/zara1.safetensors.samples; do
-        [ -d "$other" ] && [ "$(cat "$(dirname "$other")/source" 2>/dev/null)" = "$source" ] &&
-          { cp -r "$other" "$model.samples"; break; }
-      done
-    fi
-    echo "$source" > "$dir/source"
+    # An earlier run of the same source lends its candidates (same stage 1, agents, M, S and
+    # seed, so the cache keys match and the draw is skipped).
+    for earlier in "${runs[@]}"; do
+      read -r other _ _ other_source <<<"$earlier"
+      [ "$other" = "$name" ] && break
+      if [ "$other_source" = "$source" ] && [ -d "runs/ablation/$other/zara1.safetensors.samples" ]; then
+        [ -d "$model.samples" ] || cp -r "runs/ablation/$other/zara1.safetensors.samples" "$model.samples"
+        break
+      fi
+    done
     extra=(--val-limit 2000)
     [ "$source" = train ] && extra=(--limit "$LIMIT" --val-limit 1000)
     "$DICE" train --data "$DATA" --fold zara1 --stage scorer --init "$STAGE1" \

@@ -3,12 +3,13 @@
 wrote (docs/data/results, docs/data/fig3). Prints to stdout; nothing here computes a model quantity.
 
 usage: python3 scripts/results_tables.py [--fig3 FOLD | --cards | --eth-transfer | --ablation]
-       python3 scripts/results_tables.py --write [BLOCK ...]   (rewrites the generated blocks in place: the
-       80-epoch tables, the scorer ablation and Fig. 3 of docs/results.md,
-       the fold tables of assets/models/README.md and docs/training.md; with names, only
-       those: TABLES80, ABLATION, FIG3, CARDTABLE, FOLDTABLE)
+       python3 scripts/results_tables.py --write [BLOCK ...]   (rewrites the generated blocks in
+       place: the 80-epoch tables, the scorer ablation and Fig. 3 of docs/results.md, the fold
+       tables of assets/models/README.md and docs/training.md; with names, only those:
+       TABLES80, ABLATION, FIG3, CARDTABLE, FOLDTABLE)
 """
 import contextlib
+import functools
 import io
 import json
 import os
@@ -287,8 +288,7 @@ def write_blocks(only=()):
     """Each block sits between <!-- NAME --> and <!-- /NAME --> lines; the file is replaced by a
     rename so an error leaves it as it was. With names, only those blocks (for example while a
     Fig. 3 run has not written its JSON yet)."""
-    def fig3_eth():
-        fig3("eth")
+    fig3_eth = functools.partial(fig3, "eth")
     blocks = (("docs/results.md", "TABLES80", results), ("docs/results.md", "ABLATION", ablation),
               ("docs/results.md", "FIG3", fig3_eth),
               ("assets/models/README.md", "CARDTABLE", cards), ("docs/training.md", "FOLDTABLE", cards))
