@@ -2,6 +2,7 @@
 #include <catch2/catch.hpp>
 
 #include <filesystem>
+#include <fstream>
 #include <nlohmann/json.hpp>
 #include <string>
 
@@ -89,6 +90,13 @@ TEST_CASE("dice eval --shard i/n and dice eval merge give exactly the unsharded 
   CHECK(r.output.find("other.json: run: this shard comes from another evaluation") != std::string::npos);
   r = run_dice("eval merge " + dir + "/whole.json --json " + dir + "/x.json");
   CHECK(r.output.find("not a shard") != std::string::npos);
+  // A shard from before each window had its own seed drew other samples: not mergeable.
+  json old = json::parse(dice::read_file(s2));
+  for (auto& agent : old["per_agent"]) agent.erase("seed");
+  std::ofstream(dir + "/old.json") << old.dump();
+  r = run_dice("eval merge " + s0 + " " + s1 + " " + dir + "/old.json --json " + dir + "/x.json");
+  CHECK(r.status == 1);
+  CHECK(r.output.find("old.json: per_agent[0]: no seed") != std::string::npos);
   for (const std::string bad : {"3/3", "1", "a/2", "0/0", "-1/2"}) {
     r = run_dice(eval_command("--shard " + bad));
     INFO(bad << ": " << r.output);

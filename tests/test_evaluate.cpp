@@ -1,6 +1,7 @@
 // Split evaluation: several selections on one set of samples, and MID's input scaling.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 
 #include "core/sampling/evaluate.h"
@@ -153,6 +154,8 @@ void require_identical(const EvalResult& a, const EvalResult& b) {
     CHECK(x.medoid_fde == y.medoid_fde);
     CHECK(x.cv_ade == y.cv_ade);
     CHECK(x.cv_set_min_fde == y.cv_set_min_fde);
+    CHECK(x.seed == y.seed);
+    CHECK(x.select_seed == y.select_seed);
   }
 }
 
@@ -289,4 +292,59 @@ TEST_CASE("evaluate: the constant-velocity reference on a straight and a turning
   eo.input_scale = 0.6;
   const EvalResult scaled = evaluate(model, scenes, enumerate_windows(scenes, spec), eo);
   CHECK(scaled.cv_fde == Approx(turn.cv_fde).epsilon(1e-5));
+}
+
+TEST_CASE("evaluate: every window draws its own noise and permutation, and predict reproduces it") {
+  const Fixture f;
+  EvalOptions eo = f.options();
+  eo.predict.select.selector = SelectorKind::random;
+  eo.predict.select.seed = 8;
+  const EvalResult r = evaluate(f.model, f.scenes, f.windows, eo);
+  REQUIRE(r.agents >= 10);
+  WindowSpec spec;
+  spec.T_p = f.model.config().T_p;
+  spec.T_f = f.model.config().T_f;
+  std::vector<std::vector<float>> first_noise;
+  std::vector<std::vector<int>> kept;
+  for (int n = 0; n < 3; ++n) {
+    const AgentEval& a = r.per_agent[n];
+    INFO("window " << a.index);
+    CHECK(a.seed == window_seed(3, a.scene, a.agent, a.frame));
+    CHECK(a.select_seed == window_seed(8, a.scene, a.agent, a.frame));
+    // `dice predict --seed S --select-seed R` on the window draws what was measured.
+    PredictOptions po = eo.predict;
+    po.seed = a.seed;
+    po.select.seed = a.select_seed;
+    po.select.K = 6;
+    po.record_trace = true;
+    const Prediction p = predict(f.model, build_sample(f.scenes, f.windows[a.index], spec), po);
+    CHECK(p.metrics.min_fde == a.min_fde[1]);
+    CHECK(p.metrics.oracle_fde == a.oracle_fde);
+    REQUIRE(!p.sampling.steps.empty());
+    first_noise.push_back(p.sampling.steps.front().y);
+    kept.push_back(p.selection.kept);
+  }
+  // One seed for the split would start every window from the same noise and keep the same
+  // random indices: the flaw this guards against.
+  for (int n = 1; n < 3; ++n) {
+    CHECK(first_noise[n] != first_noise[0]);
+    CHECK(kept[n] != kept[0]);
+  }
+  // The draw belongs to the window, not to its place in a list: a stride that starts elsewhere
+  // gives the shared windows the same seeds and numbers.
+  EvalOptions shifted = eo;
+  shifted.stride = 1;
+  const EvalResult all = evaluate(f.model, f.scenes, f.windows, shifted);
+  for (const AgentEval& a : r.per_agent) {
+    const auto same = std::find_if(all.per_agent.begin(), all.per_agent.end(),
+                                   [&](const AgentEval& b) { return b.index == a.index; });
+    REQUIRE(same != all.per_agent.end());
+    CHECK(same->seed == a.seed);
+    CHECK(same->min_fde == a.min_fde);
+  }
+  CHECK(window_seed(3, "a", 1, 2) != window_seed(3, "b", 1, 2));
+  CHECK(window_seed(3, "a", 1, 2) != window_seed(3, "a", 2, 2));
+  CHECK(window_seed(3, "a", 1, 2) != window_seed(3, "a", 1, 3));
+  CHECK(window_seed(3, "a", 1, 2) != window_seed(4, "a", 1, 2));
+  CHECK(window_seed(3, "a", 1, 2) < (uint64_t{1} << 31));
 }

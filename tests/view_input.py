@@ -311,9 +311,14 @@ worst = int(listed[0].split(".")[-1])
 if worst == p["state"]["source"]["index"] and len(listed) > 1:
     listed = listed[1:]
     worst = int(listed[0].split(".")[-1])
+base_seed = p["state"]["knobs"]["seed"]
 click(listed[0])
 p = wait_for(lambda p: idle(p) and p["state"]["source"]["index"] == worst,
              f"the listed window {worst} to open")
+# Each window was evaluated with its own seed (dice::window_seed): the row opens that draw.
+if p["state"]["knobs"]["seed"] == base_seed:
+    fail(f"the failure row opened window {worst} with the split's seed {base_seed}, "
+         "not the seed its evaluation drew with")
 screenshot("failures")
 
 # 6b. A whole-split evaluation shows its ETA and stops on Cancel, listing what it finished.

@@ -168,7 +168,7 @@ nlohmann::ordered_json agent_json(const AgentEval& a) {
           {"medoid_ade", a.medoid_ade}, {"medoid_fde", a.medoid_fde},
           {"cv_ade", a.cv_ade}, {"cv_fde", a.cv_fde},
           {"cv_set_min_ade", a.cv_set_min_ade}, {"cv_set_min_fde", a.cv_set_min_fde},
-          {"at", at}};
+          {"seed", a.seed}, {"select_seed", a.select_seed}, {"at", at}};
 }
 
 AgentEval agent_from_json(const nlohmann::json& j, const std::string& where) {
@@ -191,6 +191,11 @@ AgentEval agent_from_json(const nlohmann::json& j, const std::string& where) {
     a.cv_fde = j.at("cv_fde").get<double>();
     a.cv_set_min_ade = j.at("cv_set_min_ade").get<double>();
     a.cv_set_min_fde = j.at("cv_set_min_fde").get<double>();
+    if (!j.contains("seed") || !j.contains("select_seed"))
+      fail(where + ": no seed: written before each window had its own seed (dice eval of "
+           "2026-12-21); re-run that shard");
+    a.seed = static_cast<uint64_t>(integer_of(j.at("seed"), where + ".seed", 0));
+    a.select_seed = static_cast<uint64_t>(integer_of(j.at("select_seed"), where + ".select_seed", 0));
     for (const auto& row : j.at("at")) {
       std::vector<AgentAtK> per_selection;
       for (const auto& e : row) {

@@ -330,11 +330,13 @@ class View {
     std::optional<EvalResult> result;
     std::string error;
     int K = 0;
+    uint64_t seed = 0;
   };
   Evaluation eval_;
   std::optional<EvalResult> eval_result_;
   std::vector<int> eval_windows_;  // evaluated window → index in windows_
   int eval_K_ = 0;
+  uint64_t eval_seed_ = 0;  // the seed knob the shown result was evaluated with
   int eval_limit_ = 0;
   int eval_stride_ = 1;
   int failures_sort_ = 0;  // 0 regret, 1 oracle rank

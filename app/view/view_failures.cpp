@@ -1,6 +1,6 @@
 // Failure finder: dice::evaluate over every window of the open source (scene or split) on a
 // thread of its own, with a progress bar; then the agents sorted by regret or by the score
-// rank of their oracle sample. Clicking one opens it.
+// rank of their oracle sample. Clicking one opens it with the seed its draw used.
 #include <imgui.h>
 
 #include <algorithm>
@@ -42,6 +42,7 @@ void View::start_evaluation() {
   eval_.total = 0;
   eval_.running = true;
   eval_.K = state_.knobs.K;
+  eval_.seed = state_.knobs.seed;
   eval_.error.clear();
   eval_.result.reset();
   eval_note_.clear();
@@ -105,6 +106,7 @@ void View::poll_evaluation() {
   if (eval_.result) {
     eval_result_ = std::move(eval_.result);
     eval_K_ = eval_.K;
+    eval_seed_ = eval_.seed;
     failures_table_fresh_ = true;
     failures_header_sort_ = false;
   }
@@ -158,6 +160,10 @@ void View::failures_panel() {
     ImGui::Text("%d agents · minADE_%d %.2f · minFDE_%d %.2f · regret %.2f m · ρ %.2f · %.1f s",
                 r.agents, eval_K_, r.at_k[0].min_ade, eval_K_, r.at_k[0].min_fde, r.at_k[0].regret,
                 r.mean_rank_corr, r.wall_seconds);
+  // Each window drew its own noise (dice::window_seed): a row sets the seed knob to that draw's,
+  // so the opened window shows what was measured.
+  ImGui::TextDisabled("evaluated with seed %llu; a row opens its window with its own seed",
+                      static_cast<unsigned long long>(eval_seed_));
   if (ImGui::RadioButton("by regret", &failures_sort_, 0)) failures_header_sort_ = false;
   ImGui::SameLine();
   if (ImGui::RadioButton("by oracle rank", &failures_sort_, 1)) failures_header_sort_ = false;
@@ -237,8 +243,10 @@ void View::failures_panel() {
       const int window =
           a.index < static_cast<int>(eval_windows_.size()) ? eval_windows_[a.index] : -1;
       std::snprintf(label, sizeof label, "%d", window);
-      if (ImGui::Selectable(label, window == source_.index, ImGuiSelectableFlags_SpanAllColumns))
+      if (ImGui::Selectable(label, window == source_.index, ImGuiSelectableFlags_SpanAllColumns)) {
+        state_.knobs.seed = a.seed;
         open_window(window);
+      }
       if (shown < 20 && ImGui::IsItemVisible())
         probe("failures.row." + std::to_string(shown) + ".window." + std::to_string(window));
       ImGui::TableNextColumn();

@@ -7,6 +7,7 @@
 #include <mutex>
 #include <thread>
 
+#include "core/base/rng.h"
 #include "core/data/scene.h"
 
 namespace dice {
@@ -36,7 +37,14 @@ bool evaluate_agent(const DiceModel& model, const std::vector<Scene>& scenes, co
   const ModelConfig& config = model.config();
   const AgentSample sample = build_sample(scenes, ref, spec);
   if (static_cast<int>(sample.future.size()) != config.T_f) return false;
-  Prediction p = predict(model, sample, po);
+  // One seed for the whole split would start sample j of every window from the same noise and
+  // give random-K one permutation: a split would measure one draw, not many.
+  PredictOptions window_po = po;
+  window_po.seed = window_seed(po.seed, sample.scene_name, sample.agent_id, sample.frame);
+  const uint64_t select_seed =
+      window_seed(po.select.seed, sample.scene_name, sample.agent_id, sample.frame);
+  window_po.select.seed = select_seed;
+  Prediction p = predict(model, sample, window_po);
   if (scale != 1.0) {
     // Back to the recording's metres: metrics, miss radius and ω/r then mean what they say.
     const float inv = static_cast<float>(1.0 / scale);
@@ -47,11 +55,14 @@ bool evaluate_agent(const DiceModel& model, const std::vector<Scene>& scenes, co
   a.scene = sample.scene_name;
   a.agent = sample.agent_id;
   a.frame = sample.frame;
+  a.seed = window_po.seed;
+  a.select_seed = select_seed;
   a.at.assign(selections.size(), std::vector<AgentAtK>(Ks.size()));
   for (size_t s = 0; s < selections.size(); ++s) {
     for (size_t k = 0; k < Ks.size(); ++k) {
       SelectOptions so = selections[s];
       so.K = Ks[k];
+      so.seed = select_seed;
       reselect(p, so);
       const AgentMetrics& m = p.metrics;
       a.at[s][k] = {m.min_ade, m.min_fde, m.regret, m.miss, m.miss_max};
@@ -98,6 +109,13 @@ bool evaluate_agent(const DiceModel& model, const std::vector<Scene>& scenes, co
 }
 
 }  // namespace
+
+uint64_t window_seed(uint64_t seed, const std::string& scene, int64_t agent, int64_t frame) {
+  uint64_t name = 1469598103934665603ull;  // FNV-1a of the scene name
+  for (const unsigned char c : scene) name = (name ^ c) * 1099511628211ull;
+  const uint64_t window = hash_key(name, static_cast<uint64_t>(agent), static_cast<uint64_t>(frame));
+  return hash_key(seed, 0x5eedf0e1d0ull, window) >> 33;
+}
 
 EvalResult reduce_agent_evals(std::vector<AgentEval> agents,
                               const std::vector<SelectOptions>& selections,

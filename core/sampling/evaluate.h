@@ -65,6 +65,9 @@ struct AgentEval {
   double cv_ade = 0, cv_fde = 0;
   double cv_set_min_ade = 0, cv_set_min_fde = 0;
   int oracle_rank = 0;               // score rank of the oracle (best-ψ) candidate, 0 = top
+  // The seeds this window's prediction used (window_seed of the run's --seed / --select-seed):
+  // `dice predict --seed S --select-seed R` on the same window draws the same samples.
+  uint64_t seed = 0, select_seed = 0;
   std::vector<std::vector<AgentAtK>> at;  // [selection][K], selections as in EvalResult
 };
 
@@ -88,6 +91,12 @@ struct EvalResult {
   int threads = 1;                        // agents evaluated at once
   std::vector<AgentEval> per_agent;       // in window order
 };
+
+// The seed of one window's draw: a hash of the run's seed and the window's identity (scene,
+// agent, frame), so every window starts from its own noise and random-K permutation, and a
+// window's draw does not depend on the stride, the shard, the thread or which list it came from
+// (dice eval and the viewer's failure finder agree). 31 bits, so it fits every seed field.
+uint64_t window_seed(uint64_t seed, const std::string& scene, int64_t agent, int64_t frame);
 
 using ProgressFn = std::function<void(int done, int total)>;
 
