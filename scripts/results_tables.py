@@ -6,7 +6,7 @@ usage: python3 scripts/results_tables.py [--fig3 FOLD | --cards | --eth-transfer
        python3 scripts/results_tables.py --write [BLOCK ...]   (rewrites the generated blocks in
        place: the 80-epoch tables, the scorer ablation and Fig. 3 of docs/results.md, the fold
        tables of assets/models/README.md and docs/training.md; with names, only those:
-       TABLES80, ABLATION, FIG3, CARDTABLE, FOLDTABLE)
+       TABLES80, ABLATION, BEFORE, BEFOREAFTER, FIG3, CARDTABLE, FOLDTABLE)
 """
 import contextlib
 import functools
@@ -132,7 +132,7 @@ def results(out="docs/data/results", logs="assets/models/logs"):
             for unit, k in units:
                 print(f"| {label} | {unit} | " + " | ".join(pair(a * k, f * k) for a, f in rows) + " |")
     if val:
-        print("\nSelection sweeps on the held-out val windows (minADE20 / minFDE20; assets/models/logs/F.selection.json)\n")
+        print(f"\nSelection sweeps on the held-out val windows (minADE20 / minFDE20; {logs}/F.selection.json)\n")
         print(val_header)
         print("|" + "---|" * (len(val_header.split("|")) - 2))
         print("\n".join(val))
@@ -277,6 +277,52 @@ def ablation(out="docs/data/ablation"):
               f"{pair(k1['min_ade'], k1['min_fde'])} | " + " | ".join(cells) + " |")
 
 
+def before_after(before="docs/data/before", now="docs/data/results", logs="assets/models/logs"):
+    """The models bundled before the 80-epoch ones against these, on the same test windows and
+    the same held-out val windows (minADE20 / minFDE20, before → 80 epochs)."""
+    def arrow(x, y):
+        return f"{pair(x[0], x[1])} → {pair(y[0], y[1])}"
+
+    def test_rows(r):
+        sel = [at20(x) for x in r["selections"][:3]]
+        return [(x["min_ade"], x["min_fde"]) for x in sel] + [(r["oracle"]["min_ade"], r["oracle"]["min_fde"])]
+
+    def chosen(s):
+        """The sweep's best entry by minFDE20 (what --write-selection records): label, numbers.
+        The JSON's model_selection is the input file's, from before the sweep."""
+        e = min(s["selections"], key=lambda e: at20(e)["min_fde"])
+        return e["label"], (at20(e)["min_ade"], at20(e)["min_fde"])
+
+    rows, sums = [], []
+    for f in FOLDS:
+        paths = [f"{before}/{f}_test.json", f"{now}/{f}_test.json", f"{before}/{f}.selection.json",
+                 f"{logs}/{f}.selection.json"]
+        if not all(os.path.exists(p) for p in paths):
+            continue
+        b, a, sb, sa = (load(p) for p in paths)
+        if b["agents"] != a["agents"] or b.get("stride", 1) != a.get("stride", 1):
+            sys.exit(f"results_tables: {f}: the two test runs have different windows")
+        cells = [arrow(x, y) for x, y in zip(test_rows(b), test_rows(a))]
+        rho = f"{num(b['mean_rank_corr'])} → {num(a['mean_rank_corr'])}"
+        (lb, vb), (la, va) = chosen(sb), chosen(sa)
+        pick_80 = va[1] <= vb[1]
+        rows.append(f"| {f} ({a['agents']}) | " + " | ".join(cells) + f" | {rho} | "
+                    f"{lb}: {pair(*vb)} → {la}: {pair(*va)} | {'80' if pick_80 else 'before'} |")
+        nms_b, nms_a = test_rows(b)[0], test_rows(a)[0]
+        sums.append((nms_b, nms_a, nms_a if pick_80 else nms_b))
+    print("Before → 80 epochs, test (minADE20 / minFDE20, the same windows and seeds) and the "
+          "held-out val windows (the best of each sweep, which the file records)\n")
+    print("| fold (test agents) | scoring + NMS | clustering | random | oracle of 100 | scorer ρ | held-out val, best of the sweep | val picks |")
+    print("|---|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+    if sums:
+        n = len(sums)
+        mean = [tuple(sum(x[i][j] for x in sums) / n for j in range(2)) for i in range(3)]
+        print(f"\nAverage of {n} folds, scoring + NMS at each file's recorded ω (test): before "
+              f"{pair(*mean[0])}, 80 epochs {pair(*mean[1])}, the model held-out val picks per fold "
+              f"{pair(*mean[2])}")
+
+
 def printed(fn):
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
@@ -289,7 +335,9 @@ def write_blocks(only=()):
     rename so an error leaves it as it was. With names, only those blocks (for example while a
     Fig. 3 run has not written its JSON yet)."""
     fig3_eth = functools.partial(fig3, "eth")
+    before = functools.partial(results, "docs/data/before", "docs/data/before")
     blocks = (("docs/results.md", "TABLES80", results), ("docs/results.md", "ABLATION", ablation),
+              ("docs/results.md", "BEFORE", before), ("docs/results.md", "BEFOREAFTER", before_after),
               ("docs/results.md", "FIG3", fig3_eth),
               ("assets/models/README.md", "CARDTABLE", cards), ("docs/training.md", "FOLDTABLE", cards))
     unknown = set(only) - {name for _, name, _ in blocks}
