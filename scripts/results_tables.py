@@ -6,7 +6,7 @@ usage: python3 scripts/results_tables.py [--fig3 FOLD | --cards | --eth-transfer
        python3 scripts/results_tables.py --write [BLOCK ...]   (rewrites the generated blocks in
        place: the 80-epoch tables, the scorer ablation and Fig. 3 of docs/results.md, the fold
        tables of assets/models/README.md and docs/training.md; with names, only those:
-       TABLES80, ABLATION, BEFORE, BEFOREAFTER, FIG3, CARDTABLE, FOLDTABLE)
+       TABLES80, ABLATION, BEFORE, BEFOREAFTER, ETHTRANSFER, FIG3, CARDTABLE, FOLDTABLE)
 """
 import contextlib
 import functools
@@ -231,7 +231,7 @@ def eth_transfer(out="docs/data/eth_transfer", logs="assets/models/logs"):
           "test: random · clustering r 0.3 · oracle of 100 |")
     print("|---|---|---|---|")
     val_loss = {"base": None, "ctl": None, "aug": None, "e80": None}
-    for name, path in (("base", f"{logs}/eth.stage1-e40.log.jsonl"), ("ctl", "runs/eth-ctl/stage1.safetensors.log.jsonl"),
+    for name, path in (("base", f"{logs}/eth.stage1-e40.log.jsonl"), ("ctl", f"{logs}/eth.stage1-control.log.jsonl"),
                        ("aug", f"{logs}/eth.stage1-augment.log.jsonl"),
                        ("e80", "assets/models/stage1/eth80.log.jsonl")):
         if os.path.exists(path):
@@ -338,6 +338,7 @@ def write_blocks(only=()):
     before = functools.partial(results, "docs/data/before", "docs/data/before")
     blocks = (("docs/results.md", "TABLES80", results), ("docs/results.md", "ABLATION", ablation),
               ("docs/results.md", "BEFORE", before), ("docs/results.md", "BEFOREAFTER", before_after),
+              ("docs/results.md", "ETHTRANSFER", eth_transfer),
               ("docs/results.md", "FIG3", fig3_eth),
               ("assets/models/README.md", "CARDTABLE", cards), ("docs/training.md", "FOLDTABLE", cards))
     unknown = set(only) - {name for _, name, _ in blocks}
