@@ -4,8 +4,9 @@ wrote (docs/data/results, docs/data/fig3). Prints to stdout; nothing here comput
 
 usage: python3 scripts/results_tables.py [--fig3 FOLD | --cards | --eth-transfer | --ablation]
        python3 scripts/results_tables.py --write [BLOCK ...]   (rewrites the generated blocks in
-       place: the 80-epoch tables, the scorer ablation and Fig. 3 of docs/results.md, the fold
-       tables of assets/models/README.md and docs/training.md; with names, only those:
+       place: the 80-epoch tables, the models before them and the comparison of the two, the
+       ETH transfer table, the scorer ablation and Fig. 3 of docs/results.md, the fold tables of
+       assets/models/README.md and docs/training.md; with names, only those:
        TABLES80, ABLATION, BEFORE, BEFOREAFTER, ETHTRANSFER, FIG3, CARDTABLE, FOLDTABLE)
 """
 import contextlib
@@ -302,14 +303,14 @@ def before_after(before="docs/data/before", now="docs/data/results", logs="asset
         b, a, sb, sa = (load(p) for p in paths)
         if b["agents"] != a["agents"] or b.get("stride", 1) != a.get("stride", 1):
             sys.exit(f"results_tables: {f}: the two test runs have different windows")
-        cells = [arrow(x, y) for x, y in zip(test_rows(b), test_rows(a))]
+        rows_b, rows_a = test_rows(b), test_rows(a)
+        cells = [arrow(x, y) for x, y in zip(rows_b, rows_a)]
         rho = f"{num(b['mean_rank_corr'])} → {num(a['mean_rank_corr'])}"
         (lb, vb), (la, va) = chosen(sb), chosen(sa)
         pick_80 = va[1] <= vb[1]
         rows.append(f"| {f} ({a['agents']}) | " + " | ".join(cells) + f" | {rho} | "
                     f"{lb}: {pair(*vb)} → {la}: {pair(*va)} | {'80' if pick_80 else 'before'} |")
-        nms_b, nms_a = test_rows(b)[0], test_rows(a)[0]
-        sums.append((nms_b, nms_a, nms_a if pick_80 else nms_b))
+        sums.append((rows_b[0], rows_a[0], rows_a[0] if pick_80 else rows_b[0]))
     print("Before → 80 epochs, test (minADE20 / minFDE20, the same windows and seeds) and the "
           "held-out val windows (the best of each sweep, which the file records)\n")
     print("| fold (test agents) | scoring + NMS | clustering | random | oracle of 100 | scorer ρ | held-out val, best of the sweep | val picks |")

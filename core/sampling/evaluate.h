@@ -13,7 +13,8 @@
 namespace dice {
 
 struct EvalOptions {
-  PredictOptions predict;            // M, steps, sampler, seed, threads, selector, ω, …
+  PredictOptions predict;            // M, steps, sampler, threads, selector, ω, …; the seeds are
+                                     // hashed with each window (window_seed)
   std::vector<int> Ks = {1, 5, 10, 20};
   int limit = 0;                     // evaluate only the first `limit` agents (0 = all)
   int stride = 1;                    // or every stride-th agent (spread over the split)
