@@ -133,20 +133,49 @@ inline __m512 exp512(__m512 x) {
   return _mm512_maskz_mov_ps(static_cast<__mmask16>(~underflow), _mm512_scalef_ps(p, n));
 }
 
+// In-register transpose of a 16×16 block: r[i] holds row i before, column i after.
+inline void transpose16(__m512* r) {
+  __m512 t[16];
+  for (int i = 0; i < 16; i += 2) {
+    t[i] = _mm512_unpacklo_ps(r[i], r[i + 1]);
+    t[i + 1] = _mm512_unpackhi_ps(r[i], r[i + 1]);
+  }
+  for (int i = 0; i < 16; i += 4) {
+    const __m512d a = _mm512_castps_pd(t[i]), b = _mm512_castps_pd(t[i + 1]),
+                  c = _mm512_castps_pd(t[i + 2]), d = _mm512_castps_pd(t[i + 3]);
+    r[i] = _mm512_castpd_ps(_mm512_unpacklo_pd(a, c));
+    r[i + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(a, c));
+    r[i + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(b, d));
+    r[i + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(b, d));
+  }
+  for (int i = 0; i < 16; i += 8)
+    for (int k = 0; k < 4; ++k) {
+      t[i + k] = _mm512_shuffle_f32x4(r[i + k], r[i + k + 4], 0x88);
+      t[i + k + 4] = _mm512_shuffle_f32x4(r[i + k], r[i + k + 4], 0xdd);
+    }
+  for (int k = 0; k < 8; ++k) {
+    r[k] = _mm512_shuffle_f32x4(t[k], t[k + 8], 0x88);
+    r[k + 8] = _mm512_shuffle_f32x4(t[k], t[k + 8], 0xdd);
+  }
+}
+
 // Attention for short groups (Tq, Tk ≤ 16, head width a multiple of 16), the denoiser's 12×12
 // case. Queries sit in the vector lanes: the scores against key j are one vector over the
 // queries, so the softmax over keys is elementwise across Tk vectors and needs no horizontal
 // reduction, and the Tk score vectors are independent (no FMA latency chain).
-// Tk is a template parameter so the Tk score vectors live in registers.
+// Tk is a template parameter so the Tk score vectors live in registers. The queries reach the
+// lanes by a 16×16 register transpose per 16 head columns, and each query's weighted sum reads
+// the Tk value rows from registers loaded once per head: every sum is taken in the same order
+// as by one scalar loop over d, then j, so results do not depend on this layout.
 template <int Tk>
 void attention_small(float* out, int ldo, float* probs, const float* q, int ldq, const float* k,
                      int ldk, const float* v, int ldv, const uint8_t* key_mask, int B, int Tq,
                      int D, int heads) {
   const int dh = D / heads;
   const __m512 scale = _mm512_set1_ps(1.0f / std::sqrt(static_cast<float>(dh)));
-  alignas(64) float qt[512 * 16];  // one head of queries transposed: qt[d·16 + i] = q_i[d]
-  alignas(64) float pt[16 * 16];   // softmax weights transposed: pt[j·16 + i] = p_ij
-  const __mmask16 query_lanes = static_cast<__mmask16>((1u << Tq) - 1);
+  alignas(64) float pt[16 * 16];  // softmax weights transposed: pt[j·16 + i] = p_ij
+  // Two 16-column value blocks in registers at a time while they fit beside the accumulators.
+  constexpr bool kPairs = Tk <= 12;
   for (int b = 0; b < B; ++b) {
     const uint8_t* mask = key_mask ? key_mask + static_cast<size_t>(b) * Tk : nullptr;
     bool any_key = !mask;
@@ -161,19 +190,23 @@ void attention_small(float* out, int ldo, float* probs, const float* q, int ldq,
         }
         continue;
       }
-      for (int i = 0; i < Tq; ++i) {
-        const float* qi = q + static_cast<size_t>(b * Tq + i) * ldq + hh * dh;
-        for (int d = 0; d < dh; ++d) qt[d * 16 + i] = qi[d];
-      }
       __m512 s[Tk];
 #pragma GCC unroll 16
       for (int j = 0; j < Tk; ++j) s[j] = _mm512_setzero_ps();
-      for (int d = 0; d < dh; ++d) {
-        const __m512 qd = _mm512_maskz_load_ps(query_lanes, qt + d * 16);
+      for (int c0 = 0; c0 < dh; c0 += 16) {
+        __m512 qt[16];  // after the transpose qt[d] = (q_0[c0 + d], …, q_{Tq−1}[c0 + d], 0, …)
 #pragma GCC unroll 16
-        for (int j = 0; j < Tk; ++j)
-          s[j] = _mm512_fmadd_ps(
-              _mm512_set1_ps(k[static_cast<size_t>(b * Tk + j) * ldk + hh * dh + d]), qd, s[j]);
+        for (int i = 0; i < 16; ++i)
+          qt[i] = i < Tq ? _mm512_loadu_ps(q + static_cast<size_t>(b * Tq + i) * ldq + hh * dh + c0)
+                         : _mm512_setzero_ps();
+        transpose16(qt);
+#pragma GCC unroll 16
+        for (int d = 0; d < 16; ++d)
+#pragma GCC unroll 16
+          for (int j = 0; j < Tk; ++j)
+            s[j] = _mm512_fmadd_ps(
+                _mm512_set1_ps(k[static_cast<size_t>(b * Tk + j) * ldk + hh * dh + c0 + d]),
+                qt[d], s[j]);
       }
       __m512 mx = _mm512_set1_ps(-INFINITY);
 #pragma GCC unroll 16
@@ -191,20 +224,42 @@ void attention_small(float* out, int ldo, float* probs, const float* q, int ldq,
       const __m512 inv = _mm512_div_ps(_mm512_set1_ps(1.0f), sum);
 #pragma GCC unroll 16
       for (int j = 0; j < Tk; ++j) _mm512_store_ps(pt + j * 16, _mm512_mul_ps(s[j], inv));
-      for (int i = 0; i < Tq; ++i) {
-        float* oi = out + static_cast<size_t>(b * Tq + i) * ldo + hh * dh;
-        if (probs) {
+      if (probs)
+        for (int i = 0; i < Tq; ++i) {
           float* pi = probs + ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk;
           for (int j = 0; j < Tk; ++j) pi[j] = pt[j * 16 + i];
         }
-        for (int c = 0; c < dh; c += 16) {
-          __m512 acc = _mm512_setzero_ps();
+      const float* vh = v + static_cast<size_t>(b * Tk) * ldv + hh * dh;
+      float* oh = out + static_cast<size_t>(b * Tq) * ldo + hh * dh;
+      int c = 0;
+      for (; kPairs && c + 32 <= dh; c += 32) {
+        __m512 v0[Tk], v1[Tk];
 #pragma GCC unroll 16
-          for (int j = 0; j < Tk; ++j)
-            acc = _mm512_fmadd_ps(
-                _mm512_set1_ps(pt[j * 16 + i]),
-                _mm512_loadu_ps(v + static_cast<size_t>(b * Tk + j) * ldv + hh * dh + c), acc);
-          _mm512_storeu_ps(oi + c, acc);
+        for (int j = 0; j < Tk; ++j) {
+          v0[j] = _mm512_loadu_ps(vh + static_cast<size_t>(j) * ldv + c);
+          v1[j] = _mm512_loadu_ps(vh + static_cast<size_t>(j) * ldv + c + 16);
+        }
+        for (int i = 0; i < Tq; ++i) {
+          __m512 a0 = _mm512_setzero_ps(), a1 = _mm512_setzero_ps();
+#pragma GCC unroll 16
+          for (int j = 0; j < Tk; ++j) {
+            const __m512 p = _mm512_set1_ps(pt[j * 16 + i]);
+            a0 = _mm512_fmadd_ps(p, v0[j], a0);
+            a1 = _mm512_fmadd_ps(p, v1[j], a1);
+          }
+          _mm512_storeu_ps(oh + static_cast<size_t>(i) * ldo + c, a0);
+          _mm512_storeu_ps(oh + static_cast<size_t>(i) * ldo + c + 16, a1);
+        }
+      }
+      for (; c < dh; c += 16) {
+        __m512 v0[Tk];
+#pragma GCC unroll 16
+        for (int j = 0; j < Tk; ++j) v0[j] = _mm512_loadu_ps(vh + static_cast<size_t>(j) * ldv + c);
+        for (int i = 0; i < Tq; ++i) {
+          __m512 a0 = _mm512_setzero_ps();
+#pragma GCC unroll 16
+          for (int j = 0; j < Tk; ++j) a0 = _mm512_fmadd_ps(_mm512_set1_ps(pt[j * 16 + i]), v0[j], a0);
+          _mm512_storeu_ps(oh + static_cast<size_t>(i) * ldo + c, a0);
         }
       }
     }
