@@ -36,6 +36,7 @@ void operator delete(void* p) noexcept { std::free(p); }
 void operator delete(void* p, std::size_t) noexcept { std::free(p); }
 
 int main(int argc, char** argv) {
+  dice::keep_freed_memory();
   const int repeats = argc > 1 ? std::atoi(argv[1]) : 41;
   const dice::ModelConfig config = dice::ModelConfig::paper();
   const dice::DiceModel model = dice::DiceModel::random(config, 1);

@@ -24,6 +24,7 @@ const char* kUsage =
 }  // namespace
 
 int main(int argc, char** argv) {
+  dice::keep_freed_memory();
   if (argc < 2 || !std::strcmp(argv[1], "--help") || !std::strcmp(argv[1], "-h")) {
     std::fputs(kUsage, argc < 2 ? stderr : stdout);
     return argc < 2 ? 2 : 0;

@@ -313,6 +313,7 @@ int run(int argc, char** argv) {
 }  // namespace dice::view
 
 int main(int argc, char** argv) {
+  dice::keep_freed_memory();
   try {
     return dice::view::run(argc, argv);
   } catch (const dice::Error& e) {

@@ -8,12 +8,24 @@
 #include <dirent.h>
 #include <fcntl.h>
 #include <filesystem>
+#if defined(__GLIBC__)
+#include <malloc.h>
+#endif
 #include <mutex>
 #include <set>
 #include <sys/stat.h>
 #include <unistd.h>
 
 namespace dice {
+
+void keep_freed_memory() {
+#if defined(__GLIBC__)
+  // Blocks below 64 MiB come from the heap (not a fresh mmap each), and up to 256 MiB of free
+  // heap stays mapped.
+  mallopt(M_MMAP_THRESHOLD, 64 << 20);
+  mallopt(M_TRIM_THRESHOLD, 256 << 20);
+#endif
+}
 
 namespace {
 

@@ -38,6 +38,12 @@ class Error : public std::runtime_error {
 
 [[noreturn]] inline void fail(const std::string& message) { throw Error(message); }
 
+// For the programs' main(): keep freed heap memory in the process instead of returning it to
+// the system at each free. Eigen's GEMM allocates its packing buffers per product, and the
+// scorer's M-row products then page-faulted their way through fresh pages on every call (half
+// of a scorer call at M = 100). A no-op where the C library has no mallopt.
+void keep_freed_memory();
+
 // A message for the user that is not an error (a file loaded without verification, ...). Each
 // distinct text goes to the handler once per process; the default handler prints
 // "note: TEXT" to stderr. The viewer routes notices into its window.

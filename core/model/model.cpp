@@ -633,7 +633,11 @@ void pre_ln_block(float* x, const float* kv, const uint8_t* mask, int B, int Tq,
                   int heads, int f, const Network& m, const std::string& p, const std::string& attn,
                   MhaCache* cache = nullptr) {
   const size_t nq = static_cast<size_t>(B) * Tq;
-  std::vector<float> ln(nq * d), delta(nq * d);
+  // Reused buffers (grown, never shrunk): fresh ones for the scorer's M rows page-fault on
+  // every call.
+  thread_local std::vector<float> ln, delta;
+  if (ln.size() < nq * d) ln.resize(nq * d);
+  if (delta.size() < nq * d) delta.resize(nq * d);
   layernorm_forward(ln.data(), nullptr, nullptr, x, m.p(p + ".norm1.weight"),
                     m.p(p + ".norm1.bias"), static_cast<int>(nq), d);
   // Self-attention reads its keys from the normalised queries.
@@ -899,17 +903,23 @@ void DiceModel::score_with_attention(const float* traj, int M, const float* cont
   if (attention_out) attention_out->assign(static_cast<size_t>(c.scorer_heads) * M * M, 0.f);
   if (M == 0) return;
   const int in = scorer_input_width(c), d = c.scorer_d;
-  std::vector<float> S(static_cast<size_t>(M) * in);
+  // Reused per thread (grown, never shrunk): fresh M-row buffers page-fault on every call.
+  thread_local std::vector<float> S, x, z, q, k, v, a, A, hidden, H;
+  const auto at_least = [](std::vector<float>& buffer, size_t n) {
+    if (buffer.size() < n) buffer.resize(n);
+  };
+  at_least(S, static_cast<size_t>(M) * in);
   scorer_input_rows(c, traj, M, context, history, S.data());
   const size_t Md = static_cast<size_t>(M) * d;
 
   if (c.scorer_design == ScorerDesign::residual) {
     // E = embed(S); one pre-LN block over the M rows; LN; head. The row's own embedding reaches
     // the head through the residual path, which eq. 9 lacks.
-    std::vector<float> x(Md), z(Md);
+    at_least(x, Md);
+    at_least(z, Md);
     linear_forward(x.data(), S.data(), m.p("scorer.embed.weight"), m.p("scorer.embed.bias"), M, in,
                    d);
-    MhaCache cache;
+    thread_local MhaCache cache;
     pre_ln_block(x.data(), nullptr, nullptr, 1, M, M, d, c.scorer_heads, c.scorer_ffn, m,
                  "scorer.block", "attn", &cache);
     layernorm_forward(z.data(), nullptr, nullptr, x.data(), m.p("scorer.norm.weight"),
@@ -920,8 +930,8 @@ void DiceModel::score_with_attention(const float* traj, int M, const float* cont
     return;
   }
 
-  std::vector<float> q(Md), k(Md), v(Md), a(Md), A(Md),
-      hidden(static_cast<size_t>(M) * c.scorer_ffn), H(Md);
+  for (std::vector<float>* buffer : {&q, &k, &v, &a, &A, &H}) at_least(*buffer, Md);
+  at_least(hidden, static_cast<size_t>(M) * c.scorer_ffn);
   linear_forward(q.data(), S.data(), m.p("scorer.attn.q_proj.weight"),
                  m.p("scorer.attn.q_proj.bias"), M, in, d);
   linear_forward(k.data(), S.data(), m.p("scorer.attn.k_proj.weight"),

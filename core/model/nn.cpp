@@ -265,6 +265,27 @@ void attention_small(float* out, int ldo, float* probs, const float* q, int ldq,
     }
   }
 }
+// scores[j] = dot16(q, k_j, dh) for 16 keys j0..j0+n−1 (n ≤ 16) at once, bitwise as dot16 gives
+// them: each key's 16 lane partial sums accumulate over the head width in the same order, a
+// register transpose puts key j's partials in lane j, and the lanes are then added in dot16's
+// order (0 + lane 0 + lane 1 + …).
+void dot16_keys(float* scores, const float* q, const float* k, int ldk, int n, int dh) {
+  __m512 acc[16];
+#pragma GCC unroll 16
+  for (int j = 0; j < 16; ++j) acc[j] = _mm512_setzero_ps();
+  for (int c = 0; c < dh; c += 16) {
+    const __m512 qc = _mm512_loadu_ps(q + c);
+#pragma GCC unroll 16
+    for (int j = 0; j < 16; ++j)
+      if (j < n)
+        acc[j] = _mm512_fmadd_ps(qc, _mm512_loadu_ps(k + static_cast<size_t>(j) * ldk + c), acc[j]);
+  }
+  transpose16(acc);
+  __m512 sum = _mm512_setzero_ps();
+#pragma GCC unroll 16
+  for (int l = 0; l < 16; ++l) sum = _mm512_add_ps(sum, acc[l]);
+  _mm512_mask_storeu_ps(scores, static_cast<__mmask16>((1u << n) - 1), sum);
+}
 using AttentionKernel = void (*)(float*, int, float*, const float*, int, const float*, int,
                                  const float*, int, const uint8_t*, int, int, int, int);
 template <int... T>
@@ -302,12 +323,25 @@ void attention_forward(float* out, int ldo, float* probs, const float* q, int ld
         float* oi = out + static_cast<size_t>(b * Tq + i) * ldo + hh * dh;
         float* pi = probs ? probs + ((static_cast<size_t>(b) * heads + hh) * Tq + i) * Tk : nullptr;
         float mx = -INFINITY;
-        for (int j = 0; j < Tk; ++j) {
-          if (mask && !mask[j]) continue;
-          const float* kj = k + static_cast<size_t>(b * Tk + j) * ldk + hh * dh;
-          scores[j] = dot16(qi, kj, dh) * scale;
-          mx = std::max(mx, scores[j]);
-        }
+#ifdef __AVX512F__
+        if (dh % 16 == 0) {
+          const float* kb = k + static_cast<size_t>(b * Tk) * ldk + hh * dh;
+          for (int j0 = 0; j0 < Tk; j0 += 16)
+            dot16_keys(scores + j0, qi, kb + static_cast<size_t>(j0) * ldk, ldk,
+                       std::min(16, Tk - j0), dh);
+          for (int j = 0; j < Tk; ++j) {
+            if (mask && !mask[j]) continue;
+            scores[j] *= scale;
+            mx = std::max(mx, scores[j]);
+          }
+        } else
+#endif
+          for (int j = 0; j < Tk; ++j) {
+            if (mask && !mask[j]) continue;
+            const float* kj = k + static_cast<size_t>(b * Tk + j) * ldk + hh * dh;
+            scores[j] = dot16(qi, kj, dh) * scale;
+            mx = std::max(mx, scores[j]);
+          }
         for (int d = 0; d < dh; ++d) oi[d] = 0;
         if (mx == -INFINITY) {  // every key masked: no information flows, the output stays 0
           if (pi) std::fill(pi, pi + Tk, 0.0f);
@@ -324,10 +358,35 @@ void attention_forward(float* out, int ldo, float* probs, const float* q, int ld
         }
         const float inv = 1.0f / sum;
         for (int j = 0; j < Tk; ++j) {
-          const float p = scores[j] * inv;
-          if (pi) pi[j] = p;
+          scores[j] *= inv;
+          if (pi) pi[j] = scores[j];
+        }
+        const float* vh = v + static_cast<size_t>(b * Tk) * ldv + hh * dh;
+#ifdef __AVX512F__
+        if (dh % 16 == 0) {
+          // The weighted sum in registers, up to four 16-column blocks at a time: each output
+          // takes the same fused multiply-adds in the same key order as the loop below.
+          for (int c0 = 0; c0 < dh; c0 += 64) {
+            const int blocks = std::min(4, (dh - c0) / 16);
+            __m512 acc[4] = {_mm512_setzero_ps(), _mm512_setzero_ps(), _mm512_setzero_ps(),
+                             _mm512_setzero_ps()};
+            for (int j = 0; j < Tk; ++j) {
+              if (scores[j] == 0) continue;
+              const __m512 p = _mm512_set1_ps(scores[j]);
+              const float* vj = vh + static_cast<size_t>(j) * ldv + c0;
+#pragma GCC unroll 4
+              for (int u = 0; u < 4; ++u)
+                if (u < blocks) acc[u] = _mm512_fmadd_ps(p, _mm512_loadu_ps(vj + 16 * u), acc[u]);
+            }
+            for (int u = 0; u < blocks; ++u) _mm512_storeu_ps(oi + c0 + 16 * u, acc[u]);
+          }
+          continue;
+        }
+#endif
+        for (int j = 0; j < Tk; ++j) {
+          const float p = scores[j];
           if (p == 0) continue;
-          const float* vj = v + static_cast<size_t>(b * Tk + j) * ldv + hh * dh;
+          const float* vj = vh + static_cast<size_t>(j) * ldv;
           for (int d = 0; d < dh; ++d) oi[d] += p * vj[d];
         }
       }
@@ -339,7 +398,7 @@ void mha_forward(float* out, MhaCache* cache, const float* query, const float* k
                  const float* in_proj_weight, const float* in_proj_bias, const float* out_weight,
                  const float* out_bias, const uint8_t* key_mask, int B, int Tq, int Tk, int D,
                  int heads) {
-  MhaCache local;
+  thread_local MhaCache local;  // reused: the scorer's M × M calls would page-fault afresh
   MhaCache& c = cache ? *cache : local;
   const size_t nq = static_cast<size_t>(B) * Tq, nk = static_cast<size_t>(B) * Tk;
   c.q.resize(nq * D);
@@ -364,9 +423,9 @@ void mha_forward(float* out, MhaCache* cache, const float* query, const float* k
 
 void ffn_forward(float* out, float* hidden, const float* in, const float* w1, const float* b1,
                  const float* w2, const float* b2, int R, int D, int F) {
-  std::vector<float> local;
+  thread_local std::vector<float> local;
   if (!hidden) {
-    local.resize(static_cast<size_t>(R) * F);
+    if (local.size() < static_cast<size_t>(R) * F) local.resize(static_cast<size_t>(R) * F);
     hidden = local.data();
   }
   linear_forward(hidden, in, w1, b1, R, D, F);
