@@ -74,19 +74,6 @@ inline float dot16(const float* a, const float* b, int n) {
 }
 }  // namespace
 
-void layernorm_forward(float* out, float* mean, float* rstd, const float* in, const float* gamma,
-                       const float* beta, int R, int D) {
-  for (int r = 0; r < R; ++r) {
-    const float* x = in + static_cast<size_t>(r) * D;
-    float* y = out + static_cast<size_t>(r) * D;
-    const float mu = sum16(x, D) / D;
-    const float rs = 1.0f / std::sqrt(sq_dev16(x, mu, D) / D + kLayerNormEps);
-    for (int d = 0; d < D; ++d) y[d] = (x[d] - mu) * rs * gamma[d] + beta[d];
-    if (mean) mean[r] = mu;
-    if (rstd) rstd[r] = rs;
-  }
-}
-
 void relu_forward(float* out, const float* in, size_t n) {
   for (size_t i = 0; i < n; ++i) out[i] = in[i] > 0 ? in[i] : 0.0f;
 }
@@ -296,6 +283,84 @@ constexpr std::array<AttentionKernel, sizeof...(T)> make_attention(
 constexpr auto kAttention = make_attention(std::make_integer_sequence<int, 16>{});
 }  // namespace
 #endif
+
+#ifdef __AVX512F__
+namespace {
+// Layer norm of up to 16 rows at once (D a multiple of 16), bitwise as the one-row loop below:
+// each row's 16 lane partials accumulate in the same order, a register transpose puts row r's
+// partials in lane r, and the lanes are added in sum16's order (0 + lane 0 + lane 1 + …).
+void layernorm_rows16(float* out, float* mean, float* rstd, const float* in, const float* gamma,
+                      const float* beta, int rows, int D) {
+  const auto row = [&](int r) { return in + static_cast<size_t>(r) * D; };
+  const __m512 zero = _mm512_setzero_ps(), width = _mm512_set1_ps(static_cast<float>(D));
+  const auto lane_sums = [](__m512* acc) {
+    transpose16(acc);
+    __m512 sum = _mm512_setzero_ps();
+#pragma GCC unroll 16
+    for (int l = 0; l < 16; ++l) sum = _mm512_add_ps(sum, acc[l]);
+    return sum;
+  };
+  __m512 acc[16];
+#pragma GCC unroll 16
+  for (int r = 0; r < 16; ++r) acc[r] = zero;
+  for (int c = 0; c < D; c += 16)
+#pragma GCC unroll 16
+    for (int r = 0; r < 16; ++r)
+      if (r < rows) acc[r] = _mm512_add_ps(acc[r], _mm512_loadu_ps(row(r) + c));
+  const __m512 mu = _mm512_div_ps(lane_sums(acc), width);
+  alignas(64) float mu_lane[16];
+  _mm512_store_ps(mu_lane, mu);
+#pragma GCC unroll 16
+  for (int r = 0; r < 16; ++r) acc[r] = zero;
+  for (int c = 0; c < D; c += 16)
+#pragma GCC unroll 16
+    for (int r = 0; r < 16; ++r)
+      if (r < rows) {
+        const __m512 t = _mm512_sub_ps(_mm512_loadu_ps(row(r) + c), _mm512_set1_ps(mu_lane[r]));
+        acc[r] = _mm512_fmadd_ps(t, t, acc[r]);
+      }
+  const __m512 rs = _mm512_div_ps(
+      _mm512_set1_ps(1.0f),
+      _mm512_sqrt_ps(_mm512_add_ps(_mm512_div_ps(lane_sums(acc), width),
+                                   _mm512_set1_ps(kLayerNormEps))));
+  alignas(64) float rs_lane[16];
+  _mm512_store_ps(rs_lane, rs);
+  const __mmask16 valid = static_cast<__mmask16>((1u << rows) - 1);
+  if (mean) _mm512_mask_storeu_ps(mean, valid, mu);
+  if (rstd) _mm512_mask_storeu_ps(rstd, valid, rs);
+  for (int r = 0; r < rows; ++r) {
+    const __m512 m = _mm512_set1_ps(mu_lane[r]), s = _mm512_set1_ps(rs_lane[r]);
+    const float* x = row(r);
+    float* y = out + static_cast<size_t>(r) * D;
+    for (int c = 0; c < D; c += 16)
+      _mm512_storeu_ps(y + c, _mm512_fmadd_ps(_mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + c), m), s),
+                                              _mm512_loadu_ps(gamma + c), _mm512_loadu_ps(beta + c)));
+  }
+}
+}  // namespace
+#endif
+
+void layernorm_forward(float* out, float* mean, float* rstd, const float* in, const float* gamma,
+                       const float* beta, int R, int D) {
+  int r = 0;
+#ifdef __AVX512F__
+  // In place (out == in) is safe: every statistic is read before a row is written.
+  if (D % 16 == 0)
+    for (; r < R; r += 16)
+      layernorm_rows16(out + static_cast<size_t>(r) * D, mean ? mean + r : nullptr,
+                       rstd ? rstd + r : nullptr, in + static_cast<size_t>(r) * D, gamma, beta,
+                       std::min(16, R - r), D);
+#endif
+  for (; r < R; ++r) {
+    const float* x = in + static_cast<size_t>(r) * D;
+    float* y = out + static_cast<size_t>(r) * D;
+    const float mu = sum16(x, D) / D;
+    const float rs = 1.0f / std::sqrt(sq_dev16(x, mu, D) / D + kLayerNormEps);
+    for (int d = 0; d < D; ++d) y[d] = (x[d] - mu) * rs * gamma[d] + beta[d];
+    if (mean) mean[r] = mu;
+    if (rstd) rstd[r] = rs;
+  }
+}
 
 void attention_forward(float* out, int ldo, float* probs, const float* q, int ldq, const float* k,
                        int ldk, const float* v, int ldv, const uint8_t* key_mask, int B, int Tq,
