@@ -187,9 +187,25 @@ Selection select_clustering(const float* traj, int M, int T, int K, double radiu
   if (!(radius >= 0)) fail("clustering: radius r must be non-negative");
   const size_t stride = size_t(T) * 2;
   std::vector<double> dist(size_t(M) * M, 0.0);
+  // Only comparisons with r read a distance (and the suppressor's, which is within r), so a
+  // pair whose float estimate is clearly beyond r needs no exact value: any value above r gives
+  // the same decisions. The estimate errs by about 1e-7 of the coordinates (float differences
+  // and square roots); the margin below is orders of magnitude wider. This skips most of the
+  // M² · T hypot calls, a few per cent of a whole evaluation.
+  const double far = radius * (1 + 1e-3) + 1e-4;
   for (int a = 0; a < M; ++a) {
     for (int b = a + 1; b < M; ++b) {
-      const double d = traj_distance(traj + a * stride, traj + b * stride, T, TrajDistance::ade);
+      const float* ta = traj + a * stride;
+      const float* tb = traj + b * stride;
+      float estimate = 0;
+      for (int t = 0; t < T; ++t) {
+        const float dx = ta[2 * t] - tb[2 * t], dy = ta[2 * t + 1] - tb[2 * t + 1];
+        estimate += std::sqrt(dx * dx + dy * dy);
+      }
+      const float mean = estimate / T;  // not finite: float overflow, take the exact value
+      const double d = std::isfinite(mean) && mean > far
+                           ? double(mean)
+                           : traj_distance(ta, tb, T, TrajDistance::ade);
       dist[size_t(a) * M + b] = dist[size_t(b) * M + a] = d;
     }
   }
