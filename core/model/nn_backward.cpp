@@ -22,6 +22,8 @@
 
 #ifdef __AVX512F__
 #include <immintrin.h>
+
+#include "core/model/simd.h"
 #endif
 
 namespace dice {
@@ -572,6 +574,66 @@ inline void head_axpy(S* y, S w, const S* x, int dh) {
 #endif
   for (int d = 0; d < dh; ++d) y[d] += w * x[d];
 }
+
+// out[j] = head_dot(a, rows + j·ld, dh) for j < n, bitwise: in float with a head width that is a
+// multiple of 16, 16 rows at a time (simd::reduce_add16 adds the lanes as head_dot's reduction
+// does); otherwise one head_dot each.
+template <typename S>
+inline void head_dots(S* out, const S* a, const S* rows, size_t ld, int n, int dh) {
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>)
+    if (dh % 16 == 0) {
+      for (int j0 = 0; j0 < n; j0 += 16) {
+        const int m = std::min(16, n - j0);
+        __m512 acc[16];
+        const __m512 a0 = _mm512_loadu_ps(a);
+#pragma GCC unroll 16
+        for (int j = 0; j < 16; ++j)
+          acc[j] = j < m ? _mm512_mul_ps(a0, _mm512_loadu_ps(rows + (j0 + j) * ld))
+                         : _mm512_setzero_ps();
+        for (int d = 16; d < dh; d += 16) {
+          const __m512 ad = _mm512_loadu_ps(a + d);
+#pragma GCC unroll 16
+          for (int j = 0; j < 16; ++j)
+            if (j < m) acc[j] = _mm512_fmadd_ps(ad, _mm512_loadu_ps(rows + (j0 + j) * ld + d), acc[j]);
+        }
+        _mm512_mask_storeu_ps(out + j0, static_cast<__mmask16>((1u << m) - 1),
+                              simd::reduce_add16(acc));
+      }
+      return;
+    }
+#endif
+  for (int j = 0; j < n; ++j) out[j] = head_dot(a, rows + j * ld, dh);
+}
+
+// y += Σ_j w[j]·(rows + j·ld), skipping w[j] = 0, bitwise as head_axpy once per j: in float
+// (head width a multiple of 16) the sums stay in registers, up to 64 columns at a time.
+template <typename S>
+inline void head_axpys(S* y, const S* w, const S* rows, size_t ld, int n, int dh) {
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>)
+    if (dh % 16 == 0) {
+      for (int c0 = 0; c0 < dh; c0 += 64) {
+        const int blocks = std::min(4, (dh - c0) / 16);
+        __m512 acc[4];
+        for (int u = 0; u < 4; ++u)
+          acc[u] = u < blocks ? _mm512_loadu_ps(y + c0 + 16 * u) : _mm512_setzero_ps();
+        for (int j = 0; j < n; ++j) {
+          if (w[j] == 0) continue;
+          const __m512 ww = _mm512_set1_ps(w[j]);
+          const float* x = rows + j * ld + c0;
+#pragma GCC unroll 4
+          for (int u = 0; u < 4; ++u)
+            if (u < blocks) acc[u] = _mm512_fmadd_ps(ww, _mm512_loadu_ps(x + 16 * u), acc[u]);
+        }
+        for (int u = 0; u < blocks; ++u) _mm512_storeu_ps(y + c0 + 16 * u, acc[u]);
+      }
+      return;
+    }
+#endif
+  for (int j = 0; j < n; ++j)
+    if (w[j] != 0) head_axpy(y, w[j], rows + j * ld, dh);
+}
 }  // namespace
 
 template <typename S>
@@ -582,6 +644,7 @@ void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, doub
   const S scale = S(1) / std::sqrt(static_cast<S>(dh));
   const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
   const KeyGroups groups{key_begin, Tk};
+  thread_local std::vector<S> weight_buffer;
   for (int b = 0; b < B; ++b) {
     const size_t first = groups.first(b);
     const int n = groups.count(b);
@@ -593,9 +656,11 @@ void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, doub
         const size_t row = first * heads * Tq + static_cast<size_t>(hh * Tq + i) * n;
         S* pi = probs + row;
         S mx = -INFINITY;
+        // Every key's q·k (a masked key's is overwritten below), then the scale.
+        head_dots(pi, qi, k + first * ldk + hh * dh, static_cast<size_t>(ldk), n, dh);
         for (int j = 0; j < n; ++j) {
           if (mask && !mask[j]) continue;
-          pi[j] = head_dot(qi, k + (first + j) * ldk + hh * dh, dh) * scale;
+          pi[j] *= scale;
           mx = std::max(mx, pi[j]);
         }
         for (int d = 0; d < dh; ++d) oi[d] = 0;
@@ -609,13 +674,13 @@ void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, doub
           sum += pi[j];
         }
         const S inv = S(1) / sum;
+        S* w = ensure(weight_buffer, static_cast<size_t>(n));
         for (int j = 0; j < n; ++j) {
           pi[j] *= inv;
-          S w = pi[j];
-          if (prob_keep) w = prob_keep[row + j] ? w * keep_scale : S(0);
-          if (w == 0) continue;
-          head_axpy(oi, w, v + (first + j) * ldv + hh * dh, dh);
+          w[j] = pi[j];
+          if (prob_keep) w[j] = prob_keep[row + j] ? w[j] * keep_scale : S(0);
         }
+        head_axpys(oi, w, v + first * ldv + hh * dh, static_cast<size_t>(ldv), n, dh);
       }
     }
   }
@@ -630,40 +695,56 @@ void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const
   const S scale = S(1) / std::sqrt(static_cast<S>(dh));
   const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
   const KeyGroups groups{key_begin, Tk};
-  thread_local std::vector<S> dprob_buffer;
+  // Per group and head: the dV weights P' and the score gradients dS, both key-major (key j's
+  // Tq values contiguous), so that after the query pass each key's dV and dK rows take their
+  // sums over the queries in registers. Per element, every sum still runs over the queries in
+  // order, as one loop over (query, key) pairs would take it.
+  thread_local std::vector<S> dprob_buffer, dscore_buffer, weight_t_buffer, dscore_t_buffer;
   for (int b = 0; b < B; ++b) {
     const size_t first = groups.first(b);
     const int n = groups.count(b);
     S* dprob = ensure(dprob_buffer, static_cast<size_t>(std::max(n, 1)));
-    for (int hh = 0; hh < heads; ++hh)
+    S* dscore = ensure(dscore_buffer, static_cast<size_t>(std::max(n, 1)));
+    const size_t pairs = static_cast<size_t>(std::max(n, 1)) * std::max(Tq, 1);
+    S* weight_t = ensure(weight_t_buffer, pairs);
+    S* dscore_t = ensure(dscore_t_buffer, pairs);
+    const S* dout_b = dout + static_cast<size_t>(b * Tq) * lddo;
+    const S* q_b = q + static_cast<size_t>(b * Tq) * ldq;
+    for (int hh = 0; hh < heads; ++hh) {
       for (int i = 0; i < Tq; ++i) {
         const size_t row = first * heads * Tq + static_cast<size_t>(hh * Tq + i) * n;
         const S* pi = probs + row;
-        const S* doi = dout + static_cast<size_t>(b * Tq + i) * lddo + hh * dh;
-        const S* qi = q + static_cast<size_t>(b * Tq + i) * ldq + hh * dh;
+        const S* doi = dout_b + static_cast<size_t>(i) * lddo + hh * dh;
         S* dqi = dq + static_cast<size_t>(b * Tq + i) * lddq + hh * dh;
         // dP = dO·Vᵀ through the dropout mask; dV += P'ᵀ·dO with P' the dropped weights.
+        head_dots(dprob, doi, v + first * ldv + hh * dh, static_cast<size_t>(ldv), n, dh);
         S dot = 0;
         for (int j = 0; j < n; ++j) {
+          const S raw = dprob[j];
           dprob[j] = 0;
+          weight_t[static_cast<size_t>(j) * Tq + i] = 0;
           if (pi[j] == 0) continue;  // masked key (or a fully masked query): no gradient
           const S dropped = prob_keep ? (prob_keep[row + j] ? keep_scale : S(0)) : S(1);
-          const S* vj = v + (first + j) * ldv + hh * dh;
-          S* dvj = dv + (first + j) * lddv + hh * dh;
           if (dropped != 0) {
-            head_axpy(dvj, pi[j] * dropped, doi, dh);
-            dprob[j] = head_dot(doi, vj, dh) * dropped;
+            weight_t[static_cast<size_t>(j) * Tq + i] = pi[j] * dropped;
+            dprob[j] = raw * dropped;
           }
-          dot += dprob[j] * pi[j];
+          dot = std::fma(dprob[j], pi[j], dot);  // explicit: the same rounding whatever the compiler contracts
         }
         // Softmax: dS = P ⊙ (dP − Σ_j dP·P), then the scaled q·k products.
         for (int j = 0; j < n; ++j) {
-          if (pi[j] == 0) continue;
-          const S ds = pi[j] * (dprob[j] - dot) * scale;
-          head_axpy(dqi, ds, k + (first + j) * ldk + hh * dh, dh);
-          head_axpy(dk + (first + j) * lddk + hh * dh, ds, qi, dh);
+          dscore[j] = pi[j] == 0 ? S(0) : pi[j] * (dprob[j] - dot) * scale;
+          dscore_t[static_cast<size_t>(j) * Tq + i] = dscore[j];
         }
+        head_axpys(dqi, dscore, k + first * ldk + hh * dh, static_cast<size_t>(ldk), n, dh);
       }
+      for (int j = 0; j < n; ++j) {
+        head_axpys(dv + (first + j) * lddv + hh * dh, weight_t + static_cast<size_t>(j) * Tq,
+                   dout_b + hh * dh, static_cast<size_t>(lddo), Tq, dh);
+        head_axpys(dk + (first + j) * lddk + hh * dh, dscore_t + static_cast<size_t>(j) * Tq,
+                   q_b + hh * dh, static_cast<size_t>(ldq), Tq, dh);
+      }
+    }
   }
 }
 

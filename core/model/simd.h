@@ -1,0 +1,47 @@
+// AVX-512 helpers shared by the inference (nn.cpp) and training (nn_backward.cpp) kernels.
+// Include only under #ifdef __AVX512F__, after <immintrin.h>.
+#pragma once
+
+#include <immintrin.h>
+
+namespace dice::simd {
+
+// In-register transpose of a 16×16 block: r[i] holds row i before, column i after.
+inline void transpose16(__m512* r) {
+  __m512 t[16];
+  for (int i = 0; i < 16; i += 2) {
+    t[i] = _mm512_unpacklo_ps(r[i], r[i + 1]);
+    t[i + 1] = _mm512_unpackhi_ps(r[i], r[i + 1]);
+  }
+  for (int i = 0; i < 16; i += 4) {
+    const __m512d a = _mm512_castps_pd(t[i]), b = _mm512_castps_pd(t[i + 1]),
+                  c = _mm512_castps_pd(t[i + 2]), d = _mm512_castps_pd(t[i + 3]);
+    r[i] = _mm512_castpd_ps(_mm512_unpacklo_pd(a, c));
+    r[i + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(a, c));
+    r[i + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(b, d));
+    r[i + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(b, d));
+  }
+  for (int i = 0; i < 16; i += 8)
+    for (int k = 0; k < 4; ++k) {
+      t[i + k] = _mm512_shuffle_f32x4(r[i + k], r[i + k + 4], 0x88);
+      t[i + k + 4] = _mm512_shuffle_f32x4(r[i + k], r[i + k + 4], 0xdd);
+    }
+  for (int k = 0; k < 8; ++k) {
+    r[k] = _mm512_shuffle_f32x4(t[k], t[k + 8], 0x88);
+    r[k + 8] = _mm512_shuffle_f32x4(t[k], t[k + 8], 0xdd);
+  }
+}
+
+// Lane j of the result is _mm512_reduce_add_ps(v[j]) for 16 vectors at once, bitwise: v is
+// transposed, then the lanes are added in the pairs GCC's reduction adds them (halves of 8,
+// then 4, then lanes 0 + 2 and 1 + 3, then those two). Destroys v.
+inline __m512 reduce_add16(__m512* v) {
+  transpose16(v);
+  __m512 b[8];
+  for (int l = 0; l < 8; ++l) b[l] = _mm512_add_ps(v[l + 8], v[l]);
+  __m512 c[4];
+  for (int l = 0; l < 4; ++l) c[l] = _mm512_add_ps(b[l + 4], b[l]);
+  return _mm512_add_ps(_mm512_add_ps(c[0], c[2]), _mm512_add_ps(c[1], c[3]));
+}
+
+}  // namespace dice::simd
