@@ -113,12 +113,35 @@ constexpr auto kTiles = make_tiles(std::make_integer_sequence<int, kTileRows>{})
 // constant, so the sum order still depends on nothing but K.
 constexpr int kDepth = 256;
 
+// Copies B(k0 + k, n0 + j) = w[(n0 + j)·ldw + k0 + k] (k < depth, j < cols ≤ 32) into a 32-column
+// panel: B is a row-major weight read transposed, 16×16 blocks through registers.
+void pack_transposed_panel(float* panel, const float* w, int ldw, int k0, int depth, int n0,
+                           int cols) {
+  for (int k = 0; k < depth; k += 16) {
+    const int kk = std::min(16, depth - k);
+    const __mmask16 along_k = static_cast<__mmask16>((1u << kk) - 1);
+    for (int h = 0; h < 2; ++h) {
+      const int n = std::min(16, cols - 16 * h);
+      __m512 r[16];
+#pragma GCC unroll 16
+      for (int j = 0; j < 16; ++j)
+        r[j] = j < n ? _mm512_maskz_loadu_ps(
+                           along_k, w + static_cast<size_t>(n0 + 16 * h + j) * ldw + k0 + k)
+                     : _mm512_setzero_ps();
+      simd::transpose16(r);
+      for (int q = 0; q < kk; ++q) _mm512_storeu_ps(panel + (k + q) * kTileCols + 16 * h, r[q]);
+    }
+  }
+}
+
+// b_is_weight: B(k, n) = b[n·ldb + k], a row-major [N, K] weight read transposed (the forward's
+// x·Wᵀ), packed straight from the weight; otherwise B is row-major [K, N] with row stride ldb.
 void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const float* b, int ldb,
-              int M, int N, int K, const float* bias, bool accumulate) {
+              int M, int N, int K, const float* bias, bool accumulate, bool b_is_weight = false) {
   // Each chunk of B is first copied into contiguous 32-column panels: the tile then streams one
   // panel instead of striding across the rows of all of B. At the training shapes, with the
   // caches cold as they are inside a training step, 1.2-1.6× (the weight gradients most).
-  const bool pack = N > kTileCols;
+  const bool pack = N > kTileCols || b_is_weight;
   thread_local std::vector<float> panels;
   for (int k0 = 0; k0 < K || k0 == 0; k0 += kDepth) {
     const int depth = std::min(kDepth, K - k0);
@@ -136,6 +159,10 @@ void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const
                              : cols <= 16 ? __mmask16(0)
                                           : __mmask16((1u << (cols - 16)) - 1);
         float* panel = out + static_cast<size_t>(p) * depth * kTileCols;
+        if (b_is_weight) {
+          pack_transposed_panel(panel, b, ldb, k0, depth, p * kTileCols, cols);
+          continue;
+        }
         const float* src = bk + p * kTileCols;
         for (int k = 0; k < depth; ++k) {  // 32 floats a row: inline, a call per row costs more
           const float* row = src + static_cast<size_t>(k) * ldb;
@@ -157,54 +184,8 @@ void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const
   }
 }
 
-thread_local const WeightTransposes* tls_transposes = nullptr;
-
-// Wᵀ of a [O, I] weight as the forward's B operand and its row stride: from the table when it
-// holds the weight (or the block of rows it starts at), else transposed into a per-thread
-// buffer that grows once.
-const float* transposed(const float* w, int O, int I, int& ldb) {
-  if (const WeightTransposes* table = tls_transposes) {
-    const auto& e = table->entries;
-    auto it = std::upper_bound(e.begin(), e.end(), w, [](const float* p, const auto& entry) {
-      return std::less<const float*>()(p, entry.w);
-    });
-    if (it != e.begin()) {
-      const auto& entry = *(it - 1);
-      const size_t offset = static_cast<size_t>(w - entry.w);
-      const size_t row = offset / entry.I;
-      if (entry.I == I && offset % entry.I == 0 && row + O <= static_cast<size_t>(entry.O)) {
-        ldb = entry.O;
-        return entry.t + row;
-      }
-    }
-  }
-  thread_local std::vector<float> buffer;
-  float* t = ensure(buffer, static_cast<size_t>(O) * I);
-  transpose(t, w, O, I);
-  ldb = O;
-  return t;
-}
 }  // namespace
 #endif
-
-void set_weight_transposes(const WeightTransposes* table) {
-#ifdef __AVX512F__
-  tls_transposes = table;
-#else
-  (void)table;
-#endif
-}
-
-void transpose(float* t, const float* w, int O, int I) {
-  constexpr int kBlock = 16;  // a 16×16 block of each side stays in L1
-  for (int o0 = 0; o0 < O; o0 += kBlock)
-    for (int i0 = 0; i0 < I; i0 += kBlock) {
-      const int o1 = std::min(O, o0 + kBlock), i1 = std::min(I, i0 + kBlock);
-      for (int o = o0; o < o1; ++o)
-        for (int i = i0; i < i1; ++i)
-          t[static_cast<size_t>(i) * O + o] = w[static_cast<size_t>(o) * I + i];
-    }
-}
 
 // ---------------------------------------------------------------- linear
 
@@ -213,9 +194,7 @@ void linear_forward(S* out, const S* in, const S* weight, const S* bias, int R, 
   if (R == 0) return;
 #ifdef __AVX512F__
   if constexpr (std::is_same_v<S, float>) {
-    int ldb = 0;
-    const float* wt = transposed(weight, O, I, ldb);
-    gemm_f32(out, O, in, I, 1, wt, ldb, R, O, I, bias, false);
+    gemm_f32(out, O, in, I, 1, weight, I, R, O, I, bias, false, true);
     return;
   }
 #endif

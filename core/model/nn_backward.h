@@ -32,25 +32,6 @@ inline T* ensure(std::vector<T>& v, size_t n) {
   return v.data();
 }
 
-// ---- Transposed weights for the float forwards ----
-// The float linear_forward multiplies by Wᵀ stored row-major. Transposing a weight on every
-// call costs about as much as the GEMM at a training slice's row counts, so a graph transposes
-// each weight once per step into a table and points its threads at it; linear_forward<float>
-// finds a weight there, or a block of its rows (in_proj's k/v rows), and transposes only what
-// the table lacks. Entries must be sorted by w and must not overlap.
-struct WeightTransposes {
-  struct Entry {
-    const float* w;  // [O, I]
-    int O, I;
-    const float* t;  // [I, O]
-  };
-  std::vector<Entry> entries;
-};
-// Thread-local; null (the default) = transpose on every call.
-void set_weight_transposes(const WeightTransposes* table);
-// t[I×O] = wᵀ of w[O×I], in cache blocks.
-void transpose(float* t, const float* w, int O, int I);
-
 // ---- Linear: out[R×O] = in[R×I]·Wᵀ + b (b may be null) ----
 template <typename S>
 void linear_forward(S* out, const S* in, const S* weight, const S* bias, int R, int I, int O);

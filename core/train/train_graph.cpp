@@ -828,9 +828,6 @@ struct Runner {
     thread_grads.resize(t);
     for (const ParamSpec& s : param_specs(c)) {
       trained.push_back((s.name.rfind("scorer.", 0) == 0) == scorer);
-      const bool matrix = trained.back() && s.shape.size() == 2;
-      rows.push_back(matrix ? static_cast<int>(s.shape[0]) : 0);
-      cols.push_back(matrix ? static_cast<int>(s.shape[1]) : 0);
     }
   }
 
@@ -882,33 +879,12 @@ struct Runner {
       for (size_t i = 0; i < P.g.size(); ++i)
         P.g[i] = !trained[i] ? nullptr : t == 0 ? grad_ptrs[i] : thread_grads[t][i].data();
     }
-    constexpr bool fast = std::is_same_v<S, float>;
-    if constexpr (fast) {
-      transposes.resize(count);
-      table.entries.clear();
-      for (size_t i = 0; i < count; ++i)
-        if (rows[i] > 0) {
-          ensure(transposes[i], static_cast<size_t>(rows[i]) * cols[i]);
-          table.entries.push_back({value_ptrs[i], rows[i], cols[i], transposes[i].data()});
-        }
-      std::sort(table.entries.begin(), table.entries.end(),
-                [](const auto& a, const auto& b) { return std::less<const float*>()(a.w, b.w); });
-    }
 #pragma omp parallel num_threads(team)
     {
       // Eigen must not open its own team inside ours (a one-thread region is not "parallel"
       // to it): one Eigen thread per worker.
       omp_set_num_threads(1);
       const int t = omp_get_thread_num();
-      if constexpr (fast) {
-        // Every weight transposed once per step, the tensors dealt out round-robin.
-        for (size_t e = t; e < table.entries.size(); e += team) {
-          const auto& entry = table.entries[e];
-          grad::transpose(const_cast<float*>(entry.t), entry.w, entry.O, entry.I);
-        }
-#pragma omp barrier
-        grad::set_weight_transposes(&table);
-      }
       if (with_grads && t > 0)
         for (auto& g : thread_grads[t]) std::fill(g.begin(), g.end(), S(0));
       Rng local(seeds[t]);
@@ -918,7 +894,6 @@ struct Runner {
         partial[t] = body(slices[t], b0, b1, thread_params[t], training ? &local : nullptr);
         if (with_grads) back(slices[t], thread_params[t]);
       }
-      if constexpr (fast) grad::set_weight_transposes(nullptr);
       if (with_grads && team > 1) {
         // Each thread reduces one fixed share of every tensor, adding the slices' gradients in
         // thread order: per element the same sums as one serial loop, for any team.
@@ -962,9 +937,6 @@ struct Runner {
   std::vector<S*> grad_ptrs;
   std::vector<Params<S>> thread_params;
   std::vector<bool> trained;                   // by spec index
-  std::vector<int> rows, cols;                 // shape of each trained matrix (0 for the rest)
-  std::vector<std::vector<float>> transposes;  // float graphs: Wᵀ of every trained matrix
-  grad::WeightTransposes table;
   std::vector<double> partial;
 
   const std::vector<size_t>& config_sizes() {
