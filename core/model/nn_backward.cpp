@@ -51,9 +51,12 @@ namespace {
 // (ldb). One register tile is MR rows × 32 columns (2·MR zmm accumulators, as in core/model/nn.cpp)
 // and each sum runs over k in index order, so every output is the same whatever the tile, the
 // row count or where the buffers sit: a resumed run repeats an uninterrupted one bit for bit.
-template <int MR>
+// kUnitRows: a_rs = 1 known at compile time (A read down its columns, the weight gradients), so
+// the 12 broadcasts take immediate offsets instead of 12 index registers.
+template <int MR, bool kUnitRows = false>
 inline void gemm_tile(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const float* b,
                       int ldb, int K, int cols, const float* bias, bool accumulate) {
+  if constexpr (kUnitRows) a_rs = 1;
   __m512 acc0[MR], acc1[MR];
 #pragma GCC unroll 16
   for (int r = 0; r < MR; ++r) {
@@ -100,12 +103,13 @@ inline void gemm_tile(float* c, int ldc, const float* a, size_t a_rs, size_t a_k
 
 using GemmTile = void (*)(float*, int, const float*, size_t, size_t, const float*, int, int, int,
                           const float*, bool);
-template <int... MR>
+template <bool kUnitRows, int... MR>
 constexpr std::array<GemmTile, sizeof...(MR)> make_tiles(std::integer_sequence<int, MR...>) {
-  return {&gemm_tile<MR + 1>...};
+  return {&gemm_tile<MR + 1, kUnitRows>...};
 }
 constexpr int kTileRows = 12, kTileCols = 32;
-constexpr auto kTiles = make_tiles(std::make_integer_sequence<int, kTileRows>{});
+constexpr auto kTiles = make_tiles<false>(std::make_integer_sequence<int, kTileRows>{});
+constexpr auto kTilesUnitRows = make_tiles<true>(std::make_integer_sequence<int, kTileRows>{});
 
 // K runs in chunks of kDepth, each added into C: a chunk of B (kDepth rows) stays in L2 while
 // every row block reuses it. Without the chunks a weight gradient over thousands of rows (the
@@ -176,7 +180,8 @@ void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const
       const int rows = std::min(kTileRows, M - m0);
       for (int n0 = 0; n0 < N; n0 += kTileCols) {
         const float* bt = pack ? panels.data() + static_cast<size_t>(n0) * depth : bk + n0;
-        kTiles[rows - 1](c + static_cast<size_t>(m0) * ldc + n0, ldc, ak + m0 * a_rs, a_rs, a_ks,
+        (a_rs == 1 ? kTilesUnitRows : kTiles)[rows - 1](
+            c + static_cast<size_t>(m0) * ldc + n0, ldc, ak + m0 * a_rs, a_rs, a_ks,
                          bt, pack ? kTileCols : ldb, depth, std::min(kTileCols, N - n0),
                          chunk_bias ? chunk_bias + n0 : nullptr, add);
       }

@@ -810,6 +810,13 @@ inline int slice_begin(int B, int t, int n) {
   return static_cast<int>(static_cast<int64_t>(B) * t / n);
 }
 
+// dst += src, then src = 0 (the two never overlap: restrict lets the loops vectorise).
+template <typename S>
+void add_and_clear(S* __restrict dst, S* __restrict src, size_t n) {
+  for (size_t j = 0; j < n; ++j) dst[j] += src[j];
+  std::fill(src, src + n, S(0));
+}
+
 // Both graphs: per-thread slices with their own gradient buffers, summed in thread order.
 template <typename S, typename Slice>
 struct Runner {
@@ -885,8 +892,13 @@ struct Runner {
       // to it): one Eigen thread per worker.
       omp_set_num_threads(1);
       const int t = omp_get_thread_num();
-      if (with_grads && t > 0)
+      // A thread's buffers are zero here: new ones are, and the reduction below zeroes what it
+      // has read (unless a step was interrupted, when they are cleared first).
+      if (with_grads && t > 0 && grads_dirty)
         for (auto& g : thread_grads[t]) std::fill(g.begin(), g.end(), S(0));
+#pragma omp barrier
+#pragma omp single
+      grads_dirty = with_grads && team > 1;
       Rng local(seeds[t]);
       const int b0 = bounds[t], b1 = bounds[t + 1];
       slices[t].Bs = 0;  // an empty slice must not leave a stale size behind
@@ -901,13 +913,12 @@ struct Runner {
         for (size_t i = 0; i < count; ++i) {
           const size_t n = thread_grads[1][i].size(), j0 = n * t / team, j1 = n * (t + 1) / team;
           S* dst = grad_ptrs[i];
-          for (int s = 1; s < team; ++s) {
-            const S* src = thread_grads[s][i].data();
-            for (size_t j = j0; j < j1; ++j) dst[j] += src[j];
-          }
+          for (int s = 1; s < team; ++s)
+            add_and_clear(dst + j0, thread_grads[s][i].data() + j0, j1 - j0);
         }
       }
     }
+    grads_dirty = false;
     double total = 0;
     for (double v : partial) total += v;
     return total;
@@ -938,6 +949,7 @@ struct Runner {
   std::vector<Params<S>> thread_params;
   std::vector<bool> trained;                   // by spec index
   std::vector<double> partial;
+  bool grads_dirty = false;  // a thread's gradient buffers may hold sums of an interrupted step
 
   const std::vector<size_t>& config_sizes() {
     if (sizes.empty())
