@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <ctime>
@@ -16,6 +17,9 @@
 #include "core/model/model.h"
 #include "core/model/nn.h"
 #include "core/model/nn_bf16.h"
+#include "core/data/frames.h"
+#include "core/train/optim.h"
+#include "core/train/train_graph.h"
 
 static std::atomic<long> g_allocations{0};
 
@@ -113,4 +117,65 @@ int main(int argc, char** argv) {
                 2.0 * R * I * O / best * 1e-9);
   }
   std::printf("GFLOP per call at M=100: %.3f\n", dice::denoiser_flops(config, 100) * 1e-9);
+
+  // Training steps (forward, backward, clip, AdamW) on 32 copies of one agent with 8 neighbours:
+  // heap allocations per step once the workspaces have grown (the first two steps).
+  dice::AgentSample sample;
+  sample.scene_name = "bench";
+  sample.dt = config.dt;
+  for (int t = 0; t < config.T_p; ++t) sample.history.emplace_back(0.45 * t, 0.05 * t);
+  for (int t = 1; t <= config.T_f; ++t)
+    sample.future.emplace_back(0.45 * (config.T_p - 1 + t), 0.1 * t);
+  for (int n = 0; n < 8; ++n) {
+    dice::Neighbour nb;
+    nb.id = n + 1;
+    for (int t = 0; t < config.T_p; ++t) {
+      nb.history.emplace_back(2.0 * std::cos(0.7 * n) + 0.3 * t, 2.0 * std::sin(0.7 * n) - 0.1 * t);
+      nb.valid.push_back(t >= n % 3 ? 1 : 0);
+    }
+    sample.neighbours.push_back(nb);
+  }
+  const dice::ModelInput input =
+      dice::make_model_input(sample, dice::make_agent_frame(sample.history));
+  const int B = 32, T = config.T_f, Ms = 100;
+  for (bool stage1 : {true, false})
+    for (int threads : {1, 2}) {
+      dice::ParamSet params = dice::ParamSet::from_model(model);
+      dice::AdamW opt(dice::AdamWConfig{},
+                      params.refs(stage1 ? std::vector<std::string>{"encoder.", "denoiser."}
+                                         : std::vector<std::string>{"scorer."}));
+      opt.set_threads(threads);
+      dice::Rng rng(7);
+      dice::DenoiserBatch db;
+      dice::ScorerBatch sb;
+      db.inputs.assign(B, &input);
+      db.y0.assign(static_cast<size_t>(B) * T * 2, 0.1f);
+      db.eps.resize(db.y0.size());
+      dice::normal_fill(db.eps.data(), db.eps.size(), 7, 0);
+      for (int b = 0; b < B; ++b) db.eta.push_back(1 + (b * 37) % config.H);
+      sb.B = B;
+      sb.M = Ms;
+      sb.context.assign(static_cast<size_t>(B) * config.d_context, 0.1f);
+      sb.traj.resize(static_cast<size_t>(B) * Ms * T * 2);
+      dice::normal_fill(sb.traj.data(), sb.traj.size(), 8, 0);
+      sb.target.assign(static_cast<size_t>(B) * Ms, 1.0f / Ms);
+      for (int b = 0; b < B; ++b)
+        sb.history.insert(sb.history.end(), input.x.data(), input.x.data() + config.T_p * 2);
+      dice::DenoiserTrainGraph dgraph(config, threads);
+      dice::ScorerTrainGraph sgraph(config, threads);
+      long before = 0;
+      const int steps = 6;
+      for (int step = 0; step < steps; ++step) {
+        if (step == 2) before = g_allocations.load();
+        if (stage1)
+          dgraph.forward_backward(params, db, true, rng);
+        else
+          sgraph.forward_backward(params, sb, true, rng);
+        opt.clip_gradients();
+        opt.step(1e-4);
+        opt.zero_grad();
+      }
+      std::printf("training step, stage %d, %d thread(s): %.2f heap allocations per step\n",
+                  stage1 ? 1 : 2, threads, double(g_allocations.load() - before) / (steps - 2));
+    }
 }

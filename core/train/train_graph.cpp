@@ -773,21 +773,22 @@ void check_denoiser_batch(const ModelConfig& c, const DenoiserBatch& batch) {
     if (!batch.speed.empty() && !(batch.speed[b] > 0 && std::isfinite(batch.speed[b])))
       fail("denoiser batch agent " + std::to_string(b) + ": speed factor must be finite and > 0");
     const ModelInput* in = batch.inputs[b];
-    const std::string who = "denoiser batch agent " + std::to_string(b) + ": ";
-    if (!in) fail(who + "no input");
+    // Built only on failure: a string per agent would allocate in every training step.
+    const auto who = [b] { return "denoiser batch agent " + std::to_string(b) + ": "; };
+    if (!in) fail(who() + "no input");
     if (batch.eta[b] < 1 || batch.eta[b] > c.H)
-      fail(who + "step η = " + std::to_string(batch.eta[b]) + " is outside 1.." +
+      fail(who() + "step η = " + std::to_string(batch.eta[b]) + " is outside 1.." +
            std::to_string(c.H));
     if (in->T_p != c.T_p || in->x.rows() != c.T_p || in->x.cols() != 2)
-      fail(who + "history must be T_p = " + std::to_string(c.T_p) + " rows of 2");
+      fail(who() + "history must be T_p = " + std::to_string(c.T_p) + " rows of 2");
     const int64_t nt = static_cast<int64_t>(in->N) * c.T_p;
     if (in->N < 0 || in->nbr_valid.size() != static_cast<size_t>(nt) || in->nbr_disp.rows() != nt ||
         in->nbr_rel.rows() != nt ||
         (nt > 0 && (in->nbr_disp.cols() != 2 || in->nbr_rel.cols() != 2)))
-      fail(who + "neighbour arrays must hold N·T_p = " + std::to_string(nt) + " rows");
+      fail(who() + "neighbour arrays must hold N·T_p = " + std::to_string(nt) + " rows");
     if (c.use_map && (in->L < 0 || in->lane_vec.rows() != in->L || in->lane_rel.rows() != in->L ||
                       (in->L > 0 && (in->lane_vec.cols() != 2 || in->lane_rel.cols() != 2))))
-      fail(who + "lane arrays must hold L = " + std::to_string(in->L) + " rows of 2");
+      fail(who() + "lane arrays must hold L = " + std::to_string(in->L) + " rows of 2");
   }
 }
 
