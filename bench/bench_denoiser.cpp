@@ -14,10 +14,10 @@
 #include <vector>
 
 #include "core/base/rng.h"
+#include "core/data/frames.h"
 #include "core/model/model.h"
 #include "core/model/nn.h"
 #include "core/model/nn_bf16.h"
-#include "core/data/frames.h"
 #include "core/train/optim.h"
 #include "core/train/train_graph.h"
 

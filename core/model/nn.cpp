@@ -170,8 +170,8 @@ void attention_small(float* out, int ldo, float* probs, const float* q, int ldq,
 #pragma GCC unroll 16
           for (int j = 0; j < Tk; ++j)
             s[j] = _mm512_fmadd_ps(
-                _mm512_set1_ps(k[static_cast<size_t>(b * Tk + j) * ldk + hh * dh + c0 + d]),
-                qt[d], s[j]);
+                _mm512_set1_ps(k[static_cast<size_t>(b * Tk + j) * ldk + hh * dh + c0 + d]), qt[d],
+                s[j]);
       }
       __m512 mx = _mm512_set1_ps(-INFINITY);
 #pragma GCC unroll 16
@@ -223,7 +223,8 @@ void attention_small(float* out, int ldo, float* probs, const float* q, int ldq,
         for (int i = 0; i < Tq; ++i) {
           __m512 a0 = _mm512_setzero_ps();
 #pragma GCC unroll 16
-          for (int j = 0; j < Tk; ++j) a0 = _mm512_fmadd_ps(_mm512_set1_ps(pt[j * 16 + i]), v0[j], a0);
+          for (int j = 0; j < Tk; ++j)
+            a0 = _mm512_fmadd_ps(_mm512_set1_ps(pt[j * 16 + i]), v0[j], a0);
           _mm512_storeu_ps(oh + static_cast<size_t>(i) * ldo + c, a0);
         }
       }
@@ -297,10 +298,9 @@ void layernorm_rows16(float* out, float* mean, float* rstd, const float* in, con
         const __m512 t = _mm512_sub_ps(_mm512_loadu_ps(row(r) + c), _mm512_set1_ps(mu_lane[r]));
         acc[r] = _mm512_fmadd_ps(t, t, acc[r]);
       }
-  const __m512 rs = _mm512_div_ps(
-      _mm512_set1_ps(1.0f),
-      _mm512_sqrt_ps(_mm512_add_ps(_mm512_div_ps(lane_sums(acc), width),
-                                   _mm512_set1_ps(kLayerNormEps))));
+  const __m512 rs = _mm512_div_ps(_mm512_set1_ps(1.0f),
+                                  _mm512_sqrt_ps(_mm512_add_ps(_mm512_div_ps(lane_sums(acc), width),
+                                                               _mm512_set1_ps(kLayerNormEps))));
   alignas(64) float rs_lane[16];
   _mm512_store_ps(rs_lane, rs);
   const __mmask16 valid = static_cast<__mmask16>((1u << rows) - 1);
@@ -311,8 +311,9 @@ void layernorm_rows16(float* out, float* mean, float* rstd, const float* in, con
     const float* x = row(r);
     float* y = out + static_cast<size_t>(r) * D;
     for (int c = 0; c < D; c += 16)
-      _mm512_storeu_ps(y + c, _mm512_fmadd_ps(_mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + c), m), s),
-                                              _mm512_loadu_ps(gamma + c), _mm512_loadu_ps(beta + c)));
+      _mm512_storeu_ps(y + c,
+                       _mm512_fmadd_ps(_mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + c), m), s),
+                                       _mm512_loadu_ps(gamma + c), _mm512_loadu_ps(beta + c)));
   }
 }
 }  // namespace

@@ -181,9 +181,9 @@ void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const
       for (int n0 = 0; n0 < N; n0 += kTileCols) {
         const float* bt = pack ? panels.data() + static_cast<size_t>(n0) * depth : bk + n0;
         (a_rs == 1 ? kTilesUnitRows : kTiles)[rows - 1](
-            c + static_cast<size_t>(m0) * ldc + n0, ldc, ak + m0 * a_rs, a_rs, a_ks,
-                         bt, pack ? kTileCols : ldb, depth, std::min(kTileCols, N - n0),
-                         chunk_bias ? chunk_bias + n0 : nullptr, add);
+            c + static_cast<size_t>(m0) * ldc + n0, ldc, ak + m0 * a_rs, a_rs, a_ks, bt,
+            pack ? kTileCols : ldb, depth, std::min(kTileCols, N - n0),
+            chunk_bias ? chunk_bias + n0 : nullptr, add);
       }
     }
   }

@@ -893,13 +893,9 @@ struct Runner {
       // to it): one Eigen thread per worker.
       omp_set_num_threads(1);
       const int t = omp_get_thread_num();
-      // A thread's buffers are zero here: new ones are, and the reduction below zeroes what it
-      // has read (unless a step was interrupted, when they are cleared first).
-      if (with_grads && t > 0 && grads_dirty)
-        for (auto& g : thread_grads[t]) std::fill(g.begin(), g.end(), S(0));
-#pragma omp barrier
-#pragma omp single
-      grads_dirty = with_grads && team > 1;
+      // Threads 1… add into buffers that are zero here: new ones are, and the reduction below
+      // zeroes what it reads (an exception cannot leave this region half done: it would end the
+      // program).
       Rng local(seeds[t]);
       const int b0 = bounds[t], b1 = bounds[t + 1];
       slices[t].Bs = 0;  // an empty slice must not leave a stale size behind
@@ -919,7 +915,6 @@ struct Runner {
         }
       }
     }
-    grads_dirty = false;
     double total = 0;
     for (double v : partial) total += v;
     return total;
@@ -948,9 +943,8 @@ struct Runner {
   std::vector<const S*> value_ptrs;
   std::vector<S*> grad_ptrs;
   std::vector<Params<S>> thread_params;
-  std::vector<bool> trained;                   // by spec index
+  std::vector<bool> trained;  // by spec index
   std::vector<double> partial;
-  bool grads_dirty = false;  // a thread's gradient buffers may hold sums of an interrupted step
 
   const std::vector<size_t>& config_sizes() {
     if (sizes.empty())
