@@ -1,5 +1,8 @@
 // Each nn op against a naive double-precision reference on odd sizes.
 // Letters: R rows, I in, O out, D width, B groups, Tq/Tk tokens per group, h heads.
+// GCC 12 flags its own _mm512_reduce_add_ps (used below) as reading an uninitialised value, a
+// false positive (GCC bug 105593) that must be silenced before the intrinsic headers load.
+#pragma GCC diagnostic ignored "-Wuninitialized"
 #include <catch2/catch.hpp>
 #include <cmath>
 #include <vector>
@@ -309,3 +312,30 @@ TEST_CASE("linear_packed gives each row the same bits whatever the other rows ar
     for (int o = 0; o < O; ++o) REQUIRE(one[o] == all[r * O + o]);
   }
 }
+
+#ifdef __AVX512F__
+#include <immintrin.h>
+
+#include "core/model/simd.h"
+
+TEST_CASE("simd::reduce_add16 adds each vector's lanes exactly as _mm512_reduce_add_ps") {
+  // The training attention's 16-key dot products rely on it to keep head_dot's rounding; values
+  // over 40 binades make any other order of the adds show.
+  Rng rng(5);
+  for (int trial = 0; trial < 2000; ++trial) {
+    alignas(64) float m[16][16];
+    for (auto& row : m)
+      for (float& x : row)
+        x = static_cast<float>((rng.uniform() - 0.5) * std::exp2(40 * rng.uniform() - 20));
+    __m512 v[16];
+    float expected[16];
+    for (int j = 0; j < 16; ++j) {
+      v[j] = _mm512_load_ps(m[j]);
+      expected[j] = _mm512_reduce_add_ps(v[j]);
+    }
+    alignas(64) float got[16];
+    _mm512_store_ps(got, simd::reduce_add16(v));
+    for (int j = 0; j < 16; ++j) REQUIRE(got[j] == expected[j]);
+  }
+}
+#endif

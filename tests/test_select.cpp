@@ -1,6 +1,7 @@
 #include <catch2/catch.hpp>
 
 #include <algorithm>
+#include <cmath>
 #include <functional>
 #include <limits>
 #include <set>
@@ -8,6 +9,7 @@
 #include <vector>
 
 #include "core/base/common.h"
+#include "core/base/rng.h"
 #include "core/sampling/select.h"
 
 using namespace dice;
@@ -201,4 +203,61 @@ TEST_CASE("selector and distance names parse and print") {
   REQUIRE(error_of([] { parse_selector("kmeans"); }) ==
           "unknown selector 'kmeans' (valid: nms, random, clustering)");
   REQUIRE(error_of([] { parse_distance("fde"); }).find("endpoint, ade") != std::string::npos);
+}
+
+TEST_CASE("clustering's far-pair shortcut decides exactly as exact ADE distances do") {
+  // The greedy cover of select_clustering, written out with every distance exact
+  // (traj_distance), against the library, which skips the exact value for pairs its float
+  // estimate puts clearly beyond r. Candidates sit on rings whose ADEs to each other fall
+  // inside, at and just beyond r and its 0.1 % margin.
+  const int T = 12, M = 60, K = 20;
+  for (double radius : {0.0, 0.05, 0.5, 2.0}) {
+    std::vector<float> traj(static_cast<size_t>(M) * T * 2);
+    Rng rng(static_cast<uint64_t>(radius * 1000) + 3);
+    for (int j = 0; j < M; ++j) {
+      const double angle = 0.37 * j, reach = radius * (0.2 + 0.6 * (j % 7) / 6.0) + 1e-3 * j;
+      for (int t = 0; t < T; ++t) {
+        const double f = (t + 1.0) / T;
+        traj[(static_cast<size_t>(j) * T + t) * 2] =
+            static_cast<float>(3.0 + f * (1.0 + reach * std::cos(angle)) + 1e-4 * rng.uniform());
+        traj[(static_cast<size_t>(j) * T + t) * 2 + 1] =
+            static_cast<float>(-1.0 + f * reach * std::sin(angle));
+      }
+    }
+    std::vector<double> dist(static_cast<size_t>(M) * M, 0.0);
+    for (int a = 0; a < M; ++a)
+      for (int b = 0; b < M; ++b)
+        if (a != b)
+          dist[static_cast<size_t>(a) * M + b] =
+              traj_distance(&traj[static_cast<size_t>(a) * T * 2],
+                            &traj[static_cast<size_t>(b) * T * 2], T, TrajDistance::ade);
+    std::vector<int> kept;
+    std::vector<char> covered(M, 0), is_kept(M, 0);
+    while (static_cast<int>(kept.size()) < K) {
+      int best = -1, best_gain = -1;
+      for (int c = 0; c < M; ++c) {
+        if (is_kept[c]) continue;
+        int gain = 0;
+        for (int j = 0; j < M; ++j)
+          gain += !covered[j] && dist[static_cast<size_t>(c) * M + j] <= radius;
+        if (gain > best_gain) best = c, best_gain = gain;
+      }
+      kept.push_back(best);
+      is_kept[best] = 1;
+      for (int j = 0; j < M; ++j) covered[j] |= dist[static_cast<size_t>(best) * M + j] <= radius;
+    }
+    const Selection sel = select_clustering(traj.data(), M, T, K, radius);
+    REQUIRE(sel.kept == kept);
+    for (int c = 0; c < M; ++c) {
+      if (is_kept[c]) continue;
+      int by = -1;
+      double d_by = 0;
+      for (int k : kept) {
+        const double dk = dist[static_cast<size_t>(c) * M + k];
+        if (dk <= radius && (by < 0 || dk < d_by)) by = k, d_by = dk;
+      }
+      REQUIRE(sel.decisions[c].suppressed_by == by);
+      if (by >= 0) REQUIRE(sel.decisions[c].distance == d_by);
+    }
+  }
 }
