@@ -408,22 +408,8 @@ void attention_forward(float* out, int ldo, float* probs, const float* q, int ld
         const float* vh = v + static_cast<size_t>(b * Tk) * ldv + hh * dh;
 #ifdef __AVX512F__
         if (dh % 16 == 0) {
-          // The weighted sum in registers, up to four 16-column blocks at a time: each output
-          // takes the same fused multiply-adds in the same key order as the loop below.
-          for (int c0 = 0; c0 < dh; c0 += 64) {
-            const int blocks = std::min(4, (dh - c0) / 16);
-            __m512 acc[4] = {_mm512_setzero_ps(), _mm512_setzero_ps(), _mm512_setzero_ps(),
-                             _mm512_setzero_ps()};
-            for (int j = 0; j < Tk; ++j) {
-              if (scores[j] == 0) continue;
-              const __m512 p = _mm512_set1_ps(scores[j]);
-              const float* vj = vh + static_cast<size_t>(j) * ldv + c0;
-#pragma GCC unroll 4
-              for (int u = 0; u < 4; ++u)
-                if (u < blocks) acc[u] = _mm512_fmadd_ps(p, _mm512_loadu_ps(vj + 16 * u), acc[u]);
-            }
-            for (int u = 0; u < blocks; ++u) _mm512_storeu_ps(oi + c0 + 16 * u, acc[u]);
-          }
+          // The weighted sum in registers (oi is 0 here), the same adds as the loop below.
+          simd::weighted_row_sum(oi, scores, vh, static_cast<size_t>(ldv), Tk, dh);
           continue;
         }
 #endif

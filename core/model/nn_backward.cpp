@@ -597,21 +597,7 @@ inline void head_axpys(S* y, const S* w, const S* rows, size_t ld, int n, int dh
 #ifdef __AVX512F__
   if constexpr (std::is_same_v<S, float>)
     if (dh % 16 == 0) {
-      for (int c0 = 0; c0 < dh; c0 += 64) {
-        const int blocks = std::min(4, (dh - c0) / 16);
-        __m512 acc[4];
-        for (int u = 0; u < 4; ++u)
-          acc[u] = u < blocks ? _mm512_loadu_ps(y + c0 + 16 * u) : _mm512_setzero_ps();
-        for (int j = 0; j < n; ++j) {
-          if (w[j] == 0) continue;
-          const __m512 ww = _mm512_set1_ps(w[j]);
-          const float* x = rows + j * ld + c0;
-#pragma GCC unroll 4
-          for (int u = 0; u < 4; ++u)
-            if (u < blocks) acc[u] = _mm512_fmadd_ps(ww, _mm512_loadu_ps(x + 16 * u), acc[u]);
-        }
-        for (int u = 0; u < blocks; ++u) _mm512_storeu_ps(y + c0 + 16 * u, acc[u]);
-      }
+      simd::weighted_row_sum(y, w, rows, ld, n, dh);
       return;
     }
 #endif

@@ -44,4 +44,26 @@ inline __m512 reduce_add16(__m512* v) {
   return _mm512_add_ps(_mm512_add_ps(c[0], c[2]), _mm512_add_ps(c[1], c[3]));
 }
 
+// y[0, dh) += Σ_j w[j]·rows[j·ld + (0, dh)] for j < n in order, skipping w[j] = 0 (dh a
+// multiple of 16): each output takes one fused multiply-add per key, as a loop of y += w·row
+// would, while the sums stay in registers, up to 64 columns at a time.
+inline void weighted_row_sum(float* y, const float* w, const float* rows, size_t ld, int n,
+                             int dh) {
+  for (int c0 = 0; c0 < dh; c0 += 64) {
+    const int blocks = dh - c0 >= 64 ? 4 : (dh - c0) / 16;
+    __m512 acc[4];
+    for (int u = 0; u < 4; ++u)
+      acc[u] = u < blocks ? _mm512_loadu_ps(y + c0 + 16 * u) : _mm512_setzero_ps();
+    for (int j = 0; j < n; ++j) {
+      if (w[j] == 0) continue;
+      const __m512 wj = _mm512_set1_ps(w[j]);
+      const float* x = rows + j * ld + c0;
+#pragma GCC unroll 4
+      for (int u = 0; u < 4; ++u)
+        if (u < blocks) acc[u] = _mm512_fmadd_ps(wj, _mm512_loadu_ps(x + 16 * u), acc[u]);
+    }
+    for (int u = 0; u < blocks; ++u) _mm512_storeu_ps(y + c0 + 16 * u, acc[u]);
+  }
+}
+
 }  // namespace dice::simd
