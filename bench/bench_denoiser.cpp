@@ -178,4 +178,30 @@ int main(int argc, char** argv) {
       std::printf("training step, stage %d, %d thread(s): %.2f heap allocations per step\n",
                   stage1 ? 1 : 2, threads, double(g_allocations.load() - before) / (steps - 2));
     }
+
+  // The optimiser's passes over the stage-1 tensors alone (medians of 40): they stream the
+  // parameters, gradients and both moments, so they are bound by memory bandwidth.
+  for (int threads : {1, 2}) {
+    dice::ParamSet params = dice::ParamSet::from_model(model);
+    dice::AdamW opt(dice::AdamWConfig{}, params.refs({"encoder.", "denoiser."}));
+    opt.set_threads(threads);
+    std::vector<double> clip, step, zero;
+    for (int i = 0; i < 40; ++i) {
+      for (auto& g : params.grads) std::fill(g.begin(), g.end(), 0.01f * (i + 1));
+      const auto t0 = std::chrono::steady_clock::now();
+      opt.clip_gradients();
+      const auto t1 = std::chrono::steady_clock::now();
+      opt.step(1e-4);
+      const auto t2 = std::chrono::steady_clock::now();
+      opt.zero_grad();
+      const auto t3 = std::chrono::steady_clock::now();
+      clip.push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
+      step.push_back(std::chrono::duration<double, std::milli>(t2 - t1).count());
+      zero.push_back(std::chrono::duration<double, std::milli>(t3 - t2).count());
+    }
+    for (auto* v : {&clip, &step, &zero}) std::sort(v->begin(), v->end());
+    std::printf(
+        "optimiser, stage 1, %d thread(s): clip %.3f ms, AdamW %.3f ms, zero_grad %.3f ms\n",
+        threads, clip[20], step[20], zero[20]);
+  }
 }
