@@ -38,6 +38,13 @@ class Error : public std::runtime_error {
 
 [[noreturn]] inline void fail(const std::string& message) { throw Error(message); }
 
+// Grows v to at least n elements; never shrinks, so a workspace reaches its size once.
+template <typename T>
+inline T* ensure(std::vector<T>& v, size_t n) {
+  if (v.size() < n) v.resize(n);
+  return v.data();
+}
+
 // For the programs' main(): keep freed heap memory in the process instead of returning it to
 // the system at each free. Eigen's GEMM allocates its packing buffers per product, and the
 // scorer's M-row products then page-faulted their way through fresh pages on every call (half

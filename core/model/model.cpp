@@ -636,8 +636,8 @@ void pre_ln_block(float* x, const float* kv, const uint8_t* mask, int B, int Tq,
   // Reused buffers (grown, never shrunk): fresh ones for the scorer's M rows page-fault on
   // every call.
   thread_local std::vector<float> ln, delta;
-  if (ln.size() < nq * d) ln.resize(nq * d);
-  if (delta.size() < nq * d) delta.resize(nq * d);
+  ensure(ln, nq * d);
+  ensure(delta, nq * d);
   layernorm_forward(ln.data(), nullptr, nullptr, x, m.p(p + ".norm1.weight"),
                     m.p(p + ".norm1.bias"), static_cast<int>(nq), d);
   // Self-attention reads its keys from the normalised queries.
@@ -905,18 +905,15 @@ void DiceModel::score_with_attention(const float* traj, int M, const float* cont
   const int in = scorer_input_width(c), d = c.scorer_d;
   // Reused per thread (grown, never shrunk): fresh M-row buffers page-fault on every call.
   thread_local std::vector<float> S, x, z, q, k, v, a, A, hidden, H;
-  const auto at_least = [](std::vector<float>& buffer, size_t n) {
-    if (buffer.size() < n) buffer.resize(n);
-  };
-  at_least(S, static_cast<size_t>(M) * in);
+  ensure(S, static_cast<size_t>(M) * in);
   scorer_input_rows(c, traj, M, context, history, S.data());
   const size_t Md = static_cast<size_t>(M) * d;
 
   if (c.scorer_design == ScorerDesign::residual) {
     // E = embed(S); one pre-LN block over the M rows; LN; head. The row's own embedding reaches
     // the head through the residual path, which eq. 9 lacks.
-    at_least(x, Md);
-    at_least(z, Md);
+    ensure(x, Md);
+    ensure(z, Md);
     linear_forward(x.data(), S.data(), m.p("scorer.embed.weight"), m.p("scorer.embed.bias"), M, in,
                    d);
     thread_local MhaCache cache;
@@ -930,8 +927,8 @@ void DiceModel::score_with_attention(const float* traj, int M, const float* cont
     return;
   }
 
-  for (std::vector<float>* buffer : {&q, &k, &v, &a, &A, &H}) at_least(*buffer, Md);
-  at_least(hidden, static_cast<size_t>(M) * c.scorer_ffn);
+  for (std::vector<float>* buffer : {&q, &k, &v, &a, &A, &H}) ensure(*buffer, Md);
+  ensure(hidden, static_cast<size_t>(M) * c.scorer_ffn);
   linear_forward(q.data(), S.data(), m.p("scorer.attn.q_proj.weight"),
                  m.p("scorer.attn.q_proj.bias"), M, in, d);
   linear_forward(k.data(), S.data(), m.p("scorer.attn.k_proj.weight"),

@@ -231,27 +231,6 @@ void attention_small(float* out, int ldo, float* probs, const float* q, int ldq,
     }
   }
 }
-// scores[j] = dot16(q, k_j, dh) for 16 keys j0..j0+n−1 (n ≤ 16) at once, bitwise as dot16 gives
-// them: each key's 16 lane partial sums accumulate over the head width in the same order, a
-// register transpose puts key j's partials in lane j, and the lanes are then added in dot16's
-// order (0 + lane 0 + lane 1 + …).
-void dot16_keys(float* scores, const float* q, const float* k, int ldk, int n, int dh) {
-  __m512 acc[16];
-#pragma GCC unroll 16
-  for (int j = 0; j < 16; ++j) acc[j] = _mm512_setzero_ps();
-  for (int c = 0; c < dh; c += 16) {
-    const __m512 qc = _mm512_loadu_ps(q + c);
-#pragma GCC unroll 16
-    for (int j = 0; j < 16; ++j)
-      if (j < n)
-        acc[j] = _mm512_fmadd_ps(qc, _mm512_loadu_ps(k + static_cast<size_t>(j) * ldk + c), acc[j]);
-  }
-  transpose16(acc);
-  __m512 sum = _mm512_setzero_ps();
-#pragma GCC unroll 16
-  for (int l = 0; l < 16; ++l) sum = _mm512_add_ps(sum, acc[l]);
-  _mm512_mask_storeu_ps(scores, static_cast<__mmask16>((1u << n) - 1), sum);
-}
 using AttentionKernel = void (*)(float*, int, float*, const float*, int, const float*, int,
                                  const float*, int, const uint8_t*, int, int, int, int);
 template <int... T>
@@ -272,13 +251,6 @@ void layernorm_rows16(float* out, float* mean, float* rstd, const float* in, con
                       const float* beta, int rows, int D) {
   const auto row = [&](int r) { return in + static_cast<size_t>(r) * D; };
   const __m512 zero = _mm512_setzero_ps(), width = _mm512_set1_ps(static_cast<float>(D));
-  const auto lane_sums = [](__m512* acc) {
-    transpose16(acc);
-    __m512 sum = _mm512_setzero_ps();
-#pragma GCC unroll 16
-    for (int l = 0; l < 16; ++l) sum = _mm512_add_ps(sum, acc[l]);
-    return sum;
-  };
   __m512 acc[16];
 #pragma GCC unroll 16
   for (int r = 0; r < 16; ++r) acc[r] = zero;
@@ -286,7 +258,7 @@ void layernorm_rows16(float* out, float* mean, float* rstd, const float* in, con
 #pragma GCC unroll 16
     for (int r = 0; r < 16; ++r)
       if (r < rows) acc[r] = _mm512_add_ps(acc[r], _mm512_loadu_ps(row(r) + c));
-  const __m512 mu = _mm512_div_ps(lane_sums(acc), width);
+  const __m512 mu = _mm512_div_ps(simd::add_lanes_in_order16(acc), width);
   alignas(64) float mu_lane[16];
   _mm512_store_ps(mu_lane, mu);
 #pragma GCC unroll 16
@@ -298,9 +270,10 @@ void layernorm_rows16(float* out, float* mean, float* rstd, const float* in, con
         const __m512 t = _mm512_sub_ps(_mm512_loadu_ps(row(r) + c), _mm512_set1_ps(mu_lane[r]));
         acc[r] = _mm512_fmadd_ps(t, t, acc[r]);
       }
-  const __m512 rs = _mm512_div_ps(_mm512_set1_ps(1.0f),
-                                  _mm512_sqrt_ps(_mm512_add_ps(_mm512_div_ps(lane_sums(acc), width),
-                                                               _mm512_set1_ps(kLayerNormEps))));
+  const __m512 rs = _mm512_div_ps(
+      _mm512_set1_ps(1.0f),
+      _mm512_sqrt_ps(_mm512_add_ps(_mm512_div_ps(simd::add_lanes_in_order16(acc), width),
+                                   _mm512_set1_ps(kLayerNormEps))));
   alignas(64) float rs_lane[16];
   _mm512_store_ps(rs_lane, rs);
   const __mmask16 valid = static_cast<__mmask16>((1u << rows) - 1);
@@ -370,9 +343,11 @@ void attention_forward(float* out, int ldo, float* probs, const float* q, int ld
 #ifdef __AVX512F__
         if (dh % 16 == 0) {
           const float* kb = k + static_cast<size_t>(b * Tk) * ldk + hh * dh;
+          // dot16's sums (the lanes in order), 16 keys at a time.
           for (int j0 = 0; j0 < Tk; j0 += 16)
-            dot16_keys(scores + j0, qi, kb + static_cast<size_t>(j0) * ldk, ldk,
-                       std::min(16, Tk - j0), dh);
+            simd::dot_rows16<simd::LaneSum::in_order>(
+                scores + j0, qi, kb + static_cast<size_t>(j0) * ldk, static_cast<size_t>(ldk),
+                std::min(16, Tk - j0), dh);
           for (int j = 0; j < Tk; ++j) {
             if (mask && !mask[j]) continue;
             scores[j] *= scale;
@@ -454,10 +429,7 @@ void mha_forward(float* out, MhaCache* cache, const float* query, const float* k
 void ffn_forward(float* out, float* hidden, const float* in, const float* w1, const float* b1,
                  const float* w2, const float* b2, int R, int D, int F) {
   thread_local std::vector<float> local;
-  if (!hidden) {
-    if (local.size() < static_cast<size_t>(R) * F) local.resize(static_cast<size_t>(R) * F);
-    hidden = local.data();
-  }
+  if (!hidden) hidden = ensure(local, static_cast<size_t>(R) * F);
   linear_forward(hidden, in, w1, b1, R, D, F);
   relu_forward(hidden, hidden, static_cast<size_t>(R) * F);
   linear_forward(out, hidden, w2, b2, R, F, D);

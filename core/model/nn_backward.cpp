@@ -567,23 +567,9 @@ inline void head_dots(S* out, const S* a, const S* rows, size_t ld, int n, int d
 #ifdef __AVX512F__
   if constexpr (std::is_same_v<S, float>)
     if (dh % 16 == 0) {
-      for (int j0 = 0; j0 < n; j0 += 16) {
-        const int m = std::min(16, n - j0);
-        __m512 acc[16];
-        const __m512 a0 = _mm512_loadu_ps(a);
-#pragma GCC unroll 16
-        for (int j = 0; j < 16; ++j)
-          acc[j] = j < m ? _mm512_mul_ps(a0, _mm512_loadu_ps(rows + (j0 + j) * ld))
-                         : _mm512_setzero_ps();
-        for (int d = 16; d < dh; d += 16) {
-          const __m512 ad = _mm512_loadu_ps(a + d);
-#pragma GCC unroll 16
-          for (int j = 0; j < 16; ++j)
-            if (j < m) acc[j] = _mm512_fmadd_ps(ad, _mm512_loadu_ps(rows + (j0 + j) * ld + d), acc[j]);
-        }
-        _mm512_mask_storeu_ps(out + j0, static_cast<__mmask16>((1u << m) - 1),
-                              simd::reduce_add16(acc));
-      }
+      for (int j0 = 0; j0 < n; j0 += 16)
+        simd::dot_rows16<simd::LaneSum::reduce_tree>(out + j0, a, rows + j0 * ld, ld,
+                                                     std::min(16, n - j0), dh);
       return;
     }
 #endif
@@ -699,7 +685,8 @@ void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const
             weight_t[static_cast<size_t>(j) * Tq + i] = pi[j] * dropped;
             dprob[j] = raw * dropped;
           }
-          dot = std::fma(dprob[j], pi[j], dot);  // explicit: the same rounding whatever the compiler contracts
+          // Explicit: the same rounding whatever the compiler would contract.
+          dot = std::fma(dprob[j], pi[j], dot);
         }
         // Softmax: dS = P ⊙ (dP − Σ_j dP·P), then the scaled q·k products.
         for (int j = 0; j < n; ++j) {

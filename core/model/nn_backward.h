@@ -20,17 +20,11 @@
 #include <cstdint>
 #include <vector>
 
+#include "core/base/common.h"  // ensure()
 #include "core/base/rng.h"
 
 namespace dice {
 namespace grad {
-
-// Grows v to at least n elements; never shrinks, so a workspace reaches its size once.
-template <typename T>
-inline T* ensure(std::vector<T>& v, size_t n) {
-  if (v.size() < n) v.resize(n);
-  return v.data();
-}
 
 // ---- Linear: out[R×O] = in[R×I]·Wᵀ + b (b may be null) ----
 template <typename S>

@@ -32,6 +32,17 @@ inline void transpose16(__m512* r) {
   }
 }
 
+// Lane j of the result is 0 + v[j][0] + v[j][1] + … + v[j][15], added in that order (the order
+// of a scalar loop over 16 lane partials, as nn.cpp's sum16 and dot16 take them), for 16
+// vectors at once: v is transposed, then its rows are added in sequence. Destroys v.
+inline __m512 add_lanes_in_order16(__m512* v) {
+  transpose16(v);
+  __m512 sum = _mm512_setzero_ps();
+#pragma GCC unroll 16
+  for (int l = 0; l < 16; ++l) sum = _mm512_add_ps(sum, v[l]);
+  return sum;
+}
+
 // Lane j of the result is _mm512_reduce_add_ps(v[j]) for 16 vectors at once, bitwise: v is
 // transposed, then the lanes are added in the pairs GCC's reduction adds them (halves of 8,
 // then 4, then lanes 0 + 2 and 1 + 3, then those two). Destroys v.
@@ -42,6 +53,31 @@ inline __m512 reduce_add16(__m512* v) {
   __m512 c[4];
   for (int l = 0; l < 4; ++l) c[l] = _mm512_add_ps(b[l + 4], b[l]);
   return _mm512_add_ps(_mm512_add_ps(c[0], c[2]), _mm512_add_ps(c[1], c[3]));
+}
+
+// How dot_rows16 adds each row's 16 lane partials: in sequence, or in
+// _mm512_reduce_add_ps's pairs.
+enum class LaneSum { in_order, reduce_tree };
+
+// out[j] = Σ_d a[d]·rows[j·ld + d] for j < n ≤ 16 (dh a multiple of 16), 16 rows at once: each
+// row's 16 lane partials accumulate over the 16-column blocks in order (the first block a
+// product), then the lanes are added as kSum says. Bitwise the same as one such dot product
+// per row.
+template <LaneSum kSum>
+inline void dot_rows16(float* out, const float* a, const float* rows, size_t ld, int n, int dh) {
+  __m512 acc[16];
+  const __m512 a0 = _mm512_loadu_ps(a);
+#pragma GCC unroll 16
+  for (int j = 0; j < 16; ++j)
+    acc[j] = j < n ? _mm512_mul_ps(a0, _mm512_loadu_ps(rows + j * ld)) : _mm512_setzero_ps();
+  for (int d = 16; d < dh; d += 16) {
+    const __m512 ad = _mm512_loadu_ps(a + d);
+#pragma GCC unroll 16
+    for (int j = 0; j < 16; ++j)
+      if (j < n) acc[j] = _mm512_fmadd_ps(ad, _mm512_loadu_ps(rows + j * ld + d), acc[j]);
+  }
+  const __m512 sum = kSum == LaneSum::in_order ? add_lanes_in_order16(acc) : reduce_add16(acc);
+  _mm512_mask_storeu_ps(out, static_cast<__mmask16>((1u << n) - 1), sum);
 }
 
 // y[0, dh) += Σ_j w[j]·rows[j·ld + (0, dh)] for j < n in order, skipping w[j] = 0 (dh a
