@@ -15,6 +15,7 @@
 
 #include "core/base/rng.h"
 #include "core/data/frames.h"
+#include "core/data/synthetic.h"
 #include "core/model/model.h"
 #include "core/model/nn.h"
 #include "core/model/nn_bf16.h"
@@ -120,21 +121,7 @@ int main(int argc, char** argv) {
 
   // Training steps (forward, backward, clip, AdamW) on 32 copies of one agent with 8 neighbours:
   // heap allocations per step once the workspaces have grown (the first two steps).
-  dice::AgentSample sample;
-  sample.scene_name = "bench";
-  sample.dt = config.dt;
-  for (int t = 0; t < config.T_p; ++t) sample.history.emplace_back(0.45 * t, 0.05 * t);
-  for (int t = 1; t <= config.T_f; ++t)
-    sample.future.emplace_back(0.45 * (config.T_p - 1 + t), 0.1 * t);
-  for (int n = 0; n < 8; ++n) {
-    dice::Neighbour nb;
-    nb.id = n + 1;
-    for (int t = 0; t < config.T_p; ++t) {
-      nb.history.emplace_back(2.0 * std::cos(0.7 * n) + 0.3 * t, 2.0 * std::sin(0.7 * n) - 0.1 * t);
-      nb.valid.push_back(t >= n % 3 ? 1 : 0);
-    }
-    sample.neighbours.push_back(nb);
-  }
+  const dice::AgentSample sample = dice::make_bench_agent(config.T_p, config.T_f, config.dt, 8);
   const dice::ModelInput input =
       dice::make_model_input(sample, dice::make_agent_frame(sample.history));
   const int B = 32, T = config.T_f, Ms = 100;

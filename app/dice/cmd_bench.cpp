@@ -12,34 +12,13 @@
 #include "core/base/peak.h"
 #include "core/base/rng.h"
 #include "core/data/frames.h"
+#include "core/data/synthetic.h"
 #include "core/sampling/predict.h"
 #include "core/train/optim.h"
 #include "core/train/train_graph.h"
 
 namespace dice::cli {
 namespace {
-
-// A walking pedestrian with neighbours around it: the latency does not depend on the values,
-// only on the counts, but realistic values keep the softmaxes and gates honest.
-AgentSample bench_sample(const ModelConfig& config, int neighbours) {
-  AgentSample s;
-  s.scene_name = "bench";
-  s.agent_id = 0;
-  s.dt = config.dt;
-  for (int t = 0; t < config.T_p; ++t) s.history.emplace_back(0.45 * t, 0.05 * t);
-  for (int t = 1; t <= config.T_f; ++t) s.future.emplace_back(0.45 * (config.T_p - 1 + t), 0.1 * t);
-  for (int n = 0; n < neighbours; ++n) {
-    Neighbour nb;
-    nb.id = n + 1;
-    const double a = 0.7 * n;
-    for (int t = 0; t < config.T_p; ++t) {
-      nb.history.emplace_back(2.0 * std::cos(a) + 0.3 * t, 2.0 * std::sin(a) - 0.1 * t);
-      nb.valid.push_back(t >= n % 3 ? 1 : 0);
-    }
-    s.neighbours.push_back(nb);
-  }
-  return s;
-}
 
 double median(std::vector<double> v) {
   std::sort(v.begin(), v.end());
@@ -250,8 +229,8 @@ int cmd_bench(const Tokens& tokens) {
       fail("--steps: " + std::to_string(S) + " does not divide H = " + std::to_string(config.H) +
            " (γ = H/S must be an integer)");
   const int repeats = static_cast<int>(args.integer("repeats", 5, 1, 1000));
-  const AgentSample sample =
-      bench_sample(config, static_cast<int>(args.integer("neighbours", 8, 0, 1000)));
+  const AgentSample sample = make_bench_agent(
+      config.T_p, config.T_f, config.dt, static_cast<int>(args.integer("neighbours", 8, 0, 1000)));
   // Where bf16 cannot run its rows are left out with the note (fp32 rows labelled bf16 would
   // mislead).
   std::vector<Precision> precisions =

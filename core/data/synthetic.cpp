@@ -11,6 +11,26 @@
 
 namespace dice {
 
+AgentSample make_bench_agent(int T_p, int T_f, double dt, int neighbours) {
+  AgentSample s;
+  s.scene_name = "bench";
+  s.agent_id = 0;
+  s.dt = dt;
+  for (int t = 0; t < T_p; ++t) s.history.emplace_back(0.45 * t, 0.05 * t);
+  for (int t = 1; t <= T_f; ++t) s.future.emplace_back(0.45 * (T_p - 1 + t), 0.1 * t);
+  for (int n = 0; n < neighbours; ++n) {
+    Neighbour nb;
+    nb.id = n + 1;
+    const double a = 0.7 * n;
+    for (int t = 0; t < T_p; ++t) {
+      nb.history.emplace_back(2.0 * std::cos(a) + 0.3 * t, 2.0 * std::sin(a) - 0.1 * t);
+      nb.valid.push_back(t >= n % 3 ? 1 : 0);
+    }
+    s.neighbours.push_back(nb);
+  }
+  return s;
+}
+
 namespace {
 
 constexpr double kPi = 3.14159265358979323846;

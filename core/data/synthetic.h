@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <string>
 
+#include "core/data/dataset.h"
 #include "core/data/scene.h"
 
 namespace dice {
@@ -34,6 +35,11 @@ struct RoadSceneOptions {
   int64_t frame_step = 1;
   bool signals = true;  // red phases make queues and stop-and-go
 };
+
+// The agent `dice bench` and bench/bench_denoiser time: a walking pedestrian (T_p history and
+// T_f future steps, dt apart) with `neighbours` others around it, some missing early steps.
+// Latency depends only on the counts; realistic values keep the softmaxes and gates honest.
+AgentSample make_bench_agent(int T_p, int T_f, double dt, int neighbours);
 
 Scene make_pedestrian_scene(const PedestrianSceneOptions& options);
 Scene make_road_scene(const RoadSceneOptions& options);
