@@ -495,6 +495,67 @@ TEST_CASE("sampling is deterministic and sample j does not depend on M") {
   }
 }
 
+TEST_CASE("the tiled sampler gives the one-call sampler's bits for any tile and thread count") {
+  const Schedule s = mid_schedule();
+  for (SamplerKind kind : {SamplerKind::ddim, SamplerKind::ddpm}) {
+    for (double eta_ddim : {0.0, 0.7}) {
+      for (int M : {1, 7, 23}) {
+        SamplerConfig c;
+        c.kind = kind;
+        c.gamma = kind == SamplerKind::ddpm ? 1 : 20;
+        c.eta_ddim = eta_ddim;
+        c.seed = 5;
+        c.M = M;
+        const SampleResult whole = run_sampler(s, c, toy_eps);
+        const std::vector<int> steps = sampler_steps(s, c);
+        for (int tile : {1, 4, 10})
+          for (int threads : {1, 2, 3}) {
+            TileEps tiled;
+            tiled.tile = tile;
+            tiled.run = [&](int k, const float* y, int S, float* eps) {
+              REQUIRE(S >= 1);
+              REQUIRE(S <= tile);
+              toy_eps(y, S, steps[k], eps);
+            };
+            const SampleResult r = run_sampler(s, c, tiled, threads);
+            REQUIRE(r.y0 == whole.y0);
+            REQUIRE(r.steps.size() == whole.steps.size());
+            for (size_t k = 0; k < r.steps.size(); ++k) {
+              REQUIRE(r.steps[k].eta == whole.steps[k].eta);
+              REQUIRE(r.steps[k].eta_next == whole.steps[k].eta_next);
+              REQUIRE(r.steps[k].y == whole.steps[k].y);
+              REQUIRE(r.steps[k].eps == whole.steps[k].eps);
+              REQUIRE(r.steps[k].x0 == whole.steps[k].x0);
+            }
+          }
+      }
+    }
+  }
+}
+
+TEST_CASE("the tiled sampler passes a denoiser's error on instead of hanging") {
+  const Schedule s = mid_schedule();
+  SamplerConfig c;
+  c.M = 30;
+  for (int threads : {1, 2, 4}) {
+    TileEps failing;
+    failing.tile = 4;
+    failing.run = [](int k, const float* y, int S, float* eps) {
+      if (k == 3) fail("denoiser broke at step 3");
+      toy_eps(y, S, 100, eps);
+    };
+    REQUIRE_THROWS_WITH(run_sampler(s, c, failing, threads), "denoiser broke at step 3");
+  }
+  TileEps none;
+  none.tile = 4;
+  REQUIRE_THROWS_AS(run_sampler(s, c, none, 2), Error);
+  none.run = [](int, const float*, int, float*) {};
+  none.tile = 0;
+  REQUIRE_THROWS_AS(run_sampler(s, c, none, 2), Error);
+  none.tile = 4;
+  REQUIRE_THROWS_AS(run_sampler(s, c, none, 0), Error);
+}
+
 TEST_CASE("stochastic samplers differ from the deterministic one, invalid configs throw") {
   const Schedule s = mid_schedule();
   SamplerConfig c;

@@ -393,6 +393,38 @@ TEST_CASE("denoise is deterministic and independent of the thread count and of b
           std::string::npos);
 }
 
+TEST_CASE("denoise_tile on a plan gives denoise()'s bits, tile by tile") {
+  for (ModelConfig c : {ModelConfig::tiny(), ModelConfig::paper()}) {
+    if (c.d_model == 128) c.layers = 2;
+    const DiceModel model(c, perturbed_weights(c, 6));
+    const int M = 37, tile = DiceModel::denoise_tile_samples();
+    const auto y = randn(M * c.T_f * 2, 7), ctx = randn(c.d_context, 8);
+    const std::vector<int> etas = {200, 5, 120};
+    std::vector<Precision> precisions = {Precision::fp32};
+    if (bf16_available()) precisions.push_back(Precision::bf16);
+    for (Precision precision : precisions) {
+      const DenoisePlan plan = model.plan_denoise(ctx.data(), etas, precision);
+      REQUIRE(plan.steps() == 3);
+      for (int k = 0; k < 3; ++k) {
+        std::vector<float> want(y.size()), got(y.size(), -1.f);
+        model.denoise(y.data(), M, etas[k], ctx.data(), want.data(), 2, precision);
+        for (int s0 = 0; s0 < M; s0 += tile) {
+          const size_t at = static_cast<size_t>(s0) * c.T_f * 2;
+          model.denoise_tile(plan, k, y.data() + at, std::min(tile, M - s0), got.data() + at);
+        }
+        REQUIRE(got == want);
+      }
+    }
+    const DenoisePlan plan = model.plan_denoise(ctx.data(), etas);
+    std::vector<float> eps(y.size());
+    REQUIRE(error_of([&] { model.denoise_tile(plan, 3, y.data(), 1, eps.data()); })
+                .find("not in the plan") != std::string::npos);
+    REQUIRE(error_of([&] { model.denoise_tile(plan, 0, y.data(), tile + 1, eps.data()); })
+                .find("at most") != std::string::npos);
+    REQUIRE(error_of([&] { model.plan_denoise(ctx.data(), {0}); }).find("η") != std::string::npos);
+  }
+}
+
 TEST_CASE("encode is invariant to neighbour order and changes when neighbours change") {
   for (bool use_map : {false, true}) {
     ModelConfig c = ModelConfig::tiny();

@@ -831,23 +831,9 @@ void csl_gates(std::vector<float>& gate, std::vector<float>& shift, const CslPac
               static_cast<int>(ctx.size()), O);
 }
 
-}  // namespace
-
-void DiceModel::denoise(const float* y, int M, int eta, const float* context, float* eps_out,
-                        int threads, Precision precision) const {
-  const ModelConfig& c = config_;
-  if (M < 0) fail("denoise: negative sample count " + std::to_string(M));
-  if (eta < 1 || eta > c.H)
-    fail("denoise: step η = " + std::to_string(eta) + " is outside 1.." + std::to_string(c.H));
-  if (threads < 1) fail("denoise: thread count must be ≥ 1 (got " + std::to_string(threads) + ")");
-  if (M == 0) return;
-  const Impl& m = *impl_;
-  precision = effective_precision(precision);
-  const std::vector<DenoiserLayerBf16>* bf16 =
-      precision == Precision::bf16 ? &m.bf16_layers() : nullptr;
-
-  // Caller-thread buffers: resized once, then reused by every later call.
-  thread_local CslContext g;
+// The four CSLs' gates and shifts at step η for context C (d_context floats).
+void step_gates(CslContext& g, const ModelConfig& c, const Network& m, int eta,
+                const float* context) {
   const double beta = schedule_beta(c, eta);
   g.ctx.resize(3 + c.d_context);
   g.ctx[0] = static_cast<float>(beta);
@@ -858,6 +844,80 @@ void DiceModel::denoise(const float* y, int M, int eta, const float* context, fl
   csl_gates(g.gate3, g.shift3, m.concat3, g.ctx);
   csl_gates(g.gate4, g.shift4, m.concat4, g.ctx);
   csl_gates(g.gate_out, g.shift_out, m.out, g.ctx);
+}
+
+// The calling thread's workspace, grown for `precision` on first use.
+DenoiserWorkspace& thread_workspace(const ModelConfig& c, Precision precision) {
+  thread_local DenoiserWorkspace ws;
+  ws.reserve(c, precision);
+  return ws;
+}
+
+void check_eta(const ModelConfig& c, int eta) {
+  if (eta < 1 || eta > c.H)
+    fail("denoise: step η = " + std::to_string(eta) + " is outside 1.." + std::to_string(c.H));
+}
+
+}  // namespace
+
+struct DenoisePlan::Data {
+  Precision precision = Precision::fp32;  // effective: fp32 where the CPU lacks bf16
+  std::vector<CslContext> steps;
+};
+DenoisePlan::DenoisePlan() = default;
+DenoisePlan::~DenoisePlan() = default;
+DenoisePlan::DenoisePlan(DenoisePlan&&) noexcept = default;
+DenoisePlan& DenoisePlan::operator=(DenoisePlan&&) noexcept = default;
+int DenoisePlan::steps() const { return data_ ? static_cast<int>(data_->steps.size()) : 0; }
+
+int DiceModel::denoise_tile_samples() { return kTileSamples; }
+
+DenoisePlan DiceModel::plan_denoise(const float* context, const std::vector<int>& etas,
+                                    Precision precision) const {
+  const ModelConfig& c = config_;
+  DenoisePlan plan;
+  plan.data_ = std::make_unique<DenoisePlan::Data>();
+  plan.data_->precision = effective_precision(precision);
+  if (plan.data_->precision == Precision::bf16) impl_->bf16_layers();  // converted here, once
+  plan.data_->steps.resize(etas.size());
+  for (size_t k = 0; k < etas.size(); ++k) {
+    check_eta(c, etas[k]);
+    step_gates(plan.data_->steps[k], c, *impl_, etas[k], context);
+  }
+  return plan;
+}
+
+void DiceModel::denoise_tile(const DenoisePlan& plan, int k, const float* y, int S,
+                             float* eps_out) const {
+  if (!plan.data_ || k < 0 || k >= plan.steps())
+    fail("denoise_tile: step " + std::to_string(k) + " is not in the plan (" +
+         std::to_string(plan.steps()) + " steps)");
+  if (S < 0 || S > kTileSamples)
+    fail("denoise_tile: " + std::to_string(S) + " samples, at most " +
+         std::to_string(kTileSamples) + " at once");
+  if (S == 0) return;
+  const Precision precision = plan.data_->precision;
+  const std::vector<DenoiserLayerBf16>* bf16 =
+      precision == Precision::bf16 ? &impl_->bf16_layers() : nullptr;
+  run_tile(eps_out, y, S, config_, *impl_, plan.data_->steps[k], bf16,
+           thread_workspace(config_, precision));
+}
+
+void DiceModel::denoise(const float* y, int M, int eta, const float* context, float* eps_out,
+                        int threads, Precision precision) const {
+  const ModelConfig& c = config_;
+  if (M < 0) fail("denoise: negative sample count " + std::to_string(M));
+  check_eta(c, eta);
+  if (threads < 1) fail("denoise: thread count must be ≥ 1 (got " + std::to_string(threads) + ")");
+  if (M == 0) return;
+  const Impl& m = *impl_;
+  precision = effective_precision(precision);
+  const std::vector<DenoiserLayerBf16>* bf16 =
+      precision == Precision::bf16 ? &m.bf16_layers() : nullptr;
+
+  // Caller-thread buffers: resized once, then reused by every later call.
+  thread_local CslContext g;
+  step_gates(g, c, m, eta, context);
 
   // Inside the parallel region `g` would name each worker's own thread_local copy: pass the
   // caller's through a pointer.
@@ -871,8 +931,7 @@ void DiceModel::denoise(const float* y, int M, int eta, const float* context, fl
   // slowed by another process on its core then simply takes fewer tiles.
 #pragma omp parallel num_threads(team)
   {
-    thread_local DenoiserWorkspace ws;
-    ws.reserve(c, precision);
+    DenoiserWorkspace& ws = thread_workspace(c, precision);
 #pragma omp for schedule(dynamic, 1)
     for (int t = 0; t < tiles; ++t) {
       const int s0 = t * kTileSamples, S = std::min(kTileSamples, M - s0);

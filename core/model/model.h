@@ -120,6 +120,21 @@ void scorer_input_rows(const ModelConfig& c, const float* traj, int M, const flo
 // the first call.
 struct DenoiserWorkspace;
 
+// Per-step state of the denoiser for one context (DiceModel::plan_denoise).
+class DenoisePlan {
+ public:
+  DenoisePlan();
+  ~DenoisePlan();
+  DenoisePlan(DenoisePlan&&) noexcept;
+  DenoisePlan& operator=(DenoisePlan&&) noexcept;
+  int steps() const;
+
+ private:
+  friend class DiceModel;
+  struct Data;
+  std::unique_ptr<Data> data_;
+};
+
 class DiceModel {
  public:
   // Strict validation of every tensor; errors start with source_name (the file, when loaded).
@@ -156,6 +171,14 @@ class DiceModel {
   // where bf16_available() is false it runs fp32 (callers report that: precision.h).
   void denoise(const float* y, int M, int eta, const float* context, float* eps_out,
                int threads = 1, Precision precision = Precision::fp32) const;
+  // The denoiser of one agent across a sampler's steps: plan_denoise computes each step's CSL
+  // gates once, then denoise_tile runs S ≤ denoise_tile_samples() samples at the plan's k-th η
+  // on the calling thread, from any number of threads at once. A sample's ε̂ is bitwise what
+  // denoise() gives it when the tiles start at multiples of denoise_tile_samples().
+  static int denoise_tile_samples();
+  DenoisePlan plan_denoise(const float* context, const std::vector<int>& etas,
+                           Precision precision = Precision::fp32) const;
+  void denoise_tile(const DenoisePlan& plan, int k, const float* y, int S, float* eps_out) const;
   // Raw scores Ŝ (M floats, softmax not applied) for M candidates; traj is M×T_f×2 agent-frame
   // positions in metres, history the agent's T_p×2 history displacements (ModelInput::x.data()),
   // which the residual design needs and the paper design ignores (null allowed there).

@@ -1,6 +1,10 @@
 #include "core/sampling/diffusion.h"
 
 #include <algorithm>
+#include <atomic>
+#include <exception>
+#include <mutex>
+#include <thread>
 #include <cmath>
 #include <sstream>
 
@@ -85,89 +89,204 @@ std::vector<int> sampler_steps(const Schedule& s, const SamplerConfig& c) {
   return steps;
 }
 
-SampleResult run_sampler(const Schedule& s, const SamplerConfig& c, const EpsFn& eps_fn) {
+namespace {
+
+// One visited step's constants: everything the update of a sample needs besides its values.
+struct StepPlan {
+  int eta = 0, next = 0;
+  double ab = 0, ab_next = 0, sqrt_ab = 0, sqrt_1m_ab = 0;
+  double sigma = 0;  // noise scale of this update (0: no noise drawn)
+  // DDPM: 1/√α_η and β_η/√(1−ᾱ_η); DDIM: √ᾱ_next and the direction coefficient.
+  double a = 0, b = 0;
+};
+
+void check_sampler(const SamplerConfig& c) {
   if (c.M < 1) fail("sampler: M = " + std::to_string(c.M) + " must be at least 1");
   if (c.T < 1) fail("sampler: T = " + std::to_string(c.T) + " must be at least 1");
   if (c.eta_ddim < 0) fail("sampler: η_DDIM must be non-negative");
-  if (!eps_fn) fail("sampler: no denoiser given");
+}
+
+std::vector<StepPlan> plan_steps(const Schedule& s, const SamplerConfig& c) {
   const std::vector<int> steps = sampler_steps(s, c);
   const int stride = c.kind == SamplerKind::ddpm ? 1 : c.gamma;
+  std::vector<StepPlan> plans;
+  for (int eta : steps) {
+    StepPlan p;
+    p.eta = eta;
+    p.next = eta - stride;
+    p.ab = s.alpha_bar[eta];
+    p.ab_next = s.alpha_bar[p.next];
+    p.sqrt_ab = std::sqrt(p.ab);
+    p.sqrt_1m_ab = std::sqrt(1.0 - p.ab);
+    const double ab = p.ab, ab_next = p.ab_next;
+    if (c.kind == SamplerKind::ddpm) {
+      if (eta > 1) {
+        p.sigma = c.ddpm_posterior_sigma ? std::sqrt((1.0 - ab_next) / (1.0 - ab) * s.beta[eta])
+                                         : std::sqrt(s.beta[eta]);
+      }
+      p.a = 1.0 / std::sqrt(s.alpha[eta]);
+      p.b = s.beta[eta] / p.sqrt_1m_ab;
+    } else {
+      if (c.eta_ddim > 0.0)
+        p.sigma =
+            c.eta_ddim * std::sqrt((1.0 - ab_next) / (1.0 - ab)) * std::sqrt(1.0 - ab / ab_next);
+      p.a = std::sqrt(ab_next);
+      // Clamped at 0 because rounding in 1 − ᾱ_next − σ² can go slightly negative at η_DDIM = 1.
+      p.b = std::sqrt(std::max(0.0, 1.0 - ab_next - p.sigma * p.sigma));
+    }
+    plans.push_back(p);
+  }
+  return plans;
+}
 
+// Samples [j0, j1) of y (in place) through one step, given their ε̂; z is scratch for their
+// noise (indexed like y). x0, when given, receives x̂_0 (indexed like y). Each sample's values
+// depend only on its own ε̂ and noise stream, so any split of the samples gives the same bits.
+void update_samples(const StepPlan& p, const SamplerConfig& c, const Schedule& s, float* y,
+                    const float* eps, float* z, float* x0_out, int j0, int j1) {
   const size_t per_sample = size_t(c.T) * 2;
-  const size_t n = size_t(c.M) * per_sample;
-  const uint64_t step_seed = c.seed ^ kStepNoiseSalt;
+  if (p.sigma > 0.0) {
+    const uint64_t step_seed = c.seed ^ kStepNoiseSalt;
+    for (int j = j0; j < j1; ++j)
+      normal_fill(z + j * per_sample, per_sample, step_seed,
+                  uint64_t(j) * uint64_t(s.H + 1) + uint64_t(p.eta));
+  }
+  const size_t i0 = size_t(j0) * per_sample, i1 = size_t(j1) * per_sample;
+  if (c.kind == SamplerKind::ddpm) {
+    for (size_t i = i0; i < i1; ++i) {
+      const double yi = y[i], ei = eps[i];
+      if (x0_out) x0_out[i] = static_cast<float>((yi - p.sqrt_1m_ab * ei) / p.sqrt_ab);
+      double out = (yi - p.b * ei) * p.a;
+      if (p.sigma > 0.0) out += p.sigma * z[i];
+      y[i] = static_cast<float>(out);
+    }
+  } else {
+    for (size_t i = i0; i < i1; ++i) {
+      const double ei = eps[i];
+      const double x0 = (double(y[i]) - p.sqrt_1m_ab * ei) / p.sqrt_ab;
+      if (x0_out) x0_out[i] = static_cast<float>(x0);
+      double out = p.a * x0 + p.b * ei;
+      if (p.sigma > 0.0) out += p.sigma * z[i];
+      y[i] = static_cast<float>(out);
+    }
+  }
+}
+
+void initial_noise(float* y, const SamplerConfig& c) {
+  const size_t per_sample = size_t(c.T) * 2;
+  for (int j = 0; j < c.M; ++j) normal_fill(y + j * per_sample, per_sample, c.seed, uint64_t(j));
+}
+
+TraceStep trace_header(const StepPlan& p) {
+  TraceStep t;
+  t.eta = p.eta;
+  t.eta_next = p.next;
+  t.alpha_bar = p.ab;
+  t.alpha_bar_next = p.ab_next;
+  return t;
+}
+
+}  // namespace
+
+SampleResult run_sampler(const Schedule& s, const SamplerConfig& c, const EpsFn& eps_fn) {
+  check_sampler(c);
+  if (!eps_fn) fail("sampler: no denoiser given");
+  const std::vector<StepPlan> plans = plan_steps(s, c);
+  const size_t n = size_t(c.M) * c.T * 2;
 
   SampleResult result;
   result.y0.resize(n);
   float* y = result.y0.data();  // the state y_η lives in the output buffer throughout
-  for (int j = 0; j < c.M; ++j) normal_fill(y + j * per_sample, per_sample, c.seed, uint64_t(j));
+  initial_noise(y, c);
 
   std::vector<float> eps(n), z(n);
-  if (c.record_trace) result.steps.reserve(steps.size());
-
-  for (int eta : steps) {
-    const int next = eta - stride;
-    const double ab = s.alpha_bar[eta];
-    const double ab_next = s.alpha_bar[next];
-    const double sqrt_ab = std::sqrt(ab), sqrt_1m_ab = std::sqrt(1.0 - ab);
-
-    eps_fn(y, c.M, eta, eps.data());
-
-    TraceStep* trace = nullptr;
+  if (c.record_trace) result.steps.reserve(plans.size());
+  for (const StepPlan& p : plans) {
+    eps_fn(y, c.M, p.eta, eps.data());
+    float* x0 = nullptr;
     if (c.record_trace) {
-      result.steps.emplace_back();
-      trace = &result.steps.back();
-      trace->eta = eta;
-      trace->eta_next = next;
-      trace->alpha_bar = ab;
-      trace->alpha_bar_next = ab_next;
-      trace->y.assign(y, y + n);
-      trace->eps = eps;
-      trace->x0.resize(n);
+      result.steps.push_back(trace_header(p));
+      TraceStep& trace = result.steps.back();
+      trace.y.assign(y, y + n);
+      trace.eps = eps;
+      trace.x0.resize(n);
+      x0 = trace.x0.data();
     }
+    update_samples(p, c, s, y, eps.data(), z.data(), x0, 0, c.M);
+  }
+  return result;
+}
 
-    // Noise scale σ of this update, then whether any noise is drawn at all.
-    double sigma = 0.0;
-    if (c.kind == SamplerKind::ddpm) {
-      if (eta > 1) {
-        sigma = c.ddpm_posterior_sigma
-                    ? std::sqrt((1.0 - ab_next) / (1.0 - ab) * s.beta[eta])
-                    : std::sqrt(s.beta[eta]);
-      }
-    } else if (c.eta_ddim > 0.0) {
-      sigma = c.eta_ddim * std::sqrt((1.0 - ab_next) / (1.0 - ab)) * std::sqrt(1.0 - ab / ab_next);
-    }
-    if (sigma > 0.0) {
-      for (int j = 0; j < c.M; ++j) {
-        normal_fill(z.data() + j * per_sample, per_sample, step_seed,
-                    uint64_t(j) * uint64_t(s.H + 1) + uint64_t(eta));
-      }
-    }
+SampleResult run_sampler(const Schedule& s, const SamplerConfig& c, const TileEps& eps_fn,
+                         int threads) {
+  check_sampler(c);
+  if (!eps_fn.run) fail("sampler: no denoiser given");
+  if (eps_fn.tile < 1) fail("sampler: tile of " + std::to_string(eps_fn.tile) + " samples");
+  if (threads < 1) fail("sampler: thread count must be ≥ 1 (got " + std::to_string(threads) + ")");
+  const std::vector<StepPlan> plans = plan_steps(s, c);
+  const size_t per_sample = size_t(c.T) * 2, n = size_t(c.M) * per_sample;
+  const int steps = static_cast<int>(plans.size());
+  const int tiles = (c.M + eps_fn.tile - 1) / eps_fn.tile;
 
-    if (c.kind == SamplerKind::ddpm) {
-      const double inv_sqrt_alpha = 1.0 / std::sqrt(s.alpha[eta]);
-      const double eps_coef = s.beta[eta] / sqrt_1m_ab;
-      for (size_t i = 0; i < n; ++i) {
-        const double yi = y[i], ei = eps[i];
-        if (trace) trace->x0[i] = static_cast<float>((yi - sqrt_1m_ab * ei) / sqrt_ab);
-        double out = (yi - eps_coef * ei) * inv_sqrt_alpha;
-        if (sigma > 0.0) out += sigma * z[i];
-        y[i] = static_cast<float>(out);
-      }
-    } else {
-      const double sqrt_ab_next = std::sqrt(ab_next);
-      // Clamped at 0 because rounding in 1 − ᾱ_next − σ² can go slightly negative at η_DDIM = 1.
-      const double dir = std::sqrt(std::max(0.0, 1.0 - ab_next - sigma * sigma));
-      for (size_t i = 0; i < n; ++i) {
-        const double ei = eps[i];
-        const double x0 = (double(y[i]) - sqrt_1m_ab * ei) / sqrt_ab;
-        if (trace) trace->x0[i] = static_cast<float>(x0);
-        double out = sqrt_ab_next * x0 + dir * ei;
-        if (sigma > 0.0) out += sigma * z[i];
-        y[i] = static_cast<float>(out);
-      }
+  SampleResult result;
+  result.y0.resize(n);
+  float* y = result.y0.data();
+  initial_noise(y, c);
+  std::vector<float> eps(n), z(n);
+  if (c.record_trace) {
+    result.steps.reserve(plans.size());
+    for (const StepPlan& p : plans) {
+      result.steps.push_back(trace_header(p));
+      TraceStep& trace = result.steps.back();
+      trace.y.resize(n);
+      trace.eps.resize(n);
+      trace.x0.resize(n);
     }
   }
+
+  // Work items in step-major order: (step k, tile t) is item k·tiles + t. Items are handed out
+  // in that order; an item waits only for its own tile's previous step, which was handed out
+  // `tiles` items earlier, so threads never meet at a barrier between steps. Tiles touch
+  // disjoint samples of y, eps and z.
+  std::vector<std::atomic<int>> done(tiles);  // steps finished per tile
+  for (auto& d : done) d.store(0, std::memory_order_relaxed);
+  std::atomic<int> next_item{0};
+  std::atomic<bool> failed{false};
+  std::exception_ptr error;
+  std::mutex error_mutex;
+  const int items = steps * tiles;
+  const int team = std::max(1, std::min(threads, tiles));
+#pragma omp parallel num_threads(team)
+  for (;;) {
+    const int item = next_item.fetch_add(1, std::memory_order_relaxed);
+    if (item >= items) break;
+    const int k = item / tiles, t = item % tiles;
+    for (int spins = 0; done[t].load(std::memory_order_acquire) < k;) {
+      if (failed.load(std::memory_order_relaxed)) break;
+      if (++spins > 64) std::this_thread::yield();
+    }
+    if (failed.load(std::memory_order_relaxed)) break;
+    const int j0 = t * eps_fn.tile, j1 = std::min(c.M, j0 + eps_fn.tile);
+    const size_t i0 = size_t(j0) * per_sample, i1 = size_t(j1) * per_sample;
+    try {
+      eps_fn.run(k, y + i0, j1 - j0, eps.data() + i0);
+      float* x0 = nullptr;
+      if (c.record_trace) {
+        TraceStep& trace = result.steps[k];
+        std::copy(y + i0, y + i1, trace.y.begin() + i0);
+        std::copy(eps.begin() + i0, eps.begin() + i1, trace.eps.begin() + i0);
+        x0 = trace.x0.data();
+      }
+      update_samples(plans[k], c, s, y, eps.data(), z.data(), x0, j0, j1);
+    } catch (...) {
+      std::lock_guard<std::mutex> lock(error_mutex);
+      if (!error) error = std::current_exception();
+      failed.store(true, std::memory_order_relaxed);
+      break;
+    }
+    done[t].store(k + 1, std::memory_order_release);
+  }
+  if (error) std::rethrow_exception(error);
   return result;
 }
 

@@ -70,4 +70,19 @@ std::vector<int> sampler_steps(const Schedule& s, const SamplerConfig& c);
 // normal_fill(z + j·T·2, T·2, seed ^ kStepNoiseSalt, stream = j·(H+1) + η).
 SampleResult run_sampler(const Schedule& s, const SamplerConfig& c, const EpsFn& eps_fn);
 
+// A denoiser that takes the samples in tiles: run(k, y, S, eps_out) gives ε̂ for S ≤ tile
+// consecutive samples at the k-th visited step (sampler_steps()[k]), and may be called from
+// several threads at once.
+struct TileEps {
+  int tile = 0;
+  std::function<void(int k, const float* y, int S, float* eps_out)> run;
+};
+
+// The same sampler with the tiles spread over `threads` threads: each tile walks through the
+// steps on whichever thread is free, with no barrier between steps, so a thread slowed for a
+// moment does not hold the other at every step. Sample j's result depends only on its own ε̂
+// and noise streams: bitwise the same as the EpsFn form given the same ε̂, for any thread count.
+SampleResult run_sampler(const Schedule& s, const SamplerConfig& c, const TileEps& eps_fn,
+                         int threads);
+
 }  // namespace dice

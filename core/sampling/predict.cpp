@@ -150,9 +150,13 @@ Prediction predict(const DiceModel& model, const AgentSample& sample, const Pred
   const int threads = options.threads;
   const Precision precision = p.options.precision;
   start = Clock::now();
-  p.sampling = run_sampler(schedule, sc, [&](const float* y, int m, int eta, float* eps) {
-    model.denoise(y, m, eta, context, eps, threads, precision);
-  });
+  const DenoisePlan plan = model.plan_denoise(context, sampler_steps(schedule, sc), precision);
+  TileEps tiles;
+  tiles.tile = DiceModel::denoise_tile_samples();
+  tiles.run = [&](int k, const float* y, int S, float* eps) {
+    model.denoise_tile(plan, k, y, S, eps);
+  };
+  p.sampling = run_sampler(schedule, sc, tiles, threads);
   p.timing.denoiser_ms = ms_since(start);
 
   p.traj_local = model_units_to_local(p.sampling.y0, M, T, config.data_scale);
