@@ -127,6 +127,49 @@ TEST_CASE("centrality_scores: minus the mean ADE to the other candidates") {
   CHECK_THROWS(dice::centrality_scores(two.data(), 0, 2));
 }
 
+TEST_CASE("metrics in two parts equal agent_metrics for every kept set") {
+  // Random candidates: the candidates' part once, then many kept sets, as dice eval does.
+  const int M = 30, T = 12;
+  std::vector<float> traj(static_cast<size_t>(M) * T * 2), truth(T * 2);
+  uint64_t state = 11;
+  auto next = [&state] {
+    state = state * 6364136223846793005ull + 1442695040888963407ull;
+    return static_cast<float>((state >> 40) % 4000) / 1000.0f - 2.0f;
+  };
+  for (float& v : traj) v = next();
+  for (float& v : truth) v = next();
+  std::vector<float> scores(M);
+  for (float& v : scores) v = next();
+  const AgentMetrics base = candidate_metrics(traj.data(), M, T, truth.data(), scores, 1.5);
+  for (const std::vector<int>& kept :
+       {std::vector<int>{0}, std::vector<int>{5, 3, 29}, std::vector<int>{7, 8, 9, 10, 11, 12}}) {
+    const AgentMetrics want = agent_metrics(traj.data(), M, T, truth.data(), kept, scores, 1.5, 1.0);
+    const AgentMetrics got = kept_metrics(base, traj.data(), M, T, truth.data(), kept, 1.0);
+    REQUIRE(got.min_ade == want.min_ade);
+    REQUIRE(got.min_fde == want.min_fde);
+    REQUIRE(got.miss == want.miss);
+    REQUIRE(got.miss_max == want.miss_max);
+    REQUIRE(got.oracle_ade == want.oracle_ade);
+    REQUIRE(got.oracle_fde == want.oracle_fde);
+    REQUIRE(got.oracle_index == want.oracle_index);
+    REQUIRE(got.regret == want.regret);
+    REQUIRE(got.rank_corr == want.rank_corr);
+    REQUIRE(got.psi_all == want.psi_all);
+  }
+  REQUIRE_THROWS_AS(kept_metrics(base, traj.data(), M, T, truth.data(), {}), Error);
+  REQUIRE_THROWS_AS(kept_metrics(base, traj.data(), M, T, truth.data(), {M}), Error);
+  REQUIRE_THROWS_AS(kept_metrics(base, traj.data(), M - 1, T, truth.data(), {0}), Error);
+  // The centrality from the shared pairwise matrix is the one computed on its own.
+  const std::vector<double> pairs = pairwise_ade(traj.data(), M, T);
+  REQUIRE(centrality_scores(pairs, M) == centrality_scores(traj.data(), M, T));
+  for (int i = 0; i < M; ++i)
+    for (int j = 0; j < M; ++j)
+      REQUIRE(pairs[static_cast<size_t>(i) * M + j] ==
+              (i == j ? 0.0 : ade(&traj[static_cast<size_t>(std::min(i, j)) * T * 2],
+                                  &traj[static_cast<size_t>(std::max(i, j)) * T * 2], T)));
+  REQUIRE_THROWS_AS(centrality_scores(pairs, M - 1), Error);
+}
+
 TEST_CASE("constant velocity: the last step repeated, and the fixed set of 20 around it") {
   float cv[2 * 3];
   constant_velocity(0.5, -0.25, 3, cv);

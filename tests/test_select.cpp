@@ -10,6 +10,7 @@
 
 #include "core/base/common.h"
 #include "core/base/rng.h"
+#include "core/sampling/metrics.h"
 #include "core/sampling/select.h"
 
 using namespace dice;
@@ -248,6 +249,18 @@ TEST_CASE("clustering's far-pair shortcut decides exactly as exact ADE distances
     }
     const Selection sel = select_clustering(traj.data(), M, T, K, radius);
     REQUIRE(sel.kept == kept);
+    // The shared matrix (eval computes it once per window) holds the same exact distances,
+    // both ways round, and clustering on it decides the same.
+    const std::vector<double> pairs = pairwise_ade(traj.data(), M, T);
+    REQUIRE(pairs == dist);
+    const Selection from_pairs = select_clustering_pairwise(pairs, M, K, radius);
+    REQUIRE(from_pairs.kept == sel.kept);
+    for (int c = 0; c < M; ++c) {
+      REQUIRE(from_pairs.decisions[c].suppressed_by == sel.decisions[c].suppressed_by);
+      REQUIRE(from_pairs.decisions[c].distance == sel.decisions[c].distance);
+      REQUIRE(from_pairs.decisions[c].rank == sel.decisions[c].rank);
+      REQUIRE(from_pairs.decisions[c].kept_order == sel.decisions[c].kept_order);
+    }
     for (int c = 0; c < M; ++c) {
       if (is_kept[c]) continue;
       int by = -1;

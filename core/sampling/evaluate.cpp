@@ -58,20 +58,21 @@ bool evaluate_agent(const DiceModel& model, const std::vector<Scene>& scenes, co
   a.seed = window_po.seed;
   a.select_seed = select_seed;
   a.at.assign(selections.size(), std::vector<AgentAtK>(Ks.size()));
+  const ReselectCache cache = make_reselect_cache(p);
   for (size_t s = 0; s < selections.size(); ++s) {
     for (size_t k = 0; k < Ks.size(); ++k) {
       SelectOptions so = selections[s];
       so.K = Ks[k];
       so.seed = select_seed;
-      reselect(p, so);
+      reselect(p, so, cache);
       const AgentMetrics& m = p.metrics;
       a.at[s][k] = {m.min_ade, m.min_fde, m.regret, m.miss, m.miss_max};
       if (s != 0 || k != 0) continue;
       a.oracle_ade = m.oracle_ade;
       a.oracle_fde = m.oracle_fde;
       a.rank_corr = m.rank_corr;
-      const int M = p.options.M, T = p.config.T_f;
-      const std::vector<double> central = centrality_scores(p.traj_local.data(), M, T);
+      const int M = p.options.M;
+      const std::vector<double> central = centrality_scores(cache.pairwise_ade, M);
       std::vector<double> neg_psi(M);
       for (int j = 0; j < M; ++j) neg_psi[j] = -m.psi_all[j];
       a.centrality_rank_corr = spearman(central, neg_psi);

@@ -107,11 +107,29 @@ double spearman(const std::vector<double>& a, const std::vector<double>& b) {
 std::vector<double> centrality_scores(const float* traj, int M, int T) {
   check_steps(T);
   if (M < 1) fail("centrality: M = " + std::to_string(M) + " must be at least 1");
+  return centrality_scores(pairwise_ade(traj, M, T), M);
+}
+
+std::vector<double> pairwise_ade(const float* traj, int M, int T) {
+  check_steps(T);
+  if (M < 1) fail("pairwise ADE: M = " + std::to_string(M) + " must be at least 1");
   const size_t stride = size_t(T) * 2;
+  std::vector<double> d(size_t(M) * M, 0.0);
+  for (int i = 0; i < M; ++i)
+    for (int j = i + 1; j < M; ++j)
+      d[size_t(i) * M + j] = d[size_t(j) * M + i] = ade(traj + i * stride, traj + j * stride, T);
+  return d;
+}
+
+std::vector<double> centrality_scores(const std::vector<double>& pairwise, int M) {
+  if (M < 1) fail("centrality: M = " + std::to_string(M) + " must be at least 1");
+  if (pairwise.size() != size_t(M) * M)
+    fail("centrality: " + std::to_string(pairwise.size()) + " pairwise distances for M = " +
+         std::to_string(M) + " (expected M²)");
   std::vector<double> sum(M, 0.0);
   for (int i = 0; i < M; ++i)
     for (int j = i + 1; j < M; ++j) {
-      const double d = ade(traj + i * stride, traj + j * stride, T);
+      const double d = pairwise[size_t(i) * M + j];
       sum[i] += d;
       sum[j] += d;
     }
@@ -127,6 +145,14 @@ AgentMetrics agent_metrics(const float* traj, int M, int T, const float* gt,
   check_steps(T);
   if (M < 1) fail("metrics: M = " + std::to_string(M) + " must be at least 1");
   if (kept.empty()) fail("metrics: no kept candidates");
+  return kept_metrics(candidate_metrics(traj, M, T, gt, scores, lambda), traj, M, T, gt, kept,
+                      miss_threshold);
+}
+
+AgentMetrics candidate_metrics(const float* traj, int M, int T, const float* gt,
+                               const std::vector<float>& scores, double lambda) {
+  check_steps(T);
+  if (M < 1) fail("metrics: M = " + std::to_string(M) + " must be at least 1");
   if (!scores.empty() && int(scores.size()) != M) {
     fail("metrics: " + std::to_string(scores.size()) + " scores for M = " + std::to_string(M) +
          " candidates");
@@ -141,7 +167,27 @@ AgentMetrics agent_metrics(const float* traj, int M, int T, const float* gt,
     m.fde_all[j] = fde(traj + j * stride, gt, T);
     m.psi_all[j] = m.ade_all[j] + lambda * m.fde_all[j];
   }
+  m.oracle_ade = *std::min_element(m.ade_all.begin(), m.ade_all.end());
+  m.oracle_fde = *std::min_element(m.fde_all.begin(), m.fde_all.end());
+  m.oracle_index = int(std::min_element(m.psi_all.begin(), m.psi_all.end()) - m.psi_all.begin());
+  if (scores.empty()) {
+    m.rank_corr = std::numeric_limits<double>::quiet_NaN();
+  } else {
+    std::vector<double> s(scores.begin(), scores.end()), neg_psi(M);
+    for (int j = 0; j < M; ++j) neg_psi[j] = -m.psi_all[j];
+    m.rank_corr = spearman(s, neg_psi);
+  }
+  return m;
+}
 
+AgentMetrics kept_metrics(AgentMetrics m, const float* traj, int M, int T, const float* gt,
+                          const std::vector<int>& kept, double miss_threshold) {
+  check_steps(T);
+  if (kept.empty()) fail("metrics: no kept candidates");
+  if (m.ade_all.size() != size_t(M) || m.fde_all.size() != size_t(M))
+    fail("metrics: candidate metrics for " + std::to_string(m.ade_all.size()) +
+         " candidates, M = " + std::to_string(M));
+  const size_t stride = size_t(T) * 2;
   const double inf = std::numeric_limits<double>::infinity();
   m.min_ade = m.min_fde = inf;
   m.miss = m.miss_max = true;
@@ -154,19 +200,7 @@ AgentMetrics agent_metrics(const float* traj, int M, int T, const float* gt,
     if (m.fde_all[k] <= miss_threshold) m.miss = false;
     if (max_pointwise(traj + k * stride, gt, T) <= miss_threshold) m.miss_max = false;
   }
-
-  m.oracle_ade = *std::min_element(m.ade_all.begin(), m.ade_all.end());
-  m.oracle_fde = *std::min_element(m.fde_all.begin(), m.fde_all.end());
-  m.oracle_index = int(std::min_element(m.psi_all.begin(), m.psi_all.end()) - m.psi_all.begin());
   m.regret = m.min_fde - m.oracle_fde;
-
-  if (scores.empty()) {
-    m.rank_corr = std::numeric_limits<double>::quiet_NaN();
-  } else {
-    std::vector<double> s(scores.begin(), scores.end()), neg_psi(M);
-    for (int j = 0; j < M; ++j) neg_psi[j] = -m.psi_all[j];
-    m.rank_corr = spearman(s, neg_psi);
-  }
   return m;
 }
 

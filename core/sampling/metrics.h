@@ -34,6 +34,12 @@ struct AgentMetrics {
 // should clear. M = 1 gives {0}.
 std::vector<double> centrality_scores(const float* traj, int M, int T);
 
+// Every pair's ADE, M×M row-major: [i][j] = [j][i] = ade(traj_i, traj_j) for i < j, zeros on
+// the diagonal. Computed once, it serves the centrality below and clustering at every K and r
+// (select_clustering_pairwise) with the same values those compute on their own.
+std::vector<double> pairwise_ade(const float* traj, int M, int T);
+std::vector<double> centrality_scores(const std::vector<double>& pairwise_ade, int M);
+
 // The constant-velocity reference (docs/eval.md): v = the last observed displacement (position
 // at the current step minus the one before, metres per step: ModelInput::x's last row, the
 // extrapolation the residual scorer reads) repeated, so future step t = 1…T sits at t·v from
@@ -57,5 +63,13 @@ void constant_velocity_set(double vx, double vy, int T, float* out);  // kCvSetS
 AgentMetrics agent_metrics(const float* traj, int M, int T, const float* gt,
                            const std::vector<int>& kept, const std::vector<float>& scores,
                            double lambda = 1.5, double miss_threshold = 2.0);
+// agent_metrics in two parts, for many kept sets of the same candidates: what does not depend
+// on the kept set (per candidate, oracle, rank correlation), then the kept set's part.
+// kept_metrics(candidate_metrics(…), …) is agent_metrics(…), value for value.
+AgentMetrics candidate_metrics(const float* traj, int M, int T, const float* gt,
+                               const std::vector<float>& scores, double lambda = 1.5);
+AgentMetrics kept_metrics(AgentMetrics candidates, const float* traj, int M, int T,
+                          const float* gt, const std::vector<int>& kept,
+                          double miss_threshold = 2.0);
 
 }  // namespace dice

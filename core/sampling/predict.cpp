@@ -90,7 +90,9 @@ std::vector<float> local_to_world(const std::vector<float>& local, const AgentFr
   return out;
 }
 
-void reselect(Prediction& p, const SelectOptions& s) {
+namespace {
+
+void reselect_with(Prediction& p, const SelectOptions& s, const ReselectCache* cache) {
   const int M = p.options.M, T = p.config.T_f;
   if (s.K < 1 || s.K > M)
     fail("--k: K = " + std::to_string(s.K) + " must be between 1 and M = " + std::to_string(M));
@@ -103,14 +105,39 @@ void reselect(Prediction& p, const SelectOptions& s) {
       p.selection = select_random(M, s.K, s.seed);
       break;
     case SelectorKind::clustering:
-      p.selection = select_clustering(p.traj_local.data(), M, T, s.K, s.cluster_radius);
+      p.selection = cache ? select_clustering_pairwise(cache->pairwise_ade, M, s.K, s.cluster_radius)
+                          : select_clustering(p.traj_local.data(), M, T, s.K, s.cluster_radius);
       break;
   }
   p.timing.selection_ms = ms_since(start);
   p.options.select = s;
-  if (p.has_truth)
+  if (!p.has_truth) return;
+  if (cache && cache->has_candidates)
+    p.metrics = kept_metrics(cache->candidates, p.traj_local.data(), M, T, p.truth_local.data(),
+                             p.selection.kept);
+  else
     p.metrics = agent_metrics(p.traj_local.data(), M, T, p.truth_local.data(), p.selection.kept,
                               p.scores, p.config.lambda);
+}
+
+}  // namespace
+
+void reselect(Prediction& p, const SelectOptions& s) { reselect_with(p, s, nullptr); }
+
+void reselect(Prediction& p, const SelectOptions& s, const ReselectCache& cache) {
+  reselect_with(p, s, &cache);
+}
+
+ReselectCache make_reselect_cache(const Prediction& p) {
+  const int M = p.options.M, T = p.config.T_f;
+  ReselectCache cache;
+  cache.pairwise_ade = pairwise_ade(p.traj_local.data(), M, T);
+  if (p.has_truth) {
+    cache.has_candidates = true;
+    cache.candidates =
+        candidate_metrics(p.traj_local.data(), M, T, p.truth_local.data(), p.scores, p.config.lambda);
+  }
+  return cache;
 }
 
 Prediction predict(const DiceModel& model, const AgentSample& sample, const PredictOptions& options,

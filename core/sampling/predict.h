@@ -77,6 +77,18 @@ Prediction predict(const DiceModel& model, const AgentSample& sample, const Pred
 // Re-runs only the selection and the metrics (changing K, ω or the selector needs no sampling).
 void reselect(Prediction& prediction, const SelectOptions& select);
 
+// What reselect would compute again for every K and selector on the same samples: every pair's
+// ADE (clustering) and, with a truth, the candidates' metrics. Made from the prediction as it is
+// (after any change of units), and valid until its samples, scores or truth change.
+struct ReselectCache {
+  std::vector<double> pairwise_ade;  // M×M (metrics.h)
+  bool has_candidates = false;
+  AgentMetrics candidates;  // candidate_metrics of the samples against the truth
+};
+ReselectCache make_reselect_cache(const Prediction& prediction);
+// reselect with the cache's values instead of computing them: the same selection and metrics.
+void reselect(Prediction& prediction, const SelectOptions& select, const ReselectCache& cache);
+
 // Model units (M×T×2 displacements / data_scale) → positions in metres, agent or world frame.
 std::vector<float> model_units_to_local(const std::vector<float>& y, int M, int T, double scale);
 std::vector<float> local_to_world(const std::vector<float>& local, const AgentFrame& frame);

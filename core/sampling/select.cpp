@@ -209,7 +209,16 @@ Selection select_clustering(const float* traj, int M, int T, int K, double radiu
       dist[size_t(a) * M + b] = dist[size_t(b) * M + a] = d;
     }
   }
+  return select_clustering_pairwise(dist, M, K, radius);
+}
 
+Selection select_clustering_pairwise(const std::vector<double>& dist, int M, int K,
+                                     double radius) {
+  check_counts(M, K);
+  if (!(radius >= 0)) fail("clustering: radius r must be non-negative");
+  if (dist.size() != size_t(M) * M)
+    fail("clustering: " + std::to_string(dist.size()) + " pairwise distances for M = " +
+         std::to_string(M) + " (expected M²)");
   Selection sel;
   sel.decisions.assign(M, Decision());
   sel.kept.reserve(K);

@@ -76,5 +76,9 @@ Selection select_random(int M, int K, uint64_t seed);
 // candidate always covers itself. rank = kept_order for the kept, −1 for the others; a non-kept
 // one records the nearest kept within r (its coverer; ties to the earlier kept) and the distance.
 Selection select_clustering(const float* traj, int M, int T, int K, double radius);
+// The same selection from every pair's ADE (M×M, metrics.h's pairwise_ade), for callers that
+// select at several K or r on the same candidates.
+Selection select_clustering_pairwise(const std::vector<double>& pairwise_ade, int M, int K,
+                                     double radius);
 
 }  // namespace dice
