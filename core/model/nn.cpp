@@ -247,8 +247,11 @@ namespace {
 // Layer norm of up to 16 rows at once (D a multiple of 16), bitwise as the one-row loop below:
 // each row's 16 lane partials accumulate in the same order, a register transpose puts row r's
 // partials in lane r, and the lanes are added in sum16's order (0 + lane 0 + lane 1 + …).
+// kFull: exactly 16 rows, so the per-row guards compile away.
+template <bool kFull>
 void layernorm_rows16(float* out, float* mean, float* rstd, const float* in, const float* gamma,
                       const float* beta, int rows, int D) {
+  if (kFull) rows = 16;
   const auto row = [&](int r) { return in + static_cast<size_t>(r) * D; };
   const __m512 zero = _mm512_setzero_ps(), width = _mm512_set1_ps(static_cast<float>(D));
   __m512 acc[16];
@@ -257,7 +260,7 @@ void layernorm_rows16(float* out, float* mean, float* rstd, const float* in, con
   for (int c = 0; c < D; c += 16)
 #pragma GCC unroll 16
     for (int r = 0; r < 16; ++r)
-      if (r < rows) acc[r] = _mm512_add_ps(acc[r], _mm512_loadu_ps(row(r) + c));
+      if (kFull || r < rows) acc[r] = _mm512_add_ps(acc[r], _mm512_loadu_ps(row(r) + c));
   const __m512 mu = _mm512_div_ps(simd::add_lanes_in_order16(acc), width);
   alignas(64) float mu_lane[16];
   _mm512_store_ps(mu_lane, mu);
@@ -266,7 +269,7 @@ void layernorm_rows16(float* out, float* mean, float* rstd, const float* in, con
   for (int c = 0; c < D; c += 16)
 #pragma GCC unroll 16
     for (int r = 0; r < 16; ++r)
-      if (r < rows) {
+      if (kFull || r < rows) {
         const __m512 t = _mm512_sub_ps(_mm512_loadu_ps(row(r) + c), _mm512_set1_ps(mu_lane[r]));
         acc[r] = _mm512_fmadd_ps(t, t, acc[r]);
       }
@@ -276,13 +279,14 @@ void layernorm_rows16(float* out, float* mean, float* rstd, const float* in, con
                                    _mm512_set1_ps(kLayerNormEps))));
   alignas(64) float rs_lane[16];
   _mm512_store_ps(rs_lane, rs);
-  const __mmask16 valid = static_cast<__mmask16>((1u << rows) - 1);
+  const __mmask16 valid = kFull ? __mmask16(0xFFFF) : static_cast<__mmask16>((1u << rows) - 1);
   if (mean) _mm512_mask_storeu_ps(mean, valid, mu);
   if (rstd) _mm512_mask_storeu_ps(rstd, valid, rs);
   for (int r = 0; r < rows; ++r) {
     const __m512 m = _mm512_set1_ps(mu_lane[r]), s = _mm512_set1_ps(rs_lane[r]);
     const float* x = row(r);
     float* y = out + static_cast<size_t>(r) * D;
+#pragma GCC unroll 8
     for (int c = 0; c < D; c += 16)
       _mm512_storeu_ps(y + c,
                        _mm512_fmadd_ps(_mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + c), m), s),
@@ -299,9 +303,9 @@ void layernorm_forward(float* out, float* mean, float* rstd, const float* in, co
   // In place (out == in) is safe: every statistic is read before a row is written.
   if (D % 16 == 0)
     for (; r < R; r += 16)
-      layernorm_rows16(out + static_cast<size_t>(r) * D, mean ? mean + r : nullptr,
-                       rstd ? rstd + r : nullptr, in + static_cast<size_t>(r) * D, gamma, beta,
-                       std::min(16, R - r), D);
+      (R - r >= 16 ? layernorm_rows16<true> : layernorm_rows16<false>)(
+          out + static_cast<size_t>(r) * D, mean ? mean + r : nullptr, rstd ? rstd + r : nullptr,
+          in + static_cast<size_t>(r) * D, gamma, beta, std::min(16, R - r), D);
 #endif
   for (; r < R; ++r) {
     const float* x = in + static_cast<size_t>(r) * D;
