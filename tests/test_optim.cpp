@@ -86,6 +86,41 @@ TEST_CASE("learning-rate schedule warms up then follows a cosine") {
   REQUIRE(scheduled_lr(1.0, 110, 10, 110) == Approx(0.01));
 }
 
+TEST_CASE("the clip norm is the chunked sum written out, for 1 to 3 threads") {
+  // Chunks of 4096 per tensor, lane i % 8 of each chunk accumulated by fma in order, lanes then
+  // chunks added in order. Sizes give runs of four whole chunks (summed four at once), a lone
+  // chunk and ragged ends.
+  const size_t sizes[] = {4096 * 9 + 5, 4096 * 4, 3, 4096 * 2 + 100};
+  std::vector<std::vector<float>> w, g;
+  for (size_t n : sizes) {
+    w.emplace_back(n, 0.f);
+    g.emplace_back(n);
+    // Lanes of very different sizes, so that any other order of the lane sums rounds otherwise.
+    for (size_t i = 0; i < n; ++i)
+      g.back()[i] = std::sin(0.013f * i + n) * (1 + (i % 97)) * std::pow(10.0f, float(i % 8) - 4);
+  }
+  double want_sq = 0;
+  for (const auto& x : g)
+    for (size_t c0 = 0; c0 < x.size(); c0 += 4096) {
+      double lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+      for (size_t i = c0; i < std::min(x.size(), c0 + 4096); ++i)
+        lane[(i - c0) % 8] = std::fma(double(x[i]), double(x[i]), lane[(i - c0) % 8]);
+      double chunk = 0;
+      for (double l : lane) chunk += l;
+      want_sq += chunk;
+    }
+  for (int threads : {1, 2, 3}) {
+    std::vector<ParamRef> refs;
+    for (size_t k = 0; k < g.size(); ++k)
+      refs.push_back({"t" + std::to_string(k), w[k].data(), g[k].data(), sizes[k], true});
+    AdamWConfig c;
+    c.clip_norm = 0;  // measure only
+    AdamW opt(c, refs);
+    opt.set_threads(threads);
+    REQUIRE(opt.clip_gradients() == std::sqrt(want_sq));
+  }
+}
+
 TEST_CASE("AdamW with 2 threads clips and updates every element exactly as with 1") {
   // Odd sizes so the thread shares split inside tensors and leave uneven remainders.
   // 9001 spans three of clip_gradients' norm chunks.

@@ -51,6 +51,19 @@ inline T* ensure(std::vector<T>& v, size_t n) {
 // of a scorer call at M = 100). A no-op where the C library has no mallopt.
 void keep_freed_memory();
 
+// Asks for the cache line at p in a writable state ahead of a store (PREFETCHW on x86). A line
+// the other core has read since it was last written here otherwise costs a slow invalidation
+// at the store itself: measured on this project's 2-core VM, a pass that rewrites 6.8 MB the
+// other thread has read ran 2.1× slower without it (docs/performance.md, "Writes to shared
+// lines"). Changes no result; an address past a buffer's end is harmless (no fault).
+inline void prefetch_for_write(const void* p) {
+#if defined(__GNUC__)
+  __builtin_prefetch(p, 1, 3);
+#else
+  (void)p;
+#endif
+}
+
 // A message for the user that is not an error (a file loaded without verification, ...). Each
 // distinct text goes to the handler once per process; the default handler prints
 // "note: TEXT" to stderr. The viewer routes notices into its window.

@@ -3,6 +3,7 @@
 #ifndef __clang__
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #endif
+#pragma GCC diagnostic ignored "-Wuninitialized"
 #include "core/train/optim.h"
 
 #include <omp.h>
@@ -39,6 +40,33 @@ double sum_of_squares(const float* x, size_t n) {
   return sum;
 }
 
+// sum_of_squares of four consecutive n-element blocks of x (n a multiple of 8) into out[0..3],
+// each with its own accumulator in sum_of_squares' order: the same four values, computed at once.
+void sum_of_squares4(double* out, const float* x, size_t n) {
+#ifdef __AVX512F__
+  __m512d acc[4] = {_mm512_setzero_pd(), _mm512_setzero_pd(), _mm512_setzero_pd(),
+                    _mm512_setzero_pd()};
+  for (size_t i = 0; i + 8 <= n; i += 8)
+#pragma GCC unroll 4
+    for (int b = 0; b < 4; ++b) {
+      const __m512d v = _mm512_cvtps_pd(_mm256_loadu_ps(x + b * n + i));
+      acc[b] = _mm512_fmadd_pd(v, v, acc[b]);
+    }
+  for (int b = 0; b < 4; ++b) {
+    double lane[8];
+    _mm512_storeu_pd(lane, acc[b]);
+    double sum = 0;
+    for (double l : lane) sum += l;
+    out[b] = sum;
+  }
+#else
+  for (int b = 0; b < 4; ++b) out[b] = sum_of_squares(x + b * n, n);
+#endif
+}
+
+// How far ahead of its stores a streaming pass asks for lines in a writable state (1 KB).
+constexpr size_t kWriteAhead = 256;
+
 struct AdamWFactors {
   float beta1, one_minus_beta1, beta2, one_minus_beta2, inv_c1, inv_sqrt_c2, eps, lr, decay;
 };
@@ -56,6 +84,10 @@ void adamw_update(float* w, float* m, float* v, const float* g, size_t n, const 
   const __m512 eps = _mm512_set1_ps(f.eps), lr = _mm512_set1_ps(f.lr);
   const __m512 decay = _mm512_set1_ps(f.decay);
   for (size_t i = 0; i < n; i += 16) {
+    // One line of each stream per iteration, kWriteAhead floats ahead of the stores.
+    prefetch_for_write(w + i + kWriteAhead);
+    prefetch_for_write(m + i + kWriteAhead);
+    prefetch_for_write(v + i + kWriteAhead);
     const __mmask16 k = n - i >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - i)) - 1);
     const __m512 gi = _mm512_maskz_loadu_ps(k, g + i);
     const __m512 mi = _mm512_fmadd_ps(b1, _mm512_maskz_loadu_ps(k, m + i), _mm512_mul_ps(a1, gi));
@@ -108,12 +140,23 @@ double AdamW::clip_gradients() {
     chunks += (p.size + kChunk - 1) / kChunk;
   }
   chunk_sq_.assign(chunks, 0.0);
-#pragma omp parallel for schedule(static) num_threads(threads_)
-  for (size_t k = 0; k < params_.size(); ++k) {
-    const ParamRef& p = params_[k];
-    for (size_t c = 0; c * kChunk < p.size; ++c)
-      chunk_sq_[chunk_begin_[k] + c] =
-          sum_of_squares(p.grad + c * kChunk, std::min(kChunk, p.size - c * kChunk));
+  // Each thread takes the same share of every tensor's chunks, about the share of its elements
+  // the training graph's reduction last wrote on that thread (so the lines are mostly local),
+  // and sums four chunks at once: four independent add chains instead of one.
+#pragma omp parallel num_threads(threads_)
+  {
+    const int team = omp_get_num_threads(), t = omp_get_thread_num();
+    for (size_t k = 0; k < params_.size(); ++k) {
+      const ParamRef& p = params_[k];
+      const size_t n_chunks = (p.size + kChunk - 1) / kChunk;
+      const size_t c0 = n_chunks * t / team, c1 = n_chunks * (t + 1) / team;
+      double* out = chunk_sq_.data() + chunk_begin_[k];
+      size_t c = c0;
+      for (; c + 4 <= c1 && (c + 4) * kChunk <= p.size; c += 4)
+        sum_of_squares4(out + c, p.grad + c * kChunk, kChunk);
+      for (; c < c1; ++c)
+        out[c] = sum_of_squares(p.grad + c * kChunk, std::min(kChunk, p.size - c * kChunk));
+    }
   }
   double sq = 0;
   for (double c : chunk_sq_) sq += c;
