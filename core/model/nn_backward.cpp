@@ -57,6 +57,14 @@ template <int MR, bool kUnitRows = false>
 inline void gemm_tile(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const float* b,
                       int ldb, int K, int cols, const float* bias, bool accumulate) {
   if constexpr (kUnitRows) a_rs = 1;
+  // The C rows this tile adds into are often lines the other thread wrote last (a weight
+  // gradient it cleared): asked for now, they arrive while the K loop runs.
+  if (accumulate)
+#pragma GCC unroll 16
+    for (int r = 0; r < MR; ++r) {
+      prefetch_for_write(c + static_cast<size_t>(r) * ldc);
+      prefetch_for_write(c + static_cast<size_t>(r) * ldc + 16);
+    }
   __m512 acc0[MR], acc1[MR];
 #pragma GCC unroll 16
   for (int r = 0; r < MR; ++r) {
