@@ -170,6 +170,13 @@ void linear_bf16(void* out, size_t out_elem, int ldo, const uint16_t* in, int ld
 DICE_BF16_TARGET void to_bf16_rows_avx512(uint16_t* out, int ldo, const float* in, int ldi, int R,
                                           int I) {
   const int W = bf16_row_width(I);
+  if (I % 32 == 0 && ldi == I && ldo == I) {  // one flat run of whole vectors (the denoiser's)
+    const size_t n = static_cast<size_t>(R) * I;
+    for (size_t c = 0; c < n; c += 32)
+      _mm512_storeu_si512(out + c, (__m512i)_mm512_cvtne2ps_pbh(_mm512_loadu_ps(in + c + 16),
+                                                                _mm512_loadu_ps(in + c)));
+    return;
+  }
   for (int r = 0; r < R; ++r) {
     const float* src = in + static_cast<size_t>(r) * ldi;
     uint16_t* dst = out + static_cast<size_t>(r) * ldo;
