@@ -151,23 +151,43 @@ int main(int argc, char** argv) {
       dice::DenoiserTrainGraph dgraph(config, threads);
       dice::ScorerTrainGraph sgraph(config, threads);
       long before = 0;
-      const int steps = 6;
+      const int steps = 22;
+      // Each part of the step timed where it runs, after the others (the optimiser then finds
+      // the caches as a backward left them, unlike the passes timed alone below).
+      std::vector<double> part[4];
       for (int step = 0; step < steps; ++step) {
         if (step == 2) before = g_allocations.load();
+        const auto t0 = std::chrono::steady_clock::now();
         if (stage1)
           dgraph.forward_backward(params, db, true, rng);
         else
           sgraph.forward_backward(params, sb, true, rng);
+        const auto t1 = std::chrono::steady_clock::now();
         opt.clip_gradients();
+        const auto t2 = std::chrono::steady_clock::now();
         opt.step(1e-4);
+        const auto t3 = std::chrono::steady_clock::now();
         opt.zero_grad();
+        const auto t4 = std::chrono::steady_clock::now();
+        if (step < 2) continue;
+        part[0].push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
+        part[1].push_back(std::chrono::duration<double, std::milli>(t2 - t1).count());
+        part[2].push_back(std::chrono::duration<double, std::milli>(t3 - t2).count());
+        part[3].push_back(std::chrono::duration<double, std::milli>(t4 - t3).count());
       }
-      std::printf("training step, stage %d, %d thread(s): %.2f heap allocations per step\n",
-                  stage1 ? 1 : 2, threads, double(g_allocations.load() - before) / (steps - 2));
+      for (auto& v : part) std::sort(v.begin(), v.end());
+      const size_t mid = part[0].size() / 2;
+      std::printf(
+          "training step, stage %d, %d thread(s): %.2f heap allocations per step; in the step "
+          "(medians of %zu): forward+backward %.2f ms, clip %.3f ms, AdamW %.3f ms, zero_grad "
+          "%.3f ms\n",
+          stage1 ? 1 : 2, threads, double(g_allocations.load() - before) / (steps - 2),
+          part[0].size(), part[0][mid], part[1][mid], part[2][mid], part[3][mid]);
     }
 
   // The optimiser's passes over the stage-1 tensors alone (medians of 40): they stream the
-  // parameters, gradients and both moments, so they are bound by memory bandwidth.
+  // parameters, gradients and both moments, so they are bound by memory bandwidth (and run
+  // from warmer caches than inside a step, above).
   for (int threads : {1, 2}) {
     dice::ParamSet params = dice::ParamSet::from_model(model);
     dice::AdamW opt(dice::AdamWConfig{}, params.refs({"encoder.", "denoiser."}));

@@ -54,8 +54,8 @@ void keep_freed_memory();
 // Asks for the cache line at p in a writable state ahead of a store (PREFETCHW on x86). A line
 // the other core has read since it was last written here otherwise costs a slow invalidation
 // at the store itself: measured on this project's 2-core VM, a pass that rewrites 6.8 MB the
-// other thread has read ran 2.1× slower without it (docs/performance.md, "Writes to shared
-// lines"). Changes no result; an address past a buffer's end is harmless (no fault).
+// other thread has read ran 2.1× slower without it (bench/bench_shared_lines.cpp;
+// docs/performance.md, "Barriers and shared lines"). Changes no result and never faults; callers keep p inside the buffer all the same.
 inline void prefetch_for_write(const void* p) {
 #if defined(__GNUC__)
   __builtin_prefetch(p, 1, 3);

@@ -63,7 +63,7 @@ inline void gemm_tile(float* c, int ldc, const float* a, size_t a_rs, size_t a_k
 #pragma GCC unroll 16
     for (int r = 0; r < MR; ++r) {
       prefetch_for_write(c + static_cast<size_t>(r) * ldc);
-      prefetch_for_write(c + static_cast<size_t>(r) * ldc + 16);
+      if (cols > 16) prefetch_for_write(c + static_cast<size_t>(r) * ldc + 16);
     }
   __m512 acc0[MR], acc1[MR];
 #pragma GCC unroll 16

@@ -85,9 +85,11 @@ void adamw_update(float* w, float* m, float* v, const float* g, size_t n, const 
   const __m512 decay = _mm512_set1_ps(f.decay);
   for (size_t i = 0; i < n; i += 16) {
     // One line of each stream per iteration, kWriteAhead floats ahead of the stores.
-    prefetch_for_write(w + i + kWriteAhead);
-    prefetch_for_write(m + i + kWriteAhead);
-    prefetch_for_write(v + i + kWriteAhead);
+    if (i + kWriteAhead < n) {
+      prefetch_for_write(w + i + kWriteAhead);
+      prefetch_for_write(m + i + kWriteAhead);
+      prefetch_for_write(v + i + kWriteAhead);
+    }
     const __mmask16 k = n - i >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - i)) - 1);
     const __m512 gi = _mm512_maskz_loadu_ps(k, g + i);
     const __m512 mi = _mm512_fmadd_ps(b1, _mm512_maskz_loadu_ps(k, m + i), _mm512_mul_ps(a1, gi));

@@ -816,8 +816,10 @@ void add_and_clear(S* __restrict dst, S* __restrict src, size_t n) {
   // Both were last written by the other thread: lines asked for ahead (prefetch_for_write).
   constexpr size_t kBlock = 64 / sizeof(S), kAhead = 1024 / sizeof(S);
   for (size_t j0 = 0; j0 < n; j0 += kBlock) {
-    prefetch_for_write(dst + j0 + kAhead);
-    prefetch_for_write(src + j0 + kAhead);
+    if (j0 + kAhead < n) {
+      prefetch_for_write(dst + j0 + kAhead);
+      prefetch_for_write(src + j0 + kAhead);
+    }
     const size_t j1 = std::min(n, j0 + kBlock);
     for (size_t j = j0; j < j1; ++j) dst[j] += src[j];
     for (size_t j = j0; j < j1; ++j) src[j] = S(0);
