@@ -155,6 +155,7 @@ int main(int argc, char** argv) {
       // Each part of the step timed where it runs, after the others (the optimiser then finds
       // the caches as a backward left them, unlike the passes timed alone below).
       std::vector<double> part[4];
+      for (auto& v : part) v.reserve(steps);  // so the timing itself allocates nothing
       for (int step = 0; step < steps; ++step) {
         if (step == 2) before = g_allocations.load();
         const auto t0 = std::chrono::steady_clock::now();
