@@ -422,6 +422,9 @@ TEST_CASE("denoise_tile on a plan gives denoise()'s bits, tile by tile") {
     REQUIRE(error_of([&] { model.denoise_tile(plan, 0, y.data(), tile + 1, eps.data()); })
                 .find("at most") != std::string::npos);
     REQUIRE(error_of([&] { model.plan_denoise(ctx.data(), {0}); }).find("η") != std::string::npos);
+    const DiceModel other(c, perturbed_weights(c, 9));
+    REQUIRE(error_of([&] { other.denoise_tile(plan, 0, y.data(), 1, eps.data()); })
+                .find("another model") != std::string::npos);
   }
 }
 

@@ -861,6 +861,7 @@ void check_eta(const ModelConfig& c, int eta) {
 }  // namespace
 
 struct DenoisePlan::Data {
+  const void* model = nullptr;            // the network the gates were computed for
   Precision precision = Precision::fp32;  // effective: fp32 where the CPU lacks bf16
   std::vector<CslContext> steps;
 };
@@ -877,6 +878,7 @@ DenoisePlan DiceModel::plan_denoise(const float* context, const std::vector<int>
   const ModelConfig& c = config_;
   DenoisePlan plan;
   plan.data_ = std::make_unique<DenoisePlan::Data>();
+  plan.data_->model = impl_.get();
   plan.data_->precision = effective_precision(precision);
   if (plan.data_->precision == Precision::bf16) impl_->bf16_layers();  // converted here, once
   plan.data_->steps.resize(etas.size());
@@ -892,6 +894,8 @@ void DiceModel::denoise_tile(const DenoisePlan& plan, int k, const float* y, int
   if (!plan.data_ || k < 0 || k >= plan.steps())
     fail("denoise_tile: step " + std::to_string(k) + " is not in the plan (" +
          std::to_string(plan.steps()) + " steps)");
+  if (plan.data_->model != impl_.get())
+    fail("denoise_tile: the plan was made by another model (plan_denoise on this one)");
   if (S < 0 || S > kTileSamples)
     fail("denoise_tile: " + std::to_string(S) + " samples, at most " +
          std::to_string(kTileSamples) + " at once");

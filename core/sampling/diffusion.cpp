@@ -2,11 +2,11 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cmath>
 #include <exception>
 #include <mutex>
-#include <thread>
-#include <cmath>
 #include <sstream>
+#include <thread>
 
 #include "core/base/common.h"
 #include "core/base/rng.h"
