@@ -24,6 +24,16 @@
 
 static std::atomic<long> g_allocations{0};
 
+using Clock = std::chrono::steady_clock;
+static double ms_between(Clock::time_point a, Clock::time_point b) {
+  return std::chrono::duration<double, std::milli>(b - a).count();
+}
+// Sorts v; its middle value.
+static double median_of(std::vector<double>& v) {
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
+}
+
 // Process CPU time (all threads): on a shared machine it counts only the time this process
 // actually ran, so CPU-ms / threads estimates the wall time on a quiet machine (with
 // OMP_WAIT_POLICY=passive, so idle workers do not spin it up).
@@ -158,32 +168,31 @@ int main(int argc, char** argv) {
       for (auto& v : part) v.reserve(steps);  // so the timing itself allocates nothing
       for (int step = 0; step < steps; ++step) {
         if (step == 2) before = g_allocations.load();
-        const auto t0 = std::chrono::steady_clock::now();
+        const auto t0 = Clock::now();
         if (stage1)
           dgraph.forward_backward(params, db, true, rng);
         else
           sgraph.forward_backward(params, sb, true, rng);
-        const auto t1 = std::chrono::steady_clock::now();
+        const auto t1 = Clock::now();
         opt.clip_gradients();
-        const auto t2 = std::chrono::steady_clock::now();
+        const auto t2 = Clock::now();
         opt.step(1e-4);
-        const auto t3 = std::chrono::steady_clock::now();
+        const auto t3 = Clock::now();
         opt.zero_grad();
-        const auto t4 = std::chrono::steady_clock::now();
+        const auto t4 = Clock::now();
         if (step < 2) continue;
-        part[0].push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
-        part[1].push_back(std::chrono::duration<double, std::milli>(t2 - t1).count());
-        part[2].push_back(std::chrono::duration<double, std::milli>(t3 - t2).count());
-        part[3].push_back(std::chrono::duration<double, std::milli>(t4 - t3).count());
+        part[0].push_back(ms_between(t0, t1));
+        part[1].push_back(ms_between(t1, t2));
+        part[2].push_back(ms_between(t2, t3));
+        part[3].push_back(ms_between(t3, t4));
       }
-      for (auto& v : part) std::sort(v.begin(), v.end());
-      const size_t mid = part[0].size() / 2;
+      const double allocs = double(g_allocations.load() - before) / (steps - 2);
       std::printf(
           "training step, stage %d, %d thread(s): %.2f heap allocations per step; in the step "
           "(medians of %zu): forward+backward %.2f ms, clip %.3f ms, AdamW %.3f ms, zero_grad "
           "%.3f ms\n",
-          stage1 ? 1 : 2, threads, double(g_allocations.load() - before) / (steps - 2),
-          part[0].size(), part[0][mid], part[1][mid], part[2][mid], part[3][mid]);
+          stage1 ? 1 : 2, threads, allocs, part[0].size(), median_of(part[0]),
+          median_of(part[1]), median_of(part[2]), median_of(part[3]));
     }
 
   // The optimiser's passes over the stage-1 tensors alone (medians of 40): they stream the
@@ -196,20 +205,19 @@ int main(int argc, char** argv) {
     std::vector<double> clip, step, zero;
     for (int i = 0; i < 40; ++i) {
       for (auto& g : params.grads) std::fill(g.begin(), g.end(), 0.01f * (i + 1));
-      const auto t0 = std::chrono::steady_clock::now();
+      const auto t0 = Clock::now();
       opt.clip_gradients();
-      const auto t1 = std::chrono::steady_clock::now();
+      const auto t1 = Clock::now();
       opt.step(1e-4);
-      const auto t2 = std::chrono::steady_clock::now();
+      const auto t2 = Clock::now();
       opt.zero_grad();
-      const auto t3 = std::chrono::steady_clock::now();
-      clip.push_back(std::chrono::duration<double, std::milli>(t1 - t0).count());
-      step.push_back(std::chrono::duration<double, std::milli>(t2 - t1).count());
-      zero.push_back(std::chrono::duration<double, std::milli>(t3 - t2).count());
+      const auto t3 = Clock::now();
+      clip.push_back(ms_between(t0, t1));
+      step.push_back(ms_between(t1, t2));
+      zero.push_back(ms_between(t2, t3));
     }
-    for (auto* v : {&clip, &step, &zero}) std::sort(v->begin(), v->end());
     std::printf(
         "optimiser, stage 1, %d thread(s): clip %.3f ms, AdamW %.3f ms, zero_grad %.3f ms\n",
-        threads, clip[20], step[20], zero[20]);
+        threads, median_of(clip), median_of(step), median_of(zero));
   }
 }

@@ -55,7 +55,8 @@ void keep_freed_memory();
 // the other core has read since it was last written here otherwise costs a slow invalidation
 // at the store itself: measured on this project's 2-core VM, a pass that rewrites 6.8 MB the
 // other thread has read ran 2.1× slower without it (bench/bench_shared_lines.cpp;
-// docs/performance.md, "Barriers and shared lines"). Changes no result and never faults; callers keep p inside the buffer all the same.
+// docs/performance.md, "Barriers and shared lines"). Changes no result and never faults;
+// callers keep p inside the buffer all the same.
 inline void prefetch_for_write(const void* p) {
 #if defined(__GNUC__)
   __builtin_prefetch(p, 1, 3);

@@ -191,30 +191,12 @@ TraceStep trace_header(const StepPlan& p) {
 SampleResult run_sampler(const Schedule& s, const SamplerConfig& c, const EpsFn& eps_fn) {
   check_sampler(c);
   if (!eps_fn) fail("sampler: no denoiser given");
-  const std::vector<StepPlan> plans = plan_steps(s, c);
-  const size_t n = size_t(c.M) * c.T * 2;
-
-  SampleResult result;
-  result.y0.resize(n);
-  float* y = result.y0.data();  // the state y_η lives in the output buffer throughout
-  initial_noise(y, c);
-
-  std::vector<float> eps(n), z(n);
-  if (c.record_trace) result.steps.reserve(plans.size());
-  for (const StepPlan& p : plans) {
-    eps_fn(y, c.M, p.eta, eps.data());
-    float* x0 = nullptr;
-    if (c.record_trace) {
-      result.steps.push_back(trace_header(p));
-      TraceStep& trace = result.steps.back();
-      trace.y.assign(y, y + n);
-      trace.eps = eps;
-      trace.x0.resize(n);
-      x0 = trace.x0.data();
-    }
-    update_samples(p, c, s, y, eps.data(), z.data(), x0, 0, c.M);
-  }
-  return result;
+  // The tiled sampler with one tile of all M samples on the calling thread: one call per step.
+  const std::vector<int> steps = sampler_steps(s, c);
+  TileEps whole;
+  whole.tile = c.M;
+  whole.run = [&](int k, const float* y, int S, float* eps) { eps_fn(y, S, steps[k], eps); };
+  return run_sampler(s, c, whole, 1);
 }
 
 SampleResult run_sampler(const Schedule& s, const SamplerConfig& c, const TileEps& eps_fn,
