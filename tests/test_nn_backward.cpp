@@ -336,6 +336,63 @@ TEST_CASE("ragged key groups give the padded, masked attention's values and grad
                                {"out_bias", &bo, dbo}}) < kTol);
 }
 
+TEST_CASE("ragged cross-attention (absorbed projections) equals the padded, masked one",
+          "[grad]") {
+  // Ragged groups without a key mask run with W_k and W_v moved to the query side; the padded,
+  // masked form projects every key. The same function: values and every gradient agree to
+  // rounding, and the key bias, which only shifts each query's scores, gets no gradient.
+  const int B = 4, Tq = 2, Tk = 5, D = 8, heads = 2;
+  const std::vector<int> count = {5, 0, 2, 1}, begin = {0, 5, 5, 7, 8};
+  const int rows = begin[B];
+  Vec q = randv(B * Tq * D, 60), packed = randv(rows * D, 61), w = randv(B * Tq * D, 62);
+  Vec Win = randv(3 * D * D, 63, 0.5), bin = randv(3 * D, 64), Wo = randv(D * D, 65, 0.5),
+      bo = randv(D, 66);
+  Vec padded(B * Tk * D, 0.0);
+  std::vector<uint8_t> mask(B * Tk, 0);
+  for (int b = 0; b < B; ++b)
+    for (int j = 0; j < count[b]; ++j) {
+      mask[b * Tk + j] = 1;
+      std::copy_n(packed.data() + (begin[b] + j) * D, D, padded.data() + (b * Tk + j) * D);
+    }
+  grad::MhaSaved<double> rag, pad;
+  Vec out_rag(B * Tq * D), out_pad(B * Tq * D);
+  grad::mha_forward(out_rag.data(), rag, q.data(), packed.data(), Win.data(), bin.data(), Wo.data(),
+                    bo.data(), nullptr, B, Tq, 0, D, heads, 0.0, nullptr, begin.data());
+  grad::mha_forward(out_pad.data(), pad, q.data(), padded.data(), Win.data(), bin.data(), Wo.data(),
+                    bo.data(), mask.data(), B, Tq, Tk, D, heads, 0.0, nullptr);
+  REQUIRE(rag.absorbed);
+  REQUIRE_FALSE(pad.absorbed);
+  auto near = [](double a, double b) { return std::abs(a - b) <= 1e-12 * (1 + std::abs(b)); };
+  for (size_t i = 0; i < out_rag.size(); ++i) REQUIRE(near(out_rag[i], out_pad[i]));
+  for (int i = 0; i < Tq * D; ++i) REQUIRE(out_rag[Tq * D + i] == bo[i % D]);  // the empty group
+  Vec dq_r(q.size(), 0), dkv_r(packed.size(), 0), dWin_r(Win.size(), 0), dbin_r(bin.size(), 0),
+      dWo_r(Wo.size(), 0), dbo_r(bo.size(), 0);
+  Vec dq_p(q.size(), 0), dkv_p(padded.size(), 0), dWin_p(Win.size(), 0), dbin_p(bin.size(), 0),
+      dWo_p(Wo.size(), 0), dbo_p(bo.size(), 0);
+  grad::mha_backward(dq_r.data(), dkv_r.data(), dWin_r.data(), dbin_r.data(), dWo_r.data(),
+                     dbo_r.data(), w.data(), rag, q.data(), packed.data(), Win.data(), Wo.data(), B,
+                     Tq, 0, D, heads, 0.0, begin.data());
+  grad::mha_backward(dq_p.data(), dkv_p.data(), dWin_p.data(), dbin_p.data(), dWo_p.data(),
+                     dbo_p.data(), w.data(), pad, q.data(), padded.data(), Win.data(), Wo.data(), B,
+                     Tq, Tk, D, heads, 0.0);
+  for (size_t i = 0; i < dq_r.size(); ++i) REQUIRE(near(dq_r[i], dq_p[i]));
+  for (size_t i = 0; i < dWin_r.size(); ++i) REQUIRE(near(dWin_r[i], dWin_p[i]));
+  for (size_t i = 0; i < dWo_r.size(); ++i) REQUIRE(near(dWo_r[i], dWo_p[i]));
+  for (size_t i = 0; i < dbo_r.size(); ++i) REQUIRE(near(dbo_r[i], dbo_p[i]));
+  for (int i = 0; i < 3 * D; ++i) {
+    if (i >= D && i < 2 * D) {
+      REQUIRE(dbin_r[i] == 0);
+      REQUIRE(std::abs(dbin_p[i]) < 1e-12);
+    } else {
+      REQUIRE(near(dbin_r[i], dbin_p[i]));
+    }
+  }
+  for (int b = 0; b < B; ++b)
+    for (int j = 0; j < count[b]; ++j)
+      for (int d = 0; d < D; ++d)
+        REQUIRE(near(dkv_r[(begin[b] + j) * D + d], dkv_p[(b * Tk + j) * D + d]));
+}
+
 TEST_CASE("ffn_backward (with dropout inside) matches finite differences", "[grad]") {
   const int R = 5, D = 4, F = 9;
   Vec x = randv(R * D, 30), w1 = randv(F * D, 31), b1 = randv(F, 32), w2 = randv(D * F, 33),

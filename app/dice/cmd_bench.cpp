@@ -108,10 +108,7 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
   r.median_ms = median(ms);
   r.quiet_ms = median(cpu) / threads;
   r.agents_per_second = B / (r.median_ms * 1e-3);
-  const double flops = stage1
-                           ? 3 * (encoder_flops(c, static_cast<int>(sample.neighbours.size()), 0) +
-                                  denoiser_flops(c, 1))
-                           : 3 * scorer_flops(c, M);
+  const double flops = stage1 ? 3 * stage1_forward_flops(c, input) : 3 * scorer_flops(c, M);
   r.gflops = r.agents_per_second * flops * 1e-9;
   return r;
 }

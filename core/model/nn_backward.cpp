@@ -713,6 +713,186 @@ void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const
   }
 }
 
+// ---------------------------------------------------------------- absorbed cross-attention
+
+namespace {
+// C[M×N] (ldc) = or += Σ_k A(m, k)·B(k, n), A(m, k) = a[m·a_rs + k·a_ks]; B(k, n) = b[k·ldb + n],
+// or b[n·ldb + k] when b_is_weight. Each sum runs over k in order.
+template <typename S>
+void small_gemm(S* c, int ldc, const S* a, size_t a_rs, size_t a_ks, const S* b, int ldb,
+                bool b_is_weight, int M, int N, int K, bool accumulate) {
+  if (M == 0 || N == 0) return;
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>) {
+    gemm_f32(c, ldc, a, a_rs, a_ks, b, ldb, M, N, K, nullptr, accumulate, b_is_weight);
+    return;
+  }
+#endif
+  for (int m = 0; m < M; ++m)
+    for (int n = 0; n < N; ++n) {
+      S sum = accumulate ? c[static_cast<size_t>(m) * ldc + n] : S(0);
+      for (int k = 0; k < K; ++k)
+        sum += a[m * a_rs + k * a_ks] *
+               (b_is_weight ? b[static_cast<size_t>(n) * ldb + k] : b[static_cast<size_t>(k) * ldb + n]);
+      c[static_cast<size_t>(m) * ldc + n] = sum;
+    }
+}
+
+// Ragged cross-attention with the key and value projections moved to the query side (see
+// mha_forward in nn_backward.h). Query row r = b·Tq + i, head h: u[r, h] = W_kᵀ q[r, h] and
+// ē[r, h] = Σ_j w_j x_j are D wide (ld h·D); w are the dropped softmax weights.
+template <typename S>
+void absorbed_forward(S* attn, MhaSaved<S>& saved, const S* q, const S* x, const S* in_proj_weight,
+                      const S* in_proj_bias, double p, int B, int Tq, int D, int heads,
+                      const int* key_begin) {
+  const int dh = D / heads, Rq = B * Tq, ldu = heads * D;
+  const S scale = S(1) / std::sqrt(static_cast<S>(dh));
+  const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
+  const S* w_k = in_proj_weight + static_cast<size_t>(D) * D;
+  const S* w_v = w_k + static_cast<size_t>(D) * D;
+  const S* b_v = in_proj_bias + 2 * D;
+  S* u = ensure(saved.u, static_cast<size_t>(Rq) * ldu);
+  S* ebar = ensure(saved.ebar, static_cast<size_t>(Rq) * ldu);
+  S* wsum = ensure(saved.wsum, static_cast<size_t>(Rq) * heads);
+  std::copy(b_v, b_v + D, ensure(saved.bias_v, static_cast<size_t>(D)));  // for the backward
+  for (int hh = 0; hh < heads; ++hh)  // u_h = q_h·W_kh, W_kh the head's [dh×D] rows
+    small_gemm(u + hh * D, ldu, q + hh * dh, D, 1, w_k + static_cast<size_t>(hh) * dh * D, D,
+               false, Rq, D, dh, false);
+  std::fill(ebar, ebar + static_cast<size_t>(Rq) * ldu, S(0));
+  const uint8_t* keep = saved.dropout ? saved.prob_keep.data() : nullptr;
+  thread_local std::vector<S> weight_buffer;
+  for (int b = 0; b < B; ++b) {
+    const size_t first = static_cast<size_t>(key_begin[b]);
+    const int n = key_begin[b + 1] - key_begin[b];
+    const S* xb = x + first * D;
+    S* w = ensure(weight_buffer, static_cast<size_t>(std::max(n, 1)));
+    for (int hh = 0; hh < heads; ++hh)
+      for (int i = 0; i < Tq; ++i) {
+        const size_t r = static_cast<size_t>(b) * Tq + i;
+        const size_t row = first * heads * Tq + static_cast<size_t>(hh * Tq + i) * n;
+        S* pi = saved.probs.data() + row;
+        wsum[r * heads + hh] = 0;
+        if (n == 0) continue;  // no key to attend: output 0, nothing flows back
+        head_dots(pi, u + r * ldu + hh * D, xb, static_cast<size_t>(D), n, D);
+        S mx = -INFINITY;
+        for (int j = 0; j < n; ++j) {
+          pi[j] *= scale;
+          mx = std::max(mx, pi[j]);
+        }
+        S sum = 0;
+        for (int j = 0; j < n; ++j) {
+          pi[j] = std::exp(pi[j] - mx);
+          sum += pi[j];
+        }
+        const S inv = S(1) / sum;
+        S total = 0;
+        for (int j = 0; j < n; ++j) {
+          pi[j] *= inv;
+          w[j] = pi[j];
+          if (keep) w[j] = keep[row + j] ? w[j] * keep_scale : S(0);
+          total += w[j];
+        }
+        wsum[r * heads + hh] = total;
+        head_axpys(ebar + r * ldu + hh * D, w, xb, static_cast<size_t>(D), n, D);
+      }
+  }
+  for (int hh = 0; hh < heads; ++hh)  // o_h = ē_h·W_vhᵀ + (Σ w)·b_vh
+    small_gemm(attn + hh * dh, D, ebar + hh * D, ldu, 1, w_v + static_cast<size_t>(hh) * dh * D, D,
+               true, Rq, dh, D, false);
+  for (int r = 0; r < Rq; ++r)
+    for (int hh = 0; hh < heads; ++hh) {
+      const S ws = wsum[static_cast<size_t>(r) * heads + hh];
+      S* o = attn + static_cast<size_t>(r) * D + hh * dh;
+      for (int d = 0; d < dh; ++d) o[d] += ws * b_v[hh * dh + d];
+    }
+}
+
+// dq = ∂/∂q (overwritten); dx += ∂/∂x; dW_k, dW_v, db_v += their parts (db_k is exactly 0).
+template <typename S>
+void absorbed_backward(S* dq, S* dx, S* din_proj_weight, S* din_proj_bias, const S* dattn,
+                       MhaSaved<S>& saved, const S* q, const S* x, const S* in_proj_weight,
+                       double p, int B, int Tq, int D, int heads, const int* key_begin) {
+  const int dh = D / heads, Rq = B * Tq, ldu = heads * D;
+  const S scale = S(1) / std::sqrt(static_cast<S>(dh));
+  const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
+  const S* w_k = in_proj_weight + static_cast<size_t>(D) * D;
+  const S* w_v = w_k + static_cast<size_t>(D) * D;
+  const S* b_v = saved.bias_v.data();
+  const S* u = saved.u.data();
+  const S* ebar = saved.ebar.data();
+  const S* wsum = saved.wsum.data();
+  S* du = ensure(saved.du, static_cast<size_t>(Rq) * ldu);
+  S* debar = ensure(saved.debar, static_cast<size_t>(Rq) * ldu);
+  for (int hh = 0; hh < heads; ++hh) {  // dē_h = do_h·W_vh; dW_vh += do_hᵀ·ē_h
+    small_gemm(debar + hh * D, ldu, dattn + hh * dh, D, 1, w_v + static_cast<size_t>(hh) * dh * D,
+               D, false, Rq, D, dh, false);
+    if (din_proj_weight)
+      small_gemm(din_proj_weight + static_cast<size_t>(2 * D + hh * dh) * D, D, dattn + hh * dh, 1,
+                 D, ebar + hh * D, ldu, false, dh, D, Rq, true);
+  }
+  if (din_proj_bias)
+    for (int r = 0; r < Rq; ++r)
+      for (int hh = 0; hh < heads; ++hh) {
+        const S ws = wsum[static_cast<size_t>(r) * heads + hh];
+        const S* o = dattn + static_cast<size_t>(r) * D + hh * dh;
+        for (int d = 0; d < dh; ++d) din_proj_bias[2 * D + hh * dh + d] += ws * o[d];
+      }
+  std::fill(du, du + static_cast<size_t>(Rq) * ldu, S(0));
+  const uint8_t* keep = saved.dropout ? saved.prob_keep.data() : nullptr;
+  // Per group: each key's weights over the group's (query, head) rows, key-major, so that its
+  // dx row takes Σ_(i,h) w·dē + dS·u in registers; the (i, h) rows of dē and u are D apart.
+  thread_local std::vector<S> dprob_buffer, dscore_buffer, weight_t_buffer, dscore_t_buffer;
+  for (int b = 0; b < B; ++b) {
+    const size_t first = static_cast<size_t>(key_begin[b]);
+    const int n = key_begin[b + 1] - key_begin[b];
+    if (n == 0) continue;
+    const int G = Tq * heads;
+    const S* xb = x + first * D;
+    S* dprob = ensure(dprob_buffer, static_cast<size_t>(n));
+    S* dscore = ensure(dscore_buffer, static_cast<size_t>(n));
+    S* weight_t = ensure(weight_t_buffer, static_cast<size_t>(n) * G);
+    S* dscore_t = ensure(dscore_t_buffer, static_cast<size_t>(n) * G);
+    for (int hh = 0; hh < heads; ++hh)
+      for (int i = 0; i < Tq; ++i) {
+        const size_t r = static_cast<size_t>(b) * Tq + i;
+        const int g = i * heads + hh;
+        const size_t row = first * heads * Tq + static_cast<size_t>(hh * Tq + i) * n;
+        const S* pi = saved.probs.data() + row;
+        // ∂o/∂w_j = W_v x_j + b_v, so dw_j = dē·x_j + do·b_v.
+        const S bias_term = head_dot(dattn + r * D + hh * dh, b_v + hh * dh, dh);
+        head_dots(dprob, debar + r * ldu + hh * D, xb, static_cast<size_t>(D), n, D);
+        S dot = 0;
+        for (int j = 0; j < n; ++j) {
+          const S raw = dprob[j] + bias_term;
+          const S dropped = keep ? (keep[row + j] ? keep_scale : S(0)) : S(1);
+          weight_t[static_cast<size_t>(j) * G + g] = pi[j] * dropped;
+          dprob[j] = raw * dropped;
+          dot = std::fma(dprob[j], pi[j], dot);
+        }
+        for (int j = 0; j < n; ++j) {
+          dscore[j] = pi[j] * (dprob[j] - dot) * scale;
+          dscore_t[static_cast<size_t>(j) * G + g] = dscore[j];
+        }
+        head_axpys(du + r * ldu + hh * D, dscore, xb, static_cast<size_t>(D), n, D);
+      }
+    const S* debar_b = debar + static_cast<size_t>(b) * Tq * ldu;
+    const S* u_b = u + static_cast<size_t>(b) * Tq * ldu;
+    for (int j = 0; dx && j < n; ++j) {
+      S* dxj = dx + (first + j) * D;
+      head_axpys(dxj, weight_t + static_cast<size_t>(j) * G, debar_b, static_cast<size_t>(D), G, D);
+      head_axpys(dxj, dscore_t + static_cast<size_t>(j) * G, u_b, static_cast<size_t>(D), G, D);
+    }
+  }
+  for (int hh = 0; hh < heads; ++hh) {  // dq_h = du_h·W_khᵀ; dW_kh += q_hᵀ·du_h
+    small_gemm(dq + hh * dh, D, du + hh * D, ldu, 1, w_k + static_cast<size_t>(hh) * dh * D, D, true,
+               Rq, dh, D, false);
+    if (din_proj_weight)
+      small_gemm(din_proj_weight + static_cast<size_t>(D + hh * dh) * D, D, q + hh * dh, 1, D,
+                 du + hh * D, ldu, false, dh, D, Rq, true);
+  }
+}
+}  // namespace
+
 // ---------------------------------------------------------------- multi-head attention
 
 template <typename S>
@@ -724,6 +904,20 @@ void mha_forward(S* out, MhaSaved<S>& saved, const S* query, const S* key_value,
   saved.self = key_value == nullptr;
   if (saved.self && key_begin)
     fail("mha_forward: ragged key groups (key_begin) are for cross-attention only");
+  saved.absorbed = !saved.self && key_begin && !key_mask;
+  if (saved.absorbed) {
+    S* qb = ensure(saved.qkv, static_cast<size_t>(Rq) * D);
+    linear_forward(qb, query, in_proj_weight, in_proj_bias, Rq, D, D);
+    const size_t np = static_cast<size_t>(Rk) * heads * Tq;
+    ensure(saved.probs, std::max<size_t>(np, 1));
+    saved.dropout = rng != nullptr && p > 0;
+    if (saved.dropout) dropout_mask(ensure(saved.prob_keep, std::max<size_t>(np, 1)), np, p, *rng);
+    S* attn = ensure(saved.attn, static_cast<size_t>(Rq) * D);
+    absorbed_forward(attn, saved, qb, key_value, in_proj_weight, in_proj_bias, p, B, Tq, D, heads,
+                     key_begin);
+    linear_forward(out, attn, out_weight, out_bias, Rq, D, D);
+    return;
+  }
   const S *q, *k, *v;
   int ldq, ldk;
   if (saved.self) {
@@ -772,6 +966,13 @@ void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias
                        B, Tq, Tk, D, heads);
     linear_backward(dquery, din_proj_weight, din_proj_bias, dqkv, query, in_proj_weight, Rq, D,
                     3 * D);
+    return;
+  }
+  if (saved.absorbed) {
+    S* dq = ensure(saved.dqkv, static_cast<size_t>(Rq) * D);
+    absorbed_backward(dq, dkey_value, din_proj_weight, din_proj_bias, dattn, saved,
+                      saved.qkv.data(), key_value, in_proj_weight, p, B, Tq, D, heads, key_begin);
+    linear_backward(dquery, din_proj_weight, din_proj_bias, dq, query, in_proj_weight, Rq, D, D);
     return;
   }
   const size_t nq = static_cast<size_t>(Rq) * D, n = nq + static_cast<size_t>(Rk) * 2 * D;

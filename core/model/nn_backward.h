@@ -98,16 +98,22 @@ void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const
 // ---- Multi-head attention (nn.MultiheadAttention, in_proj [3D, D] rows q, k, v) ----
 template <typename S>
 struct MhaSaved {
-  bool self = false, dropout = false;
+  bool self = false, dropout = false, absorbed = false;
   std::vector<S> qkv;    // self: R×3D (one GEMM); cross: q (B·Tq×D) then kv (B·Tk×2D)
   std::vector<S> attn;   // B·Tq×D, the heads concatenated (input of out_proj)
   std::vector<S> probs;  // B×h×Tq×Tk
   std::vector<uint8_t> prob_keep;
-  std::vector<S> dattn, dqkv;  // backward scratch
+  // Ragged cross-attention only (absorbed): per query row and head, u = W_kᵀ q (D wide), the
+  // weighted key rows ē = Σ w·x (D wide), Σ w and the value bias b_v.
+  std::vector<S> u, ebar, wsum, bias_v;
+  std::vector<S> dattn, dqkv, du, debar;  // backward scratch
 };
 // key_value null = self-attention (keys are the query rows, Tk = Tq). rng null = no dropout
 // on the attention weights, otherwise p. key_begin: ragged key groups, as for attention_forward
-// (key_value then has key_begin[B] rows).
+// (key_value then has key_begin[B] rows). Ragged groups without a key mask take the key and value
+// projections into the queries' side (q·(W_k x) = (W_kᵀ q)·x, Σ w·(W_v x + b_v) = W_v Σ w·x +
+// b_v Σ w; the key bias adds a constant to every score of a query and drops out of the softmax),
+// so the work per key row is O(D) instead of O(D²): the same function, rounded differently.
 template <typename S>
 void mha_forward(S* out, MhaSaved<S>& saved, const S* query, const S* key_value,
                  const S* in_proj_weight, const S* in_proj_bias, const S* out_weight,

@@ -245,16 +245,14 @@ class JsonLog {
   std::ofstream out_;
 };
 
-// Forward FLOPs of one training agent × 3 (forward + backward), averaged over the set: the
-// encoder's cost grows with each agent's neighbours and lanes.
+// FLOPs of one training agent × 3 (forward + backward), averaged over the set: what the stage-1
+// graph executes (stage1_forward_flops), which grows with each agent's valid neighbour steps.
 double training_flops_per_agent(const ModelConfig& c, const AgentSet& set, bool stage1, int M) {
   if (!stage1) return 3 * scorer_flops(c, M);
   if (set.inputs.empty()) return 0;
   double sum = 0;
-  for (const ModelInput& in : set.inputs) {
-    sum += encoder_flops(c, in.N, in.L);
-  }
-  return 3 * (sum / static_cast<double>(set.inputs.size()) + denoiser_flops(c, 1));
+  for (const ModelInput& in : set.inputs) sum += stage1_forward_flops(c, in);
+  return 3 * sum / static_cast<double>(set.inputs.size());
 }
 
 std::vector<int> epoch_order(size_t n, uint64_t seed, int epoch) {

@@ -1002,14 +1002,8 @@ struct DenoiserEngine {
     const double n = static_cast<double>(B) * c.T_f * 2, p = training ? c.dropout : 0.0;
     // Work per agent: the denoiser and the temporal encoder are fixed, the neighbour part grows
     // with the valid neighbour steps (the rows the attention keys come from).
-    const double per_step = (encoder_flops(c, 1, 0) - encoder_flops(c, 0, 0)) / c.T_p;
     cost.resize(B);
-    for (int b = 0; b < B; ++b) {
-      const ModelInput& in = *batch.inputs[b];
-      size_t steps = 0;
-      for (uint8_t v : in.nbr_valid) steps += v != 0;
-      cost[b] = denoiser_flops(c, 1) + encoder_flops(c, 0, in.L) + per_step * steps;
-    }
+    for (int b = 0; b < B; ++b) cost[b] = stage1_forward_flops(c, *batch.inputs[b]);
     const double sq = runner.run(
         B, training, rng,
         [&](DenoiserSlice<S>& s, int b0, int b1, const Params<S>& P, Rng* r) {
@@ -1074,6 +1068,21 @@ struct ScorerEngine {
 struct DenoiserTrainGraph::Impl : DenoiserEngine<float> {
   using DenoiserEngine<float>::DenoiserEngine;
 };
+
+double stage1_forward_flops(const ModelConfig& c, const ModelInput& in) {
+  const double dc = c.d_context, h = c.enc_heads;
+  size_t steps = 0;
+  for (uint8_t v : in.nbr_valid) steps += v != 0;
+  // A key row: its embedding (two 2 → d_c inputs, d_c → d_c) and, per head, its score u·x and
+  // its share of ē = Σ w·x; a query: u = W_kᵀ q and W_v ē on top of DiceModel's query side.
+  const double per_key = 2 * (4 * dc + dc * dc + 2 * h * dc), per_query = 2 * 2 * dc * dc;
+  double flops = encoder_flops(c, 0, 0) + denoiser_flops(c, 1) + c.T_p * per_query +
+                 per_key * static_cast<double>(steps);
+  if (c.use_map)  // the lane layer without its key rows' K/V projections and attention terms
+    flops += encoder_flops(c, 0, in.L) - encoder_flops(c, 0, 0) -
+             2 * in.L * (2 * dc * dc + 2 * dc) + in.L * 2 * (2 * h * dc) + per_query;
+  return flops;
+}
 
 DenoiserTrainGraph::DenoiserTrainGraph(const ModelConfig& config, int threads)
     : impl_(std::make_unique<Impl>(config, threads)) {}

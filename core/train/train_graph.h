@@ -51,6 +51,12 @@ struct DenoiserBatch {
   std::vector<float> speed;
 };
 
+// Forward FLOPs the stage-1 graph spends on one agent (a backward costs about twice that):
+// the encoder and one denoiser pass of T_f tokens. Only the valid neighbour steps count, and the
+// agent–agent (and agent–lane) attention is the absorbed form of grad::mha_forward, O(d_c) per
+// key row where DiceModel's encoder (encoder_flops) spends O(d_c²).
+double stage1_forward_flops(const ModelConfig& config, const ModelInput& input);
+
 class DenoiserTrainGraph {
  public:
   explicit DenoiserTrainGraph(const ModelConfig& config, int threads = 1);
