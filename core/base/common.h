@@ -45,6 +45,15 @@ inline T* ensure(std::vector<T>& v, size_t n) {
   return v.data();
 }
 
+// A workspace owned by the calling thread and shared by every call that names the same slot:
+// backward passes take their scratch here, so that one layer after another reuses the lines
+// the previous layer left in the cache instead of each touching its own (cold) buffers.
+template <typename T, int kSlot>
+inline T* thread_scratch(size_t n) {
+  thread_local std::vector<T> buffer;
+  return ensure(buffer, n);
+}
+
 // For the programs' main(): keep freed heap memory in the process instead of returning it to
 // the system at each free. Eigen's GEMM allocates its packing buffers per product, and the
 // scorer's M-row products then page-faulted their way through fresh pages on every call (half

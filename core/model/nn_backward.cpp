@@ -57,14 +57,14 @@ template <int MR, bool kUnitRows = false>
 inline void gemm_tile(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const float* b,
                       int ldb, int K, int cols, const float* bias, bool accumulate) {
   if constexpr (kUnitRows) a_rs = 1;
-  // The C rows this tile adds into are often lines the other thread wrote last (a weight
-  // gradient it cleared): asked for now, they arrive while the K loop runs.
-  if (accumulate)
+  // The C rows this tile writes are often out of the cache (a fresh activation) or lines the
+  // other thread wrote last (a weight gradient it cleared): asked for now, they arrive while the
+  // K loop runs.
 #pragma GCC unroll 16
-    for (int r = 0; r < MR; ++r) {
-      prefetch_for_write(c + static_cast<size_t>(r) * ldc);
-      if (cols > 16) prefetch_for_write(c + static_cast<size_t>(r) * ldc + 16);
-    }
+  for (int r = 0; r < MR; ++r) {
+    prefetch_for_write(c + static_cast<size_t>(r) * ldc);
+    if (cols > 16) prefetch_for_write(c + static_cast<size_t>(r) * ldc + 16);
+  }
   __m512 acc0[MR], acc1[MR];
 #pragma GCC unroll 16
   for (int r = 0; r < MR; ++r) {
@@ -186,6 +186,11 @@ void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const
     // Row blocks outer: a block's A rows stay in L1 while the B chunk streams from L2.
     for (int m0 = 0; m0 < M; m0 += kTileRows) {
       const int rows = std::min(kTileRows, M - m0);
+      // The next block's A rows (row-major A), asked for while this block runs: inside a
+      // training step they are activations last written long before, out of the caches.
+      if (a_rs != 1)
+        for (int r = m0 + kTileRows; r < std::min(M, m0 + 2 * kTileRows); ++r)
+          for (int k = 0; k < depth; k += 16) __builtin_prefetch(ak + r * a_rs + k * a_ks, 0, 3);
       for (int n0 = 0; n0 < N; n0 += kTileCols) {
         const float* bt = pack ? panels.data() + static_cast<size_t>(n0) * depth : bk + n0;
         (a_rs == 1 ? kTilesUnitRows : kTiles)[rows - 1](
@@ -821,8 +826,8 @@ void absorbed_backward(S* dq, S* dx, S* din_proj_weight, S* din_proj_bias, const
   const S* u = saved.u.data();
   const S* ebar = saved.ebar.data();
   const S* wsum = saved.wsum.data();
-  S* du = ensure(saved.du, static_cast<size_t>(Rq) * ldu);
-  S* debar = ensure(saved.debar, static_cast<size_t>(Rq) * ldu);
+  S* du = thread_scratch<S, 2>(static_cast<size_t>(Rq) * ldu);
+  S* debar = thread_scratch<S, 3>(static_cast<size_t>(Rq) * ldu);
   for (int hh = 0; hh < heads; ++hh) {  // dē_h = do_h·W_vh; dW_vh += do_hᵀ·ē_h
     small_gemm(debar + hh * D, ldu, dattn + hh * dh, D, 1, w_v + static_cast<size_t>(hh) * dh * D,
                D, false, Rq, D, dh, false);
@@ -952,13 +957,13 @@ void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias
                   const S* key_value, const S* in_proj_weight, const S* out_weight, int B, int Tq,
                   int Tk, int D, int heads, double p, const int* key_begin) {
   const int Rq = B * Tq, Rk = key_begin ? key_begin[B] : B * Tk;
-  S* dattn = ensure(saved.dattn, static_cast<size_t>(Rq) * D);
+  S* dattn = thread_scratch<S, 0>(static_cast<size_t>(Rq) * D);
   std::fill(dattn, dattn + static_cast<size_t>(Rq) * D, S(0));
   linear_backward(dattn, dout_weight, dout_bias, dout, saved.attn.data(), out_weight, Rq, D, D);
   const uint8_t* keep = saved.dropout ? saved.prob_keep.data() : nullptr;
   if (saved.self) {
     const size_t n = static_cast<size_t>(Rq) * 3 * D;
-    S* dqkv = ensure(saved.dqkv, n);
+    S* dqkv = thread_scratch<S, 1>(n);
     std::fill(dqkv, dqkv + n, S(0));
     const S* qkv = saved.qkv.data();
     attention_backward(dqkv, 3 * D, dqkv + D, 3 * D, dqkv + 2 * D, 3 * D, dattn, D,
@@ -969,14 +974,14 @@ void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias
     return;
   }
   if (saved.absorbed) {
-    S* dq = ensure(saved.dqkv, static_cast<size_t>(Rq) * D);
+    S* dq = thread_scratch<S, 1>(static_cast<size_t>(Rq) * D);
     absorbed_backward(dq, dkey_value, din_proj_weight, din_proj_bias, dattn, saved,
                       saved.qkv.data(), key_value, in_proj_weight, p, B, Tq, D, heads, key_begin);
     linear_backward(dquery, din_proj_weight, din_proj_bias, dq, query, in_proj_weight, Rq, D, D);
     return;
   }
   const size_t nq = static_cast<size_t>(Rq) * D, n = nq + static_cast<size_t>(Rk) * 2 * D;
-  S* dq = ensure(saved.dqkv, n);
+  S* dq = thread_scratch<S, 1>(n);
   std::fill(dq, dq + n, S(0));
   S* dkv = dq + nq;
   const S* qb = saved.qkv.data();
@@ -1015,7 +1020,7 @@ template <typename S>
 void ffn_backward(S* din, S* dw1, S* db1, S* dw2, S* db2, const S* dout, FfnSaved<S>& saved,
                   const S* in, const S* w1, const S* w2, int R, int D, int F, double p) {
   const size_t n = static_cast<size_t>(R) * F;
-  S* dh = ensure(saved.dhidden, n);
+  S* dh = thread_scratch<S, 4>(n);
   std::fill(dh, dh + n, S(0));
   const S* into_second = saved.dropout ? saved.dropped.data() : saved.hidden.data();
   linear_backward(dh, dw2, db2, dout, into_second, w2, R, F, D);
@@ -1093,7 +1098,7 @@ void embed_forward(S* out, EmbedSaved<S>& saved, const S* a, const S* b, const E
                    int R, int D) {
   const size_t n = static_cast<size_t>(R) * D;
   S* sum = ensure(saved.sum, n);
-  S* tmp = ensure(saved.tmp, n);
+  S* tmp = thread_scratch<S, 5>(n);
   S* act = ensure(saved.act, n);
   S* pre2 = ensure(saved.pre2, n);
   linear_forward(sum, a, w.wa, w.ba, R, 2, D);
@@ -1111,8 +1116,8 @@ template <typename S>
 void embed_backward(const EmbedGrads<S>& g, const S* dout, EmbedSaved<S>& saved, const S* a,
                     const S* b, const EmbedWeights<S>& w, int R, int D) {
   const size_t n = static_cast<size_t>(R) * D;
-  S* tmp = ensure(saved.tmp, n);
-  S* dact = ensure(saved.dact, n);
+  S* tmp = thread_scratch<S, 5>(n);
+  S* dact = thread_scratch<S, 6>(n);
   std::fill(tmp, tmp + n, S(0));
   layernorm_backward(tmp, g.g2, g.be2, dout, saved.pre2.data(), saved.mean2.data(),
                      saved.rstd2.data(), w.g2, R, D);

@@ -106,7 +106,7 @@ struct MhaSaved {
   // Ragged cross-attention only (absorbed): per query row and head, u = W_kᵀ q (D wide), the
   // weighted key rows ē = Σ w·x (D wide), Σ w and the value bias b_v.
   std::vector<S> u, ebar, wsum, bias_v;
-  std::vector<S> dattn, dqkv, du, debar;  // backward scratch
+  // (The backward's scratch is the thread's: thread_scratch in core/base/common.h.)
 };
 // key_value null = self-attention (keys are the query rows, Tk = Tq). rng null = no dropout
 // on the attention weights, otherwise p. key_begin: ragged key groups, as for attention_forward
@@ -133,7 +133,6 @@ struct FfnSaved {
   std::vector<S> hidden;   // R×F after the ReLU
   std::vector<S> dropped;  // R×F input of linear2 (= hidden without dropout)
   std::vector<uint8_t> keep;
-  std::vector<S> dhidden;  // backward scratch
 };
 template <typename S>
 void ffn_forward(S* out, FfnSaved<S>& saved, const S* in, const S* w1, const S* b1, const S* w2,
@@ -178,7 +177,6 @@ struct EmbedGrads {
 template <typename S>
 struct EmbedSaved {
   std::vector<S> sum, mean1, rstd1, act, pre2, mean2, rstd2;  // act: after LN₁ and ReLU
-  std::vector<S> tmp, dact;                                   // scratch
 };
 template <typename S>
 void embed_forward(S* out, EmbedSaved<S>& saved, const S* a, const S* b, const EmbedWeights<S>& w,

@@ -25,6 +25,7 @@
 #include "core/sampling/diffusion.h"
 #include "core/sampling/metrics.h"
 
+
 namespace dice {
 
 
@@ -247,7 +248,7 @@ struct PreLnBlock {
   const S* kv = nullptr;
   const int* key_begin = nullptr;
   const uint8_t *keep_attn = nullptr, *keep_ffn = nullptr;
-  std::vector<S> x_in, ln1, mean1, rstd1, delta, x_mid, ln2, mean2, rstd2, dtmp, dln;
+  std::vector<S> x_in, ln1, mean1, rstd1, delta, x_mid, ln2, mean2, rstd2;
   std::vector<uint8_t> keep_a, keep_f;
   grad::MhaSaved<S> mha;
   grad::FfnSaved<S> ffn;
@@ -279,20 +280,22 @@ struct PreLnBlock {
   // dx: gradient of the block output on entry, of its input on return. dkv += key gradient.
   void backward(S* dx, S* dkv, const Params<S>& P, const BlockIdx& ix, double p) {
     const size_t n = static_cast<size_t>(R) * d;
-    zero(dtmp, n);
-    grad::dropout_backward(dtmp.data(), dx, keep_ffn, n, p);
-    zero(dln, n);
-    grad::ffn_backward(dln.data(), P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp.data(),
+    S* dtmp = thread_scratch<S, 10>(n);
+    S* dln = thread_scratch<S, 11>(n);
+    std::fill(dtmp, dtmp + n, S(0));
+    grad::dropout_backward(dtmp, dx, keep_ffn, n, p);
+    std::fill(dln, dln + n, S(0));
+    grad::ffn_backward(dln, P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp,
                        ffn, ln2.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
-    grad::layernorm_backward(dx, P.d(ix.n2w), P.d(ix.n2b), dln.data(), x_mid.data(), mean2.data(),
+    grad::layernorm_backward(dx, P.d(ix.n2w), P.d(ix.n2b), dln, x_mid.data(), mean2.data(),
                              rstd2.data(), P(ix.n2w), R, d);
-    zero(dtmp, n);
-    grad::dropout_backward(dtmp.data(), dx, keep_attn, n, p);
-    zero(dln, n);
-    grad::mha_backward(dln.data(), dkv, P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w), P.d(ix.out_b),
-                       dtmp.data(), mha, ln1.data(), kv, P(ix.in_w), P(ix.out_w), B, Tq,
+    std::fill(dtmp, dtmp + n, S(0));
+    grad::dropout_backward(dtmp, dx, keep_attn, n, p);
+    std::fill(dln, dln + n, S(0));
+    grad::mha_backward(dln, dkv, P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w), P.d(ix.out_b),
+                       dtmp, mha, ln1.data(), kv, P(ix.in_w), P(ix.out_w), B, Tq,
                        kv ? Tk : Tq, d, heads, p, key_begin);
-    grad::layernorm_backward(dx, P.d(ix.n1w), P.d(ix.n1b), dln.data(), x_in.data(), mean1.data(),
+    grad::layernorm_backward(dx, P.d(ix.n1w), P.d(ix.n1b), dln, x_in.data(), mean1.data(),
                              rstd1.data(), P(ix.n1w), R, d);
   }
 };
@@ -304,7 +307,7 @@ template <typename S>
 struct PostLnLayer {
   int R = 0, B = 0, T = 0, d = 0, heads = 0, f = 0;
   const uint8_t *keep_attn = nullptr, *keep_ffn = nullptr;
-  std::vector<S> x_in, s1, mean1, rstd1, x1, s2, mean2, rstd2, delta, dtmp, ds, dx1;
+  std::vector<S> x_in, s1, mean1, rstd1, x1, s2, mean2, rstd2, delta;
   std::vector<uint8_t> keep_a, keep_f;
   grad::MhaSaved<S> mha;
   grad::FfnSaved<S> ffn;
@@ -334,22 +337,25 @@ struct PostLnLayer {
 
   void backward(S* dx, const Params<S>& P, const BlockIdx& ix, double p) {
     const size_t n = static_cast<size_t>(R) * d;
-    zero(ds, n);
-    grad::layernorm_backward(ds.data(), P.d(ix.n2w), P.d(ix.n2b), dx, s2.data(), mean2.data(),
+    S* ds = thread_scratch<S, 10>(n);
+    S* dtmp = thread_scratch<S, 11>(n);
+    S* dx1 = thread_scratch<S, 12>(n);
+    std::fill(ds, ds + n, S(0));
+    grad::layernorm_backward(ds, P.d(ix.n2w), P.d(ix.n2b), dx, s2.data(), mean2.data(),
                              rstd2.data(), P(ix.n2w), R, d);
-    std::copy(ds.data(), ds.data() + n, ensure(dx1, n));
-    zero(dtmp, n);
-    grad::dropout_backward(dtmp.data(), ds.data(), keep_ffn, n, p);
-    grad::ffn_backward(dx1.data(), P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp.data(),
+    std::copy(ds, ds + n, dx1);
+    std::fill(dtmp, dtmp + n, S(0));
+    grad::dropout_backward(dtmp, ds, keep_ffn, n, p);
+    grad::ffn_backward(dx1, P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp,
                        ffn, x1.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
-    zero(ds, n);
-    grad::layernorm_backward(ds.data(), P.d(ix.n1w), P.d(ix.n1b), dx1.data(), s1.data(),
+    std::fill(ds, ds + n, S(0));
+    grad::layernorm_backward(ds, P.d(ix.n1w), P.d(ix.n1b), dx1, s1.data(),
                              mean1.data(), rstd1.data(), P(ix.n1w), R, d);
-    std::copy(ds.data(), ds.data() + n, dx);
-    zero(dtmp, n);
-    grad::dropout_backward(dtmp.data(), ds.data(), keep_attn, n, p);
+    std::copy(ds, ds + n, dx);
+    std::fill(dtmp, dtmp + n, S(0));
+    grad::dropout_backward(dtmp, ds, keep_attn, n, p);
     grad::mha_backward(dx, static_cast<S*>(nullptr), P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w),
-                       P.d(ix.out_b), dtmp.data(), mha, x_in.data(), static_cast<const S*>(nullptr),
+                       P.d(ix.out_b), dtmp, mha, x_in.data(), static_cast<const S*>(nullptr),
                        P(ix.in_w), P(ix.out_w), B, T, T, d, heads, p);
   }
 };
@@ -399,6 +405,7 @@ struct DenoiserSlice {
                  int b0, int b1, double p, Rng* rng) {
     Bs = b1 - b0;
     const int Tp = c.T_p, T = c.T_f, dc = c.d_context, D = c.d_model, Cw = 3 + dc;
+
     const double scale = 1.0 / c.data_scale;
     temporal.resize(c.enc_temporal_layers);
     layers.resize(c.layers);
@@ -549,6 +556,7 @@ struct DenoiserSlice {
     const int Tp = c.T_p, T = c.T_f, dc = c.d_context, D = c.d_model, Cw = 3 + dc;
     const int R = Bs * T, w0 = c.head_widths[0], w1 = c.head_widths[1];
     ensure(deps, static_cast<size_t>(R) * 2);
+
     for (size_t i = 0; i < static_cast<size_t>(R) * 2; ++i)
       deps[i] = static_cast<S>(2 * dloss_dsq) * (eps_hat[i] - eps[i]);
     zero(dctx, static_cast<size_t>(Bs) * Cw);
