@@ -1003,17 +1003,25 @@ void ffn_forward(S* out, FfnSaved<S>& saved, const S* in, const S* w1, const S* 
   const size_t n = static_cast<size_t>(R) * F;
   S* hidden = ensure(saved.hidden, n);
   linear_forward(hidden, in, w1, b1, R, D, F);
-  relu_forward(hidden, hidden, n);
   saved.dropout = rng != nullptr && p > 0;
-  const S* into_second = hidden;
-  if (saved.dropout) {
-    uint8_t* keep = ensure(saved.keep, n);
-    dropout_mask(keep, n, p, *rng);
-    S* dropped = ensure(saved.dropped, n);
-    dropout_apply(dropped, hidden, keep, n, p);
-    into_second = dropped;
+  if (!saved.dropout) {
+    relu_forward(hidden, hidden, n);
+  } else {
+    // ReLU and dropout in one pass, in place, the mask drawn a cache-sized piece at a time (the
+    // same draws as one dropout_mask call: a piece is a multiple of its 8-wide step). Only the
+    // dropped values are kept: the backward reads its mask from them (dropped > 0 exactly where
+    // the unit was kept and its ReLU open).
+    constexpr size_t kPiece = 4096;
+    uint8_t* keep = thread_scratch<uint8_t, 7>(kPiece);
+    for (size_t i0 = 0; i0 < n; i0 += kPiece) {
+      const size_t m = std::min(kPiece, n - i0);
+      dropout_mask(keep, m, p, *rng);
+      S* h = hidden + i0;
+      relu_forward(h, h, m);
+      dropout_apply(h, h, keep, m, p);
+    }
   }
-  linear_forward(out, into_second, w2, b2, R, F, D);
+  linear_forward(out, hidden, w2, b2, R, F, D);
 }
 
 template <typename S>
@@ -1022,13 +1030,11 @@ void ffn_backward(S* din, S* dw1, S* db1, S* dw2, S* db2, const S* dout, FfnSave
   const size_t n = static_cast<size_t>(R) * F;
   S* dh = thread_scratch<S, 4>(n);
   std::fill(dh, dh + n, S(0));
-  const S* into_second = saved.dropout ? saved.dropped.data() : saved.hidden.data();
-  linear_backward(dh, dw2, db2, dout, into_second, w2, R, F, D);
-  const S* hidden = saved.hidden.data();
+  const S* hidden = saved.hidden.data();  // after the ReLU, and the dropout when it is on
+  linear_backward(dh, dw2, db2, dout, hidden, w2, R, F, D);
   const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
   if (saved.dropout) {
-    const uint8_t* keep = saved.keep.data();
-    for (size_t i = 0; i < n; ++i) dh[i] = (keep[i] && hidden[i] > 0) ? dh[i] * keep_scale : S(0);
+    for (size_t i = 0; i < n; ++i) dh[i] = hidden[i] > 0 ? dh[i] * keep_scale : S(0);
   } else {
     for (size_t i = 0; i < n; ++i)
       if (!(hidden[i] > 0)) dh[i] = 0;

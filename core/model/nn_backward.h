@@ -130,9 +130,7 @@ void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias
 template <typename S>
 struct FfnSaved {
   bool dropout = false;
-  std::vector<S> hidden;   // R×F after the ReLU
-  std::vector<S> dropped;  // R×F input of linear2 (= hidden without dropout)
-  std::vector<uint8_t> keep;
+  std::vector<S> hidden;  // R×F, the input of linear2: after the ReLU and the dropout
 };
 template <typename S>
 void ffn_forward(S* out, FfnSaved<S>& saved, const S* in, const S* w1, const S* b1, const S* w2,
