@@ -393,6 +393,80 @@ TEST_CASE("ragged cross-attention (absorbed projections) equals the padded, mask
         REQUIRE(near(dkv_r[(begin[b] + j) * D + d], dkv_p[(b * Tk + j) * D + d]));
 }
 
+TEST_CASE("float embeddings, a block of rows at a time, give the layer-by-layer ops' bits",
+          "[grad]") {
+  // embed_forward / embed_backward run the 2-wide input layers, LN₁ and ReLU a few rows at a
+  // time; composed from the public ops over all rows at once they must give the same bits, across
+  // a 256-row depth chunk of the weight-gradient sums and with one input or two.
+  const int R = 300, D = 32;
+  auto f = [](size_t n, uint64_t stream, double scale = 1.0) { return tof(randv(n, stream, scale)); };
+  const auto a = f(R * 2, 70), b = f(R * 2, 71), dout = f(R * D, 72);
+  const auto wa = f(D * 2, 73), ba = f(D, 74), wb = f(D * 2, 75), bb = f(D, 76), g1 = f(D, 77),
+             be1 = f(D, 78), w2 = f(D * D, 79, 0.3), b2 = f(D, 80), g2 = f(D, 81), be2 = f(D, 82);
+  for (bool two : {true, false}) {
+    grad::EmbedWeights<float> w{wa.data(), ba.data(), two ? wb.data() : nullptr,
+                                two ? bb.data() : nullptr, g1.data(), be1.data(), w2.data(),
+                                b2.data(), g2.data(), be2.data()};
+    std::vector<float> out(R * D);
+    grad::EmbedSaved<float> saved;
+    grad::embed_forward(out.data(), saved, a.data(), two ? b.data() : nullptr, w, R, D);
+    // The reference, op by op over all rows.
+    std::vector<float> sum(R * D), tmp(R * D), act(R * D), pre2(R * D), ref(R * D), m1(R), s1(R),
+        m2(R), s2(R);
+    grad::linear_forward(sum.data(), a.data(), wa.data(), ba.data(), R, 2, D);
+    if (two) {
+      grad::linear_forward(tmp.data(), b.data(), wb.data(), bb.data(), R, 2, D);
+      for (int i = 0; i < R * D; ++i) sum[i] += tmp[i];
+    }
+    grad::layernorm_forward(act.data(), m1.data(), s1.data(), sum.data(), g1.data(), be1.data(), R,
+                            D);
+    grad::relu_forward(act.data(), act.data(), act.size());
+    grad::linear_forward(pre2.data(), act.data(), w2.data(), b2.data(), R, D, D);
+    grad::layernorm_forward(ref.data(), m2.data(), s2.data(), pre2.data(), g2.data(), be2.data(),
+                            R, D);
+    REQUIRE(out == ref);
+    REQUIRE(saved.sum == sum);
+    REQUIRE(saved.act == act);
+
+    // Gradients start from non-zero values, as a slice after another tensor's terms would.
+    auto start = [&](size_t n, uint64_t s) { return f(n, s, 0.01); };
+    std::vector<float> gwa = start(D * 2, 90), gba = start(D, 91), gwb = start(D * 2, 92),
+                       gbb = start(D, 93), gg1 = start(D, 94), gbe1 = start(D, 95),
+                       gw2 = start(D * D, 96), gb2 = start(D, 97), gg2 = start(D, 98),
+                       gbe2 = start(D, 99);
+    auto r_wa = gwa, r_ba = gba, r_wb = gwb, r_bb = gbb, r_g1 = gg1, r_be1 = gbe1, r_w2 = gw2,
+         r_b2 = gb2, r_g2 = gg2, r_be2 = gbe2;
+    grad::EmbedGrads<float> g{gwa.data(), gba.data(), two ? gwb.data() : nullptr,
+                              two ? gbb.data() : nullptr, gg1.data(), gbe1.data(), gw2.data(),
+                              gb2.data(), gg2.data(), gbe2.data()};
+    grad::embed_backward(g, dout.data(), saved, a.data(), two ? b.data() : nullptr, w, R, D);
+    std::vector<float> d2(R * D, 0.f), dact(R * D, 0.f), d1(R * D, 0.f);
+    grad::layernorm_backward(d2.data(), r_g2.data(), r_be2.data(), dout.data(), pre2.data(),
+                             m2.data(), s2.data(), g2.data(), R, D);
+    grad::linear_backward(dact.data(), r_w2.data(), r_b2.data(), d2.data(), act.data(), w2.data(),
+                          R, D, D);
+    for (int i = 0; i < R * D; ++i)
+      if (!(act[i] > 0)) dact[i] = 0;
+    grad::layernorm_backward(d1.data(), r_g1.data(), r_be1.data(), dact.data(), sum.data(),
+                             m1.data(), s1.data(), g1.data(), R, D);
+    grad::linear_backward(static_cast<float*>(nullptr), r_wa.data(), r_ba.data(), d1.data(),
+                          a.data(), wa.data(), R, 2, D);
+    if (two)
+      grad::linear_backward(static_cast<float*>(nullptr), r_wb.data(), r_bb.data(), d1.data(),
+                            b.data(), wb.data(), R, 2, D);
+    REQUIRE(gwa == r_wa);
+    REQUIRE(gba == r_ba);
+    REQUIRE(gwb == r_wb);
+    REQUIRE(gbb == r_bb);
+    REQUIRE(gg1 == r_g1);
+    REQUIRE(gbe1 == r_be1);
+    REQUIRE(gw2 == r_w2);
+    REQUIRE(gb2 == r_b2);
+    REQUIRE(gg2 == r_g2);
+    REQUIRE(gbe2 == r_be2);
+  }
+}
+
 TEST_CASE("ffn_backward (with dropout inside) matches finite differences", "[grad]") {
   const int R = 5, D = 4, F = 9;
   Vec x = randv(R * D, 30), w1 = randv(F * D, 31), b1 = randv(F, 32), w2 = randv(D * F, 33),

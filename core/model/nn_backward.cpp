@@ -1099,20 +1099,109 @@ void csl_backward(S* din, S* dctx, S* dweight, S* dbias, S* dgate_weight, S* dga
 
 // ---------------------------------------------------------------- embeddings
 
+#ifdef __AVX512F__
+namespace {
+// The embeddings' 2-wide input layers, a block of rows at a time so that each row's sum, LN₁ and
+// ReLU (forward) or ReLU mask, LN₁ and weight-gradient terms (backward) find it in L1: the
+// neighbour rows are thousands per slice, and one pass per op over all of them ran from L3.
+// Every value is computed as the row-at-a-time ops compute it: the sums are GEMM tiles' K = 2
+// chains plus the bias, and the weight gradients add each 256-row chunk's chain into the
+// gradient, as gemm_f32 does (kDepth).
+constexpr int kEmbedBlock = 16;
+static_assert(kDepth % kEmbedBlock == 0, "a block must not straddle a GEMM depth chunk");
+
+// w [D×2] row-major → its two columns.
+inline void split_columns(float* w0, float* w1, const float* w, int D) {
+  for (int o = 0; o < D; ++o) w0[o] = w[2 * o], w1[o] = w[2 * o + 1];
+}
+
+// Rows r0 … r0 + rows − 1 of Lin_a(a) (+ Lin_b(b)) into sum.
+inline void embed_input_rows(float* sum, const float* a, const float* b, const float* wa0,
+                             const float* wa1, const float* ba, const float* wb0,
+                             const float* wb1, const float* bb, int r0, int rows, int D) {
+  for (int r = r0; r < r0 + rows; ++r) {
+    const __m512 a0 = _mm512_set1_ps(a[2 * r]), a1 = _mm512_set1_ps(a[2 * r + 1]);
+    __m512 b0 = a0, b1 = a1;
+    if (b) b0 = _mm512_set1_ps(b[2 * r]), b1 = _mm512_set1_ps(b[2 * r + 1]);
+    float* out = sum + static_cast<size_t>(r) * D;
+    for (int o = 0; o < D; o += 16) {
+      __m512 v = _mm512_fmadd_ps(a0, _mm512_loadu_ps(wa0 + o), _mm512_setzero_ps());
+      v = _mm512_add_ps(_mm512_fmadd_ps(a1, _mm512_loadu_ps(wa1 + o), v), _mm512_loadu_ps(ba + o));
+      if (b) {
+        __m512 t = _mm512_fmadd_ps(b0, _mm512_loadu_ps(wb0 + o), _mm512_setzero_ps());
+        t = _mm512_add_ps(_mm512_fmadd_ps(b1, _mm512_loadu_ps(wb1 + o), t),
+                          _mm512_loadu_ps(bb + o));
+        v = _mm512_add_ps(v, t);
+      }
+      _mm512_storeu_ps(out + o, v);
+    }
+  }
+}
+
+// chain[i·D + o] = fma(dsum[r, o], x[r, i], chain) over the block's rows (i = 0, 1); bias[o] +=
+// dsum[r, o] in row order. dsum holds the block's rows only (row r0 first).
+inline void embed_input_grad_rows(float* chain, float* bias, const float* dsum, const float* x,
+                                  int r0, int rows, int D) {
+  for (int r = r0; r < r0 + rows; ++r) {
+    const __m512 x0 = _mm512_set1_ps(x[2 * r]), x1 = _mm512_set1_ps(x[2 * r + 1]);
+    const float* g = dsum + static_cast<size_t>(r - r0) * D;
+    for (int o = 0; o < D; o += 16) {
+      const __m512 gv = _mm512_loadu_ps(g + o);
+      _mm512_storeu_ps(chain + o, _mm512_fmadd_ps(gv, x0, _mm512_loadu_ps(chain + o)));
+      _mm512_storeu_ps(chain + D + o, _mm512_fmadd_ps(gv, x1, _mm512_loadu_ps(chain + D + o)));
+      if (bias) _mm512_storeu_ps(bias + o, _mm512_add_ps(_mm512_loadu_ps(bias + o), gv));
+    }
+  }
+}
+
+// dweight[o·2 + i] += chain[i·D + o]; the chain restarts from zero.
+inline void add_chain(float* dweight, float* chain, int D) {
+  if (dweight)
+    for (int o = 0; o < D; ++o) {
+      dweight[2 * o] += chain[o];
+      dweight[2 * o + 1] += chain[D + o];
+    }
+  std::fill(chain, chain + 2 * D, 0.0f);
+}
+}  // namespace
+#endif
+
 template <typename S>
 void embed_forward(S* out, EmbedSaved<S>& saved, const S* a, const S* b, const EmbedWeights<S>& w,
                    int R, int D) {
   const size_t n = static_cast<size_t>(R) * D;
   S* sum = ensure(saved.sum, n);
-  S* tmp = thread_scratch<S, 5>(n);
   S* act = ensure(saved.act, n);
   S* pre2 = ensure(saved.pre2, n);
+  S* mean1 = ensure(saved.mean1, R);
+  S* rstd1 = ensure(saved.rstd1, R);
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>)
+    if (D % 16 == 0) {
+      float* cols = thread_scratch<float, 8>(static_cast<size_t>(4) * D);
+      split_columns(cols, cols + D, w.wa, D);
+      if (w.wb) split_columns(cols + 2 * D, cols + 3 * D, w.wb, D);
+      for (int r0 = 0; r0 < R; r0 += kEmbedBlock) {
+        const int rows = std::min(kEmbedBlock, R - r0);
+        const size_t at = static_cast<size_t>(r0) * D, m = static_cast<size_t>(rows) * D;
+        embed_input_rows(sum, a, w.wb ? b : nullptr, cols, cols + D, w.ba, cols + 2 * D,
+                         cols + 3 * D, w.bb, r0, rows, D);
+        layernorm_forward(act + at, mean1 + r0, rstd1 + r0, sum + at, w.g1, w.be1, rows, D);
+        relu_forward(act + at, act + at, m);
+      }
+      linear_forward(pre2, act, w.w2, w.b2, R, D, D);
+      layernorm_forward(out, ensure(saved.mean2, R), ensure(saved.rstd2, R), pre2, w.g2, w.be2, R,
+                        D);
+      return;
+    }
+#endif
+  S* tmp = thread_scratch<S, 5>(n);
   linear_forward(sum, a, w.wa, w.ba, R, 2, D);
   if (w.wb) {
     linear_forward(tmp, b, w.wb, w.bb, R, 2, D);
     for (size_t i = 0; i < n; ++i) sum[i] += tmp[i];
   }
-  layernorm_forward(act, ensure(saved.mean1, R), ensure(saved.rstd1, R), sum, w.g1, w.be1, R, D);
+  layernorm_forward(act, mean1, rstd1, sum, w.g1, w.be1, R, D);
   relu_forward(act, act, n);
   linear_forward(pre2, act, w.w2, w.b2, R, D, D);
   layernorm_forward(out, ensure(saved.mean2, R), ensure(saved.rstd2, R), pre2, w.g2, w.be2, R, D);
@@ -1130,6 +1219,30 @@ void embed_backward(const EmbedGrads<S>& g, const S* dout, EmbedSaved<S>& saved,
   std::fill(dact, dact + n, S(0));
   linear_backward(dact, g.w2, g.b2, tmp, saved.act.data(), w.w2, R, D, D);
   const S* act = saved.act.data();
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>)
+    if (D % 16 == 0) {
+      float* chains = thread_scratch<float, 9>(static_cast<size_t>(4) * D);
+      float* dsum = thread_scratch<float, 8>(static_cast<size_t>(kEmbedBlock) * D);
+      std::fill(chains, chains + 4 * D, 0.0f);
+      for (int r0 = 0; r0 < R; r0 += kEmbedBlock) {
+        const int rows = std::min(kEmbedBlock, R - r0);
+        const size_t at = static_cast<size_t>(r0) * D, m = static_cast<size_t>(rows) * D;
+        for (size_t i = at; i < at + m; ++i)
+          if (!(act[i] > 0)) dact[i] = 0;
+        std::fill(dsum, dsum + m, 0.0f);
+        layernorm_backward(dsum, g.g1, g.be1, dact + at, saved.sum.data() + at,
+                           saved.mean1.data() + r0, saved.rstd1.data() + r0, w.g1, rows, D);
+        embed_input_grad_rows(chains, g.ba, dsum, a, r0, rows, D);
+        if (w.wb) embed_input_grad_rows(chains + 2 * D, g.bb, dsum, b, r0, rows, D);
+        if ((r0 + rows) % kDepth == 0 || r0 + rows == R) {
+          add_chain(g.wa, chains, D);
+          if (w.wb) add_chain(g.wb, chains + 2 * D, D);
+        }
+      }
+      return;
+    }
+#endif
   for (size_t i = 0; i < n; ++i)
     if (!(act[i] > 0)) dact[i] = 0;
   std::fill(tmp, tmp + n, S(0));
