@@ -164,22 +164,28 @@ void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const
     if (pack) {
       const int count = (N + kTileCols - 1) / kTileCols;
       float* out = ensure(panels, static_cast<size_t>(count) * depth * kTileCols);
-      for (int p = 0; p < count; ++p) {
-        const int cols = std::min(kTileCols, N - p * kTileCols);
-        const __mmask16 m0 = cols >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << cols) - 1);
-        const __mmask16 m1 = cols >= 32   ? __mmask16(0xFFFF)
-                             : cols <= 16 ? __mmask16(0)
-                                          : __mmask16((1u << (cols - 16)) - 1);
-        float* panel = out + static_cast<size_t>(p) * depth * kTileCols;
-        if (b_is_weight) {
-          pack_transposed_panel(panel, b, ldb, k0, depth, p * kTileCols, cols);
-          continue;
-        }
-        const float* src = bk + p * kTileCols;
-        for (int k = 0; k < depth; ++k) {  // 32 floats a row: inline, a call per row costs more
-          const float* row = src + static_cast<size_t>(k) * ldb;
-          _mm512_storeu_ps(panel + k * kTileCols, _mm512_maskz_loadu_ps(m0, row));
-          _mm512_storeu_ps(panel + k * kTileCols + 16, _mm512_maskz_loadu_ps(m1, row + 16));
+      if (b_is_weight) {
+        for (int p = 0; p < count; ++p)
+          pack_transposed_panel(out + static_cast<size_t>(p) * depth * kTileCols, b, ldb, k0,
+                                depth, p * kTileCols, std::min(kTileCols, N - p * kTileCols));
+      } else {
+        // Row by row across all panels: B's rows are read front to back, which the hardware
+        // prefetcher follows (inside a training step they come from beyond L2); panel by panel,
+        // 128 bytes per row at a stride, it did not.
+        const int full = N / kTileCols, rest = N - full * kTileCols;
+        const __mmask16 m0 = rest >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << rest) - 1);
+        const __mmask16 m1 = rest <= 16 ? __mmask16(0) : __mmask16((1u << (rest - 16)) - 1);
+        for (int k = 0; k < depth; ++k) {
+          const float* row = bk + static_cast<size_t>(k) * ldb;
+          float* dst = out + k * kTileCols;
+          for (int p = 0; p < full; ++p, row += kTileCols, dst += static_cast<size_t>(depth) * kTileCols) {
+            _mm512_storeu_ps(dst, _mm512_loadu_ps(row));
+            _mm512_storeu_ps(dst + 16, _mm512_loadu_ps(row + 16));
+          }
+          if (rest > 0) {
+            _mm512_storeu_ps(dst, _mm512_maskz_loadu_ps(m0, row));
+            _mm512_storeu_ps(dst + 16, _mm512_maskz_loadu_ps(m1, row + 16));
+          }
         }
       }
     }
