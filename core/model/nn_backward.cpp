@@ -1187,17 +1187,24 @@ void embed_forward(S* out, EmbedSaved<S>& saved, const S* a, const S* b, const E
       float* cols = thread_scratch<float, 8>(static_cast<size_t>(4) * D);
       split_columns(cols, cols + D, w.wa, D);
       if (w.wb) split_columns(cols + 2 * D, cols + 3 * D, w.wb, D);
-      for (int r0 = 0; r0 < R; r0 += kEmbedBlock) {
-        const int rows = std::min(kEmbedBlock, R - r0);
-        const size_t at = static_cast<size_t>(r0) * D, m = static_cast<size_t>(rows) * D;
-        embed_input_rows(sum, a, w.wb ? b : nullptr, cols, cols + D, w.ba, cols + 2 * D,
-                         cols + 3 * D, w.bb, r0, rows, D);
-        layernorm_forward(act + at, mean1 + r0, rstd1 + r0, sum + at, w.g1, w.be1, rows, D);
-        relu_forward(act + at, act + at, m);
+      S* mean2 = ensure(saved.mean2, R);
+      S* rstd2 = ensure(saved.rstd2, R);
+      // kDepth rows at a time, all of the embedding: the block's rows stay in L2 from one op to
+      // the next.
+      for (int q0 = 0; q0 < R; q0 += kDepth) {
+        const int q1 = std::min(R, q0 + kDepth);
+        for (int r0 = q0; r0 < q1; r0 += kEmbedBlock) {
+          const int rows = std::min(kEmbedBlock, q1 - r0);
+          const size_t at = static_cast<size_t>(r0) * D, m = static_cast<size_t>(rows) * D;
+          embed_input_rows(sum, a, w.wb ? b : nullptr, cols, cols + D, w.ba, cols + 2 * D,
+                           cols + 3 * D, w.bb, r0, rows, D);
+          layernorm_forward(act + at, mean1 + r0, rstd1 + r0, sum + at, w.g1, w.be1, rows, D);
+          relu_forward(act + at, act + at, m);
+        }
+        const size_t at = static_cast<size_t>(q0) * D;
+        linear_forward(pre2 + at, act + at, w.w2, w.b2, q1 - q0, D, D);
+        layernorm_forward(out + at, mean2 + q0, rstd2 + q0, pre2 + at, w.g2, w.be2, q1 - q0, D);
       }
-      linear_forward(pre2, act, w.w2, w.b2, R, D, D);
-      layernorm_forward(out, ensure(saved.mean2, R), ensure(saved.rstd2, R), pre2, w.g2, w.be2, R,
-                        D);
       return;
     }
 #endif
@@ -1217,38 +1224,50 @@ template <typename S>
 void embed_backward(const EmbedGrads<S>& g, const S* dout, EmbedSaved<S>& saved, const S* a,
                     const S* b, const EmbedWeights<S>& w, int R, int D) {
   const size_t n = static_cast<size_t>(R) * D;
+  const S* act = saved.act.data();
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>)
+    if (D % 16 == 0) {
+      // As the forward, kDepth rows at a time; each gradient still takes its terms in row order
+      // (and W₂'s and the inputs' in the same kDepth chunks as over all rows at once).
+      float* chains = thread_scratch<float, 9>(static_cast<size_t>(4) * D);
+      float* dsum = thread_scratch<float, 8>(static_cast<size_t>(kEmbedBlock) * D);
+      float* dpre = thread_scratch<float, 5>(static_cast<size_t>(kDepth) * D);
+      float* dact = thread_scratch<float, 6>(static_cast<size_t>(kDepth) * D);
+      std::fill(chains, chains + 4 * D, 0.0f);
+      for (int q0 = 0; q0 < R; q0 += kDepth) {
+        const int q1 = std::min(R, q0 + kDepth), qr = q1 - q0;
+        const size_t at = static_cast<size_t>(q0) * D, qm = static_cast<size_t>(qr) * D;
+        std::fill(dpre, dpre + qm, 0.0f);
+        layernorm_backward(dpre, g.g2, g.be2, dout + at, saved.pre2.data() + at,
+                           saved.mean2.data() + q0, saved.rstd2.data() + q0, w.g2, qr, D);
+        std::fill(dact, dact + qm, 0.0f);
+        linear_backward(dact, g.w2, g.b2, dpre, act + at, w.w2, qr, D, D);
+        for (int r0 = q0; r0 < q1; r0 += kEmbedBlock) {
+          const int rows = std::min(kEmbedBlock, q1 - r0);
+          const size_t ra = static_cast<size_t>(r0) * D, m = static_cast<size_t>(rows) * D;
+          float* da = dact + (ra - at);
+          for (size_t i = 0; i < m; ++i)
+            if (!(act[ra + i] > 0)) da[i] = 0;
+          std::fill(dsum, dsum + m, 0.0f);
+          layernorm_backward(dsum, g.g1, g.be1, da, saved.sum.data() + ra, saved.mean1.data() + r0,
+                             saved.rstd1.data() + r0, w.g1, rows, D);
+          embed_input_grad_rows(chains, g.ba, dsum, a, r0, rows, D);
+          if (w.wb) embed_input_grad_rows(chains + 2 * D, g.bb, dsum, b, r0, rows, D);
+        }
+        add_chain(g.wa, chains, D);
+        if (w.wb) add_chain(g.wb, chains + 2 * D, D);
+      }
+      return;
+    }
+#endif
   S* tmp = thread_scratch<S, 5>(n);
   S* dact = thread_scratch<S, 6>(n);
   std::fill(tmp, tmp + n, S(0));
   layernorm_backward(tmp, g.g2, g.be2, dout, saved.pre2.data(), saved.mean2.data(),
                      saved.rstd2.data(), w.g2, R, D);
   std::fill(dact, dact + n, S(0));
-  linear_backward(dact, g.w2, g.b2, tmp, saved.act.data(), w.w2, R, D, D);
-  const S* act = saved.act.data();
-#ifdef __AVX512F__
-  if constexpr (std::is_same_v<S, float>)
-    if (D % 16 == 0) {
-      float* chains = thread_scratch<float, 9>(static_cast<size_t>(4) * D);
-      float* dsum = thread_scratch<float, 8>(static_cast<size_t>(kEmbedBlock) * D);
-      std::fill(chains, chains + 4 * D, 0.0f);
-      for (int r0 = 0; r0 < R; r0 += kEmbedBlock) {
-        const int rows = std::min(kEmbedBlock, R - r0);
-        const size_t at = static_cast<size_t>(r0) * D, m = static_cast<size_t>(rows) * D;
-        for (size_t i = at; i < at + m; ++i)
-          if (!(act[i] > 0)) dact[i] = 0;
-        std::fill(dsum, dsum + m, 0.0f);
-        layernorm_backward(dsum, g.g1, g.be1, dact + at, saved.sum.data() + at,
-                           saved.mean1.data() + r0, saved.rstd1.data() + r0, w.g1, rows, D);
-        embed_input_grad_rows(chains, g.ba, dsum, a, r0, rows, D);
-        if (w.wb) embed_input_grad_rows(chains + 2 * D, g.bb, dsum, b, r0, rows, D);
-        if ((r0 + rows) % kDepth == 0 || r0 + rows == R) {
-          add_chain(g.wa, chains, D);
-          if (w.wb) add_chain(g.wb, chains + 2 * D, D);
-        }
-      }
-      return;
-    }
-#endif
+  linear_backward(dact, g.w2, g.b2, tmp, act, w.w2, R, D, D);
   for (size_t i = 0; i < n; ++i)
     if (!(act[i] > 0)) dact[i] = 0;
   std::fill(tmp, tmp + n, S(0));
