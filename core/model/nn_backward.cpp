@@ -136,10 +136,13 @@ void pack_transposed_panel(float* panel, const float* w, int ldw, int k0, int de
       const int n = std::min(16, cols - 16 * h);
       __m512 r[16];
 #pragma GCC unroll 16
-      for (int j = 0; j < 16; ++j)
-        r[j] = j < n ? _mm512_maskz_loadu_ps(
-                           along_k, w + static_cast<size_t>(n0 + 16 * h + j) * ldw + k0 + k)
-                     : _mm512_setzero_ps();
+      for (int j = 0; j < 16; ++j) {
+        const float* src = w + static_cast<size_t>(n0 + 16 * h + j) * ldw + k0 + k;
+        // Four lines ahead on each of the 32 rows: the hardware does not follow that many
+        // streams, and inside a training step the weights come from beyond L2.
+        if (j < n && k + 64 < depth) __builtin_prefetch(src + 64, 0, 3);
+        r[j] = j < n ? _mm512_maskz_loadu_ps(along_k, src) : _mm512_setzero_ps();
+      }
       simd::transpose16(r);
       for (int q = 0; q < kk; ++q) _mm512_storeu_ps(panel + (k + q) * kTileCols + 16 * h, r[q]);
     }
