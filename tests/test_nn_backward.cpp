@@ -15,6 +15,7 @@
 #endif
 #pragma GCC diagnostic ignored "-Wuninitialized"       // the same, at -O2
 #include <algorithm>
+#include <array>
 #include <catch2/catch.hpp>
 #include <cmath>
 #include <functional>
@@ -268,6 +269,68 @@ TEST_CASE("mha_backward (self and cross, key mask, dropout) matches finite diffe
     if (!self) wrt.push_back({"key_value", &kv, dkv});
     REQUIRE(max_rel_error(loss, wrt) < kTol);
   }
+}
+
+TEST_CASE("float self-attention of short groups (head width 32) matches the double form",
+          "[grad]") {
+  // Groups of at most 16 keys with 32-wide heads (the denoiser's 12 tokens, the temporal
+  // encoder's 9) take their own float kernel: scores as one chain over the head width, the
+  // softmax's exponentials 16 at a time. Against the double code, with dropout on the weights.
+  for (int T : {1, 9, 12, 16}) {
+    const int B = 3, heads = 2, D = 64, ld = 3 * D;
+    const Vec qkv = randv(B * T * ld, 100 + T), dout = randv(B * T * D, 120 + T);
+    const size_t np = static_cast<size_t>(B) * heads * T * T;
+    std::vector<uint8_t> keep(np);
+    Rng rng(7);
+    grad::dropout_mask(keep.data(), np, 0.25, rng);
+    Vec out_d(B * T * D), probs_d(np), dqkv_d(qkv.size(), 0.0);
+    grad::attention_forward(out_d.data(), D, probs_d.data(), keep.data(), 0.25, qkv.data(), ld,
+                            qkv.data() + D, ld, qkv.data() + 2 * D, ld, nullptr, B, T, T, D, heads);
+    grad::attention_backward(dqkv_d.data(), ld, dqkv_d.data() + D, ld, dqkv_d.data() + 2 * D, ld,
+                             dout.data(), D, probs_d.data(), keep.data(), 0.25, qkv.data(), ld,
+                             qkv.data() + D, ld, qkv.data() + 2 * D, ld, B, T, T, D, heads);
+    const auto qkv_f = tof(qkv), dout_f = tof(dout);
+    std::vector<float> out_f(B * T * D), probs_f(np), dqkv_f(qkv.size(), 0.f);
+    grad::attention_forward(out_f.data(), D, probs_f.data(), keep.data(), 0.25, qkv_f.data(), ld,
+                            qkv_f.data() + D, ld, qkv_f.data() + 2 * D, ld, nullptr, B, T, T, D,
+                            heads);
+    grad::attention_backward(dqkv_f.data(), ld, dqkv_f.data() + D, ld, dqkv_f.data() + 2 * D, ld,
+                             dout_f.data(), D, probs_f.data(), keep.data(), 0.25, qkv_f.data(),
+                             ld, qkv_f.data() + D, ld, qkv_f.data() + 2 * D, ld, B, T, T, D,
+                             heads);
+    auto close = [](double f, double d) { return std::abs(f - d) <= 2e-5 * (1 + std::abs(d)); };
+    for (size_t i = 0; i < np; ++i) REQUIRE(close(probs_f[i], probs_d[i]));
+    for (size_t i = 0; i < out_f.size(); ++i) REQUIRE(close(out_f[i], out_d[i]));
+    for (size_t i = 0; i < dqkv_f.size(); ++i) REQUIRE(close(dqkv_f[i], dqkv_d[i]));
+  }
+}
+
+TEST_CASE("the training softmax's exponentials are within an ulp of e^x", "[grad]") {
+  // simd::exp_nonpositive over [-104, 0], its ends and beyond (in float builds with AVX-512;
+  // elsewhere the softmax takes std::exp). Probed through a one-key-per-lane softmax: a group
+  // whose scores are {x, 0} gives weights e^x / (1 + e^x) and 1 / (1 + e^x).
+  Rng rng(3);
+  std::vector<float> probs(2);
+  double worst = 0;
+  for (int i = 0; i < 20000; ++i) {
+    const float x = i < 5 ? std::array<float, 5>{0.f, -0.f, -104.f, -1e-30f, -87.f}[i]
+                          : static_cast<float>(-104.0 * rng.uniform());
+    // Scores s = q·k / √dh with dh = 32: q = (x√32, 0, …), k0 = e_0, k1 = 0 give {x, 0}.
+    std::vector<float> qkv(2 * 96, 0.f), out(32);
+    qkv[0] = x * std::sqrt(32.f);
+    qkv[32] = 1;  // key 0
+    grad::attention_forward(out.data(), 32, probs.data(), nullptr, 0.0, qkv.data(), 96,
+                            qkv.data() + 32, 96, qkv.data() + 64, 96, nullptr, 1, 1, 2, 32, 1);
+    const float score = qkv[0] * (1.0f / std::sqrt(32.f));  // the kernel's float score
+    const double e = std::exp(static_cast<double>(score));
+    const double p0 = e / (1 + e), p1 = 1 / (1 + e);
+    if (p0 > 1e-37)
+      worst = std::max(worst, std::abs(probs[0] - p0) / p0);
+    else
+      REQUIRE(std::abs(probs[0] - p0) < 1e-38);  // underflow: 0 or a subnormal
+    worst = std::max(worst, std::abs(probs[1] - p1) / p1);
+  }
+  REQUIRE(worst < 2e-7);  // the exponential's ~1 ulp and the division's rounding
 }
 
 TEST_CASE("ragged key groups give the padded, masked attention's values and gradients",

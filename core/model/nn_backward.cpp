@@ -614,11 +614,183 @@ inline void head_axpys(S* y, const S* w, const S* rows, size_t ld, int n, int dh
 }
 }  // namespace
 
+namespace {
+// pi[j] = e^(pi[j] − mx) for j < n (0 where mask says the key is masked); returns Σ_j pi[j], added
+// in j order. In float the exponentials are simd::exp_nonpositive's, 16 at a time.
+template <typename S>
+S softmax_exponentials(S* pi, int n, S mx, const uint8_t* mask) {
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>) {
+    const __m512 vmx = _mm512_set1_ps(mx);
+    for (int j0 = 0; j0 < n; j0 += 16) {
+      const __mmask16 m = static_cast<__mmask16>(n - j0 >= 16 ? 0xFFFFu : (1u << (n - j0)) - 1);
+      const __m512 v = _mm512_sub_ps(_mm512_maskz_loadu_ps(m, pi + j0), vmx);
+      _mm512_mask_storeu_ps(pi + j0, m, simd::exp_nonpositive(v));
+    }
+    S sum = 0;
+    for (int j = 0; j < n; ++j) {
+      if (mask && !mask[j]) pi[j] = 0;
+      sum += pi[j];
+    }
+    return sum;
+  }
+#endif
+  S sum = 0;
+  for (int j = 0; j < n; ++j) {
+    pi[j] = (mask && !mask[j]) ? S(0) : std::exp(pi[j] - mx);
+    sum += pi[j];
+  }
+  return sum;
+}
+}  // namespace
+
+#ifdef __AVX512F__
+namespace {
+// Self-attention over short groups (Tk ≤ 16 keys, head width 32: the denoiser's T_f = 12 and the
+// temporal encoder's T_p + 1 = 9 tokens). The score of query i and key j is Σ_d q_i[d]·k_j[d]
+// as one multiply-add chain over d, 16 keys at a time in the lanes of K's transpose, built once
+// per group and head; the per-query form transposed 16 partial-sum vectors for every query.
+// The softmax, dropout and weighted sums are those of attention_forward/_backward.
+constexpr int kSmallWidth = 32, kSmallKeys = 16;
+
+// kt[d·16 + j] = rows[j·ld + d] for d < 32, j < n (zero for j ≥ n).
+inline void transpose_keys(float* kt, const float* rows, size_t ld, int n) {
+  for (int h = 0; h < 2; ++h) {
+    __m512 r[16];
+#pragma GCC unroll 16
+    for (int j = 0; j < 16; ++j)
+      r[j] = j < n ? _mm512_loadu_ps(rows + j * ld + 16 * h) : _mm512_setzero_ps();
+    simd::transpose16(r);
+#pragma GCC unroll 16
+    for (int d = 0; d < 16; ++d) _mm512_storeu_ps(kt + (16 * h + d) * 16, r[d]);
+  }
+}
+
+// out[r][j] = Σ_d a_r[d]·kt[d·16 + j] for the 16 lanes and the rows a_r = a + r·lda, r < rows ≤ 4
+// (the rest are 0), each one chain over d in order; four rows at once hide the chain's latency.
+inline void dots_transposed(float* out, const float* a, size_t lda, int rows, const float* kt) {
+  __m512 s[4];
+  const float* ar[4];
+#pragma GCC unroll 4
+  for (int r = 0; r < 4; ++r) {
+    ar[r] = a + static_cast<size_t>(r < rows ? r : 0) * lda;
+    s[r] = _mm512_mul_ps(_mm512_set1_ps(ar[r][0]), _mm512_loadu_ps(kt));
+  }
+#pragma GCC unroll 31
+  for (int d = 1; d < kSmallWidth; ++d) {
+    const __m512 kd = _mm512_loadu_ps(kt + d * 16);
+#pragma GCC unroll 4
+    for (int r = 0; r < 4; ++r) s[r] = _mm512_fmadd_ps(_mm512_set1_ps(ar[r][d]), kd, s[r]);
+  }
+  for (int r = 0; r < rows; ++r) _mm512_storeu_ps(out + 16 * r, s[r]);
+}
+
+void small_attention_forward(float* out, int ldo, float* probs, const uint8_t* prob_keep, double p,
+                             const float* q, int ldq, const float* k, int ldk, const float* v,
+                             int ldv, int B, int Tq, int Tk, int heads) {
+  const int dh = kSmallWidth;
+  const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
+  const float keep_scale = static_cast<float>(1.0 / (1.0 - p));
+  alignas(64) float kt[kSmallWidth * kSmallKeys];
+  alignas(64) float w[kSmallKeys], scores[4 * kSmallKeys];
+  const __mmask16 valid = static_cast<__mmask16>((1u << Tk) - 1);
+  for (int b = 0; b < B; ++b)
+    for (int hh = 0; hh < heads; ++hh) {
+      transpose_keys(kt, k + static_cast<size_t>(b) * Tk * ldk + hh * dh, ldk, Tk);
+      const float* q_bh = q + static_cast<size_t>(b * Tq) * ldq + hh * dh;
+      for (int i = 0; i < Tq; ++i) {
+        if (i % 4 == 0)
+          dots_transposed(scores, q_bh + static_cast<size_t>(i) * ldq, ldq, std::min(4, Tq - i), kt);
+        float* oi = out + static_cast<size_t>(b * Tq + i) * ldo + hh * dh;
+        const size_t row = static_cast<size_t>(b) * Tk * heads * Tq + static_cast<size_t>(hh * Tq + i) * Tk;
+        float* pi = probs + row;
+        const __m512 s =
+            _mm512_mul_ps(_mm512_loadu_ps(scores + 16 * (i % 4)), _mm512_set1_ps(scale));
+        _mm512_mask_storeu_ps(pi, valid, s);
+        float mx = -INFINITY;
+        for (int j = 0; j < Tk; ++j) mx = std::max(mx, pi[j]);
+        const float inv = 1.0f / softmax_exponentials(pi, Tk, mx, nullptr);
+        for (int j = 0; j < Tk; ++j) {
+          pi[j] *= inv;
+          w[j] = pi[j];
+          if (prob_keep) w[j] = prob_keep[row + j] ? w[j] * keep_scale : 0.0f;
+        }
+        for (int d = 0; d < dh; ++d) oi[d] = 0;
+        simd::weighted_row_sum(oi, w, v + static_cast<size_t>(b) * Tk * ldv + hh * dh,
+                               static_cast<size_t>(ldv), Tk, dh);
+      }
+    }
+}
+
+void small_attention_backward(float* dq, int lddq, float* dk, int lddk, float* dv, int lddv,
+                              const float* dout, int lddo, const float* probs,
+                              const uint8_t* prob_keep, double p, const float* q, int ldq,
+                              const float* k, int ldk, const float* v, int ldv, int B, int Tq,
+                              int Tk, int heads) {
+  const int dh = kSmallWidth, n = Tk;
+  const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
+  const float keep_scale = static_cast<float>(1.0 / (1.0 - p));
+  alignas(64) float vt[kSmallWidth * kSmallKeys];
+  alignas(64) float dprob[kSmallKeys], dscore[kSmallKeys], dots[4 * kSmallKeys];
+  alignas(64) float weight_t[kSmallKeys * kSmallKeys], dscore_t[kSmallKeys * kSmallKeys];
+  const __mmask16 valid = static_cast<__mmask16>((1u << Tk) - 1);
+  for (int b = 0; b < B; ++b) {
+    const size_t first = static_cast<size_t>(b) * Tk;
+    const float* dout_b = dout + static_cast<size_t>(b * Tq) * lddo;
+    const float* q_b = q + static_cast<size_t>(b * Tq) * ldq;
+    for (int hh = 0; hh < heads; ++hh) {
+      transpose_keys(vt, v + first * ldv + hh * dh, ldv, Tk);
+      for (int i = 0; i < Tq; ++i) {
+        const size_t row = first * heads * Tq + static_cast<size_t>(hh * Tq + i) * n;
+        const float* pi = probs + row;
+        const float* doi = dout_b + static_cast<size_t>(i) * lddo + hh * dh;
+        float* dqi = dq + static_cast<size_t>(b * Tq + i) * lddq + hh * dh;
+        if (i % 4 == 0) dots_transposed(dots, doi, lddo, std::min(4, Tq - i), vt);
+        _mm512_mask_storeu_ps(dprob, valid, _mm512_loadu_ps(dots + 16 * (i % 4)));
+        float dot = 0;
+        for (int j = 0; j < n; ++j) {
+          const float raw = dprob[j];
+          dprob[j] = 0;
+          weight_t[j * Tq + i] = 0;
+          if (pi[j] == 0) continue;
+          const float dropped = prob_keep ? (prob_keep[row + j] ? keep_scale : 0.0f) : 1.0f;
+          if (dropped != 0) {
+            weight_t[j * Tq + i] = pi[j] * dropped;
+            dprob[j] = raw * dropped;
+          }
+          dot = std::fma(dprob[j], pi[j], dot);
+        }
+        for (int j = 0; j < n; ++j) {
+          dscore[j] = pi[j] == 0 ? 0.0f : pi[j] * (dprob[j] - dot) * scale;
+          dscore_t[j * Tq + i] = dscore[j];
+        }
+        simd::weighted_row_sum(dqi, dscore, k + first * ldk + hh * dh, static_cast<size_t>(ldk), n,
+                               dh);
+      }
+      for (int j = 0; j < n; ++j) {
+        simd::weighted_row_sum(dv + (first + j) * lddv + hh * dh, weight_t + j * Tq,
+                               dout_b + hh * dh, static_cast<size_t>(lddo), Tq, dh);
+        simd::weighted_row_sum(dk + (first + j) * lddk + hh * dh, dscore_t + j * Tq,
+                               q_b + hh * dh, static_cast<size_t>(ldq), Tq, dh);
+      }
+    }
+  }
+}
+}  // namespace
+#endif
+
 template <typename S>
 void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, double p, const S* q,
                        int ldq, const S* k, int ldk, const S* v, int ldv, const uint8_t* key_mask,
                        int B, int Tq, int Tk, int D, int heads, const int* key_begin) {
   const int dh = D / heads;
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>)
+    if (!key_begin && !key_mask && dh == kSmallWidth && Tk >= 1 && Tk <= kSmallKeys &&
+        Tq <= kSmallKeys)
+      return small_attention_forward(out, ldo, probs, prob_keep, p, q, ldq, k, ldk, v, ldv, B, Tq,
+                                     Tk, heads);
+#endif
   const S scale = S(1) / std::sqrt(static_cast<S>(dh));
   const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
   const KeyGroups groups{key_begin, Tk};
@@ -646,12 +818,7 @@ void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, doub
           std::fill(pi, pi + n, S(0));
           continue;
         }
-        S sum = 0;
-        for (int j = 0; j < n; ++j) {
-          pi[j] = (mask && !mask[j]) ? S(0) : std::exp(pi[j] - mx);
-          sum += pi[j];
-        }
-        const S inv = S(1) / sum;
+        const S inv = S(1) / softmax_exponentials(pi, n, mx, mask);
         S* w = ensure(weight_buffer, static_cast<size_t>(n));
         for (int j = 0; j < n; ++j) {
           pi[j] *= inv;
@@ -670,6 +837,12 @@ void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const
                         const S* k, int ldk, const S* v, int ldv, int B, int Tq, int Tk, int D,
                         int heads, const int* key_begin) {
   const int dh = D / heads;
+#ifdef __AVX512F__
+  if constexpr (std::is_same_v<S, float>)
+    if (!key_begin && dh == kSmallWidth && Tk >= 1 && Tk <= kSmallKeys && Tq <= kSmallKeys)
+      return small_attention_backward(dq, lddq, dk, lddk, dv, lddv, dout, lddo, probs, prob_keep, p,
+                                      q, ldq, k, ldk, v, ldv, B, Tq, Tk, heads);
+#endif
   const S scale = S(1) / std::sqrt(static_cast<S>(dh));
   const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
   const KeyGroups groups{key_begin, Tk};
@@ -793,12 +966,7 @@ void absorbed_forward(S* attn, MhaSaved<S>& saved, const S* q, const S* x, const
           pi[j] *= scale;
           mx = std::max(mx, pi[j]);
         }
-        S sum = 0;
-        for (int j = 0; j < n; ++j) {
-          pi[j] = std::exp(pi[j] - mx);
-          sum += pi[j];
-        }
-        const S inv = S(1) / sum;
+        const S inv = S(1) / softmax_exponentials(pi, n, mx, static_cast<const uint8_t*>(nullptr));
         S total = 0;
         for (int j = 0; j < n; ++j) {
           pi[j] *= inv;
