@@ -21,9 +21,9 @@
 #include <functional>
 #include <vector>
 
+#include "core/base/rng.h"
 #include "core/model/nn.h"
 #include "core/model/nn_backward.h"
-#include "core/base/rng.h"
 
 using namespace dice;
 
@@ -295,9 +295,8 @@ TEST_CASE("float self-attention of short groups (head width 32) matches the doub
                             qkv_f.data() + D, ld, qkv_f.data() + 2 * D, ld, nullptr, B, T, T, D,
                             heads);
     grad::attention_backward(dqkv_f.data(), ld, dqkv_f.data() + D, ld, dqkv_f.data() + 2 * D, ld,
-                             dout_f.data(), D, probs_f.data(), keep.data(), 0.25, qkv_f.data(),
-                             ld, qkv_f.data() + D, ld, qkv_f.data() + 2 * D, ld, B, T, T, D,
-                             heads);
+                             dout_f.data(), D, probs_f.data(), keep.data(), 0.25, qkv_f.data(), ld,
+                             qkv_f.data() + D, ld, qkv_f.data() + 2 * D, ld, B, T, T, D, heads);
     auto close = [](double f, double d) { return std::abs(f - d) <= 2e-5 * (1 + std::abs(d)); };
     for (size_t i = 0; i < np; ++i) REQUIRE(close(probs_f[i], probs_d[i]));
     for (size_t i = 0; i < out_f.size(); ++i) REQUIRE(close(out_f[i], out_d[i]));
@@ -399,8 +398,7 @@ TEST_CASE("ragged key groups give the padded, masked attention's values and grad
                                {"out_bias", &bo, dbo}}) < kTol);
 }
 
-TEST_CASE("ragged cross-attention (absorbed projections) equals the padded, masked one",
-          "[grad]") {
+TEST_CASE("ragged cross-attention (absorbed projections) equals the padded, masked one", "[grad]") {
   // Ragged groups without a key mask run with W_k and W_v moved to the query side; the padded,
   // masked form projects every key. The same function: values and every gradient agree to
   // rounding, and the key bias, which only shifts each query's scores, gets no gradient.
@@ -462,14 +460,23 @@ TEST_CASE("float embeddings, a block of rows at a time, give the layer-by-layer 
   // time; composed from the public ops over all rows at once they must give the same bits, across
   // a 256-row depth chunk of the weight-gradient sums and with one input or two.
   const int R = 300, D = 32;
-  auto f = [](size_t n, uint64_t stream, double scale = 1.0) { return tof(randv(n, stream, scale)); };
+  auto f = [](size_t n, uint64_t stream, double scale = 1.0) {
+    return tof(randv(n, stream, scale));
+  };
   const auto a = f(R * 2, 70), b = f(R * 2, 71), dout = f(R * D, 72);
   const auto wa = f(D * 2, 73), ba = f(D, 74), wb = f(D * 2, 75), bb = f(D, 76), g1 = f(D, 77),
              be1 = f(D, 78), w2 = f(D * D, 79, 0.3), b2 = f(D, 80), g2 = f(D, 81), be2 = f(D, 82);
   for (bool two : {true, false}) {
-    grad::EmbedWeights<float> w{wa.data(), ba.data(), two ? wb.data() : nullptr,
-                                two ? bb.data() : nullptr, g1.data(), be1.data(), w2.data(),
-                                b2.data(), g2.data(), be2.data()};
+    grad::EmbedWeights<float> w{wa.data(),
+                                ba.data(),
+                                two ? wb.data() : nullptr,
+                                two ? bb.data() : nullptr,
+                                g1.data(),
+                                be1.data(),
+                                w2.data(),
+                                b2.data(),
+                                g2.data(),
+                                be2.data()};
     std::vector<float> out(R * D);
     grad::EmbedSaved<float> saved;
     grad::embed_forward(out.data(), saved, a.data(), two ? b.data() : nullptr, w, R, D);
@@ -485,8 +492,8 @@ TEST_CASE("float embeddings, a block of rows at a time, give the layer-by-layer 
                             D);
     grad::relu_forward(act.data(), act.data(), act.size());
     grad::linear_forward(pre2.data(), act.data(), w2.data(), b2.data(), R, D, D);
-    grad::layernorm_forward(ref.data(), m2.data(), s2.data(), pre2.data(), g2.data(), be2.data(),
-                            R, D);
+    grad::layernorm_forward(ref.data(), m2.data(), s2.data(), pre2.data(), g2.data(), be2.data(), R,
+                            D);
     REQUIRE(out == ref);
     REQUIRE(saved.sum == sum);
     REQUIRE(saved.act == act);
@@ -499,9 +506,16 @@ TEST_CASE("float embeddings, a block of rows at a time, give the layer-by-layer 
                        gbe2 = start(D, 99);
     auto r_wa = gwa, r_ba = gba, r_wb = gwb, r_bb = gbb, r_g1 = gg1, r_be1 = gbe1, r_w2 = gw2,
          r_b2 = gb2, r_g2 = gg2, r_be2 = gbe2;
-    grad::EmbedGrads<float> g{gwa.data(), gba.data(), two ? gwb.data() : nullptr,
-                              two ? gbb.data() : nullptr, gg1.data(), gbe1.data(), gw2.data(),
-                              gb2.data(), gg2.data(), gbe2.data()};
+    grad::EmbedGrads<float> g{gwa.data(),
+                              gba.data(),
+                              two ? gwb.data() : nullptr,
+                              two ? gbb.data() : nullptr,
+                              gg1.data(),
+                              gbe1.data(),
+                              gw2.data(),
+                              gb2.data(),
+                              gg2.data(),
+                              gbe2.data()};
     grad::embed_backward(g, dout.data(), saved, a.data(), two ? b.data() : nullptr, w, R, D);
     std::vector<float> d2(R * D, 0.f), dact(R * D, 0.f), d1(R * D, 0.f);
     grad::layernorm_backward(d2.data(), r_g2.data(), r_be2.data(), dout.data(), pre2.data(),

@@ -169,8 +169,8 @@ void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const
       float* out = ensure(panels, static_cast<size_t>(count) * depth * kTileCols);
       if (b_is_weight) {
         for (int p = 0; p < count; ++p)
-          pack_transposed_panel(out + static_cast<size_t>(p) * depth * kTileCols, b, ldb, k0,
-                                depth, p * kTileCols, std::min(kTileCols, N - p * kTileCols));
+          pack_transposed_panel(out + static_cast<size_t>(p) * depth * kTileCols, b, ldb, k0, depth,
+                                p * kTileCols, std::min(kTileCols, N - p * kTileCols));
       } else {
         // Row by row across all panels: B's rows are read front to back, which the hardware
         // prefetcher follows (inside a training step they come from beyond L2); panel by panel,
@@ -181,7 +181,8 @@ void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const
         for (int k = 0; k < depth; ++k) {
           const float* row = bk + static_cast<size_t>(k) * ldb;
           float* dst = out + k * kTileCols;
-          for (int p = 0; p < full; ++p, row += kTileCols, dst += static_cast<size_t>(depth) * kTileCols) {
+          for (int p = 0; p < full;
+               ++p, row += kTileCols, dst += static_cast<size_t>(depth) * kTileCols) {
             _mm512_storeu_ps(dst, _mm512_loadu_ps(row));
             _mm512_storeu_ps(dst + 16, _mm512_loadu_ps(row + 16));
           }
@@ -700,9 +701,11 @@ void small_attention_forward(float* out, int ldo, float* probs, const uint8_t* p
       const float* q_bh = q + static_cast<size_t>(b * Tq) * ldq + hh * dh;
       for (int i = 0; i < Tq; ++i) {
         if (i % 4 == 0)
-          dots_transposed(scores, q_bh + static_cast<size_t>(i) * ldq, ldq, std::min(4, Tq - i), kt);
+          dots_transposed(scores, q_bh + static_cast<size_t>(i) * ldq, ldq, std::min(4, Tq - i),
+                          kt);
         float* oi = out + static_cast<size_t>(b * Tq + i) * ldo + hh * dh;
-        const size_t row = static_cast<size_t>(b) * Tk * heads * Tq + static_cast<size_t>(hh * Tq + i) * Tk;
+        const size_t row =
+            static_cast<size_t>(b) * Tk * heads * Tq + static_cast<size_t>(hh * Tq + i) * Tk;
         float* pi = probs + row;
         const __m512 s =
             _mm512_mul_ps(_mm512_loadu_ps(scores + 16 * (i % 4)), _mm512_set1_ps(scale));
@@ -770,8 +773,8 @@ void small_attention_backward(float* dq, int lddq, float* dk, int lddk, float* d
       for (int j = 0; j < n; ++j) {
         simd::weighted_row_sum(dv + (first + j) * lddv + hh * dh, weight_t + j * Tq,
                                dout_b + hh * dh, static_cast<size_t>(lddo), Tq, dh);
-        simd::weighted_row_sum(dk + (first + j) * lddk + hh * dh, dscore_t + j * Tq,
-                               q_b + hh * dh, static_cast<size_t>(ldq), Tq, dh);
+        simd::weighted_row_sum(dk + (first + j) * lddk + hh * dh, dscore_t + j * Tq, q_b + hh * dh,
+                               static_cast<size_t>(ldq), Tq, dh);
       }
     }
   }
@@ -919,8 +922,8 @@ void small_gemm(S* c, int ldc, const S* a, size_t a_rs, size_t a_ks, const S* b,
     for (int n = 0; n < N; ++n) {
       S sum = accumulate ? c[static_cast<size_t>(m) * ldc + n] : S(0);
       for (int k = 0; k < K; ++k)
-        sum += a[m * a_rs + k * a_ks] *
-               (b_is_weight ? b[static_cast<size_t>(n) * ldb + k] : b[static_cast<size_t>(k) * ldb + n]);
+        sum += a[m * a_rs + k * a_ks] * (b_is_weight ? b[static_cast<size_t>(n) * ldb + k]
+                                                     : b[static_cast<size_t>(k) * ldb + n]);
       c[static_cast<size_t>(m) * ldc + n] = sum;
     }
 }
@@ -943,8 +946,8 @@ void absorbed_forward(S* attn, MhaSaved<S>& saved, const S* q, const S* x, const
   S* wsum = ensure(saved.wsum, static_cast<size_t>(Rq) * heads);
   std::copy(b_v, b_v + D, ensure(saved.bias_v, static_cast<size_t>(D)));  // for the backward
   for (int hh = 0; hh < heads; ++hh)  // u_h = q_h·W_kh, W_kh the head's [dh×D] rows
-    small_gemm(u + hh * D, ldu, q + hh * dh, D, 1, w_k + static_cast<size_t>(hh) * dh * D, D,
-               false, Rq, D, dh, false);
+    small_gemm(u + hh * D, ldu, q + hh * dh, D, 1, w_k + static_cast<size_t>(hh) * dh * D, D, false,
+               Rq, D, dh, false);
   std::fill(ebar, ebar + static_cast<size_t>(Rq) * ldu, S(0));
   const uint8_t* keep = saved.dropout ? saved.prob_keep.data() : nullptr;
   thread_local std::vector<S> weight_buffer;
@@ -1066,8 +1069,8 @@ void absorbed_backward(S* dq, S* dx, S* din_proj_weight, S* din_proj_bias, const
     }
   }
   for (int hh = 0; hh < heads; ++hh) {  // dq_h = du_h·W_khᵀ; dW_kh += q_hᵀ·du_h
-    small_gemm(dq + hh * dh, D, du + hh * D, ldu, 1, w_k + static_cast<size_t>(hh) * dh * D, D, true,
-               Rq, dh, D, false);
+    small_gemm(dq + hh * dh, D, du + hh * D, ldu, 1, w_k + static_cast<size_t>(hh) * dh * D, D,
+               true, Rq, dh, D, false);
     if (din_proj_weight)
       small_gemm(din_proj_weight + static_cast<size_t>(D + hh * dh) * D, D, q + hh * dh, 1, D,
                  du + hh * D, ldu, false, dh, D, Rq, true);
@@ -1294,8 +1297,8 @@ inline void split_columns(float* w0, float* w1, const float* w, int D) {
 
 // Rows r0 … r0 + rows − 1 of Lin_a(a) (+ Lin_b(b)) into sum.
 inline void embed_input_rows(float* sum, const float* a, const float* b, const float* wa0,
-                             const float* wa1, const float* ba, const float* wb0,
-                             const float* wb1, const float* bb, int r0, int rows, int D) {
+                             const float* wa1, const float* ba, const float* wb0, const float* wb1,
+                             const float* bb, int r0, int rows, int D) {
   for (int r = r0; r < r0 + rows; ++r) {
     const __m512 a0 = _mm512_set1_ps(a[2 * r]), a1 = _mm512_set1_ps(a[2 * r + 1]);
     __m512 b0 = a0, b1 = a1;

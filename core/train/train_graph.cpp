@@ -25,7 +25,6 @@
 #include "core/sampling/diffusion.h"
 #include "core/sampling/metrics.h"
 
-
 namespace dice {
 
 
@@ -285,16 +284,16 @@ struct PreLnBlock {
     std::fill(dtmp, dtmp + n, S(0));
     grad::dropout_backward(dtmp, dx, keep_ffn, n, p);
     std::fill(dln, dln + n, S(0));
-    grad::ffn_backward(dln, P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp,
-                       ffn, ln2.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
+    grad::ffn_backward(dln, P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp, ffn,
+                       ln2.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
     grad::layernorm_backward(dx, P.d(ix.n2w), P.d(ix.n2b), dln, x_mid.data(), mean2.data(),
                              rstd2.data(), P(ix.n2w), R, d);
     std::fill(dtmp, dtmp + n, S(0));
     grad::dropout_backward(dtmp, dx, keep_attn, n, p);
     std::fill(dln, dln + n, S(0));
-    grad::mha_backward(dln, dkv, P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w), P.d(ix.out_b),
-                       dtmp, mha, ln1.data(), kv, P(ix.in_w), P(ix.out_w), B, Tq,
-                       kv ? Tk : Tq, d, heads, p, key_begin);
+    grad::mha_backward(dln, dkv, P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w), P.d(ix.out_b), dtmp,
+                       mha, ln1.data(), kv, P(ix.in_w), P(ix.out_w), B, Tq, kv ? Tk : Tq, d, heads,
+                       p, key_begin);
     grad::layernorm_backward(dx, P.d(ix.n1w), P.d(ix.n1b), dln, x_in.data(), mean1.data(),
                              rstd1.data(), P(ix.n1w), R, d);
   }
@@ -346,11 +345,11 @@ struct PostLnLayer {
     std::copy(ds, ds + n, dx1);
     std::fill(dtmp, dtmp + n, S(0));
     grad::dropout_backward(dtmp, ds, keep_ffn, n, p);
-    grad::ffn_backward(dx1, P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp,
-                       ffn, x1.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
+    grad::ffn_backward(dx1, P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp, ffn,
+                       x1.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
     std::fill(ds, ds + n, S(0));
-    grad::layernorm_backward(ds, P.d(ix.n1w), P.d(ix.n1b), dx1, s1.data(),
-                             mean1.data(), rstd1.data(), P(ix.n1w), R, d);
+    grad::layernorm_backward(ds, P.d(ix.n1w), P.d(ix.n1b), dx1, s1.data(), mean1.data(),
+                             rstd1.data(), P(ix.n1w), R, d);
     std::copy(ds, ds + n, dx);
     std::fill(dtmp, dtmp + n, S(0));
     grad::dropout_backward(dtmp, ds, keep_attn, n, p);
@@ -405,7 +404,6 @@ struct DenoiserSlice {
                  int b0, int b1, double p, Rng* rng) {
     Bs = b1 - b0;
     const int Tp = c.T_p, T = c.T_f, dc = c.d_context, D = c.d_model, Cw = 3 + dc;
-
     const double scale = 1.0 / c.data_scale;
     temporal.resize(c.enc_temporal_layers);
     layers.resize(c.layers);
@@ -556,7 +554,6 @@ struct DenoiserSlice {
     const int Tp = c.T_p, T = c.T_f, dc = c.d_context, D = c.d_model, Cw = 3 + dc;
     const int R = Bs * T, w0 = c.head_widths[0], w1 = c.head_widths[1];
     ensure(deps, static_cast<size_t>(R) * 2);
-
     for (size_t i = 0; i < static_cast<size_t>(R) * 2; ++i)
       deps[i] = static_cast<S>(2 * dloss_dsq) * (eps_hat[i] - eps[i]);
     zero(dctx, static_cast<size_t>(Bs) * Cw);
