@@ -304,8 +304,8 @@ TEST_CASE("float self-attention of short groups (head width 32) matches the doub
   }
 }
 
-TEST_CASE("the training softmax's exponentials are within an ulp of e^x", "[grad]") {
-  // simd::exp_nonpositive over [-104, 0], its ends and beyond (in float builds with AVX-512;
+TEST_CASE("the training softmax's exponentials are within 3 ulp of e^x", "[grad]") {
+  // simd::exp512 (the inference softmax's) over [-104, 0] (in float builds with AVX-512;
   // elsewhere the softmax takes std::exp). Probed through a one-key-per-lane softmax: a group
   // whose scores are {x, 0} gives weights e^x / (1 + e^x) and 1 / (1 + e^x).
   Rng rng(3);
@@ -326,10 +326,10 @@ TEST_CASE("the training softmax's exponentials are within an ulp of e^x", "[grad
     if (p0 > 1e-37)
       worst = std::max(worst, std::abs(probs[0] - p0) / p0);
     else
-      REQUIRE(std::abs(probs[0] - p0) < 1e-38);  // underflow: 0 or a subnormal
+      REQUIRE(std::abs(probs[0] - p0) < 2e-38);  // below e^−87: 0
     worst = std::max(worst, std::abs(probs[1] - p1) / p1);
   }
-  REQUIRE(worst < 2e-7);  // the exponential's ~1 ulp and the division's rounding
+  REQUIRE(worst < 3e-7);  // the exponential's 2e-7 and the division's rounding
 }
 
 TEST_CASE("ragged key groups give the padded, masked attention's values and gradients",

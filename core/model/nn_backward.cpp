@@ -617,7 +617,7 @@ inline void head_axpys(S* y, const S* w, const S* rows, size_t ld, int n, int dh
 
 namespace {
 // pi[j] = e^(pi[j] − mx) for j < n (0 where mask says the key is masked); returns Σ_j pi[j], added
-// in j order. In float the exponentials are simd::exp_nonpositive's, 16 at a time.
+// in j order. In float the exponentials are simd::exp512's (as at inference), 16 at a time.
 template <typename S>
 S softmax_exponentials(S* pi, int n, S mx, const uint8_t* mask) {
 #ifdef __AVX512F__
@@ -626,7 +626,7 @@ S softmax_exponentials(S* pi, int n, S mx, const uint8_t* mask) {
     for (int j0 = 0; j0 < n; j0 += 16) {
       const __mmask16 m = static_cast<__mmask16>(n - j0 >= 16 ? 0xFFFFu : (1u << (n - j0)) - 1);
       const __m512 v = _mm512_sub_ps(_mm512_maskz_loadu_ps(m, pi + j0), vmx);
-      _mm512_mask_storeu_ps(pi + j0, m, simd::exp_nonpositive(v));
+      _mm512_mask_storeu_ps(pi + j0, m, simd::exp512(v));
     }
     S sum = 0;
     for (int j = 0; j < n; ++j) {

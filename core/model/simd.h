@@ -102,26 +102,25 @@ inline void weighted_row_sum(float* y, const float* w, const float* rows, size_t
   }
 }
 
-// e^x for 16 lanes, within about 1 ulp of the correctly rounded value for x ≤ 0 (the softmax's
-// x − max; below −104 the result is 0, as expf's underflows): x = n·ln 2 + r with |r| ≤ ln 2 / 2
-// (ln 2 in two parts), e^r by its Taylor series to r⁷/7! (error below 6·10⁻⁹ there), then ·2ⁿ.
-// Not bitwise glibc's expf: for the training graphs' softmax, where a scalar expf per weight
-// was most of the attention's time.
-inline __m512 exp_nonpositive(__m512 x) {
-  x = _mm512_max_ps(x, _mm512_set1_ps(-104.0f));
+// e^x for 16 lanes: x = n·ln2 + r with |r| ≤ ln2/2 (two-part ln2), degree-6 Taylor for e^r,
+// then scale by 2^n. Relative error about 2e-7 (within 2 ulp); inputs below −87 give 0. The
+// inference softmax (nn.cpp) and the training graphs' (nn_backward.cpp) both use it.
+inline __m512 exp512(__m512 x) {
+  const __m512 lo = _mm512_set1_ps(-87.0f), hi = _mm512_set1_ps(88.0f);
+  const __mmask16 underflow = _mm512_cmp_ps_mask(x, lo, _CMP_LT_OQ);
+  x = _mm512_min_ps(_mm512_max_ps(x, lo), hi);
   const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
                                         _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
   __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693359375f), x);
   r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.12194440e-4f), r);
-  __m512 e = _mm512_set1_ps(1.0f / 5040);
-  e = _mm512_fmadd_ps(e, r, _mm512_set1_ps(1.0f / 720));
-  e = _mm512_fmadd_ps(e, r, _mm512_set1_ps(1.0f / 120));
-  e = _mm512_fmadd_ps(e, r, _mm512_set1_ps(1.0f / 24));
-  e = _mm512_fmadd_ps(e, r, _mm512_set1_ps(1.0f / 6));
-  e = _mm512_fmadd_ps(e, r, _mm512_set1_ps(0.5f));
-  e = _mm512_fmadd_ps(e, r, _mm512_set1_ps(1.0f));
-  e = _mm512_fmadd_ps(e, r, _mm512_set1_ps(1.0f));
-  return _mm512_scalef_ps(e, n);
+  __m512 p = _mm512_set1_ps(1.0f / 720);
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 120));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 24));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f / 6));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(0.5f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.0f));
+  return _mm512_maskz_mov_ps(static_cast<__mmask16>(~underflow), _mm512_scalef_ps(p, n));
 }
 
 }  // namespace dice::simd
