@@ -41,6 +41,20 @@ Vec randv(size_t n, uint64_t stream, double scale = 1.0) {
 
 std::vector<float> tof(const Vec& v) { return std::vector<float>(v.begin(), v.end()); }
 
+// Ragged key groups (group b: count[b] rows of packed from begin[b]) laid out padded to Tk rows
+// each, with the padding masked: the form the ragged attention must equal.
+void pad_ragged(Vec& padded, std::vector<uint8_t>& mask, const Vec& packed,
+                const std::vector<int>& count, const std::vector<int>& begin, int Tk, int D) {
+  const int B = static_cast<int>(count.size());
+  padded.assign(static_cast<size_t>(B) * Tk * D, 0.0);
+  mask.assign(static_cast<size_t>(B) * Tk, 0);
+  for (int b = 0; b < B; ++b)
+    for (int j = 0; j < count[b]; ++j) {
+      mask[b * Tk + j] = 1;
+      std::copy_n(packed.data() + (begin[b] + j) * D, D, padded.data() + (b * Tk + j) * D);
+    }
+}
+
 double dot(const Vec& a, const double* b) {
   double s = 0;
   for (size_t i = 0; i < a.size(); ++i) s += a[i] * b[i];
@@ -340,13 +354,9 @@ TEST_CASE("ragged key groups give the padded, masked attention's values and grad
   const std::vector<int> count = {3, 0, 2}, begin = {0, 3, 3, 5};
   const int rows = begin[B];
   Vec q = randv(B * Tq * D, 40), packed = randv(rows * D, 41), w = randv(B * Tq * D, 42);
-  Vec padded(B * Tk * D, 0.0);
-  std::vector<uint8_t> mask(B * Tk, 0);
-  for (int b = 0; b < B; ++b)
-    for (int j = 0; j < count[b]; ++j) {
-      mask[b * Tk + j] = 1;
-      std::copy_n(packed.data() + (begin[b] + j) * D, D, padded.data() + (b * Tk + j) * D);
-    }
+  Vec padded;
+  std::vector<uint8_t> mask;
+  pad_ragged(padded, mask, packed, count, begin, Tk, D);
   Vec out_pad(B * Tq * D), out_rag(B * Tq * D), probs_pad(B * heads * Tq * Tk),
       probs_rag(rows * heads * Tq);
   grad::attention_forward(out_pad.data(), D, probs_pad.data(), nullptr, 0.0, q.data(), D,
@@ -408,13 +418,9 @@ TEST_CASE("ragged cross-attention (absorbed projections) equals the padded, mask
   Vec q = randv(B * Tq * D, 60), packed = randv(rows * D, 61), w = randv(B * Tq * D, 62);
   Vec Win = randv(3 * D * D, 63, 0.5), bin = randv(3 * D, 64), Wo = randv(D * D, 65, 0.5),
       bo = randv(D, 66);
-  Vec padded(B * Tk * D, 0.0);
-  std::vector<uint8_t> mask(B * Tk, 0);
-  for (int b = 0; b < B; ++b)
-    for (int j = 0; j < count[b]; ++j) {
-      mask[b * Tk + j] = 1;
-      std::copy_n(packed.data() + (begin[b] + j) * D, D, padded.data() + (b * Tk + j) * D);
-    }
+  Vec padded;
+  std::vector<uint8_t> mask;
+  pad_ragged(padded, mask, packed, count, begin, Tk, D);
   grad::MhaSaved<double> rag, pad;
   Vec out_rag(B * Tq * D), out_pad(B * Tq * D);
   grad::mha_forward(out_rag.data(), rag, q.data(), packed.data(), Win.data(), bin.data(), Wo.data(),
@@ -467,16 +473,9 @@ TEST_CASE("float embeddings, a block of rows at a time, give the layer-by-layer 
   const auto wa = f(D * 2, 73), ba = f(D, 74), wb = f(D * 2, 75), bb = f(D, 76), g1 = f(D, 77),
              be1 = f(D, 78), w2 = f(D * D, 79, 0.3), b2 = f(D, 80), g2 = f(D, 81), be2 = f(D, 82);
   for (bool two : {true, false}) {
-    grad::EmbedWeights<float> w{wa.data(),
-                                ba.data(),
-                                two ? wb.data() : nullptr,
-                                two ? bb.data() : nullptr,
-                                g1.data(),
-                                be1.data(),
-                                w2.data(),
-                                b2.data(),
-                                g2.data(),
-                                be2.data()};
+    grad::EmbedWeights<float> w{wa.data(),  ba.data(), nullptr,   nullptr,   g1.data(),
+                                be1.data(), w2.data(), b2.data(), g2.data(), be2.data()};
+    if (two) w.wb = wb.data(), w.bb = bb.data();
     std::vector<float> out(R * D);
     grad::EmbedSaved<float> saved;
     grad::embed_forward(out.data(), saved, a.data(), two ? b.data() : nullptr, w, R, D);
@@ -506,16 +505,9 @@ TEST_CASE("float embeddings, a block of rows at a time, give the layer-by-layer 
                        gbe2 = start(D, 99);
     auto r_wa = gwa, r_ba = gba, r_wb = gwb, r_bb = gbb, r_g1 = gg1, r_be1 = gbe1, r_w2 = gw2,
          r_b2 = gb2, r_g2 = gg2, r_be2 = gbe2;
-    grad::EmbedGrads<float> g{gwa.data(),
-                              gba.data(),
-                              two ? gwb.data() : nullptr,
-                              two ? gbb.data() : nullptr,
-                              gg1.data(),
-                              gbe1.data(),
-                              gw2.data(),
-                              gb2.data(),
-                              gg2.data(),
-                              gbe2.data()};
+    grad::EmbedGrads<float> g{gwa.data(),  gba.data(), nullptr,    nullptr,    gg1.data(),
+                              gbe1.data(), gw2.data(), gb2.data(), gg2.data(), gbe2.data()};
+    if (two) g.wb = gwb.data(), g.bb = gbb.data();
     grad::embed_backward(g, dout.data(), saved, a.data(), two ? b.data() : nullptr, w, R, D);
     std::vector<float> d2(R * D, 0.f), dact(R * D, 0.f), d1(R * D, 0.f);
     grad::layernorm_backward(d2.data(), r_g2.data(), r_be2.data(), dout.data(), pre2.data(),
