@@ -643,6 +643,45 @@ S softmax_exponentials(S* pi, int n, S mx, const uint8_t* mask) {
   }
   return sum;
 }
+
+// One query's softmax over its n keys: pi holds the scaled scores (mx the largest unmasked one)
+// and becomes the probabilities; w gets the weights after dropout (keep: the query's row of the
+// dropout mask, or null).
+template <typename S>
+void softmax_row(S* pi, S* w, int n, S mx, const uint8_t* mask, const uint8_t* keep, S keep_scale) {
+  const S inv = S(1) / softmax_exponentials(pi, n, mx, mask);
+  for (int j = 0; j < n; ++j) {
+    pi[j] *= inv;
+    w[j] = pi[j];
+    if (keep) w[j] = keep[j] ? w[j] * keep_scale : S(0);
+  }
+}
+
+// Its backward: dprob holds dO·v_j on entry and dP through the dropout on return; dscore =
+// P ⊙ (dP − Σ_j dP·P)·scale. Column i of the key-major weight_t and dscore_t (Tq per key) gets
+// the dropped weights and dscore.
+template <typename S>
+void softmax_row_backward(S* dprob, S* dscore, S* weight_t, S* dscore_t, int Tq, int i, const S* pi,
+                          int n, const uint8_t* keep, S keep_scale, S scale) {
+  S dot = 0;
+  for (int j = 0; j < n; ++j) {
+    const S raw = dprob[j];
+    dprob[j] = 0;
+    weight_t[static_cast<size_t>(j) * Tq + i] = 0;
+    if (pi[j] == 0) continue;  // masked key (or a fully masked query): no gradient
+    const S dropped = keep ? (keep[j] ? keep_scale : S(0)) : S(1);
+    if (dropped != 0) {
+      weight_t[static_cast<size_t>(j) * Tq + i] = pi[j] * dropped;
+      dprob[j] = raw * dropped;
+    }
+    // Explicit: the same rounding whatever the compiler would contract.
+    dot = std::fma(dprob[j], pi[j], dot);
+  }
+  for (int j = 0; j < n; ++j) {
+    dscore[j] = pi[j] == 0 ? S(0) : pi[j] * (dprob[j] - dot) * scale;
+    dscore_t[static_cast<size_t>(j) * Tq + i] = dscore[j];
+  }
+}
 }  // namespace
 
 #ifdef __AVX512F__
@@ -712,12 +751,8 @@ void small_attention_forward(float* out, int ldo, float* probs, const uint8_t* p
         _mm512_mask_storeu_ps(pi, valid, s);
         float mx = -INFINITY;
         for (int j = 0; j < Tk; ++j) mx = std::max(mx, pi[j]);
-        const float inv = 1.0f / softmax_exponentials(pi, Tk, mx, nullptr);
-        for (int j = 0; j < Tk; ++j) {
-          pi[j] *= inv;
-          w[j] = pi[j];
-          if (prob_keep) w[j] = prob_keep[row + j] ? w[j] * keep_scale : 0.0f;
-        }
+        softmax_row(pi, w, Tk, mx, static_cast<const uint8_t*>(nullptr),
+                    prob_keep ? prob_keep + row : nullptr, keep_scale);
         for (int d = 0; d < dh; ++d) oi[d] = 0;
         simd::weighted_row_sum(oi, w, v + static_cast<size_t>(b) * Tk * ldv + hh * dh,
                                static_cast<size_t>(ldv), Tk, dh);
@@ -750,23 +785,8 @@ void small_attention_backward(float* dq, int lddq, float* dk, int lddk, float* d
         float* dqi = dq + static_cast<size_t>(b * Tq + i) * lddq + hh * dh;
         if (i % 4 == 0) dots_transposed(dots, doi, lddo, std::min(4, Tq - i), vt);
         _mm512_mask_storeu_ps(dprob, valid, _mm512_loadu_ps(dots + 16 * (i % 4)));
-        float dot = 0;
-        for (int j = 0; j < n; ++j) {
-          const float raw = dprob[j];
-          dprob[j] = 0;
-          weight_t[j * Tq + i] = 0;
-          if (pi[j] == 0) continue;
-          const float dropped = prob_keep ? (prob_keep[row + j] ? keep_scale : 0.0f) : 1.0f;
-          if (dropped != 0) {
-            weight_t[j * Tq + i] = pi[j] * dropped;
-            dprob[j] = raw * dropped;
-          }
-          dot = std::fma(dprob[j], pi[j], dot);
-        }
-        for (int j = 0; j < n; ++j) {
-          dscore[j] = pi[j] == 0 ? 0.0f : pi[j] * (dprob[j] - dot) * scale;
-          dscore_t[j * Tq + i] = dscore[j];
-        }
+        softmax_row_backward(dprob, dscore, weight_t, dscore_t, Tq, i, pi, n,
+                             prob_keep ? prob_keep + row : nullptr, keep_scale, scale);
         simd::weighted_row_sum(dqi, dscore, k + first * ldk + hh * dh, static_cast<size_t>(ldk), n,
                                dh);
       }
@@ -821,13 +841,8 @@ void attention_forward(S* out, int ldo, S* probs, const uint8_t* prob_keep, doub
           std::fill(pi, pi + n, S(0));
           continue;
         }
-        const S inv = S(1) / softmax_exponentials(pi, n, mx, mask);
         S* w = ensure(weight_buffer, static_cast<size_t>(n));
-        for (int j = 0; j < n; ++j) {
-          pi[j] *= inv;
-          w[j] = pi[j];
-          if (prob_keep) w[j] = prob_keep[row + j] ? w[j] * keep_scale : S(0);
-        }
+        softmax_row(pi, w, n, mx, mask, prob_keep ? prob_keep + row : nullptr, keep_scale);
         head_axpys(oi, w, v + first * ldv + hh * dh, static_cast<size_t>(ldv), n, dh);
       }
     }
@@ -872,25 +887,8 @@ void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const
         S* dqi = dq + static_cast<size_t>(b * Tq + i) * lddq + hh * dh;
         // dP = dO·Vᵀ through the dropout mask; dV += P'ᵀ·dO with P' the dropped weights.
         head_dots(dprob, doi, v + first * ldv + hh * dh, static_cast<size_t>(ldv), n, dh);
-        S dot = 0;
-        for (int j = 0; j < n; ++j) {
-          const S raw = dprob[j];
-          dprob[j] = 0;
-          weight_t[static_cast<size_t>(j) * Tq + i] = 0;
-          if (pi[j] == 0) continue;  // masked key (or a fully masked query): no gradient
-          const S dropped = prob_keep ? (prob_keep[row + j] ? keep_scale : S(0)) : S(1);
-          if (dropped != 0) {
-            weight_t[static_cast<size_t>(j) * Tq + i] = pi[j] * dropped;
-            dprob[j] = raw * dropped;
-          }
-          // Explicit: the same rounding whatever the compiler would contract.
-          dot = std::fma(dprob[j], pi[j], dot);
-        }
-        // Softmax: dS = P ⊙ (dP − Σ_j dP·P), then the scaled q·k products.
-        for (int j = 0; j < n; ++j) {
-          dscore[j] = pi[j] == 0 ? S(0) : pi[j] * (dprob[j] - dot) * scale;
-          dscore_t[static_cast<size_t>(j) * Tq + i] = dscore[j];
-        }
+        softmax_row_backward(dprob, dscore, weight_t, dscore_t, Tq, i, pi, n,
+                             prob_keep ? prob_keep + row : nullptr, keep_scale, scale);
         head_axpys(dqi, dscore, k + first * ldk + hh * dh, static_cast<size_t>(ldk), n, dh);
       }
       for (int j = 0; j < n; ++j) {
@@ -944,7 +942,7 @@ void absorbed_forward(S* attn, MhaSaved<S>& saved, const S* q, const S* x, const
   S* u = ensure(saved.u, static_cast<size_t>(Rq) * ldu);
   S* ebar = ensure(saved.ebar, static_cast<size_t>(Rq) * ldu);
   S* wsum = ensure(saved.wsum, static_cast<size_t>(Rq) * heads);
-  std::copy(b_v, b_v + D, ensure(saved.bias_v, static_cast<size_t>(D)));  // for the backward
+  saved.bias_v = b_v;
   for (int hh = 0; hh < heads; ++hh)  // u_h = q_h·W_kh, W_kh the head's [dh×D] rows
     small_gemm(u + hh * D, ldu, q + hh * dh, D, 1, w_k + static_cast<size_t>(hh) * dh * D, D, false,
                Rq, D, dh, false);
@@ -969,14 +967,10 @@ void absorbed_forward(S* attn, MhaSaved<S>& saved, const S* q, const S* x, const
           pi[j] *= scale;
           mx = std::max(mx, pi[j]);
         }
-        const S inv = S(1) / softmax_exponentials(pi, n, mx, static_cast<const uint8_t*>(nullptr));
+        softmax_row(pi, w, n, mx, static_cast<const uint8_t*>(nullptr), keep ? keep + row : nullptr,
+                    keep_scale);
         S total = 0;
-        for (int j = 0; j < n; ++j) {
-          pi[j] *= inv;
-          w[j] = pi[j];
-          if (keep) w[j] = keep[row + j] ? w[j] * keep_scale : S(0);
-          total += w[j];
-        }
+        for (int j = 0; j < n; ++j) total += w[j];
         wsum[r * heads + hh] = total;
         head_axpys(ebar + r * ldu + hh * D, w, xb, static_cast<size_t>(D), n, D);
       }
@@ -1002,12 +996,12 @@ void absorbed_backward(S* dq, S* dx, S* din_proj_weight, S* din_proj_bias, const
   const S keep_scale = static_cast<S>(1.0 / (1.0 - p));
   const S* w_k = in_proj_weight + static_cast<size_t>(D) * D;
   const S* w_v = w_k + static_cast<size_t>(D) * D;
-  const S* b_v = saved.bias_v.data();
+  const S* b_v = saved.bias_v;
   const S* u = saved.u.data();
   const S* ebar = saved.ebar.data();
   const S* wsum = saved.wsum.data();
-  S* du = thread_scratch<S, 2>(static_cast<size_t>(Rq) * ldu);
-  S* debar = thread_scratch<S, 3>(static_cast<size_t>(Rq) * ldu);
+  S* du = thread_scratch<S, kScratchAbsorbedU>(static_cast<size_t>(Rq) * ldu);
+  S* debar = thread_scratch<S, kScratchAbsorbedEbar>(static_cast<size_t>(Rq) * ldu);
   for (int hh = 0; hh < heads; ++hh) {  // dē_h = do_h·W_vh; dW_vh += do_hᵀ·ē_h
     small_gemm(debar + hh * D, ldu, dattn + hh * dh, D, 1, w_v + static_cast<size_t>(hh) * dh * D,
                D, false, Rq, D, dh, false);
@@ -1137,13 +1131,13 @@ void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias
                   const S* key_value, const S* in_proj_weight, const S* out_weight, int B, int Tq,
                   int Tk, int D, int heads, double p, const int* key_begin) {
   const int Rq = B * Tq, Rk = key_begin ? key_begin[B] : B * Tk;
-  S* dattn = thread_scratch<S, 0>(static_cast<size_t>(Rq) * D);
+  S* dattn = thread_scratch<S, kScratchAttnOutGrad>(static_cast<size_t>(Rq) * D);
   std::fill(dattn, dattn + static_cast<size_t>(Rq) * D, S(0));
   linear_backward(dattn, dout_weight, dout_bias, dout, saved.attn.data(), out_weight, Rq, D, D);
   const uint8_t* keep = saved.dropout ? saved.prob_keep.data() : nullptr;
   if (saved.self) {
     const size_t n = static_cast<size_t>(Rq) * 3 * D;
-    S* dqkv = thread_scratch<S, 1>(n);
+    S* dqkv = thread_scratch<S, kScratchProjGrad>(n);
     std::fill(dqkv, dqkv + n, S(0));
     const S* qkv = saved.qkv.data();
     attention_backward(dqkv, 3 * D, dqkv + D, 3 * D, dqkv + 2 * D, 3 * D, dattn, D,
@@ -1154,14 +1148,14 @@ void mha_backward(S* dquery, S* dkey_value, S* din_proj_weight, S* din_proj_bias
     return;
   }
   if (saved.absorbed) {
-    S* dq = thread_scratch<S, 1>(static_cast<size_t>(Rq) * D);
+    S* dq = thread_scratch<S, kScratchProjGrad>(static_cast<size_t>(Rq) * D);
     absorbed_backward(dq, dkey_value, din_proj_weight, din_proj_bias, dattn, saved,
                       saved.qkv.data(), key_value, in_proj_weight, p, B, Tq, D, heads, key_begin);
     linear_backward(dquery, din_proj_weight, din_proj_bias, dq, query, in_proj_weight, Rq, D, D);
     return;
   }
   const size_t nq = static_cast<size_t>(Rq) * D, n = nq + static_cast<size_t>(Rk) * 2 * D;
-  S* dq = thread_scratch<S, 1>(n);
+  S* dq = thread_scratch<S, kScratchProjGrad>(n);
   std::fill(dq, dq + n, S(0));
   S* dkv = dq + nq;
   const S* qb = saved.qkv.data();
@@ -1192,7 +1186,7 @@ void ffn_forward(S* out, FfnSaved<S>& saved, const S* in, const S* w1, const S* 
     // dropped values are kept: the backward reads its mask from them (dropped > 0 exactly where
     // the unit was kept and its ReLU open).
     constexpr size_t kPiece = 4096;
-    uint8_t* keep = thread_scratch<uint8_t, 7>(kPiece);
+    uint8_t* keep = thread_scratch<uint8_t, kScratchDropoutMask>(kPiece);
     for (size_t i0 = 0; i0 < n; i0 += kPiece) {
       const size_t m = std::min(kPiece, n - i0);
       dropout_mask(keep, m, p, *rng);
@@ -1208,7 +1202,7 @@ template <typename S>
 void ffn_backward(S* din, S* dw1, S* db1, S* dw2, S* db2, const S* dout, FfnSaved<S>& saved,
                   const S* in, const S* w1, const S* w2, int R, int D, int F, double p) {
   const size_t n = static_cast<size_t>(R) * F;
-  S* dh = thread_scratch<S, 4>(n);
+  S* dh = thread_scratch<S, kScratchFfnHidden>(n);
   std::fill(dh, dh + n, S(0));
   const S* hidden = saved.hidden.data();  // after the ReLU, and the dropout when it is on
   linear_backward(dh, dw2, db2, dout, hidden, w2, R, F, D);
@@ -1358,7 +1352,7 @@ void embed_forward(S* out, EmbedSaved<S>& saved, const S* a, const S* b, const E
 #ifdef __AVX512F__
   if constexpr (std::is_same_v<S, float>)
     if (D % 16 == 0) {
-      float* cols = thread_scratch<float, 8>(static_cast<size_t>(4) * D);
+      float* cols = thread_scratch<float, kScratchEmbedRows>(static_cast<size_t>(4) * D);
       split_columns(cols, cols + D, w.wa, D);
       if (w.wb) split_columns(cols + 2 * D, cols + 3 * D, w.wb, D);
       S* mean2 = ensure(saved.mean2, R);
@@ -1382,7 +1376,7 @@ void embed_forward(S* out, EmbedSaved<S>& saved, const S* a, const S* b, const E
       return;
     }
 #endif
-  S* tmp = thread_scratch<S, 5>(n);
+  S* tmp = thread_scratch<S, kScratchEmbedA>(n);
   linear_forward(sum, a, w.wa, w.ba, R, 2, D);
   if (w.wb) {
     linear_forward(tmp, b, w.wb, w.bb, R, 2, D);
@@ -1404,10 +1398,10 @@ void embed_backward(const EmbedGrads<S>& g, const S* dout, EmbedSaved<S>& saved,
     if (D % 16 == 0) {
       // As the forward, kDepth rows at a time; each gradient still takes its terms in row order
       // (and W₂'s and the inputs' in the same kDepth chunks as over all rows at once).
-      float* chains = thread_scratch<float, 9>(static_cast<size_t>(4) * D);
-      float* dsum = thread_scratch<float, 8>(static_cast<size_t>(kEmbedBlock) * D);
-      float* dpre = thread_scratch<float, 5>(static_cast<size_t>(kDepth) * D);
-      float* dact = thread_scratch<float, 6>(static_cast<size_t>(kDepth) * D);
+      float* chains = thread_scratch<float, kScratchEmbedChains>(static_cast<size_t>(4) * D);
+      float* dsum = thread_scratch<float, kScratchEmbedRows>(static_cast<size_t>(kEmbedBlock) * D);
+      float* dpre = thread_scratch<float, kScratchEmbedA>(static_cast<size_t>(kDepth) * D);
+      float* dact = thread_scratch<float, kScratchEmbedB>(static_cast<size_t>(kDepth) * D);
       std::fill(chains, chains + 4 * D, 0.0f);
       for (int q0 = 0; q0 < R; q0 += kDepth) {
         const int q1 = std::min(R, q0 + kDepth), qr = q1 - q0;
@@ -1435,8 +1429,8 @@ void embed_backward(const EmbedGrads<S>& g, const S* dout, EmbedSaved<S>& saved,
       return;
     }
 #endif
-  S* tmp = thread_scratch<S, 5>(n);
-  S* dact = thread_scratch<S, 6>(n);
+  S* tmp = thread_scratch<S, kScratchEmbedA>(n);
+  S* dact = thread_scratch<S, kScratchEmbedB>(n);
   std::fill(tmp, tmp + n, S(0));
   layernorm_backward(tmp, g.g2, g.be2, dout, saved.pre2.data(), saved.mean2.data(),
                      saved.rstd2.data(), w.g2, R, D);

@@ -95,6 +95,25 @@ void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const
                         const S* k, int ldk, const S* v, int ldv, int B, int Tq, int Tk, int D,
                         int heads, const int* key_begin = nullptr);
 
+// ---- The backward passes' thread_scratch slots (core/base/common.h) ----
+// Buffers live at the same time on one thread take different slots; the training graph's layer
+// backwards take the last three around the ops' own.
+enum ScratchSlot : int {
+  kScratchAttnOutGrad,   // mha_backward: d(attention output)
+  kScratchProjGrad,      // mha_backward: dq (and dk, dv for self-attention)
+  kScratchAbsorbedU,     // absorbed attention backward: du
+  kScratchAbsorbedEbar,  // absorbed attention backward: dē
+  kScratchFfnHidden,     // ffn_backward: d(hidden)
+  kScratchEmbedA,        // embeddings: the second input's rows, d(pre-LN₂)
+  kScratchEmbedB,        // embeddings: d(act)
+  kScratchDropoutMask,   // ffn_forward: a piece of the dropout mask
+  kScratchEmbedRows,     // embeddings: split columns (forward), a block's d(sum)
+  kScratchEmbedChains,   // embeddings: the input layers' weight-gradient chains
+  kScratchLayerA,        // training graph layers
+  kScratchLayerB,
+  kScratchLayerC,
+};
+
 // ---- Multi-head attention (nn.MultiheadAttention, in_proj [3D, D] rows q, k, v) ----
 template <typename S>
 struct MhaSaved {
@@ -104,8 +123,10 @@ struct MhaSaved {
   std::vector<S> probs;  // B×h×Tq×Tk
   std::vector<uint8_t> prob_keep;
   // Ragged cross-attention only (absorbed): per query row and head, u = W_kᵀ q (D wide), the
-  // weighted key rows ē = Σ w·x (D wide), Σ w and the value bias b_v.
-  std::vector<S> u, ebar, wsum, bias_v;
+  // weighted key rows ē = Σ w·x (D wide) and Σ w; bias_v points at the value bias (the backward
+  // is not given in_proj_bias, and the parameter outlives it).
+  std::vector<S> u, ebar, wsum;
+  const S* bias_v = nullptr;
   // (The backward's scratch is the thread's: thread_scratch in core/base/common.h.)
 };
 // key_value null = self-attention (keys are the query rows, Tk = Tq). rng null = no dropout

@@ -279,8 +279,8 @@ struct PreLnBlock {
   // dx: gradient of the block output on entry, of its input on return. dkv += key gradient.
   void backward(S* dx, S* dkv, const Params<S>& P, const BlockIdx& ix, double p) {
     const size_t n = static_cast<size_t>(R) * d;
-    S* dtmp = thread_scratch<S, 10>(n);
-    S* dln = thread_scratch<S, 11>(n);
+    S* dtmp = thread_scratch<S, grad::kScratchLayerA>(n);
+    S* dln = thread_scratch<S, grad::kScratchLayerB>(n);
     std::fill(dtmp, dtmp + n, S(0));
     grad::dropout_backward(dtmp, dx, keep_ffn, n, p);
     std::fill(dln, dln + n, S(0));
@@ -336,9 +336,9 @@ struct PostLnLayer {
 
   void backward(S* dx, const Params<S>& P, const BlockIdx& ix, double p) {
     const size_t n = static_cast<size_t>(R) * d;
-    S* ds = thread_scratch<S, 10>(n);
-    S* dtmp = thread_scratch<S, 11>(n);
-    S* dx1 = thread_scratch<S, 12>(n);
+    S* ds = thread_scratch<S, grad::kScratchLayerA>(n);
+    S* dtmp = thread_scratch<S, grad::kScratchLayerB>(n);
+    S* dx1 = thread_scratch<S, grad::kScratchLayerC>(n);
     std::fill(ds, ds + n, S(0));
     grad::layernorm_backward(ds, P.d(ix.n2w), P.d(ix.n2b), dx, s2.data(), mean2.data(),
                              rstd2.data(), P(ix.n2w), R, d);
