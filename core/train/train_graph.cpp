@@ -297,6 +297,89 @@ struct PreLnBlock {
     grad::layernorm_backward(dx, P.d(ix.n1w), P.d(ix.n1b), dln, x_in.data(), mean1.data(),
                              rstd1.data(), P(ix.n1w), R, d);
   }
+
+  // The block when only row query_row of each of B groups of Tg rows is read afterwards (the
+  // temporal encoder's last layer feeds nothing but its cls token on): that row is the only
+  // query, and LN1 of all Tg rows are its keys, in the ragged (absorbed) cross-attention. The
+  // same function for that row as the self-attention block, at about a ninth of the work; on
+  // return x holds the output in the query rows, the other rows as they came in.
+  int Tg = 0, query_row = 0;
+  std::vector<int> group_begin;
+  std::vector<S> q_ln, dkeys;
+
+  void forward_query_row(S* x, int B_, int Tg_, int query_row_, int d_, int heads_, int f_,
+                         const Params<S>& P, const BlockIdx& ix, double p, Rng* rng) {
+    B = B_, Tq = 1, Tk = Tg = Tg_, query_row = query_row_, d = d_, heads = heads_, f = f_, R = B;
+    const size_t rows = static_cast<size_t>(B) * Tg, n = static_cast<size_t>(B) * d;
+    std::copy(x, x + rows * d, ensure(x_in, rows * d));
+    grad::layernorm_forward(ensure(ln1, rows * d), ensure(mean1, rows), ensure(rstd1, rows),
+                            x_in.data(), P(ix.n1w), P(ix.n1b), static_cast<int>(rows), d);
+    kv = ln1.data();
+    int* begin = ensure(group_begin, static_cast<size_t>(B) + 1);
+    S* q = ensure(q_ln, n);
+    for (int g = 0; g <= B; ++g) begin[g] = g * Tg;
+    for (int g = 0; g < B; ++g)
+      std::copy_n(ln1.data() + (static_cast<size_t>(g) * Tg + query_row) * d, d,
+                  q + static_cast<size_t>(g) * d);
+    key_begin = group_begin.data();
+    grad::mha_forward(ensure(delta, n), mha, q, kv, P(ix.in_w), P(ix.in_b), P(ix.out_w),
+                      P(ix.out_b), nullptr, B, 1, Tg, d, heads, p, rng, key_begin);
+    keep_attn = maybe_mask(keep_a, n, p, rng);
+    grad::dropout_apply(delta.data(), delta.data(), keep_attn, n, p);
+    S* mid = ensure(x_mid, n);
+    for (int g = 0; g < B; ++g) {
+      const S* in = x_in.data() + (static_cast<size_t>(g) * Tg + query_row) * d;
+      for (int i = 0; i < d; ++i) mid[g * d + i] = in[i] + delta[static_cast<size_t>(g) * d + i];
+    }
+    grad::layernorm_forward(ensure(ln2, n), ensure(mean2, R), ensure(rstd2, R), mid, P(ix.n2w),
+                            P(ix.n2b), R, d);
+    grad::ffn_forward(delta.data(), ffn, ln2.data(), P(ix.l1w), P(ix.l1b), P(ix.l2w), P(ix.l2b), R,
+                      d, f, p, rng);
+    keep_ffn = maybe_mask(keep_f, n, p, rng);
+    grad::dropout_apply(delta.data(), delta.data(), keep_ffn, n, p);
+    for (int g = 0; g < B; ++g) {
+      S* out = x + (static_cast<size_t>(g) * Tg + query_row) * d;
+      for (int i = 0; i < d; ++i) out[i] = mid[g * d + i] + delta[static_cast<size_t>(g) * d + i];
+    }
+  }
+
+  // dx (B·Tg rows): the output's gradient in the query rows on entry (the others are not read),
+  // the input's gradient in every row on return.
+  void backward_query_row(S* dx, const Params<S>& P, const BlockIdx& ix, double p) {
+    const size_t rows = static_cast<size_t>(B) * Tg, n = static_cast<size_t>(B) * d;
+    S* dmid = thread_scratch<S, grad::kScratchLayerA>(n);
+    S* dtmp = thread_scratch<S, grad::kScratchLayerB>(n);
+    S* dln = thread_scratch<S, grad::kScratchLayerC>(n);
+    for (int g = 0; g < B; ++g)
+      std::copy_n(dx + (static_cast<size_t>(g) * Tg + query_row) * d, d,
+                  dmid + static_cast<size_t>(g) * d);
+    std::fill(dtmp, dtmp + n, S(0));
+    grad::dropout_backward(dtmp, dmid, keep_ffn, n, p);
+    std::fill(dln, dln + n, S(0));
+    grad::ffn_backward(dln, P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp, ffn,
+                       ln2.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
+    grad::layernorm_backward(dmid, P.d(ix.n2w), P.d(ix.n2b), dln, x_mid.data(), mean2.data(),
+                             rstd2.data(), P(ix.n2w), R, d);
+    std::fill(dtmp, dtmp + n, S(0));
+    grad::dropout_backward(dtmp, dmid, keep_attn, n, p);
+    std::fill(dln, dln + n, S(0));
+    zero(dkeys, rows * d);
+    grad::mha_backward(dln, dkeys.data(), P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w), P.d(ix.out_b),
+                       dtmp, mha, q_ln.data(), kv, P(ix.in_w), P(ix.out_w), B, 1, Tg, d, heads, p,
+                       key_begin);
+    // The query row's LN1 output is both the query and a key; its residual path skips LN1.
+    std::fill(dx, dx + rows * d, S(0));
+    for (int g = 0; g < B; ++g) {
+      S* dk = dkeys.data() + (static_cast<size_t>(g) * Tg + query_row) * d;
+      S* dr = dx + (static_cast<size_t>(g) * Tg + query_row) * d;
+      for (int i = 0; i < d; ++i) {
+        dk[i] += dln[static_cast<size_t>(g) * d + i];
+        dr[i] = dmid[static_cast<size_t>(g) * d + i];
+      }
+    }
+    grad::layernorm_backward(dx, P.d(ix.n1w), P.d(ix.n1b), dkeys.data(), x_in.data(), mean1.data(),
+                             rstd1.data(), P(ix.n1w), static_cast<int>(rows), d);
+  }
 };
 
 // ---------------------------------------------------------------- post-LN layer (denoiser)
@@ -465,9 +548,12 @@ struct DenoiserSlice {
                   tok.data() + static_cast<size_t>(b) * Tt * dc);
     grad::add_rows_forward(tok.data(), P(ix.cls), Bs, Tt, Tp, 1, dc);
     grad::add_rows_forward(tok.data(), P(ix.tpos), Bs, Tt, 0, Tt, dc);
-    for (int l = 0; l < c.enc_temporal_layers; ++l)
+    for (int l = 0; l + 1 < c.enc_temporal_layers; ++l)
       temporal[l].forward(tok.data(), nullptr, nullptr, Bs, Tt, Tt, dc, c.enc_heads, c.enc_ffn, P,
                           ix.temporal[l], p, rng);
+    if (c.enc_temporal_layers > 0)  // only the cls token is read after the last layer
+      temporal.back().forward_query_row(tok.data(), Bs, Tt, Tp, dc, c.enc_heads, c.enc_ffn, P,
+                                        ix.temporal.back(), p, rng);
     ensure(cls_in, static_cast<size_t>(Bs) * dc);
     for (int b = 0; b < Bs; ++b)
       std::copy_n(tok.data() + (static_cast<size_t>(b) * Tt + Tp) * dc, dc,
@@ -593,7 +679,9 @@ struct DenoiserSlice {
     for (int b = 0; b < Bs; ++b)
       std::copy_n(dcls.data() + static_cast<size_t>(b) * dc, dc,
                   dtok.data() + (static_cast<size_t>(b) * Tt + Tp) * dc);
-    for (int l = c.enc_temporal_layers - 1; l >= 0; --l)
+    if (c.enc_temporal_layers > 0)
+      temporal.back().backward_query_row(dtok.data(), P, ix.temporal.back(), p);
+    for (int l = c.enc_temporal_layers - 2; l >= 0; --l)
       temporal[l].backward(dtok.data(), nullptr, P, ix.temporal[l], p);
     if (S* g = P.d(ix.tpos)) grad::add_rows_backward(g, dtok.data(), Bs, Tt, 0, Tt, dc);
     if (S* g = P.d(ix.cls)) grad::add_rows_backward(g, dtok.data(), Bs, Tt, Tp, 1, dc);
@@ -1083,6 +1171,13 @@ double stage1_forward_flops(const ModelConfig& c, const ModelInput& in) {
   const double per_key = 2 * (4 * dc + dc * dc + 2 * h * dc), per_query = 2 * 2 * dc * dc;
   double flops = encoder_flops(c, 0, 0) + denoiser_flops(c, 1) + c.T_p * per_query +
                  per_key * static_cast<double>(steps);
+  if (c.enc_temporal_layers > 0) {
+    // The last temporal layer has one query, the cls token, and T_p + 1 keys: its projections,
+    // FFN and out_proj for one row, u and W_v ē, and per key its scores and share of ē.
+    const double Tt = c.T_p + 1, F = c.enc_ffn;
+    const double full = 2 * (Tt * (4 * dc * dc + 2 * dc * F) + 2 * Tt * Tt * dc);
+    flops += 2 * (2 * dc * dc + 2 * dc * F + 2 * dc * dc + Tt * 2 * h * dc) - full;
+  }
   if (c.use_map)  // the lane layer without its key rows' K/V projections and attention terms
     flops += encoder_flops(c, 0, in.L) - encoder_flops(c, 0, 0) -
              2 * in.L * (2 * dc * dc + 2 * dc) + in.L * 2 * (2 * h * dc) + per_query;
