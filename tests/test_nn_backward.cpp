@@ -21,9 +21,11 @@
 #include <functional>
 #include <vector>
 
+#include "core/base/precision.h"
 #include "core/base/rng.h"
 #include "core/model/nn.h"
 #include "core/model/nn_backward.h"
+#include "core/model/nn_bf16.h"
 
 using namespace dice;
 
@@ -108,6 +110,75 @@ TEST_CASE("linear_backward matches finite differences", "[grad]") {
   grad::linear_backward(dx.data(), dW.data(), db.data(), w.data(), x.data(), W.data(), R, I, O);
   for (double& v : dx) v -= 0.5;
   REQUIRE(max_rel_error(loss, {{"x", &x, dx}, {"W", &W, dW}, {"b", &b, db}}) < kTol);
+}
+
+TEST_CASE("bf16 training GEMMs: bf16-rounded operands' products, summed in float", "[grad]") {
+  if (!bf16_available()) {
+    WARN("this CPU has no AVX512-BF16 (or DICE_DISABLE_BF16 is set): bf16 GEMMs not tested");
+    return;
+  }
+  const auto bf = [](float v) { return static_cast<double>(bf16_to_float(float_to_bf16(v))); };
+  // (R, I, O): odd K on every side (I, and R for the weight gradient), R past one 256-row K
+  // chunk, O neither a multiple of the 32-column panel nor of the 12-row tile.
+  const int shapes[][3] = {{1, 2, 5}, {13, 33, 70}, {300, 128, 32}, {29, 512, 128}, {257, 7, 40}};
+  for (const auto& shape : shapes) {
+    const int R = shape[0], I = shape[1], O = shape[2];
+    INFO("R " << R << " I " << I << " O " << O);
+    const auto x = tof(randv(static_cast<size_t>(R) * I, 20)), W = tof(randv(O * I, 21)),
+               b = tof(randv(O, 22)), dy = tof(randv(static_cast<size_t>(R) * O, 23));
+    const auto dx0 = tof(randv(static_cast<size_t>(R) * I, 24)), dW0 = tof(randv(O * I, 25));
+    std::vector<float> y(static_cast<size_t>(R) * O), dx = dx0, dW = dW0, db(O, 0.0f);
+    grad::set_gemm_bf16(true);
+    grad::linear_forward(y.data(), x.data(), W.data(), b.data(), R, I, O);
+    grad::linear_backward(dx.data(), dW.data(), db.data(), dy.data(), x.data(), W.data(), R, I, O);
+    grad::set_gemm_bf16(false);
+    // Each result against Σ of the rounded operands' products in double. A float sum of n terms
+    // is within n·2⁻²⁴·Σ|terms| of it; a product of unrounded operands, a pair out of step or a
+    // K chunk lost is off by far more. The largest gap to the unrounded float product must show
+    // that bf16 ran at all.
+    double worst = 0, rounding = 0;
+    const auto check = [&](float got, double init,
+                           const std::vector<std::pair<double, double>>& terms) {
+      double sum = init, mag = std::abs(init), exact = init;
+      for (const auto& t : terms) {
+        sum += bf(static_cast<float>(t.first)) * bf(static_cast<float>(t.second));
+        mag += std::abs(t.first * t.second);
+        exact += t.first * t.second;
+      }
+      const double bound = (terms.size() + 2) * std::ldexp(1.0, -24) * mag;
+      worst = std::max(worst, std::abs(got - sum) / bound);
+      rounding = std::max(rounding, std::abs(got - exact) / bound);
+    };
+    std::vector<std::pair<double, double>> terms;
+    for (int r = 0; r < R; ++r)
+      for (int o = 0; o < O; ++o) {
+        terms.clear();
+        for (int i = 0; i < I; ++i) terms.push_back({x[r * I + i], W[o * I + i]});
+        check(y[static_cast<size_t>(r) * O + o], b[o], terms);
+      }
+    for (int r = 0; r < R; ++r)
+      for (int i = 0; i < I; ++i) {
+        terms.clear();
+        for (int o = 0; o < O; ++o)
+          terms.push_back({dy[static_cast<size_t>(r) * O + o], W[o * I + i]});
+        check(dx[static_cast<size_t>(r) * I + i], dx0[static_cast<size_t>(r) * I + i], terms);
+      }
+    for (int o = 0; o < O; ++o)
+      for (int i = 0; i < I; ++i) {
+        terms.clear();
+        for (int r = 0; r < R; ++r)
+          terms.push_back({dy[static_cast<size_t>(r) * O + o], x[static_cast<size_t>(r) * I + i]});
+        check(dW[o * I + i], dW0[o * I + i], terms);
+      }
+    REQUIRE(worst <= 1.0);
+    REQUIRE(rounding > 1.0);
+    // The bias gradient is a plain float sum of dout, bf16 or not.
+    for (int o = 0; o < O; ++o) {
+      float sum = 0;
+      for (int r = 0; r < R; ++r) sum += dy[static_cast<size_t>(r) * O + o];
+      REQUIRE(db[o] == sum);
+    }
+  }
 }
 
 TEST_CASE("layernorm_backward matches finite differences", "[grad]") {

@@ -550,6 +550,42 @@ TEST_CASE("float graphs give the double graphs' gradients with 1 and 2 threads",
   }
 }
 
+TEST_CASE("the stage-1 graph with bf16 GEMMs stays near the double graph's loss and gradients",
+          "[grad]") {
+  if (!bf16_available()) {
+    WARN("this CPU has no AVX512-BF16 (or DICE_DISABLE_BF16 is set): bf16 graphs not tested");
+    return;
+  }
+  const ModelConfig c = small_config(true);
+  ParamSet params = ParamSet::from_model(perturbed_model(c, 10));
+  const Stage1Data d = make_stage1(c, 6, 100);
+  auto values = to_double(params.values);
+  std::vector<std::vector<double>> ref;
+  for (const auto& t : values) ref.emplace_back(t.size(), 0.0);
+  const double l1 = denoiser_loss_f64(c, values, d.batch, &ref);
+  for (int threads : {1, 2}) {
+    Rng rng(1);
+    params.zero_grads();
+    DenoiserTrainGraph graph(c, threads, Precision::bf16);
+    const double loss = graph.forward_backward(params, d.batch, false, rng);
+    // Every GEMM operand rounded to 8 mantissa bits: this small random model's loss moves by
+    // ~0.4 % and its gradients by ~6 % over all tensors (1-25 % per tensor, ReLUs flipping near
+    // 0 among it; the float graph is within 1e-5). A wrong operand layout or a lost K chunk
+    // puts them off by O(1).
+    REQUIRE(rel(loss, l1) < 2e-2);
+    double num = 0, den = 0;
+    for (size_t i = 0; i < values.size(); ++i)
+      for (size_t j = 0; j < values[i].size(); ++j) {
+        num += (params.grads[i][j] - ref[i][j]) * (params.grads[i][j] - ref[i][j]);
+        den += ref[i][j] * ref[i][j];
+      }
+    INFO("threads " << threads);
+    REQUIRE(std::sqrt(num) <= 0.15 * std::sqrt(den));
+    // Validation runs the model as inference does: fp32, within float rounding of double.
+    REQUIRE(rel(graph.forward(params, d.batch), l1) < 1e-5);
+  }
+}
+
 TEST_CASE("dropout is on only when training and deterministic per seed and thread count",
           "[grad]") {
   const ModelConfig c = small_config(false);

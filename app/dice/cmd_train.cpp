@@ -31,6 +31,10 @@ int cmd_train(const Tokens& tokens) {
       {"warmup", true, "warm-up steps (default 200)"},
       {"seed", true, "seed of init, order, noise and dropout (default 0)"},
       {"threads", true, "threads (default 1)"},
+      {"precision", true,
+       "fp32 | bf16: bf16 runs every training GEMM with bfloat16 operands and float "
+       "accumulation, about 1.3x the agents/s (default fp32; bf16 falls back to fp32 with a "
+       "note where the CPU lacks AVX512-BF16)"},
       {"checkpoint-every", true, "seconds between checkpoints (default 120)"},
       {"max-minutes", true, "checkpoint and stop after this long (resume later)"},
       {"stop-after-steps", true, "checkpoint and stop after N optimiser steps"},
@@ -90,6 +94,10 @@ int cmd_train(const Tokens& tokens) {
   o.warmup = static_cast<int>(args.integer("warmup", 200, 0, 100000000));
   o.seed = args.seed("seed", 0);
   o.threads = static_cast<int>(args.integer("threads", 1, 1, 256));
+  // Resolved here, so the note comes once, before any work, and the checkpoint records what runs.
+  const Precision requested = parse_precision(args.str("precision", "fp32"));
+  if (const std::string note = precision_fallback_note(requested); !note.empty()) notice(note);
+  o.precision = effective_precision(requested);
   o.checkpoint_seconds = args.number("checkpoint-every", 120);
   o.max_seconds = 60.0 * args.number("max-minutes", 0);
   o.stop_after_steps = args.integer("stop-after-steps", 0, 0, INT64_MAX);
@@ -131,6 +139,9 @@ int cmd_train(const Tokens& tokens) {
   // The FMA peak of this many threads, measured now (0.2 s), so the bar can say how much of
   // the machine the training uses.
   const double peak = measure_fma_peak_gflops(o.threads);
+  // With bf16 GEMMs the arithmetic runs partly at the BF16 rate: both ceilings are shown.
+  const double bf16_peak =
+      o.precision == Precision::bf16 ? measure_bf16_peak_gflops(o.threads) : 0.0;
   Progress bar(o.stage == TrainStage::denoiser ? "denoiser" : "scorer");
   int shown_epoch = -2;
   int64_t shown_steps = -1, last_step = 0;
@@ -156,12 +167,18 @@ int cmd_train(const Tokens& tokens) {
     bar.update(static_cast<long>(p.step), static_cast<long>(p.steps), extra);
   });
   bar.finish();
-  std::printf("%s: %d epochs done, %lld steps, val loss %.5f, %.1f agents/s, %.1f GFLOP/s "
-              "(%.0f%% of the %.0f GFLOP/s FMA peak of %d thread%s), %s this run\n",
-              r.finished ? "finished" : "stopped (resume with --resume)", r.epoch,
-              static_cast<long long>(r.global_step), r.last_val_loss, r.agents_per_second,
-              r.gflops_per_second, peak > 0 ? 100 * r.gflops_per_second / peak : 0.0, peak,
-              o.threads, o.threads == 1 ? "" : "s", format_duration(r.seconds).c_str());
+  char bf16_share[96] = "";
+  if (bf16_peak > 0)
+    std::snprintf(bf16_share, sizeof bf16_share,
+                  "; bf16 GEMMs, %.0f%% of the %.0f GFLOP/s BF16 peak",
+                  100 * r.gflops_per_second / bf16_peak, bf16_peak);
+  std::printf(
+      "%s: %d epochs done, %lld steps, val loss %.5f, %.1f agents/s, %.1f GFLOP/s "
+      "(%.0f%% of the %.0f GFLOP/s FMA peak of %d thread%s%s), %s this run\n",
+      r.finished ? "finished" : "stopped (resume with --resume)", r.epoch,
+      static_cast<long long>(r.global_step), r.last_val_loss, r.agents_per_second,
+      r.gflops_per_second, peak > 0 ? 100 * r.gflops_per_second / peak : 0.0, peak, o.threads,
+      o.threads == 1 ? "" : "s", bf16_share, format_duration(r.seconds).c_str());
   if (r.finished) std::printf("weights written to %s\n", o.out.c_str());
   return 0;
 }

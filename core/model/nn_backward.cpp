@@ -30,6 +30,11 @@ namespace dice {
 namespace grad {
 
 namespace {
+thread_local bool t_gemm_bf16 = false;
+}
+void set_gemm_bf16(bool on) { t_gemm_bf16 = on; }
+
+namespace {
 template <typename S>
 using RowMat = Eigen::Matrix<S, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 template <typename S>
@@ -212,6 +217,196 @@ void gemm_f32(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const
   }
 }
 
+// ---------------------------------------------------------------- bf16 GEMM (opt-in)
+
+#if defined(__x86_64__) && defined(__GNUC__)
+#define DICE_TRAIN_BF16 1
+// Only these functions are compiled for AVX512-BF16, as in nn_bf16.cpp: they run only where
+// bf16_available() said so.
+#define DICE_BF16_TARGET __attribute__((target("avx512f,avx512bw,avx512bf16")))
+
+// The same product as gemm_f32 with A and B rounded to bfloat16 (round to nearest even) and
+// every product pair accumulated in float by vdpbf16ps. k runs in pairs (2kp, 2kp + 1) inside
+// the kDepth chunks, a zero padding an odd count; the sums still depend on nothing but K.
+// Panels hold 32-bit words, each one k pair (low half the even k) of one column.
+DICE_BF16_TARGET inline __m512i interleave_bf16(__m512 even, __m512 odd) {
+  const __m512i idx = _mm512_set_epi16(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8,
+                                       23, 7, 22, 6, 21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
+  return _mm512_permutexvar_epi16(idx, (__m512i)_mm512_cvtne2ps_pbh(odd, even));
+}
+
+DICE_BF16_TARGET inline __mmask16 mask16(int n) {
+  return n >= 16 ? __mmask16(0xFFFF) : n <= 0 ? __mmask16(0) : __mmask16((1u << n) - 1);
+}
+
+template <int MR>
+DICE_BF16_TARGET void gemm_tile_bf16(float* c, int ldc, const uint32_t* a, int a_rs, int a_ks,
+                                     const uint32_t* panel, int pairs, int cols, const float* bias,
+                                     bool accumulate) {
+#pragma GCC unroll 16
+  for (int r = 0; r < MR; ++r) {
+    prefetch_for_write(c + static_cast<size_t>(r) * ldc);
+    if (cols > 16) prefetch_for_write(c + static_cast<size_t>(r) * ldc + 16);
+  }
+  __m512 acc0[MR], acc1[MR];
+#pragma GCC unroll 16
+  for (int r = 0; r < MR; ++r) {
+    acc0[r] = _mm512_setzero_ps();
+    acc1[r] = _mm512_setzero_ps();
+  }
+  for (int kp = 0; kp < pairs; ++kp) {
+    const __m512bh w0 = (__m512bh)_mm512_loadu_si512(panel + kp * kTileCols);
+    const __m512bh w1 = (__m512bh)_mm512_loadu_si512(panel + kp * kTileCols + 16);
+    const uint32_t* ak = a + static_cast<size_t>(kp) * a_ks;
+#pragma GCC unroll 16
+    for (int r = 0; r < MR; ++r) {
+      const __m512bh x = (__m512bh)_mm512_set1_epi32(static_cast<int>(ak[r * a_rs]));
+      acc0[r] = _mm512_dpbf16_ps(acc0[r], x, w0);
+      acc1[r] = _mm512_dpbf16_ps(acc1[r], x, w1);
+    }
+  }
+  const __mmask16 m0 = mask16(cols), m1 = mask16(cols - 16);
+  __m512 b0 = _mm512_setzero_ps(), b1 = b0;
+  if (bias) {
+    b0 = _mm512_maskz_loadu_ps(m0, bias);
+    b1 = _mm512_maskz_loadu_ps(m1, bias + 16);
+  }
+#pragma GCC unroll 16
+  for (int r = 0; r < MR; ++r) {
+    float* o = c + static_cast<size_t>(r) * ldc;
+    __m512 v0 = acc0[r], v1 = acc1[r];
+    if (bias) {
+      v0 = _mm512_add_ps(v0, b0);
+      v1 = _mm512_add_ps(v1, b1);
+    }
+    if (accumulate) {
+      v0 = _mm512_add_ps(_mm512_maskz_loadu_ps(m0, o), v0);
+      v1 = _mm512_add_ps(_mm512_maskz_loadu_ps(m1, o + 16), v1);
+    }
+    _mm512_mask_storeu_ps(o, m0, v0);
+    _mm512_mask_storeu_ps(o + 16, m1, v1);
+  }
+}
+
+using GemmTileBf16 = void (*)(float*, int, const uint32_t*, int, int, const uint32_t*, int, int,
+                              const float*, bool);
+template <int... MR>
+constexpr std::array<GemmTileBf16, sizeof...(MR)> make_tiles_bf16(
+    std::integer_sequence<int, MR...>) {
+  return {&gemm_tile_bf16<MR + 1>...};
+}
+constexpr auto kTilesBf16 = make_tiles_bf16(std::make_integer_sequence<int, kTileRows>{});
+
+// Row-major weight [N, K] read transposed: panel word (kp, j) = (w[n0 + j][k0 + 2kp], … + 1).
+DICE_BF16_TARGET void pack_weight_panel_bf16(uint32_t* panel, const float* w, int ldw, int k0,
+                                             int depth, int n0, int cols) {
+  for (int k = 0; k < depth; k += 32) {
+    const int kk = std::min(32, depth - k), pairs = (kk + 1) / 2;
+    const __mmask16 lo = mask16(kk), hi = mask16(kk - 16);
+    for (int h = 0; h < 2; ++h) {
+      const int n = std::min(16, cols - 16 * h);
+      __m512 r[16];
+#pragma GCC unroll 16
+      for (int j = 0; j < 16; ++j) {
+        if (j < n) {
+          const float* src = w + static_cast<size_t>(n0 + 16 * h + j) * ldw + k0 + k;
+          if (k + 96 < depth) __builtin_prefetch(src + 64, 0, 3);
+          r[j] = (__m512)_mm512_cvtne2ps_pbh(_mm512_maskz_loadu_ps(hi, src + 16),
+                                             _mm512_maskz_loadu_ps(lo, src));
+        } else {
+          r[j] = _mm512_setzero_ps();
+        }
+      }
+      simd::transpose16(r);
+      for (int q = 0; q < pairs; ++q)
+        _mm512_storeu_ps(reinterpret_cast<float*>(panel + (k / 2 + q) * kTileCols + 16 * h), r[q]);
+    }
+  }
+}
+
+DICE_BF16_TARGET void gemm_bf16(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks,
+                                const float* b, int ldb, int M, int N, int K, const float* bias,
+                                bool accumulate, bool b_is_weight) {
+  thread_local std::vector<uint32_t> panels, apack;
+  const int count = (N + kTileCols - 1) / kTileCols;
+  for (int k0 = 0; k0 < K || k0 == 0; k0 += kDepth) {
+    const int depth = std::min(kDepth, K - k0), pairs = (depth + 1) / 2;
+    const float* ak = a + static_cast<size_t>(k0) * a_ks;
+    const float* bk = b + static_cast<size_t>(k0) * ldb;
+    const bool add = accumulate || k0 > 0;
+    const float* chunk_bias = k0 == 0 ? bias : nullptr;
+    const size_t panel_words = static_cast<size_t>(pairs) * kTileCols;
+    uint32_t* out = ensure(panels, std::max<size_t>(1, count * panel_words));
+    if (b_is_weight) {
+      for (int p = 0; p < count; ++p)
+        pack_weight_panel_bf16(out + p * panel_words, b, ldb, k0, depth, p * kTileCols,
+                               std::min(kTileCols, N - p * kTileCols));
+    } else {
+      for (int kp = 0; kp < pairs; ++kp) {
+        const float* even = bk + static_cast<size_t>(2 * kp) * ldb;
+        const float* odd = 2 * kp + 1 < depth ? even + ldb : nullptr;
+        for (int n0 = 0; n0 < count * kTileCols; n0 += 16) {
+          const __mmask16 m = mask16(N - n0);
+          const __m512 e = _mm512_maskz_loadu_ps(m, even + n0);
+          const __m512 o = odd ? _mm512_maskz_loadu_ps(m, odd + n0) : _mm512_setzero_ps();
+          _mm512_storeu_si512(
+              out + (n0 / kTileCols) * panel_words + kp * kTileCols + n0 % kTileCols,
+              interleave_bf16(e, o));
+        }
+      }
+    }
+    // A, one row block at a time (it stays in L1 for all the panels): rows of pair words.
+    uint32_t* ap = ensure(apack, static_cast<size_t>(kTileRows) * pairs);
+    for (int m0 = 0; m0 < M; m0 += kTileRows) {
+      const int rows = std::min(kTileRows, M - m0);
+      int w_rs, w_ks;
+      if (a_ks == 1) {  // row-major A: each row's k run converts in order
+        w_rs = pairs, w_ks = 1;
+        for (int r = 0; r < rows; ++r) {
+          const float* src = ak + static_cast<size_t>(m0 + r) * a_rs;
+          for (int k = 0; k < depth; k += 32) {
+            const __mmask16 lo = mask16(depth - k), hi = mask16(depth - k - 16);
+            const __m512i v = (__m512i)_mm512_cvtne2ps_pbh(_mm512_maskz_loadu_ps(hi, src + k + 16),
+                                                           _mm512_maskz_loadu_ps(lo, src + k));
+            _mm512_mask_storeu_epi32(ap + static_cast<size_t>(r) * pairs + k / 2,
+                                     mask16((depth - k + 1) / 2), v);
+          }
+        }
+      } else {  // a_rs = 1, A read down its columns: k pairs are two rows of a
+        w_rs = 1, w_ks = kTileRows;
+        const __mmask16 m = mask16(rows);
+        for (int kp = 0; kp < pairs; ++kp) {
+          const float* even = ak + static_cast<size_t>(2 * kp) * a_ks + m0;
+          const __m512 e = _mm512_maskz_loadu_ps(m, even);
+          const __m512 o =
+              2 * kp + 1 < depth ? _mm512_maskz_loadu_ps(m, even + a_ks) : _mm512_setzero_ps();
+          // Words 0 … 11 of the interleave: a 12-row block's pairs (the store stays in the row).
+          _mm512_mask_storeu_epi32(ap + kp * kTileRows, mask16(kTileRows), interleave_bf16(e, o));
+        }
+      }
+      for (int n0 = 0; n0 < N; n0 += kTileCols)
+        kTilesBf16[rows - 1](c + static_cast<size_t>(m0) * ldc + n0, ldc, ap, w_rs, w_ks,
+                             out + (n0 / kTileCols) * panel_words, pairs,
+                             std::min(kTileCols, N - n0), chunk_bias ? chunk_bias + n0 : nullptr,
+                             add);
+    }
+  }
+}
+#endif
+
+// Every training GEMM: the float kernels, or the bf16 ones where the graph asked for them.
+void gemm_train(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const float* b,
+                int ldb, int M, int N, int K, const float* bias, bool accumulate,
+                bool b_is_weight = false) {
+#ifdef DICE_TRAIN_BF16
+  if (t_gemm_bf16 && (a_ks == 1 || a_rs == 1)) {  // (every training GEMM is one of the two)
+    gemm_bf16(c, ldc, a, a_rs, a_ks, b, ldb, M, N, K, bias, accumulate, b_is_weight);
+    return;
+  }
+#endif
+  gemm_f32(c, ldc, a, a_rs, a_ks, b, ldb, M, N, K, bias, accumulate, b_is_weight);
+}
+
 }  // namespace
 #endif
 
@@ -222,7 +417,7 @@ void linear_forward(S* out, const S* in, const S* weight, const S* bias, int R, 
   if (R == 0) return;
 #ifdef __AVX512F__
   if constexpr (std::is_same_v<S, float>) {
-    gemm_f32(out, O, in, I, 1, weight, I, R, O, I, bias, false, true);
+    gemm_train(out, O, in, I, 1, weight, I, R, O, I, bias, false, true);
     return;
   }
 #endif
@@ -238,8 +433,8 @@ void linear_backward(S* din, S* dweight, S* dbias, const S* dout, const S* in, c
 #ifdef __AVX512F__
   if constexpr (std::is_same_v<S, float>) {
     // din[R×I] += dout[R×O]·W[O×I]; dweight[O×I] += doutᵀ·in (A = dout read down its columns).
-    if (din) gemm_f32(din, I, dout, O, 1, weight, I, R, I, O, nullptr, true);
-    if (dweight) gemm_f32(dweight, I, dout, 1, O, in, I, O, I, R, nullptr, true);
+    if (din) gemm_train(din, I, dout, O, 1, weight, I, R, I, O, nullptr, true);
+    if (dweight) gemm_train(dweight, I, dout, 1, O, in, I, O, I, R, nullptr, true);
   } else
 #endif
   {
@@ -912,7 +1107,7 @@ void small_gemm(S* c, int ldc, const S* a, size_t a_rs, size_t a_ks, const S* b,
   if (M == 0 || N == 0) return;
 #ifdef __AVX512F__
   if constexpr (std::is_same_v<S, float>) {
-    gemm_f32(c, ldc, a, a_rs, a_ks, b, ldb, M, N, K, nullptr, accumulate, b_is_weight);
+    gemm_train(c, ldc, a, a_rs, a_ks, b, ldb, M, N, K, nullptr, accumulate, b_is_weight);
     return;
   }
 #endif

@@ -95,6 +95,10 @@ void attention_backward(S* dq, int lddq, S* dk, int lddk, S* dv, int lddv, const
                         const S* k, int ldk, const S* v, int ldv, int B, int Tq, int Tk, int D,
                         int heads, const int* key_begin = nullptr);
 
+// The calling thread's training GEMMs round A and B to bfloat16 and accumulate in float
+// (vdpbf16ps) while on; callers switch it on only where bf16_available() (core/base/precision.h).
+void set_gemm_bf16(bool on);
+
 // ---- The backward passes' thread_scratch slots (core/base/common.h) ----
 // Buffers live at the same time on one thread take different slots; the training graph's layer
 // backwards take the last three around the ops' own.

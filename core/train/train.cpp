@@ -92,39 +92,38 @@ double rms_displacement(const AgentSet& set) {
 }
 
 json options_fingerprint(const TrainOptions& o, int epochs) {
-  return {{"stage", o.stage == TrainStage::denoiser ? "denoiser" : "scorer"},
-          {"fold", o.fold},
-          {"scene", o.scene},
-          {"scenes", o.scene_set},
-          {"config", o.config},
-          {"init", o.init},
-          {"epochs", epochs},
-          {"batch", o.batch},
-          {"lr", o.lr},
-          {"weight_decay", o.weight_decay},
-          {"clip", o.clip},
-          {"warmup", o.warmup},
-          {"seed", o.seed},
-          {"limit", o.limit},
-          {"val_limit", o.val_limit},
-          {"samples", o.samples},
-          {"steps", o.steps},
-          {"tau", o.tau},
-          {"scorer_offsets", o.scorer_offsets},
-          {"scorer_design", o.scorer_design},
-          {"scorer_loss", scorer_loss_name(o.scorer_loss)},
-          {"candidates", o.candidates == CandidateSource::val ? "val" : "train"},
-          {"augment_speed", o.speed_max > 0 ? json::array({o.speed_min, o.speed_max}) : json(nullptr)}};
+  return {
+      {"stage", o.stage == TrainStage::denoiser ? "denoiser" : "scorer"},
+      {"fold", o.fold},
+      {"scene", o.scene},
+      {"scenes", o.scene_set},
+      {"config", o.config},
+      {"init", o.init},
+      {"epochs", epochs},
+      {"batch", o.batch},
+      {"lr", o.lr},
+      {"weight_decay", o.weight_decay},
+      {"clip", o.clip},
+      {"warmup", o.warmup},
+      {"seed", o.seed},
+      {"limit", o.limit},
+      {"val_limit", o.val_limit},
+      {"samples", o.samples},
+      {"steps", o.steps},
+      {"tau", o.tau},
+      {"scorer_offsets", o.scorer_offsets},
+      {"scorer_design", o.scorer_design},
+      {"scorer_loss", scorer_loss_name(o.scorer_loss)},
+      {"candidates", o.candidates == CandidateSource::val ? "val" : "train"},
+      {"augment_speed", o.speed_max > 0 ? json::array({o.speed_min, o.speed_max}) : json(nullptr)},
+      {"precision", precision_name(effective_precision(o.precision))}};
 }
 
 // Fingerprint fields added after checkpoints already existed, with the value an older
 // checkpoint (which lacks them) was written with.
 const json& fingerprint_defaults() {
-  static const json d = {{"scorer_design", ""},
-                         {"scorer_loss", "ce"},
-                         {"candidates", "train"},
-                         {"scenes", ""},
-                         {"augment_speed", nullptr}};
+  static const json d = {{"scorer_design", ""}, {"scorer_loss", "ce"},      {"candidates", "train"},
+                         {"scenes", ""},        {"augment_speed", nullptr}, {"precision", "fp32"}};
   return d;
 }
 
@@ -548,6 +547,10 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
       !(o.speed_min > 0 && o.speed_min <= o.speed_max && std::isfinite(o.speed_max)))
     fail("--augment-speed: expected LO:HI with 0 < LO <= HI");
   if (o.speed_max > 0 && !stage1) fail("--augment-speed: only stage 1 (--stage denoiser) trains on scaled agents");
+  if (o.precision == Precision::bf16 && !stage1)
+    fail(
+        "--precision bf16: only stage 1 (--stage denoiser) trains with bf16 GEMMs; the scorer's "
+        "gradients cancel across its candidates and bf16 rounding does not (docs/training.md)");
   const int epochs = o.epochs > 0 ? o.epochs : (stage1 ? 80 : 20);
   const std::string ckpt = o.out + ".ckpt";
   JsonLog log(o.out + ".log.jsonl");
@@ -657,7 +660,7 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
   std::unique_ptr<ScorerTrainGraph> sgraph;
   CandidateSet train_cands, val_cands;
   if (stage1) {
-    dgraph = std::make_unique<DenoiserTrainGraph>(c, o.threads);
+    dgraph = std::make_unique<DenoiserTrainGraph>(c, o.threads, effective_precision(o.precision));
   } else {
     const DiceModel frozen = params.to_model();
     const std::string dir = o.out + ".samples";

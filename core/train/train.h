@@ -48,6 +48,10 @@ struct TrainOptions {
   int warmup = 200;              // optimiser steps of linear warm-up
   uint64_t seed = 0;
   int threads = 1;
+  // bf16: the graphs' GEMMs in bfloat16 with float accumulation (DenoiserTrainGraph); where the
+  // CPU lacks AVX512-BF16, train() runs fp32 (the CLI says so). A checkpoint records the
+  // precision that ran, and a resume must run the same.
+  Precision precision = Precision::fp32;
   double checkpoint_seconds = 120;
   double max_seconds = 0;        // > 0: checkpoint and stop after this long (resume later)
   int64_t stop_after_steps = 0;  // > 0: checkpoint and stop after this many optimiser steps

@@ -993,6 +993,7 @@ struct Runner {
       // Eigen must not open its own team inside ours (a one-thread region is not "parallel"
       // to it): one Eigen thread per worker.
       omp_set_num_threads(1);
+      grad::set_gemm_bf16(gemm_bf16);
       const int t = omp_get_thread_num();
       // Threads 1… add into buffers that are zero here: new ones are, and the reduction below
       // zeroes what it reads (an exception cannot leave this region half done: it would end the
@@ -1015,6 +1016,7 @@ struct Runner {
             add_and_clear(dst + j0, thread_grads[s][i].data() + j0, j1 - j0);
         }
       }
+      grad::set_gemm_bf16(false);  // the ops called outside a graph stay fp32
     }
     double total = 0;
     for (double v : partial) total += v;
@@ -1040,6 +1042,7 @@ struct Runner {
     }
   }
 
+  bool gemm_bf16 = false;  // every GEMM of the graph in bf16 (the graph's Precision)
   std::vector<int> bounds;
   std::vector<const S*> value_ptrs;
   std::vector<S*> grad_ptrs;
@@ -1184,8 +1187,23 @@ double stage1_forward_flops(const ModelConfig& c, const ModelInput& in) {
   return flops;
 }
 
-DenoiserTrainGraph::DenoiserTrainGraph(const ModelConfig& config, int threads)
-    : impl_(std::make_unique<Impl>(config, threads)) {}
+namespace {
+// Whether a graph's GEMMs run in bf16; asking for it where the CPU cannot is the caller's error
+// (dice train resolves --precision with effective_precision first).
+bool graph_gemm_bf16(Precision precision, const char* what) {
+  if (precision == Precision::fp32) return false;
+  if (!bf16_available())
+    fail(std::string(what) + ": bf16 GEMMs asked for, but " +
+         precision_fallback_note(Precision::bf16));
+  return true;
+}
+}  // namespace
+
+DenoiserTrainGraph::DenoiserTrainGraph(const ModelConfig& config, int threads,
+                                       Precision gemm_precision)
+    : impl_(std::make_unique<Impl>(config, threads)) {
+  impl_->runner.gemm_bf16 = graph_gemm_bf16(gemm_precision, "stage-1 graph");
+}
 DenoiserTrainGraph::~DenoiserTrainGraph() = default;
 
 double DenoiserTrainGraph::forward_backward(ParamSet& params, const DenoiserBatch& batch,
@@ -1198,7 +1216,12 @@ double DenoiserTrainGraph::forward(const ParamSet& params, const DenoiserBatch& 
   impl_->runner.bind(params.values, static_cast<std::vector<std::vector<float>>*>(nullptr),
                      "stage-1 graph");
   Rng unused(0);
-  return impl_->run(batch, false, unused);
+  // The validation loss is the model's as inference (fp32) runs it, whatever trains it.
+  const bool bf16 = impl_->runner.gemm_bf16;
+  impl_->runner.gemm_bf16 = false;
+  const double loss = impl_->run(batch, false, unused);
+  impl_->runner.gemm_bf16 = bf16;
+  return loss;
 }
 
 const std::vector<float>& DenoiserTrainGraph::last_eps_hat() const { return impl_->eps_hat; }

@@ -12,11 +12,12 @@
 #include <string>
 #include <vector>
 
+#include "core/base/precision.h"
+#include "core/base/rng.h"
 #include "core/data/frames.h"
+#include "core/io/safetensors.h"
 #include "core/model/model.h"
 #include "core/train/optim.h"
-#include "core/base/rng.h"
-#include "core/io/safetensors.h"
 
 namespace dice {
 
@@ -57,9 +58,17 @@ struct DenoiserBatch {
 // key row where DiceModel's encoder (encoder_flops) spends O(d_c²).
 double stage1_forward_flops(const ModelConfig& config, const ModelInput& input);
 
+// gemm_precision bf16: every GEMM of a training step (forward and backward) rounds its two
+// operands to bfloat16 and accumulates in float (vdpbf16ps), about twice the float rate; the
+// rest (norms, softmax, activations, the optimiser, the parameters themselves) stays float, and
+// forward() (validation) runs fp32. Throws Error where bf16_available() (core/base/precision.h)
+// is false. (Stage 2 has no such option: its cross-entropy gradient sums to 0 over each agent's
+// candidates, which share most of their input, and bf16 rounding of that shared part does not
+// cancel: in tests the scorer's bf16 gradients were as far from the true ones as they are long.)
 class DenoiserTrainGraph {
  public:
-  explicit DenoiserTrainGraph(const ModelConfig& config, int threads = 1);
+  explicit DenoiserTrainGraph(const ModelConfig& config, int threads = 1,
+                              Precision gemm_precision = Precision::fp32);
   ~DenoiserTrainGraph();
   // ε-MSE of eq. 11 (mean over B·T·2) with y_η = √ᾱ y0 + √(1−ᾱ) ε. Adds dLoss/dθ into
   // params.grads (encoder and denoiser tensors; with more than one thread the sums are those of
