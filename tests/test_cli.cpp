@@ -1,14 +1,14 @@
 // End-to-end checks of the `dice` command line: the bundled default runs, traces are
 // byte-identical for the same flags, and every kind of bad input is a one-line error with a
 // non-zero exit (never a crash: a crash would show as status >= 128).
-#include <catch2/catch.hpp>
-
 #include <algorithm>
+#include <catch2/catch.hpp>
 #include <cstdio>
 #include <nlohmann/json.hpp>
 
 #include "cli_util.h"
 #include "core/base/common.h"
+#include "core/base/precision.h"
 
 namespace {
 const std::string kTiny = source_path("assets/models/tiny.safetensors");
@@ -114,7 +114,8 @@ TEST_CASE("dice bench writes a table of rows") {
 
 TEST_CASE("dice bench --train adds a training row per stage and thread count") {
   const CliResult r = run_dice("bench --model " + kTiny +
-                               " --train-only --threads 1,2 --repeats 1 --json cli_bench_train.json");
+                               " --train-only --threads 1,2 --repeats 1 --precision fp32"
+                               " --json cli_bench_train.json");
   INFO(r.output);
   REQUIRE(r.status == 0);
   const auto j = nlohmann::json::parse(dice::read_file("cli_bench_train.json"));
@@ -122,10 +123,30 @@ TEST_CASE("dice bench --train adds a training row per stage and thread count") {
   REQUIRE(j["train_rows"].size() == 4);
   for (const auto& row : j["train_rows"]) {
     CHECK(row["batch"] == 32);
+    CHECK(row["precision"] == "fp32");
     CHECK(row["agents_per_second"].get<double>() > 0);
     CHECK(row["gflops"].get<double>() > 0);
   }
   CHECK(j["train_rows"][0]["stage"] == "denoiser");
   CHECK(j["train_rows"][1]["stage"] == "scorer");
   CHECK(j["train_rows"][1]["M"] == 100);
+
+  // With bf16 (where the CPU has it) stage 1 gets a second row with its ratio; stage 2 has none.
+  if (!dice::bf16_available()) {
+    WARN("no AVX512-BF16 here: the bf16 training row is not tested");
+    return;
+  }
+  const CliResult b = run_dice("bench --model " + kTiny +
+                               " --train-only --threads 1 --repeats 1 --precision fp32,bf16"
+                               " --json cli_bench_train_bf16.json");
+  INFO(b.output);
+  REQUIRE(b.status == 0);
+  const auto k = nlohmann::json::parse(dice::read_file("cli_bench_train_bf16.json"));
+  REQUIRE(k["train_rows"].size() == 3);
+  CHECK(k["train_rows"][0]["precision"] == "fp32");
+  CHECK(k["train_rows"][1]["stage"] == "denoiser");
+  CHECK(k["train_rows"][1]["precision"] == "bf16");
+  CHECK(k["train_rows"][1]["speedup_over_fp32"].get<double>() > 0);
+  CHECK(k["train_rows"][2]["stage"] == "scorer");
+  CHECK(k["train_rows"][2]["precision"] == "fp32");
 }

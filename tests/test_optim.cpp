@@ -162,3 +162,48 @@ TEST_CASE("AdamW with 2 threads clips and updates every element exactly as with 
   REQUIRE(norms[0][0] > 1.0);  // above the default clip norm: the scaling ran
   REQUIRE(w[0][2][500] != std::sin(0.37f * (500 + 22)));  // the steps did move the weights
 }
+
+TEST_CASE("clip_step_zero is clip_gradients, step and zero_grad, bit for bit") {
+  // Gradients large enough to clip on some steps and small enough not to on others.
+  const size_t sizes[] = {3, 17, 9001};
+  for (int threads : {1, 2}) {
+    std::vector<std::vector<float>> w[2], g[2];
+    std::vector<double> norms[2];
+    std::vector<AdamW> opts;
+    for (int run = 0; run < 2; ++run) {
+      std::vector<ParamRef> refs;
+      for (size_t k = 0; k < 3; ++k) {
+        w[run].emplace_back(sizes[k]);
+        g[run].emplace_back(sizes[k]);
+        for (size_t i = 0; i < sizes[k]; ++i) w[run][k][i] = std::sin(0.37f * (i + 11 * k));
+      }
+      for (size_t k = 0; k < 3; ++k)
+        refs.push_back(
+            {"t" + std::to_string(k), w[run][k].data(), g[run][k].data(), sizes[k], k != 1});
+      AdamWConfig c;
+      c.weight_decay = 0.01;
+      c.clip_norm = 5.0;
+      opts.emplace_back(c, refs);
+      opts.back().set_threads(threads);
+    }
+    int clipped = 0;
+    for (int step = 0; step < 6; ++step) {
+      const float scale = step % 2 ? 0.01f : 1.0f;  // norm ~0.4 or ~40
+      for (int run = 0; run < 2; ++run)
+        for (size_t k = 0; k < 3; ++k)
+          for (size_t i = 0; i < sizes[k]; ++i)
+            g[run][k][i] = scale * std::cos(0.91f * (i + 3 * k + step)) * (1 + w[run][k][i]);
+      norms[0].push_back(opts[0].clip_gradients());
+      opts[0].step(1e-2);
+      opts[0].zero_grad();
+      norms[1].push_back(opts[1].clip_step_zero(1e-2));
+      clipped += norms[1].back() > 5.0;
+      for (size_t k = 0; k < 3; ++k) {
+        REQUIRE(w[0][k] == w[1][k]);
+        for (float x : g[1][k]) REQUIRE(x == 0.f);
+      }
+    }
+    REQUIRE(norms[0] == norms[1]);
+    REQUIRE(clipped == 3);
+  }
+}

@@ -1,14 +1,14 @@
 // Training runs end to end on a small synthetic scene with the tiny model: a resumed run ends
 // with the same weights as an uninterrupted one, and training lowers the loss.
 #include <catch2/catch.hpp>
-
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <string>
 
-#include "core/io/safetensors.h"
+#include "core/base/precision.h"
 #include "core/data/synthetic.h"
+#include "core/io/safetensors.h"
 #include "core/model/model.h"
 #include "core/train/train.h"
 
@@ -107,6 +107,49 @@ TEST_CASE("resuming with different flags is refused by name", "[train]") {
   o.resume = true;
   o.batch = 4;
   REQUIRE_THROWS_WITH(train(o), Catch::Contains("batch"));
+}
+
+TEST_CASE("bf16 GEMMs: a run is resumable, differs from fp32, and a resume must keep them",
+          "[train]") {
+  TrainOptions stage2 = small_run("train_bf16_stage2.safetensors");
+  stage2.stage = TrainStage::scorer;
+  stage2.init = "unused.safetensors";
+  stage2.precision = Precision::bf16;
+  REQUIRE_THROWS_WITH(train(stage2), Catch::Contains("--precision bf16: only stage 1"));
+  if (!bf16_available()) {
+    WARN("this CPU has no AVX512-BF16 (or DICE_DISABLE_BF16 is set): bf16 training not tested");
+    return;
+  }
+  TrainOptions plain = small_run("train_bf16_plain.safetensors");
+  plain.epochs = 1;
+  REQUIRE(train(plain).finished);
+  TrainOptions full = small_run("train_bf16_full.safetensors");
+  full.epochs = 1;
+  full.precision = Precision::bf16;
+  full.threads = 2;
+  REQUIRE(train(full).finished);
+  const TensorFile a = read_safetensors("train_bf16_plain.safetensors"),
+                   b = read_safetensors("train_bf16_full.safetensors");
+  bool any_differs = false;
+  for (const auto& [name, t] : a.tensors) any_differs |= t.data != b.tensors.at(name).data;
+  CHECK(any_differs);
+
+  TrainOptions first = small_run("train_bf16_split.safetensors");
+  first.epochs = 1;
+  first.precision = Precision::bf16;
+  first.threads = 2;
+  first.stop_after_steps = 3;
+  REQUIRE_FALSE(train(first).finished);
+  TrainOptions other = first;
+  other.resume = true;
+  other.stop_after_steps = 0;
+  other.precision = Precision::fp32;
+  REQUIRE_THROWS_WITH(train(other), Catch::Contains("precision"));
+  TrainOptions rest = first;
+  rest.resume = true;
+  rest.stop_after_steps = 0;
+  REQUIRE(train(rest).finished);
+  require_same_tensors("train_bf16_full.safetensors", "train_bf16_split.safetensors");
 }
 
 TEST_CASE("speed augmentation: resumable, changes training, refused on resume with another range",

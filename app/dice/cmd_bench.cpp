@@ -31,6 +31,7 @@ double median(std::vector<double> v) {
 struct TrainRow {
   std::string stage;
   int batch = 0, M = 0, threads = 0;
+  Precision precision = Precision::fp32;
   double median_ms = 0, agents_per_second = 0, gflops = 0;
   double quiet_ms = 0;  // median process CPU ms per step / threads
 };
@@ -44,7 +45,7 @@ double process_cpu_ms() {
 }
 
 TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, bool stage1, int B,
-                          int M, int threads, int repeats) {
+                          int M, int threads, int repeats, Precision precision) {
   const ModelConfig& c = model.config();
   ParamSet params = ParamSet::from_model(model);
   AdamWConfig ac;
@@ -82,7 +83,7 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
   std::unique_ptr<DenoiserTrainGraph> dgraph;
   std::unique_ptr<ScorerTrainGraph> sgraph;
   if (stage1)
-    dgraph = std::make_unique<DenoiserTrainGraph>(c, threads);
+    dgraph = std::make_unique<DenoiserTrainGraph>(c, threads, precision);
   else
     sgraph = std::make_unique<ScorerTrainGraph>(c, threads);
   std::vector<double> ms, cpu;
@@ -93,9 +94,7 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
       dgraph->forward_backward(params, dbatch, true, rng);
     else
       sgraph->forward_backward(params, sbatch, true, rng);
-    opt.clip_gradients();
-    opt.step(1e-4);
-    opt.zero_grad();
+    opt.clip_step_zero(1e-4);
     const double t =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
     if (i > 0) ms.push_back(t), cpu.push_back(process_cpu_ms() - cpu0);
@@ -105,6 +104,7 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
   r.batch = B;
   r.M = stage1 ? 1 : M;
   r.threads = threads;
+  r.precision = precision;
   r.median_ms = median(ms);
   r.quiet_ms = median(cpu) / threads;
   r.agents_per_second = B / (r.median_ms * 1e-3);
@@ -357,26 +357,43 @@ int cmd_bench(const Tokens& tokens) {
     out["bf16_error"] = bench_eps_error(model, sample, 100, static_cast<int>(steps_list.front()),
                                         static_cast<int>(thread_list.back()));
   if (args.has("train") || args.has("train-only")) {
-    std::printf("\n%-9s %5s %4s %3s | %9s | %9s %8s %6s | %8s %9s\n", "training", "batch", "M",
-                "thr", "median ms", "agents/s", "GFLOP/s", "peak%", "quiet ms", "quiet a/s");
+    // Stage 1 in each precision asked for (dice train --precision), the bf16 row right after
+    // the fp32 one; stage 2 trains in fp32 only. "peak%" is of the fp32 FMA peak in every row
+    // (a bf16 step also runs its norms, softmax and optimiser in fp32).
+    std::printf("\n%-9s %5s %4s %3s %5s | %9s | %9s %8s %6s | %8s %9s %6s\n", "training", "batch",
+                "M", "thr", "prec", "median ms", "agents/s", "GFLOP/s", "peak%", "quiet ms",
+                "quiet a/s", "x fp32");
     nlohmann::ordered_json train_rows = nlohmann::ordered_json::array();
     for (int64_t th : thread_list)
       for (const bool stage1 : {true, false}) {
-        const TrainRow r = bench_train_step(model, sample, stage1, 32, 100, int(th), repeats);
-        const double peak = peaks[std::to_string(th)].get<double>();
-        std::printf("%-9s %5d %4d %3d | %9.2f | %9.1f %8.1f %6.1f | %8.2f %9.1f\n", r.stage.c_str(),
-                    r.batch, r.M, r.threads, r.median_ms, r.agents_per_second, r.gflops,
-                    100.0 * r.gflops / peak, r.quiet_ms, r.batch / (r.quiet_ms * 1e-3));
-        train_rows.push_back({{"stage", r.stage},
-                              {"batch", r.batch},
-                              {"M", r.M},
-                              {"threads", r.threads},
-                              {"repeats", repeats},
-                              {"median_ms", r.median_ms},
-                              {"agents_per_second", r.agents_per_second},
-                              {"gflops", r.gflops},
-                              {"fraction_of_peak", r.gflops / peak},
-                              {"quiet_ms", r.quiet_ms}});
+        double fp32_ms = 0;
+        for (Precision pr : precisions) {
+          if (!stage1 && pr != Precision::fp32) continue;
+          const TrainRow r = bench_train_step(model, sample, stage1, 32, 100, int(th), repeats, pr);
+          const double peak = peaks[std::to_string(th)].get<double>();
+          if (pr == Precision::fp32) fp32_ms = r.median_ms;
+          const double speedup = pr != Precision::fp32 && fp32_ms > 0 ? fp32_ms / r.median_ms : 0;
+          std::printf("%-9s %5d %4d %3d %5s | %9.2f | %9.1f %8.1f %6.1f | %8.2f %9.1f",
+                      r.stage.c_str(), r.batch, r.M, r.threads, precision_name(pr), r.median_ms,
+                      r.agents_per_second, r.gflops, 100.0 * r.gflops / peak, r.quiet_ms,
+                      r.batch / (r.quiet_ms * 1e-3));
+          if (speedup > 0)
+            std::printf(" %6.2f\n", speedup);
+          else
+            std::printf("\n");
+          train_rows.push_back({{"stage", r.stage},
+                                {"batch", r.batch},
+                                {"M", r.M},
+                                {"threads", r.threads},
+                                {"precision", precision_name(pr)},
+                                {"repeats", repeats},
+                                {"median_ms", r.median_ms},
+                                {"agents_per_second", r.agents_per_second},
+                                {"gflops", r.gflops},
+                                {"fraction_of_peak", r.gflops / peak},
+                                {"quiet_ms", r.quiet_ms}});
+          if (speedup > 0) train_rows.back()["speedup_over_fp32"] = speedup;
+        }
       }
     out["train_rows"] = train_rows;
   }

@@ -76,8 +76,13 @@ struct AdamWFactors {
 // its position, so a thread's share changes nothing. The decay (lr·wd, about 5e-8) joins the
 // update before the one subtraction from w: as a factor (1 − decay) it would round to 1 or to
 // 1 − 2⁻²⁴, switching the decay off or doubling it.
-void adamw_update(float* w, float* m, float* v, const float* g, size_t n, const AdamWFactors& f) {
+// grad_scale ≠ 1: g is first multiplied by it, as clip_gradients would have scaled it in place;
+// clear_grad: g is left 0, as zero_grad would leave it (one pass instead of three).
+void adamw_update(float* w, float* m, float* v, float* g, size_t n, const AdamWFactors& f,
+                  float grad_scale = 1.0f, bool clear_grad = false) {
 #ifdef __AVX512F__
+  const bool scaled = grad_scale != 1.0f;
+  const __m512 gs = _mm512_set1_ps(grad_scale);
   const __m512 b1 = _mm512_set1_ps(f.beta1), a1 = _mm512_set1_ps(f.one_minus_beta1);
   const __m512 b2 = _mm512_set1_ps(f.beta2), a2 = _mm512_set1_ps(f.one_minus_beta2);
   const __m512 ic1 = _mm512_set1_ps(f.inv_c1), isc2 = _mm512_set1_ps(f.inv_sqrt_c2);
@@ -89,9 +94,12 @@ void adamw_update(float* w, float* m, float* v, const float* g, size_t n, const 
       prefetch_for_write(w + i + kWriteAhead);
       prefetch_for_write(m + i + kWriteAhead);
       prefetch_for_write(v + i + kWriteAhead);
+      if (clear_grad) prefetch_for_write(g + i + kWriteAhead);
     }
     const __mmask16 k = n - i >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - i)) - 1);
-    const __m512 gi = _mm512_maskz_loadu_ps(k, g + i);
+    __m512 gi = _mm512_maskz_loadu_ps(k, g + i);
+    if (scaled) gi = _mm512_mul_ps(gi, gs);
+    if (clear_grad) _mm512_mask_storeu_ps(g + i, k, _mm512_setzero_ps());
     const __m512 mi = _mm512_fmadd_ps(b1, _mm512_maskz_loadu_ps(k, m + i), _mm512_mul_ps(a1, gi));
     const __m512 vi = _mm512_fmadd_ps(b2, _mm512_maskz_loadu_ps(k, v + i),
                                       _mm512_mul_ps(a2, _mm512_mul_ps(gi, gi)));
@@ -105,8 +113,10 @@ void adamw_update(float* w, float* m, float* v, const float* g, size_t n, const 
   }
 #else
   for (size_t i = 0; i < n; ++i) {
-    m[i] = std::fma(f.beta1, m[i], f.one_minus_beta1 * g[i]);
-    v[i] = std::fma(f.beta2, v[i], f.one_minus_beta2 * (g[i] * g[i]));
+    const float gi = grad_scale != 1.0f ? g[i] * grad_scale : g[i];
+    if (clear_grad) g[i] = 0.0f;
+    m[i] = std::fma(f.beta1, m[i], f.one_minus_beta1 * gi);
+    v[i] = std::fma(f.beta2, v[i], f.one_minus_beta2 * (gi * gi));
     const float update = (m[i] * f.inv_c1) / std::fma(std::sqrt(v[i]), f.inv_sqrt_c2, f.eps);
     w[i] = w[i] - std::fma(f.decay, w[i], f.lr * update);
   }
@@ -132,6 +142,26 @@ AdamW::AdamW(const AdamWConfig& config, std::vector<ParamRef> params)
 }
 
 double AdamW::clip_gradients() {
+  const double norm = gradient_norm();
+  const float s = clip_scale(norm);
+  if (s != 1.0f) {
+#pragma omp parallel num_threads(threads_)
+    {
+      const int team = omp_get_num_threads(), t = omp_get_thread_num();
+      for (const ParamRef& p : params_)
+        for (size_t i = p.size * t / team; i < p.size * (t + 1) / team; ++i) p.grad[i] *= s;
+    }
+  }
+  return norm;
+}
+
+float AdamW::clip_scale(double norm) const {
+  return config_.clip_norm > 0 && norm > config_.clip_norm
+             ? static_cast<float>(config_.clip_norm / (norm + 1e-12))
+             : 1.0f;
+}
+
+double AdamW::gradient_norm() {
   // The squared norm as partial sums over fixed chunks of each tensor, added in chunk order:
   // the chunks do not depend on the thread count, so neither does the norm, to the last bit.
   constexpr size_t kChunk = 4096;
@@ -162,20 +192,18 @@ double AdamW::clip_gradients() {
   }
   double sq = 0;
   for (double c : chunk_sq_) sq += c;
-  const double norm = std::sqrt(sq);
-  if (config_.clip_norm > 0 && norm > config_.clip_norm) {
-    const float s = static_cast<float>(config_.clip_norm / (norm + 1e-12));
-#pragma omp parallel num_threads(threads_)
-    {
-      const int team = omp_get_num_threads(), t = omp_get_thread_num();
-      for (const ParamRef& p : params_)
-        for (size_t i = p.size * t / team; i < p.size * (t + 1) / team; ++i) p.grad[i] *= s;
-    }
-  }
+  return std::sqrt(sq);
+}
+
+void AdamW::step(double lr) { update(lr, 1.0f, false); }
+
+double AdamW::clip_step_zero(double lr) {
+  const double norm = gradient_norm();
+  update(lr, clip_scale(norm), true);
   return norm;
 }
 
-void AdamW::step(double lr) {
+void AdamW::update(double lr, float grad_scale, bool clear_grads) {
   ++t_;
   const double b1 = config_.beta1, b2 = config_.beta2;
   const double c1 = 1.0 - std::pow(b1, double(t_)), c2 = 1.0 - std::pow(b2, double(t_));
@@ -196,7 +224,8 @@ void AdamW::step(double lr) {
       AdamWFactors fk = f;
       fk.decay = static_cast<float>(p.decay ? lr * config_.weight_decay : 0.0);
       const size_t i0 = p.size * t / team, i1 = p.size * (t + 1) / team;
-      adamw_update(p.value + i0, m_[k].data() + i0, v_[k].data() + i0, p.grad + i0, i1 - i0, fk);
+      adamw_update(p.value + i0, m_[k].data() + i0, v_[k].data() + i0, p.grad + i0, i1 - i0, fk,
+                   grad_scale, clear_grads);
     }
   }
 }

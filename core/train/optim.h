@@ -37,6 +37,9 @@ class AdamW {
   double clip_gradients();
   void step(double lr);
   void zero_grad();
+  // clip_gradients(), step(lr) and zero_grad() with one pass over the gradients after the norm's
+  // (bitwise the same weights, moments and norm); returns the norm before clipping.
+  double clip_step_zero(double lr);
   // Threads for clip_gradients, step and zero_grad: elementwise work is split into contiguous
   // shares and the norm into fixed chunks summed in order, so results are bitwise the same for
   // any count.
@@ -50,6 +53,10 @@ class AdamW {
   void load_state(const TensorFile& in, const std::string& source_name);
 
  private:
+  double gradient_norm();
+  float clip_scale(double norm) const;  // 1 when the norm is within clip_norm (or no clip)
+  void update(double lr, float grad_scale, bool clear_grads);
+
   AdamWConfig config_;
   std::vector<ParamRef> params_;
   std::vector<std::vector<float>> m_, v_;

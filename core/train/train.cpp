@@ -703,10 +703,8 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
         fail("training diverged at epoch " + std::to_string(state.epoch) + " step " +
              std::to_string(state.step_in_epoch) + " (loss " + std::to_string(loss) +
              "); lower --lr or resume from the last checkpoint");
-      const double grad_norm = opt.clip_gradients();
       const double lr = scheduled_lr(o.lr, state.global_step, o.warmup, total_steps);
-      opt.step(lr);
-      opt.zero_grad();
+      const double grad_norm = opt.clip_step_zero(lr);
       ++state.global_step;
       agents_done += n;
       loss_sum += loss * n;
