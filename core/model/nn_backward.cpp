@@ -345,8 +345,14 @@ DICE_BF16_TARGET void gemm_bf16(float* c, int ldc, const float* a, size_t a_rs, 
       for (int kp = 0; kp < pairs; ++kp) {
         const float* even = bk + static_cast<size_t>(2 * kp) * ldb;
         const float* odd = 2 * kp + 1 < depth ? even + ldb : nullptr;
+        // The pair two ahead is asked for now: inside a step B's rows come from beyond L2.
+        const bool ahead = 2 * kp + 5 < depth;
         for (int n0 = 0; n0 < count * kTileCols; n0 += 16) {
           const __mmask16 m = mask16(N - n0);
+          if (ahead && n0 < N) {
+            __builtin_prefetch(even + 4 * static_cast<size_t>(ldb) + n0, 0, 3);
+            __builtin_prefetch(even + 5 * static_cast<size_t>(ldb) + n0, 0, 3);
+          }
           const __m512 e = _mm512_maskz_loadu_ps(m, even + n0);
           const __m512 o = odd ? _mm512_maskz_loadu_ps(m, odd + n0) : _mm512_setzero_ps();
           _mm512_storeu_si512(
