@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <string>
 
 #include "core/base/precision.h"
@@ -80,6 +81,42 @@ void require_same_tensors(const std::string& a, const std::string& b) {
   }
 }
 
+// A variant of the one-epoch small run (`change` applied): it trains to other weights than the
+// plain run; stopped after 3 steps it refuses to resume with `clash` applied, naming `field`;
+// resumed as it was, it ends with the uninterrupted variant's weights.
+void require_resumable_variant(const std::string& name,
+                               const std::function<void(TrainOptions&)>& change,
+                               const std::function<void(TrainOptions&)>& clash,
+                               const std::string& field) {
+  TrainOptions plain = small_run("train_" + name + "_plain.safetensors");
+  plain.epochs = 1;
+  REQUIRE(train(plain).finished);
+  TrainOptions full = small_run("train_" + name + "_full.safetensors");
+  full.epochs = 1;
+  change(full);
+  REQUIRE(train(full).finished);
+  const TensorFile a = read_safetensors(plain.out), b = read_safetensors(full.out);
+  bool any_differs = false;
+  for (const auto& [tensor, t] : a.tensors) any_differs |= t.data != b.tensors.at(tensor).data;
+  CHECK(any_differs);
+
+  TrainOptions first = small_run("train_" + name + "_split.safetensors");
+  first.epochs = 1;
+  change(first);
+  first.stop_after_steps = 3;
+  REQUIRE_FALSE(train(first).finished);
+  TrainOptions other = first;
+  other.resume = true;
+  other.stop_after_steps = 0;
+  clash(other);
+  REQUIRE_THROWS_WITH(train(other), Catch::Contains(field));
+  TrainOptions rest = first;
+  rest.resume = true;
+  rest.stop_after_steps = 0;
+  REQUIRE(train(rest).finished);
+  require_same_tensors(full.out, first.out);
+}
+
 }  // namespace
 
 TEST_CASE("a stage-1 run stopped and resumed ends with the same weights", "[train]") {
@@ -120,72 +157,26 @@ TEST_CASE("bf16 GEMMs: a run is resumable, differs from fp32, and a resume must 
     WARN("this CPU has no AVX512-BF16 (or DICE_DISABLE_BF16 is set): bf16 training not tested");
     return;
   }
-  TrainOptions plain = small_run("train_bf16_plain.safetensors");
-  plain.epochs = 1;
-  REQUIRE(train(plain).finished);
-  TrainOptions full = small_run("train_bf16_full.safetensors");
-  full.epochs = 1;
-  full.precision = Precision::bf16;
-  full.threads = 2;
-  REQUIRE(train(full).finished);
-  const TensorFile a = read_safetensors("train_bf16_plain.safetensors"),
-                   b = read_safetensors("train_bf16_full.safetensors");
-  bool any_differs = false;
-  for (const auto& [name, t] : a.tensors) any_differs |= t.data != b.tensors.at(name).data;
-  CHECK(any_differs);
-
-  TrainOptions first = small_run("train_bf16_split.safetensors");
-  first.epochs = 1;
-  first.precision = Precision::bf16;
-  first.threads = 2;
-  first.stop_after_steps = 3;
-  REQUIRE_FALSE(train(first).finished);
-  TrainOptions other = first;
-  other.resume = true;
-  other.stop_after_steps = 0;
-  other.precision = Precision::fp32;
-  REQUIRE_THROWS_WITH(train(other), Catch::Contains("precision"));
-  TrainOptions rest = first;
-  rest.resume = true;
-  rest.stop_after_steps = 0;
-  REQUIRE(train(rest).finished);
-  require_same_tensors("train_bf16_full.safetensors", "train_bf16_split.safetensors");
+  // bf16 rounds every GEMM operand: other weights, the same on resuming, refused with fp32.
+  require_resumable_variant(
+      "bf16",
+      [](TrainOptions& o) {
+        o.precision = Precision::bf16;
+        o.threads = 2;
+      },
+      [](TrainOptions& o) { o.precision = Precision::fp32; }, "precision");
 }
 
 TEST_CASE("speed augmentation: resumable, changes training, refused on resume with another range",
           "[train]") {
-  TrainOptions plain = small_run("train_speed_plain.safetensors");
-  plain.epochs = 1;
-  REQUIRE(train(plain).finished);
-
-  TrainOptions full = small_run("train_speed_full.safetensors");
-  full.epochs = 1;
-  full.speed_min = 0.5;
-  full.speed_max = 2.0;
-  REQUIRE(train(full).finished);
   // Scaled agents are other training data: the weights differ from the plain run's.
-  const TensorFile a = read_safetensors("train_speed_plain.safetensors"),
-                   b = read_safetensors("train_speed_full.safetensors");
-  bool any_differs = false;
-  for (const auto& [name, t] : a.tensors) any_differs |= t.data != b.tensors.at(name).data;
-  CHECK(any_differs);
-
-  TrainOptions first = small_run("train_speed_split.safetensors");
-  first.epochs = 1;
-  first.speed_min = 0.5;
-  first.speed_max = 2.0;
-  first.stop_after_steps = 3;
-  REQUIRE_FALSE(train(first).finished);
-  TrainOptions other = first;
-  other.resume = true;
-  other.stop_after_steps = 0;
-  other.speed_max = 3.0;
-  REQUIRE_THROWS_WITH(train(other), Catch::Contains("augment_speed"));
-  TrainOptions rest = first;
-  rest.resume = true;
-  rest.stop_after_steps = 0;
-  REQUIRE(train(rest).finished);
-  require_same_tensors("train_speed_full.safetensors", "train_speed_split.safetensors");
+  require_resumable_variant(
+      "speed",
+      [](TrainOptions& o) {
+        o.speed_min = 0.5;
+        o.speed_max = 2.0;
+      },
+      [](TrainOptions& o) { o.speed_max = 3.0; }, "augment_speed");
 
   TrainOptions bad = small_run("train_speed_bad.safetensors");
   bad.speed_min = 2.0;

@@ -51,6 +51,44 @@ using CRowVec = Eigen::Map<const Eigen::Matrix<S, 1, Eigen::Dynamic>>;
 
 #ifdef __AVX512F__
 namespace {
+// The C rows a tile writes are often out of the cache (a fresh activation) or lines the other
+// thread wrote last (a weight gradient it cleared): asked for before the K loop, they arrive
+// while it runs.
+template <int MR>
+inline void prefetch_tile_rows(float* c, int ldc, int cols) {
+#pragma GCC unroll 16
+  for (int r = 0; r < MR; ++r) {
+    prefetch_for_write(c + static_cast<size_t>(r) * ldc);
+    if (cols > 16) prefetch_for_write(c + static_cast<size_t>(r) * ldc + 16);
+  }
+}
+
+// A tile's MR rows of 32 columns (m0, m1: the columns there are): C = acc (+ bias), or C += that.
+template <int MR>
+inline void store_tile(float* c, int ldc, const __m512* acc0, const __m512* acc1, __mmask16 m0,
+                       __mmask16 m1, const float* bias, bool accumulate) {
+  __m512 b0 = _mm512_setzero_ps(), b1 = b0;
+  if (bias) {
+    b0 = _mm512_maskz_loadu_ps(m0, bias);
+    b1 = _mm512_maskz_loadu_ps(m1, bias + 16);
+  }
+#pragma GCC unroll 16
+  for (int r = 0; r < MR; ++r) {
+    float* o = c + static_cast<size_t>(r) * ldc;
+    __m512 v0 = acc0[r], v1 = acc1[r];
+    if (bias) {
+      v0 = _mm512_add_ps(v0, b0);
+      v1 = _mm512_add_ps(v1, b1);
+    }
+    if (accumulate) {
+      v0 = _mm512_add_ps(_mm512_maskz_loadu_ps(m0, o), v0);
+      v1 = _mm512_add_ps(_mm512_maskz_loadu_ps(m1, o + 16), v1);
+    }
+    _mm512_mask_storeu_ps(o, m0, v0);
+    _mm512_mask_storeu_ps(o + 16, m1, v1);
+  }
+}
+
 // The training GEMMs in float: C[m×n] (row stride ldc) = or += Σ_k A(m, k)·B(k, n), with
 // A(m, k) = a[m·a_rs + k·a_ks] (so Aᵀ is the same kernel with the strides swapped) and B row-major
 // (ldb). One register tile is MR rows × 32 columns (2·MR zmm accumulators, as in core/model/nn.cpp)
@@ -62,14 +100,7 @@ template <int MR, bool kUnitRows = false>
 inline void gemm_tile(float* c, int ldc, const float* a, size_t a_rs, size_t a_ks, const float* b,
                       int ldb, int K, int cols, const float* bias, bool accumulate) {
   if constexpr (kUnitRows) a_rs = 1;
-  // The C rows this tile writes are often out of the cache (a fresh activation) or lines the
-  // other thread wrote last (a weight gradient it cleared): asked for now, they arrive while the
-  // K loop runs.
-#pragma GCC unroll 16
-  for (int r = 0; r < MR; ++r) {
-    prefetch_for_write(c + static_cast<size_t>(r) * ldc);
-    if (cols > 16) prefetch_for_write(c + static_cast<size_t>(r) * ldc + 16);
-  }
+  prefetch_tile_rows<MR>(c, ldc, cols);
   __m512 acc0[MR], acc1[MR];
 #pragma GCC unroll 16
   for (int r = 0; r < MR; ++r) {
@@ -92,26 +123,7 @@ inline void gemm_tile(float* c, int ldc, const float* a, size_t a_rs, size_t a_k
       acc1[r] = _mm512_fmadd_ps(x, w1, acc1[r]);
     }
   }
-  __m512 b0 = _mm512_setzero_ps(), b1 = b0;
-  if (bias) {
-    b0 = _mm512_maskz_loadu_ps(m0, bias);
-    b1 = _mm512_maskz_loadu_ps(m1, bias + 16);
-  }
-#pragma GCC unroll 16
-  for (int r = 0; r < MR; ++r) {
-    float* o = c + static_cast<size_t>(r) * ldc;
-    __m512 v0 = acc0[r], v1 = acc1[r];
-    if (bias) {
-      v0 = _mm512_add_ps(v0, b0);
-      v1 = _mm512_add_ps(v1, b1);
-    }
-    if (accumulate) {
-      v0 = _mm512_add_ps(_mm512_maskz_loadu_ps(m0, o), v0);
-      v1 = _mm512_add_ps(_mm512_maskz_loadu_ps(m1, o + 16), v1);
-    }
-    _mm512_mask_storeu_ps(o, m0, v0);
-    _mm512_mask_storeu_ps(o + 16, m1, v1);
-  }
+  store_tile<MR>(c, ldc, acc0, acc1, m0, m1, bias, accumulate);
 }
 
 using GemmTile = void (*)(float*, int, const float*, size_t, size_t, const float*, int, int, int,
@@ -243,11 +255,7 @@ template <int MR>
 DICE_BF16_TARGET void gemm_tile_bf16(float* c, int ldc, const uint32_t* a, int a_rs, int a_ks,
                                      const uint32_t* panel, int pairs, int cols, const float* bias,
                                      bool accumulate) {
-#pragma GCC unroll 16
-  for (int r = 0; r < MR; ++r) {
-    prefetch_for_write(c + static_cast<size_t>(r) * ldc);
-    if (cols > 16) prefetch_for_write(c + static_cast<size_t>(r) * ldc + 16);
-  }
+  prefetch_tile_rows<MR>(c, ldc, cols);
   __m512 acc0[MR], acc1[MR];
 #pragma GCC unroll 16
   for (int r = 0; r < MR; ++r) {
@@ -265,27 +273,7 @@ DICE_BF16_TARGET void gemm_tile_bf16(float* c, int ldc, const uint32_t* a, int a
       acc1[r] = _mm512_dpbf16_ps(acc1[r], x, w1);
     }
   }
-  const __mmask16 m0 = mask16(cols), m1 = mask16(cols - 16);
-  __m512 b0 = _mm512_setzero_ps(), b1 = b0;
-  if (bias) {
-    b0 = _mm512_maskz_loadu_ps(m0, bias);
-    b1 = _mm512_maskz_loadu_ps(m1, bias + 16);
-  }
-#pragma GCC unroll 16
-  for (int r = 0; r < MR; ++r) {
-    float* o = c + static_cast<size_t>(r) * ldc;
-    __m512 v0 = acc0[r], v1 = acc1[r];
-    if (bias) {
-      v0 = _mm512_add_ps(v0, b0);
-      v1 = _mm512_add_ps(v1, b1);
-    }
-    if (accumulate) {
-      v0 = _mm512_add_ps(_mm512_maskz_loadu_ps(m0, o), v0);
-      v1 = _mm512_add_ps(_mm512_maskz_loadu_ps(m1, o + 16), v1);
-    }
-    _mm512_mask_storeu_ps(o, m0, v0);
-    _mm512_mask_storeu_ps(o + 16, m1, v1);
-  }
+  store_tile<MR>(c, ldc, acc0, acc1, mask16(cols), mask16(cols - 16), bias, accumulate);
 }
 
 using GemmTileBf16 = void (*)(float*, int, const uint32_t*, int, int, const uint32_t*, int, int,

@@ -276,21 +276,30 @@ struct PreLnBlock {
     for (size_t i = 0; i < n; ++i) x[i] = mid[i] + delta[i];
   }
 
+  // The R query rows' way back through the FFN sublayer and the attention's dropout: dx holds
+  // the gradient of the block's output on entry and that of x_mid on return; dattn gets the
+  // gradient of the attention's output, and dq comes back zeroed for its input gradient.
+  void backward_to_attention(S* dx, S* dattn, S* dq, const Params<S>& P, const BlockIdx& ix,
+                             double p) {
+    const size_t n = static_cast<size_t>(R) * d;
+    std::fill(dattn, dattn + n, S(0));
+    grad::dropout_backward(dattn, dx, keep_ffn, n, p);
+    std::fill(dq, dq + n, S(0));
+    grad::ffn_backward(dq, P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dattn, ffn,
+                       ln2.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
+    grad::layernorm_backward(dx, P.d(ix.n2w), P.d(ix.n2b), dq, x_mid.data(), mean2.data(),
+                             rstd2.data(), P(ix.n2w), R, d);
+    std::fill(dattn, dattn + n, S(0));
+    grad::dropout_backward(dattn, dx, keep_attn, n, p);
+    std::fill(dq, dq + n, S(0));
+  }
+
   // dx: gradient of the block output on entry, of its input on return. dkv += key gradient.
   void backward(S* dx, S* dkv, const Params<S>& P, const BlockIdx& ix, double p) {
     const size_t n = static_cast<size_t>(R) * d;
     S* dtmp = thread_scratch<S, grad::kScratchLayerA>(n);
     S* dln = thread_scratch<S, grad::kScratchLayerB>(n);
-    std::fill(dtmp, dtmp + n, S(0));
-    grad::dropout_backward(dtmp, dx, keep_ffn, n, p);
-    std::fill(dln, dln + n, S(0));
-    grad::ffn_backward(dln, P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp, ffn,
-                       ln2.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
-    grad::layernorm_backward(dx, P.d(ix.n2w), P.d(ix.n2b), dln, x_mid.data(), mean2.data(),
-                             rstd2.data(), P(ix.n2w), R, d);
-    std::fill(dtmp, dtmp + n, S(0));
-    grad::dropout_backward(dtmp, dx, keep_attn, n, p);
-    std::fill(dln, dln + n, S(0));
+    backward_to_attention(dx, dtmp, dln, P, ix, p);
     grad::mha_backward(dln, dkv, P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w), P.d(ix.out_b), dtmp,
                        mha, ln1.data(), kv, P(ix.in_w), P(ix.out_w), B, Tq, kv ? Tk : Tq, d, heads,
                        p, key_begin);
@@ -353,16 +362,7 @@ struct PreLnBlock {
     for (int g = 0; g < B; ++g)
       std::copy_n(dx + (static_cast<size_t>(g) * Tg + query_row) * d, d,
                   dmid + static_cast<size_t>(g) * d);
-    std::fill(dtmp, dtmp + n, S(0));
-    grad::dropout_backward(dtmp, dmid, keep_ffn, n, p);
-    std::fill(dln, dln + n, S(0));
-    grad::ffn_backward(dln, P.d(ix.l1w), P.d(ix.l1b), P.d(ix.l2w), P.d(ix.l2b), dtmp, ffn,
-                       ln2.data(), P(ix.l1w), P(ix.l2w), R, d, f, p);
-    grad::layernorm_backward(dmid, P.d(ix.n2w), P.d(ix.n2b), dln, x_mid.data(), mean2.data(),
-                             rstd2.data(), P(ix.n2w), R, d);
-    std::fill(dtmp, dtmp + n, S(0));
-    grad::dropout_backward(dtmp, dmid, keep_attn, n, p);
-    std::fill(dln, dln + n, S(0));
+    backward_to_attention(dmid, dtmp, dln, P, ix, p);
     zero(dkeys, rows * d);
     grad::mha_backward(dln, dkeys.data(), P.d(ix.in_w), P.d(ix.in_b), P.d(ix.out_w), P.d(ix.out_b),
                        dtmp, mha, q_ln.data(), kv, P(ix.in_w), P(ix.out_w), B, 1, Tg, d, heads, p,
