@@ -552,6 +552,11 @@ TEST_CASE("float graphs give the double graphs' gradients with 1 and 2 threads",
 
 TEST_CASE("the stage-1 graph with bf16 GEMMs stays near the double graph's loss and gradients",
           "[grad]") {
+  // Where bf16 cannot run, asking a graph for it is an error naming why (dice train falls back).
+  set_bf16_disabled(true);
+  REQUIRE_THROWS_WITH(DenoiserTrainGraph(small_config(true), 1, Precision::bf16),
+                      Catch::Contains("bf16 GEMMs asked for, but"));
+  set_bf16_disabled(false);
   if (!bf16_available()) {
     WARN("this CPU has no AVX512-BF16 (or DICE_DISABLE_BF16 is set): bf16 graphs not tested");
     return;

@@ -1194,7 +1194,9 @@ bool graph_gemm_bf16(Precision precision, const char* what) {
   if (precision == Precision::fp32) return false;
   if (!bf16_available())
     fail(std::string(what) + ": bf16 GEMMs asked for, but " +
-         precision_fallback_note(Precision::bf16));
+         (cpu_has_avx512_bf16() ? "BF16 is switched off (DICE_DISABLE_BF16)"
+                                : "this CPU lacks AVX512-BF16 (vdpbf16ps)") +
+         "; ask for fp32 (dice train falls back to it with a note)");
   return true;
 }
 }  // namespace
