@@ -267,13 +267,19 @@ struct PreLnBlock {
     grad::dropout_apply(delta.data(), delta.data(), keep_attn, n, p);
     S* mid = ensure(x_mid, n);
     for (size_t i = 0; i < n; ++i) mid[i] = x_in[i] + delta[i];
-    grad::layernorm_forward(ensure(ln2, n), ensure(mean2, R), ensure(rstd2, R), mid, P(ix.n2w),
-                            P(ix.n2b), R, d);
+    ffn_sublayer_forward(P, ix, p, rng);
+    for (size_t i = 0; i < n; ++i) x[i] = mid[i] + delta[i];
+  }
+
+  // delta = drop(FFN(LN2 x_mid)) for the R rows of x_mid.
+  void ffn_sublayer_forward(const Params<S>& P, const BlockIdx& ix, double p, Rng* rng) {
+    const size_t n = static_cast<size_t>(R) * d;
+    grad::layernorm_forward(ensure(ln2, n), ensure(mean2, R), ensure(rstd2, R), x_mid.data(),
+                            P(ix.n2w), P(ix.n2b), R, d);
     grad::ffn_forward(delta.data(), ffn, ln2.data(), P(ix.l1w), P(ix.l1b), P(ix.l2w), P(ix.l2b), R,
                       d, f, p, rng);
     keep_ffn = maybe_mask(keep_f, n, p, rng);
     grad::dropout_apply(delta.data(), delta.data(), keep_ffn, n, p);
-    for (size_t i = 0; i < n; ++i) x[i] = mid[i] + delta[i];
   }
 
   // The R query rows' way back through the FFN sublayer and the attention's dropout: dx holds
@@ -340,12 +346,7 @@ struct PreLnBlock {
       const S* in = x_in.data() + (static_cast<size_t>(g) * Tg + query_row) * d;
       for (int i = 0; i < d; ++i) mid[g * d + i] = in[i] + delta[static_cast<size_t>(g) * d + i];
     }
-    grad::layernorm_forward(ensure(ln2, n), ensure(mean2, R), ensure(rstd2, R), mid, P(ix.n2w),
-                            P(ix.n2b), R, d);
-    grad::ffn_forward(delta.data(), ffn, ln2.data(), P(ix.l1w), P(ix.l1b), P(ix.l2w), P(ix.l2b), R,
-                      d, f, p, rng);
-    keep_ffn = maybe_mask(keep_f, n, p, rng);
-    grad::dropout_apply(delta.data(), delta.data(), keep_ffn, n, p);
+    ffn_sublayer_forward(P, ix, p, rng);
     for (int g = 0; g < B; ++g) {
       S* out = x + (static_cast<size_t>(g) * Tg + query_row) * d;
       for (int i = 0; i < d; ++i) out[i] = mid[g * d + i] + delta[static_cast<size_t>(g) * d + i];
