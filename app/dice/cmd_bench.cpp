@@ -31,7 +31,6 @@ double median(std::vector<double> v) {
 struct TrainRow {
   std::string stage;
   int batch = 0, M = 0, threads = 0;
-  Precision precision = Precision::fp32;
   double median_ms = 0, agents_per_second = 0, gflops = 0;
   double quiet_ms = 0;  // median process CPU ms per step / threads
 };
@@ -104,7 +103,6 @@ TrainRow bench_train_step(const DiceModel& model, const AgentSample& sample, boo
   r.batch = B;
   r.M = stage1 ? 1 : M;
   r.threads = threads;
-  r.precision = precision;
   r.median_ms = median(ms);
   r.quiet_ms = median(cpu) / threads;
   r.agents_per_second = B / (r.median_ms * 1e-3);

@@ -2,6 +2,7 @@
 #include <cstdio>
 
 #include "app/dice/commands.h"
+#include "app/dice/options.h"
 #include "app/dice/progress.h"
 #include "core/base/peak.h"
 #include "core/train/train.h"
@@ -94,10 +95,7 @@ int cmd_train(const Tokens& tokens) {
   o.warmup = static_cast<int>(args.integer("warmup", 200, 0, 100000000));
   o.seed = args.seed("seed", 0);
   o.threads = static_cast<int>(args.integer("threads", 1, 1, 256));
-  // Resolved here, so the note comes once, before any work, and the checkpoint records what runs.
-  const Precision requested = parse_precision(args.str("precision", "fp32"));
-  if (const std::string note = precision_fallback_note(requested); !note.empty()) notice(note);
-  o.precision = effective_precision(requested);
+  o.precision = precision_from(args);  // the checkpoint records what runs
   o.checkpoint_seconds = args.number("checkpoint-every", 120);
   o.max_seconds = 60.0 * args.number("max-minutes", 0);
   o.stop_after_steps = args.integer("stop-after-steps", 0, 0, INT64_MAX);

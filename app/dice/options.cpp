@@ -45,12 +45,15 @@ PredictOptions predict_options_from(const Args& args, const DiceModel& model) {
       args.has("distance") ? parse_distance(args.required("distance")) : recorded.distance;
   o.select.cluster_radius = args.number("radius", recorded.cluster_radius);
   o.select.seed = args.seed("select-seed", o.seed);
-  // Resolved here, so the note comes once, before any work, and what is recorded is what runs.
-  const Precision requested = parse_precision(args.str("precision", "fp32"));
-  if (const std::string note = precision_fallback_note(requested); !note.empty()) notice(note);
-  o.precision = effective_precision(requested);
+  o.precision = precision_from(args);
   validate_options(o, config);
   return o;
+}
+
+Precision precision_from(const Args& args) {
+  const Precision requested = parse_precision(args.str("precision", "fp32"));
+  if (const std::string note = precision_fallback_note(requested); !note.empty()) notice(note);
+  return effective_precision(requested);
 }
 
 }  // namespace dice::cli
