@@ -9,6 +9,8 @@ from functools import reduce
 import numpy as np
 import torch
 
+from . import files
+
 ETH_UCY_DT = 0.4
 ETH_UCY_FRAME_STEP = 10
 RECORDINGS = ["biwi_eth", "biwi_hotel", "crowds_zara01", "crowds_zara02", "crowds_zara03",
@@ -53,11 +55,15 @@ def _integral(token):
     return int(v)
 
 
+def _read_text(path, max_bytes, errors="strict"):
+    try:
+        return files.read_text(path, max_bytes, errors)
+    except files.FileError as e:
+        raise DataError(str(e)) from None
+
+
 def read_eth_ucy(path):
-    if os.path.isdir(path):
-        raise DataError(f"{path}: is a directory, expected an ETH/UCY text file")
-    with open(path, "r", encoding="utf-8", errors="replace") as f:
-        text = f.read()
+    text = _read_text(path, files.MAX_ETH_UCY_BYTES, errors="replace")
     rows = []
     names = ["frame id", "agent id", "x", "y"]
     for line_no, line in enumerate(text.split("\n"), start=1):
@@ -150,9 +156,7 @@ def load_split(data_dir, fold, split):
 # ---------------------------------------------------------------- scene JSON
 
 def read_scene_json(path):
-    with open(path, "r", encoding="utf-8") as f:
-        text = f.read()
-    return parse_scene_json(text, path)
+    return parse_scene_json(_read_text(path, files.MAX_SCENE_BYTES), path)
 
 
 def parse_scene_json(text, source):
@@ -194,6 +198,8 @@ def parse_scene_json(text, source):
         root = json.loads(text, parse_constant=lambda c: float(c))
     except ValueError as e:
         fail("", f"invalid JSON ({e})")
+    except RecursionError:
+        fail("", "invalid JSON (nested too deeply)")
     if not isinstance(root, dict):
         fail("", f"expected a JSON object at the top, found {kind(root)}")
     known(root, "", {"format", "version", "name", "dt", "frame_step", "agents", "lanes"})

@@ -6,14 +6,15 @@ F32 data of the tensors in name order. So a file read and written again is byte-
 """
 import hashlib
 import json
-import os
 import struct
 import sys
-import tempfile
 
 import numpy as np
 
+from . import files
+
 MAX_HEADER_BYTES = 100_000_000
+MAX_FILE_BYTES = files.MAX_SAFETENSORS_BYTES
 # The metadata key of the content hash dice writes into every file (docs/limits.md): SHA-256
 # over the other metadata, the tensor table and the data. Verified on read, then removed from
 # the metadata; the writer adds it again, so a file read and written is still byte-identical.
@@ -76,6 +77,8 @@ def parse(data: bytes, source: str):
         header = json.loads(data[8:8 + header_bytes].decode("utf-8"), object_pairs_hook=keep_repeats)
     except (ValueError, UnicodeDecodeError) as e:
         fail(f"header is not valid JSON ({str(e).splitlines()[0]})")
+    except RecursionError:
+        fail("header is not valid JSON (nested too deeply)")
     # As the C++ reader: only a repeated top-level name (it would silently drop a tensor).
     if isinstance(header, dict) and id(header) in repeated:
         fail(f"header names '{repeated[id(header)]}' twice")
@@ -178,8 +181,12 @@ def _entry(name, value, buffer_bytes, fail):
 
 
 def read(path):
-    with open(path, "rb") as f:
-        return parse(f.read(), path)
+    """parse() of the regular file PATH (at most MAX_FILE_BYTES, docs/limits.md)."""
+    try:
+        data = files.read_regular(path, MAX_FILE_BYTES)
+    except files.FileError as e:
+        raise SafetensorsError(str(e)) from None
+    return parse(data, path)
 
 
 def serialize(tensors, metadata=None) -> bytes:
@@ -216,19 +223,9 @@ def serialize(tensors, metadata=None) -> bytes:
 
 
 def write_atomic(path, data: bytes):
-    """Temp file in the target's directory, fsync, rename: a reader never sees half a file."""
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """files.write_atomic: temp file in the target's folder, fsync, rename (a reader never sees
+    half a file); character devices and FIFOs written through; other kinds refused."""
+    files.write_atomic(path, data)
 
 
 def write(path, tensors, metadata=None):
