@@ -15,6 +15,17 @@ SCORER_DENSITY_BANDWIDTHS = (0.1, 0.2, 0.4)
 SCORER_SCALAR_FEATURES = 2 + len(SCORER_DENSITY_BANDWIDTHS) + 3
 
 
+# The most parameters (plus the denoiser's T_f × d_model position table) a config may ask for:
+# each field's range alone still allows terabytes (six widths up to 65 536, 1000 layers), so
+# the product is checked before any tensor is sized by it.
+MAX_TENSOR_ELEMENTS = 1 << 28
+
+# Fields whose value sizes tensors, with their smallest allowed value (largest_size_field).
+_SIZE_FIELDS = (("d_context", 1), ("enc_ffn", 1), ("enc_temporal_layers", 0), ("d_model", 1),
+                ("ffn", 1), ("layers", 0), ("head_widths", [1, 1]), ("scorer_d", 1),
+                ("scorer_ffn", 1), ("T_p", 1), ("T_f", 1))
+
+
 class ConfigError(ValueError):
     pass
 
@@ -72,6 +83,55 @@ class ModelConfig:
     def copy(self, **changes):
         return replace(self, head_widths=list(self.head_widths), **changes)
 
+    def param_count(self):
+        """The number of values in the tensors of `DiceNet(self)`, from the sizes alone (nothing
+        is allocated): the same shapes as model.py's modules and the C++ `param_specs`."""
+        def linear(i, o, bias=True):
+            return i * o + (o if bias else 0)
+
+        def norm(d):
+            return 2 * d
+
+        def block(d, ffn):  # pre-LN block or nn.TransformerEncoderLayer: the same tensors
+            return 2 * norm(d) + linear(d, 3 * d) + linear(d, d) + linear(d, ffn) + linear(ffn, d)
+
+        def two_input(d):
+            return 2 * linear(2, d) + norm(d) + linear(d, d) + norm(d)
+
+        def csl(i, o, ctx):
+            return linear(i, o) + linear(ctx, o) + linear(ctx, o, bias=False)
+
+        dc, dm, ds = self.d_context, self.d_model, self.scorer_d
+        encoder = (linear(2, dc) + norm(dc) + linear(dc, dc) + norm(dc) + two_input(dc)
+                   + block(dc, self.enc_ffn) + dc + (self.T_p + 1) * dc
+                   + self.enc_temporal_layers * block(dc, self.enc_ffn) + norm(dc))
+        if self.use_map:
+            encoder += two_input(dc) + block(dc, self.enc_ffn)
+        ctx = 3 + dc
+        w0, w1 = self.head_widths
+        denoiser = (csl(2, dm, ctx) + self.layers * block(dm, self.ffn) + csl(dm, w0, ctx)
+                    + csl(w0, w1, ctx) + csl(w1, 2, ctx))
+        width = self.scorer_input_width()
+        if self.scorer_design == "residual":
+            scorer = linear(width, ds) + block(ds, self.scorer_ffn) + norm(ds) + linear(ds, 1)
+        else:
+            scorer = (3 * linear(width, ds) + linear(ds, ds) + linear(ds, self.scorer_ffn)
+                      + linear(self.scorer_ffn, ds) + linear(ds, 1))
+        return encoder + denoiser + scorer
+
+    def tensor_elements(self):
+        """param_count() plus the denoiser's position table (T_f × d_model, not saved)."""
+        return self.param_count() + self.T_f * self.d_model
+
+    def largest_size_field(self):
+        """The size field whose smallest value would remove the most elements."""
+        def without(name, smallest):
+            changes = {"head_widths": list(self.head_widths)}
+            changes[name] = list(smallest) if isinstance(smallest, list) else smallest
+            return replace(self, **changes).tensor_elements()
+
+        return min(_SIZE_FIELDS, key=lambda f: without(*f))[0]
+
     # ---- JSON
 
     def to_json_text(self):
@@ -101,6 +161,9 @@ class ModelConfig:
             j = json.loads(text)
         except ValueError as e:
             raise ConfigError(f"{source}: model config is not valid JSON ({e})") from None
+        except RecursionError:
+            raise ConfigError(f"{source}: model config is not valid JSON (nested too deeply)") \
+                from None
         if not isinstance(j, dict):
             raise ConfigError(f"{source}: model config must be a JSON object")
         seen = set()
@@ -115,10 +178,10 @@ class ModelConfig:
             raise ConfigError(f'{source}: model config field "{key}" must be {expected} '
                               f"(got {json.dumps(j[key])})")
 
-        def get_int(key, lo):
+        def get_int(key, lo, hi=1000000):
             v = get(key)
-            if not _is_int(v) or v < lo or v > 1000000:
-                bad(key, f"an integer ≥ {lo}")
+            if not _is_int(v) or v < lo or v > hi:
+                bad(key, f"an integer in [{lo}, {hi}]")
             return v
 
         def get_real(key, lo, hi, lo_open, hi_open, text_range):
@@ -142,28 +205,28 @@ class ModelConfig:
         if not isinstance(name, str) or not name:
             bad("name", "a non-empty string")
         c.name = name
-        c.T_p = get_int("T_p", 1)
-        c.T_f = get_int("T_f", 1)
+        c.T_p = get_int("T_p", 1, 1000)
+        c.T_f = get_int("T_f", 1, 1000)
         c.dt = get_real("dt", 0, INF, True, True, "> 0")
         c.data_scale = get_real("data_scale", 0, INF, True, True, "> 0")
         c.neighbour_radius = get_real("neighbour_radius", 0, INF, True, True, "> 0")
-        c.d_context = get_int("d_context", 1)
-        c.enc_heads = get_int("enc_heads", 1)
-        c.enc_ffn = get_int("enc_ffn", 1)
-        c.enc_temporal_layers = get_int("enc_temporal_layers", 0)
+        c.d_context = get_int("d_context", 1, 65536)
+        c.enc_heads = get_int("enc_heads", 1, 1024)
+        c.enc_ffn = get_int("enc_ffn", 1, 65536)
+        c.enc_temporal_layers = get_int("enc_temporal_layers", 0, 1000)
         c.use_map = get_bool("use_map")
-        c.d_model = get_int("d_model", 1)
-        c.heads = get_int("heads", 1)
-        c.ffn = get_int("ffn", 1)
-        c.layers = get_int("layers", 0)
+        c.d_model = get_int("d_model", 1, 65536)
+        c.heads = get_int("heads", 1, 1024)
+        c.ffn = get_int("ffn", 1, 65536)
+        c.layers = get_int("layers", 0, 1000)
         hw = get("head_widths")
         if (not isinstance(hw, list) or len(hw) != 2 or not all(_is_int(v) for v in hw)
                 or not all(1 <= v <= 1000000 for v in hw)):
             bad("head_widths", "two positive integers (widths of concat3 and concat4)")
         c.head_widths = list(hw)
-        c.scorer_d = get_int("scorer_d", 1)
-        c.scorer_heads = get_int("scorer_heads", 1)
-        c.scorer_ffn = get_int("scorer_ffn", 1)
+        c.scorer_d = get_int("scorer_d", 1, 65536)
+        c.scorer_heads = get_int("scorer_heads", 1, 1024)
+        c.scorer_ffn = get_int("scorer_ffn", 1, 65536)
         c.scorer_scale = get_real("scorer_scale", 0, INF, True, True, "> 0")
         if "scorer_offsets" in j:
             c.scorer_offsets = get_bool("scorer_offsets")
@@ -176,7 +239,7 @@ class ModelConfig:
                 raise ConfigError(f'{source}: model config field "scorer_offsets" applies to the '
                                   "paper scorer only (the residual design always reads the "
                                   'offsets); remove it or set scorer_design "paper"')
-        c.H = get_int("H", 1)
+        c.H = get_int("H", 1, 100000)
         c.beta_1 = get_real("beta_1", 0, 1, True, True, "in (0, 1)")
         c.beta_H = get_real("beta_H", 0, 1, True, True, "in (0, 1)")
         if c.beta_H < c.beta_1:
@@ -192,6 +255,12 @@ class ModelConfig:
         for key in j:
             if key not in seen:
                 raise ConfigError(f'{source}: model config has unknown field "{key}"')
+        count = c.tensor_elements()
+        if count > MAX_TENSOR_ELEMENTS:
+            key = c.largest_size_field()
+            raise ConfigError(f"{source}: model config sizes call for {count} tensor values, more than "
+                              f"the limit of {MAX_TENSOR_ELEMENTS} (2^28, 1 GiB of float32); field "
+                              f'"{key}" ({json.dumps(j[key])}) contributes the most — make the model smaller')
         return c
 
 
