@@ -26,15 +26,20 @@ import torch.distributed as dist  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 from torch.nn.parallel import DistributedDataParallel as DDP  # noqa: E402
 
-from dice_torch import data, metrics, safetensors_io  # noqa: E402
+from dice_torch import data, files, metrics, safetensors_io  # noqa: E402
 from dice_torch.config import ModelConfig  # noqa: E402
 from dice_torch.diffusion import (GOLDEN, MASK64, Rng, Schedule, _splitmix64_np,  # noqa: E402
                                   hash_key, normal_fill)
 from dice_torch.init import decays, init_like_dice  # noqa: E402
 from dice_torch.model import DiceNet  # noqa: E402
-from dice_torch.weights import WeightsError, load_model, save_model  # noqa: E402
+from dice_torch.weights import (WeightsError, check_torch_tensors, load_model,  # noqa: E402
+                                param_shapes, save_model, torch_load_bytes)
 
-CHECKPOINT_FORMAT = "dice-torch-checkpoint-v1"
+# v2: everything but the tensors is JSON text, so torch.load(weights_only=True) reads it (torch
+# 1.13's restricted unpickler has no floats). v1 pickled the options and AdamW's groups directly.
+CHECKPOINT_FORMAT = "dice-torch-checkpoint-v2"
+OLD_CHECKPOINT_FORMATS = ("dice-torch-checkpoint-v1",)
+STATE_FIELDS = ("epoch", "step_in_epoch", "global_step", "elapsed", "last_val", "data_rng")
 MASK63 = (1 << 63) - 1
 DATA_SALT, VAL_SALT = 0xDA7A, 0x7A1  # the C++ trainer's salts (core/train/train.cpp)
 
@@ -298,30 +303,146 @@ def fingerprint(args, epochs):
 
 
 def save_checkpoint(path, net, opt, state, options):
+    """OUT.torch.ckpt: the weights and AdamW's moments as tensors, everything else as JSON."""
+    sd = opt.state_dict()
+    moments, values = {}, {}
+    for index, entry in sd["state"].items():
+        for key, value in entry.items():
+            if isinstance(value, torch.Tensor):
+                moments.setdefault(index, {})[key] = value
+            else:
+                values.setdefault(str(index), {})[key] = value
     buffer = io.BytesIO()
-    torch.save({"format": CHECKPOINT_FORMAT, "options": options, "state": dict(state),
-                "config": net.config.to_json_text(),
+    torch.save({"format": CHECKPOINT_FORMAT, "options": json.dumps(options),
+                "state": json.dumps(dict(state)), "config": net.config.to_json_text(),
                 "model": {k: v.cpu() for k, v in net.state_dict().items()},
-                "optimizer": opt.state_dict()}, buffer)
+                "optimizer_state": moments, "optimizer_values": json.dumps(values),
+                "optimizer_groups": json.dumps(sd["param_groups"])}, buffer)
     safetensors_io.write_atomic(path, buffer.getvalue())
 
 
 def load_checkpoint(path, net, opt, options, device):
+    """Restores net and opt from OUT.torch.ckpt (torch.load(weights_only=True), every field
+    checked); returns the training state. TrainError, one line naming the file and the field."""
+    def fail(what):
+        raise TrainError(f"{path}: {what}")
+
     try:
-        ck = torch.load(path, map_location=device)
-    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same one-line message
-        raise TrainError(f"{path}: not a readable training checkpoint ({e})") from None
+        blob = files.read_regular(path, files.MAX_TORCH_FILE_BYTES)
+    except files.FileError as e:
+        raise TrainError(str(e)) from None
+    try:
+        ck = torch_load_bytes(blob, path, map_location=device)
+    except WeightsError as e:
+        for old in OLD_CHECKPOINT_FORMATS:
+            if old.encode() in blob:
+                fail(f"is a {old} checkpoint, written by an older python/train.py that pickled "
+                     "more than torch.load(weights_only=True) reads; start without --resume")
+        raise TrainError(str(e)) from None
     if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
-        raise TrainError(f"{path}: not a dice_torch training checkpoint")
+        fail(f'not a dice_torch training checkpoint (expected "format": "{CHECKPOINT_FORMAT}")')
+
+    def text_field(key, kind):
+        if key not in ck:
+            fail(f'lacks "{key}"')
+        if not isinstance(ck[key], str):
+            fail(f'"{key}" must be JSON text')
+        try:
+            value = json.loads(ck[key])
+        except (ValueError, RecursionError) as e:
+            fail(f'"{key}" is not valid JSON ({" ".join(str(e).split())[:100]})')
+        if not isinstance(value, kind):
+            fail(f'"{key}" must be a JSON {"object" if kind is dict else "array"}')
+        return value
+
+    saved = text_field("options", dict)
     for key, value in options.items():
-        if ck["options"].get(key) != value:
-            raise TrainError(f"{path}: was written with {key} = {ck['options'].get(key)!r}, this "
+        if saved.get(key) != value:
+            raise TrainError(f"{path}: was written with {key} = {saved.get(key)!r}, this "
                              f"run has {value!r}; pass the same flags to resume, or start "
                              "without --resume")
-    net.config = ModelConfig.from_json_text(ck["config"], path)
-    net.load_state_dict(ck["model"], strict=True)
-    opt.load_state_dict(ck["optimizer"])
-    return ck["state"]
+    state = text_field("state", dict)
+    for key in STATE_FIELDS:
+        if key not in state:
+            fail(f'state lacks "{key}"')
+    for key in ("epoch", "step_in_epoch", "global_step"):
+        v = state[key]
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            fail(f"state.{key}: expected an integer ≥ 0, found {json.dumps(v)}")
+    if state["epoch"] > options["epochs"]:
+        fail(f"state.epoch: expected an integer in [0, {options['epochs']}], found "
+             f"{state['epoch']}")
+    v = state["data_rng"]
+    if not isinstance(v, int) or isinstance(v, bool) or not 0 <= v < 1 << 64:
+        fail(f"state.data_rng: expected a 64-bit unsigned integer, found {json.dumps(v)}")
+    for key in ("elapsed", "last_val"):
+        v = state[key]
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or \
+                (key == "elapsed" and v < 0):
+            fail(f"state.{key}: expected a finite number{' ≥ 0' if key == 'elapsed' else ''}, "
+                 f"found {json.dumps(v)}")
+    if not isinstance(ck.get("config"), str):
+        fail('"config" must be the model config JSON text')
+    config = ModelConfig.from_json_text(ck["config"], path)
+    ours = {k: tuple(v.shape) for k, v in net.state_dict().items()}
+    if param_shapes(config) != ours:
+        fail("its model config sizes other tensors than this run's model; pass the same flags "
+             "to resume, or start without --resume")
+    check_torch_tensors(ck.get("model"), path, "model")
+    model = ck["model"]
+    for name, shape in ours.items():
+        if name not in model:
+            fail(f"model: tensor {name} is missing")
+        if tuple(model[name].shape) != shape:
+            fail(f"model: tensor {name} has shape {list(model[name].shape)}, expected "
+                 f"{list(shape)}")
+        if model[name].dtype != torch.float32 or not bool(torch.isfinite(model[name]).all()):
+            fail(f"model: tensor {name} must hold finite float32 values")
+    for name in model:
+        if name not in ours:
+            fail(f"model: unexpected tensor {name}")
+
+    params = [p for g in opt.param_groups for p in g["params"]]
+    moments = ck.get("optimizer_state")
+    if not isinstance(moments, dict):
+        fail('"optimizer_state" must be a dict')
+    for index, entry in moments.items():
+        if not isinstance(index, int) or isinstance(index, bool) or \
+                not 0 <= index < len(params):
+            fail(f"optimizer_state: parameter index {index!r} is not one of this run's "
+                 f"{len(params)}")
+        check_torch_tensors(entry, path, f"optimizer_state[{index}]")
+        for key, t in entry.items():
+            # AdamW's step count: a scalar, or one value when capturable (CUDA graphs)
+            shape = tuple(t.shape) if key == "step" and t.numel() == 1 else \
+                () if key == "step" else tuple(params[index].shape)
+            if tuple(t.shape) != shape or t.dtype != torch.float32 or \
+                    not bool(torch.isfinite(t).all()):
+                fail(f"optimizer_state[{index}].{key}: expected finite float32 values of shape "
+                     f"{list(shape)}, found {str(t.dtype).replace('torch.', '')} "
+                     f"{list(t.shape)}")
+            if key == "exp_avg_sq" and bool((t < 0).any()):
+                fail(f"optimizer_state[{index}].exp_avg_sq: a second moment is negative")
+    values = text_field("optimizer_values", dict)
+    groups = text_field("optimizer_groups", list)
+    optimizer_state = {i: dict(e) for i, e in moments.items()}
+    for index, entry in values.items():
+        if not index.isdigit() or int(index) not in optimizer_state or \
+                not isinstance(entry, dict):
+            fail(f"optimizer_values: entry {index!r} names no parameter with a saved state")
+        optimizer_state[int(index)].update(entry)
+    for g in groups:
+        if not isinstance(g, dict):
+            fail("optimizer_groups: each group must be an object")
+        if isinstance(g.get("betas"), list):
+            g["betas"] = tuple(g["betas"])
+    net.config = config
+    net.load_state_dict(model, strict=True)
+    try:
+        opt.load_state_dict({"state": optimizer_state, "param_groups": groups})
+    except (ValueError, KeyError, TypeError) as e:
+        fail(f"optimizer state does not fit this run's optimizer ({' '.join(str(e).split())})")
+    return state
 
 
 class JsonLog:
@@ -345,8 +466,8 @@ def build_model(args, world):
         elif args.config == "paper":
             c = ModelConfig.paper()
         else:
-            with open(args.config) as f:
-                c = ModelConfig.from_json_text(f.read(), args.config)
+            c = ModelConfig.from_json_text(
+                files.read_text(args.config, files.MAX_CONFIG_BYTES), args.config)
         inputs = load_agents(args, "train", c, args.limit)
         c.data_scale = rms_displacement(inputs)
         if args.scene:
@@ -387,7 +508,14 @@ def train(args):
     stage1 = args.stage == "denoiser"
     epochs = args.epochs if args.epochs > 0 else (80 if stage1 else 20)
     ckpt_path = args.out + ".torch.ckpt"
-    log = JsonLog(args.out + ".log.jsonl", world.main)
+    log_path = args.out + ".log.jsonl"
+    inputs = [("--init file", args.init), ("--scene file", args.scene)]
+    if args.config not in ("tiny", "paper"):
+        inputs.append(("--config file", args.config))
+    for output, name in ((args.out, "--out file"), (ckpt_path, "checkpoint"),
+                         (log_path, "training log")):
+        files.refuse_same(output, inputs, name)
+    log = JsonLog(log_path, world.main)
 
     net, train_inputs = build_model(args, world)
     c = net.config
