@@ -102,6 +102,7 @@ struct GlRenderer::Impl {
   std::vector<GlyphQuad> quads;
   std::vector<uint8_t> readback;
   double scale = 1;
+  Rect bounds;  // the target in device pixels: dashes beyond it are not made
   // Offscreen targets stay allocated between frames of one size (videos, the viewer's
   // exports): a fresh multisampled buffer costs more than drawing into it.
   GLuint fbo[2] = {0, 0}, rbo[2] = {0, 0};
@@ -292,7 +293,7 @@ struct GlRenderer::Impl {
       w = 1;
     }
     scratch.clear();
-    tessellate_stroke(device_points, w, join, cap, scaled(dash), closed, scratch);
+    tessellate_stroke(device_points, w, join, cap, scaled(dash), closed, scratch, &bounds);
     emit_triangles(scratch, c, clip);
   }
 
@@ -384,6 +385,7 @@ struct GlRenderer::Impl {
 
   void build(const DrawList& list, double s) {
     scale = s;
+    bounds = Rect{0, 0, list.width * s, list.height * s};
     solid.clear();
     text.clear();
     batches.clear();

@@ -53,32 +53,51 @@ Image read_png(const std::string& path) {
 }
 
 struct VideoWriter::Impl {
+  explicit Impl(const std::string& out, const std::string& ext) : temporary(out, ext) {}
+  TemporaryOutput temporary;
   cv::VideoWriter writer;
   std::string path;
   int width = 0, height = 0, frames = 0;
 };
 
+namespace {
+// Frames a finished video file holds, read back by the reader of its container (-1: unreadable).
+int count_frames(const std::string& path, const std::string& ext) {
+  cv::VideoCapture reader;
+  const bool open = ext == ".avi" ? reader.open(path, cv::CAP_OPENCV_MJPEG) || reader.open(path)
+                                  : reader.open(path, cv::CAP_FFMPEG);
+  if (!open) return -1;
+  int frames = 0;
+  while (reader.grab()) ++frames;
+  return frames;
+}
+}  // namespace
+
 VideoWriter::VideoWriter(const std::string& path, int width, int height, double fps)
-    : impl_(std::make_unique<Impl>()) {
+    : impl_() {
+  if (!(fps > 0) || fps > 240) fail("--fps: " + std::to_string(fps) + " is not in (0, 240]");
+  const std::string ext = extension_of(path);
+  if (ext != ".avi" && ext != ".mp4")
+    fail(path + ": video files must end in .avi (MJPG) or .mp4 (H.264)");
+  // OpenCV writes the frames to a temporary with the same extension (it picks the container by
+  // it); close() checks the file and only then puts it where the old one was.
+  impl_ = std::make_unique<Impl>(path, ext);
   impl_->path = path;
   impl_->width = width;
   impl_->height = height;
-  if (!(fps > 0) || fps > 240) fail("--fps: " + std::to_string(fps) + " is not in (0, 240]");
-  const std::string ext = extension_of(path);
+  const std::string& file = impl_->temporary.path();
   bool ok = false;
   if (ext == ".avi") {
     // OpenCV's built-in MJPEG writer needs no FFmpeg, so .avi always works.
-    ok = impl_->writer.open(path, cv::CAP_OPENCV_MJPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'),
+    ok = impl_->writer.open(file, cv::CAP_OPENCV_MJPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'),
                             fps, cv::Size(width, height), true);
     if (!ok)
-      ok = impl_->writer.open(path, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), fps,
+      ok = impl_->writer.open(file, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), fps,
                               cv::Size(width, height), true);
-  } else if (ext == ".mp4") {
-    ok = impl_->writer.open(path, cv::CAP_FFMPEG, cv::VideoWriter::fourcc('a', 'v', 'c', '1'), fps,
+  } else {
+    ok = impl_->writer.open(file, cv::CAP_FFMPEG, cv::VideoWriter::fourcc('a', 'v', 'c', '1'), fps,
                             cv::Size(width, height), true);
     if (!ok) fail(path + ": this OpenCV cannot write H.264 (avc1) .mp4; write .avi (MJPG) instead");
-  } else {
-    fail(path + ": video files must end in .avi (MJPG) or .mp4 (H.264)");
   }
   if (!ok) fail(path + ": cannot open a video writer (is the folder writable?)");
 }
@@ -97,7 +116,17 @@ void VideoWriter::write(const Image& frame) {
 }
 
 void VideoWriter::close() {
-  if (impl_->writer.isOpened()) impl_->writer.release();
+  if (!impl_->writer.isOpened()) return;
+  impl_->writer.release();
+  // OpenCV reports no write error (a full disk gave an empty .avi and no complaint): the file
+  // counts only when its container reads back with every frame.
+  const int found = count_frames(impl_->temporary.path(), extension_of(impl_->path));
+  if (found != impl_->frames)
+    fail(impl_->path + ": the video did not write completely (" +
+         (found < 0 ? std::string("unreadable") : std::to_string(found) + " of " +
+                                                      std::to_string(impl_->frames) + " frames") +
+         " read back; is the disk full?); the old file, if any, is unchanged");
+  impl_->temporary.publish();
 }
 
 int VideoWriter::frames_written() const { return impl_->frames; }

@@ -15,7 +15,9 @@ Image read_png(const std::string& path);                       // throws dice::E
 class VideoWriter {
  public:
   // The container follows the extension: .avi (MJPG) or .mp4 (avc1). Throws dice::Error when
-  // the codec cannot be opened, naming the alternative.
+  // the codec cannot be opened, naming the alternative. Atomic like every output: the frames go
+  // to a temporary, and close() reads it back, counts its frames and only then replaces `path`;
+  // a writer destroyed without close() leaves `path` as it was.
   VideoWriter(const std::string& path, int width, int height, double fps);
   ~VideoWriter();
   VideoWriter(const VideoWriter&) = delete;

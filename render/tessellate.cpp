@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <optional>
 
 namespace dice::render {
 namespace {
@@ -103,8 +104,32 @@ void strip_to_triangles(const std::vector<Point>& strip, std::vector<Point>& tri
   }
 }
 
+namespace {
+
+// The part [t0, t1] of the segment a→b inside `box` (Liang–Barsky); false when none is.
+bool clip_segment(Point a, Point b, const Rect& box, double& t0, double& t1) {
+  t0 = 0, t1 = 1;
+  const double dx = b.x - a.x, dy = b.y - a.y;
+  const double p[4] = {-dx, dx, -dy, dy};
+  const double q[4] = {a.x - box.x, box.x + box.w - a.x, a.y - box.y, box.y + box.h - a.y};
+  for (int i = 0; i < 4; ++i) {
+    if (p[i] == 0) {
+      if (q[i] < 0) return false;
+      continue;
+    }
+    const double t = q[i] / p[i];
+    if (p[i] < 0) t0 = std::max(t0, t);
+    else t1 = std::min(t1, t);
+    if (t0 > t1) return false;
+  }
+  return true;
+}
+
+}  // namespace
+
 std::vector<std::vector<Point>> dash_polyline(const std::vector<Point>& input,
-                                              const std::vector<double>& pattern, bool closed) {
+                                              const std::vector<double>& pattern, bool closed,
+                                              const Rect* bounds) {
   std::vector<Point> pts = without_duplicates(input, closed);
   if (closed && pts.size() > 2) pts.push_back(pts.front());
   double period = 0;
@@ -115,10 +140,74 @@ std::vector<std::vector<Point>> dash_polyline(const std::vector<Point>& input,
   double left = std::max(pattern[0], 0.0);  // what remains of the current on/off interval
   bool on = true;
   std::vector<Point> current;
+  // Walks `distance` along the pattern without drawing: whole periods at once, so a segment of
+  // any length costs at most one period's steps.
+  // An odd number of entries flips on/off each period, so the state repeats every two.
+  const double cycle = pattern.size() % 2 ? 2 * period : period;
+  const auto skip = [&](double distance) {
+    if (!(distance > 0)) return;
+    if (distance > left + cycle) distance = left + std::fmod(distance - left, cycle) + cycle;
+    while (distance > left) {
+      distance -= left;
+      on = !on;
+      phase = (phase + 1) % pattern.size();
+      left = std::max(pattern[phase], 0.0);
+    }
+    left -= distance;
+  };
   if (!pts.empty()) current.push_back(pts[0]);
   for (size_t i = 1; i < pts.size(); ++i) {
     Point a = pts[i - 1];
-    const Point b = pts[i];
+    Point b = pts[i];
+    if (bounds) {
+      // Only the part inside the bounds is dashed (a circle of a kilometre at a close zoom
+      // would otherwise make millions of dashes); the pattern keeps its phase across the rest.
+      double t0 = 0, t1 = 1;
+      const double full = length(sub(b, a));
+      if (!clip_segment(a, b, *bounds, t0, t1)) {
+        if (on && current.size() > 1) pieces.push_back(current);
+        current.clear();
+        skip(full);
+        if (on) current = {b};
+        continue;
+      }
+      if (t0 > 0) {
+        if (on && current.size() > 1) pieces.push_back(current);
+        current.clear();
+        skip(full * t0);
+        a = add(a, mul(sub(b, a), t0));
+        if (on) current = {a};
+      }
+      if (t1 < 1) {
+        const Point end = add(pts[i - 1], mul(sub(b, pts[i - 1]), t1));
+        // Dash the inside part, then skip the rest of the segment.
+        double seg = length(sub(end, a));
+        const Point dir = unit(sub(end, a));
+        while (seg > left) {
+          a = add(a, mul(dir, left));
+          seg -= left;
+          if (on) {
+            current.push_back(a);
+            if (current.size() > 1) pieces.push_back(current);
+            current.clear();
+          } else {
+            current = {a};
+          }
+          on = !on;
+          phase = (phase + 1) % pattern.size();
+          left = std::max(pattern[phase], 0.0);
+        }
+        left -= seg;
+        if (on) {
+          current.push_back(end);
+          if (current.size() > 1) pieces.push_back(current);
+        }
+        current.clear();
+        skip(full * (1 - t1));
+        if (on) current = {b};
+        continue;
+      }
+    }
     double seg = length(sub(b, a));
     const Point dir = unit(sub(b, a));
     while (seg > left) {
@@ -143,7 +232,8 @@ std::vector<std::vector<Point>> dash_polyline(const std::vector<Point>& input,
 }
 
 void tessellate_stroke(const std::vector<Point>& points, double width, Join join, Cap cap,
-                       const std::vector<double>& dash, bool closed, std::vector<Point>& tris) {
+                       const std::vector<double>& dash, bool closed, std::vector<Point>& tris,
+                       const Rect* bounds) {
   if (!(width > 0)) return;
   const double half = 0.5 * width;
   auto one_piece = [&](const std::vector<Point>& piece, bool piece_closed) {
@@ -161,10 +251,15 @@ void tessellate_stroke(const std::vector<Point>& points, double width, Join join
     one_piece(points, closed);
     return;
   }
-  for (const auto& piece : dash_polyline(points, dash, closed)) one_piece(piece, false);
+  std::optional<Rect> grown;
+  if (bounds) grown = Rect{bounds->x - width, bounds->y - width, bounds->w + 2 * width,
+                           bounds->h + 2 * width};
+  for (const auto& piece : dash_polyline(points, dash, closed, grown ? &*grown : nullptr))
+    one_piece(piece, false);
 }
 
 int circle_segments(double radius) {
+  if (!(radius < 1e4)) return 256;  // also inf and NaN, which must not reach the int cast
   return std::clamp(static_cast<int>(std::ceil(2 * kPi * radius / 2.0)), 12, 256);
 }
 

@@ -21,14 +21,18 @@ std::vector<Point> stroke_strip(const std::vector<Point>& points, double width, 
 // Appends a strip as a triangle list (n − 2 triangles, degenerate ones dropped).
 void strip_to_triangles(const std::vector<Point>& strip, std::vector<Point>& triangles);
 
-// Splits a polyline into its "on" pieces; the pattern repeats along the arc length.
+// Splits a polyline into its "on" pieces; the pattern repeats along the arc length. With
+// `bounds`, only pieces inside it are made (the phase carries on across what is left out), so
+// the work is bounded by what can be seen, not by the length of the line.
 std::vector<std::vector<Point>> dash_polyline(const std::vector<Point>& points,
-                                              const std::vector<double>& pattern, bool closed);
+                                              const std::vector<double>& pattern, bool closed,
+                                              const Rect* bounds = nullptr);
 
-// A whole stroke (dashes, joins, caps) as a triangle list. Points and width are device pixels.
+// A whole stroke (dashes, joins, caps) as a triangle list. Points and width are device pixels;
+// dashes are made only within `bounds` (grown by the width) when it is given.
 void tessellate_stroke(const std::vector<Point>& points, double width, Join join, Cap cap,
                        const std::vector<double>& dash, bool closed,
-                       std::vector<Point>& triangles);
+                       std::vector<Point>& triangles, const Rect* bounds = nullptr);
 
 // Segments for a circle of this pixel radius: smooth at any size, bounded for huge ones.
 int circle_segments(double radius);

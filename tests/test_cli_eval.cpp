@@ -87,7 +87,7 @@ TEST_CASE("dice eval --shard i/n and dice eval merge give exactly the unsharded 
   CHECK(r.output.find("s0.json: shard 0/3 is given twice") != std::string::npos);
   run_eval("--seed 5 --shard 2/3", dir + "/other.json");
   r = run_dice("eval merge " + s0 + " " + s1 + " " + dir + "/other.json --json " + dir + "/x.json");
-  CHECK(r.output.find("other.json: run: this shard comes from another evaluation") != std::string::npos);
+  CHECK(r.output.find("other.json: run.seed: this shard comes from another evaluation than") != std::string::npos);
   r = run_dice("eval merge " + dir + "/whole.json --json " + dir + "/x.json");
   CHECK(r.output.find("not a shard") != std::string::npos);
   // A shard from before each window had its own seed drew other samples: not mergeable.

@@ -197,12 +197,12 @@ TEST_CASE("a trace's declared sizes are not trusted before its arrays are checke
   const std::string path = write(dir, "huge_m.json", trace.dump());
   const auto start = std::chrono::steady_clock::now();
   require_one_line_error(run_dice(render_trace(path, dir)),
-                         {path, "options.samples", "[1, 100000]"});
+                         {path, "options.samples", "[1, 10000]"});
   // Not a wall-clock assertion on speed: a 1e9-sample allocation would have failed differently.
   (void)start;
-  trace["options"]["samples"] = 90000;  // within the bound, but the arrays hold 6
+  trace["options"]["samples"] = 9000;  // within the bound, but the arrays hold 6
   const std::string lie = write(dir, "lying_m.json", trace.dump());
-  require_one_line_error(run_dice(render_trace(lie, dir)), {lie, "expected 90000 entries, found 6"});
+  require_one_line_error(run_dice(render_trace(lie, dir)), {lie, "expected 9000 entries, found 6"});
 }
 
 TEST_CASE("inconsistent traces are refused, naming the field") {
@@ -257,7 +257,7 @@ TEST_CASE("inconsistent traces are refused, naming the field") {
       {"duplicate_rank",
        [](json& t) { t["selection"]["decisions"][1]["rank"] = t["selection"]["decisions"][0]["rank"]; },
        "rank: rank"},
-      {"omega_negative", [](json& t) { t["options"]["omega"] = -1; }, "options.omega: expected a number ≥ 0"},
+      {"omega_negative", [](json& t) { t["options"]["omega"] = -1; }, "options.omega: expected a number in [0, 1000]"},
       {"dt_zero", [](json& t) { t["sample"]["dt"] = 0; }, "sample.dt: expected a number > 0"},
       {"eta_ddim_huge", [](json& t) { t["options"]["eta_ddim"] = 1e308; }, "options.eta_ddim"},
   };

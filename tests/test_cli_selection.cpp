@@ -92,10 +92,13 @@ TEST_CASE("dice model set-selection records the settings, info shows them, the t
   CHECK(!dice::DiceModel::load(cleared).selection_defaults());
 
   require_one_line_error(run_dice("model set-selection --model " + kTiny +
-                                  " --omega 0 --chosen-on x "
+                                  " --omega 1e10 --chosen-on x "
                                   "--out " +
                                   dir + "/x.safetensors"),
-                         {"--omega: expected a distance > 0 in metres"});
+                         {"--omega: ω = 1e+10 is not a distance in [0, 1000] metres"});
+  require_one_line_error(run_dice("model set-selection --model " + kTiny +
+                                  " --radius 0 --chosen-on x --out " + dir + "/x.safetensors"),
+                         {"--radius: r = 0 is not a distance in (0, 1000] metres"});
   require_one_line_error(run_dice("model set-selection --model " + kTiny + " --omega 0.5 --out " +
                                   dir + "/x.safetensors"),
                          {"--chosen-on"});

@@ -57,9 +57,34 @@ void refuse_same_file(const std::string& output_flag, const std::string& output,
          " input; writing it would destroy the input (choose another output path)");
 }
 
+void refuse_same_output(const std::string& flag_a, const std::string& a, const std::string& flag_b,
+                        const std::string& b) {
+  namespace fs = std::filesystem;
+  std::error_code ec_a, ec_b;
+  bool same = fs::equivalent(a, b, ec_a) && !ec_a;
+  if (ec_a) {  // one does not exist yet: the same path once links and dots are resolved
+    const fs::path pa = fs::weakly_canonical(fs::absolute(a, ec_a), ec_a);
+    const fs::path pb = fs::weakly_canonical(fs::absolute(b, ec_b), ec_b);
+    same = !ec_a && !ec_b && pa == pb;
+  }
+  if (!same) return;
+  // Two outputs through one device (/dev/null) lose nothing.
+  const OutputTarget target = resolve_output(a);
+  if (target.kind == OutputTarget::Kind::character_device) return;
+  fail(flag_b + ": " + b + " is also the " + flag_a +
+       " output; one would overwrite the other (give each output its own path)");
+}
+
 // Only files that exist can be the same file; std::filesystem::equivalent also sees through
 // relative paths, symbolic links and hard links.
 void Args::refuse_output_over_input(const std::vector<FlagSpec>& specs) const {
+  for (size_t i = 0; i < specs.size(); ++i) {
+    if (specs[i].path != PathRole::output || !has(specs[i].name)) continue;
+    for (size_t j = i + 1; j < specs.size(); ++j)
+      if (specs[j].path == PathRole::output && has(specs[j].name))
+        refuse_same_output("--" + specs[i].name, values_.at(specs[i].name), "--" + specs[j].name,
+                           values_.at(specs[j].name));
+  }
   for (const FlagSpec& out_spec : specs) {
     if (out_spec.path != PathRole::output || !has(out_spec.name)) continue;
     const std::string& output = values_.at(out_spec.name);

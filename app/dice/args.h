@@ -29,6 +29,11 @@ double parse_finite_number(const std::string& text, const std::string& flag);
 void refuse_same_file(const std::string& output_flag, const std::string& output,
                       const std::string& input_flag, const std::string& input);
 
+// Fails when two output flags name one file, existing or not (the second write would replace
+// the first); the same character device (/dev/null) twice is allowed.
+void refuse_same_output(const std::string& flag_a, const std::string& a, const std::string& flag_b,
+                        const std::string& b);
+
 class Args {
  public:
   Args(const std::string& command, const std::vector<std::string>& tokens,

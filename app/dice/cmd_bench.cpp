@@ -216,8 +216,8 @@ int cmd_bench(const Tokens& tokens) {
   if (args.has("model")) model_source = args.required("model");
   const ModelConfig& config = model.config();
   const auto thread_list = args.integer_list("threads", {1, 2}, 1, 256);
-  const auto ddim_list = args.integer_list("samples", {20, 50, 100, 200, 500}, 1, 100000);
-  const auto ddpm_list = args.integer_list("ddpm-samples", {20, 100}, 0, 100000);
+  const auto ddim_list = args.integer_list("samples", {20, 50, 100, 200, 500}, 1, kMaxSamples);
+  const auto ddpm_list = args.integer_list("ddpm-samples", {20, 100}, 0, kMaxSamples);
   const auto steps_list = args.integer_list("steps", {10}, 1, 100000);
   for (int64_t S : steps_list)
     if (config.H % S != 0)

@@ -14,6 +14,7 @@
 #include "app/dice/options.h"
 #include "app/dice/progress.h"
 #include "core/sampling/evaluate.h"
+#include "core/io/eval_shard.h"
 #include "core/io/json_strict.h"
 #include "core/train/train.h"
 
@@ -137,80 +138,6 @@ nlohmann::json number_or_null(double v) {
   return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr);
 }
 
-double number_from(const nlohmann::json& v, const std::string& where) {
-  if (v.is_null()) return NAN;
-  if (!v.is_number()) fail(where + ": expected a number or null");
-  return v.get<double>();
-}
-
-// An integer field of a shard file (json_integer, by default within int's range).
-int64_t integer_of(const nlohmann::json& v, const std::string& where,
-                   int64_t lo = std::numeric_limits<int32_t>::min(),
-                   int64_t hi = std::numeric_limits<int32_t>::max()) {
-  return json_integer(v, where, lo, hi);
-}
-
-// One agent as the JSON of --per-agent and of shards: every number the means are made of, so a
-// merge sums exactly what the unsharded run summed. JSON doubles round-trip exactly.
-nlohmann::ordered_json agent_json(const AgentEval& a) {
-  nlohmann::ordered_json at = nlohmann::ordered_json::array();
-  for (const auto& per_selection : a.at) {
-    nlohmann::ordered_json row = nlohmann::ordered_json::array();
-    for (const AgentAtK& e : per_selection)
-      row.push_back({e.min_ade, e.min_fde, e.regret, e.miss, e.miss_max});
-    at.push_back(row);
-  }
-  return {{"index", a.index}, {"scene", a.scene}, {"agent", a.agent}, {"frame", a.frame},
-          {"min_ade", a.min_ade}, {"min_fde", a.min_fde}, {"oracle_ade", a.oracle_ade},
-          {"oracle_fde", a.oracle_fde}, {"oracle_rank", a.oracle_rank},
-          {"rank_corr", number_or_null(a.rank_corr)},
-          {"centrality_rank_corr", number_or_null(a.centrality_rank_corr)},
-          {"medoid_ade", a.medoid_ade}, {"medoid_fde", a.medoid_fde},
-          {"cv_ade", a.cv_ade}, {"cv_fde", a.cv_fde},
-          {"cv_set_min_ade", a.cv_set_min_ade}, {"cv_set_min_fde", a.cv_set_min_fde},
-          {"seed", a.seed}, {"select_seed", a.select_seed}, {"at", at}};
-}
-
-AgentEval agent_from_json(const nlohmann::json& j, const std::string& where) {
-  AgentEval a;
-  try {
-    a.index = static_cast<int>(integer_of(j.at("index"), where + ".index", 0));
-    a.scene = j.at("scene").get<std::string>();
-    a.agent = integer_of(j.at("agent"), where + ".agent", INT64_MIN, INT64_MAX);
-    a.frame = integer_of(j.at("frame"), where + ".frame", INT64_MIN, INT64_MAX);
-    a.min_ade = j.at("min_ade").get<std::vector<double>>();
-    a.min_fde = j.at("min_fde").get<std::vector<double>>();
-    a.oracle_ade = j.at("oracle_ade").get<double>();
-    a.oracle_fde = j.at("oracle_fde").get<double>();
-    a.oracle_rank = static_cast<int>(integer_of(j.at("oracle_rank"), where + ".oracle_rank", 0));
-    a.rank_corr = number_from(j.at("rank_corr"), where + ".rank_corr");
-    a.centrality_rank_corr = number_from(j.at("centrality_rank_corr"), where + ".centrality_rank_corr");
-    a.medoid_ade = j.at("medoid_ade").get<double>();
-    a.medoid_fde = j.at("medoid_fde").get<double>();
-    a.cv_ade = j.at("cv_ade").get<double>();
-    a.cv_fde = j.at("cv_fde").get<double>();
-    a.cv_set_min_ade = j.at("cv_set_min_ade").get<double>();
-    a.cv_set_min_fde = j.at("cv_set_min_fde").get<double>();
-    if (!j.contains("seed") || !j.contains("select_seed"))
-      fail(where + ": no seed: written before each window had its own seed (dice eval of "
-           "2026-12-21); re-run that shard");
-    a.seed = static_cast<uint64_t>(integer_of(j.at("seed"), where + ".seed", 0));
-    a.select_seed = static_cast<uint64_t>(integer_of(j.at("select_seed"), where + ".select_seed", 0));
-    for (const auto& row : j.at("at")) {
-      std::vector<AgentAtK> per_selection;
-      for (const auto& e : row) {
-        if (!e.is_array() || e.size() != 5) fail(where + ".at: expected [min_ade, min_fde, regret, miss, miss_max]");
-        per_selection.push_back({e[0].get<double>(), e[1].get<double>(), e[2].get<double>(),
-                                 e[3].get<bool>(), e[4].get<bool>()});
-      }
-      a.at.push_back(std::move(per_selection));
-    }
-  } catch (const nlohmann::json::exception& e) {
-    fail(where + ": " + e.what());
-  }
-  return a;
-}
-
 nlohmann::ordered_json result_json(const nlohmann::ordered_json& run, const EvalResult& r,
                                    bool per_agent) {
   nlohmann::ordered_json j = run;
@@ -239,7 +166,7 @@ nlohmann::ordered_json result_json(const nlohmann::ordered_json& run, const Eval
                             {"set_min_fde", r.cv_set_min_fde}};
   if (per_agent) {
     nlohmann::ordered_json per = nlohmann::ordered_json::array();
-    for (const AgentEval& a : r.per_agent) per.push_back(agent_json(a));
+    for (const AgentEval& a : r.per_agent) per.push_back(agent_eval_json(a));
     j["per_agent"] = per;
   }
   return j;
@@ -312,62 +239,15 @@ int cmd_eval_merge(const Tokens& tokens) {
   if (auto out = args.value("json"))
     for (const std::string& f : files) refuse_same_file("--json", *out, "shard", f);
 
-  nlohmann::ordered_json run;
-  std::vector<char> seen;
-  std::vector<AgentEval> agents;
-  std::vector<SelectOptions> selections;
-  std::vector<int> Ks;
+  std::vector<EvalShard> shards;
+  for (const std::string& file : files) shards.push_back(read_eval_shard(file));
+  std::vector<AgentEval> agents = merge_eval_shards(shards);
+  const nlohmann::ordered_json run = shards.front().run;
+  const std::vector<SelectOptions> selections = run_selections(run, files.front());
+  const std::vector<int> Ks = run_ks(run, files.front());
+  const int count = shards.front().count;
   double wall = 0;
-  int count = 0;
-  for (const std::string& file : files) {
-    const nlohmann::json j = parse_json_strict(read_file(file), file);
-    if (!j.is_object() || !j.contains("shard") || !j.contains("run"))
-      fail(file + ": not a shard of dice eval (no \"shard\"; write shards with --shard i/n --json)");
-    const nlohmann::json& shard = j["shard"];
-    int index = 0;
-    try {
-      index = static_cast<int>(integer_of(shard.at("index"), file + ": shard.index"));
-      const int n = static_cast<int>(integer_of(shard.at("count"), file + ": shard.count", 1, 1000000));
-      if (count == 0) {
-        count = n;
-        seen.assign(n, 0);
-        run = j["run"];
-      }
-      if (n != count)
-        fail(file + ": shard.count: this shard is one of " + std::to_string(n) + ", the first of " +
-             std::to_string(count));
-    } catch (const nlohmann::json::exception& e) {
-      fail(file + ": shard: " + e.what());
-    }
-    if (index < 0 || index >= count) fail(file + ": shard.index " + std::to_string(index) + " is not in [0, " + std::to_string(count) + ")");
-    if (seen[index]) fail(file + ": shard " + std::to_string(index) + "/" + std::to_string(count) + " is given twice");
-    seen[index] = 1;
-    if (nlohmann::ordered_json(j["run"]) != run)
-      fail(file + ": run: this shard comes from another evaluation (model, split or options differ "
-           "from " + files.front() + ")");
-    if (j.contains("wall_seconds") && j["wall_seconds"].is_number())
-      wall += j["wall_seconds"].get<double>();
-    if (!j.contains("per_agent") || !j["per_agent"].is_array())
-      fail(file + ": per_agent: missing (shards always carry it)");
-    for (size_t a = 0; a < j["per_agent"].size(); ++a)
-      agents.push_back(agent_from_json(j["per_agent"][a], file + ": per_agent[" + std::to_string(a) + "]"));
-  }
-  for (int i = 0; i < count; ++i)
-    if (!seen[i])
-      fail("eval merge: shard " + std::to_string(i) + "/" + std::to_string(count) +
-           " is missing; every shard 0 … " + std::to_string(count - 1) + " is needed");
-  try {
-    for (const auto& k : run.at("ks")) Ks.push_back(static_cast<int>(integer_of(k, files.front() + ": run.ks", 1, 100000)));
-    for (const auto& s : run.at("selections")) {
-      SelectOptions so;
-      so.selector = parse_selector(s.at("select").get<std::string>());
-      so.omega = s.at("omega").get<double>();
-      so.cluster_radius = s.at("cluster_radius").get<double>();
-      selections.push_back(so);
-    }
-  } catch (const nlohmann::json::exception& e) {
-    fail(files.front() + ": run: " + e.what());
-  }
+  for (const EvalShard& shard : shards) wall += shard.wall_seconds;
   EvalResult r = reduce_agent_evals(std::move(agents), selections, Ks);
   r.wall_seconds = wall;
   r.agents_per_second = wall > 0 ? r.agents / wall : 0;
@@ -375,8 +255,8 @@ int cmd_eval_merge(const Tokens& tokens) {
   PredictOptions o;
   double input_scale = 1;
   try {
-    o.M = static_cast<int>(integer_of(run.at("samples"), files.front() + ": run.samples", 1));
-    o.steps = static_cast<int>(integer_of(run.at("steps"), files.front() + ": run.steps", 1));
+    o.M = static_cast<int>(json_integer(run.at("samples"), files.front() + ": run.samples", 1, kMaxSamples));
+    o.steps = static_cast<int>(json_integer(run.at("steps"), files.front() + ": run.steps", 1, 1000000));
     o.sampler = parse_sampler(run.at("sampler").get<std::string>());
     input_scale = run.at("input_scale").get<double>();
     if (run.contains("precision"))
@@ -499,7 +379,7 @@ int cmd_eval(const Tokens& tokens) {
     if (args.has("data") || args.has("fold") || args.has("split") || args.has("scenes"))
       fail("--scene: give one of --scene FILE, --scenes DIR or --data DIR --fold F, not two");
     scenes.push_back(read_scene_json(args.required("scene")));
-    what = scenes[0].name;
+    what = printable(scenes[0].name);
     run["scene"] = args.required("scene");
   } else if (args.has("scenes")) {
     if (args.has("data") || args.has("fold"))
@@ -552,6 +432,30 @@ int cmd_eval(const Tokens& tokens) {
 
   const PredictOptions& o = eo.predict;
   run["model"] = model_path;
+  // What identifies the run wherever it ran (docs/eval.md, "Merging"): the weights' bytes, the
+  // data as read, and the chosen windows; paths may differ between hosts.
+  run["model_sha256"] = sha256_hex(read_file(model_path, uint64_t(4) << 30));
+  {
+    Sha256 data;
+    for (const Scene& scene : scenes) {
+      const std::string text = scene_to_json_text(scene);
+      data.update(text.data(), text.size());
+    }
+    run["data_sha256"] = data.hex_digest();
+    Sha256 chosen;
+    int positions = 0;
+    for (size_t i = 0; i < windows.size(); i += static_cast<size_t>(eo.stride)) {
+      if (eo.limit > 0 && positions >= eo.limit) break;
+      const SampleRef& w = windows[i];
+      const std::string id = scenes[w.scene].name + '\0' +
+                             std::to_string(scenes[w.scene].agents[w.agent].id) + '\0' +
+                             std::to_string(w.frame) + '\n';
+      chosen.update(id.data(), id.size());
+      ++positions;
+    }
+    run["windows"] = positions;
+    run["windows_sha256"] = chosen.hex_digest();
+  }
   run["samples"] = o.M;
   run["sampler"] = o.sampler == SamplerKind::ddim ? "ddim" : "ddpm";
   run["steps"] = o.steps;
@@ -604,7 +508,10 @@ int cmd_eval(const Tokens& tokens) {
     // one object: what shards must share to be merged.
     nlohmann::ordered_json j = result_json(run, r, args.has("per-agent") || sharded);
     if (sharded) {
-      j["shard"] = {{"index", eo.shard_index}, {"count", eo.shard_count}};
+      j["shard"] = {{"index", eo.shard_index},
+                    {"count", eo.shard_count},
+                    {"windows", shard_window_count(run["windows"].get<int>(), eo.shard_index,
+                                                   eo.shard_count)}};
       j["run"] = run;
     }
     write_file_atomic(*path, j.dump(2) + "\n");

@@ -45,10 +45,8 @@ const std::vector<FlagSpec> kSetSelectionFlags = {
 // A distance flag: a finite number of metres > 0, as the weights file requires.
 double metres_flag(const Args& args, const char* name, double fallback) {
   const double v = args.number(name, fallback);
-  if (!(v > 0) || !std::isfinite(v))
-    fail(std::string("--") + name + ": expected a distance > 0 in metres, got " +
-         args.str(name, ""));
-  return v;
+  return std::string(name) == "omega" ? checked_omega(v, "--omega")
+                                      : checked_cluster_radius(v, std::string("--") + name);
 }
 
 }  // namespace

@@ -25,8 +25,9 @@ int cmd_predict(const Tokens& tokens) {
   if (auto out = args.value("json")) write_trace(p, *out);
 
   const SelectOptions& s = options.select;
-  std::printf("%s\n", chosen.description.c_str());
-  std::printf("model %s (%s), %d neighbours\n", model_path.c_str(), model.config().name.c_str(),
+  std::printf("%s\n", printable(chosen.description, 400).c_str());
+  std::printf("model %s (%s), %d neighbours\n", printable(model_path, 400).c_str(),
+              printable(model.config().name).c_str(),
               static_cast<int>(chosen.sample.neighbours.size()));
   if (const std::string note = recorded_selection_note(model); !note.empty())
     std::printf("%s\n", note.c_str());

@@ -87,21 +87,30 @@ int cmd_train(const Tokens& tokens) {
     for (const char* input : {"init", "scene", "config"})
       if (args.has(input))
         refuse_same_file("--out", derived, std::string("--") + input, args.str(input, ""));
-  o.epochs = static_cast<int>(args.integer("epochs", 0, 0, 100000));
+  // 0 stands for the config's own count inside TrainOptions; the flag starts at 1.
+  o.epochs = static_cast<int>(args.integer("epochs", 0, 1, 100000));
   o.batch = static_cast<int>(args.integer("batch", 32, 1, 100000));
   o.lr = args.number("lr", 5e-4);
+  if (!(o.lr > 0 && o.lr <= 1)) fail("--lr: expected a learning rate in (0, 1], got " + args.str("lr", ""));
   o.weight_decay = args.number("weight-decay", 1e-4);
+  if (!(o.weight_decay >= 0 && o.weight_decay <= 1))
+    fail("--weight-decay: expected a value in [0, 1], got " + args.str("weight-decay", ""));
   o.clip = args.number("clip", 1.0);
+  if (!(o.clip > 0)) fail("--clip: expected a gradient-norm bound > 0, got " + args.str("clip", ""));
   o.warmup = static_cast<int>(args.integer("warmup", 200, 0, 100000000));
   o.seed = args.seed("seed", 0);
   o.threads = static_cast<int>(args.integer("threads", 1, 1, 256));
   o.precision = precision_from(args);  // the checkpoint records what runs
   o.checkpoint_seconds = args.number("checkpoint-every", 120);
+  if (!(o.checkpoint_seconds > 0))
+    fail("--checkpoint-every: expected seconds > 0, got " + args.str("checkpoint-every", ""));
   o.max_seconds = 60.0 * args.number("max-minutes", 0);
+  if (!(o.max_seconds >= 0))
+    fail("--max-minutes: expected minutes ≥ 0 (0: no limit), got " + args.str("max-minutes", ""));
   o.stop_after_steps = args.integer("stop-after-steps", 0, 0, INT64_MAX);
   o.limit = static_cast<int>(args.integer("limit", 0, 0, INT32_MAX));
   o.val_limit = static_cast<int>(args.integer("val-limit", 1000, 1, INT32_MAX));
-  o.samples = static_cast<int>(args.integer("samples", 100, 1, 100000));
+  o.samples = static_cast<int>(args.integer("samples", 100, 1, kMaxSamples));
   o.steps = static_cast<int>(args.integer("steps", 10, 1, 100000));
   o.scorer_offsets = args.has("scorer-offsets");
   if (o.scorer_offsets && o.stage != TrainStage::scorer)

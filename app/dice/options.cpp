@@ -29,7 +29,7 @@ PredictOptions predict_options_from(const Args& args, const DiceModel& model) {
   const ModelConfig& config = model.config();
   const SelectOptions recorded = default_select_options(model);
   PredictOptions o;
-  o.M = static_cast<int>(args.integer("samples", 100, 1, 100000));
+  o.M = static_cast<int>(args.integer("samples", 100, 1, kMaxSamples));
   o.sampler = parse_sampler(args.str("sampler", "ddim"));
   o.steps = static_cast<int>(
       args.integer("steps", o.sampler == SamplerKind::ddim ? 10 : config.H, 1, 1000000));
@@ -37,7 +37,7 @@ PredictOptions predict_options_from(const Args& args, const DiceModel& model) {
   o.seed = args.seed("seed", 0);
   o.threads = static_cast<int>(args.integer("threads", 1, 1, 256));
   // Without --k: 20, or all M when fewer are drawn (an explicit --k above M stays an error).
-  o.select.K = static_cast<int>(args.integer("k", std::min(20, o.M), 1, 100000));
+  o.select.K = static_cast<int>(args.integer("k", std::min(20, o.M), 1, kMaxSamples));
   o.select.selector =
       args.has("select") ? parse_selector(args.required("select")) : recorded.selector;
   o.select.omega = args.number("omega", recorded.omega);
@@ -68,8 +68,7 @@ std::string recorded_selection_note(const DiceModel& model) {
                 selector_name(s->selector), s->omega, distance_name(s->distance),
                 s->cluster_radius);
   return std::string("selection recorded in the model (flags override it): ") + buf +
-         ", chosen on " +
-         s->chosen_on;
+         ", chosen on " + printable(s->chosen_on, 400);
 }
 
 }  // namespace dice::cli

@@ -32,7 +32,7 @@ ChosenSample choose_sample(const Args& args, const ModelConfig& config) {
       fail("--scene: give either --scene FILE or --data DIR --fold F --split S, not both");
     scenes.push_back(read_scene_json(args.required("scene")));
     spec.require_future = false;  // a scene may end before the future of its last windows
-    where = scenes[0].name;
+    where = printable(scenes[0].name);
   } else {
     const std::string dir = resolve_data_dir(args.str("data", ""));
     if (dir.empty())

@@ -3,6 +3,7 @@
 #define GLFW_INCLUDE_NONE
 #include "app/view/view.h"
 
+#include <cmath>
 #include <GLFW/glfw3.h>
 #include <imgui.h>
 
@@ -218,25 +219,38 @@ PredictOptions View::predict_options() const {
   return predict_options_for(state_.knobs, *model_);
 }
 
-bool set_knob(Knobs& k, const std::string& knob, const std::string& value) {
+bool set_knob(Knobs& knobs, const std::string& knob, const std::string& value) {
+  // A whole number within int's range first: casting a larger double is undefined.
+  const auto count = [&](const char* what) {
+    const double v = number(value, what);
+    if (!(v >= 0 && v <= 1e9) || v != std::floor(v))
+      fail(std::string(what) + ": '" + value + "' is not a whole number in range");
+    return static_cast<int>(v);
+  };
+  Knobs k = knobs;
   if (knob == "M")
-    k.M = static_cast<int>(number(value, "M"));
+    k.M = count("M");
   else if (knob == "steps")
-    k.steps = static_cast<int>(number(value, "steps"));
-  else if (knob == "seed")
-    k.seed = static_cast<uint64_t>(number(value, "seed"));
-  else if (knob == "sampler")
+    k.steps = count("steps");
+  else if (knob == "seed") {
+    const double v = number(value, "seed");
+    if (!(v >= 0 && v <= 9007199254740992.0) || v != std::floor(v))
+      fail("seed: '" + value + "' is not a non-negative whole number");
+    k.seed = static_cast<uint64_t>(v);
+  } else if (knob == "sampler")
     k.sampler = value;
   else if (knob == "precision")
     k.precision = precision_name(parse_precision(value, "precision"));
   else if (knob == "K")
-    k.K = static_cast<int>(number(value, "K"));
+    k.K = count("K");
   else if (knob == "omega")
     k.omega = number(value, "omega");
   else if (knob == "selector")
     k.selector = value;
   else
     fail("no knob '" + knob + "' (M, steps, seed, sampler, precision, K, omega, selector)");
+  check_knobs(k, "knob");
+  knobs = k;
   return knob == "M" || knob == "steps" || knob == "seed" || knob == "sampler" ||
          knob == "precision";
 }

@@ -147,24 +147,14 @@ void View::export_video(const std::string& path) {
   const double fps = 2;
   const int hold = 4;
   const std::vector<render::DrawList> frames = render::video_frames(*prediction_, o);
-  // Written beside the target under a temporary name, then renamed: an old file survives a
-  // failure.
-  const std::string temporary =
-      (target.parent_path() / ("." + target.stem().string() + ".partial" + ext)).string();
-  try {
-    std::unique_ptr<render::VideoWriter> video;
-    for (size_t f = 0; f < frames.size(); ++f) {
-      const render::Image image = renderer_.render(frames[f], 1.0);
-      if (!video) video = std::make_unique<render::VideoWriter>(temporary, image.width, image.height, fps);
-      for (int r = 0; r < (f + 1 == frames.size() ? hold : 1); ++r) video->write(image);
-    }
-    if (video) video->close();
-    std::filesystem::rename(temporary, path);
-  } catch (...) {
-    std::error_code ignored;
-    std::filesystem::remove(temporary, ignored);
-    throw;
+  // VideoWriter is atomic: an old file survives a failure.
+  std::unique_ptr<render::VideoWriter> video;
+  for (size_t f = 0; f < frames.size(); ++f) {
+    const render::Image image = renderer_.render(frames[f], 1.0);
+    if (!video) video = std::make_unique<render::VideoWriter>(path, image.width, image.height, fps);
+    for (int r = 0; r < (f + 1 == frames.size() ? hold : 1); ++r) video->write(image);
   }
+  if (video) video->close();
   last_export_ = "wrote " + path + " (" + std::to_string(frames.size()) + " frames) — the same as: " +
                  dice_render_command(command_source(path), *prediction_, state_, path, "video");
 }

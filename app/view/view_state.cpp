@@ -8,6 +8,8 @@
 #include "app/view/view_logic.h"
 #include "core/io/json_strict.h"
 #include "core/base/precision.h"
+#include "core/sampling/predict.h"
+#include "core/sampling/select.h"
 
 namespace dice::view {
 
@@ -74,9 +76,23 @@ void knobs_from_json(const json& k, const char* name, Knobs& out) {
   read(k, name, "radius", out.radius);
   read(k, name, "precision", out.precision);
   parse_precision(out.precision, std::string("view state: ") + name + ".precision");
+  check_knobs(out, std::string("view state: ") + name);
 }
 
 }  // namespace
+
+void check_knobs(const Knobs& k, const std::string& where) {
+  if (k.M < 1 || k.M > kMaxSamples)
+    fail(where + ".M: " + std::to_string(k.M) + " is not in [1, " + std::to_string(kMaxSamples) +
+         "]");
+  if (k.K < 1 || k.K > kMaxSamples)
+    fail(where + ".K: " + std::to_string(k.K) + " is not in [1, " + std::to_string(kMaxSamples) +
+         "]");
+  if (k.steps < 1 || k.steps > 1000000)
+    fail(where + ".steps: " + std::to_string(k.steps) + " is not in [1, 1000000]");
+  checked_omega(k.omega, where + ".omega");
+  checked_cluster_radius(k.radius, where + ".radius");
+}
 
 json state_to_json(const ViewState& s) {
   json j;

@@ -24,6 +24,11 @@ struct Layers {
   bool attention = true;   // the picked candidate's scorer attention, when one is picked
 };
 
+struct Knobs;
+// The ranges of the knobs, the same as the CLI's (M and K up to kMaxSamples, ω and r through
+// checked_omega / checked_cluster_radius); fails naming `where` and the knob.
+void check_knobs(const Knobs& k, const std::string& where);
+
 struct Knobs {
   // Re-run the sampler when changed.
   int M = 100;

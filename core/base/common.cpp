@@ -4,6 +4,7 @@
 #include <cerrno>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <dirent.h>
 #include <fcntl.h>
@@ -13,6 +14,7 @@
 #endif
 #include <mutex>
 #include <set>
+#include <sys/file.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -142,36 +144,38 @@ void install_signal_handlers_once() {
   }
 }
 
-class TempRegistration {
- public:
-  explicit TempRegistration(const std::string& path) {
-    if (path.size() >= sizeof g_temp_paths[0]) return;
-    for (int s = 0; s < kTempSlots; ++s) {
-      bool expected = false;
-      if (g_temp_reserved[s].compare_exchange_strong(expected, true)) {
-        // The handler reads only active slots, and a slot turns active after its path is set.
-        std::memcpy(g_temp_paths[s], path.c_str(), path.size() + 1);
-        g_temp_active[s] = true;
-        slot_ = s;
-        return;
-      }
+// A slot of g_temp_paths for `path`, or -1 when all are taken (the file is then still removed
+// on every ordinary failure, only not on a signal).
+int register_temp(const std::string& path) {
+  if (path.size() >= sizeof g_temp_paths[0]) return -1;
+  for (int s = 0; s < kTempSlots; ++s) {
+    bool expected = false;
+    if (g_temp_reserved[s].compare_exchange_strong(expected, true)) {
+      // The handler reads only active slots, and a slot turns active after its path is set.
+      std::memcpy(g_temp_paths[s], path.c_str(), path.size() + 1);
+      g_temp_active[s] = true;
+      return s;
     }
   }
-  ~TempRegistration() {
-    if (slot_ < 0) return;
-    g_temp_active[slot_] = false;
-    g_temp_reserved[slot_] = false;
-  }
-  TempRegistration(const TempRegistration&) = delete;
-  TempRegistration& operator=(const TempRegistration&) = delete;
+  return -1;
+}
 
- private:
-  int slot_ = -1;
-};
+void release_temp(int slot) {
+  if (slot < 0) return;
+  g_temp_active[slot] = false;
+  g_temp_reserved[slot] = false;
+}
 
-// Removes PATH.tmp.PID.N files in `folder` whose writer process no longer exists.
-void remove_stale_temps(const std::filesystem::path& folder, const std::filesystem::path& target) {
-  const std::string prefix = target.filename().string() + ".tmp.";
+// The name every temporary for `target` starts with: TARGET.tmp., or, where that name and its
+// PID.N[.EXT] tail would pass the 255 bytes a file name may have, a short name made from a hash
+// of the target's name (the temporary is in the same folder either way).
+std::string temp_prefix(const std::string& target_name) {
+  if (target_name.size() + 48 <= 255) return target_name + ".tmp.";
+  return "." + sha256_hex(target_name).substr(0, 24) + ".tmp.";
+}
+
+// Removes PREFIX PID.N files in `folder` whose writer process no longer exists.
+void remove_stale_temps(const std::filesystem::path& folder, const std::string& prefix) {
   DIR* dir = ::opendir(folder.c_str());
   if (!dir) return;
   while (const dirent* entry = ::readdir(dir)) {
@@ -190,58 +194,214 @@ void remove_stale_temps(const std::filesystem::path& folder, const std::filesyst
   ::closedir(dir);
 }
 
-}  // namespace
+const char* kind_of(mode_t mode) {
+  return S_ISDIR(mode)    ? "a directory"
+         : S_ISFIFO(mode) ? "a FIFO"
+         : S_ISCHR(mode)  ? "a character device"
+         : S_ISBLK(mode)  ? "a block device"
+         : S_ISSOCK(mode) ? "a socket"
+                          : "not a plain file";
+}
 
-void write_file_atomic(const std::string& path, const std::string& bytes) {
-  if (path.empty()) fail("cannot write a file with an empty path");
-  std::error_code ec;
-  if (std::filesystem::is_directory(path, ec)) fail(path + ": is a directory, expected a file");
-  install_signal_handlers_once();
-  const std::filesystem::path target(path);
-  const std::filesystem::path folder =
-      target.has_parent_path() ? target.parent_path() : std::filesystem::path(".");
-  remove_stale_temps(folder, target);
-  const std::string tmp = path + ".tmp." + std::to_string(::getpid()) + "." +
-                          std::to_string(g_temp_sequence.fetch_add(1));
-  TempRegistration registration(tmp);
-  mode_t mode = 0666;
-  struct stat existing {};
-  const bool replacing = ::stat(path.c_str(), &existing) == 0;
-  if (replacing && S_ISREG(existing.st_mode)) mode = existing.st_mode & 07777;
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666);
-  if (fd < 0) fail(path + ": cannot open for writing (" + std::strerror(errno) + ")");
-  const auto give_up = [&](const char* what) {
-    const std::string why = std::strerror(errno);
-    ::close(fd);
-    ::unlink(tmp.c_str());
-    fail(path + ": " + what + " (" + why + ")");
-  };
+// Writes all of `bytes` to an open descriptor; errno tells why when it returns false.
+bool write_all(int fd, const std::string& bytes) {
   size_t written = 0;
   while (written < bytes.size()) {
     const ssize_t n = ::write(fd, bytes.data() + written, bytes.size() - written);
     if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) give_up("write failed");
+    if (n < 0) return false;
+    if (n == 0) {
+      errno = EIO;
+      return false;
+    }
     written += static_cast<size_t>(n);
   }
-  if (replacing && ::fchmod(fd, mode) != 0) give_up("cannot set permissions");
-  // Without the fsync, a power loss after the rename can leave an empty file under the old name.
-  if (::fsync(fd) != 0) give_up("fsync failed");
-  if (::close(fd) != 0) {
+  return true;
+}
+
+}  // namespace
+
+OutputTarget resolve_output(const std::string& path) {
+  if (path.empty()) fail("cannot write a file with an empty path");
+  OutputTarget target;
+  target.path = path;
+  // Follow the chain of links by hand: a dangling link names the file to create, and the link
+  // itself stays (rename over the link would replace it with a regular file).
+  for (int hops = 0;; ++hops) {
+    struct stat link {};
+    if (::lstat(target.path.c_str(), &link) != 0) {
+      if (errno != ENOENT) fail(path + ": cannot write (" + std::strerror(errno) + ")");
+      target.kind = OutputTarget::Kind::new_file;
+      return target;
+    }
+    if (!S_ISLNK(link.st_mode)) {
+      if (S_ISREG(link.st_mode)) {
+        target.kind = OutputTarget::Kind::regular;
+        target.mode = link.st_mode & 07777;
+      } else if (S_ISCHR(link.st_mode)) {
+        target.kind = OutputTarget::Kind::character_device;
+      } else if (S_ISFIFO(link.st_mode)) {
+        target.kind = OutputTarget::Kind::fifo;
+      } else {
+        fail(path + ": is " + kind_of(link.st_mode) +
+             ", expected a regular file, a character device or a FIFO");
+      }
+      return target;
+    }
+    if (hops >= 40) fail(path + ": too many levels of symbolic links");
+    std::error_code ec;
+    const std::filesystem::path next = std::filesystem::read_symlink(target.path, ec);
+    if (ec) fail(path + ": cannot read the link (" + ec.message() + ")");
+    target.path = next.is_absolute()
+                      ? next.string()
+                      : (std::filesystem::path(target.path).parent_path() / next).string();
+  }
+}
+
+TemporaryOutput::TemporaryOutput(const std::string& path, const std::string& extension)
+    : target_(resolve_output(path)) {
+  install_signal_handlers_once();
+  const bool beside = target_.kind == OutputTarget::Kind::regular ||
+                      target_.kind == OutputTarget::Kind::new_file;
+  const std::filesystem::path file(target_.path);
+  // A device's folder (/dev) is no place for a temporary: those go to the system's.
+  std::filesystem::path folder;
+  if (beside) {
+    folder = file.has_parent_path() ? file.parent_path() : std::filesystem::path(".");
+  } else {
+    const char* tmpdir = std::getenv("TMPDIR");
+    folder = tmpdir && *tmpdir ? tmpdir : "/tmp";
+  }
+  const std::string prefix = temp_prefix(file.filename().string());
+  if (beside) remove_stale_temps(folder, prefix);
+  path_ = (folder / (prefix + std::to_string(::getpid()) + "." +
+                     std::to_string(g_temp_sequence.fetch_add(1)) + extension))
+              .string();
+  slot_ = register_temp(path_);
+}
+
+TemporaryOutput::~TemporaryOutput() {
+  if (!published_) ::unlink(path_.c_str());
+  release_temp(slot_);
+}
+
+void TemporaryOutput::publish() {
+  const std::string& shown = target_.path;
+  const auto give_up = [&](const std::string& what, int error) {
+    ::unlink(path_.c_str());
+    published_ = true;  // nothing left to remove
+    fail(shown + ": " + what + " (" + std::strerror(error) + ")");
+  };
+  if (target_.kind == OutputTarget::Kind::regular || target_.kind == OutputTarget::Kind::new_file) {
+    const int fd = ::open(path_.c_str(), O_WRONLY | O_CLOEXEC);
+    if (fd < 0) give_up("cannot reopen the temporary", errno);
+    if (target_.kind == OutputTarget::Kind::regular && ::fchmod(fd, target_.mode) != 0) {
+      const int e = errno;
+      ::close(fd);
+      give_up("cannot set permissions", e);
+    }
+    // Without the fsync, a power loss after the rename can leave an empty file under the name.
+    if (::fsync(fd) != 0) {
+      const int e = errno;
+      ::close(fd);
+      give_up("fsync failed", e);
+    }
+    ::close(fd);
+    if (std::rename(path_.c_str(), target_.path.c_str()) != 0) give_up("cannot replace file", errno);
+    published_ = true;
+    // The rename itself is durable only once the folder is; a failure here loses nothing.
+    const std::filesystem::path file(target_.path);
+    const std::filesystem::path folder =
+        file.has_parent_path() ? file.parent_path() : std::filesystem::path(".");
+    const int dir_fd = ::open(folder.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+    if (dir_fd >= 0) {
+      ::fsync(dir_fd);
+      ::close(dir_fd);
+    }
+    return;
+  }
+  // A device or a FIFO: the finished bytes go through it, the temporary goes.
+  std::string bytes;
+  try {
+    bytes = read_file(path_, uint64_t(1) << 40);
+  } catch (const Error&) {
+    give_up("cannot read the temporary back", EIO);
+  }
+  ::unlink(path_.c_str());
+  published_ = true;
+  write_through(target_, bytes);
+}
+
+void write_through(const OutputTarget& target, const std::string& bytes) {
+  int flags = O_WRONLY | O_CLOEXEC | O_NOCTTY;
+  // A FIFO with no reader would block the open forever; O_NONBLOCK makes it ENXIO instead.
+  if (target.kind == OutputTarget::Kind::fifo) flags |= O_NONBLOCK;
+  const int fd = ::open(target.path.c_str(), flags);
+  if (fd < 0) {
+    if (errno == ENXIO && target.kind == OutputTarget::Kind::fifo)
+      fail(target.path + ": is a FIFO with no reader; start the reader first");
+    fail(target.path + ": cannot open for writing (" + std::strerror(errno) + ")");
+  }
+  if (target.kind == OutputTarget::Kind::fifo) {
+    // The reader is there: from here on a full pipe waits for it rather than failing.
+    const int current = ::fcntl(fd, F_GETFL);
+    if (current >= 0) ::fcntl(fd, F_SETFL, current & ~O_NONBLOCK);
+  }
+  if (!write_all(fd, bytes)) {
     const std::string why = std::strerror(errno);
-    ::unlink(tmp.c_str());
+    ::close(fd);
+    fail(target.path + ": write failed (" + why + ")");
+  }
+  if (::close(fd) != 0) fail(target.path + ": write failed (" + std::strerror(errno) + ")");
+}
+
+void write_file_atomic(const std::string& path, const std::string& bytes) {
+  const OutputTarget target = resolve_output(path);
+  if (target.kind == OutputTarget::Kind::character_device ||
+      target.kind == OutputTarget::Kind::fifo) {
+    write_through(target, bytes);
+    return;
+  }
+  TemporaryOutput temporary(path);
+  const int fd = ::open(temporary.path().c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
+  if (fd < 0) fail(path + ": cannot open for writing (" + std::strerror(errno) + ")");
+  if (!write_all(fd, bytes)) {
+    const std::string why = std::strerror(errno);
+    ::close(fd);
     fail(path + ": write failed (" + why + ")");
   }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    const std::string why = std::strerror(errno);
-    ::unlink(tmp.c_str());
-    fail(path + ": cannot replace file (" + why + ")");
+  if (::close(fd) != 0) fail(path + ": write failed (" + std::strerror(errno) + ")");
+  temporary.publish();
+}
+
+FileLock::FileLock(const std::string& path, const std::string& what) {
+  const OutputTarget target = resolve_output(path);
+  if (target.kind != OutputTarget::Kind::regular && target.kind != OutputTarget::Kind::new_file)
+    fail(path + ": the lock file must be a regular file");
+  fd_ = ::open(target.path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC | O_NOCTTY, 0644);
+  if (fd_ < 0) fail(path + ": cannot open the lock file (" + std::strerror(errno) + ")");
+  if (::flock(fd_, LOCK_EX | LOCK_NB) != 0) {
+    const int error = errno;
+    char holder[32] = {0};
+    const ssize_t n = ::pread(fd_, holder, sizeof holder - 1, 0);
+    std::string pid = n > 0 ? std::string(holder, static_cast<size_t>(n)) : std::string();
+    pid = pid.substr(0, pid.find_first_not_of("0123456789"));
+    ::close(fd_);
+    fd_ = -1;
+    if (error == EWOULDBLOCK)
+      fail(what + " is in use by another process" + (pid.empty() ? "" : " (PID " + pid + ")") +
+           ", which holds " + path + "; wait for it to finish or choose another path");
+    fail(path + ": cannot lock (" + std::strerror(error) + ")");
   }
-  // The rename itself is durable only once the folder is; a failure here loses nothing.
-  const int dir_fd = ::open(folder.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (dir_fd >= 0) {
-    ::fsync(dir_fd);
-    ::close(dir_fd);
+  const std::string pid = std::to_string(::getpid()) + "\n";
+  if (::ftruncate(fd_, 0) == 0) {
+    const ssize_t ignored = ::pwrite(fd_, pid.data(), pid.size(), 0);
+    (void)ignored;
   }
+}
+
+FileLock::~FileLock() {
+  if (fd_ >= 0) ::close(fd_);  // closing drops the lock
 }
 
 std::string read_file(const std::string& path, uint64_t max_bytes) {

@@ -81,11 +81,65 @@ using NoticeHandler = void (*)(const std::string& text);
 void set_notice_handler(NoticeHandler handler);
 void notice(const std::string& text);
 
+// Where an output goes. Outputs replace regular files only: a symbolic link is followed to the
+// file it names (created when missing; the link stays), an existing character device
+// (/dev/null, /dev/stdout) or FIFO is written through, anything else (a directory, a socket, a
+// block device) is refused with one line naming the path.
+struct OutputTarget {
+  enum class Kind { new_file, regular, character_device, fifo };
+  std::string path;  // the link's target where `path` was a link
+  Kind kind = Kind::new_file;
+  unsigned mode = 0;  // a regular file's permission bits, which the new file keeps
+};
+OutputTarget resolve_output(const std::string& path);
+
 // Writes `bytes` to `path` through a temporary file in the same folder, fsync and a rename, so
 // a crash, a kill or a full disk never leaves a half-written file where the user's old one was.
-// The temporary (PATH.tmp.PID) is removed on failure and on SIGINT/SIGTERM/SIGHUP; one left by
+// The temporary (PATH.tmp.PID.N) is removed on failure and on SIGINT/SIGTERM/SIGHUP; one left by
 // a process that was killed outright (SIGKILL, power loss) is removed by the next write to PATH.
+// A device or FIFO output (resolve_output) is written through instead; a FIFO with no reader is
+// a one-line error, not a wait.
 void write_file_atomic(const std::string& path, const std::string& bytes);
+
+// Writes `bytes` straight through a character device or FIFO (resolve_output's kinds).
+void write_through(const OutputTarget& target, const std::string& bytes);
+
+// For writers that need a path of their own (OpenCV's video writer picks the container by the
+// extension): a temporary named PATH.tmp.PID.N`extension` beside the output's target (in
+// $TMPDIR when the output is a device or FIFO), removed by the destructor and on
+// SIGINT/SIGTERM/SIGHUP unless publish() moved it over the output (or wrote it through).
+class TemporaryOutput {
+ public:
+  explicit TemporaryOutput(const std::string& path, const std::string& extension = "");
+  ~TemporaryOutput();
+  TemporaryOutput(const TemporaryOutput&) = delete;
+  TemporaryOutput& operator=(const TemporaryOutput&) = delete;
+
+  const std::string& path() const { return path_; }
+  const OutputTarget& target() const { return target_; }
+  void publish();
+
+ private:
+  OutputTarget target_;
+  std::string path_;
+  int slot_ = -1;
+  bool published_ = false;
+};
+
+// An exclusive lock on PATH (flock), held while the object lives, with the holder's PID written
+// into the file. A second holder is refused at once with one line naming `what` and that PID;
+// the kernel drops the lock when its process dies, however it dies, so a lock left behind never
+// blocks. The file itself stays (removing it would race with a process that just opened it).
+class FileLock {
+ public:
+  FileLock(const std::string& path, const std::string& what);
+  ~FileLock();
+  FileLock(const FileLock&) = delete;
+  FileLock& operator=(const FileLock&) = delete;
+
+ private:
+  int fd_ = -1;
+};
 
 // Reads a whole regular file. Refuses directories, devices, FIFOs and sockets (a read of
 // /dev/urandom never ends, a FIFO blocks) and files larger than `max_bytes`, each with a

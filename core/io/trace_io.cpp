@@ -5,14 +5,13 @@
 #include <set>
 
 #include "core/io/json_strict.h"
+#include "core/sampling/select.h"
 
 namespace dice {
 namespace {
 
 using nlohmann::json;
 
-// The largest M `dice predict --samples` takes; a trace claiming more is not one of ours.
-constexpr int kMaxTraceSamples = 100000;
 constexpr uint64_t kMaxTraceBytes = uint64_t(2) << 30;
 
 // A JSON value with the path that reached it, so every complaint can say where it was.
@@ -200,7 +199,7 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
 
   const Field o = root["options"];
   PredictOptions& opt = p.options;
-  opt.M = o["samples"].small_int(1, kMaxTraceSamples);
+  opt.M = o["samples"].small_int(1, kMaxSamples);
   const int M = opt.M;
   opt.sampler = parse_sampler(o["sampler"].one_of({"ddim", "ddpm"}));
   opt.steps = o["steps"].small_int(1, p.config.H);
@@ -216,9 +215,10 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
   SelectOptions& sel = opt.select;
   sel.K = o["k"].small_int(1, M);
   sel.selector = parse_selector(o["select"].one_of({"nms", "random", "clustering"}));
-  sel.omega = o["omega"].number_in(0, 1e9, "≥ 0 (metres)");
+  sel.omega = o["omega"].number_in(0, kMaxSelectDistance, "in [0, 1000] (metres)");
   sel.distance = parse_distance(o["distance"].one_of({"endpoint", "ade"}));
-  sel.cluster_radius = o["cluster_radius"].number_in(1e-300, 1e9, "> 0 (metres)");
+  sel.cluster_radius =
+      o["cluster_radius"].number_in(1e-300, kMaxSelectDistance, "in (0, 1000] (metres)");
   sel.seed = o["select_seed"].unsigned_integer();
   // Absent in fp32 traces (and in every trace older than the option).
   if (o.value.is_object() && o.value.contains("precision"))

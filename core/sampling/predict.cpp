@@ -36,7 +36,9 @@ SelectOptions default_select_options(const DiceModel& model) {
 }
 
 void validate_options(const PredictOptions& o, const ModelConfig& config) {
-  if (o.M < 1) fail("--samples: M = " + std::to_string(o.M) + " must be at least 1");
+  if (o.M < 1 || o.M > kMaxSamples)
+    fail("--samples: M = " + std::to_string(o.M) + " is not in [1, " +
+         std::to_string(kMaxSamples) + "]");
   if (o.threads < 1) fail("--threads: must be at least 1");
   if (o.sampler == SamplerKind::ddim) {
     if (o.steps < 1 || o.steps > config.H)
@@ -59,10 +61,8 @@ void validate_options(const PredictOptions& o, const ModelConfig& config) {
   if (o.select.K > o.M)
     fail("--k: K = " + std::to_string(o.select.K) + " exceeds M = " + std::to_string(o.M) +
          " samples");
-  if (!(o.select.omega >= 0) || !std::isfinite(o.select.omega))
-    fail("--omega: must be a finite distance >= 0 metres");
-  if (!(o.select.cluster_radius > 0) || !std::isfinite(o.select.cluster_radius))
-    fail("--radius: must be a finite distance > 0 metres");
+  checked_omega(o.select.omega, "--omega");
+  checked_cluster_radius(o.select.cluster_radius, "--radius");
 }
 
 std::vector<float> model_units_to_local(const std::vector<float>& y, int M, int T, double scale) {

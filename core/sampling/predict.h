@@ -30,6 +30,11 @@ struct SelectOptions {
 // What the CLI and the viewer start from before their flags and knobs.
 SelectOptions default_select_options(const DiceModel& model);
 
+// The most samples one prediction draws (M), for every flag, trace and view state: at M = 10 000
+// a prediction with its trace takes about 23 s and 2.9 GB here (docs/limits.md); the scorer's
+// attention grows as M², so far beyond this a run would not finish.
+constexpr int kMaxSamples = 10000;
+
 struct PredictOptions {
   int M = 100;                    // samples drawn
   int steps = 10;                 // DDIM steps S (γ = H / S); DDPM walks all H

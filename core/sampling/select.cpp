@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <nlohmann/json.hpp>
 #include <numeric>
 #include <set>
@@ -32,6 +33,26 @@ TrajDistance parse_distance(const std::string& name) {
   if (name == "endpoint") return TrajDistance::endpoint;
   if (name == "ade") return TrajDistance::ade;
   fail("unknown trajectory distance '" + name + "' (valid: endpoint, ade)");
+}
+
+namespace {
+std::string shown_number(double v) {
+  char text[32];
+  std::snprintf(text, sizeof text, "%.6g", v);
+  return text;
+}
+}  // namespace
+
+double checked_omega(double omega, const std::string& where) {
+  if (!(omega >= 0 && omega <= kMaxSelectDistance))
+    fail(where + ": ω = " + shown_number(omega) + " is not a distance in [0, 1000] metres");
+  return omega;
+}
+
+double checked_cluster_radius(double radius, const std::string& where) {
+  if (!(radius > 0 && radius <= kMaxSelectDistance))
+    fail(where + ": r = " + shown_number(radius) + " is not a distance in (0, 1000] metres");
+  return radius;
 }
 
 const char* distance_name(TrajDistance d) { return d == TrajDistance::ade ? "ade" : "endpoint"; }
@@ -78,18 +99,19 @@ SelectionSettings SelectionSettings::from_json_text(const std::string& text,
   };
   auto metres = [&](const char* key) {
     const nlohmann::json& v = field(key);
-    if (!v.is_number() || !std::isfinite(v.get<double>()) || !(v.get<double>() > 0))
-      bad(key, "a distance > 0 in metres");
+    if (!v.is_number()) bad(key, "a distance in metres");
     return v.get<double>();
   };
   SelectionSettings s;
   s.selector = parse_selector(name("selector", {"nms", "random", "clustering"}));
-  s.omega = metres("omega");
-  s.cluster_radius = metres("cluster_radius");
+  s.omega = checked_omega(metres("omega"), what + ": omega");
+  s.cluster_radius = checked_cluster_radius(metres("cluster_radius"), what + ": cluster_radius");
   s.distance = parse_distance(name("distance", {"endpoint", "ade"}));
   const nlohmann::json& chosen = field("chosen_on");
-  if (!chosen.is_string() || chosen.get<std::string>().empty())
-    bad("chosen_on", "a non-empty string (where and how the values were chosen)");
+  if (!chosen.is_string() || chosen.get<std::string>().empty() ||
+      chosen.get<std::string>().size() > kMaxChosenOnBytes)
+    bad("chosen_on", "a non-empty string of at most " + std::to_string(kMaxChosenOnBytes) +
+                         " bytes (where and how the values were chosen)");
   s.chosen_on = chosen.get<std::string>();
   return s;
 }

@@ -32,6 +32,14 @@ struct Selection {
 
 const char* distance_name(TrajDistance d);
 
+// The one range of each selection distance, in metres: ω in [0, 1000], r in (0, 1000]. Flags,
+// recorded selections, traces, shards and view states all check through it, so what one accepts
+// the others read back. A kilometre is far beyond any pedestrian or road scene; past it, drawing
+// ω circles and sizing suppression grids only cost time.
+constexpr double kMaxSelectDistance = 1000;
+double checked_omega(double omega, const std::string& where);
+double checked_cluster_radius(double radius, const std::string& where);
+
 // The selection a weights file recommends (metadata "dice_selection", docs/model.md): chosen on
 // a validation split for that file's scorer, and the default of `dice predict/eval/render` and
 // the viewer, which flags override. Default-constructed, it is the built-in default a file
@@ -44,8 +52,10 @@ struct SelectionSettings {
   // ω means different things under the two distances, so the one it was chosen with goes along.
   TrajDistance distance = TrajDistance::endpoint;
   // Where and how the values were chosen (split, windows, criterion), for `dice model info`:
-  // empty only in the built-in default.
+  // empty only in the built-in default; at most kMaxChosenOnBytes, and always shown through
+  // printable() (it comes from a file).
   std::string chosen_on;
+  static constexpr size_t kMaxChosenOnBytes = 4096;
 
   std::string to_json_text() const;
   // Strict: every field present and valid, nothing else; errors start with `source`.

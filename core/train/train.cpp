@@ -186,6 +186,14 @@ TrainState parse_train_state(const std::string& text, const std::string& path, i
   s.epoch = static_cast<int>(integer("epoch", 0, epochs));
   s.step_in_epoch = integer("step_in_epoch", 0, steps_per_epoch);
   s.global_step = integer("global_step", 0, static_cast<int64_t>(epochs) * steps_per_epoch);
+  // Every checkpoint the loop writes has global_step = epoch · steps per epoch + step_in_epoch.
+  if (s.global_step != static_cast<int64_t>(s.epoch) * steps_per_epoch + s.step_in_epoch ||
+      (s.epoch == epochs && s.step_in_epoch != 0))
+    fail(where + ": epoch " + std::to_string(s.epoch) + ", step_in_epoch " +
+         std::to_string(s.step_in_epoch) + " and global_step " + std::to_string(s.global_step) +
+         " contradict each other (" + std::to_string(steps_per_epoch) +
+         " steps per epoch); the checkpoint was changed after dice wrote it — start without "
+         "--resume");
   s.data_rng = seed("data_rng");
   s.dropout_rng = seed("dropout_rng");
   s.elapsed = real("elapsed", 0);
@@ -553,6 +561,8 @@ TrainReport train(const TrainOptions& o, const TrainProgressFn& progress) {
         "gradients cancel across its candidates and bf16 rounding does not (docs/training.md)");
   const int epochs = o.epochs > 0 ? o.epochs : (stage1 ? 80 : 20);
   const std::string ckpt = o.out + ".ckpt";
+  // Two trainings on one --out would overwrite each other's weights, checkpoint and log.
+  const FileLock lock(o.out + ".lock", "--out " + o.out);
   JsonLog log(o.out + ".log.jsonl");
 
   // The model: a fresh config for stage 1, the stage-1 weights for stage 2.
