@@ -122,8 +122,8 @@ TEST_CASE("recorded selection settings: saved, loaded back, optional, validated"
   refuse("[1]", "must be a JSON object");
   refuse("{", "invalid JSON");
   nlohmann::json j = nlohmann::json::parse(good);
-  j["omega"] = 0;
-  refuse(j.dump(), "\"omega\" must be a distance > 0");
+  j["omega"] = 1e308;  // the one range of ω (select.h): [0, 1000] m
+  refuse(j.dump(), "omega: ω = 1e+308 is not a distance in [0, 1000] metres");
   j = nlohmann::json::parse(good);
   j["selector"] = "best";
   refuse(j.dump(), "\"selector\" must be nms | random | clustering");

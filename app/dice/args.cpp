@@ -153,13 +153,38 @@ uint64_t Args::seed(const std::string& name, uint64_t fallback) const {
   return s;
 }
 
+namespace {
+// -?(digits[.digits] | .digits)([eE][+-]?digits)?: what strtod reads beyond it (hexadecimal
+// 0x10, inf, nan, leading blanks) is no way to write a distance or a rate on a command line.
+bool plain_decimal(const std::string& text) {
+  size_t i = 0;
+  const auto digits = [&] {
+    const size_t from = i;
+    while (i < text.size() && text[i] >= '0' && text[i] <= '9') ++i;
+    return i > from;
+  };
+  if (i < text.size() && text[i] == '-') ++i;
+  const bool whole = digits();
+  bool fraction = false;
+  if (i < text.size() && text[i] == '.') {
+    ++i;
+    fraction = digits();
+  }
+  if (!whole && !fraction) return false;
+  if (i < text.size() && (text[i] == 'e' || text[i] == 'E')) {
+    ++i;
+    if (i < text.size() && (text[i] == '+' || text[i] == '-')) ++i;
+    if (!digits()) return false;
+  }
+  return i == text.size();
+}
+}  // namespace
+
 double parse_finite_number(const std::string& text, const std::string& flag) {
   errno = 0;
   char* end = nullptr;
   const double d = std::strtod(text.c_str(), &end);
-  const char first = text.empty() ? '\0' : text[0];
-  const bool plain_start = (first >= '0' && first <= '9') || first == '-' || first == '.';
-  if (!plain_start || *end != '\0' || errno == ERANGE || !std::isfinite(d))
+  if (!plain_decimal(text) || *end != '\0' || errno == ERANGE || !std::isfinite(d))
     fail(flag + ": expected a finite number, got '" + text + "'");
   return d;
 }

@@ -277,7 +277,7 @@ int cmd_bench(const Tokens& tokens) {
                   static_cast<long long>(th), peak);
     }
   if (bf16) out["machine"]["bf16_peak_gflops"] = bf16_peaks;
-  out["model"] = {{"source", model_source},
+  out["model"] = {{"source", path_to_json(model_source)},
                   {"config", nlohmann::json::parse(config.to_json_text())}};
   std::printf("model: %s (d_model %d, %d layers, FFN %d)\n\n", model_source.c_str(), config.d_model,
               config.layers, config.ffn);

@@ -37,12 +37,11 @@ std::vector<SelectOptions> parse_selections(const std::string& text, const Selec
     if (colon != std::string::npos) {
       if (so.selector == SelectorKind::random)
         fail("--selections: '" + item + "': random takes no parameter");
-      const std::string number = item.substr(colon + 1);
-      char* end = nullptr;
-      const double v = std::strtod(number.c_str(), &end);
-      if (number.empty() || *end != '\0' || !(v > 0) || !std::isfinite(v))
-        fail("--selections: '" + item + "': expected a distance > 0 in metres after ':'");
-      (so.selector == SelectorKind::nms ? so.omega : so.cluster_radius) = v;
+      const double v = parse_finite_number(item.substr(colon + 1), "--selections: '" + item + "'");
+      if (so.selector == SelectorKind::nms)
+        so.omega = checked_omega(v, "--selections: '" + item + "'");
+      else
+        so.cluster_radius = checked_cluster_radius(v, "--selections: '" + item + "'");
     }
     out.push_back(so);
     at = comma + 1;
@@ -380,7 +379,7 @@ int cmd_eval(const Tokens& tokens) {
       fail("--scene: give one of --scene FILE, --scenes DIR or --data DIR --fold F, not two");
     scenes.push_back(read_scene_json(args.required("scene")));
     what = printable(scenes[0].name);
-    run["scene"] = args.required("scene");
+    run["scene"] = path_to_json(args.required("scene"));
   } else if (args.has("scenes")) {
     if (args.has("data") || args.has("fold"))
       fail("--scenes: give either --scenes DIR or --data DIR --fold F, not both");
@@ -399,7 +398,7 @@ int cmd_eval(const Tokens& tokens) {
     }
     scenes = load_scene_set(dir, split);
     what = dir + " " + split_name(split);
-    run["scenes"] = dir;
+    run["scenes"] = path_to_json(dir);
     run["split"] = split_name(split);
   } else {
     const std::string dir = resolve_data_dir(args.str("data", ""));
@@ -431,7 +430,7 @@ int cmd_eval(const Tokens& tokens) {
   }
 
   const PredictOptions& o = eo.predict;
-  run["model"] = model_path;
+  run["model"] = path_to_json(model_path);
   // What identifies the run wherever it ran (docs/eval.md, "Merging"): the weights' bytes, the
   // data as read, and the chosen windows; paths may differ between hosts.
   run["model_sha256"] = sha256_hex(read_file(model_path, uint64_t(4) << 30));

@@ -488,7 +488,7 @@ void View::write_probe() {
                  {"bf16_available", bf16_available()},
                  {"text_input", ImGui::GetIO().WantTextInput},
                  {"messages", messages_}};
-  const std::string text = j.dump(1) + "\n";
+  const std::string text = j.dump(1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n";
   if (text == probe_written_) return;
   try {
     write_file_atomic(options_.probe_path, text);

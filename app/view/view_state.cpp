@@ -119,7 +119,7 @@ json state_to_json(const ViewState& s) {
       {"legend", l.legend},         {"density", l.density},       {"attention", l.attention}};
   j["knobs"] = knobs_to_json(s.knobs);
   j["compare"] = {{"on", s.compare.on},
-                  {"model", s.compare.model},
+                  {"model", path_to_json(s.compare.model)},
                   {"knobs", knobs_to_json(s.compare.knobs)}};
   const Panels& p = s.panels;
   j["panels"] = {{"open", p.open},
@@ -129,11 +129,11 @@ json state_to_json(const ViewState& s) {
                  {"export", p.export_panel}};
   if (s.source.recorded) {
     const SourceState& src = s.source;
-    json o = {{"model", src.model}, {"index", src.index}};
+    json o = {{"model", path_to_json(src.model)}, {"index", src.index}};
     if (!src.scene.empty()) {
-      o["scene"] = src.scene;
+      o["scene"] = path_to_json(src.scene);
     } else {
-      o["data_dir"] = src.data_dir;
+      o["data_dir"] = path_to_json(src.data_dir);
       o["fold"] = src.fold;
       o["split"] = src.split;
     }
@@ -205,6 +205,7 @@ ViewState state_from_json(const json& root) {
   const json& cmp = section(root, "compare");
   read(cmp, "compare", "on", s.compare.on);
   read(cmp, "compare", "model", s.compare.model);
+  s.compare.model = path_from_json(s.compare.model, "view state: compare.model");
   knobs_from_json(section(cmp, "knobs"), "compare.knobs", s.compare.knobs);
   const json& p = section(root, "panels");
   read(p, "panels", "open", s.panels.open);
@@ -220,6 +221,9 @@ ViewState state_from_json(const json& root) {
     read(src, "source", "model", o.model);
     read(src, "source", "scene", o.scene);
     read(src, "source", "data_dir", o.data_dir);
+    o.model = path_from_json(o.model, "view state: source.model");
+    o.scene = path_from_json(o.scene, "view state: source.scene");
+    o.data_dir = path_from_json(o.data_dir, "view state: source.data_dir");
     read(src, "source", "fold", o.fold);
     read(src, "source", "split", o.split);
     read(src, "source", "index", o.index);

@@ -88,6 +88,59 @@ std::string printable(std::string_view text, size_t max_bytes) {
   return out;
 }
 
+std::string path_to_json(std::string_view bytes) {
+  std::string out;
+  out.reserve(bytes.size());
+  size_t i = 0;
+  while (i < bytes.size()) {
+    const unsigned char c = static_cast<unsigned char>(bytes[i]);
+    if (c == '\\') {
+      out += "\\\\";
+      ++i;
+    } else if (c < 0x80) {
+      out += static_cast<char>(c);
+      ++i;
+    } else if (const size_t n = utf8_sequence_length(bytes, i)) {
+      out.append(bytes.substr(i, n));
+      i += n;
+    } else {
+      char hex[8];
+      std::snprintf(hex, sizeof hex, "\\x%02x", c);
+      out += hex;
+      ++i;
+    }
+  }
+  return out;
+}
+
+std::string path_from_json(std::string_view text, const std::string& where) {
+  std::string out;
+  out.reserve(text.size());
+  const auto hex = [](char h) -> int {
+    if (h >= '0' && h <= '9') return h - '0';
+    if (h >= 'a' && h <= 'f') return h - 'a' + 10;
+    return -1;
+  };
+  for (size_t i = 0; i < text.size(); ++i) {
+    if (text[i] != '\\') {
+      out += text[i];
+      continue;
+    }
+    if (i + 1 < text.size() && text[i + 1] == '\\') {
+      out += '\\';
+      ++i;
+    } else if (i + 3 < text.size() && text[i + 1] == 'x' && hex(text[i + 2]) >= 0 &&
+               hex(text[i + 3]) >= 0) {
+      out += static_cast<char>(hex(text[i + 2]) * 16 + hex(text[i + 3]));
+      i += 3;
+    } else {
+      fail(where + ": a path's backslash must start \\\\ or \\xNN (docs/limits.md, \"Paths\"), found \"" +
+           printable(text.substr(i, 4), 20) + "\"");
+    }
+  }
+  return out;
+}
+
 // ---- Notices -----------------------------------------------------------------------------
 
 namespace {

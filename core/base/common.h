@@ -26,6 +26,13 @@ constexpr size_t kMaxErrorBytes = 1000;
 // a note of how much was cut. Every reader echoes user text through this.
 std::string printable(std::string_view text, size_t max_bytes = 80);
 
+// Paths are bytes, JSON strings are UTF-8. A path (or a name made from one) recorded in JSON goes
+// through path_to_json: a backslash is written "\\" and a byte that is not part of valid UTF-8
+// "\xNN" (two lowercase hex digits); everything else stays. path_from_json reverses it exactly,
+// so a state file or a result names the very file it came from (docs/limits.md, "Paths").
+std::string path_to_json(std::string_view bytes);
+std::string path_from_json(std::string_view text, const std::string& where);
+
 // Every reader and every flag check throws this with one line that names the file, line or
 // field and says what was expected. The CLI prints it and exits non-zero; the viewer shows it.
 // The message is passed through printable() (at kMaxErrorBytes), so whatever a reader echoes

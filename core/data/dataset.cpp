@@ -230,7 +230,8 @@ Scene parse_eth_ucy(const std::string& text, const std::string& path) {
            (step_from_tracks ? "within tracks)" : "between frames)"));
 
   Scene scene;
-  scene.name = std::filesystem::path(path).stem().string();
+  // A name is text (JSON, figures): a file name's bytes that are not UTF-8 become \xNN.
+  scene.name = path_to_json(std::filesystem::path(path).stem().string());
   scene.source = path;
   scene.dt = kEthUcyDt;
   scene.frame_step = frame_step;

@@ -192,7 +192,7 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
 
   Prediction p;
   const Field model = root["model"];
-  p.model_source = model["source"].string();
+  p.model_source = path_from_json(model["source"].string(), source + ": model.source");
   if (!model["config"].value.is_object()) model["config"].bad("an object");
   p.config = ModelConfig::from_json_text(model["config"].value.dump(), source + ": model.config");
   const int T = p.config.T_f;

@@ -181,6 +181,17 @@ ModelConfig ModelConfig::from_json_text(const std::string& text, const std::stri
   divides("d_context", c.d_context, "enc_heads", c.enc_heads);
   divides("d_model", c.d_model, "heads", c.heads);
   divides("scorer_d", c.scorer_d, "scorer_heads", c.scorer_heads);
+  // Each width is bounded on its own above; their products are what allocates.
+  int64_t parameters = 0;
+  for (const ParamSpec& spec : param_specs(c)) {
+    int64_t n = 1;
+    for (int64_t d : spec.shape) n *= d;
+    parameters += n;
+  }
+  if (parameters > kMaxModelParameters)
+    fail(source_name + ": model config asks for " + std::to_string(parameters) +
+         " parameters, more than the " + std::to_string(kMaxModelParameters) +
+         " (1 GiB of float32) dice loads; reduce d_model, ffn, layers or the other widths");
   for (auto it = j.begin(); it != j.end(); ++it)
     if (!seen.count(it.key()))
       fail(source_name + ": model config has unknown field \"" + printable(it.key(), 40) + "\"");

@@ -81,6 +81,10 @@ struct ParamSpec {
 
 std::vector<ParamSpec> param_specs(const ModelConfig& config);
 
+// The most parameters a config may ask for (1 GiB of float32; the paper's size has 0.9 M):
+// checked on the product of the sizes when a config is read, before anything is allocated.
+constexpr int64_t kMaxModelParameters = int64_t(1) << 28;
+
 // β_η of the linear schedule, η in 1..H, computed in double (the denoiser's time input).
 double schedule_beta(const ModelConfig& config, int eta);
 

@@ -262,7 +262,7 @@ std::string prediction_to_trace_json(const Prediction& p) {
   json j;
   j["format"] = "dice-trace";
   j["version"] = 1;
-  j["model"] = {{"source", p.model_source}, {"config", json::parse(p.config.to_json_text())}};
+  j["model"] = {{"source", path_to_json(p.model_source)}, {"config", json::parse(p.config.to_json_text())}};
   const PredictOptions& o = p.options;
   j["options"] = {{"samples", o.M},
                   {"steps", o.sampler == SamplerKind::ddim ? o.steps : p.config.H},
