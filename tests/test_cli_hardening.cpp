@@ -298,6 +298,9 @@ TEST_CASE("checkpoints: range-checked state, named JSON errors, content hashes")
   require_one_line_error(run_dice(train), {ckpt, "train_state.epoch", "[0, 2]"});
   with_state("data_rng", "12x");
   require_one_line_error(run_dice(train), {ckpt, "train_state.data_rng"});
+  // Each field in range, together impossible: global_step is epoch · steps + step_in_epoch.
+  with_state("global_step", json::parse(saved.metadata.at("train_state"))["global_step"].get<int64_t>() + 1);
+  require_one_line_error(run_dice(train), {ckpt, "train_state", "contradict each other"});
   {
     dice::TensorFile f = saved;
     f.metadata["train_state"] = "{\"epoch\": ";

@@ -30,11 +30,19 @@ const json& field(const json& j, const char* name, const std::string& where) {
   return *it;
 }
 
-// A distance or error in metres: finite and ≥ 0 (a negative ADE would make a negative mean).
+// Per-window errors are at most a million kilometres: sums of a few million of them stay finite.
+constexpr double kMaxMetres = 1e9;
+
+bool is_metres(const json& v) {
+  return v.is_number() && v.get<double>() >= 0 && v.get<double>() <= kMaxMetres;
+}
+
+// A distance or error in metres: in [0, 1e9] (a negative ADE would make a negative mean, 1e308s
+// an infinite one).
 double metres(const json& j, const char* name, const std::string& where) {
   const json& v = field(j, name, where);
-  if (!v.is_number() || !std::isfinite(v.get<double>()) || v.get<double>() < 0)
-    fail(where + "." + name + ": expected a finite number ≥ 0, found " + json_snippet(v, 40));
+  if (!is_metres(v))
+    fail(where + "." + name + ": expected metres in [0, 1e9], found " + json_snippet(v, 40));
   return v.get<double>();
 }
 
@@ -56,8 +64,8 @@ std::vector<double> metres_list(const json& j, const char* name, const std::stri
          " numbers (one per K), found " + json_snippet(v, 40));
   std::vector<double> out;
   for (size_t i = 0; i < v.size(); ++i) {
-    if (!v[i].is_number() || !std::isfinite(v[i].get<double>()) || v[i].get<double>() < 0)
-      fail(where + "." + name + "[" + std::to_string(i) + "]: expected a finite number ≥ 0, found " +
+    if (!is_metres(v[i]))
+      fail(where + "." + name + "[" + std::to_string(i) + "]: expected metres in [0, 1e9], found " +
            json_snippet(v[i], 40));
     out.push_back(v[i].get<double>());
   }
@@ -138,15 +146,12 @@ AgentEval agent_eval_from_json(const json& j, const std::string& where, size_t s
     for (size_t k = 0; k < at[s].size(); ++k) {
       const json& e = at[s][k];
       const std::string entry = row_where + "[" + std::to_string(k) + "]";
-      const auto finite_metres = [&](size_t i) {
-        return i < e.size() && e[i].is_number() && std::isfinite(e[i].get<double>()) &&
-               e[i].get<double>() >= 0;
-      };
+      const auto finite_metres = [&](size_t i) { return i < e.size() && is_metres(e[i]); };
       // The regret is minFDE(kept) − minFDE(all): ≥ 0 as well.
       if (!e.is_array() || e.size() != 5 || !finite_metres(0) || !finite_metres(1) ||
           !finite_metres(2) || !e[3].is_boolean() || !e[4].is_boolean())
-        fail(entry + ": expected [min_ade ≥ 0, min_fde ≥ 0, regret ≥ 0, miss, miss_max] "
-             "(finite numbers, then booleans), found " + json_snippet(e, 60));
+        fail(entry + ": expected [min_ade, min_fde, regret, miss, miss_max] (metres in [0, 1e9], "
+             "then booleans), found " + json_snippet(e, 60));
       per_selection.push_back({e[0].get<double>(), e[1].get<double>(), e[2].get<double>(),
                                e[3].get<bool>(), e[4].get<bool>()});
     }
