@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 seconds="${1:-20}"
 build="${2:-build-asan}"
-readers=(scene eth_ucy safetensors trace view_state checkpoint)
+readers=(scene eth_ucy safetensors trace view_state checkpoint eval_shard)
 if [ ! -x "$build/tests/fuzz/fuzz_scene" ]; then
   CC=clang-14 CXX=clang++-14 cmake -S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
     -DDICE_SANITIZE=ON -DDICE_FUZZ=ON
@@ -25,10 +25,13 @@ for reader in "${readers[@]}"; do
   mkdir -p "$work" "$findings"
   log="$build/fuzz/$reader.log"
   # -rss_limit_mb: a reader that sizes a buffer by what the file claims shows as an OOM finding.
+  # -timeout: an input that takes 10 s is a finding (a reader slower than linear); -max_len caps
+  # what the fuzzer makes at 256 KB, which every reader here reads in milliseconds, so the
+  # verdict does not depend on the machine. The replay CTests add 4 MB inputs for the same rule.
   budget=(-max_total_time="$seconds")
   [ -n "${DICE_FUZZ_RUNS:-}" ] && budget=(-runs="$DICE_FUZZ_RUNS" -seed=1)
   if ASAN_OPTIONS=detect_leaks=1 "$build/tests/fuzz/fuzz_$reader" "${budget[@]}" \
-      -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 \
+      -rss_limit_mb=2048 -timeout=10 -max_len=262144 -print_final_stats=1 \
       -dict=tests/fuzz/dicts/$reader.dict -artifact_prefix="$findings/" \
       "$work" "tests/fuzz/corpus/$reader" >"$log" 2>&1; then
     runs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$log" | grep -o '[0-9]*$' || echo "?")

@@ -36,6 +36,10 @@ JSON
 "$dice" train --scene "$corpus/scene/pedestrians.json" --stage denoiser --config "$tmp/micro.json" \
   --epochs 1 --stop-after-steps 1 --out "$tmp/m.safetensors" >/dev/null
 cp "$tmp/m.safetensors.ckpt" "$corpus/checkpoint/micro.ckpt"
+# A shard of an evaluation: two windows of the road scene, two selections, two values of K.
+"$dice" eval --model "$corpus/safetensors/micro.safetensors" --scene "$corpus/scene/road.json" \
+  --samples 3 --steps 2 --ks 1,2 --selections nms:0.5,random --limit 4 --threads 1 --shard 1/2 \
+  --json "$corpus/eval_shard/shard.json" >/dev/null
 printf '{"epoch":0,"step_in_epoch":3,"global_step":3,"data_rng":"123","dropout_rng":"456","elapsed":1.5,"last_val":0.25}' \
   > "$corpus/checkpoint/train_state.json"
 
