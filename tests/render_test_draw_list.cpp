@@ -1,5 +1,6 @@
 // Draw-list geometry, checked exactly: transforms, strokes, dashes, colours, figure layouts.
 #include <catch2/catch.hpp>
+#include <limits>
 #include <cmath>
 #include <opencv2/imgproc.hpp>
 
@@ -96,6 +97,32 @@ TEST_CASE("dashes split the arc length by the pattern", "[render]") {
   CHECK(pieces[3].front().y == Approx(8));
   CHECK(pieces[3].back().y == Approx(10));
   CHECK(dash_polyline({{0, 0}, {5, 0}}, {}, false).size() == 1);
+}
+
+TEST_CASE("dashes are made only inside the bounds, with the pattern's phase kept", "[render]") {
+  // The same 20 px line, bounds covering x in [5, 9] and the vertical part from y = 11: the
+  // pieces inside are those of the unbounded line, cut at the bounds.
+  const Rect box{5, -1, 4, 2};
+  const auto inside = dash_polyline({{0, 0}, {10, 0}, {10, 10}}, {4, 2}, false, &box);
+  REQUIRE(inside.size() == 1);
+  CHECK(inside[0].front().x == Approx(6));
+  CHECK(inside[0].back().x == Approx(9));
+  const Rect lower{9, 7, 2, 10};
+  const auto below = dash_polyline({{0, 0}, {10, 0}, {10, 10}}, {4, 2}, false, &lower);
+  REQUIRE(below.size() == 1);
+  CHECK(below[0].front().y == Approx(8));
+  CHECK(below[0].back().y == Approx(10));
+  // An ω circle of a kilometre at 10 000 px/m, its top across the screen: 6·10^7 px of
+  // outline, some 80 dashes on screen.
+  const std::vector<Point> ring = circle_points({400, 300 + 1e7}, 1e7);
+  const Rect screen{0, 0, 800, 600};
+  const auto visible = dash_polyline(ring, {6, 4}, true, &screen);
+  CHECK(visible.size() > 10);
+  CHECK(visible.size() < 1000);
+  std::vector<Point> triangles;
+  tessellate_stroke(ring, 1.5, Join::miter, Cap::butt, {6, 4}, true, triangles, &screen);
+  CHECK(triangles.size() < 100000);
+  CHECK(circle_segments(std::numeric_limits<double>::infinity()) == 256);
 }
 
 TEST_CASE("round caps close the ends, a stroke covers its own length", "[render]") {

@@ -7,7 +7,10 @@
 #include "render/gl_backend.h"
 #include "render_golden.h"
 
+#include <filesystem>
 #include <opencv2/videoio.hpp>
+
+#include "core/base/common.h"
 
 using namespace dice::render;
 
@@ -90,4 +93,46 @@ TEST_CASE("videos read back with every frame (MJPG .avi)", "[render][video]") {
   }
   CHECK(frames == 3);
   CHECK_THROWS_WITH(VideoWriter("x.gif", 8, 8, 5), Catch::Contains(".avi"));
+}
+
+TEST_CASE("a video replaces the old file only once it is complete", "[render][video]") {
+  namespace fs = std::filesystem;
+  const std::string dir = "render_test_video_atomic";
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  const std::string path = dir + "/steps.avi";
+  dice::write_file_atomic(path, "the old video");
+  const auto only_the_output = [&] {
+    int entries = 0;
+    for (const auto& entry : fs::directory_iterator(dir)) (void)entry, ++entries;
+    return entries == 1;
+  };
+  GlRenderer renderer(shared_context());
+  DrawList list;
+  list.width = 32;
+  list.height = 24;
+  {
+    // A render that stops part way (an error, a kill): the writer goes without close().
+    VideoWriter video(path, 32, 24, 5);
+    video.write(renderer.render(list));
+    CHECK(dice::read_file(path) == "the old video");
+  }
+  CHECK(dice::read_file(path) == "the old video");
+  CHECK(only_the_output());
+  // The frames go to a temporary that keeps the extension (OpenCV picks the container by it).
+  VideoWriter video(path, 32, 24, 5);
+  for (int f = 0; f < 2; ++f) video.write(renderer.render(list));
+  bool temporary_is_avi = false;
+  for (const auto& entry : fs::directory_iterator(dir))
+    temporary_is_avi |= entry.path().filename().string().find(".tmp.") != std::string::npos &&
+                        entry.path().extension() == ".avi";
+  CHECK(temporary_is_avi);
+  CHECK(dice::read_file(path) == "the old video");
+  video.close();
+  CHECK(only_the_output());
+  cv::VideoCapture capture(path);
+  REQUIRE(capture.isOpened());
+  int frames = 0;
+  while (capture.grab()) ++frames;
+  CHECK(frames == 2);
 }

@@ -45,6 +45,17 @@ TEST_CASE("view state refuses integers out of range or written as floats, naming
   CHECK_THROWS_WITH(parse(R"({"knobs": {"M": 2.5}})"), Catch::Contains("knobs.M"));
   CHECK_THROWS_WITH(parse(R"({"knobs": {"M": 4294967296}})"), Catch::Contains("knobs.M"));
   CHECK_THROWS_WITH(parse(R"({"knobs": {"seed": -1}})"), Catch::Contains("knobs.seed"));
+  // The CLI's ranges (core: kMaxSamples, checked_omega, checked_cluster_radius): ω = 1e9 made
+  // the viewer tessellate circles of 10^12 px; M = 100 000 cannot finish.
+  CHECK_THROWS_WITH(parse(R"({"knobs": {"omega": 1e9}})"),
+                    Catch::Contains("knobs.omega") && Catch::Contains("[0, 1000]"));
+  CHECK_THROWS_WITH(parse(R"({"compare": {"knobs": {"radius": 0}}})"),
+                    Catch::Contains("compare.knobs.radius"));
+  CHECK_THROWS_WITH(parse(R"({"knobs": {"M": 100000}})"),
+                    Catch::Contains("knobs.M") && Catch::Contains("[1, 10000]"));
+  CHECK_THROWS_WITH(parse(R"({"knobs": {"K": 0}})"), Catch::Contains("knobs.K"));
+  CHECK_THROWS_WITH(parse(R"({"source": {"model": "a\\q", "scene": "s.json"}})"),
+                    Catch::Contains("source.model") && Catch::Contains("\\xNN"));
   CHECK_THROWS_WITH(parse(R"({"camera": {"fit": 1}})"), Catch::Contains("camera.fit: expected true or false"));
   CHECK_THROWS_WITH(parse(R"({"camera": {"frame": 3}})"), Catch::Contains("camera.frame: expected a string"));
   CHECK(parse(R"({"knobs": {"M": 3, "omega": 2}})").knobs.omega == 2.0);  // an integer is a number
