@@ -89,6 +89,13 @@ TEST_CASE("an output that is a device or a FIFO is written through, never replac
   REQUIRE(::stat(socket_path.c_str(), &s) == 0);
   CHECK(S_ISSOCK(s.st_mode));
   require_one_line_error(run_dice(predict(dir)), {dir, "is a directory"});
+
+  // The training log is an output too: a FIFO there is not a wait.
+  const std::string log_fifo = dir + "/m.safetensors.log.jsonl";
+  REQUIRE(mkfifo(log_fifo.c_str(), 0600) == 0);
+  require_one_line_error(run_dice("train --scene " + kScene + " --stage denoiser --config tiny "
+                                  "--epochs 1 --out " + dir + "/m.safetensors"),
+                         {log_fifo, "is a FIFO with no reader"});
 }
 
 TEST_CASE("a symbolic link as output: the target is replaced atomically, the link stays") {

@@ -8,9 +8,12 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
+#include <fcntl.h>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include "core/sampling/diffusion.h"
 #include "core/data/frames.h"
@@ -238,18 +241,41 @@ RunState load_checkpoint(const std::string& path, ParamSet& params, AdamW& opt,
   return parse_train_state(meta("train_state"), path, epochs, steps_per_epoch);
 }
 
+// The loss log, appended to line by line. Like every output it follows links, writes through a
+// character device, and takes a FIFO only when a reader is there (an ofstream would block on
+// one forever); anything else that is not a regular file is refused.
 class JsonLog {
  public:
-  explicit JsonLog(const std::string& path) : out_(path, std::ios::app) {
-    if (!out_) fail(path + ": cannot open the training log for appending");
+  explicit JsonLog(const std::string& path) : path_(path) {
+    const OutputTarget target = resolve_output(path);
+    int flags = O_WRONLY | O_APPEND | O_CREAT | O_CLOEXEC | O_NOCTTY;
+    if (target.kind == OutputTarget::Kind::fifo) flags |= O_NONBLOCK;
+    fd_ = ::open(target.path.c_str(), flags, 0666);
+    if (fd_ < 0 && errno == ENXIO)
+      fail(path + ": is a FIFO with no reader; start the reader first");
+    if (fd_ < 0)
+      fail(path + ": cannot open the training log for appending (" + std::strerror(errno) + ")");
+    if (target.kind == OutputTarget::Kind::fifo) ::fcntl(fd_, F_SETFL, O_WRONLY | O_APPEND);
   }
+  ~JsonLog() {
+    if (fd_ >= 0) ::close(fd_);
+  }
+  JsonLog(const JsonLog&) = delete;
+  JsonLog& operator=(const JsonLog&) = delete;
   void write(const json& j) {
-    out_ << j.dump() << "\n";
-    out_.flush();
+    const std::string line = j.dump(-1, ' ', false, json::error_handler_t::replace) + "\n";
+    size_t done = 0;
+    while (done < line.size()) {
+      const ssize_t n = ::write(fd_, line.data() + done, line.size() - done);
+      if (n < 0 && errno == EINTR) continue;
+      if (n <= 0) fail(path_ + ": cannot append to the training log (" + std::strerror(errno) + ")");
+      done += static_cast<size_t>(n);
+    }
   }
 
  private:
-  std::ofstream out_;
+  std::string path_;
+  int fd_ = -1;
 };
 
 // FLOPs of one training agent × 3 (forward + backward), averaged over the set: what the stage-1
