@@ -51,7 +51,7 @@ def _why(e):
 
 
 def read_regular(path, max_bytes):
-    """The bytes of the regular file PATH, at most max_bytes of them."""
+    """The bytes of the regular file PATH (a bytearray), at most max_bytes of them."""
     if not path:
         raise FileError("cannot read a file with an empty path")
 
@@ -79,24 +79,33 @@ def read_regular(path, max_bytes):
     except OSError as e:
         raise FileError(f"{path}: cannot open ({_why(e)})") from None
     try:
-        refuse_kind(os.fstat(fd).st_mode)
-        chunks, have = [], 0
-        while have <= max_bytes:  # the file may grow after the stat: never read past the limit
-            try:
-                chunk = os.read(fd, min(max_bytes + 1 - have, 1 << 24))
-            except InterruptedError:
-                continue
-            if not chunk:
+        opened = os.fstat(fd)
+        refuse_kind(opened.st_mode)
+        # One buffer of the size the file has, plus a byte to notice that it grew; grown (never
+        # past max_bytes + 1) only for a file that did.
+        data = bytearray(min(opened.st_size, max_bytes) + 1)
+        have = 0
+        while True:
+            if have == len(data):
+                if have > max_bytes:
+                    break
+                data.extend(bytes(min(max_bytes + 1, have + (1 << 20)) - have))
+            with memoryview(data) as view, view[have:have + (1 << 30)] as window:
+                try:
+                    n = os.readv(fd, [window])
+                except InterruptedError:
+                    continue
+            if n == 0:
                 break
-            chunks.append(chunk)
-            have += len(chunk)
+            have += n
     except OSError as e:
         raise FileError(f"{path}: read failed ({_why(e)})") from None
     finally:
         os.close(fd)
     if have > max_bytes:
         too_large(have)
-    return b"".join(chunks)
+    del data[have:]
+    return data
 
 
 def read_text(path, max_bytes, errors="strict"):

@@ -187,6 +187,9 @@ def _check_torch_zip(data, source):
     if len(pickles) != 1:
         fail("not a torch.save file (expected one ARCHIVE/data.pkl record)")
     prefix = pickles[0][:-len("data.pkl")]
+    if any(n[len(prefix):] == "constants.pkl" or n[len(prefix):].startswith("code/")
+           for n in names):
+        fail("is a TorchScript archive (code); dice reads weights only")
     sizes = {}
     for info in infos:
         if not info.filename.startswith(prefix):
@@ -194,8 +197,6 @@ def _check_torch_zip(data, source):
         if info.compress_type != zipfile.ZIP_STORED or info.file_size != info.compress_size:
             fail(f"zip record {info.filename!r} is compressed (torch.save stores records)")
         rest = info.filename[len(prefix):]
-        if rest == "constants.pkl" or rest.startswith("code/"):
-            fail("is a TorchScript archive (code); dice reads weights only")
         if rest.startswith("data/"):
             sizes[rest[len("data/"):]] = info.file_size
     try:
