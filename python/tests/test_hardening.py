@@ -1,0 +1,455 @@
+"""CTest: what the Python readers and writers refuse (docs/pytorch.md, "Files"); no dice binary
+needed.
+
+usage: test_hardening.py DICE_BINARY SOURCE_DIR WORK_DIR
+- no code from a .pt file: a pickle whose unpickling would run a command, given to
+  convert.py to-dice and as a train.py --resume checkpoint, is refused in one line and the
+  command never runs; no torch.load in python/ lacks weights_only=True; a training checkpoint
+  still resumes (bit for bit) and an old-format one is refused by name;
+- outputs: /dev/null is written through and stays a character device, a FIFO with a reader
+  receives the bytes, one without a reader is one line, a symbolic link is kept and its target
+  (existing or not) replaced, a 250-byte file name works, a directory or socket is refused,
+  the replaced file's mode is kept, a dead process's temporary is removed;
+- inputs: an output equal to the input (same path, ./path, symbolic or hard link) is refused
+  before anything is written, in both directions; a FIFO input returns at once; /dev/zero, a
+  directory and a file past the 4 GiB limit are refused; crafted safetensors and .pt files
+  (truncated, garbage, header past the end, header not an object, deep nesting, a config
+  asking for 2^35 parameters, wrong dtypes, a list, a dict without state_dict, non-tensor
+  values, a storage larger than its record, TorchScript, legacy and compressed archives, …)
+  each give exit 1, exactly one line on stderr and no traceback;
+- ModelConfig.param_count equals the tensors DiceNet allocates.
+"""
+import ast
+import io
+import json
+import os
+import resource
+import shutil
+import socket
+import stat
+import subprocess
+import sys
+import threading
+import zipfile
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, ".."))
+sys.path.insert(0, HERE)
+import torch  # noqa: E402
+
+from checks import check, finish  # noqa: E402
+
+from dice_torch import files, safetensors_io  # noqa: E402
+from dice_torch.config import ModelConfig  # noqa: E402
+from dice_torch.model import DiceNet  # noqa: E402
+
+
+class Evil:
+    """Unpickling this runs `touch MARKER` (what weights_only=True must never allow)."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch '{self.marker}'",))
+
+
+def run(cmd, timeout=60, memory=3 << 30):
+    """(exit code, stdout, stderr); a command still running after timeout is a failure. Its
+    address space is limited (a reader that read /dev/zero to the end fails, not the machine)."""
+    def limit():
+        if memory:
+            resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
+
+    try:
+        r = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           timeout=timeout, stdin=subprocess.DEVNULL, preexec_fn=limit)
+    except subprocess.TimeoutExpired:
+        return None, "", f"no result after {timeout} s"
+    return r.returncode, r.stdout, r.stderr
+
+
+def one_line_refusal(code, err, fragment, what, must_not_exist=None):
+    lines = err.splitlines()
+    ok = (code is not None and code != 0 and len(lines) == 1 and "Traceback" not in err
+          and fragment in err)
+    if must_not_exist is not None:
+        ok = ok and not os.path.lexists(must_not_exist)
+    check(ok, f"{what}: exit {code}, {len(lines)} line(s): {err.strip()[:300]}")
+
+
+def read_bytes(path):
+    with open(path, "rb") as f:
+        return f.read()
+
+
+def torch_bytes(obj, **kwargs):
+    buffer = io.BytesIO()
+    torch.save(obj, buffer, **kwargs)
+    return buffer.getvalue()
+
+
+def rezip(blob, compression=zipfile.ZIP_STORED, edit=None):
+    """The records of a torch.save zip written again, optionally compressed or edited."""
+    src = zipfile.ZipFile(io.BytesIO(blob))
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w", compression=compression) as dst:
+        for info in src.infolist():
+            content = src.read(info.filename)
+            if edit is not None:
+                content = edit(info.filename, content)
+            dst.writestr(info.filename, content)
+    return out.getvalue()
+
+
+def main():
+    _, source, work = sys.argv[1:4]
+    if os.path.isdir(work):
+        shutil.rmtree(work)
+    os.makedirs(work)
+    torch.set_num_threads(1)
+    python = sys.executable
+    convert = os.path.join(source, "python", "convert.py")
+    train = os.path.join(source, "python", "train.py")
+    tiny = os.path.join(source, "assets", "models", "tiny.safetensors")
+    scene = os.path.join(source, "assets", "scenes", "pedestrians.json")
+    tiny_bytes = read_bytes(tiny)
+    good_pt = os.path.join(work, "good.pt")
+    code, _, err = run([python, convert, "to-torch", tiny, good_pt])
+    check(code == 0, f"convert.py to-torch of the bundled tiny model ({err.strip()})")
+    good_pt_bytes = read_bytes(good_pt)
+    W = lambda name: os.path.join(work, name)  # noqa: E731
+
+    # ---------------------------------------------------------------- no code from .pt files
+    marker = W("MARKER")
+    evil = W("evil.pt")
+    with open(evil, "wb") as f:
+        f.write(torch_bytes({"format": "dice-torch-v1", "dice_config": "{}", "state_dict": {},
+                             "payload": Evil(marker)}))
+    out = W("evil_out.safetensors")
+    code, _, err = run([python, convert, "to-dice", evil, out])
+    one_line_refusal(code, err, "weights_only", "a .pt whose unpickling runs a command",
+                     must_not_exist=out)
+    check(not os.path.exists(marker), "the command in evil.pt did not run (no MARKER)")
+
+    config0 = W("tiny_dropout0.json")
+    with open(config0, "w") as f:
+        f.write(ModelConfig.tiny().copy(dropout=0.0).to_json_text())
+    common = [python, train, "--device", "cpu", "--stage", "denoiser", "--epochs", "2",
+              "--scene", scene, "--config", config0, "--limit", "48", "--val-limit", "16",
+              "--threads", "1"]
+    resumed_out = W("evil_resume.safetensors")
+    shutil.copyfile(evil, resumed_out + ".torch.ckpt")
+    code, _, err = run(common + ["--out", resumed_out, "--resume"], timeout=120, memory=None)
+    one_line_refusal(code, err, "weights_only", "train.py --resume from a checkpoint that runs "
+                     "a command")
+    check(not os.path.exists(marker), "the command in the checkpoint did not run (no MARKER)")
+
+    loads = []
+    for root, _, names in os.walk(os.path.join(source, "python")):
+        for name in names:
+            if name.endswith(".py"):
+                with open(os.path.join(root, name)) as f:
+                    tree = ast.parse(f.read())
+                for node in ast.walk(tree):
+                    if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                            and node.func.attr == "load"
+                            and isinstance(node.func.value, ast.Name)
+                            and node.func.value.id == "torch"):
+                        loads.append((f"{name}:{node.lineno}", any(
+                            k.arg == "weights_only" and isinstance(k.value, ast.Constant)
+                            and k.value.value is True for k in node.keywords)))
+    check(loads and all(ok for _, ok in loads),
+          f"every torch.load call in python/ passes weights_only=True ({loads})")
+
+    one, res = W("one.safetensors"), W("res.safetensors")
+    code1, _, err1 = run(common + ["--out", one], timeout=120, memory=None)
+    code2, _, err2 = run(common + ["--out", res, "--stop-after-steps", "2"], timeout=120,
+                          memory=None)
+    ckpt_ok = False
+    if code2 == 0 and os.path.exists(res + ".torch.ckpt"):
+        try:
+            ck = torch.load(res + ".torch.ckpt", weights_only=True)
+            ckpt_ok = ck.get("format") == "dice-torch-checkpoint-v2"
+        except Exception as e:  # noqa: BLE001 - reported by the check below
+            print(f"     torch.load(weights_only=True): {' '.join(str(e).split())[-200:]}")
+    code3, _, err3 = run(common + ["--out", res, "--resume"], timeout=120, memory=None)
+    same = False
+    if code1 == code2 == code3 == 0 and os.path.exists(res):
+        ta, _ = safetensors_io.read(one)
+        tb, _ = safetensors_io.read(res)
+        same = sorted(ta) == sorted(tb) and all((ta[k] == tb[k]).all() for k in ta)
+    check(ckpt_ok, "a training checkpoint loads with torch.load(weights_only=True)")
+    check(same, "stopped after 2 steps and resumed = uninterrupted, bit for bit "
+          f"({(err1 + err2 + err3).strip()[-300:]})")
+    old = W("old.safetensors")
+    with open(old + ".torch.ckpt", "wb") as f:
+        f.write(torch_bytes({"format": "dice-torch-checkpoint-v1", "options": {"lr": 5e-4}}))
+    code, _, err = run(common + ["--out", old, "--resume"], timeout=120, memory=None)
+    one_line_refusal(code, err, "dice-torch-checkpoint-v1", "a v1 checkpoint (pickled floats)")
+
+    # ---------------------------------------------------------------- outputs
+    code, _, err = run([python, convert, "to-dice", good_pt, "/dev/null"])
+    check(code == 0 and stat.S_ISCHR(os.stat("/dev/null").st_mode),
+          f"output /dev/null: written through, still a character device ({err.strip()})")
+
+    fifo = W("out.fifo")
+    os.mkfifo(fifo)
+    received = []
+
+    def reader():
+        with open(fifo, "rb") as f:
+            received.append(f.read())
+
+    thread = threading.Thread(target=reader, daemon=True)
+    thread.start()
+    code, _, err = run([python, convert, "to-dice", good_pt, fifo])
+    thread.join(timeout=30)
+    check(code == 0 and received == [tiny_bytes] and stat.S_ISFIFO(os.stat(fifo).st_mode),
+          f"output FIFO with a reader: it receives the file's bytes, stays a FIFO ({err.strip()})")
+    code, _, err = run([python, convert, "to-dice", good_pt, fifo], timeout=30)
+    one_line_refusal(code, err, f"{fifo}: a FIFO with no reader", "output FIFO without a reader")
+
+    target = W("target.safetensors")
+    with open(target, "wb") as f:
+        f.write(b"old contents")
+    link = W("link.safetensors")
+    os.symlink("target.safetensors", link)
+    code, _, err = run([python, convert, "to-dice", good_pt, link])
+    check(code == 0 and os.path.islink(link) and os.readlink(link) == "target.safetensors"
+          and read_bytes(target) == tiny_bytes,
+          f"output symbolic link: the link kept, its target replaced ({err.strip()})")
+    dangling = W("dangling.safetensors")
+    os.symlink("not_yet.safetensors", dangling)
+    code, _, err = run([python, convert, "to-dice", good_pt, dangling])
+    check(code == 0 and os.path.islink(dangling)
+          and read_bytes(W("not_yet.safetensors")) == tiny_bytes,
+          f"output link to a path that does not exist yet: written there, link kept "
+          f"({err.strip()})")
+
+    long_name = "n" * (250 - len(".safetensors")) + ".safetensors"
+    long_dir = W("long")
+    os.makedirs(long_dir)
+    long_path = os.path.join(long_dir, long_name)
+    code, _, err = run([python, convert, "to-dice", good_pt, long_path])
+    check(code == 0 and read_bytes(long_path) == tiny_bytes and os.listdir(long_dir) == [long_name],
+          f"output with a 250-byte file name (its temporary name shortened), no temporary left "
+          f"({err.strip()})")
+
+    out_dir = W("a_directory")
+    os.makedirs(out_dir)
+    code, _, err = run([python, convert, "to-dice", good_pt, out_dir])
+    one_line_refusal(code, err, "is a directory", "output a directory")
+    sock_path = W("sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.bind(sock_path)
+    code, _, err = run([python, convert, "to-dice", good_pt, sock_path])
+    one_line_refusal(code, err, "a socket", "output a socket")
+    check(stat.S_ISSOCK(os.stat(sock_path).st_mode), "the socket is left in place")
+    sock.close()
+
+    moded = W("moded.safetensors")
+    with open(moded, "wb") as f:
+        f.write(b"x")
+    os.chmod(moded, 0o640)
+    stale = moded + ".tmp.999999999.0"  # a pid above any pid_max: its writer is gone
+    with open(stale, "wb") as f:
+        f.write(b"half a file")
+    safetensors_io.write_atomic(moded, b"new")
+    check(read_bytes(moded) == b"new" and stat.S_IMODE(os.stat(moded).st_mode) == 0o640,
+          "write_atomic keeps the replaced file's mode")
+    check(not os.path.exists(stale), "write_atomic removes a temporary whose process is gone")
+
+    # ---------------------------------------------------------------- output = input
+    hard = W("hard.pt")
+    os.link(good_pt, hard)
+    sym = W("sym.pt")
+    os.symlink("good.pt", sym)
+    rel = os.path.join(work, ".", "good.pt")
+    for what, out in (("the same path", good_pt), ("the path through ./", rel),
+                      ("a symbolic link to it", sym), ("a hard link to it", hard)):
+        code, _, err = run([python, convert, "to-dice", good_pt, out])
+        one_line_refusal(code, err, "same file as the input", f"to-dice output = input, {what}")
+    check(read_bytes(good_pt) == good_pt_bytes, "the input is unchanged")
+    tiny_copy = W("tiny_copy.safetensors")
+    shutil.copyfile(tiny, tiny_copy)
+    tiny_link = W("tiny_link.safetensors")
+    os.symlink("tiny_copy.safetensors", tiny_link)
+    for out in (tiny_copy, tiny_link):
+        code, _, err = run([python, convert, "to-torch", tiny_copy, out])
+        one_line_refusal(code, err, "same file as the input", f"to-torch output = input ({out})")
+    check(read_bytes(tiny_copy) == tiny_bytes, "the safetensors input is unchanged")
+
+    # ---------------------------------------------------------------- non-regular inputs
+    in_fifo = W("in.fifo")
+    os.mkfifo(in_fifo)
+    big = W("big.bin")
+    with open(big, "wb") as f:
+        f.truncate((4 << 30) + 1)  # sparse: no disk used
+    for direction in ("to-dice", "to-torch"):
+        for what, path, fragment in (("a FIFO", in_fifo, "a FIFO"),
+                                     ("/dev/zero", "/dev/zero", "a character device"),
+                                     ("a directory", out_dir, "is a directory"),
+                                     ("a missing file", W("missing"), "cannot open"),
+                                     ("a file past 4 GiB", big, "more than this reader's limit")):
+            out = W("never_written")
+            if os.path.lexists(out):  # each case on its own
+                os.unlink(out)
+            code, _, err = run([python, convert, direction, path, out], timeout=30)
+            one_line_refusal(code, err, fragment, f"{direction} input {what}", must_not_exist=out)
+    # In a child process: an old reader would block on the FIFO (or read /dev/zero forever).
+    probe = ("import sys; sys.path.insert(0, sys.argv[1]); from dice_torch import data\n"
+             "try:\n    getattr(data, sys.argv[2])(sys.argv[3])\n"
+             "except data.DataError as e:\n    sys.exit(str(e))\n")
+    for reader in ("read_scene_json", "read_eth_ucy"):
+        for path in (in_fifo, "/dev/zero"):
+            code, _, err = run([python, "-c", probe, os.path.join(HERE, ".."), reader, path],
+                               timeout=30)
+            one_line_refusal(code, err, f"{path}: is not a regular file", f"data.{reader}({path})")
+    code, _, err = run([python, train, "--device", "cpu", "--stage", "denoiser", "--scene", scene,
+                        "--config", in_fifo, "--out", W("never.safetensors")], timeout=30)
+    one_line_refusal(code, err, "a FIFO", "train.py --config FIFO")
+
+    # ---------------------------------------------------------------- crafted safetensors
+    tensors, meta = safetensors_io.read(tiny)
+    n = int.from_bytes(tiny_bytes[:8], "little")
+
+    def with_config(**changes):
+        j = json.loads(meta["dice_config"])
+        j.update(changes)
+        return safetensors_io.serialize(tensors, {**meta, "dice_config": json.dumps(j)})
+
+    def raw_header(text, body=b""):
+        text = text.encode() if isinstance(text, str) else text
+        return len(text).to_bytes(8, "little") + text + body
+
+    f64 = json.loads(tiny_bytes[8:8 + n])
+    first = sorted(k for k in f64 if k != "__metadata__")[0]
+    f64[first]["dtype"] = "I32"
+    safetensors_cases = {
+        "an empty file": (b"", "shorter than"),
+        "a truncated file": (tiny_bytes[:5], "shorter than"),
+        "a file cut in its header": (tiny_bytes[:200], "past the end"),
+        "garbage bytes": (bytes(range(256)) * 8, "header length"),
+        "a header length past the end": (len(tiny_bytes).to_bytes(8, "little") + tiny_bytes[8:],
+                                         "past the end"),
+        "a header length of 2^63": ((1 << 63).to_bytes(8, "little") + tiny_bytes[8:],
+                                    "absurdly large"),
+        "a header that is a JSON array": (raw_header("[1, 2, 3]"), "must be a JSON object"),
+        "a header that is a JSON string": (raw_header('"abc"'), "must be a JSON object"),
+        "a header nested 100000 deep": (raw_header("[" * 100000), "not valid JSON"),
+        "a header that is not UTF-8": (raw_header(b"{\xff\xfe}"), "not valid JSON"),
+        "an I32 tensor": (raw_header(json.dumps(f64), tiny_bytes[8 + n:]), "I32"),
+        "dice_config d_model 65536": (with_config(d_model=65536, heads=2), '"d_model"'),
+        "dice_config ffn and layers at their maxima": (with_config(ffn=65536, layers=1000),
+                                                       "limit of 268435456"),
+        "dice_config head_widths 10^6": (with_config(d_model=65536, heads=2,
+                                                     head_widths=[1000000, 1000000]),
+                                         "limit of 268435456"),
+        "dice_config T_f 10^6": (with_config(T_f=1000000), '"T_f"'),
+        "dice_config that is not an object": (safetensors_io.serialize(
+            tensors, {**meta, "dice_config": "[1]"}), "must be a JSON object"),
+        "no format": (safetensors_io.serialize(
+            tensors, {k: v for k, v in meta.items() if k != "format"}), '"format" is missing'),
+    }
+    for what, (blob, fragment) in safetensors_cases.items():
+        path = W("crafted.safetensors")
+        with open(path, "wb") as f:
+            f.write(blob)
+        out = W("crafted_out.pt")
+        if os.path.lexists(out):  # each case on its own
+            os.unlink(out)
+        code, _, err = run([python, convert, "to-torch", path, out])
+        one_line_refusal(code, err, fragment, f"safetensors {what}", must_not_exist=out)
+        check(path in err, f"safetensors {what}: the message names the file")
+
+    # ---------------------------------------------------------------- crafted .pt files
+    good = torch.load(io.BytesIO(good_pt_bytes), weights_only=True)
+    state = good["state_dict"]
+    config_text = good["dice_config"]
+    big_name = sorted(state)[0]
+    huge = dict(state)
+    huge[big_name] = torch.zeros(1).expand(1 << 40)  # 2^40 values over a 4-byte storage
+
+    def pt(**changes):
+        blob = {"format": "dice-torch-v1", "dice_config": config_text, "state_dict": state}
+        blob.update(changes)
+        return torch_bytes({k: v for k, v in blob.items() if v is not None})
+
+    j = json.loads(config_text)
+    j.update(d_model=65536, heads=2)
+
+    def grow_storage(name, content):  # the pickle claims 10^6 floats for a 4-byte record
+        if name.endswith("data.pkl"):
+            content = content.replace(b"cpuq\x06K\x01t", b"cpuq\x06J\x40\x42\x0f\x00t")
+        return content
+
+    storage_lie = rezip(torch_bytes({"a": torch.zeros(1)}), edit=grow_storage)
+    check(b"J\x40\x42\x0f\x00" in zipfile.ZipFile(io.BytesIO(storage_lie)).read(
+        "archive/data.pkl"), "the crafted storage-size pickle was edited as intended")
+
+    class Net(torch.nn.Module):
+        def forward(self, x):
+            return x + 1
+
+    script = io.BytesIO()
+    torch.jit.save(torch.jit.script(Net()), script)
+    pt_cases = {
+        "an empty file": (b"", "not a torch.save zip"),
+        "garbage bytes": (bytes(range(256)) * 8, "not a torch.save zip"),
+        "a truncated zip": (good_pt_bytes[:100], "zip"),
+        "a zip cut in half": (good_pt_bytes[:len(good_pt_bytes) // 2], "zip"),
+        "a pickle of a list": (torch_bytes([1, 2, 3]), "not a dice torch file"),
+        "a pickle of a string": (torch_bytes("dice-torch-v1"), "not a dice torch file"),
+        "a dict without state_dict": (pt(state_dict=None), 'lacks "state_dict"'),
+        "a dict without dice_config": (pt(dice_config=None), 'lacks "dice_config"'),
+        "dice_config that is not a string": (pt(dice_config={"d_model": 1}), "must be a string"),
+        "state_dict a list": (pt(state_dict=[1, 2]), "must be a dict of tensors"),
+        "state_dict values that are ints": (pt(state_dict={k: 1 for k in state}),
+                                            "is not a tensor"),
+        "state_dict values that are strings": (pt(state_dict={k: "x" for k in state}),
+                                               "is not a tensor"),
+        "an int64 tensor": (pt(state_dict={**state, big_name: state[big_name].long()}),
+                            "dtype int64"),
+        "a float64 tensor": (pt(state_dict={**state, big_name: state[big_name].double()}),
+                             "dtype float64"),
+        "a 2^40-value tensor over a 4-byte storage": (pt(state_dict=huge), "has shape"),
+        "a missing tensor": (pt(state_dict={k: v for k, v in state.items() if k != big_name}),
+                             "is missing"),
+        "dice_config d_model 65536": (pt(dice_config=json.dumps(j)), '"d_model"'),
+        "a storage larger than its zip record": (storage_lie, "zip record holds 4"),
+        "a compressed archive": (rezip(good_pt_bytes, zipfile.ZIP_DEFLATED), "compressed"),
+        "the legacy (non-zip) format": (torch_bytes({"a": 1},
+                                                    _use_new_zipfile_serialization=False),
+                                        "not a torch.save zip"),
+        "a TorchScript archive": (script.getvalue(), "TorchScript"),
+        "a float (unsupported by the weights-only unpickler)": (torch_bytes(1.5), "weights_only"),
+    }
+    for what, (blob, fragment) in pt_cases.items():
+        path = W("crafted.pt")
+        with open(path, "wb") as f:
+            f.write(blob)
+        out = W("crafted_out.safetensors")
+        if os.path.lexists(out):  # each case on its own
+            os.unlink(out)
+        code, _, err = run([python, convert, "to-dice", path, out])
+        one_line_refusal(code, err, fragment, f".pt {what}", must_not_exist=out)
+        check(path in err, f".pt {what}: the message names the file")
+    check(not os.path.exists(marker), "no crafted file ran a command (no MARKER)")
+
+    # ---------------------------------------------------------------- the parameter count
+    tiny_config = ModelConfig.tiny()
+    for c in (tiny_config, ModelConfig.paper(), tiny_config.copy(use_map=True, scorer_offsets=True),
+              tiny_config.copy(scorer_design="residual", layers=0, enc_temporal_layers=3)):
+        allocated = sum(v.numel() for v in DiceNet(c).state_dict().values())
+        check(c.param_count() == allocated,
+              f"param_count {c.param_count()} = DiceNet's {allocated} tensor values "
+              f"({c.name}, {c.scorer_design}, map {c.use_map})")
+    check(files.MAX_SAFETENSORS_BYTES == 4 << 30, "the safetensors limit is the C++ one (4 GiB)")
+
+    finish()
+    print("all hardening checks passed")
+
+
+if __name__ == "__main__":
+    main()
