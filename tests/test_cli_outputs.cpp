@@ -51,6 +51,12 @@ TEST_CASE("an output that is a device or a FIFO is written through, never replac
   for (const auto& entry : fs::directory_iterator("/dev"))
     CHECK(entry.path().filename().string().rfind("null.tmp.", 0) != 0);
 
+  // /dev/stdout names this process's descriptor: the trace comes out there, before the summary.
+  const CliResult out = run_dice(predict("/dev/stdout"));
+  INFO(out.output.substr(0, 300));
+  CHECK(out.status == 0);
+  CHECK(out.output.find("\"format\": \"dice-trace\"") < out.output.find("trace written to"));
+
   // A FIFO with no reader: one line at once, not a wait.
   const std::string fifo = dir + "/fifo";
   REQUIRE(mkfifo(fifo.c_str(), 0600) == 0);

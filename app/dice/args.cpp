@@ -70,7 +70,9 @@ void refuse_same_output(const std::string& flag_a, const std::string& a, const s
   if (!same) return;
   // Two outputs through one device (/dev/null) lose nothing.
   const OutputTarget target = resolve_output(a);
-  if (target.kind == OutputTarget::Kind::character_device) return;
+  if (target.kind == OutputTarget::Kind::character_device ||
+      target.kind == OutputTarget::Kind::descriptor)
+    return;
   fail(flag_b + ": " + b + " is also the " + flag_a +
        " output; one would overwrite the other (give each output its own path)");
 }

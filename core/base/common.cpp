@@ -277,6 +277,25 @@ bool write_all(int fd, const std::string& bytes) {
 OutputTarget resolve_output(const std::string& path) {
   if (path.empty()) fail("cannot write a file with an empty path");
   OutputTarget target;
+  // /dev/stdout, /dev/fd/N and /proc/PID/fd/N name an open descriptor, not a place: their link
+  // text ("pipe:[123]", or the file the shell opened, perhaps for appending) is no path to
+  // rename over. They are written through, whatever they lead to.
+  const auto names_a_descriptor = [](const std::string& p) {
+    return p.rfind("/proc/", 0) == 0 || p.rfind("/dev/fd/", 0) == 0 || p == "/dev/stdout" ||
+           p == "/dev/stderr";
+  };
+  if (names_a_descriptor(path)) {
+    struct stat opened {};
+    if (::stat(path.c_str(), &opened) != 0)
+      fail(path + ": cannot write (" + std::strerror(errno) + ")");
+    if (S_ISDIR(opened.st_mode) || S_ISSOCK(opened.st_mode) || S_ISBLK(opened.st_mode))
+      fail(path + ": is " + kind_of(opened.st_mode) +
+           ", expected a regular file, a character device or a FIFO");
+    target.path = path;
+    target.kind = OutputTarget::Kind::descriptor;
+    target.mode = opened.st_mode;
+    return target;
+  }
   target.path = path;
   // Follow the chain of links by hand: a dangling link names the file to create, and the link
   // itself stays (rename over the link would replace it with a regular file).
@@ -385,17 +404,48 @@ void TemporaryOutput::publish() {
   write_through(target_, bytes);
 }
 
+namespace {
+// N when `path` names this process's descriptor N (/dev/stdout, /dev/fd/N, /proc/self/fd/N), or -1.
+int own_descriptor(const std::string& path) {
+  if (path == "/dev/stdout") return 1;
+  if (path == "/dev/stderr") return 2;
+  for (const std::string& prefix : {std::string("/dev/fd/"), std::string("/proc/self/fd/"),
+                                    "/proc/" + std::to_string(::getpid()) + "/fd/"}) {
+    if (path.rfind(prefix, 0) != 0) continue;
+    const std::string digits = path.substr(prefix.size());
+    if (digits.empty() || digits.size() > 6 ||
+        digits.find_first_not_of("0123456789") != std::string::npos)
+      return -1;
+    return std::stoi(digits);
+  }
+  return -1;
+}
+}  // namespace
+
 void write_through(const OutputTarget& target, const std::string& bytes) {
+  if (target.kind == OutputTarget::Kind::descriptor) {
+    // Our own descriptor: written through it, so the bytes land where its offset is (after what
+    // was printed before, in a file opened for appending at its end), as a shell's echo does.
+    if (const int fd = own_descriptor(target.path); fd >= 0) {
+      std::fflush(nullptr);
+      if (!write_all(fd, bytes)) fail(target.path + ": write failed (" + std::strerror(errno) + ")");
+      return;
+    }
+  }
+  const bool fifo = target.kind == OutputTarget::Kind::fifo ||
+                    (target.kind == OutputTarget::Kind::descriptor && S_ISFIFO(target.mode));
   int flags = O_WRONLY | O_CLOEXEC | O_NOCTTY;
+  // Another process's descriptor onto a regular file starts it over, as `> /proc/N/fd/1` does.
+  if (target.kind == OutputTarget::Kind::descriptor && S_ISREG(target.mode)) flags |= O_TRUNC;
   // A FIFO with no reader would block the open forever; O_NONBLOCK makes it ENXIO instead.
-  if (target.kind == OutputTarget::Kind::fifo) flags |= O_NONBLOCK;
+  if (fifo) flags |= O_NONBLOCK;
   const int fd = ::open(target.path.c_str(), flags);
   if (fd < 0) {
-    if (errno == ENXIO && target.kind == OutputTarget::Kind::fifo)
+    if (errno == ENXIO && fifo)
       fail(target.path + ": is a FIFO with no reader; start the reader first");
     fail(target.path + ": cannot open for writing (" + std::strerror(errno) + ")");
   }
-  if (target.kind == OutputTarget::Kind::fifo) {
+  if (fifo) {
     // The reader is there: from here on a full pipe waits for it rather than failing.
     const int current = ::fcntl(fd, F_GETFL);
     if (current >= 0) ::fcntl(fd, F_SETFL, current & ~O_NONBLOCK);
@@ -411,7 +461,7 @@ void write_through(const OutputTarget& target, const std::string& bytes) {
 void write_file_atomic(const std::string& path, const std::string& bytes) {
   const OutputTarget target = resolve_output(path);
   if (target.kind == OutputTarget::Kind::character_device ||
-      target.kind == OutputTarget::Kind::fifo) {
+      target.kind == OutputTarget::Kind::fifo || target.kind == OutputTarget::Kind::descriptor) {
     write_through(target, bytes);
     return;
   }

@@ -91,12 +91,14 @@ void notice(const std::string& text);
 // Where an output goes. Outputs replace regular files only: a symbolic link is followed to the
 // file it names (created when missing; the link stays), an existing character device
 // (/dev/null, /dev/stdout) or FIFO is written through, anything else (a directory, a socket, a
-// block device) is refused with one line naming the path.
+// block device) is refused with one line naming the path. /dev/stdout, /dev/fd/N and
+// /proc/PID/fd/N name an open descriptor and are written through (`descriptor`).
 struct OutputTarget {
-  enum class Kind { new_file, regular, character_device, fifo };
+  enum class Kind { new_file, regular, character_device, fifo, descriptor };
   std::string path;  // the link's target where `path` was a link
   Kind kind = Kind::new_file;
-  unsigned mode = 0;  // a regular file's permission bits, which the new file keeps
+  unsigned mode = 0;  // a regular file's permission bits, which the new file keeps; for a
+                      // descriptor, the st_mode of what it leads to
 };
 OutputTarget resolve_output(const std::string& path);
 
