@@ -287,8 +287,11 @@ std::vector<float> step_positions(const Prediction& p, int step, bool x0, View v
 }
 
 std::string prediction_caption(const Prediction& p) {
-  return p.sample.scene_name + " · agent " + std::to_string(p.sample.agent_id) + " · frame " +
-         std::to_string(p.sample.frame);
+  // An open-form trace may name no scene; its model's name says whose samples these are.
+  std::string first = p.sample.scene_name;
+  if (first.empty() && p.model_free) first = p.model_name.empty() ? "trace" : p.model_name;
+  return (first.empty() ? "" : first + " · ") + "agent " + std::to_string(p.sample.agent_id) +
+         " · frame " + std::to_string(p.sample.frame);
 }
 
 std::string metrics_caption(const Prediction& p) {
@@ -365,7 +368,10 @@ DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOp
     std::string title;
     if (c < C - 2) {
       const int eta_prime = trace_steps - columns[c];
-      title = "η′ = " + std::to_string(eta_prime);
+      const Prediction& first = *rows[0];
+      const std::string& label = first.sampling.steps[columns[c]].label;
+      title = first.model_free ? (label.empty() ? "step " + std::to_string(columns[c]) : label)
+                               : "η′ = " + std::to_string(eta_prime);
     } else {
       title = c == C - 2 ? "scored" : "selected";
     }
@@ -446,8 +452,12 @@ DrawList panel_figure(const Prediction& p, const FigureOptions& o) {
   if (o.step >= 0) {
     if (o.step >= trace_steps) step_positions(p, o.step, o.show_x0, o.view);  // throws the message
     const TraceStep& st = p.sampling.steps[o.step];
-    what = "step η′ = " + std::to_string(trace_steps - o.step) + " (η = " + std::to_string(st.eta) +
-           ")  " + (o.show_x0 ? "x̂₀" : "y_η");
+    if (p.model_free)
+      what = (st.label.empty() ? "step " + std::to_string(o.step) : st.label) + "  " +
+             (o.show_x0 ? "x̂₀" : "state");
+    else
+      what = "step η′ = " + std::to_string(trace_steps - o.step) + " (η = " +
+             std::to_string(st.eta) + ")  " + (o.show_x0 ? "x̂₀" : "y_η");
   } else {
     const SelectOptions& so = p.options.select;
     what = "selected K = " + std::to_string(p.selection.kept.size()) + " of M = " +

@@ -64,6 +64,18 @@ TEST_CASE("dice render draws a trace as PNG, SVG and video without a display") {
   CHECK(png_signature("cli_render_direct.png"));
 }
 
+TEST_CASE("dice render draws a trace written by hand in the open form, without a model") {
+  const std::string minimal = source_path("tests/data/open_trace_minimal.json");
+  for (const char* layout : {"panel", "steps"}) {
+    const std::string out = std::string("cli_render_open_") + layout + ".png";
+    std::remove(out.c_str());
+    const CliResult r = run_headless("--trace " + minimal + " --layout " + layout + " --out " + out);
+    INFO(r.output);
+    CHECK(r.status == 0);
+    CHECK(png_signature(out));
+  }
+}
+
 TEST_CASE("dice render refuses impossible requests in one line") {
   auto one_line_error = [](const CliResult& r, const std::string& needle) {
     INFO(r.output);
@@ -75,7 +87,8 @@ TEST_CASE("dice render refuses impossible requests in one line") {
   one_line_error(run_headless("--trace x.json --layout video --out a.png"), ".avi or .mp4");
   one_line_error(run_headless("--trace /nonexistent.json --out a.png"), "/nonexistent.json");
   std::ofstream("cli_render_bad.json") << "{\"format\": \"dice-trace\", \"version\": 1}";
-  one_line_error(run_headless("--trace cli_render_bad.json --out a.png"), "cli_render_bad.json: model");
+  // Without a model config a trace is in the open form, whose one required field is the sample.
+  one_line_error(run_headless("--trace cli_render_bad.json --out a.png"), "cli_render_bad.json: sample: missing");
 }
 
 TEST_CASE("dice render names the GL it found when no 3.3 core context can be made") {

@@ -178,6 +178,219 @@ void check_decisions(const Field& decisions, const Selection& selection,
   }
 }
 
+// Fields of the open form, so a typo in an optional field is refused rather than ignored.
+void only_fields(const Field& f, std::initializer_list<const char*> known) {
+  if (!f.value.is_object()) f.bad("an object");
+  for (const auto& item : f.value.items()) {
+    bool ok = false;
+    std::string list;
+    for (const char* k : known) {
+      ok = ok || item.key() == k;
+      list += (list.empty() ? "" : ", ") + std::string(k);
+    }
+    if (!ok)
+      fail(f.source + ": " + (f.path.empty() ? "" : f.path + ".") + printable(item.key(), 40) +
+           ": not a field of the open trace form (known: " + list + ")");
+  }
+}
+
+bool has(const Field& f, const char* key) { return f.value.is_object() && f.value.contains(key); }
+
+// [M][T][2] in the declared frame and kind → world positions, M×T×2 (docs/trace.md, "States").
+std::vector<float> states_to_world(const std::vector<float>& values, int M, int T,
+                                   const std::string& frame, const std::string& kind,
+                                   double scale, double dt, const AgentFrame& agent) {
+  std::vector<float> out(values.size());
+  for (int m = 0; m < M; ++m) {
+    Vec2 position = frame == "agent" ? Vec2::Zero() : agent.origin;
+    for (int t = 0; t < T; ++t) {
+      const size_t i = (static_cast<size_t>(m) * T + t) * 2;
+      Vec2 v(values[i] / scale, values[i + 1] / scale);
+      if (kind == "velocities") v *= dt;
+      if (kind == "positions") position = v;
+      else position += v;
+      const Vec2 world = frame == "agent" ? agent.to_world(position) : position;
+      out[i] = static_cast<float>(world.x());
+      out[i + 1] = static_cast<float>(world.y());
+    }
+  }
+  return out;
+}
+
+// World positions M×T×2 → model units of a model with data_scale 1: agent-frame displacements.
+std::vector<float> world_to_model_units(const std::vector<float>& world, int M, int T,
+                                        const AgentFrame& agent) {
+  std::vector<float> out(world.size());
+  for (int m = 0; m < M; ++m) {
+    Vec2 previous = Vec2::Zero();
+    for (int t = 0; t < T; ++t) {
+      const size_t i = (static_cast<size_t>(m) * T + t) * 2;
+      const Vec2 local = agent.to_local(Vec2(world[i], world[i + 1]));
+      out[i] = static_cast<float>(local.x() - previous.x());
+      out[i + 1] = static_cast<float>(local.y() - previous.y());
+      previous = local;
+    }
+  }
+  return out;
+}
+
+// A trace without a model config: what any sampler has (docs/trace.md, "The open form").
+Prediction open_trace(const Field& root, const std::string& source) {
+  only_fields(root, {"format", "version", "model", "sample", "samples", "scores", "states",
+                     "steps", "options"});
+  Prediction p;
+  p.model_free = true;
+  if (has(root, "model")) {
+    const Field model = root["model"];
+    only_fields(model, {"name", "source"});
+    if (has(model, "name")) p.model_name = model["name"].string();
+    if (has(model, "source")) p.model_source = model["source"].string();
+  }
+  const Field s = root["sample"];
+  only_fields(s, {"scene", "agent", "frame", "dt", "history", "future", "neighbours", "lanes"});
+  if (has(s, "scene")) p.sample.scene_name = s["scene"].string();
+  if (has(s, "agent")) p.sample.agent_id = s["agent"].integer();
+  if (has(s, "frame")) p.sample.frame = s["frame"].integer(-kMaxFrameId, kMaxFrameId);
+  p.sample.dt = s["dt"].number_in(1e-9, 1e9, "> 0 (seconds)");
+  const Field history = s["history"];
+  const size_t T_p = history.array_size();
+  if (T_p < 1 || T_p > 1000) history.bad("1 to 1000 observed positions [x, y]");
+  p.sample.history = history.points();
+
+  const Field world = root["samples"]["world"];
+  only_fields(root["samples"], {"world"});
+  const size_t M = world.array_size();
+  if (M < 1 || M > static_cast<size_t>(kMaxSamples))
+    world.bad("1 to " + std::to_string(kMaxSamples) + " samples");
+  const size_t T = world[size_t{0}].array_size();
+  if (T < 1 || T > 1000) world[size_t{0}].bad("1 to 1000 future positions [x, y]");
+  if (has(s, "future") && s["future"].array_size() != 0)
+    p.sample.future = s["future"].points(static_cast<long>(T));
+  if (has(s, "neighbours")) {
+    const Field nbrs = s["neighbours"];
+    for (size_t i = 0, n = nbrs.array_size(); i < n; ++i) {
+      const Field f = nbrs[i];
+      only_fields(f, {"id", "history", "valid"});
+      Neighbour nb;
+      nb.id = f["id"].integer();
+      nb.history = f["history"].points(static_cast<long>(T_p));
+      const Field valid = f["valid"];
+      valid.array_size(static_cast<long>(T_p));
+      for (size_t k = 0; k < T_p; ++k)
+        nb.valid.push_back(static_cast<uint8_t>(valid[k].small_int(0, 1)));
+      p.sample.neighbours.push_back(std::move(nb));
+    }
+  }
+  if (has(s, "lanes")) {
+    const Field lanes = s["lanes"];
+    for (size_t i = 0, n = lanes.array_size(); i < n; ++i) {
+      only_fields(lanes[i], {"id", "points"});
+      p.sample.lanes.push_back(Lane{lanes[i]["id"].integer(), lanes[i]["points"].points()});
+    }
+  }
+
+  ModelConfig& c = p.config;
+  c.name = p.model_name.empty() ? "model-free trace" : p.model_name;
+  c.T_p = static_cast<int>(T_p);
+  c.T_f = static_cast<int>(T);
+  c.data_scale = 1;
+  c.dt = p.sample.dt;
+  p.frame = make_agent_frame(p.sample.history);
+  p.input = make_model_input(p.sample, p.frame);
+
+  PredictOptions& opt = p.options;
+  opt.M = static_cast<int>(M);
+  p.traj_world = world.nested(opt.M, c.T_f);
+  for (float v : p.traj_world)
+    if (!std::isfinite(v)) world.bad("finite positions in metres");
+  p.traj_local = world_to_model_units(p.traj_world, opt.M, c.T_f, p.frame);
+  p.sampling.y0 = p.traj_local;
+  p.traj_local = model_units_to_local(p.sampling.y0, opt.M, c.T_f, 1.0);
+
+  if (has(root, "scores")) {
+    p.scores = root["scores"].floats(static_cast<long>(M));
+    float top = -INFINITY;
+    for (float v : p.scores) {
+      if (!std::isfinite(v)) root["scores"].bad("finite scores");
+      top = std::max(top, v);
+    }
+    double total = 0;
+    for (float v : p.scores) total += std::exp(double(v) - top);
+    for (float v : p.scores) p.probs.push_back(static_cast<float>(std::exp(double(v) - top) / total));
+  }
+
+  std::string frame = "world", kind = "positions";
+  double scale = 1;
+  if (has(root, "states")) {
+    const Field states = root["states"];
+    only_fields(states, {"frame", "kind", "scale"});
+    if (has(states, "frame")) frame = states["frame"].one_of({"world", "agent"});
+    if (has(states, "kind"))
+      kind = states["kind"].one_of({"positions", "displacements", "velocities"});
+    if (has(states, "scale")) scale = states["scale"].number_in(1e-9, 1e9, "> 0 (units per metre)");
+  }
+  if (has(root, "steps")) {
+    const Field steps = root["steps"];
+    const size_t S = steps.array_size();
+    if (S > 100000) steps.bad("at most 100 000 steps");
+    for (size_t i = 0; i < S; ++i) {
+      const Field f = steps[i];
+      only_fields(f, {"label", "time", "y", "x0"});
+      TraceStep st;
+      if (has(f, "label")) st.label = f["label"].string();
+      if (has(f, "time")) st.time = f["time"].number();
+      st.eta = static_cast<int>(S - i);
+      st.eta_next = st.eta - 1;
+      const auto states_of = [&](const Field& a) {
+        std::vector<float> values = a.nested(opt.M, c.T_f);
+        for (float v : values)
+          if (!std::isfinite(v)) a.bad("finite states");
+        return world_to_model_units(
+            states_to_world(values, opt.M, c.T_f, frame, kind, scale, p.sample.dt, p.frame), opt.M,
+            c.T_f, p.frame);
+      };
+      st.y = states_of(f["y"]);
+      if (has(f, "x0")) st.x0 = states_of(f["x0"]);
+      p.sampling.steps.push_back(std::move(st));
+    }
+  }
+  opt.steps = static_cast<int>(p.sampling.steps.size());
+  opt.record_trace = opt.steps > 0;
+  c.H = std::max(1, opt.steps);
+
+  // The selection is made here, by the core's selectors, from what the file asks for.
+  SelectOptions& sel = opt.select;
+  sel.K = std::min(20, opt.M);
+  sel.selector = p.scores.empty() ? SelectorKind::clustering : SelectorKind::nms;
+  if (has(root, "options")) {
+    const Field o = root["options"];
+    only_fields(o, {"k", "select", "omega", "cluster_radius", "distance", "select_seed"});
+    if (has(o, "k")) sel.K = o["k"].small_int(1, opt.M);
+    if (has(o, "select")) sel.selector = parse_selector(o["select"].one_of({"nms", "random", "clustering"}));
+    if (has(o, "omega")) sel.omega = o["omega"].number_in(0, kMaxSelectDistance, "in [0, 1000] (metres)");
+    if (has(o, "cluster_radius"))
+      sel.cluster_radius =
+          o["cluster_radius"].number_in(1e-300, kMaxSelectDistance, "in (0, 1000] (metres)");
+    if (has(o, "distance")) sel.distance = parse_distance(o["distance"].one_of({"endpoint", "ade"}));
+    if (has(o, "select_seed")) sel.seed = o["select_seed"].unsigned_integer();
+  }
+  if (sel.selector == SelectorKind::nms && p.scores.empty())
+    fail(source + ": options.select: NMS ranks by score and this trace has no scores; use "
+         "clustering or random (which need none), or record scores");
+  if (!p.sample.future.empty()) {
+    p.has_truth = true;
+    for (const Vec2& w : p.sample.future) {
+      const Vec2 local = p.frame.to_local(w);
+      p.truth_world.push_back(static_cast<float>(w.x()));
+      p.truth_world.push_back(static_cast<float>(w.y()));
+      p.truth_local.push_back(static_cast<float>(local.x()));
+      p.truth_local.push_back(static_cast<float>(local.y()));
+    }
+  }
+  reselect(p, sel);
+  return p;
+}
+
 }  // namespace
 
 Prediction prediction_from_trace_json(const std::string& text, const std::string& source) {
@@ -189,6 +402,9 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
   if (version != 1)
     fail(source + ": version: this dice reads trace version 1, the file is version " +
          std::to_string(version));
+  // Without a model config the trace is in the open form: any sampler's samples.
+  if (!doc.contains("model") || !doc["model"].is_object() || !doc["model"].contains("config"))
+    return open_trace(root, source);
 
   Prediction p;
   const Field model = root["model"];

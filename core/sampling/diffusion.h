@@ -3,6 +3,7 @@
 // of every step for all M samples. Shapes: M samples × T steps × 2, row-major, model units.
 #pragma once
 
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <functional>
@@ -51,6 +52,10 @@ struct TraceStep {
   std::vector<float> y;     // y_η, M×T×2 (input of this step)
   std::vector<float> eps;   // ε̂(y_η, η, C)
   std::vector<float> x0;    // predicted x̂_0 = (y_η − √(1−ᾱ_η) ε̂)/√ᾱ_η
+  // A step of another sampler (a trace in the open form, docs/trace.md): its label and its
+  // free "time" (DDPM η, a DDIM stride, flow-matching t); NaN when the file gives none.
+  std::string label;
+  double time = NAN;
 };
 
 struct SampleResult {

@@ -257,7 +257,61 @@ json number_or_null(double v) { return std::isfinite(v) ? json(v) : json(nullptr
 
 }  // namespace
 
+namespace {
+
+// The open form (docs/trace.md): what a model-free trace holds, with the states as world
+// positions and the selection as options, so reading it again gives the same prediction.
+std::string open_trace_json(const Prediction& p) {
+  const int M = p.options.M, T = p.config.T_f;
+  json j;
+  j["format"] = "dice-trace";
+  j["version"] = 1;
+  json model = json::object();
+  if (!p.model_name.empty()) model["name"] = p.model_name;
+  if (!p.model_source.empty()) model["source"] = p.model_source;
+  if (!model.empty()) j["model"] = model;
+  json nbrs = json::array();
+  for (const Neighbour& n : p.sample.neighbours)
+    nbrs.push_back({{"id", n.id}, {"history", points(n.history)}, {"valid", n.valid}});
+  json lanes = json::array();
+  for (const Lane& l : p.sample.lanes) lanes.push_back({{"id", l.id}, {"points", points(l.points)}});
+  j["sample"] = {{"scene", p.sample.scene_name}, {"agent", p.sample.agent_id},
+                 {"frame", p.sample.frame},      {"dt", p.sample.dt},
+                 {"history", points(p.sample.history)},
+                 {"future", points(p.sample.future)},
+                 {"neighbours", nbrs},           {"lanes", lanes}};
+  j["samples"] = {{"world", nested(p.traj_world, M, T)}};
+  if (!p.scores.empty()) j["scores"] = flat(p.scores.data(), p.scores.size());
+  if (!p.sampling.steps.empty()) {
+    j["states"] = {{"frame", "world"}, {"kind", "positions"}, {"scale", 1}};
+    json steps = json::array();
+    const auto world_of = [&](const std::vector<float>& y) {
+      return nested(local_to_world(model_units_to_local(y, M, T, 1.0), p.frame), M, T);
+    };
+    for (const TraceStep& st : p.sampling.steps) {
+      json step = json::object();
+      if (!st.label.empty()) step["label"] = st.label;
+      if (std::isfinite(st.time)) step["time"] = st.time;
+      step["y"] = world_of(st.y);
+      if (!st.x0.empty()) step["x0"] = world_of(st.x0);
+      steps.push_back(step);
+    }
+    j["steps"] = steps;
+  }
+  const SelectOptions& s = p.options.select;
+  j["options"] = {{"k", s.K},
+                  {"select", selector_name(s.selector)},
+                  {"omega", s.omega},
+                  {"cluster_radius", s.cluster_radius},
+                  {"distance", distance_name(s.distance)},
+                  {"select_seed", s.seed}};
+  return j.dump(1) + "\n";
+}
+
+}  // namespace
+
 std::string prediction_to_trace_json(const Prediction& p) {
+  if (p.model_free) return open_trace_json(p);
   const int M = p.options.M, T = p.config.T_f;
   json j;
   j["format"] = "dice-trace";

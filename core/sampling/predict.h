@@ -57,6 +57,11 @@ struct PredictTiming {
 };
 
 struct Prediction {
+  // Read from a trace in the open form (docs/trace.md): samples of some model dice did not run.
+  // `config` then holds only what the arrays imply (T_p, T_f; data_scale 1), `context` and the
+  // steps' ε̂ are empty, and nothing may be sampled again; reselection and metrics work.
+  bool model_free = false;
+  std::string model_name;         // the open form's free-form model.name
   ModelConfig config;
   std::string model_source;       // file the model came from ("random" when generated)
   PredictOptions options;
