@@ -4,9 +4,10 @@ Reading: regular files only, the kind checked with stat before the file is opene
 never blocks and /dev/zero is never read), a byte limit per reader checked before and while
 reading. Writing (`write_atomic`): a regular file (or a new one) is written to a temporary file
 in the same folder, fsynced and renamed over it; a symbolic link is followed and its target
-replaced the same way, the link itself kept; a character device (/dev/null) is written
-directly; a FIFO is written only when a reader has it open; anything else is refused. An
-output that is one of the inputs (`refuse_same`) is refused before anything is read.
+replaced the same way, the link itself kept; a character device (/dev/null), a descriptor
+(/dev/stdout, /proc/PID/fd/N) and a FIFO with a reader are written through; a FIFO without a
+reader, a directory, a socket or a block device is refused. An output that is one of the
+inputs (`refuse_same`) is refused before anything is read.
 Every refusal is a `FileError`, one line starting with the path.
 """
 import errno
@@ -15,6 +16,7 @@ import hashlib
 import itertools
 import os
 import stat
+import sys
 
 # The readers' byte limits (docs/limits.md; C++: kMaxSafetensorsBytes, kMaxConfigFileBytes, …).
 MAX_SAFETENSORS_BYTES = 4 << 30
@@ -135,32 +137,26 @@ def refuse_same(output, inputs, output_name="output"):
 
 
 # ---------------------------------------------------------------- writing
+# As core/base/common.cpp (resolve_output, temp_prefix, write_through), so both sides write,
+# name temporaries and refuse alike.
 
-def _temp_name(target):
-    """TARGET.tmp.PID.N in TARGET's folder; a name that would pass 255 bytes becomes
-    .dice-HASH.tmp.PID.N, HASH the first 32 hex digits of SHA-256 of TARGET's name."""
-    folder, base = os.path.split(target)
-    suffix = f".tmp.{os.getpid()}.{next(_temp_sequence)}"
-    if len(os.fsencode(base + suffix)) > NAME_MAX:
-        base = _short_prefix(base)
-    return os.path.join(folder, base + suffix)
-
-
-def _short_prefix(base):
-    return ".dice-" + hashlib.sha256(os.fsencode(base)).hexdigest()[:32]
+def _temp_prefix(name):
+    """NAME.tmp., or where NAME with its PID.N tail could pass the 255 bytes of a file name,
+    .HASH.tmp. (HASH: the first 24 hex digits of the SHA-256 of NAME)."""
+    if len(os.fsencode(name)) + 48 <= NAME_MAX:
+        return name + ".tmp."
+    return "." + hashlib.sha256(os.fsencode(name)).hexdigest()[:24] + ".tmp."
 
 
-def _remove_stale_temps(target):
-    """Removes TARGET's temporaries whose writer process no longer exists (SIGKILL, power loss)."""
-    folder, base = os.path.split(target)
-    prefixes = [p + ".tmp." for p in (base, _short_prefix(base))]
+def _remove_stale_temps(folder, prefix):
+    """Removes PREFIX PID.N files in FOLDER whose writer process no longer exists (SIGKILL,
+    power loss)."""
     try:
-        names = os.listdir(folder or ".")
+        names = os.listdir(folder)
     except OSError:
         return
     for name in names:
-        prefix = next((p for p in prefixes if name.startswith(p)), None)
-        if prefix is None:
+        if not name.startswith(prefix):
             continue
         pid_text = name[len(prefix):].split(".", 1)[0]
         if not pid_text.isdigit() or len(pid_text) > 9 or int(pid_text) == os.getpid():
@@ -186,49 +182,141 @@ def _write_all(fd, data):
         view = view[n:]
 
 
-def _write_through(path, shown, data, flags):
-    """Write to an existing character device or FIFO in place: no temporary, no rename."""
+def _names_a_descriptor(path):
+    """/dev/stdout, /dev/fd/N and /proc/PID/fd/N name an open descriptor, not a place: their
+    link text ("pipe:[123]", or the file the shell opened) is no path to rename over."""
+    return path.startswith(("/proc/", "/dev/fd/")) or path in ("/dev/stdout", "/dev/stderr")
+
+
+def _own_descriptor(path):
+    if path == "/dev/stdout":
+        return 1
+    if path == "/dev/stderr":
+        return 2
+    for prefix in ("/dev/fd/", "/proc/self/fd/", f"/proc/{os.getpid()}/fd/"):
+        digits = path[len(prefix):]
+        if path.startswith(prefix) and digits.isdigit() and len(digits) <= 6:
+            return int(digits)
+    return -1
+
+
+def _refuse_kind(path, mode):
+    raise FileError(f"{path}: is {_kind(mode)}, expected a regular file, a character device or "
+                    "a FIFO")
+
+
+def _resolve_output(path):
+    """(kind, path to write, st_mode or None): kind "descriptor", "regular", "new", "device"
+    or "fifo". A chain of symbolic links is followed by hand, so a dangling link names the file
+    to create and the link itself stays."""
+    if _names_a_descriptor(path):
+        try:
+            info = os.stat(path)
+        except OSError as e:
+            raise FileError(f"{path}: cannot write ({_why(e)})") from None
+        if stat.S_ISDIR(info.st_mode) or stat.S_ISSOCK(info.st_mode) or \
+                stat.S_ISBLK(info.st_mode):
+            _refuse_kind(path, info.st_mode)
+        return "descriptor", path, info.st_mode
+    target = path
+    for _ in range(41):
+        try:
+            info = os.lstat(target)
+        except FileNotFoundError:
+            return "new", target, None
+        except OSError as e:
+            raise FileError(f"{path}: cannot write ({_why(e)})") from None
+        if not stat.S_ISLNK(info.st_mode):
+            if stat.S_ISREG(info.st_mode):
+                return "regular", target, info.st_mode
+            if stat.S_ISCHR(info.st_mode):
+                return "device", target, info.st_mode
+            if stat.S_ISFIFO(info.st_mode):
+                return "fifo", target, info.st_mode
+            _refuse_kind(path, info.st_mode)
+        try:
+            link = os.readlink(target)
+        except OSError as e:
+            raise FileError(f"{path}: cannot read the link ({_why(e)})") from None
+        target = link if os.path.isabs(link) else os.path.join(os.path.dirname(target), link)
+    raise FileError(f"{path}: too many levels of symbolic links")
+
+
+def _write_through(path, kind, mode, data):
+    """A character device, a FIFO or a descriptor: written in place, no temporary, no rename."""
+    if kind == "descriptor":
+        fd = _own_descriptor(path)
+        if fd >= 0:  # ours: the bytes land at its offset, after what was printed before
+            for stream in (sys.stdout, sys.stderr):
+                if stream is not None:
+                    stream.flush()
+            try:
+                return _write_all(fd, data)
+            except OSError as e:
+                raise FileError(f"{path}: write failed ({_why(e)})") from None
+    fifo = kind == "fifo" or (kind == "descriptor" and stat.S_ISFIFO(mode))
+    flags = os.O_WRONLY | os.O_CLOEXEC | os.O_NOCTTY
+    if kind == "descriptor" and stat.S_ISREG(mode):
+        flags |= os.O_TRUNC  # another process's descriptor onto a file starts it over
+    if fifo:
+        flags |= os.O_NONBLOCK  # no reader: ENXIO at once instead of blocking forever
     try:
-        fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC | os.O_NOCTTY | flags)
+        fd = os.open(path, flags)
     except OSError as e:
-        if e.errno == errno.ENXIO and flags & os.O_NONBLOCK:
-            raise FileError(f"{shown}: a FIFO with no reader") from None
-        raise FileError(f"{shown}: cannot open for writing ({_why(e)})") from None
+        if e.errno == errno.ENXIO and fifo:
+            raise FileError(f"{path}: is a FIFO with no reader; start the reader first") \
+                from None
+        raise FileError(f"{path}: cannot open for writing ({_why(e)})") from None
     try:
-        if flags & os.O_NONBLOCK:  # the reader is there: block while it drains the pipe
+        if fifo:  # the reader is there: a full pipe now waits for it rather than failing
             fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
         _write_all(fd, data)
     except OSError as e:
-        raise FileError(f"{shown}: write failed ({_why(e)})") from None
+        raise FileError(f"{path}: write failed ({_why(e)})") from None
     finally:
         os.close(fd)
+
+
+def open_append(path, what="file"):
+    """A descriptor that appends to PATH (a log): links followed, a character device written
+    through, a FIFO only with a reader, any other kind that is not a regular file refused."""
+    if not path:
+        raise FileError("cannot write a file with an empty path")
+    kind, target, _ = _resolve_output(path)
+    flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC | os.O_NOCTTY
+    if kind == "fifo":
+        flags |= os.O_NONBLOCK
+    try:
+        fd = os.open(path if kind == "descriptor" else target, flags, 0o666)
+    except OSError as e:
+        if e.errno == errno.ENXIO:
+            raise FileError(f"{path}: is a FIFO with no reader; start the reader first") \
+                from None
+        raise FileError(f"{path}: cannot open the {what} for appending ({_why(e)})") from None
+    if kind == "fifo":
+        fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
+    return fd
+
+
+def append(fd, path, data, what="file"):
+    try:
+        _write_all(fd, data)
+    except OSError as e:
+        raise FileError(f"{path}: cannot append to the {what} ({_why(e)})") from None
 
 
 def write_atomic(path, data):
     """Write DATA to PATH so that a reader never sees half a file (docs/limits.md, Outputs)."""
     if not path:
         raise FileError("cannot write a file with an empty path")
-    target = path
-    try:
-        if stat.S_ISLNK(os.lstat(path).st_mode):
-            target = os.path.realpath(path)
-        info = os.stat(path)
-    except FileNotFoundError:
-        info = None  # nothing there yet, or a link to a path that does not exist yet
-    except OSError as e:
-        raise FileError(f"{path}: cannot write ({_why(e)})") from None
+    kind, target, mode = _resolve_output(path)
+    if kind not in ("regular", "new"):
+        return _write_through(path if kind == "descriptor" else target, kind, mode, data)
     shown = path if target == path else f"{path} (→ {target})"
-    if info is not None and not stat.S_ISREG(info.st_mode):
-        if stat.S_ISCHR(info.st_mode):
-            return _write_through(target, shown, data, 0)
-        if stat.S_ISFIFO(info.st_mode):
-            return _write_through(target, shown, data, os.O_NONBLOCK)
-        if stat.S_ISDIR(info.st_mode):
-            raise FileError(f"{shown}: is a directory, expected a file")
-        raise FileError(f"{shown}: is {_kind(info.st_mode)}; dice writes regular files, "
-                        "character devices (/dev/null) and FIFOs only")
-    _remove_stale_temps(target)
-    tmp = _temp_name(target)
+    folder, name = os.path.split(target)
+    prefix = _temp_prefix(name)
+    _remove_stale_temps(folder or ".", prefix)
+    tmp = os.path.join(folder, f"{prefix}{os.getpid()}.{next(_temp_sequence)}")
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
     except OSError as e:
@@ -236,8 +324,8 @@ def write_atomic(path, data):
     try:
         try:
             _write_all(fd, data)
-            if info is not None:
-                os.fchmod(fd, stat.S_IMODE(info.st_mode))  # keep the replaced file's mode
+            if mode is not None:
+                os.fchmod(fd, stat.S_IMODE(mode))  # a replaced file keeps its permissions
             # Without the fsync, a power loss after the rename can leave an empty file.
             os.fsync(fd)
         finally:
@@ -253,7 +341,7 @@ def write_atomic(path, data):
         raise
     # The rename is durable only once the folder is; a failure here loses nothing.
     try:
-        dir_fd = os.open(os.path.dirname(target) or ".", os.O_RDONLY | os.O_DIRECTORY)
+        dir_fd = os.open(folder or ".", os.O_RDONLY | os.O_DIRECTORY)
     except OSError:
         return
     try:
