@@ -446,13 +446,16 @@ def load_checkpoint(path, net, opt, options, device):
 
 
 class JsonLog:
+    """OUT.log.jsonl, appended to line by line (files.open_append: links followed, a character
+    device written through, a FIFO only with a reader)."""
+
     def __init__(self, path, enabled):
         self.path, self.enabled = path, enabled
+        self.fd = files.open_append(path, "training log") if enabled else None
 
     def write(self, entry):
         if self.enabled:
-            with open(self.path, "a") as f:
-                f.write(json.dumps(entry) + "\n")
+            files.append(self.fd, self.path, (json.dumps(entry) + "\n").encode(), "training log")
 
 
 # ---------------------------------------------------------------- model setup
