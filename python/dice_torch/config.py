@@ -15,10 +15,10 @@ SCORER_DENSITY_BANDWIDTHS = (0.1, 0.2, 0.4)
 SCORER_SCALAR_FEATURES = 2 + len(SCORER_DENSITY_BANDWIDTHS) + 3
 
 
-# The most parameters (plus the denoiser's T_f × d_model position table) a config may ask for:
-# each field's range alone still allows terabytes (six widths up to 65 536, 1000 layers), so
-# the product is checked before any tensor is sized by it.
-MAX_TENSOR_ELEMENTS = 1 << 28
+# The most parameters a config may ask for (C++: kMaxModelParameters, 1 GiB of float32): each
+# field's range alone still allows terabytes (six widths up to 65 536, 1000 layers), so their
+# product is checked before any tensor is sized by it.
+MAX_MODEL_PARAMETERS = 1 << 28
 
 # Fields whose value sizes tensors, with their smallest allowed value (largest_size_field).
 _SIZE_FIELDS = (("d_context", 1), ("enc_ffn", 1), ("enc_temporal_layers", 0), ("d_model", 1),
@@ -119,16 +119,12 @@ class ModelConfig:
                       + linear(self.scorer_ffn, ds) + linear(ds, 1))
         return encoder + denoiser + scorer
 
-    def tensor_elements(self):
-        """param_count() plus the denoiser's position table (T_f × d_model, not saved)."""
-        return self.param_count() + self.T_f * self.d_model
-
     def largest_size_field(self):
         """The size field whose smallest value would remove the most elements."""
         def without(name, smallest):
             changes = {"head_widths": list(self.head_widths)}
             changes[name] = list(smallest) if isinstance(smallest, list) else smallest
-            return replace(self, **changes).tensor_elements()
+            return replace(self, **changes).param_count()
 
         return min(_SIZE_FIELDS, key=lambda f: without(*f))[0]
 
@@ -255,12 +251,13 @@ class ModelConfig:
         for key in j:
             if key not in seen:
                 raise ConfigError(f'{source}: model config has unknown field "{key}"')
-        count = c.tensor_elements()
-        if count > MAX_TENSOR_ELEMENTS:
+        count = c.param_count()
+        if count > MAX_MODEL_PARAMETERS:
             key = c.largest_size_field()
-            raise ConfigError(f"{source}: model config sizes call for {count} tensor values, more than "
-                              f"the limit of {MAX_TENSOR_ELEMENTS} (2^28, 1 GiB of float32); field "
-                              f'"{key}" ({json.dumps(j[key])}) contributes the most — make the model smaller')
+            raise ConfigError(f"{source}: model config asks for {count} parameters, more than the "
+                              f"{MAX_MODEL_PARAMETERS} (1 GiB of float32) dice loads; reduce "
+                              f'"{key}" ({json.dumps(j[key])}), the field that contributes the '
+                              "most")
         return c
 
 
