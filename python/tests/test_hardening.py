@@ -1,13 +1,14 @@
 """CTest: what the Python readers and writers refuse (docs/pytorch.md, "Files"); no dice binary
 needed.
 
-usage: test_hardening.py DICE_BINARY SOURCE_DIR WORK_DIR
+usage: test_hardening.py DICE_BINARY SOURCE_DIR WORK_DIR (the binary only for the last check)
 - no code from a .pt file: a pickle whose unpickling would run a command, given to
   convert.py to-dice and as a train.py --resume checkpoint, is refused in one line and the
   command never runs; no torch.load in python/ lacks weights_only=True; a training checkpoint
   still resumes (bit for bit) and an old-format one is refused by name;
 - outputs: /dev/null is written through and stays a character device, a FIFO with a reader
-  receives the bytes, one without a reader is one line, a symbolic link is kept and its target
+  receives the bytes, one without a reader is one line (also as train.py's log), /dev/stdout (a pipe or a file) is
+  written through, a symbolic link is kept and its target
   (existing or not) replaced, a 250-byte file name works, a directory or socket is refused,
   the replaced file's mode is kept, a dead process's temporary is removed;
 - inputs: an output equal to the input (same path, ./path, symbolic or hard link) is refused
@@ -17,7 +18,8 @@ usage: test_hardening.py DICE_BINARY SOURCE_DIR WORK_DIR
   asking for 2^35 parameters, wrong dtypes, a list, a dict without state_dict, non-tensor
   values, a storage larger than its record, TorchScript, legacy and compressed archives, …)
   each give exit 1, exactly one line on stderr and no traceback;
-- ModelConfig.param_count equals the tensors DiceNet allocates.
+- ModelConfig.param_count equals the tensors DiceNet allocates, and the count `dice` refuses
+  a config with (when the binary is there).
 """
 import ast
 import io
@@ -103,7 +105,7 @@ def rezip(blob, compression=zipfile.ZIP_STORED, edit=None):
 
 
 def main():
-    _, source, work = sys.argv[1:4]
+    dice, source, work = sys.argv[1:4]
     if os.path.isdir(work):
         shutil.rmtree(work)
     os.makedirs(work)
@@ -208,7 +210,28 @@ def main():
     check(code == 0 and received == [tiny_bytes] and stat.S_ISFIFO(os.stat(fifo).st_mode),
           f"output FIFO with a reader: it receives the file's bytes, stays a FIFO ({err.strip()})")
     code, _, err = run([python, convert, "to-dice", good_pt, fifo], timeout=30)
-    one_line_refusal(code, err, f"{fifo}: a FIFO with no reader", "output FIFO without a reader")
+    one_line_refusal(code, err, f"{fifo}: is a FIFO with no reader", "output FIFO without a reader")
+
+    log_fifo = W("fifo_log.safetensors")
+    os.mkfifo(log_fifo + ".log.jsonl")
+    code, _, err = run(common + ["--out", log_fifo], timeout=60, memory=None)
+    one_line_refusal(code, err, "is a FIFO with no reader", "train.py with a FIFO as its log "
+                     "and no reader", must_not_exist=log_fifo)
+
+    # /dev/stdout names a descriptor: written through it (a pipe, or the file the shell opened,
+    # which keeps its inode and gets the bytes before what is printed after them).
+    piped = subprocess.run([python, convert, "to-dice", good_pt, "/dev/stdout"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, timeout=60)
+    check(piped.returncode == 0 and piped.stdout == tiny_bytes + b"wrote /dev/stdout\n",
+          f"output /dev/stdout onto a pipe: the bytes go through it ({piped.stderr.strip()})")
+    redirected = W("stdout.bin")
+    with open(redirected, "wb") as f:
+        inode = os.fstat(f.fileno()).st_ino
+        code = subprocess.run([python, convert, "to-dice", good_pt, "/dev/stdout"], stdout=f,
+                              stderr=subprocess.DEVNULL, timeout=60).returncode
+    check(code == 0 and read_bytes(redirected) == tiny_bytes + b"wrote /dev/stdout\n"
+          and os.stat(redirected).st_ino == inode,
+          "output /dev/stdout onto a file: written through, the file not replaced")
 
     target = W("target.safetensors")
     with open(target, "wb") as f:
@@ -342,10 +365,10 @@ def main():
         "an I32 tensor": (raw_header(json.dumps(f64), tiny_bytes[8 + n:]), "I32"),
         "dice_config d_model 65536": (with_config(d_model=65536, heads=2), '"d_model"'),
         "dice_config ffn and layers at their maxima": (with_config(ffn=65536, layers=1000),
-                                                       "limit of 268435456"),
+                                                       "more than the 268435456"),
         "dice_config head_widths 10^6": (with_config(d_model=65536, heads=2,
                                                      head_widths=[1000000, 1000000]),
-                                         "limit of 268435456"),
+                                         "more than the 268435456"),
         "dice_config T_f 10^6": (with_config(T_f=1000000), '"T_f"'),
         "dice_config that is not an object": (safetensors_io.serialize(
             tensors, {**meta, "dice_config": "[1]"}), "must be a JSON object"),
@@ -446,6 +469,23 @@ def main():
               f"param_count {c.param_count()} = DiceNet's {allocated} tensor values "
               f"({c.name}, {c.scorer_design}, map {c.use_map})")
     check(files.MAX_SAFETENSORS_BYTES == 4 << 30, "the safetensors limit is the C++ one (4 GiB)")
+    if os.access(dice, os.X_OK):
+        # The C++ reader counts the same parameters and refuses at the same limit.
+        big = W("big_config.json")
+        for c in (tiny_config.copy(d_model=65536, heads=2),
+                  tiny_config.copy(use_map=True, scorer_offsets=True, enc_ffn=65536,
+                                   enc_temporal_layers=300),
+                  tiny_config.copy(scorer_design="residual", scorer_ffn=65536, scorer_d=4096,
+                                   layers=7, T_f=1000)):
+            with open(big, "w") as f:
+                f.write(c.to_json_text())
+            code, out, err = run([dice, "model", "init", "--config", big, "--out",
+                                  W("big.safetensors")])
+            check(code == 1 and f"asks for {c.param_count()} parameters" in err,
+                  f"dice counts the same {c.param_count()} parameters and refuses them: "
+                  f"{err.strip()[:160]}")
+    else:
+        print(f"skip: no dice binary at {dice}; the C++ parameter count is not compared")
 
     finish()
     print("all hardening checks passed")
