@@ -28,6 +28,7 @@ namespace {
 const char* kUsage = R"(dice-view: the interactive inspector of dice predictions
 
   dice-view [--model FILE] [--scene FILE | --data DIR --fold F [--split S]] [--index I]
+  dice-view --trace FILE   (a trace of any sampler, docs/trace.md; no model needed)
             [--state FILE] [--save-state-on-exit FILE] [--script "CMD; CMD; …" | --script FILE]
             [--window-size WxH] [--ui-scale X] [--probe FILE]
 
@@ -54,7 +55,7 @@ compare-model FILE|same, compare-set KNOB VALUE (B's knobs), colour-scale rank|p
 density endpoints|samples|off, edit-point I X Y (world metres),
 add-neighbour X0 Y0 X1 Y1, remove-neighbour ID, reset-scene, follow J, highlight J,
 hover J, replay N|off, agent I, evaluate [limit N] [stride S], export png|svg|panel|trace|video|state|scene
-FILE, save-state FILE, load-state FILE, open-model FILE, open-scene FILE, open-data DIR FOLD
+FILE, save-state FILE, load-state FILE, open-trace FILE, open-model FILE, open-scene FILE, open-data DIR FOLD
 [SPLIT], wait N, screenshot FILE.png, quit.
 Layers: lanes, neighbours, history, truth, samples, kept, suppressed, omega, colourbar, legend,
 density, attention.)";
@@ -78,6 +79,8 @@ Args parse_args(int argc, char** argv, const std::string& assets) {
     if (flag == "--help" || flag == "-h") {
       std::puts(kUsage);
       std::exit(0);
+    } else if (flag == "--trace") {
+      a.view.source.trace_path = value();
     } else if (flag == "--model") {
       a.view.source.model_path = value();
     } else if (flag == "--scene") {
@@ -118,6 +121,14 @@ Args parse_args(int argc, char** argv, const std::string& assets) {
   }
   if (!a.view.source.scene_path.empty() && !a.view.source.data_dir.empty())
     fail("--scene and --data: give one source");
+  if (!a.view.source.trace_path.empty()) {
+    // A trace needs no model: it is shown as recorded (--model may come along for side B).
+    if (!a.view.source.scene_path.empty() || !a.view.source.data_dir.empty())
+      fail("--trace: a trace is its own source; drop --scene / --data");
+    a.view.source_given = true;
+    a.view.script = split_script(script);
+    return a;
+  }
   a.view.source_given = !a.view.source.model_path.empty() || !a.view.source.scene_path.empty() ||
                         !a.view.source.data_dir.empty();
   if (a.view.source.model_path.empty()) {

@@ -110,7 +110,12 @@ View::View(render::GlContext& context, ViewOptions options)
   const SourceState restored = state_.source;
   state_.source = SourceState{};
   keep_state_knobs_ = !options_.state_path.empty();
-  if (restored.recorded && !options_.source_given) {
+  if (!source_.trace_path.empty()) {
+    const std::string trace = source_.trace_path;
+    source_.trace_path.clear();
+    if (!source_.model_path.empty()) load_model(source_.model_path);  // for a model on side B
+    open_trace(trace);
+  } else if (restored.recorded && !options_.source_given) {
     load_source_state(restored);
   } else {
     if (!source_.model_path.empty()) load_model(source_.model_path);
@@ -132,6 +137,7 @@ SourceState View::source_state() const {
   SourceState s;
   s.recorded = true;
   // Absolute, so the state reopens the same files from any directory.
+  s.trace = absolute_path(source_.trace_path);
   s.model = absolute_path(source_.model_path);
   s.scene = absolute_path(source_.scene_path);
   s.data_dir = absolute_path(source_.data_dir);
@@ -151,6 +157,10 @@ ViewState View::state_for_saving() const {
 
 void View::load_source_state(const SourceState& src) {
   if (!src.recorded) return;
+  if (!src.trace.empty()) {
+    open_trace(src.trace);
+    return;
+  }
   if (src.model != absolute_path(source_.model_path) || !model_) load_model(src.model);
   if (!model_) return;
   Source wanted = source_;
@@ -295,6 +305,10 @@ void View::apply_loaded_state(const ViewState& with_source) {
 }
 
 void View::request_prediction() {
+  if (trace_open()) {  // nothing is sampled again: the recorded samples are selected anew
+    apply_selection();
+    return;
+  }
   if (!model_ || !have_sample_) return;
   PredictJob job;
   try {
@@ -845,6 +859,8 @@ bool View::script_command(const std::string& line) {
     save_state(state_for_saving(), arg(1));
   } else if (cmd == "load-state") {
     apply_loaded_state(load_state(arg(1)));
+  } else if (cmd == "open-trace") {
+    open_trace(arg(1));
   } else if (cmd == "open-model") {
     load_model(arg(1));
     if (model_) load_source();

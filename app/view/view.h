@@ -32,6 +32,9 @@ class FrameTarget;
 
 // Where the agents come from: a scene JSON, or a dataset split of a leave-one-out fold.
 struct Source {
+  // A trace file (docs/trace.md, either form) shown as recorded, with no model: when set, the
+  // other fields describe nothing that is open.
+  std::string trace_path;
   std::string model_path;
   std::string scene_path;
   std::string data_dir, fold = "eth", split = "test";
@@ -120,8 +123,11 @@ int matching_position(const Prediction& a, int position_a, const Prediction& b);
 // H is the model's step count: S walks the divisors of H only.
 // `probe` (may be empty) names the widgets for --probe.
 using ProbeFn = std::function<void(const std::string&)>;
+// `no_sampling` (non-empty) disables the knobs that re-run the sampler, with that reason as
+// their tooltip (a trace opened without a model).
 void knob_widgets(Knobs& knobs, KnobDrafts& drafts, int H, float ui_scale, bool& resample,
-                  bool& reselect_only, const ProbeFn& probe = {});
+                  bool& reselect_only, const ProbeFn& probe = {},
+                  const std::string& no_sampling = "");
 // A script's `set KNOB VALUE`: true when the sampler must re-run, false for selection only.
 bool set_knob(Knobs& knobs, const std::string& knob, const std::string& value);
 
@@ -192,6 +198,11 @@ class View {
   // Opens `source` (scene file or split); what was open stays open if it fails.
   void load_source(const Source& source);
   void load_source() { load_source(source_); }
+  // Opens a trace file with no model: the timeline, reselection, density, metrics and exports
+  // work on what it recorded; what needs the network is disabled. What was open stays open if
+  // the file cannot be read.
+  void open_trace(const std::string& path);
+  bool trace_open() const { return !source_.trace_path.empty(); }
   void open_window(int index);
   std::string window_label(int index) const;
   void refilter_agents();
@@ -348,12 +359,13 @@ class View {
   char model_field_[512] = {};
   char scene_field_[512] = {};
   char data_field_[512] = {};
+  char trace_field_[512] = {};
   int agents_scrolled_to_ = -1;
   char agent_query_[128] = {};
   std::string agent_query_applied_;
   std::vector<int> agents_shown_;  // windows_ indices the search keeps, in order
   bool agents_filter_dirty_ = true;
-  int source_kind_ = 0;  // 0 scene file, 1 dataset
+  int source_kind_ = 0;  // 0 scene file, 1 dataset, 2 trace file
   std::string open_fold_, open_split_;  // what the Open button will open
   char export_field_[512] = "out/view";
   std::string last_export_;

@@ -80,6 +80,11 @@ AttentionOverlay View::attention_overlay() {
 }
 
 void View::attention_section() {
+  if (trace_open() || !model_) {
+    ImGui::TextDisabled("no attention: the scorer's attention needs the model (a trace opened "
+                        "without one records no attention)");
+    return;
+  }
   const Prediction& p = *prediction_;
   const int M = p.options.M;
   const std::vector<float>* a = attention();

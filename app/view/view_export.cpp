@@ -47,6 +47,16 @@ render::FigureOptions panel_options(const Prediction& p, const ViewState& s, dou
 std::string dice_render_command(const Source& source, const Prediction& p, const ViewState& s,
                                 const std::string& out, const std::string& layout) {
   const PredictOptions& o = p.options;
+  if (!source.trace_path.empty()) {
+    // The trace holds the samples and the selection shown: render draws it as it is.
+    std::string c = "dice render --trace " + quoted(source.trace_path) + " --layout " + layout +
+                    " --view " + s.camera.frame;
+    if (layout == "video") return c + (s.x0 ? " --x0" : "") + " --out " + quoted(out);
+    const render::FigureOptions f = panel_options(p, s, 0, 0);
+    if (f.step >= 0) c += " --step " + std::to_string(f.step);
+    if (s.x0 && f.step >= 0) c += " --x0";
+    return c + " --out " + quoted(out);
+  }
   std::string c = "dice render --model " + quoted(source.model_path);
   if (!source.scene_path.empty()) {
     c += " --scene " + quoted(source.scene_path);
@@ -101,14 +111,25 @@ void View::export_view_svg(const std::string& path) {
   last_export_ = "wrote " + path;
 }
 
-static std::string edited_scene_path(const std::string& panel_path) {
+static std::string beside(const std::string& panel_path, const std::string& suffix) {
   const size_t dot = panel_path.find_last_of('.');
   const size_t slash = panel_path.find_last_of('/');
   const bool has_ext = dot != std::string::npos && (slash == std::string::npos || dot > slash);
-  return (has_ext ? panel_path.substr(0, dot) : panel_path) + ".scene.json";
+  return (has_ext ? panel_path.substr(0, dot) : panel_path) + suffix;
+}
+
+static std::string edited_scene_path(const std::string& panel_path) {
+  return beside(panel_path, ".scene.json");
 }
 
 Source View::command_source(const std::string& panel_path) const {
+  if (trace_open()) {
+    // What is shown (the recorded samples, selected with the knobs now) is written beside the
+    // figure: the command reads that file.
+    Source s;
+    s.trace_path = beside(panel_path, ".trace.json");
+    return s;
+  }
   if (!edit_scene_) return source_;
   // An edited window is not in the source: the command reads the scene written beside the figure.
   Source s = source_;
@@ -123,6 +144,7 @@ void View::export_panel_figure(const std::string& path) {
   if (!prediction_) fail("nothing to export yet");
   make_parent_dir(path);
   if (edit_scene_) export_scene(edited_scene_path(path));
+  if (trace_open()) write_trace(*prediction_, command_source(path).trace_path);
   const render::DrawList list =
       render::panel_figure(*prediction_, panel_options(*prediction_, state_, 1000, 750));
   const bool svg = path.size() > 4 && path.substr(path.size() - 4) == ".svg";
@@ -155,6 +177,7 @@ void View::export_video(const std::string& path) {
     for (int r = 0; r < (f + 1 == frames.size() ? hold : 1); ++r) video->write(image);
   }
   if (video) video->close();
+  if (trace_open()) write_trace(*prediction_, command_source(path).trace_path);
   last_export_ = "wrote " + path + " (" + std::to_string(frames.size()) + " frames) — the same as: " +
                  dice_render_command(command_source(path), *prediction_, state_, path, "video");
 }

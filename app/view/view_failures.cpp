@@ -114,6 +114,11 @@ void View::poll_evaluation() {
 }
 
 void View::failures_panel() {
+  if (trace_open()) {
+    ImGui::TextWrapped("A trace is one window: the failure finder evaluates a split with a "
+                       "model. Open a model and a dataset split to use it.");
+    return;
+  }
   ImGui::SetNextItemWidth(100 * static_cast<float>(ui_scale));
   ImGui::InputInt("limit (0 = all)", &eval_limit_);
   probe("failures.limit");

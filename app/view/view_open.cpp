@@ -8,6 +8,7 @@
 
 #include "app/view/view.h"
 #include "core/base/precision.h"
+#include "core/io/trace_io.h"
 
 namespace dice::view {
 
@@ -64,6 +65,7 @@ void View::load_source(const Source& wanted) {
     const std::string model_path = source_.model_path;
     source_ = wanted;
     source_.model_path = model_path;
+    source_.trace_path.clear();
     source_.agent = -1;
     scenes_ = std::move(scenes);
     windows_ = std::move(windows);
@@ -80,6 +82,47 @@ void View::load_source(const Source& wanted) {
   std::snprintf(scene_field_, sizeof scene_field_, "%s", source_.scene_path.c_str());
   std::snprintf(data_field_, sizeof data_field_, "%s", source_.data_dir.c_str());
   source_kind_ = source_.scene_path.empty() && !source_.data_dir.empty() ? 1 : source_kind_;
+}
+
+void View::open_trace(const std::string& path) {
+  std::shared_ptr<Prediction> p;
+  try {
+    p = std::make_shared<Prediction>(read_trace(path));
+  } catch (const std::exception& e) {
+    report(e.what());  // what is open stays open
+    std::snprintf(trace_field_, sizeof trace_field_, "%s", path.c_str());
+    return;
+  }
+  ++last_job_;  // a prediction still running for what was open must not replace the trace
+  source_ = Source{};
+  source_.trace_path = path;
+  prediction_ = std::move(p);
+  scenes_.clear();
+  windows_.clear();
+  have_sample_ = false;
+  edit_scene_.reset();
+  state_.edit = false;
+  eval_result_.reset();
+  agents_filter_dirty_ = true;
+  source_description_ = path;
+  // The knobs show what the trace recorded; K, the selector, ω and r stay changeable.
+  const PredictOptions& o = prediction_->options;
+  state_.knobs.M = o.M;
+  state_.knobs.steps = std::max(1, o.steps);
+  state_.knobs.sampler = sampler_name(o.sampler);
+  state_.knobs.seed = o.seed;
+  state_.knobs.precision = precision_name(o.precision);
+  state_.knobs.K = o.select.K;
+  state_.knobs.selector = selector_name(o.select.selector);
+  state_.knobs.omega = o.select.omega;
+  state_.knobs.radius = o.select.cluster_radius;
+  replay_ = -1;
+  state_.highlight = state_.follow = -1;
+  hover_ = mouse_hover_ = -1;
+  state_.position = -1;
+  state_.camera.fit = true;
+  source_kind_ = 2;
+  std::snprintf(trace_field_, sizeof trace_field_, "%s", path.c_str());
 }
 
 void View::open_window(int index) {
@@ -153,8 +196,12 @@ bool drafted_int(const char* label, int& value, int& draft, bool& editing, int l
 }  // namespace
 
 void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& resample,
-                  bool& reselect_only, const ProbeFn& probe) {
-  ImGui::TextDisabled("re-run the sampler");
+                  bool& reselect_only, const ProbeFn& probe, const std::string& no_sampling) {
+  ImGui::TextDisabled(no_sampling.empty() ? "re-run the sampler" : "the sampler (recorded: fixed)");
+  const bool fixed = !no_sampling.empty();
+  // One group, so hovering any of its disabled widgets says why.
+  ImGui::BeginGroup();
+  if (fixed) ImGui::BeginDisabled();
   // M steps by 10 (by 1 below 10), like the usual counts 1, 5, 10, 20, 100.
   auto m_step = [](int v, int direction) {
     if (direction == 0) return v;
@@ -211,6 +258,13 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
     k.seed = static_cast<uint64_t>(seed);
     resample = true;
   }
+  if (fixed) ImGui::EndDisabled();
+  ImGui::EndGroup();
+  if (fixed) {
+    if (probe) probe("knob.sampler group");
+    if (ImGui::IsItemHovered(ImGuiHoveredFlags_AllowWhenDisabled))
+      ImGui::SetTooltip("%s", no_sampling.c_str());
+  }
   ImGui::TextDisabled("re-run the selection only (instant)");
   // K is the user's choice and is never clamped to M: with K > M all M are kept (shown below),
   // and K comes back into force when M grows again.
@@ -241,7 +295,11 @@ void View::knobs_section() {
   bool resample = false, reselect_only = false;
   knob_widgets(state_.knobs, drafts_, model_ ? model_->config().H : 0,
                static_cast<float>(ui_scale), resample, reselect_only,
-               [this](const std::string& name) { probe(name); });
+               [this](const std::string& name) { probe(name); },
+               trace_open() ? "a trace opened without a model: its samples are recorded, so M, "
+                              "steps, sampler, precision and seed cannot change (open a model "
+                              "and a scene to sample again)"
+                            : "");
   if (resample)
     request_prediction();
   else if (reselect_only)
@@ -317,8 +375,14 @@ void View::open_panel() {
     ImGui::SameLine();
     ImGui::RadioButton("dataset", &source_kind_, 1);
     probe("open.dataset");
+    ImGui::SameLine();
+    ImGui::RadioButton("trace file", &source_kind_, 2);
+    probe("open.trace file");
     static const char* kSplits[] = {"train", "val", "test"};
-    if (source_kind_ == 0) {
+    if (source_kind_ == 2) {
+      ImGui::InputText("trace", trace_field_, sizeof trace_field_);
+      probe("open.trace");
+    } else if (source_kind_ == 0) {
       ImGui::InputText("scene", scene_field_, sizeof scene_field_);
       probe("open.scene");
     } else {
@@ -339,9 +403,11 @@ void View::open_panel() {
         ImGui::EndCombo();
       }
     }
-    const bool open_clicked = ImGui::Button("Open");
+    const bool open_clicked = ImGui::Button(source_kind_ == 2 ? "Open trace" : "Open");
     probe("open.Open");
-    if (open_clicked) {
+    if (open_clicked && source_kind_ == 2) {
+      open_trace(trace_field_);
+    } else if (open_clicked) {
       if (source_.model_path != model_field_ || !model_) load_model(model_field_);
       Source wanted = source_;
       if (source_kind_ == 0) {
@@ -354,9 +420,17 @@ void View::open_panel() {
         wanted.split = open_split_;
       }
       wanted.index = 0;
+      wanted.trace_path.clear();
       if (model_) load_source(wanted);
     }
-    if (model_) {
+    if (trace_open() && prediction_) {
+      const Prediction& t = *prediction_;
+      ImGui::TextDisabled("trace: %s · M %d · T_p %d · T_f %d · %zu steps%s",
+                          t.model_free ? (t.model_name.empty() ? "open form" : t.model_name.c_str())
+                                       : "dice",
+                          t.options.M, t.config.T_p, t.config.T_f, t.sampling.steps.size(),
+                          t.scores.empty() ? " · no scores" : "");
+    } else if (model_) {
       const ModelConfig& c = model_->config();
       ImGui::TextDisabled("T_p %d · T_f %d · H %d · d_c %d", c.T_p, c.T_f, c.H, c.d_context);
     }

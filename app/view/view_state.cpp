@@ -130,6 +130,7 @@ json state_to_json(const ViewState& s) {
   if (s.source.recorded) {
     const SourceState& src = s.source;
     json o = {{"model", path_to_json(src.model)}, {"index", src.index}};
+    if (!src.trace.empty()) o["trace"] = path_to_json(src.trace);
     if (!src.scene.empty()) {
       o["scene"] = path_to_json(src.scene);
     } else {
@@ -218,9 +219,11 @@ ViewState state_from_json(const json& root) {
     if (!src.is_object()) fail("view state: source: expected an object");
     SourceState& o = s.source;
     o.recorded = true;
+    read(src, "source", "trace", o.trace);
     read(src, "source", "model", o.model);
     read(src, "source", "scene", o.scene);
     read(src, "source", "data_dir", o.data_dir);
+    o.trace = path_from_json(o.trace, "view state: source.trace");
     o.model = path_from_json(o.model, "view state: source.model");
     o.scene = path_from_json(o.scene, "view state: source.scene");
     o.data_dir = path_from_json(o.data_dir, "view state: source.data_dir");
@@ -229,8 +232,9 @@ ViewState state_from_json(const json& root) {
     read(src, "source", "index", o.index);
     read(src, "source", "agent", o.agent);
     if (o.index < 0) fail("view state: source.index must be ≥ 0, not " + std::to_string(o.index));
-    if (o.model.empty()) fail("view state: source.model: expected the weights file's path");
-    if (o.scene.empty() && o.data_dir.empty() && !src.contains("fold"))
+    if (o.model.empty() && o.trace.empty())
+      fail("view state: source.model: expected the weights file's path (or a source.trace)");
+    if (o.trace.empty() && o.scene.empty() && o.data_dir.empty() && !src.contains("fold"))
       fail("view state: source: expected a scene, or a data_dir with fold and split");
     if (src.contains("edited_scene")) {
       if (!src.at("edited_scene").is_object())

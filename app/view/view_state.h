@@ -70,6 +70,7 @@ struct Panels {
 // the window, and an edited window's scene (the JSON text of dice::Scene; empty = unedited).
 struct SourceState {
   bool recorded = false;  // false: the state predates this field; keep whatever is open
+  std::string trace;      // a trace opened without a model (then model and scene may be empty)
   std::string model;
   std::string scene;
   std::string data_dir, fold = "eth", split = "test";

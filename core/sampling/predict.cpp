@@ -96,6 +96,9 @@ void reselect_with(Prediction& p, const SelectOptions& s, const ReselectCache* c
   const int M = p.options.M, T = p.config.T_f;
   if (s.K < 1 || s.K > M)
     fail("--k: K = " + std::to_string(s.K) + " must be between 1 and M = " + std::to_string(M));
+  if (s.selector == SelectorKind::nms && static_cast<int>(p.scores.size()) != M)
+    fail("--select nms: NMS ranks by score and these samples have no scores; use clustering or "
+         "random (which need none)");
   const auto start = Clock::now();
   switch (s.selector) {
     case SelectorKind::nms:
