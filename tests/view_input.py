@@ -337,6 +337,50 @@ if not 0 < done < p["status"]["windows"]:
 if p["status"]["messages"]:
     fail(f"Cancel gave a problem message: {p['status']['messages']}")
 
+# 6c. A trace of another sampler, without a model: open it by typing its path, step through
+# it, change K and ω (the recorded samples are selected anew); the sampler's knobs are disabled
+# and their tooltip says why.
+step_name = "open a trace without a model"
+trace = os.path.join(src, "tests/data/open_trace_steps.json")
+click("open.trace file")
+wait_for(lambda p: "open.trace" in p["widgets"], "the trace field")
+type_into("open.trace", trace)
+click("open.Open")
+p = wait_for(lambda p: p["status"]["trace"] and p["status"]["model_free"] and p["status"]["M"] == 12,
+             "the trace to open", timeout=30)
+if p["status"]["steps"] != 5 or p["status"]["messages"]:
+    fail(f"the trace opened with {p['status']['steps']} steps, messages {p['status']['messages']}")
+key("Home")
+p = wait_for(lambda p: p["state"]["timeline"]["position"] == 0, "Home to go to step 0")
+for _ in range(2):
+    key("Right", hold_ms=150)
+    time.sleep(0.05)
+p = wait_for(lambda p: p["state"]["timeline"]["position"] == 2, "→ twice to reach step 2", timeout=20)
+key("End")
+p = wait_for(lambda p: p["state"]["timeline"]["position"] == -1 or
+             p["state"]["timeline"]["position"] >= 6, "End to reach the selection", timeout=20)
+K_before = p["state"]["knobs"]["K"]
+click("knob.K", 0.12)
+p = wait_for(lambda p: p["state"]["knobs"]["K"] != K_before and p["status"]["K"] == p["state"]["knobs"]["K"],
+             "a click on the K slider to select again", timeout=20)
+trace_K = p["state"]["knobs"]["K"]
+omega_before = p["state"]["knobs"]["omega"]
+click("knob.omega", 0.8)
+p = wait_for(lambda p: abs(p["state"]["knobs"]["omega"] - omega_before) > 0.5,
+             "a click on the ω slider", timeout=20)
+if p["status"]["messages"]:
+    fail(f"reselecting the trace gave a message: {p['status']['messages']}")
+x0, y0, x1, y1 = widget("knob.sampler group", p)
+xdo("mousemove", int(0.5 * (x0 + x1)), int(y0 + 8))
+p = wait_for(lambda p: any(n.startswith("tooltip: ") and "without a model" in n for n in p["widgets"]),
+             "the disabled sampler knobs' tooltip", timeout=20)
+M_before = p["state"]["knobs"]["M"]
+click("knob.M samples.+")
+frames_pass(5)
+if state()["knobs"]["M"] != M_before:
+    fail("the disabled M + changed M on a trace opened without a model")
+screenshot("trace")
+
 # 7. Idle: with nothing to do the viewer sleeps. CPU time from /proc/PID/stat over 5 s.
 step_name = "idle"
 xdo("mousemove", 5, H - 5)
@@ -370,8 +414,8 @@ except subprocess.TimeoutExpired:
 if proc.returncode != 0:
     fail(f"dice-view exited with {proc.returncode}")
 saved = json.load(open(state_path))
-if saved["source"]["index"] != worst or saved["knobs"]["M"] != 100:
-    fail(f"the state saved on exit does not match the view: {saved['source']}")
-if saved["knobs"]["steps"] != steps:
-    fail(f"saved S = {saved['knobs']['steps']}, the view had {steps}")
-print("PASS: real-input session (open, click an agent, keys, type M, scorer row, failure finder)")
+if os.path.realpath(saved["source"].get("trace", "")) != os.path.realpath(trace) \
+        or saved["knobs"]["M"] != 12 or saved["knobs"]["K"] != trace_K:
+    fail(f"the state saved on exit does not match the view: {saved['source']} {saved['knobs']}")
+print("PASS: real-input session (open, click an agent, keys, type M, scorer row, failure finder, "
+      "a trace without a model)")

@@ -501,6 +501,9 @@ void View::write_probe() {
                  {"precision", prediction_ ? precision_name(prediction_->options.precision) : ""},
                  {"bf16_available", bf16_available()},
                  {"text_input", ImGui::GetIO().WantTextInput},
+                 {"trace", trace_open()},
+                 {"steps", prediction_ ? prediction_->sampling.steps.size() : 0},
+                 {"model_free", prediction_ && prediction_->model_free},
                  {"messages", messages_}};
   const std::string text = j.dump(1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n";
   if (text == probe_written_) return;
@@ -552,7 +555,10 @@ void View::menu_bar() {
     ImGui::Separator();
     ImGui::TextUnformatted(render::metrics_caption(*prediction_).c_str());
     ImGui::Separator();
-    ImGui::Text("predict %.0f ms · select %.2f ms", last_predict_ms_, select_ms_);
+    if (trace_open())
+      ImGui::Text("trace, no model · select %.2f ms", select_ms_);
+    else
+      ImGui::Text("predict %.0f ms · select %.2f ms", last_predict_ms_, select_ms_);
   } else if (!model_) {
     ImGui::TextUnformatted("no model: open one in the left panel");
   }

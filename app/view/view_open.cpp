@@ -262,8 +262,10 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
   ImGui::EndGroup();
   if (fixed) {
     if (probe) probe("knob.sampler group");
-    if (ImGui::IsItemHovered(ImGuiHoveredFlags_AllowWhenDisabled))
+    if (ImGui::IsItemHovered(ImGuiHoveredFlags_AllowWhenDisabled)) {
       ImGui::SetTooltip("%s", no_sampling.c_str());
+      if (probe) probe("tooltip: " + no_sampling);  // the real-input test reads what it says
+    }
   }
   ImGui::TextDisabled("re-run the selection only (instant)");
   // K is the user's choice and is never clamped to M: with K > M all M are kept (shown below),
@@ -282,6 +284,7 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
     k.omega = omega;
     reselect_only = true;
   }
+  if (probe) probe("knob.omega");
   if (k.selector == "clustering") {
     float radius = static_cast<float>(k.radius);
     if (ImGui::SliderFloat("cluster r (m)", &radius, 0.05f, 5.0f, "%.2f")) {
