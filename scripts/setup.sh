@@ -10,7 +10,7 @@ PACKAGES=(cmake ninja-build g++ pkg-config
   libopencv-dev libimgui-dev libglfw3-dev libosmesa6-dev libstb-dev
   xvfb xauth fonts-dejavu-core xdotool imagemagick
   clang-14 libclang-rt-14-dev libomp-14-dev
-  python3-torch python3-numpy)
+  python3-torch python3-numpy python3-jsonschema)
 missing=()
 for p in "${PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

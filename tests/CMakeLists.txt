@@ -39,6 +39,13 @@ add_test(NAME dice_view_input
 # Not beside the smoke test: two viewers on two cores make each slower than its own timeouts.
 set_tests_properties(dice_view_input PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600 RUN_SERIAL ON)
 
+# docs/trace.schema.json against the traces dice writes and the hand-written examples (skipped,
+# 77, without python3-jsonschema).
+add_test(NAME trace_schema
+         COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/trace_schema.py $<TARGET_FILE:dice>
+                 ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/trace_schema)
+set_tests_properties(trace_schema PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
+
 # The readers' fuzz targets: replayed on their corpus in every build, fuzzed with -DDICE_FUZZ=ON.
 add_subdirectory(fuzz)
 
