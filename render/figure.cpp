@@ -281,8 +281,10 @@ std::vector<float> step_positions(const Prediction& p, int step, bool x0, View v
     fail("--step: " + std::to_string(step) + " is not a trace step (the trace has " +
          std::to_string(steps.size()) + ")");
   const TraceStep& st = steps[step];
+  // A trace of another sampler may record no x̂₀ for a step: its state is what there is.
+  const bool use_x0 = x0 && !st.x0.empty();
   std::vector<float> local =
-      model_units_to_local(x0 ? st.x0 : st.y, p.options.M, p.config.T_f, p.config.data_scale);
+      model_units_to_local(use_x0 ? st.x0 : st.y, p.options.M, p.config.T_f, p.config.data_scale);
   return view == View::agent ? local : local_to_world(local, p.frame);
 }
 

@@ -74,6 +74,29 @@ TEST_CASE("dice render draws a trace written by hand in the open form, without a
     CHECK(r.status == 0);
     CHECK(png_signature(out));
   }
+  // Steps that record no x̂₀: --x0 draws their states (no read past an empty array).
+  const std::string steps = source_path("tests/data/open_trace_steps.json");
+  std::string text;
+  {
+    std::ifstream in(steps);
+    text.assign(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  }
+  for (size_t at; (at = text.find("\"x0\"")) != std::string::npos;) {
+    // drop `, "x0": [...]` (the value is the last field of its step)
+    const size_t comma = text.rfind(',', at);
+    int depth = 0;
+    size_t end = text.find('[', at);
+    for (; end < text.size(); ++end) {
+      if (text[end] == '[') ++depth;
+      if (text[end] == ']' && --depth == 0) break;
+    }
+    text.erase(comma, end + 1 - comma);
+  }
+  std::ofstream("cli_render_open_no_x0.json") << text;
+  const CliResult r = run_headless("--trace cli_render_open_no_x0.json --layout steps --x0 "
+                                   "--out cli_render_open_no_x0.png");
+  INFO(r.output);
+  CHECK(r.status == 0);
 }
 
 TEST_CASE("dice render refuses impossible requests in one line") {

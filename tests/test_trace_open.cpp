@@ -121,3 +121,12 @@ TEST_CASE("bad open traces are one line naming the field", "[trace][open]") {
   j["samples"]["world"] = json::array();
   CHECK_THROWS_WITH(read(j), Contains("samples.world: expected 1 to 10000 samples"));
 }
+
+TEST_CASE("an open trace without x0 draws its states where x0 is asked for", "[trace][open]") {
+  json j = minimal();
+  j["steps"] = json::array({{{"label", "only y"}, {"y", j["samples"]["world"]}}});
+  const dice::Prediction p = read(j);
+  REQUIRE(p.sampling.steps.size() == 1);
+  CHECK(p.sampling.steps[0].x0.empty());
+  CHECK(std::isnan(p.sampling.steps[0].time));
+}

@@ -122,6 +122,7 @@ View::View(render::GlContext& context, ViewOptions options)
     if (model_ && (!source_.scene_path.empty() || !source_.data_dir.empty())) load_source();
   }
   if (!state_.compare.model.empty()) load_compare_model(state_.compare.model);
+  if (!state_.compare.trace.empty()) load_compare_trace(state_.compare.trace);
 }
 
 namespace {
@@ -806,6 +807,9 @@ bool View::script_command(const std::string& line) {
     state_.compare.model = arg(1) == "same" ? "" : arg(1);
     load_compare_model(state_.compare.model);
     if (state_.compare.on) request_compare();
+  } else if (cmd == "compare-trace") {
+    load_compare_trace(arg(1) == "off" ? "" : arg(1));
+    if (state_.compare.on) request_compare();
   } else if (cmd == "compare-set") {
     if (set_knob(state_.compare.knobs, arg(1), arg(2)))
       request_compare();
@@ -902,6 +906,7 @@ bool View::script_command(const std::string& line) {
     fail(
         "unknown command (quit, screenshot, step, toggle, layer, panel, hide, view, fit, zoom, "
         "set, edit-point, add-neighbour, remove-neighbour, reset-scene, compare, compare-model, "
+        "compare-trace, "
         "compare-set, follow, highlight, hover, replay, agent, colour-scale, density, "
         "evaluate, export, save-state, load-state, open-model, open-scene, open-data, wait)");
   }

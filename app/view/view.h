@@ -116,7 +116,9 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& state, const re
 void append_draw_list(render::DrawList& into, const render::DrawList& from);
 
 // The timeline position of B that matches A's: the same named position ("scored",
-// "selected"), or the DDIM step of B whose noise level ᾱ is nearest A's step.
+// "selected"), or the DDIM step of B whose noise level ᾱ is nearest A's step. Where either side
+// is a trace of another sampler (its steps' times are not ᾱ), the same step index (B's last
+// where B has fewer).
 int matching_position(const Prediction& a, int position_a, const Prediction& b);
 
 // The knob widgets (IDs scoped by the caller); says which kind of re-run a change needs.
@@ -242,6 +244,9 @@ class View {
   bool comparing() const { return state_.compare.on && prediction_ && prediction_b_; }
   void compare_section();
   void load_compare_model(const std::string& path);  // "" = A's model
+  void load_compare_trace(const std::string& path);  // "" = back to a model on side B
+  // The window B predicts on: A's source window, or the window a trace on side A recorded.
+  const AgentSample* compare_sample() const;
   void request_compare();
   void poll_compare();
   void apply_compare_selection();
@@ -300,6 +305,7 @@ class View {
   CanvasDrawing canvas_b_;
   int mouse_hover_b_ = -1;
   char compare_field_[512] = {};
+  char compare_trace_field_[512] = {};
 
   // Scene editing: the edited window's own scene (none: the sample is the source's).
   std::optional<Scene> edit_scene_;

@@ -10,6 +10,7 @@
 #include <filesystem>
 
 #include "app/view/view.h"
+#include "core/io/trace_io.h"
 
 namespace dice::view {
 
@@ -18,6 +19,7 @@ int matching_position(const Prediction& a, int position_a, const Prediction& b) 
   const int Sb = static_cast<int>(b.sampling.steps.size());
   const int pos = position_a < 0 ? Sa + 1 : std::min(position_a, Sa + 1);
   if (pos >= Sa || Sb == 0) return Sb + std::max(0, pos - Sa);  // "scored" or "selected"
+  if (a.model_free || b.model_free) return std::min(pos, Sb - 1);
   // Different step counts (or schedules) meet at the same noise level.
   const double level = a.sampling.steps[pos].alpha_bar;
   int best = 0;
@@ -49,12 +51,47 @@ void View::load_compare_model(const std::string& path) {
   }
 }
 
+const AgentSample* View::compare_sample() const {
+  if (trace_open()) return prediction_ ? &prediction_->sample : nullptr;
+  return have_sample_ ? &sample_ : nullptr;
+}
+
+void View::load_compare_trace(const std::string& path) {
+  if (path.empty()) {
+    state_.compare.trace.clear();
+    compare_trace_field_[0] = '\0';
+    prediction_b_.reset();
+    return;
+  }
+  try {
+    prediction_b_ = std::make_shared<Prediction>(read_trace(path));
+    ++last_job_b_;  // a prediction of B still running must not replace the trace
+    state_.compare.trace = path;
+    std::snprintf(compare_trace_field_, sizeof compare_trace_field_, "%s", path.c_str());
+    mouse_hover_b_ = -1;
+    const SelectOptions& s = prediction_b_->options.select;
+    Knobs& k = state_.compare.knobs;
+    k.M = prediction_b_->options.M;
+    k.K = s.K;
+    k.selector = selector_name(s.selector);
+    k.omega = s.omega;
+    k.radius = s.cluster_radius;
+  } catch (const std::exception& e) {
+    report("compare: " + std::string(e.what()));  // B stays what it was
+  }
+}
+
 void View::request_compare() {
+  if (!state_.compare.trace.empty()) {  // B is recorded: select again, sample nothing
+    apply_compare_selection();
+    return;
+  }
   const std::shared_ptr<const DiceModel> model = model_b_ ? model_b_ : model_;
-  if (!model || !have_sample_) return;
-  if (model->config().T_p != static_cast<int>(sample_.history.size())) {
+  const AgentSample* sample = compare_sample();
+  if (!model || !sample) return;
+  if (model->config().T_p != static_cast<int>(sample->history.size())) {
     report("compare: model B expects T_p = " + std::to_string(model->config().T_p) +
-           " observed steps, this window has " + std::to_string(sample_.history.size()));
+           " observed steps, this window has " + std::to_string(sample->history.size()));
     return;
   }
   PredictJob job;
@@ -66,7 +103,7 @@ void View::request_compare() {
     return;
   }
   job.model = model;
-  job.sample = sample_;
+  job.sample = *sample;
   job.model_source = state_.compare.model.empty() ? source_.model_path : state_.compare.model;
   job.id = ++last_job_b_;
   worker_b_.submit(std::move(job));
@@ -112,8 +149,23 @@ void View::compare_section() {
     load_compare_model("");
     if (c.on) request_compare();
   }
-  ImGui::TextDisabled("B: %s", c.model.empty() ? "A's model" :
-                               std::filesystem::path(c.model).filename().string().c_str());
+  ImGui::InputText("B trace", compare_trace_field_, sizeof compare_trace_field_);
+  probe("compare.B trace");
+  if (ImGui::Button("open B's trace")) {
+    load_compare_trace(compare_trace_field_);
+    if (c.on) request_compare();
+  }
+  if (!c.trace.empty()) {
+    ImGui::SameLine();
+    if (ImGui::Button("B from a model")) {
+      load_compare_trace("");
+      if (c.on) request_compare();
+    }
+  }
+  ImGui::TextDisabled("B: %s",
+                      !c.trace.empty()   ? ("trace " + std::filesystem::path(c.trace).filename().string()).c_str()
+                      : c.model.empty() ? "A's model"
+                                        : std::filesystem::path(c.model).filename().string().c_str());
   if (ImGui::Button("copy A's knobs to B")) {
     c.knobs = state_.knobs;
     if (c.on) request_compare();
@@ -122,7 +174,9 @@ void View::compare_section() {
   bool resample = false, reselect_only = false;
   const DiceModel* model_b = model_b_ ? model_b_.get() : model_.get();
   knob_widgets(c.knobs, drafts_b_, model_b ? model_b->config().H : 0, static_cast<float>(ui_scale),
-               resample, reselect_only);
+               resample, reselect_only, {},
+               c.trace.empty() ? "" : "B is a trace: its samples are recorded, so M, steps, "
+                                      "sampler, precision and seed cannot change");
   ImGui::PopID();
   if (resample && c.on)
     request_compare();
@@ -135,7 +189,7 @@ void View::compare_section() {
       ImGui::Text("oracle of M: A %.2f / %.2f m, B %.2f / %.2f m", prediction_->metrics.oracle_ade,
                   prediction_->metrics.oracle_fde, prediction_b_->metrics.oracle_ade,
                   prediction_b_->metrics.oracle_fde);
-    ImGui::TextDisabled("B predicted in %.0f ms", last_predict_b_ms_);
+    if (c.trace.empty()) ImGui::TextDisabled("B predicted in %.0f ms", last_predict_b_ms_);
   }
 }
 

@@ -123,6 +123,7 @@ void View::open_trace(const std::string& path) {
   state_.camera.fit = true;
   source_kind_ = 2;
   std::snprintf(trace_field_, sizeof trace_field_, "%s", path.c_str());
+  if (state_.compare.on) request_compare();  // B (a model) predicts on the recorded window
 }
 
 void View::open_window(int index) {

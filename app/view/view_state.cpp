@@ -120,6 +120,7 @@ json state_to_json(const ViewState& s) {
   j["knobs"] = knobs_to_json(s.knobs);
   j["compare"] = {{"on", s.compare.on},
                   {"model", path_to_json(s.compare.model)},
+                  {"trace", path_to_json(s.compare.trace)},
                   {"knobs", knobs_to_json(s.compare.knobs)}};
   const Panels& p = s.panels;
   j["panels"] = {{"open", p.open},
@@ -207,6 +208,8 @@ ViewState state_from_json(const json& root) {
   read(cmp, "compare", "on", s.compare.on);
   read(cmp, "compare", "model", s.compare.model);
   s.compare.model = path_from_json(s.compare.model, "view state: compare.model");
+  read(cmp, "compare", "trace", s.compare.trace);
+  s.compare.trace = path_from_json(s.compare.trace, "view state: compare.trace");
   knobs_from_json(section(cmp, "knobs"), "compare.knobs", s.compare.knobs);
   const json& p = section(root, "panels");
   read(p, "panels", "open", s.panels.open);

@@ -48,6 +48,7 @@ struct Knobs {
 struct Compare {
   bool on = false;
   std::string model;  // B's weights file; empty = A's model
+  std::string trace;  // B from a trace file instead (no model on side B); wins over `model`
   Knobs knobs;        // B's knobs
 };
 

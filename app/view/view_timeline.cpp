@@ -20,6 +20,9 @@ std::string position_name(const Prediction& p, int position) {
   if (position == S) return "scored";
   if (position >= S + 1) return "selected";
   const TraceStep& st = p.sampling.steps[position];
+  if (p.model_free)  // another sampler's step: its own label, or its place in the order
+    return st.label.empty() ? "step " + std::to_string(position) + " of " + std::to_string(S)
+                            : st.label;
   return "step η′ = " + std::to_string(S - position) + " (η = " + std::to_string(st.eta) + ")";
 }
 
