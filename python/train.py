@@ -518,6 +518,9 @@ def train(args):
     for output, name in ((args.out, "--out file"), (ckpt_path, "checkpoint"),
                          (log_path, "training log")):
         files.refuse_same(output, inputs, name)
+    # Two trainings on one --out would overwrite each other's weights, checkpoint and log: the
+    # lock of `dice train` (OUT.lock, flock), held by process 0 until the run ends.
+    lock = files.FileLock(args.out + ".lock", f"--out {args.out}") if world.main else None
     log = JsonLog(log_path, world.main)
 
     net, train_inputs = build_model(args, world)
@@ -747,6 +750,8 @@ def train(args):
     world.barrier()
     if world.distributed:
         dist.destroy_process_group()
+    if lock is not None:
+        lock.release()
 
 
 class _Stage1(torch.nn.Module):

@@ -350,3 +350,58 @@ def write_atomic(path, data):
         pass
     finally:
         os.close(dir_fd)
+
+
+class FileLock:
+    """An exclusive lock on PATH held while the object lives (core/base/common.cpp FileLock):
+    flock(LOCK_EX | LOCK_NB) on PATH (created if missing, links followed; it must be a regular
+    file), the holder's PID written into it. A second holder is refused with one line:
+    "WHAT is in use by another process (PID N), which holds PATH; wait for it to finish or
+    choose another path"."""
+
+    def __init__(self, path, what):
+        kind, target, _ = _resolve_output(path)
+        if kind not in ("regular", "new"):
+            raise FileError(f"{path}: the lock file must be a regular file")
+        try:
+            self.fd = os.open(target, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOCTTY,
+                              0o644)
+        except OSError as e:
+            raise FileError(f"{path}: cannot open the lock file ({_why(e)})") from None
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            holder = b""
+            try:
+                holder = os.pread(self.fd, 31, 0)
+            except OSError:
+                pass
+            os.close(self.fd)
+            self.fd = -1
+            digits = holder.decode("ascii", "replace")
+            pid = digits[:len(digits) - len(digits.lstrip("0123456789"))]
+            if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+                raise FileError(f"{what} is in use by another process"
+                                + (f" (PID {pid})" if pid else "")
+                                + f", which holds {path}; wait for it to finish or choose "
+                                "another path") from None
+            raise FileError(f"{path}: cannot lock ({_why(e)})") from None
+        try:
+            os.ftruncate(self.fd, 0)
+            os.pwrite(self.fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError:
+            pass
+
+    def release(self):
+        if self.fd >= 0:
+            os.close(self.fd)  # closing drops the lock
+            self.fd = -1
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+    def __del__(self):
+        self.release()

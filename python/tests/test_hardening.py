@@ -6,6 +6,9 @@ usage: test_hardening.py DICE_BINARY SOURCE_DIR WORK_DIR (the binary only for th
   convert.py to-dice and as a train.py --resume checkpoint, is refused in one line and the
   command never runs; no torch.load in python/ lacks weights_only=True; a training checkpoint
   still resumes (bit for bit) and an old-format one is refused by name;
+- one training per --out: with OUT.lock held (flock, as `dice train` holds it) train.py is
+  refused in one line naming the holder's PID and writes nothing; files.FileLock writes its
+  PID, refuses a second holder and keeps `dice train` out; released, the run goes ahead;
 - outputs: /dev/null is written through and stays a character device, a FIFO with a reader
   receives the bytes, one without a reader is one line (also as train.py's log), /dev/stdout (a pipe or a file) is
   written through, a symbolic link is kept and its target
@@ -22,6 +25,7 @@ usage: test_hardening.py DICE_BINARY SOURCE_DIR WORK_DIR (the binary only for th
   a config with (when the binary is there).
 """
 import ast
+import fcntl
 import io
 import json
 import os
@@ -189,6 +193,44 @@ def main():
         f.write(torch_bytes({"format": "dice-torch-checkpoint-v1", "options": {"lr": 5e-4}}))
     code, _, err = run(common + ["--out", old, "--resume"], timeout=120, memory=None)
     one_line_refusal(code, err, "dice-torch-checkpoint-v1", "a v1 checkpoint (pickled floats)")
+
+    # ---------------------------------------------------------------- one training per --out
+    # The lock of `dice train`: flock on OUT.lock with the holder's PID in it. Held here by the
+    # test process as the C++ FileLock holds it, train.py is refused naming this PID.
+    locked = W("locked.safetensors")
+    lock_fd = os.open(locked + ".lock", os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    fcntl.flock(lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    os.ftruncate(lock_fd, 0)
+    os.pwrite(lock_fd, f"{os.getpid()}\n".encode(), 0)
+    code, _, err = run(common + ["--out", locked], timeout=120, memory=None)
+    one_line_refusal(code, err, f"--out {locked} is in use by another process (PID "
+                     f"{os.getpid()}), which holds {locked}.lock; wait for it to finish or "
+                     "choose another path", "train.py on an --out another process holds",
+                     must_not_exist=locked)
+    check(not os.path.exists(locked + ".log.jsonl"), "the refused run wrote no training log")
+    os.close(lock_fd)
+    # files.FileLock is the lock dice train takes: dice train is refused while Python holds it.
+    with files.FileLock(locked + ".lock", f"--out {locked}"):
+        with open(locked + ".lock") as f:
+            check(f.read() == f"{os.getpid()}\n", "files.FileLock writes its PID into the lock")
+        try:
+            files.FileLock(locked + ".lock", f"--out {locked}")
+            check(False, "a second files.FileLock on the same file is refused")
+        except files.FileError as e:
+            check(f"(PID {os.getpid()})" in str(e) and "\n" not in str(e),
+                  f"a second files.FileLock on the same file is refused: {e}")
+        if os.access(dice, os.X_OK):
+            code, _, err = run([dice, "train", "--stage", "denoiser", "--config", "tiny",
+                                "--scene", scene, "--epochs", "1", "--limit", "8",
+                                "--out", locked], timeout=60)
+            check(code == 1 and f"(PID {os.getpid()}), which holds {locked}.lock" in err,
+                  f"dice train is refused while files.FileLock holds the lock: "
+                  f"{err.strip()[:200]}")
+        else:
+            print(f"skip: no dice binary at {dice}; dice train is not run against the lock")
+    code, _, err = run(common + ["--out", locked, "--epochs", "1"], timeout=120, memory=None)
+    check(code == 0 and os.path.exists(locked),
+          f"once the lock is released, train.py on the same --out runs ({err.strip()[-200:]})")
 
     # ---------------------------------------------------------------- outputs
     code, _, err = run([python, convert, "to-dice", good_pt, "/dev/null"])
