@@ -289,6 +289,51 @@ p = wait_for(lambda p: p["state"]["highlight"] == pick,
              f"a click on sample {pick}'s ψ cell to pick it", timeout=20)
 screenshot("scorer")
 
+# 5b. Failed Opens change nothing that is shown: a missing model keeps the window and the pick;
+# a missing scene keeps them too, and the typed path stays in its field (and the radio where
+# it was), to be corrected rather than typed again.
+step_name = "failed opens"
+p = probe()
+index, picked = p["state"]["source"]["index"], p["state"]["highlight"]
+model_before = p["status"]["fields"]["model"]
+missing_model = os.path.join(out, "no such model.safetensors")
+type_into("open.model", missing_model)
+click("open.Open")
+p = wait_for(lambda p: any("no such model" in m for m in p["status"]["messages"]),
+             "the missing model's message", timeout=20)
+frames_pass(5)
+p = probe()
+if p["state"]["source"]["index"] != index or p["state"]["highlight"] != picked:
+    fail(f"a failed model Open moved the view: window {index} → {p['state']['source']['index']}, "
+         f"pick {picked} → {p['state']['highlight']}")
+if p["status"]["fields"]["model"] != missing_model:
+    fail(f"the typed model path was replaced by {p['status']['fields']['model']!r}")
+type_into("open.model", model_before)  # back to the model that is open
+kind = p["status"]["fields"]["kind"]
+if kind != 0:
+    click("open.scene file")
+    wait_for(lambda p: "open.scene" in p["widgets"], "the scene field")
+missing_scene = os.path.join(out, "typo-scene.json")
+type_into("open.scene", missing_scene)
+click("open.Open")
+p = wait_for(lambda p: any("typo-scene" in m for m in p["status"]["messages"]),
+             "the missing scene's message", timeout=20)
+frames_pass(5)
+p = probe()
+if p["state"]["source"]["index"] != index or p["state"]["highlight"] != picked:
+    fail("a failed scene Open moved the view")
+if p["status"]["fields"]["scene"] != missing_scene or p["status"]["fields"]["kind"] != 0:
+    fail(f"a failed scene Open erased the typed path or moved the radio: {p['status']['fields']}")
+if kind != 0:
+    click("open.dataset")
+    wait_for(lambda p: "open.data dir" in p["widgets"], "the data dir field")
+expected_messages = set(probe()["status"]["messages"])  # the two failed Opens'
+
+
+def new_messages(p):
+    return [m for m in p["status"]["messages"] if m not in expected_messages]
+
+
 # 6. The failure finder: evaluate the source, then open a listed agent.
 step_name = "failure finder"
 click("menu.Panels")
@@ -334,8 +379,8 @@ p = wait_for(lambda p: not p["status"]["evaluating"], "Cancel to stop the evalua
 done = p["status"]["evaluated_agents"]
 if not 0 < done < p["status"]["windows"]:
     fail(f"after Cancel {done} of {p['status']['windows']} agents are listed")
-if p["status"]["messages"]:
-    fail(f"Cancel gave a problem message: {p['status']['messages']}")
+if new_messages(p):
+    fail(f"Cancel gave a problem message: {new_messages(p)}")
 
 # 6c. A trace of another sampler, without a model: open it by typing its path, step through
 # it, change K and ω (the recorded samples are selected anew); the sampler's knobs are disabled
@@ -348,8 +393,8 @@ type_into("open.trace", trace)
 click("open.Open")
 p = wait_for(lambda p: p["status"]["trace"] and p["status"]["model_free"] and p["status"]["M"] == 12,
              "the trace to open", timeout=30)
-if p["status"]["steps"] != 5 or p["status"]["messages"]:
-    fail(f"the trace opened with {p['status']['steps']} steps, messages {p['status']['messages']}")
+if p["status"]["steps"] != 5 or new_messages(p):
+    fail(f"the trace opened with {p['status']['steps']} steps, messages {new_messages(p)}")
 key("Home")
 p = wait_for(lambda p: p["state"]["timeline"]["position"] == 0, "Home to go to step 0")
 for _ in range(2):
@@ -368,8 +413,8 @@ omega_before = p["state"]["knobs"]["omega"]
 click("knob.omega", 0.8)
 p = wait_for(lambda p: abs(p["state"]["knobs"]["omega"] - omega_before) > 0.5,
              "a click on the ω slider", timeout=20)
-if p["status"]["messages"]:
-    fail(f"reselecting the trace gave a message: {p['status']['messages']}")
+if new_messages(p):
+    fail(f"reselecting the trace gave a message: {new_messages(p)}")
 x0, y0, x1, y1 = widget("knob.sampler group", p)
 xdo("mousemove", int(0.5 * (x0 + x1)), int(y0 + 8))
 p = wait_for(lambda p: any(n.startswith("tooltip: ") and "without a model" in n for n in p["widgets"]),

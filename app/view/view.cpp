@@ -503,6 +503,9 @@ void View::write_probe() {
                  {"bf16_available", bf16_available()},
                  {"text_input", ImGui::GetIO().WantTextInput},
                  {"trace", trace_open()},
+                 {"fields", {{"model", model_field_}, {"scene", scene_field_},
+                             {"data", data_field_}, {"trace", trace_field_},
+                             {"kind", source_kind_}}},
                  {"steps", prediction_ ? prediction_->sampling.steps.size() : 0},
                  {"model_free", prediction_ && prediction_->model_free},
                  {"messages", messages_}};
@@ -872,8 +875,7 @@ bool View::script_command(const std::string& line) {
   } else if (cmd == "open-trace") {
     open_trace(arg(1));
   } else if (cmd == "open-model") {
-    load_model(arg(1));
-    if (model_) load_source();
+    if (load_model(arg(1))) load_source();
   } else if (cmd == "open-scene") {
     Source wanted = source_;
     wanted.scene_path = arg(1);

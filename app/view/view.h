@@ -196,7 +196,7 @@ class View {
 
   // view_open.cpp
   void open_panel();
-  void load_model(const std::string& path);
+  bool load_model(const std::string& path);  // false: reported, the old model stays
   // Opens `source` (scene file or split); what was open stays open if it fails.
   void load_source(const Source& source);
   void load_source() { load_source(source_); }

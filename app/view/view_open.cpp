@@ -12,7 +12,7 @@
 
 namespace dice::view {
 
-void View::load_model(const std::string& path) {
+bool View::load_model(const std::string& path) {
   try {
     auto model = std::make_shared<const DiceModel>(DiceModel::load(path));
     model_ = std::move(model);
@@ -29,9 +29,11 @@ void View::load_model(const std::string& path) {
     }
     keep_state_knobs_ = false;
     std::snprintf(model_field_, sizeof model_field_, "%s", path.c_str());
+    return true;
   } catch (const std::exception& e) {
     // The old model (if any) stays: a typo should not throw away a working view.
     report(e.what());
+    return false;
   }
 }
 
@@ -76,12 +78,14 @@ void View::load_source(const Source& wanted) {
     const int index = std::clamp(wanted.index, 0, static_cast<int>(windows_.size()) - 1);
     open_window(index);
   } catch (const std::exception& e) {
+    // A failed Open changes nothing shown, and the typed path stays to be corrected.
     report(e.what());
+    return;
   }
-  // The fields show what is open (a script, the failure finder or a failed Open may differ).
+  // The fields show what is open (a script or the failure finder may have opened it).
   std::snprintf(scene_field_, sizeof scene_field_, "%s", source_.scene_path.c_str());
   std::snprintf(data_field_, sizeof data_field_, "%s", source_.data_dir.c_str());
-  source_kind_ = source_.scene_path.empty() && !source_.data_dir.empty() ? 1 : source_kind_;
+  source_kind_ = source_.scene_path.empty() && !source_.data_dir.empty() ? 1 : 0;
 }
 
 void View::open_trace(const std::string& path) {
@@ -411,8 +415,9 @@ void View::open_panel() {
     probe("open.Open");
     if (open_clicked && source_kind_ == 2) {
       open_trace(trace_field_);
-    } else if (open_clicked) {
-      if (source_.model_path != model_field_ || !model_) load_model(model_field_);
+    } else if (open_clicked &&
+               // A model that fails to load leaves everything as it was: window, pick, text.
+               ((source_.model_path == model_field_ && model_) || load_model(model_field_))) {
       Source wanted = source_;
       if (source_kind_ == 0) {
         wanted.scene_path = scene_field_;
