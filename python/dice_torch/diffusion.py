@@ -157,10 +157,11 @@ def sampler_update(schedule, y, eps, eta, nxt, kind, eta_ddim, seed, ddpm_poster
 
 
 def run_sampler(schedule, eps_fn, M, T, kind="ddim", gamma=20, eta_ddim=0.0, seed=0,
-                record_trace=True, ddpm_posterior_sigma=False):
+                record_trace=True, ddpm_posterior_sigma=False, on_step=None):
     """eps_fn(y [M, T, 2] float32, eta) → ε̂ [M, T, 2]. Visits H, H−γ, …, γ (DDIM) or H … 1
     (DDPM) from y_H = stream j of seed per sample. Returns (y0, steps): steps a list of dicts
-    {eta, eta_next, alpha_bar, alpha_bar_next, y, eps, x0} when record_trace."""
+    {eta, eta_next, alpha_bar, alpha_bar_next, y, eps, x0} when record_trace. on_step, when
+    given, is called with each such dict as the step is made (a trace recorder)."""
     if eta_ddim < 0:
         raise ValueError("sampler: η_DDIM must be non-negative")
     stride = 1 if kind == "ddpm" else gamma
@@ -171,9 +172,12 @@ def run_sampler(schedule, eps_fn, M, T, kind="ddim", gamma=20, eta_ddim=0.0, see
         eps = np.asarray(eps_fn(y, eta), dtype=np.float32).reshape(M, T, 2)
         y_next, x0 = sampler_update(schedule, y, eps, eta, nxt, kind, eta_ddim, seed,
                                     ddpm_posterior_sigma)
-        if record_trace:
-            trace.append({"eta": eta, "eta_next": nxt, "alpha_bar": schedule.alpha_bar[eta],
-                          "alpha_bar_next": schedule.alpha_bar[nxt], "y": y, "eps": eps,
-                          "x0": x0})
+        if record_trace or on_step is not None:
+            step = {"eta": eta, "eta_next": nxt, "alpha_bar": schedule.alpha_bar[eta],
+                    "alpha_bar_next": schedule.alpha_bar[nxt], "y": y, "eps": eps, "x0": x0}
+            if record_trace:
+                trace.append(step)
+            if on_step is not None:
+                on_step(step)
         y = y_next
     return y, trace

@@ -159,3 +159,72 @@ def check_trace(net, trace, scene_path=None, index=None, tol=None, log=print, sc
     return errors
 
 
+
+
+# Free-running comparisons of two traces of one prediction (Python's and the C++'s): float
+# errors compound along the sampler, so these are the bounds of check_trace's free run.
+TRACE_TOLERANCES = {
+    "context": 2e-5, "frame": 1e-12,
+    "steps.alpha_bar": 1e-12, "steps.alpha_bar_next": 1e-12,  # the schedule's products
+    "steps.y": 1e-4, "steps.eps": 1e-4, "steps.x0": 1e-4,
+    "samples.y0": 1e-4, "samples.local": 1e-4, "samples.world": 1e-4,
+    "scores": 1e-4, "probs": 1e-4,
+    "truth.local": 1e-6, "truth.world": 0.0,
+    "metrics": 1e-4, "selection.decisions.distance": 1e-4,
+}
+
+
+def compare_traces(mine, theirs, tol=None, log=print):
+    """Two trace documents of the same prediction (e.g. dice_torch.predict.predict_trace's and
+    `dice predict --json`'s, both read with recorder.read_trace or json.load): the same fields
+    in the same order, the same array lengths, equal strings, booleans and selection
+    integers, and every number within its field's bound of TRACE_TOLERANCES (relative to
+    max(1, |value|) over the field; fields not listed must be equal). Returns {field: max
+    error}; raises ParityError naming the first field that differs."""
+    bounds = dict(TRACE_TOLERANCES, **(tol or {}))
+    groups = {}
+
+    def bound_of(field):
+        while field:
+            if field in bounds:
+                return field, bounds[field]
+            field = field.rpartition(".")[0]
+        return "", 0.0
+
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    def walk(a, b, field, where):
+        if isinstance(b, dict):
+            if not isinstance(a, dict) or list(a) != list(b):
+                raise ParityError(f"{where or 'the trace'}: fields {list(a) if isinstance(a, dict) else type(a).__name__} "
+                                  f"vs {list(b)}")
+            for k in b:
+                walk(a[k], b[k], f"{field}.{k}" if field else k, f"{where}.{k}" if where else k)
+        elif isinstance(b, list):
+            if not isinstance(a, list) or len(a) != len(b):
+                raise ParityError(f"{where}: {len(a) if isinstance(a, list) else type(a).__name__}"
+                                  f" entries vs {len(b)}")
+            for i, (x, y) in enumerate(zip(a, b)):
+                walk(x, y, field, f"{where}[{i}]")
+        elif number(a) and number(b):
+            name, bound = bound_of(field)
+            if bound == 0.0 and not float(a) == float(b):
+                raise ParityError(f"{where}: {a} vs {b}")
+            if bound:
+                groups.setdefault(name, ([], []))
+                groups[name][0].append(float(a))
+                groups[name][1].append(float(b))
+        elif a != b or type(a) is not type(b):
+            raise ParityError(f"{where}: {a!r} vs {b!r}")
+
+    walk(mine, theirs, "", "")
+    errors = {}
+    for name, (a, b) in groups.items():
+        b = np.asarray(b, np.float64)
+        err = float(np.max(np.abs(np.asarray(a) - b)) / max(1.0, float(np.max(np.abs(b)))))
+        errors[name] = err
+        log(f"  {name:<30} max error {err:.3e} (bound {bounds[name]:.0e})")
+        if not err <= bounds[name]:
+            raise ParityError(f"{name}: max error {err:.3e} exceeds {bounds[name]:.0e}")
+    return errors

@@ -1,10 +1,12 @@
 """One prediction as `dice::predict` does it (core/sampling/predict.cpp): encoder → sampler → scorer →
 selection → metrics, returning the fields of the trace (docs/trace.md) as numpy arrays."""
 
+import json
+
 import numpy as np
 import torch
 
-from . import data, metrics, select
+from . import data, metrics, recorder, select
 from .diffusion import Schedule, run_sampler
 
 
@@ -64,14 +66,16 @@ def run_selection(local, scores, K, selector="nms", omega=1.0, distance="endpoin
 
 
 def predict(net, sample, M=100, steps=10, sampler="ddim", eta_ddim=0.0, seed=0, K=20,
-            selector="nms", omega=1.0, distance="endpoint", cluster_radius=1.0, select_seed=0):
+            selector="nms", omega=1.0, distance="endpoint", cluster_radius=1.0, select_seed=0,
+            on_step=None):
+    """on_step(step dict), when given, sees each sampler step as it is made (run_sampler)."""
     c = net.config
     frame = data.make_agent_frame(sample.history)
     model_input = data.make_model_input(sample, frame)
     context = encode(net, model_input)
     gamma = c.H // steps if sampler == "ddim" else 1
     y0, trace = run_sampler(Schedule.of(c), lambda y, eta: denoise(net, y, eta, context), M,
-                            c.T_f, sampler, gamma, eta_ddim, seed)
+                            c.T_f, sampler, gamma, eta_ddim, seed, on_step=on_step)
     local = model_units_to_local(y0, c.data_scale)
     scores = score(net, local, context, model_input["x"])
     kept, decisions = run_selection(local, scores, K, selector, omega, distance, cluster_radius,
@@ -85,6 +89,74 @@ def predict(net, sample, M=100, steps=10, sampler="ddim", eta_ddim=0.0, seed=0, 
         out["truth"] = {"local": truth_local, "world": sample.future.astype(np.float32)}
         out["metrics"] = metrics.agent_metrics(local, truth_local, kept, scores, c.lam)
     return out
+
+
+def selection_defaults(net):
+    """The selection `dice predict` uses without flags: the weights' recorded settings
+    (net.selection_text, docs/model.md "Recorded selection"), else NMS, ω = 1 m, endpoint
+    distance, r = 1 m."""
+    out = {"selector": "nms", "omega": 1.0, "distance": "endpoint", "cluster_radius": 1.0}
+    text = getattr(net, "selection_text", None)
+    if text:
+        recorded = json.loads(text)
+        out.update({k: recorded[k] for k in out if k in recorded})
+    return out
+
+
+def predict_trace(net, sample, path=None, model_source="", form="dice", M=100, steps=10,
+                  sampler="ddim", eta_ddim=0.0, seed=0, K=None, selector=None, omega=None,
+                  distance=None, cluster_radius=None, select_seed=None):
+    """One prediction recorded step by step as a trace, written to path when given; returns
+    (recorder, predict's dict). Defaults as `dice predict`: K = min(20, M), select_seed =
+    seed, the selector, ω, distance and r the weights recorded (selection_defaults);
+    `steps` is S for DDIM (γ = H/S) and ignored for DDPM (H steps).
+
+    form "dice" (default): dice's full form (recorder.DiceTraceRecorder), the fields and layout
+    of `dice predict --json --model MODEL_SOURCE`, so the two files compare field by field and
+    `dice render --trace` treats it as its own. form "open": the open form
+    (recorder.TraceRecorder), the steps' y_η and x̂0 in model units declared as agent-frame
+    displacements at scale 1/data_scale, labelled "η = …", with the model's name and source."""
+    c = net.config
+    K = min(20, M) if K is None else K
+    select_seed = seed if select_seed is None else select_seed
+    defaults = selection_defaults(net)
+    selector = defaults["selector"] if selector is None else selector
+    omega = defaults["omega"] if omega is None else omega
+    distance = defaults["distance"] if distance is None else distance
+    cluster_radius = defaults["cluster_radius"] if cluster_radius is None else cluster_radius
+    if sampler == "ddim":
+        if steps < 1 or c.H % steps:
+            raise ValueError(f"--steps: S = {steps} must divide H = {c.H}")
+        S, gamma = steps, c.H // steps
+    else:
+        S, gamma = c.H, 1
+    if form == "dice":
+        rec = recorder.DiceTraceRecorder(c, model_source, sample, {
+            "samples": M, "steps": S, "gamma": gamma, "sampler": sampler,
+            "eta_ddim": eta_ddim, "seed": seed, "k": K, "select": selector, "omega": omega,
+            "distance": distance, "cluster_radius": cluster_radius,
+            "select_seed": select_seed})
+        on_step = rec.record_step
+    elif form == "open":
+        rec = recorder.TraceRecorder.from_sample(
+            sample, states_frame="agent", states_kind="displacements", scale=1.0 / c.data_scale,
+            model_name=c.name, model_source=model_source or None)
+
+        def on_step(st):
+            rec.record_step(st["eta"], st["y"], st["x0"], label=f"η = {st['eta']}")
+    else:
+        raise ValueError(f"predict_trace: form: expected 'dice' or 'open', got {form!r}")
+    out = predict(net, sample, M, S, sampler, eta_ddim, seed, K, selector, omega, distance,
+                  cluster_radius, select_seed, on_step=on_step)
+    if form == "dice":
+        rec.finish(out)
+    else:
+        rec.finish(out["y0"], out["scores"], options={
+            "k": K, "select": selector, "omega": omega, "cluster_radius": cluster_radius,
+            "distance": distance, "select_seed": select_seed})
+    if path is not None:
+        rec.write(path)
+    return rec, out
 
 
 def sample_from_trace(trace):
