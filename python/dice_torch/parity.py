@@ -197,8 +197,8 @@ def compare_traces(mine, theirs, tol=None, log=print):
     def walk(a, b, field, where):
         if isinstance(b, dict):
             if not isinstance(a, dict) or list(a) != list(b):
-                raise ParityError(f"{where or 'the trace'}: fields {list(a) if isinstance(a, dict) else type(a).__name__} "
-                                  f"vs {list(b)}")
+                mine_keys = list(a) if isinstance(a, dict) else type(a).__name__
+                raise ParityError(f"{where or 'the trace'}: fields {mine_keys} vs {list(b)}")
             for k in b:
                 walk(a[k], b[k], f"{field}.{k}" if field else k, f"{where}.{k}" if where else k)
         elif isinstance(b, list):
