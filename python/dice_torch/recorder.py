@@ -81,8 +81,8 @@ def double_text(x):
     """nlohmann's text for a double: the shortest decimal that reads back as x, `D.D` in
     fixed notation for 1e-4 ≤ |x| < 1e15 (integral values end in `.0`), else `De±XX`;
     `null` when x is not finite. (nlohmann's Grisu2 writes a longer decimal of the same
-    double now and then, 46.157470000000004 for 46.15747: then the texts differ, not the
-    values.)"""
+    double now and then, 46.157470000000004 where the shortest is 46.15747, also for float32
+    values: then the texts differ, not the values.)"""
     x = float(x)
     if not math.isfinite(x):
         return "null"
