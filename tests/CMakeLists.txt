@@ -51,7 +51,7 @@ add_subdirectory(fuzz)
 
 # The PyTorch bridge (python/): parity with dice predict traces, weights round trips, torchrun
 # training. Each is skipped (77) where /usr/bin/python3 cannot import torch.
-foreach(check parity roundtrip readers torchrun data_eth hardening)
+foreach(check parity roundtrip readers torchrun data_eth hardening recorder)
   add_test(NAME python_${check}
            COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/python_test.sh
                    ${PROJECT_SOURCE_DIR}/python/tests/test_${check}.py $<TARGET_FILE:dice>

@@ -365,8 +365,21 @@ if p["state"]["knobs"]["seed"] == base_seed:
     fail(f"the failure row opened window {worst} with the split's seed {base_seed}, "
          "not the seed its evaluation drew with")
 screenshot("failures")
+# Evaluating again after a row opened its window uses the split's seed, not that window's.
+row_seed = p["state"]["knobs"]["seed"]
+finished = p["status"]["evaluations_finished"]
+click("failures.evaluate")
+p = wait_for(lambda p: p["status"]["evaluations_finished"] == finished + 1,
+             "the second evaluation", timeout=600)
+if p["status"]["eval_seed"] != base_seed:
+    fail(f"the evaluation after opening a row ran with seed {p['status']['eval_seed']}, not the "
+         f"split's {base_seed}")
+if p["state"]["knobs"]["seed"] != row_seed:
+    fail("evaluating changed the open window's own seed")
+complete = p["status"]["evaluated_agents"]
 
-# 6b. A whole-split evaluation shows its ETA and stops on Cancel, listing what it finished.
+# 6b. A whole-split evaluation shows its ETA and stops on Cancel; the last complete evaluation
+# stays listed (a cancelled run's partial rows replace nothing).
 step_name = "cancel an evaluation"
 type_into("failures.limit", "0", where=0.2)
 if probe()["status"]["eval_limit"] != 0:
@@ -377,8 +390,9 @@ p = wait_for(lambda p: "failures.cancel" in p["widgets"] and p["status"]["evalua
 click("failures.cancel")
 p = wait_for(lambda p: not p["status"]["evaluating"], "Cancel to stop the evaluation", timeout=60)
 done = p["status"]["evaluated_agents"]
-if not 0 < done < p["status"]["windows"]:
-    fail(f"after Cancel {done} of {p['status']['windows']} agents are listed")
+if done != complete or p["status"]["eval_partial"]:
+    fail(f"after Cancel {done} agents are listed (partial: {p['status']['eval_partial']}), not the "
+         f"last complete evaluation's {complete}")
 if new_messages(p):
     fail(f"Cancel gave a problem message: {new_messages(p)}")
 

@@ -354,6 +354,13 @@ class View {
   std::vector<int> eval_windows_;  // evaluated window → index in windows_
   int eval_K_ = 0;
   uint64_t eval_seed_ = 0;  // the seed knob the shown result was evaluated with
+  bool eval_partial_ = false;
+  int evaluations_finished_ = 0;  // for the probe: a test waits for the next one  // the shown result is a cancelled run's (no complete one before)
+  // A failure row opens its window with that window's own draw (a seed of its own); the seed
+  // knob's value before it is the split's, which evaluations keep using and which comes back
+  // when another window opens.
+  std::optional<uint64_t> split_seed_;
+  int row_window_ = -1;
   int eval_limit_ = 0;
   int eval_stride_ = 1;
   int failures_sort_ = 0;  // 0 regret, 1 oracle rank

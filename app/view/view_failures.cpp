@@ -32,6 +32,8 @@ void View::start_evaluation() {
     return;
   }
   options.predict.record_trace = false;  // a whole split: keep only what the table needs
+  // Not the seed of a window a failure row opened: the split's.
+  options.predict.seed = split_seed_.value_or(state_.knobs.seed);
   options.Ks = {state_.knobs.K};
   options.limit = std::max(0, eval_limit_);
   options.stride = std::max(1, eval_stride_);
@@ -42,7 +44,7 @@ void View::start_evaluation() {
   eval_.total = 0;
   eval_.running = true;
   eval_.K = state_.knobs.K;
-  eval_.seed = state_.knobs.seed;
+  eval_.seed = options.predict.seed;
   eval_.error.clear();
   eval_.result.reset();
   eval_note_.clear();
@@ -80,8 +82,8 @@ void View::start_evaluation() {
           },
           &eval_.cancel);
       if (eval_.cancel.load() && result)
-        error = "cancelled: " + std::to_string(result->agents) + " agents evaluated, the list "
-                "shows those";
+        error = "cancelled after " + std::to_string(result->agents) + " of " +
+                std::to_string(windows.size()) + " windows";
     } catch (const std::exception& e) {
       error = e.what();
     }
@@ -103,10 +105,21 @@ void View::poll_evaluation() {
     else
       report("failure finder: " + eval_.error);
   }
-  if (eval_.result) {
+  const bool cancelled = eval_.cancel.load();
+  ++evaluations_finished_;
+  if (eval_.result && cancelled && eval_result_ && !eval_partial_) {
+    // A complete result is worth more than part of a new one: it stays.
+    eval_note_ += "; the list still shows the last complete evaluation";
+  } else if (eval_.result) {
     eval_result_ = std::move(eval_.result);
     eval_K_ = eval_.K;
     eval_seed_ = eval_.seed;
+    eval_partial_ = cancelled;
+    if (cancelled)
+      eval_note_ = "partial: " + std::to_string(eval_result_->agents) + " of " +
+                   std::to_string(eval_.total.load() > 0 ? eval_.total.load()
+                                                          : eval_result_->agents) +
+                   " windows (cancelled)";
     failures_table_fresh_ = true;
     failures_header_sort_ = false;
   }
@@ -249,7 +262,9 @@ void View::failures_panel() {
           a.index < static_cast<int>(eval_windows_.size()) ? eval_windows_[a.index] : -1;
       std::snprintf(label, sizeof label, "%d", window);
       if (ImGui::Selectable(label, window == source_.index, ImGuiSelectableFlags_SpanAllColumns)) {
+        if (!split_seed_) split_seed_ = state_.knobs.seed;
         state_.knobs.seed = a.seed;
+        row_window_ = window;
         open_window(window);
       }
       if (shown < 20 && ImGui::IsItemVisible())

@@ -75,6 +75,7 @@ void View::load_source(const Source& wanted) {
     source_description_ = where;
     agents_filter_dirty_ = true;
     eval_result_.reset();
+    eval_partial_ = false;
     const int index = std::clamp(wanted.index, 0, static_cast<int>(windows_.size()) - 1);
     open_window(index);
   } catch (const std::exception& e) {
@@ -107,6 +108,7 @@ void View::open_trace(const std::string& path) {
   edit_scene_.reset();
   state_.edit = false;
   eval_result_.reset();
+  eval_partial_ = false;
   agents_filter_dirty_ = true;
   source_description_ = path;
   // The knobs show what the trace recorded; K, the selector, ω and r stay changeable.
@@ -132,6 +134,10 @@ void View::open_trace(const std::string& path) {
 
 void View::open_window(int index) {
   if (index < 0 || index >= static_cast<int>(windows_.size())) return;
+  if (split_seed_ && index != row_window_) {  // a row's own seed was for its window only
+    state_.knobs.seed = *split_seed_;
+    split_seed_.reset();
+  }
   try {
     sample_ = build_sample(scenes_, windows_[index], spec_);
     have_sample_ = true;
@@ -301,6 +307,7 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
 
 void View::knobs_section() {
   bool resample = false, reselect_only = false;
+  const uint64_t seed_before = state_.knobs.seed;
   knob_widgets(state_.knobs, drafts_, model_ ? model_->config().H : 0,
                static_cast<float>(ui_scale), resample, reselect_only,
                [this](const std::string& name) { probe(name); },
@@ -308,6 +315,7 @@ void View::knobs_section() {
                               "steps, sampler, precision and seed cannot change (open a model "
                               "and a scene to sample again)"
                             : "");
+  if (state_.knobs.seed != seed_before) split_seed_.reset();  // the user's own seed from here on
   if (resample)
     request_prediction();
   else if (reselect_only)
