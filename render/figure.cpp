@@ -365,7 +365,8 @@ DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOp
   list.background = s.background;
   const double block_h = header + R * (caption + cell_h + gap);
 
-  const char* shown = o.show_x0 ? "x̂₀" : "y_η";
+  // Another sampler's steps hold its own states (a flow's x_t, a chain's positions), not y_η.
+  const char* shown = o.show_x0 ? "x̂₀" : rows[0]->model_free ? "the recorded states" : "y_η";
   for (int c = 0; c < C; ++c) {
     std::string title;
     if (c < C - 2) {

@@ -52,6 +52,13 @@ panel_trace="$WORK/trace_$PANEL_ROW.json"  # one of the rows
 "$DICE" render --trace "$WORK/trace_road.json" --layout panel --width 1200 --height 900 \
   --out screenshots/road_panel.png
 
+# Another sampler's reverse process: the example's stand-in flow-matching loop recorded with
+# dice_torch's recorder (python/examples/record_flow.py, docs/recording.md), drawn from its trace.
+if /usr/bin/python3 -c 'import torch, numpy' 2>/dev/null; then
+  /usr/bin/python3 python/examples/record_flow.py "$WORK/flow_trace.json"
+  "$DICE" render --trace "$WORK/flow_trace.json" --layout steps --out screenshots/flow_steps.png
+fi
+
 # The viewer's scripted screenshots (the command in the README).
 if command -v xvfb-run > /dev/null; then
   xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view --index 40 \
@@ -68,6 +75,13 @@ if command -v xvfb-run > /dev/null; then
     --window-size 1600x1000 --script "step selected; panel scorer; highlight 3;
     screenshot screenshots/view_attention.png; highlight off; step 5; density endpoints;
     colour-scale robust; screenshot screenshots/view_density.png; quit"
+  if [ -f "$WORK/flow_trace.json" ]; then
+    # The recorded flow opened without a model, beside the paper-size ETH model on the same
+    # recorded window.
+    xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view --trace "$WORK/flow_trace.json" \
+      --window-size 1600x1000 --script "compare-model assets/models/eth.safetensors; compare on;
+      step 6; screenshot screenshots/view_trace.png; quit"
+  fi
 else
   echo "screenshots: xvfb-run not found; the viewer's screenshots were left as they are"
 fi

@@ -208,14 +208,14 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   const int position = s.position < 0 ? S + 1 : std::min(s.position, S + 1);
   panel.title = (label.empty() ? render::prediction_caption(p) : label) + " — " +
                 position_name(p, position);
-  if (position < S) panel.title += s.x0 ? "  x̂₀" : "  y_η";
+  if (position < S) panel.title += s.x0 ? "  x̂₀" : p.model_free ? "  state" : "  y_η";
   if (position == S + 1 && replay >= 0)
     panel.title += "  NMS replay " + std::to_string(replay) + "/" + std::to_string(M);
   // A narrow canvas keeps the part that changes with the timeline (the menu bar has the rest).
   if (render::default_font().text_width(panel.title, st.title_size) > v.w) {
     panel.title = (label.empty() ? "" : label.substr(0, label.find(" · ")) + " — ") +
                   position_name(p, position);
-    if (position < S) panel.title += s.x0 ? "  x̂₀" : "  y_η";
+    if (position < S) panel.title += s.x0 ? "  x̂₀" : p.model_free ? "  state" : "  y_η";
   }
   const int id = list.add_panel(panel);
   out.transform = panel.transform;
@@ -458,6 +458,12 @@ namespace {
 std::string compare_label(const char* side, const std::string& model_path, const Prediction& p) {
   const PredictOptions& o = p.options;
   char knobs[160];
+  if (p.model_free) {  // another sampler's recorded samples: no dice sampler, steps or seed
+    std::snprintf(knobs, sizeof knobs, "M %d · K %d · %s", o.M, o.select.K,
+                  o.select.selector == SelectorKind::nms ? "NMS" : selector_name(o.select.selector));
+    return std::string(side) + " · " + (p.model_name.empty() ? "trace" : p.model_name) + " · " +
+           knobs;
+  }
   const char* sampler = o.sampler == SamplerKind::ddim ? "DDIM" : "DDPM";
   const unsigned long long seed = o.seed;
   if (o.select.selector == SelectorKind::nms)
