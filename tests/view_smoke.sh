@@ -85,6 +85,24 @@ status=$?
 [ $status -eq 0 ] || { echo "FAIL: dice-view on the road scene exited with $status"; exit 1; }
 grep -q '"model": ".*tiny-road.safetensors"' "$out/road_default.json" ||
   { echo "FAIL: the road scene did not open with assets/models/tiny-road.safetensors"; exit 1; }
+# The hand-written minimal trace of docs/trace.md opens without a model; its panel export
+# writes the shown trace beside the figure, and `dice render --trace` of that draws the same
+# bytes; a saved state reopens the trace (the same panel again).
+xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --trace "$src/tests/data/open_trace_minimal.json" \
+  --window-size 1200x800 --script "screenshot $out/trace_minimal.png; set K 2;
+  export panel $out/trace_panel.png; save-state $out/trace_state.json; quit"
+status=$?
+[ $status -eq 0 ] || { echo "FAIL: dice-view --trace exited with $status"; exit 1; }
+"$check" "$out/trace_minimal.png" 1200 800 || exit 1
+[ -s "$out/trace_panel.trace.json" ] || { echo "FAIL: the panel export wrote no trace beside it"; exit 1; }
+"$dice" render --trace "$out/trace_panel.trace.json" --layout panel --view world \
+  --out "$out/trace_panel_cli.png" >/dev/null || exit 1
+cmp "$out/trace_panel.png" "$out/trace_panel_cli.png" ||
+  { echo "FAIL: a trace's panel export differs from dice render --trace"; exit 1; }
+xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --state "$out/trace_state.json" \
+  --window-size 1200x800 --script "export panel $out/trace_restored.png; quit"
+cmp "$out/trace_panel.png" "$out/trace_restored.png" ||
+  { echo "FAIL: --state did not reopen the trace as it was"; exit 1; }
 # A broken scene must open as a message in the window, not crash.
 printf '{"version": 1, "agents": [' > "$out/broken.json"
 xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \

@@ -118,15 +118,21 @@ void View::open_trace(const std::string& path) {
   state_.knobs.sampler = sampler_name(o.sampler);
   state_.knobs.seed = o.seed;
   state_.knobs.precision = precision_name(o.precision);
-  state_.knobs.K = o.select.K;
-  state_.knobs.selector = selector_name(o.select.selector);
-  state_.knobs.omega = o.select.omega;
-  state_.knobs.radius = o.select.cluster_radius;
-  replay_ = -1;
-  state_.highlight = state_.follow = -1;
+  if (keep_state_knobs_) {
+    // A restored view state brings its own selection knobs: select the recorded samples so.
+    keep_state_knobs_ = false;
+    apply_selection();
+  } else {
+    state_.knobs.K = o.select.K;
+    state_.knobs.selector = selector_name(o.select.selector);
+    state_.knobs.omega = o.select.omega;
+    state_.knobs.radius = o.select.cluster_radius;
+    replay_ = -1;
+    state_.highlight = state_.follow = -1;
+    state_.position = -1;
+    state_.camera.fit = true;
+  }
   hover_ = mouse_hover_ = -1;
-  state_.position = -1;
-  state_.camera.fit = true;
   source_kind_ = 2;
   std::snprintf(trace_field_, sizeof trace_field_, "%s", path.c_str());
   if (state_.compare.on) request_compare();  // B (a model) predicts on the recorded window
