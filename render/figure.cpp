@@ -83,19 +83,19 @@ std::vector<Path> final_paths(const Prediction& p, View view, Point start) {
                       start);
 }
 
+// The score colours of one prediction on the figure's scale (colour_scale.h).
 struct ScoreScale {
-  double low = 0, high = 1;
+  ColourMapping mapping;
+  ColourScale scale = ColourScale::rank;
   bool valid = false;
-  double unit(double s) const { return high > low ? (s - low) / (high - low) : 0.5; }
 };
 
-ScoreScale score_scale(const Prediction& p) {
+ScoreScale score_scale(const Prediction& p, ColourScale scale) {
   ScoreScale s;
+  s.scale = scale;
   if (static_cast<int>(p.scores.size()) != p.options.M || p.scores.empty()) return s;
-  const auto [lo, hi] = std::minmax_element(p.scores.begin(), p.scores.end());
-  s.low = *lo;
-  s.high = *hi;
-  s.valid = std::isfinite(s.low) && std::isfinite(s.high);
+  s.mapping = colour_mapping(p.scores, p.probs, scale);
+  s.valid = s.mapping.unit.size() == p.scores.size();
   return s;
 }
 
@@ -153,7 +153,7 @@ void draw_agent(DrawList& list, int panel, const SceneGeometry& g, const Style& 
 }
 
 Color score_color(const Prediction& p, const ScoreScale& scale, int j, const Style& s) {
-  return scale.valid ? viridis(scale.unit(p.scores[j])) : s.samples;
+  return scale.valid ? viridis(scale.mapping.unit[j]) : s.samples;
 }
 
 void draw_samples(DrawList& list, int panel, const Prediction& p, const std::vector<Path>& paths,
@@ -241,17 +241,17 @@ std::string subscript(int n) {
 
 // Legend and colour bar in the right margin, from `top`.
 void draw_key(DrawList& list, const Prediction& p, double x, double top, double width,
-              bool with_nms, const Style& s) {
-  const ScoreScale scale = score_scale(p);
+              bool with_nms, const Style& s, ColourScale colours) {
+  const ScoreScale scale = score_scale(p, colours);
   const Rect box = draw_legend(list, legend_entries(s, with_nms, scale.valid), {x, top}, s);
   if (!scale.valid) return;
   ColorBar bar;
   const double bar_top = box.y + box.h + 2.2 * s.label_size;
   bar.rect = {x + 4, bar_top, 14, std::min(160.0, std::max(60.0, list.height - bar_top - 20))};
   bar.colors = viridis_ramp(64);
-  bar.low = scale.low;
-  bar.high = scale.high;
-  bar.label = "score Ŝ";
+  bar.low = scale.mapping.low;
+  bar.high = scale.mapping.high;
+  bar.label = colour_scale_label(scale.scale);
   bar.text_size = s.label_size;
   bar.text_color = s.text;
   (void)width;
@@ -392,7 +392,7 @@ DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOp
       Point lo, hi;
       view_box(p, o.view, lo, hi);
       const SceneGeometry g = scene_geometry(p, o.view);
-      const ScoreScale scale = score_scale(p);
+      const ScoreScale scale = score_scale(p, o.colour_scale);
       for (int c = line * per_line; c < std::min(C, (line + 1) * per_line); ++c) {
         Panel panel;
         panel.viewport = {margin + (c % per_line) * (cell_w + gap), top + caption, cell_w, cell_h};
@@ -422,7 +422,7 @@ DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOp
                       " m",
                   {x, margin + 0.5 * header + 1.5 * s.label_size}, s.label_size, Anchor::left,
                   s.text, -1});
-    draw_key(list, *rows[0], x, margin + header + caption, key - 16, false, s);
+    draw_key(list, *rows[0], x, margin + header + caption, key - 16, false, s, o.colour_scale);
   }
   return list;
 }
@@ -476,7 +476,7 @@ DrawList panel_figure(const Prediction& p, const FigureOptions& o) {
   const int id = list.add_panel(panel);
   draw_panel_background(list, id, s.panel_background, s.grid);
   const SceneGeometry g = scene_geometry(p, o.view);
-  const ScoreScale scale = score_scale(p);
+  const ScoreScale scale = score_scale(p, o.colour_scale);
   draw_context(list, id, g, s);
   if (o.step >= 0) {
     const std::vector<float> pos = step_positions(p, o.step, o.show_x0, o.view);
@@ -497,7 +497,7 @@ DrawList panel_figure(const Prediction& p, const FigureOptions& o) {
                 s.label_size, Anchor::top, s.text, -1});
   list.add(Text{panel.axes.y_label, {v.x - 6, v.y - 4}, s.label_size, Anchor::bottom_left, s.text,
                 -1});
-  if (o.legend) draw_key(list, p, o.width - key + 12, v.y, key - 24, o.step < 0, s);
+  if (o.legend) draw_key(list, p, o.width - key + 12, v.y, key - 24, o.step < 0, s, o.colour_scale);
   return list;
 }
 

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "core/sampling/predict.h"
+#include "render/colour_scale.h"
 #include "render/draw_list.h"
 #include "render/style.h"
 
@@ -25,6 +26,8 @@ struct FigureOptions {
   int lines = 0;            // steps: lines the columns wrap onto; 0 = the fewest that give the
                             // largest cells when `height` is fixed (one line when it is not)
   bool legend = true;
+  // How scores become colours (render/colour_scale.h); the viewer's default too.
+  ColourScale colour_scale = ColourScale::rank;
   Style style = default_style();
 };
 

@@ -1,7 +1,8 @@
 file(GLOB DICE_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 # The viewer's state reader is plain data (no GL, no ImGui), so its tests run here too.
 add_executable(dice_tests ${DICE_TEST_SOURCES} ${PROJECT_SOURCE_DIR}/app/view/view_state.cpp
-                          ${PROJECT_SOURCE_DIR}/app/view/view_logic.cpp)
+                          ${PROJECT_SOURCE_DIR}/app/view/view_logic.cpp
+                          ${PROJECT_SOURCE_DIR}/render/colour_scale.cpp)
 target_link_libraries(dice_tests PRIVATE dice_core Catch2::Catch2WithMain)
 target_compile_definitions(dice_tests PRIVATE
   DICE_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/../shared/data/eth_ucy"

@@ -208,7 +208,9 @@ TEST_CASE("SVG output is well-formed and keeps dashes, clips and text", "[render
   CHECK(svg.find("stroke-dasharray=\"7,4\"") != std::string::npos);  // ground truth
   CHECK(svg.find("<polyline") != std::string::npos);
   CHECK(svg.find("<circle") != std::string::npos);
-  CHECK(svg.find(">score Ŝ</text>") != std::string::npos);
+  CHECK(svg.find(">Ŝ rank</text>") != std::string::npos);  // the default scale, as the viewer's
+  o.colour_scale = ColourScale::range;
+  CHECK(draw_list_to_svg(panel_figure(p, o), 2.0).find(">score Ŝ</text>") != std::string::npos);
   // Balanced tags: every opening element closes, in order.
   std::vector<std::string> stack;
   const std::regex tag("<(/?)([a-zA-Z]+)[^>]*?(/?)>");

@@ -107,6 +107,9 @@ TEST_CASE("dice render refuses impossible requests in one line") {
     CHECK(std::count(r.output.begin(), r.output.end(), '\n') == 1);
   };
   one_line_error(run_headless("--trace x.json --layout pie --out a.png"), "--layout");
+  one_line_error(run_headless("--model " + kTinyModel + " --scene " + kDemoScene +
+                              " --samples 4 --k 2 --colour-scale log --out a.png"),
+                 "colour scale 'log': expected rank, probability, robust or range");
   one_line_error(run_headless("--trace x.json --layout video --out a.png"), ".avi or .mp4");
   one_line_error(run_headless("--trace /nonexistent.json --out a.png"), "/nonexistent.json");
   std::ofstream("cli_render_bad.json") << "{\"format\": \"dice-trace\", \"version\": 1}";

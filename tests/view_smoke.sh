@@ -52,6 +52,17 @@ cmp "$out/panel.png" "$out/panel_cli.png" || { echo "FAIL: panel export differs 
   --index 0 --samples 100 --steps 10 --sampler ddim --seed 0 --k 20 --select nms --omega 1 \
   --layout video --view world --x0 --out "$out/timeline_cli.avi" >/dev/null || exit 1
 cmp "$out/timeline.avi" "$out/timeline_cli.avi" || { echo "FAIL: video export differs from dice render"; exit 1; }
+# The colour scale of the view state is the one `dice render --colour-scale` draws.
+xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \
+  --scene "$src/assets/scenes/pedestrians.json" --window-size 1200x800 \
+  --script "colour-scale robust; step selected; export panel $out/panel_robust.png; quit" >/dev/null 2>&1 ||
+  { echo "FAIL: dice-view with colour-scale robust"; exit 1; }
+"$dice" render --model "$src/assets/models/tiny.safetensors" --scene "$src/assets/scenes/pedestrians.json" \
+  --index 0 --samples 100 --steps 10 --sampler ddim --seed 0 --k 20 --select nms --omega 1 \
+  --layout panel --view world --colour-scale robust --out "$out/panel_robust_cli.png" >/dev/null || exit 1
+cmp "$out/panel_robust.png" "$out/panel_robust_cli.png" ||
+  { echo "FAIL: the robust-scale panel export differs from dice render --colour-scale robust"; exit 1; }
+cmp -s "$out/panel_robust.png" "$out/panel.png" && { echo "FAIL: the colour scale changed nothing"; exit 1; }
 # The precision knob reaches the prediction as --precision does (fp32 where the CPU lacks BF16).
 "$dice" render --model "$src/assets/models/tiny.safetensors" --scene "$src/assets/scenes/pedestrians.json" \
   --index 0 --samples 100 --steps 10 --sampler ddim --seed 0 --k 20 --select nms --omega 1 \

@@ -61,6 +61,9 @@ int cmd_render(const Tokens& tokens) {
           {"scale", true, "device pixels per logical pixel (default 1)"},
           {"view", true, "world | agent (default world)"},
           {"x0", false, "show the predicted x̂0 per step instead of the noisy y_η"},
+          {"colour-scale", true,
+           "rank | probability | robust | range: how scores become colours (default rank, as "
+           "in the viewer; docs/render.md)"},
           {"step", true, "panel: trace step index s (η′ = S − s); default: final selection"},
           {"max-columns", true, "steps: at most this many step columns (default 10)"},
           {"lines", true, "steps: wrap the columns onto this many lines (default: automatic "
@@ -116,6 +119,7 @@ int cmd_render(const Tokens& tokens) {
   if (!(scale > 0 && scale <= 8)) fail("--scale: must be in (0, 8]");
   o.view = render::parse_view(args.str("view", "world"));
   o.show_x0 = args.has("x0");
+  o.colour_scale = render::parse_colour_scale(args.str("colour-scale", "rank"));
   o.legend = !args.has("no-legend");
   o.max_step_columns = static_cast<int>(args.integer("max-columns", 10, 1, 1000));
   o.lines = static_cast<int>(args.integer("lines", 0, 0, 1000));

@@ -34,6 +34,7 @@ render::FigureOptions panel_options(const Prediction& p, const ViewState& s, dou
   o.height = h;
   o.view = render::parse_view(s.camera.frame);
   o.show_x0 = s.x0;
+  o.colour_scale = render::parse_colour_scale(s.colour_scale);
   const int S = static_cast<int>(p.sampling.steps.size());
   const int position = s.position < 0 ? S + 1 : s.position;
   // The panel layout shows a trace step or the final selection; "scored" has no panel of its
@@ -50,7 +51,7 @@ std::string dice_render_command(const Source& source, const Prediction& p, const
   if (!source.trace_path.empty()) {
     // The trace holds the samples and the selection shown: render draws it as it is.
     std::string c = "dice render --trace " + quoted(source.trace_path) + " --layout " + layout +
-                    " --view " + s.camera.frame;
+                    " --view " + s.camera.frame + " --colour-scale " + s.colour_scale;
     if (layout == "video") return c + (s.x0 ? " --x0" : "") + " --out " + quoted(out);
     const render::FigureOptions f = panel_options(p, s, 0, 0);
     if (f.step >= 0) c += " --step " + std::to_string(f.step);
@@ -78,7 +79,7 @@ std::string dice_render_command(const Source& source, const Prediction& p, const
     std::snprintf(knobs, sizeof knobs, " --radius %g", o.select.cluster_radius);
     c += knobs;
   }
-  c += " --layout " + layout + " --view " + s.camera.frame;
+  c += " --layout " + layout + " --view " + s.camera.frame + " --colour-scale " + s.colour_scale;
   if (layout == "video") {
     if (s.x0) c += " --x0";
     return c + " --out " + quoted(out);

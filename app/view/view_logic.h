@@ -3,6 +3,8 @@
 // and the failure finder's ETA. Plain C++ (no GL, no ImGui), so tests/ links it directly.
 #pragma once
 
+#include "render/colour_scale.h"
+
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -66,21 +68,13 @@ int step_divisor(int H, int S, int direction);
 int nearest_divisor(int H, int S);
 std::vector<int> divisors(int H);
 
-// How a score becomes a colour. Min–max lets one outlier decide the colours; rank spreads the
-// M samples evenly; probability uses the softmax p_j on [0, max p]; robust maps the 5th–95th
-// percentile range and clamps the rest.
-enum class ColourScale { rank, probability, robust, range };
-ColourScale parse_colour_scale(const std::string& name);  // throws dice::Error
-const char* colour_scale_name(ColourScale scale);
-const char* colour_scale_label(ColourScale scale);  // for the legend: what 0 and 1 mean
-
-struct ColourMapping {
-  std::vector<double> unit;  // per sample, in [0, 1]; empty when the scores are unusable
-  double low = 0, high = 1;  // what 0 and 1 stand for, in the scale's own quantity
-  std::string quantity;      // "score rank", "p", "score Ŝ"
-};
-ColourMapping colour_mapping(const std::vector<float>& scores, const std::vector<float>& probs,
-                             ColourScale scale);
+// The score colour scales live in render/ (render/colour_scale.h), shared with `dice render`.
+using render::ColourMapping;
+using render::ColourScale;
+using render::colour_mapping;
+using render::colour_scale_label;
+using render::colour_scale_name;
+using render::parse_colour_scale;
 
 // Core messages name CLI flags ("--steps: …"); in the window they name the knob the user sees.
 std::string gui_wording(const std::string& message);

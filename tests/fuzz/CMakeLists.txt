@@ -17,7 +17,8 @@ foreach(reader IN LISTS DICE_FUZZ_READERS)
   if(reader STREQUAL "view_state")
     # The view state is plain data (no GL, no ImGui): its reader compiles on its own.
     list(APPEND sources ${PROJECT_SOURCE_DIR}/app/view/view_state.cpp
-                        ${PROJECT_SOURCE_DIR}/app/view/view_logic.cpp)
+                        ${PROJECT_SOURCE_DIR}/app/view/view_logic.cpp
+                        ${PROJECT_SOURCE_DIR}/render/colour_scale.cpp)
   endif()
   add_executable(fuzz_${reader}_replay ${sources} ${CMAKE_CURRENT_SOURCE_DIR}/replay_main.cpp)
   target_link_libraries(fuzz_${reader}_replay PRIVATE dice_core)
