@@ -80,6 +80,9 @@ int cmd_render(const Tokens& tokens) {
     return 0;
   }
   const std::string layout = args.str("layout", "steps");
+  // Before anything is read or predicted, as every other flag check.
+  const render::ColourScale colour_scale =
+      render::parse_colour_scale(args.str("colour-scale", "rank"));
   if (layout != "steps" && layout != "panel" && layout != "video")
     fail("--layout: '" + layout + "' is not one of steps, panel, video");
   const std::string out = args.required("out");
@@ -119,7 +122,7 @@ int cmd_render(const Tokens& tokens) {
   if (!(scale > 0 && scale <= 8)) fail("--scale: must be in (0, 8]");
   o.view = render::parse_view(args.str("view", "world"));
   o.show_x0 = args.has("x0");
-  o.colour_scale = render::parse_colour_scale(args.str("colour-scale", "rank"));
+  o.colour_scale = colour_scale;
   o.legend = !args.has("no-legend");
   o.max_step_columns = static_cast<int>(args.integer("max-columns", 10, 1, 1000));
   o.lines = static_cast<int>(args.integer("lines", 0, 0, 1000));
