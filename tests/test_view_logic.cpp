@@ -128,13 +128,23 @@ TEST_CASE("core errors shown in the window name the knob, not the CLI flag") {
   CHECK(gui_wording("scene.json: line 3: bad") == "scene.json: line 3: bad");
 }
 
-TEST_CASE("the agent search needs every word, case-insensitive") {
-  const std::string label = "  12  biwi_eth  agent 305  frame 8770";
-  CHECK(matches_query(label, ""));
-  CHECK(matches_query(label, "agent 305"));
-  CHECK(matches_query(label, "BIWI 8770"));
-  CHECK(!matches_query(label, "agent 306"));
-  CHECK(!matches_query(label, "hotel"));
+TEST_CASE("the agent search: named fields, whole numbers, every term, case-insensitive") {
+  const WindowFields w{12, "biwi_eth", 305, 8770};
+  CHECK(matches_query(w, ""));
+  CHECK(matches_query(w, "agent 305"));
+  CHECK(matches_query(w, "BIWI 8770"));
+  CHECK(matches_query(w, "frame 8770 scene eth"));
+  CHECK(matches_query(w, "#12"));
+  CHECK(matches_query(w, "window 12"));
+  CHECK(matches_query(w, "12"));  // a bare number: window, agent or frame
+  CHECK(!matches_query(w, "agent 306"));
+  CHECK(!matches_query(w, "hotel"));
+  // Named fields mean that field: "agent 12" is not window 12, and no substring matches.
+  CHECK(!matches_query(w, "agent 12"));
+  CHECK(!matches_query(w, "agent 30"));
+  CHECK(!matches_query(w, "30"));
+  CHECK(!matches_query(WindowFields{171, "x", 216, 40}, "agent 171"));
+  CHECK(matches_query(WindowFields{171, "x", 216, 40}, "171"));
 }
 
 TEST_CASE("the failure finder's ETA") {

@@ -84,6 +84,9 @@ struct CanvasDrawing {
   double fitted_pixels_per_metre = 1;
 };
 
+// The canvas draws the picked candidate's strongest keys, as many as the attention list shows.
+constexpr int kAttentionKeysShown = 8;
+
 // The picked candidate's scorer attention over the M candidates (one head or the mean).
 struct AttentionOverlay {
   int from = -1;               // the query candidate; −1: nothing to draw

@@ -110,6 +110,12 @@ void View::attention_section() {
   // One head, or the mean of all: the picked row and the map below both read it.
   const std::vector<float> mean = attention_matrix(*a, heads, M, state_.attention_head);
   const int from = state_.highlight;
+  // One height whether a candidate is picked or not, so the table below never moves under the
+  // pointer (a second click on the same spot picks the same row): two lines of text, two of keys.
+  const float keys_height =
+      2 * ImGui::GetTextLineHeightWithSpacing() + 2 * ImGui::GetFrameHeightWithSpacing();
+  ImGui::BeginChild("##attention keys", ImVec2(0, keys_height), false,
+                    ImGuiWindowFlags_NoScrollbar | ImGuiWindowFlags_NoScrollWithMouse);
   if (from < 0 || from >= M || mean.empty()) {
     ImGui::TextDisabled("pick a candidate (click it, or a row below) to see what it attends to");
   } else {
@@ -122,16 +128,20 @@ void View::attention_section() {
     double entropy = 0;
     for (float w : row)
       if (w > 0) entropy -= w * std::log(w);
-    ImGui::Text("sample %d attends most to (uniform = %.3f, entropy %.2f of %.2f nats):", from,
-                1.0 / M, entropy, std::log(static_cast<double>(M)));
-    for (int r = 0; r < std::min(5, M); ++r) {
+    ImGui::TextWrapped("sample %d attends most to (uniform = %.3f, entropy %.2f of %.2f nats); "
+                       "the canvas draws these %d:",
+                       from, 1.0 / M, entropy, std::log(static_cast<double>(M)),
+                       std::min(M, kAttentionKeysShown));
+    const int shown = std::min(M, kAttentionKeysShown);
+    for (int r = 0; r < shown; ++r) {
       const int j = order[r];
       char label[96];
       std::snprintf(label, sizeof label, "%d%s  %.3f", j, j == from ? " (itself)" : "", row[j]);
       if (ImGui::SmallButton(label)) state_.highlight = j;
-      if (r + 1 < std::min(5, M)) ImGui::SameLine();
+      if (r + 1 < shown && (r + 1) % 4 != 0) ImGui::SameLine();
     }
   }
+  ImGui::EndChild();
   // The M × M map, rows and columns in score order (best first): query i (row) → key j.
   std::vector<int> by_score(M);
   std::iota(by_score.begin(), by_score.end(), 0);

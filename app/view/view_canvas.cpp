@@ -366,13 +366,12 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   if (show_attention) {
     // The strongest keys only: a near-uniform query (the paper's scorer at init) would
     // otherwise draw M lines of one width. Width and opacity relative to the strongest.
-    constexpr int kKeysShown = 8;
     std::vector<int> keys(M);
     std::iota(keys.begin(), keys.end(), 0);
     std::stable_sort(keys.begin(), keys.end(), [&](int a, int b) {
       return attention.weights[a] > attention.weights[b];
     });
-    keys.resize(std::min(M, kKeysShown));
+    keys.resize(std::min(M, kAttentionKeysShown));
     const float top = attention.weights[keys.front()];
     const Point from = shown[attention.from].back();
     for (auto it = keys.rbegin(); it != keys.rend(); ++it) {  // strongest drawn last, on top

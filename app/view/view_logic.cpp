@@ -109,15 +109,43 @@ std::string gui_wording(const std::string& message) {
   return out;
 }
 
-bool matches_query(const std::string& label, const std::string& query) {
+bool matches_query(const WindowFields& window, const std::string& query) {
   auto lower = [](std::string s) {
     for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
     return s;
   };
-  const std::string text = lower(label);
-  std::istringstream words(lower(query));
-  for (std::string w; words >> w;)
-    if (text.find(w) == std::string::npos) return false;
+  const auto whole_number = [](const std::string& w, int64_t& value) {
+    if (w.empty() || w.size() > 18 || w.find_first_not_of("0123456789") != std::string::npos)
+      return false;
+    value = std::stoll(w);
+    return true;
+  };
+  const std::string scene = lower(window.scene);
+  std::istringstream in(lower(query));
+  std::vector<std::string> words;
+  for (std::string w; in >> w;) words.push_back(w);
+  for (size_t i = 0; i < words.size(); ++i) {
+    const std::string& w = words[i];
+    int64_t value = 0;
+    const bool named = (w == "agent" || w == "frame" || w == "window" || w == "scene") &&
+                       i + 1 < words.size();
+    if (named) {
+      const std::string& v = words[++i];
+      if (w == "scene") {
+        if (scene.find(v) == std::string::npos) return false;
+      } else if (!whole_number(v, value) ||
+                 value != (w == "agent" ? window.agent : w == "frame" ? window.frame
+                                                                      : window.index)) {
+        return false;
+      }
+    } else if (w.size() > 1 && w[0] == '#' && whole_number(w.substr(1), value)) {
+      if (value != window.index) return false;
+    } else if (whole_number(w, value)) {
+      if (value != window.index && value != window.agent && value != window.frame) return false;
+    } else if (scene.find(w) == std::string::npos) {
+      return false;
+    }
+  }
   return true;
 }
 

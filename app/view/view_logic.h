@@ -79,8 +79,17 @@ using render::parse_colour_scale;
 // Core messages name CLI flags ("--steps: …"); in the window they name the knob the user sees.
 std::string gui_wording(const std::string& message);
 
-// The agent list's search: every word of the query must occur in the label (case-insensitive).
-bool matches_query(const std::string& label, const std::string& query);
+// One row of the agent list, as the search sees it.
+struct WindowFields {
+  int index = 0;
+  std::string scene;
+  int64_t agent = 0, frame = 0;
+};
+// The agent list's search: every term must hold (case-insensitive). `agent N`, `frame N`,
+// `window N` (or `#N`) and `scene TEXT` name one field; a bare number is that field's whole
+// value for any of window, agent or frame (171 finds agent 171, not agent 1712 or frame 8171);
+// other words must occur in the scene name.
+bool matches_query(const WindowFields& window, const std::string& query);
 
 // Seconds left at the current rate; negative when there is nothing to go on yet.
 double eta_seconds(int done, int total, double elapsed_seconds);

@@ -382,7 +382,10 @@ void View::refilter_agents() {
   agents_filter_dirty_ = false;
   agents_shown_.clear();
   for (int i = 0; i < static_cast<int>(windows_.size()); ++i)
-    if (agent_query_applied_.empty() || matches_query(window_label(i), agent_query_applied_))
+    if (agent_query_applied_.empty() ||
+        matches_query({i, scenes_[windows_[i].scene].name,
+                       scenes_[windows_[i].scene].agents[windows_[i].agent].id, windows_[i].frame},
+                      agent_query_applied_))
       agents_shown_.push_back(i);
 }
 
