@@ -243,7 +243,8 @@ std::string subscript(int n) {
 void draw_key(DrawList& list, const Prediction& p, double x, double top, double width,
               bool with_nms, const Style& s, ColourScale colours) {
   const ScoreScale scale = score_scale(p, colours);
-  const Rect box = draw_legend(list, legend_entries(s, with_nms, scale.valid), {x, top}, s);
+  const Rect box = draw_legend(
+      list, legend_entries(s, with_nms, scale.valid, !p.sample.lanes.empty()), {x, top}, s);
   if (!scale.valid) return;
   ColorBar bar;
   const double bar_top = box.y + box.h + 2.2 * s.label_size;
@@ -355,7 +356,7 @@ DrawList steps_figure(const std::vector<const Prediction*>& rows, const FigureOp
   } else {
     height = 2 * margin + lines * (header + R * (caption + cell_h + gap));
     if (o.legend) {  // one short row still needs room for the legend and the colour bar
-      const double legend_h = 12 + 1.5 * s.label_size * legend_entries(s, false, true).size();
+      const double legend_h = 12 + 1.5 * s.label_size * legend_entries(s, false, true, true).size();
       height = std::max(height, margin + header + caption + legend_h + 2.2 * s.label_size + 80);
     }
   }

@@ -60,9 +60,11 @@ std::vector<Color> viridis_ramp(int n) {
   return out;
 }
 
-std::vector<LegendEntry> legend_entries(const Style& s, bool with_nms, bool score_colours) {
+std::vector<LegendEntry> legend_entries(const Style& s, bool with_nms, bool score_colours,
+                                        bool lanes) {
   using K = LegendEntry::Kind;
   std::vector<LegendEntry> e;
+  if (lanes) e.push_back({K::line, s.lanes, "lanes"});
   e.push_back({K::line, s.history, "history"});
   e.push_back({K::dashed_line, s.ground_truth, "ground truth"});
   e.push_back({K::marker, s.target, "target p_t"});

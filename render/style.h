@@ -26,7 +26,8 @@ struct Style {
   Color suppression_link = rgb_hex(0x9A9A9A, 0.8f);
   Color target = rgb_hex(0xE69F00);          // orange: the current position p_t
   Color neighbours = rgb_hex(0x56B4E9, 0.8f);  // sky blue
-  Color lanes = rgb_hex(0xC8C8C8);
+  // A light tan: lanes are context, and the grey is the suppressed samples'.
+  Color lanes = rgb_hex(0xD9C7A0);
   Color omega_circle = rgb_hex(0xCC79A7, 0.9f);  // reddish purple
 
   double history_width = 2.0;
@@ -57,7 +58,8 @@ struct LegendEntry {
   Color color;
   std::string label;
 };
-std::vector<LegendEntry> legend_entries(const Style& style, bool with_nms, bool score_colours);
+std::vector<LegendEntry> legend_entries(const Style& style, bool with_nms, bool score_colours,
+                                        bool lanes = false);
 // Draws the entries in a box whose top-left corner is `at`; returns the box.
 Rect draw_legend(DrawList& list, const std::vector<LegendEntry>& entries, Point at,
                  const Style& style, int clip = -1);

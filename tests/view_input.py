@@ -284,9 +284,15 @@ click("menu.Panels.Scorer")
 p = wait_for(lambda p: any(n.startswith("scorer.psi.") for n in p["widgets"]), "the scorer table")
 cells = [n for n in p["widgets"] if n.startswith("scorer.psi.")]
 pick = int(sorted(cells, key=lambda n: widget(n, p)[1])[2].split(".")[-1])
+cell_before = widget(f"scorer.psi.{pick}", p)
 click(f"scorer.psi.{pick}")
 p = wait_for(lambda p: p["state"]["highlight"] == pick,
              f"a click on sample {pick}'s ψ cell to pick it", timeout=20)
+frames_pass(3)
+p = probe()
+cell_after = widget(f"scorer.psi.{pick}", p)
+if abs(cell_after[1] - cell_before[1]) > 1:
+    fail(f"picking a scorer row moved the table ({cell_before[1]} → {cell_after[1]} px)")
 screenshot("scorer")
 
 # 5b. Failed Opens change nothing that is shown: a missing model keeps the window and the pick;

@@ -25,8 +25,9 @@ using Path = std::vector<Point>;
 
 Point to_point(const Vec2& v) { return {v.x(), v.y()}; }
 
-// Density contours: a dark blue that reads over viridis and the grey suppressed lines.
-const Color kDensityColour = render::rgb_hex(0x1F3A93);
+// Density contours: orange, a hue viridis never reaches (its dark end is the blue of low-ranked
+// samples, which the earlier dark-blue contours disappeared into), nor the grey or the tan.
+const Color kDensityColour = render::rgb_hex(0xE69F00);
 // Attention lines: magenta, a hue neither viridis, the truth (orange) nor the history uses.
 const Color kAttentionColour = render::rgb_hex(0xC2185B);
 
@@ -418,7 +419,8 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
 
   if (s.layers.legend) {
     std::vector<render::LegendEntry> entries =
-        render::legend_entries(st, position == S + 1, by_score);
+        render::legend_entries(st, position == S + 1, by_score,
+                               s.layers.lanes && !p.sample.lanes.empty());
     if (by_score)  // the legend's sample swatch in the canvas's ramp
       for (render::LegendEntry& e : entries)
         if (e.label.find("by score") != std::string::npos)
