@@ -354,6 +354,15 @@ p = wait_for(lambda p: "failures.evaluate" in p["widgets"], "the failure finder"
 click("failures.evaluate")
 p = wait_for(lambda p: p["status"]["evaluated_agents"] > 0 and not p["status"]["evaluating"],
              "the evaluation", timeout=600)
+# The table's columns are laid out on the first frame the result shows: each at least as wide as
+# its header's text (a header of N characters at this font is wider than 5·N px).
+headers = {n[len("failures.header."):]: widget(n, p) for n in p["widgets"]
+           if n.startswith("failures.header.")}
+if len(headers) < 6:
+    fail(f"the failure table shows {len(headers)} headers on its first frame: {sorted(headers)}")
+for name, (x0, y0, x1, y1) in headers.items():
+    if x1 - x0 < 5 * len(name):
+        fail(f"the failure table's column '{name}' is {x1 - x0:.0f} px wide on its first frame")
 listed = sorted((n for n in p["widgets"] if n.startswith("failures.row.")),
                 key=lambda n: int(n.split(".")[2]))
 if not listed:

@@ -174,10 +174,11 @@ void View::failures_panel() {
     return;
   }
   const EvalResult& r = *eval_result_;
-  if (!r.at_k.empty())
-    ImGui::Text("%d agents · minADE_%d %.2f · minFDE_%d %.2f · regret %.2f m · ρ %.2f · %.1f s",
-                r.agents, eval_K_, r.at_k[0].min_ade, eval_K_, r.at_k[0].min_fde, r.at_k[0].regret,
-                r.mean_rank_corr, r.wall_seconds);
+  if (!r.at_k.empty())  // wrapped: at 900 px the line ended at "ρ 0."
+    ImGui::TextWrapped("%d agents · minADE_%d %.2f · minFDE_%d %.2f · regret %.2f m · ρ %.2f · "
+                       "%.1f s",
+                       r.agents, eval_K_, r.at_k[0].min_ade, eval_K_, r.at_k[0].min_fde,
+                       r.at_k[0].regret, r.mean_rank_corr, r.wall_seconds);
   // Each window drew its own noise (dice::window_seed): a row sets the seed knob to that draw's,
   // so the opened window shows what was measured.
   ImGui::TextDisabled("evaluated with seed %llu; a row opens its window with its own seed",
@@ -214,23 +215,37 @@ void View::failures_panel() {
         return std::isnan(a.rank_corr) ? -2 : a.rank_corr;
     }
   };
+  // Fixed widths from the headers and the widest value, set before the first row is drawn: a
+  // table sized from its content showed one-character columns on its first frames. ScrollX
+  // keeps every column readable in a narrow window.
   const ImGuiTableFlags flags = ImGuiTableFlags_Sortable | ImGuiTableFlags_RowBg |
-                                ImGuiTableFlags_ScrollY | ImGuiTableFlags_BordersInnerV |
-                                ImGuiTableFlags_SizingFixedFit;
+                                ImGuiTableFlags_ScrollY | ImGuiTableFlags_ScrollX |
+                                ImGuiTableFlags_BordersInnerV | ImGuiTableFlags_SizingFixedFit;
   if (!ImGui::BeginTable("##agents by failure", 8, flags,
                          ImVec2(0, ImGui::GetContentRegionAvail().y)))
     return;
-  ImGui::TableSetupScrollFreeze(0, 1);
-  ImGui::TableSetupColumn("window");
-  ImGui::TableSetupColumn("agent");
-  ImGui::TableSetupColumn("frame");
-  ImGui::TableSetupColumn("minFDE_K");
-  ImGui::TableSetupColumn("oracle FDE");
-  ImGui::TableSetupColumn(
-      "regret", ImGuiTableColumnFlags_PreferSortDescending | ImGuiTableColumnFlags_DefaultSort);
-  ImGui::TableSetupColumn("oracle rank", ImGuiTableColumnFlags_PreferSortDescending);
-  ImGui::TableSetupColumn("ρ");
-  ImGui::TableHeadersRow();
+  ImGui::TableSetupScrollFreeze(1, 1);
+  static const char* const kHeaders[8] = {"window",     "agent",  "frame",       "minFDE_K",
+                                          "oracle FDE", "regret", "oracle rank", "ρ"};
+  // The widest value each column holds (sort arrows need room beside the header too).
+  static const char* const kWidest[8] = {"000000", "000000", "0000000000", "00.00", "00.00",
+                                         "00.00",  "0000",   "-0.00"};
+  const float arrow = ImGui::GetFontSize();
+  for (int c = 0; c < 8; ++c) {
+    ImGuiTableColumnFlags column_flags = ImGuiTableColumnFlags_WidthFixed;
+    if (c == 5)
+      column_flags |= ImGuiTableColumnFlags_PreferSortDescending | ImGuiTableColumnFlags_DefaultSort;
+    if (c == 6) column_flags |= ImGuiTableColumnFlags_PreferSortDescending;
+    const float width = std::max(ImGui::CalcTextSize(kHeaders[c]).x + arrow,
+                                 ImGui::CalcTextSize(kWidest[c]).x);
+    ImGui::TableSetupColumn(kHeaders[c], column_flags, width);
+  }
+  ImGui::TableNextRow(ImGuiTableRowFlags_Headers);
+  for (int c = 0; c < 8; ++c) {
+    if (!ImGui::TableSetColumnIndex(c)) continue;
+    ImGui::TableHeader(kHeaders[c]);
+    probe(std::string("failures.header.") + kHeaders[c]);
+  }
   // The radio buttons pick the failure ordering; a click on a header overrides it.
   int column = failures_sort_ == 0 ? 5 : 6;
   bool ascending = false;
