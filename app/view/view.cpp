@@ -4,6 +4,7 @@
 #include "app/view/view.h"
 
 #include <cmath>
+#include <thread>
 #include <GLFW/glfw3.h>
 #include <imgui.h>
 
@@ -217,7 +218,9 @@ PredictOptions View::predict_options_for(const Knobs& k, const DiceModel& model)
   o.steps = o.sampler == SamplerKind::ddpm ? model.config().H : k.steps;
   o.seed = k.seed;
   o.precision = effective_precision(parse_precision(k.precision, "precision"));
-  o.threads = 1;
+  // Every core: a sample's draw is the same on any thread (the panel export still equals a
+  // one-thread `dice render`, byte for byte).
+  o.threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   o.record_trace = true;
   o.select = select_options_for(k);
   // K larger than M keeps all M: the knob keeps the user's K for when M grows again.
