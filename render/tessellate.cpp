@@ -155,59 +155,8 @@ std::vector<std::vector<Point>> dash_polyline(const std::vector<Point>& input,
     }
     left -= distance;
   };
-  if (!pts.empty()) current.push_back(pts[0]);
-  for (size_t i = 1; i < pts.size(); ++i) {
-    Point a = pts[i - 1];
-    Point b = pts[i];
-    if (bounds) {
-      // Only the part inside the bounds is dashed (a circle of a kilometre at a close zoom
-      // would otherwise make millions of dashes); the pattern keeps its phase across the rest.
-      double t0 = 0, t1 = 1;
-      const double full = length(sub(b, a));
-      if (!clip_segment(a, b, *bounds, t0, t1)) {
-        if (on && current.size() > 1) pieces.push_back(current);
-        current.clear();
-        skip(full);
-        if (on) current = {b};
-        continue;
-      }
-      if (t0 > 0) {
-        if (on && current.size() > 1) pieces.push_back(current);
-        current.clear();
-        skip(full * t0);
-        a = add(a, mul(sub(b, a), t0));
-        if (on) current = {a};
-      }
-      if (t1 < 1) {
-        const Point end = add(pts[i - 1], mul(sub(b, pts[i - 1]), t1));
-        // Dash the inside part, then skip the rest of the segment.
-        double seg = length(sub(end, a));
-        const Point dir = unit(sub(end, a));
-        while (seg > left) {
-          a = add(a, mul(dir, left));
-          seg -= left;
-          if (on) {
-            current.push_back(a);
-            if (current.size() > 1) pieces.push_back(current);
-            current.clear();
-          } else {
-            current = {a};
-          }
-          on = !on;
-          phase = (phase + 1) % pattern.size();
-          left = std::max(pattern[phase], 0.0);
-        }
-        left -= seg;
-        if (on) {
-          current.push_back(end);
-          if (current.size() > 1) pieces.push_back(current);
-        }
-        current.clear();
-        skip(full * (1 - t1));
-        if (on) current = {b};
-        continue;
-      }
-    }
+  // Dashes the straight run a → b (the current piece goes on from a; it ends at b).
+  const auto dash_run = [&](Point a, const Point& b) {
     double seg = length(sub(b, a));
     const Point dir = unit(sub(b, a));
     while (seg > left) {
@@ -226,6 +175,34 @@ std::vector<std::vector<Point>> dash_polyline(const std::vector<Point>& input,
     }
     left -= seg;
     if (on) current.push_back(b);
+  };
+  // Ends the current piece and walks `distance` undrawn; the next piece starts at `resume`.
+  const auto jump = [&](double distance, const Point& resume) {
+    if (on && current.size() > 1) pieces.push_back(current);
+    current.clear();
+    skip(distance);
+    if (on) current = {resume};
+  };
+  if (!pts.empty()) current.push_back(pts[0]);
+  for (size_t i = 1; i < pts.size(); ++i) {
+    const Point a = pts[i - 1], b = pts[i];
+    if (!bounds) {
+      dash_run(a, b);
+      continue;
+    }
+    // Only the part inside the bounds is dashed (a circle of a kilometre at a close zoom would
+    // otherwise make millions of dashes); the pattern keeps its phase across the rest.
+    double t0 = 0, t1 = 1;
+    const double full = length(sub(b, a));
+    if (!clip_segment(a, b, *bounds, t0, t1)) {
+      jump(full, b);
+      continue;
+    }
+    const Point start = t0 > 0 ? add(a, mul(sub(b, a), t0)) : a;
+    const Point end = t1 < 1 ? add(a, mul(sub(b, a), t1)) : b;
+    if (t0 > 0) jump(full * t0, start);
+    dash_run(start, end);
+    if (t1 < 1) jump(full * (1 - t1), b);
   }
   if (on && current.size() > 1) pieces.push_back(current);
   return pieces;

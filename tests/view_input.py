@@ -302,34 +302,34 @@ step_name = "failed opens"
 p = probe()
 index, picked = p["state"]["source"]["index"], p["state"]["highlight"]
 model_before = p["status"]["fields"]["model"]
-missing_model = os.path.join(out, "no such model.safetensors")
-type_into("open.model", missing_model)
-click("open.Open")
-p = wait_for(lambda p: any("no such model" in m for m in p["status"]["messages"]),
-             "the missing model's message", timeout=20)
-frames_pass(5)
-p = probe()
-if p["state"]["source"]["index"] != index or p["state"]["highlight"] != picked:
-    fail(f"a failed model Open moved the view: window {index} → {p['state']['source']['index']}, "
-         f"pick {picked} → {p['state']['highlight']}")
-if p["status"]["fields"]["model"] != missing_model:
-    fail(f"the typed model path was replaced by {p['status']['fields']['model']!r}")
-type_into("open.model", model_before)  # back to the model that is open
 kind = p["status"]["fields"]["kind"]
+
+
+def failed_open(field, path, what):
+    """Types a missing path into `field`, presses Open; the view must not move, the text stay."""
+    type_into(f"open.{field}", path)
+    click("open.Open")
+    name = os.path.basename(path)
+    wait_for(lambda p: any(name in m for m in p["status"]["messages"]), f"the missing {what}'s "
+             "message", timeout=20)
+    frames_pass(5)
+    p = probe()
+    if p["state"]["source"]["index"] != index or p["state"]["highlight"] != picked:
+        fail(f"a failed {what} Open moved the view: window {index} → "
+             f"{p['state']['source']['index']}, pick {picked} → {p['state']['highlight']}")
+    if p["status"]["fields"][field] != path:
+        fail(f"a failed {what} Open replaced the typed path by {p['status']['fields'][field]!r}")
+    return p
+
+
+failed_open("model", os.path.join(out, "no such model.safetensors"), "model")
+type_into("open.model", model_before)  # back to the model that is open
 if kind != 0:
     click("open.scene file")
     wait_for(lambda p: "open.scene" in p["widgets"], "the scene field")
-missing_scene = os.path.join(out, "typo-scene.json")
-type_into("open.scene", missing_scene)
-click("open.Open")
-p = wait_for(lambda p: any("typo-scene" in m for m in p["status"]["messages"]),
-             "the missing scene's message", timeout=20)
-frames_pass(5)
-p = probe()
-if p["state"]["source"]["index"] != index or p["state"]["highlight"] != picked:
-    fail("a failed scene Open moved the view")
-if p["status"]["fields"]["scene"] != missing_scene or p["status"]["fields"]["kind"] != 0:
-    fail(f"a failed scene Open erased the typed path or moved the radio: {p['status']['fields']}")
+p = failed_open("scene", os.path.join(out, "typo-scene.json"), "scene")
+if p["status"]["fields"]["kind"] != 0:
+    fail(f"a failed scene Open moved the radio: {p['status']['fields']}")
 if kind != 0:
     click("open.dataset")
     wait_for(lambda p: "open.data dir" in p["widgets"], "the data dir field")

@@ -262,6 +262,20 @@ json number_or_null(double v) { return std::isfinite(v) ? json(v) : json(nullptr
 
 namespace {
 
+// The window as both trace forms write it.
+json sample_json(const AgentSample& sample) {
+  json nbrs = json::array();
+  for (const Neighbour& n : sample.neighbours)
+    nbrs.push_back({{"id", n.id}, {"history", points(n.history)}, {"valid", n.valid}});
+  json lanes = json::array();
+  for (const Lane& l : sample.lanes) lanes.push_back({{"id", l.id}, {"points", points(l.points)}});
+  return {{"scene", sample.scene_name}, {"agent", sample.agent_id},
+          {"frame", sample.frame},      {"dt", sample.dt},
+          {"history", points(sample.history)},
+          {"future", points(sample.future)},
+          {"neighbours", nbrs},         {"lanes", lanes}};
+}
+
 // The open form (docs/trace.md): what a model-free trace holds, with the states as world
 // positions and the selection as options, so reading it again gives the same prediction.
 std::string open_trace_json(const Prediction& p) {
@@ -273,16 +287,7 @@ std::string open_trace_json(const Prediction& p) {
   if (!p.model_name.empty()) model["name"] = p.model_name;
   if (!p.model_source.empty()) model["source"] = p.model_source;
   if (!model.empty()) j["model"] = model;
-  json nbrs = json::array();
-  for (const Neighbour& n : p.sample.neighbours)
-    nbrs.push_back({{"id", n.id}, {"history", points(n.history)}, {"valid", n.valid}});
-  json lanes = json::array();
-  for (const Lane& l : p.sample.lanes) lanes.push_back({{"id", l.id}, {"points", points(l.points)}});
-  j["sample"] = {{"scene", p.sample.scene_name}, {"agent", p.sample.agent_id},
-                 {"frame", p.sample.frame},      {"dt", p.sample.dt},
-                 {"history", points(p.sample.history)},
-                 {"future", points(p.sample.future)},
-                 {"neighbours", nbrs},           {"lanes", lanes}};
+  j["sample"] = sample_json(p.sample);
   j["samples"] = {{"world", nested(p.traj_world, M, T)}};
   if (!p.scores.empty()) j["scores"] = flat(p.scores.data(), p.scores.size());
   if (!p.sampling.steps.empty()) {
@@ -335,17 +340,7 @@ std::string prediction_to_trace_json(const Prediction& p) {
                   {"select_seed", o.select.seed}};
   // Written only for bf16, so fp32 traces keep the bytes of traces made before the option.
   if (o.precision == Precision::bf16) j["options"]["precision"] = precision_name(o.precision);
-  json nbrs = json::array();
-  for (const Neighbour& n : p.sample.neighbours) {
-    nbrs.push_back({{"id", n.id}, {"history", points(n.history)}, {"valid", n.valid}});
-  }
-  json lanes = json::array();
-  for (const Lane& l : p.sample.lanes) lanes.push_back({{"id", l.id}, {"points", points(l.points)}});
-  j["sample"] = {{"scene", p.sample.scene_name}, {"agent", p.sample.agent_id},
-                 {"frame", p.sample.frame},      {"dt", p.sample.dt},
-                 {"history", points(p.sample.history)},
-                 {"future", points(p.sample.future)},
-                 {"neighbours", nbrs},           {"lanes", lanes}};
+  j["sample"] = sample_json(p.sample);
   j["frame"] = {{"origin", {p.frame.origin.x(), p.frame.origin.y()}}, {"theta", p.frame.theta}};
   j["context"] = flat(p.context.data(), p.context.size());
   json steps = json::array();
