@@ -61,10 +61,14 @@ class Evil:
 
 
 def run(cmd, timeout=60, memory=3 << 30):
-    """(exit code, stdout, stderr); a command still running after timeout is a failure. Its
-    address space is limited (a reader that read /dev/zero to the end fails, not the machine)."""
+    """(exit code, stdout, stderr); a command still running after timeout is a failure. A Python
+    command's address space is limited (a reader that read /dev/zero to the end fails, not the
+    machine); the dice binary's is not: built with AddressSanitizer it reserves terabytes of
+    shadow address space at start, which no such limit allows."""
+    python = "python" in os.path.basename(str(cmd[0]))
+
     def limit():
-        if memory:
+        if memory and python:
             resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
 
     try:
