@@ -111,9 +111,10 @@ void View::attention_section() {
   const std::vector<float> mean = attention_matrix(*a, heads, M, state_.attention_head);
   const int from = state_.highlight;
   // One height whether a candidate is picked or not, so the table below never moves under the
-  // pointer (a second click on the same spot picks the same row): two lines of text, two of keys.
+  // pointer (a second click on the same spot picks the same row): two lines of text, three of
+  // keys (a narrow column wraps them).
   const float keys_height =
-      2 * ImGui::GetTextLineHeightWithSpacing() + 2 * ImGui::GetFrameHeightWithSpacing();
+      2 * ImGui::GetTextLineHeightWithSpacing() + 3 * ImGui::GetFrameHeightWithSpacing();
   ImGui::BeginChild("##attention keys", ImVec2(0, keys_height), false,
                     ImGuiWindowFlags_NoScrollbar | ImGuiWindowFlags_NoScrollWithMouse);
   if (from < 0 || from >= M || mean.empty()) {
@@ -133,12 +134,22 @@ void View::attention_section() {
                        from, 1.0 / M, entropy, std::log(static_cast<double>(M)),
                        std::min(M, kAttentionKeysShown));
     const int shown = std::min(M, kAttentionKeysShown);
-    for (int r = 0; r < shown; ++r) {
-      const int j = order[r];
+    const auto label_of = [&](int r) {
       char label[96];
-      std::snprintf(label, sizeof label, "%d%s  %.3f", j, j == from ? " (itself)" : "", row[j]);
-      if (ImGui::SmallButton(label)) state_.highlight = j;
-      if (r + 1 < shown && (r + 1) % 4 != 0) ImGui::SameLine();
+      std::snprintf(label, sizeof label, "%d%s  %.3f", order[r], order[r] == from ? " (itself)" : "",
+                    row[order[r]]);
+      return std::string(label);
+    };
+    // As many keys on a line as the column holds, so none is cut at its edge.
+    const float right = ImGui::GetWindowPos().x + ImGui::GetWindowContentRegionMax().x;
+    for (int r = 0; r < shown; ++r) {
+      if (ImGui::SmallButton(label_of(r).c_str())) state_.highlight = order[r];
+      if (r + 1 < shown) {
+        const float next = ImGui::GetItemRectMax().x + ImGui::GetStyle().ItemSpacing.x +
+                           ImGui::CalcTextSize(label_of(r + 1).c_str()).x +
+                           2 * ImGui::GetStyle().FramePadding.x;
+        if (next < right) ImGui::SameLine();
+      }
     }
   }
   ImGui::EndChild();

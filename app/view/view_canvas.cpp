@@ -436,7 +436,24 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
       entries.push_back({render::LegendEntry::Kind::ring, kAttentionColour,
                          "attention of " + std::to_string(attention.from) + ": top 8 (" + head + ")"});
     }
-    render::draw_legend(list, entries, {v.x + 8, v.y + 8}, st, id);
+    // A small canvas gets a smaller legend: at 900 × 650 the full one covered most of the
+    // plot. Its text shrinks until the box fits in 40 % of the height and 45 % of the width;
+    // below 7 px it is not drawn (the layer stays on, for a larger window).
+    render::Style legend_style = st;
+    const auto box_size = [&](double size) {
+      double text_w = 0;
+      for (const render::LegendEntry& e : entries)
+        text_w = std::max(text_w, render::default_font().text_width(e.label, size));
+      return std::make_pair(18 + 22 + text_w, 12 + 1.5 * size * entries.size());
+    };
+    for (;;) {
+      const auto [w, h] = box_size(legend_style.label_size);
+      if ((w <= 0.45 * v.w && h <= 0.4 * v.h) || legend_style.label_size < 7) break;
+      legend_style.label_size *= 0.9;
+      legend_style.marker_size *= 0.9;
+    }
+    if (legend_style.label_size >= 7)
+      render::draw_legend(list, entries, {v.x + 8, v.y + 8}, legend_style, id);
   }
 
   for (int j = 0; j < M; ++j) out.hits.push_back({j, paint.pixels(shown[j])});

@@ -166,8 +166,10 @@ std::string View::window_label(int index) const {
   const SampleRef& r = windows_[index];
   const Scene& scene = scenes_[r.scene];
   char text[160];
-  std::snprintf(text, sizeof text, "%4d  %s  agent %lld  frame %lld", index, scene.name.c_str(),
-                static_cast<long long>(scene.agents[r.agent].id), static_cast<long long>(r.frame));
+  // The numbers first: in a narrow panel the scene's name is what gets cut.
+  std::snprintf(text, sizeof text, "%4d  agent %lld  frame %lld  %s", index,
+                static_cast<long long>(scene.agents[r.agent].id), static_cast<long long>(r.frame),
+                scene.name.c_str());
   return text;
 }
 

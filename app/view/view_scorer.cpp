@@ -51,15 +51,16 @@ void View::scorer_panel() {
   if (truth) {
     const AgentMetrics& m = p.metrics;
     const int oracle = m.oracle_index;
-    ImGui::Text(
+    // Wrapped: in a narrow column the numbers at the ends of these lines were cut off.
+    ImGui::TextWrapped(
         "rank correlation (Spearman Ŝ vs −ψ): %s",
         std::isnan(m.rank_corr) ? "undefined" : std::to_string(m.rank_corr).substr(0, 6).c_str());
     if (oracle >= 0 && oracle < M)
-      ImGui::Text("oracle best-of-M: sample %d, ADE %.2f FDE %.2f m, score rank %d", oracle,
+      ImGui::TextWrapped("oracle best-of-M: sample %d, ADE %.2f FDE %.2f m, score rank %d", oracle,
                   m.ade_all[oracle], m.fde_all[oracle], decisions[oracle].rank);
-    ImGui::Text("best kept (K = %zu): minADE %.2f  minFDE %.2f m", p.selection.kept.size(),
+    ImGui::TextWrapped("best kept (K = %zu): minADE %.2f  minFDE %.2f m", p.selection.kept.size(),
                 m.min_ade, m.min_fde);
-    ImGui::Text("regret minFDE_K − minFDE_M: %.3f m", m.regret);
+    ImGui::TextWrapped("regret minFDE_K − minFDE_M: %.3f m", m.regret);
     if (oracle >= 0 && ImGui::SmallButton("pick the oracle")) state_.highlight = oracle;
   } else {
     ImGui::TextDisabled("no ground truth for this window: no ψ, ADE, FDE or regret");
