@@ -98,7 +98,9 @@ void View::scorer_panel() {
   const float plot_w = ImGui::GetContentRegionAvail().x;
   ImGui::InvisibleButton("##scatter", ImVec2(plot_w, plot_h));
   ImDrawList* dl = ImGui::GetWindowDrawList();
-  const float pad_l = 48, pad_b = 22, pad_t = 6, pad_r = 8;
+  // Two lines under the plot: the tick values, then the axis title (on one line they overlapped
+  // in a narrow column).
+  const float pad_l = 48, pad_b = 6 + 2 * ImGui::GetTextLineHeight(), pad_t = 6, pad_r = 8;
   const ImVec2 lo(origin.x + pad_l, origin.y + pad_t);
   const ImVec2 hi(origin.x + plot_w - pad_r, origin.y + plot_h - pad_b);
   dl->AddRectFilled(lo, hi, IM_COL32(250, 250, 250, 255));
@@ -139,7 +141,9 @@ void View::scorer_panel() {
     dl->AddText(ImVec2(hi.x - ImGui::CalcTextSize(text).x, hi.y + 3), IM_COL32(200, 200, 200, 255),
                 text);
     const char* xl = "ψ = ADE + 1.5·FDE (lower is better) →";
-    dl->AddText(ImVec2(0.5f * (lo.x + hi.x) - 0.5f * ImGui::CalcTextSize(xl).x, hi.y + 3),
+    if (ImGui::CalcTextSize(xl).x > hi.x - lo.x) xl = "ψ (lower is better) →";
+    dl->AddText(ImVec2(0.5f * (lo.x + hi.x) - 0.5f * ImGui::CalcTextSize(xl).x,
+                       hi.y + 3 + ImGui::GetTextLineHeight()),
                 IM_COL32(200, 200, 200, 255), xl);
     std::snprintf(text, sizeof text, "%.2f", y1);
     dl->AddText(ImVec2(origin.x, lo.y), IM_COL32(200, 200, 200, 255), text);
