@@ -345,9 +345,11 @@ Prediction open_trace(const Field& root, const std::string& source) {
         std::vector<float> values = a.nested(opt.M, c.T_f);
         for (float v : values)
           if (!std::isfinite(v)) a.bad("finite states");
-        return world_to_model_units(
-            states_to_world(values, opt.M, c.T_f, frame, kind, scale, p.sample.dt, p.frame), opt.M,
-            c.T_f, p.frame);
+        const std::vector<float> world_states =
+            states_to_world(values, opt.M, c.T_f, frame, kind, scale, p.sample.dt, p.frame);
+        for (float v : world_states)  // a tiny scale can take finite states past float's range
+          if (!std::isfinite(v)) a.bad("states that stay finite in world metres (see states.scale)");
+        return world_to_model_units(world_states, opt.M, c.T_f, p.frame);
       };
       st.y = states_of(f["y"]);
       if (has(f, "x0")) st.x0 = states_of(f["x0"]);
