@@ -304,12 +304,8 @@ def states_to_world(values, history, dt, frame="world", kind="positions", scale=
     replace, displacements and velocities add to the running position, which starts at the last
     history point (world) or at 0 (agent); the agent frame is rotated by θ and moved to the
     last history point."""
-    if frame not in STATES_FRAMES:
-        raise RecorderError(f"states frame: expected one of {', '.join(STATES_FRAMES)}, got "
-                            f"{frame!r}")
-    if kind not in STATES_KINDS:
-        raise RecorderError(f"states kind: expected one of {', '.join(STATES_KINDS)}, got "
-                            f"{kind!r}")
+    _choice(frame, STATES_FRAMES, "states frame")
+    _choice(kind, STATES_KINDS, "states kind")
     v = np.asarray(values, np.float32).astype(np.float64) / float(scale)
     if kind == "velocities":
         v = v * float(dt)
@@ -399,6 +395,12 @@ def _real(v, what, lo, hi, range_text):
     return v
 
 
+def _choice(v, choices, what):
+    if v not in choices:
+        raise RecorderError(f"{what}: expected one of {', '.join(choices)}, got {v!r}")
+    return v
+
+
 def _text(v, what):
     if not isinstance(v, str):
         raise RecorderError(f"{what}: expected a string, got {v!r}")
@@ -420,10 +422,7 @@ def _sample_options(options, M, have_scores):
     if "k" in options:
         out["k"] = _integer(options["k"], "finish: options['k']", 1, M)
     if "select" in options:
-        if options["select"] not in SELECTORS:
-            raise RecorderError(f"finish: options['select']: expected one of "
-                                f"{', '.join(SELECTORS)}, got {options['select']!r}")
-        out["select"] = options["select"]
+        out["select"] = _choice(options["select"], SELECTORS, "finish: options['select']")
     if "omega" in options:
         out["omega"] = _real(options["omega"], "finish: options['omega']", 0.0,
                              MAX_SELECT_DISTANCE, "in [0, 1000] (metres)")
@@ -435,10 +434,8 @@ def _sample_options(options, M, have_scores):
                                 f"(0, 1000] (metres), got {r!r}")
         out["cluster_radius"] = r
     if "distance" in options:
-        if options["distance"] not in DISTANCES:
-            raise RecorderError(f"finish: options['distance']: expected one of "
-                                f"{', '.join(DISTANCES)}, got {options['distance']!r}")
-        out["distance"] = options["distance"]
+        out["distance"] = _choice(options["distance"], DISTANCES,
+                                  "finish: options['distance']")
     if "select_seed" in options:
         out["select_seed"] = _integer(options["select_seed"], "finish: options['select_seed']",
                                       0, (1 << 64) - 1)
@@ -510,13 +507,8 @@ class TraceRecorder:
         self.scene = _text(scene, "TraceRecorder: scene")
         self.agent = _integer(agent, "TraceRecorder: agent")
         self.frame = _integer(frame, "TraceRecorder: frame", -MAX_FRAME_ID, MAX_FRAME_ID)
-        if states_frame not in STATES_FRAMES:
-            raise RecorderError(f"TraceRecorder: states_frame: expected one of "
-                                f"{', '.join(STATES_FRAMES)}, got {states_frame!r}")
-        if states_kind not in STATES_KINDS:
-            raise RecorderError(f"TraceRecorder: states_kind: expected one of "
-                                f"{', '.join(STATES_KINDS)}, got {states_kind!r}")
-        self.states_frame, self.states_kind = states_frame, states_kind
+        self.states_frame = _choice(states_frame, STATES_FRAMES, "TraceRecorder: states_frame")
+        self.states_kind = _choice(states_kind, STATES_KINDS, "TraceRecorder: states_kind")
         self.scale = _real(scale, "TraceRecorder: scale", 1e-9, 1e9,
                            "in [1e-9, 1e9] (units per metre)")
         self.model_name = None if model_name is None else _text(model_name,

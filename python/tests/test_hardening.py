@@ -421,16 +421,20 @@ def main():
         "no format": (safetensors_io.serialize(
             tensors, {k: v for k, v in meta.items() if k != "format"}), '"format" is missing'),
     }
-    for what, (blob, fragment) in safetensors_cases.items():
-        path = W("crafted.safetensors")
-        with open(path, "wb") as f:
-            f.write(blob)
-        out = W("crafted_out.pt")
-        if os.path.lexists(out):  # each case on its own
-            os.unlink(out)
-        code, _, err = run([python, convert, "to-torch", path, out])
-        one_line_refusal(code, err, fragment, f"safetensors {what}", must_not_exist=out)
-        check(path in err, f"safetensors {what}: the message names the file")
+    def refuse_conversions(cases, direction, source_ext, target_ext, label):
+        """convert.py DIRECTION refuses each crafted input with one line naming the file."""
+        for what, (blob, fragment) in cases.items():
+            path = W("crafted" + source_ext)
+            with open(path, "wb") as f:
+                f.write(blob)
+            out = W("crafted_out" + target_ext)
+            if os.path.lexists(out):  # each case on its own
+                os.unlink(out)
+            code, _, err = run([python, convert, direction, path, out])
+            one_line_refusal(code, err, fragment, f"{label} {what}", must_not_exist=out)
+            check(path in err, f"{label} {what}: the message names the file")
+
+    refuse_conversions(safetensors_cases, "to-torch", ".safetensors", ".pt", "safetensors")
 
     # ---------------------------------------------------------------- crafted .pt files
     good = torch.load(io.BytesIO(good_pt_bytes), weights_only=True)
@@ -494,16 +498,7 @@ def main():
         "a TorchScript archive": (script.getvalue(), "TorchScript"),
         "a float (unsupported by the weights-only unpickler)": (torch_bytes(1.5), "weights_only"),
     }
-    for what, (blob, fragment) in pt_cases.items():
-        path = W("crafted.pt")
-        with open(path, "wb") as f:
-            f.write(blob)
-        out = W("crafted_out.safetensors")
-        if os.path.lexists(out):  # each case on its own
-            os.unlink(out)
-        code, _, err = run([python, convert, "to-dice", path, out])
-        one_line_refusal(code, err, fragment, f".pt {what}", must_not_exist=out)
-        check(path in err, f".pt {what}: the message names the file")
+    refuse_conversions(pt_cases, "to-dice", ".pt", ".safetensors", ".pt")
     check(not os.path.exists(marker), "no crafted file ran a command (no MARKER)")
 
     # ---------------------------------------------------------------- the parameter count
