@@ -137,7 +137,7 @@ def type_into(name, text, where=0.5):
     wait_for(lambda p: p["status"]["text_input"], f"the cursor in {name}", timeout=20)
     frames_pass(3)
     # Ctrl held across frames, as a hand holds it (an instantaneous Ctrl+A from xdotool is
-    # not always seen as a chord: a known gap, see the closing note of session 4).
+    # not always seen as a chord by ImGui 1.86).
     xdo("keydown", "ctrl")
     frames_pass(2)
     key("a")
@@ -491,5 +491,5 @@ saved = json.load(open(state_path))
 if os.path.realpath(saved["source"].get("trace", "")) != os.path.realpath(trace) \
         or saved["knobs"]["M"] != 12 or saved["knobs"]["K"] != trace_K:
     fail(f"the state saved on exit does not match the view: {saved['source']} {saved['knobs']}")
-print("PASS: real-input session (open, click an agent, keys, type M, scorer row, failure finder, "
+print("PASS: real input (open, click an agent, keys, type M, scorer row, failure finder, "
       "a trace without a model)")

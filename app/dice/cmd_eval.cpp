@@ -442,17 +442,16 @@ int cmd_eval(const Tokens& tokens) {
     }
     run["data_sha256"] = data.hex_digest();
     Sha256 chosen;
-    int positions = 0;
-    for (size_t i = 0; i < windows.size(); i += static_cast<size_t>(eo.stride)) {
-      if (eo.limit > 0 && positions >= eo.limit) break;
+    const std::vector<int> run_windows =
+        chosen_windows(static_cast<int>(windows.size()), eo.stride, eo.limit);
+    for (int i : run_windows) {
       const SampleRef& w = windows[i];
       const std::string id = scenes[w.scene].name + '\0' +
                              std::to_string(scenes[w.scene].agents[w.agent].id) + '\0' +
                              std::to_string(w.frame) + '\n';
       chosen.update(id.data(), id.size());
-      ++positions;
     }
-    run["windows"] = positions;
+    run["windows"] = run_windows.size();
     run["windows_sha256"] = chosen.hex_digest();
   }
   run["samples"] = o.M;

@@ -133,6 +133,9 @@ using ProbeFn = std::function<void(const std::string&)>;
 void knob_widgets(Knobs& knobs, KnobDrafts& drafts, int H, float ui_scale, bool& resample,
                   bool& reselect_only, const ProbeFn& probe = {},
                   const std::string& no_sampling = "");
+// K, the selector, ω and r as a prediction (a trace read from a file) was selected with.
+void set_selection_knobs(Knobs& knobs, const SelectOptions& selection);
+
 // A script's `set KNOB VALUE`: true when the sampler must re-run, false for selection only.
 bool set_knob(Knobs& knobs, const std::string& knob, const std::string& value);
 

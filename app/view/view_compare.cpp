@@ -69,13 +69,8 @@ void View::load_compare_trace(const std::string& path) {
     state_.compare.trace = path;
     std::snprintf(compare_trace_field_, sizeof compare_trace_field_, "%s", path.c_str());
     mouse_hover_b_ = -1;
-    const SelectOptions& s = prediction_b_->options.select;
-    Knobs& k = state_.compare.knobs;
-    k.M = prediction_b_->options.M;
-    k.K = s.K;
-    k.selector = selector_name(s.selector);
-    k.omega = s.omega;
-    k.radius = s.cluster_radius;
+    state_.compare.knobs.M = prediction_b_->options.M;
+    set_selection_knobs(state_.compare.knobs, prediction_b_->options.select);
   } catch (const std::exception& e) {
     report("compare: " + std::string(e.what()));  // B stays what it was
   }

@@ -89,6 +89,13 @@ void View::load_source(const Source& wanted) {
   source_kind_ = source_.scene_path.empty() && !source_.data_dir.empty() ? 1 : 0;
 }
 
+void set_selection_knobs(Knobs& k, const SelectOptions& selection) {
+  k.K = selection.K;
+  k.selector = selector_name(selection.selector);
+  k.omega = selection.omega;
+  k.radius = selection.cluster_radius;
+}
+
 void View::open_trace(const std::string& path) {
   std::shared_ptr<Prediction> p;
   try {
@@ -123,10 +130,7 @@ void View::open_trace(const std::string& path) {
     keep_state_knobs_ = false;
     apply_selection();
   } else {
-    state_.knobs.K = o.select.K;
-    state_.knobs.selector = selector_name(o.select.selector);
-    state_.knobs.omega = o.select.omega;
-    state_.knobs.radius = o.select.cluster_radius;
+    set_selection_knobs(state_.knobs, o.select);
     replay_ = -1;
     state_.highlight = state_.follow = -1;
     state_.position = -1;

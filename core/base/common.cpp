@@ -331,23 +331,24 @@ OutputTarget resolve_output(const std::string& path) {
 }
 
 TemporaryOutput::TemporaryOutput(const std::string& path, const std::string& extension)
-    : target_(resolve_output(path)) {
+    : TemporaryOutput(resolve_output(path), extension) {}
+
+TemporaryOutput::TemporaryOutput(OutputTarget target, const std::string& extension)
+    : target_(std::move(target)) {
   install_signal_handlers_once();
-  const bool beside = target_.kind == OutputTarget::Kind::regular ||
-                      target_.kind == OutputTarget::Kind::new_file;
+  const bool beside = target_.renamed_into_place();
   const std::filesystem::path file(target_.path);
   // A device's folder (/dev) is no place for a temporary: those go to the system's.
-  std::filesystem::path folder;
   if (beside) {
-    folder = file.has_parent_path() ? file.parent_path() : std::filesystem::path(".");
+    folder_ = file.has_parent_path() ? file.parent_path() : std::filesystem::path(".");
   } else {
     const char* tmpdir = std::getenv("TMPDIR");
-    folder = tmpdir && *tmpdir ? tmpdir : "/tmp";
+    folder_ = tmpdir && *tmpdir ? tmpdir : "/tmp";
   }
   const std::string prefix = temp_prefix(file.filename().string());
-  if (beside) remove_stale_temps(folder, prefix);
-  path_ = (folder / (prefix + std::to_string(::getpid()) + "." +
-                     std::to_string(g_temp_sequence.fetch_add(1)) + extension))
+  if (beside) remove_stale_temps(folder_, prefix);
+  path_ = (folder_ / (prefix + std::to_string(::getpid()) + "." +
+                      std::to_string(g_temp_sequence.fetch_add(1)) + extension))
               .string();
   slot_ = register_temp(path_);
 }
@@ -364,7 +365,7 @@ void TemporaryOutput::publish() {
     published_ = true;  // nothing left to remove
     fail(shown + ": " + what + " (" + std::strerror(error) + ")");
   };
-  if (target_.kind == OutputTarget::Kind::regular || target_.kind == OutputTarget::Kind::new_file) {
+  if (target_.renamed_into_place()) {
     const int fd = ::open(path_.c_str(), O_WRONLY | O_CLOEXEC);
     if (fd < 0) give_up("cannot reopen the temporary", errno);
     if (target_.kind == OutputTarget::Kind::regular && ::fchmod(fd, target_.mode) != 0) {
@@ -382,10 +383,7 @@ void TemporaryOutput::publish() {
     if (std::rename(path_.c_str(), target_.path.c_str()) != 0) give_up("cannot replace file", errno);
     published_ = true;
     // The rename itself is durable only once the folder is; a failure here loses nothing.
-    const std::filesystem::path file(target_.path);
-    const std::filesystem::path folder =
-        file.has_parent_path() ? file.parent_path() : std::filesystem::path(".");
-    const int dir_fd = ::open(folder.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+    const int dir_fd = ::open(folder_.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
     if (dir_fd >= 0) {
       ::fsync(dir_fd);
       ::close(dir_fd);
@@ -459,13 +457,12 @@ void write_through(const OutputTarget& target, const std::string& bytes) {
 }
 
 void write_file_atomic(const std::string& path, const std::string& bytes) {
-  const OutputTarget target = resolve_output(path);
-  if (target.kind == OutputTarget::Kind::character_device ||
-      target.kind == OutputTarget::Kind::fifo || target.kind == OutputTarget::Kind::descriptor) {
+  OutputTarget target = resolve_output(path);
+  if (!target.renamed_into_place()) {
     write_through(target, bytes);
     return;
   }
-  TemporaryOutput temporary(path);
+  TemporaryOutput temporary(std::move(target));
   const int fd = ::open(temporary.path().c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
   if (fd < 0) fail(path + ": cannot open for writing (" + std::strerror(errno) + ")");
   if (!write_all(fd, bytes)) {
@@ -479,8 +476,7 @@ void write_file_atomic(const std::string& path, const std::string& bytes) {
 
 FileLock::FileLock(const std::string& path, const std::string& what) {
   const OutputTarget target = resolve_output(path);
-  if (target.kind != OutputTarget::Kind::regular && target.kind != OutputTarget::Kind::new_file)
-    fail(path + ": the lock file must be a regular file");
+  if (!target.renamed_into_place()) fail(path + ": the lock file must be a regular file");
   fd_ = ::open(target.path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC | O_NOCTTY, 0644);
   if (fd_ < 0) fail(path + ": cannot open the lock file (" + std::strerror(errno) + ")");
   if (::flock(fd_, LOCK_EX | LOCK_NB) != 0) {
@@ -515,12 +511,7 @@ std::string read_file(const std::string& path, uint64_t max_bytes) {
   const auto refuse_kind = [&](const struct stat& s) {
     if (S_ISDIR(s.st_mode)) fail(path + ": is a directory, expected a file");
     if (!S_ISREG(s.st_mode))
-      fail(path + ": is not a regular file (" +
-           (S_ISFIFO(s.st_mode)  ? "a FIFO"
-            : S_ISCHR(s.st_mode) ? "a character device"
-            : S_ISBLK(s.st_mode) ? "a block device"
-            : S_ISSOCK(s.st_mode) ? "a socket"
-                                  : "not a plain file") +
+      fail(path + ": is not a regular file (" + kind_of(s.st_mode) +
            "); dice reads regular files only");
   };
   refuse_kind(info);

@@ -4,6 +4,7 @@
 
 #include <Eigen/Core>
 #include <cstdint>
+#include <filesystem>
 #include <stdexcept>
 #include <string>
 #include <string_view>
@@ -99,6 +100,8 @@ struct OutputTarget {
   Kind kind = Kind::new_file;
   unsigned mode = 0;  // a regular file's permission bits, which the new file keeps; for a
                       // descriptor, the st_mode of what it leads to
+  // Replaced by renaming a temporary over it (a file, existing or not), not written through.
+  bool renamed_into_place() const { return kind == Kind::new_file || kind == Kind::regular; }
 };
 OutputTarget resolve_output(const std::string& path);
 
@@ -120,6 +123,8 @@ void write_through(const OutputTarget& target, const std::string& bytes);
 class TemporaryOutput {
  public:
   explicit TemporaryOutput(const std::string& path, const std::string& extension = "");
+  // For a caller that has resolved the output already.
+  explicit TemporaryOutput(OutputTarget target, const std::string& extension = "");
   ~TemporaryOutput();
   TemporaryOutput(const TemporaryOutput&) = delete;
   TemporaryOutput& operator=(const TemporaryOutput&) = delete;
@@ -130,6 +135,7 @@ class TemporaryOutput {
 
  private:
   OutputTarget target_;
+  std::filesystem::path folder_;  // where the temporary is
   std::string path_;
   int slot_ = -1;
   bool published_ = false;

@@ -195,6 +195,13 @@ EvalResult reduce_agent_evals(std::vector<AgentEval> agents,
   return r;
 }
 
+std::vector<int> chosen_windows(int count, int stride, int limit) {
+  std::vector<int> out;
+  for (int i = 0; i < count && (limit <= 0 || static_cast<int>(out.size()) < limit); i += stride)
+    out.push_back(i);
+  return out;
+}
+
 EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
                     const std::vector<SampleRef>& windows, const EvalOptions& options,
                     const ProgressFn& progress, const std::atomic<bool>* cancel) {
@@ -224,11 +231,11 @@ EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
   spec.T_f = config.T_f;
   spec.neighbour_radius = config.neighbour_radius;
   std::vector<int> chosen;
-  for (int i = 0, position = 0; i < static_cast<int>(windows.size()); i += options.stride) {
-    if (options.limit > 0 && position >= options.limit) break;
-    if (position % options.shard_count == options.shard_index) chosen.push_back(i);
-    ++position;
-  }
+  const std::vector<int> run = chosen_windows(static_cast<int>(windows.size()), options.stride,
+                                              options.limit);
+  for (size_t position = 0; position < run.size(); ++position)
+    if (static_cast<int>(position) % options.shard_count == options.shard_index)
+      chosen.push_back(run[position]);
 
   const double scale = options.input_scale;
   const std::vector<Scene> scaled = scale != 1.0 ? scaled_scenes(scenes, scale) : std::vector<Scene>{};

@@ -93,6 +93,10 @@ struct EvalResult {
   std::vector<AgentEval> per_agent;       // in window order
 };
 
+// The windows a run chooses, in order, before sharding: every `stride`-th of `count`, the first
+// `limit` of those (0 = all). Shard i of n holds the positions p ≡ i (mod n) of this list.
+std::vector<int> chosen_windows(int count, int stride, int limit);
+
 // The seed of one window's draw: a hash of the run's seed and the window's identity (scene,
 // agent, frame), so every window starts from its own noise and random-K permutation, and a
 // window's draw does not depend on the stride, the shard, the thread or which list it came from
