@@ -25,6 +25,7 @@ struct Point {
 struct Rect {
   double x = 0, y = 0, w = 0, h = 0;  // top-left corner, size
   bool contains(Point p) const { return p.x >= x && p.x <= x + w && p.y >= y && p.y <= y + h; }
+  bool operator==(const Rect& o) const { return x == o.x && y == o.y && w == o.w && h == o.h; }
 };
 
 // World metres → pixels with one scale for both axes (equal aspect) and y flipped.
@@ -39,6 +40,10 @@ struct Transform {
   }
   // The largest equal-aspect view of the world box [lo, hi] that fits `viewport`, centred.
   static Transform fit(Point world_lo, Point world_hi, const Rect& viewport);
+  bool operator==(const Transform& o) const {
+    return pixels_per_metre == o.pixels_per_metre && origin_x == o.origin_x &&
+           origin_y == o.origin_y;
+  }
 };
 
 enum class Cap { butt, round };
@@ -54,6 +59,10 @@ struct Polyline {
   Join join = Join::miter;
   bool closed = false;
   int clip = -1;
+  bool operator==(const Polyline& o) const {
+    return points == o.points && width == o.width && color == o.color && dash == o.dash &&
+           cap == o.cap && join == o.join && closed == o.closed && clip == o.clip;
+  }
 };
 
 enum class MarkerShape { circle, cross, square, triangle };
@@ -65,6 +74,10 @@ struct Marker {
   Color stroke;
   double stroke_width = 0;          // 0 = no outline (crosses use it as their line width)
   int clip = -1;
+  bool operator==(const Marker& o) const {
+    return center == o.center && shape == o.shape && size == o.size && fill == o.fill &&
+           stroke == o.stroke && stroke_width == o.stroke_width && clip == o.clip;
+  }
 };
 
 struct Arrow {
@@ -73,6 +86,10 @@ struct Arrow {
   double head_length = 8, head_width = 6;
   Color color;
   int clip = -1;
+  bool operator==(const Arrow& o) const {
+    return from == o.from && to == o.to && width == o.width && head_length == o.head_length &&
+           head_width == o.head_width && color == o.color && clip == o.clip;
+  }
 };
 
 // A disc, a ring or both (fill alpha 0 gives a ring only).
@@ -84,6 +101,10 @@ struct Circle {
   double stroke_width = 0;
   std::vector<double> dash;         // of the outline
   int clip = -1;
+  bool operator==(const Circle& o) const {
+    return center == o.center && radius == o.radius && fill == o.fill && stroke == o.stroke &&
+           stroke_width == o.stroke_width && dash == o.dash && clip == o.clip;
+  }
 };
 
 struct FilledRect {
@@ -92,6 +113,10 @@ struct FilledRect {
   Color stroke;
   double stroke_width = 0;
   int clip = -1;
+  bool operator==(const FilledRect& o) const {
+    return rect == o.rect && fill == o.fill && stroke == o.stroke &&
+           stroke_width == o.stroke_width && clip == o.clip;
+  }
 };
 
 enum class Anchor {
@@ -104,6 +129,10 @@ struct Text {
   Anchor anchor = Anchor::top_left;
   Color color;
   int clip = -1;
+  bool operator==(const Text& o) const {
+    return text == o.text && position == o.position && size == o.size && anchor == o.anchor &&
+           color == o.color && clip == o.clip;
+  }
 };
 
 // A vertical colour ramp with labelled ends: `colors` run bottom (low) to top (high).
@@ -115,6 +144,11 @@ struct ColorBar {
   double text_size = 11;
   Color text_color;
   int clip = -1;
+  bool operator==(const ColorBar& o) const {
+    return rect == o.rect && colors == o.colors && low == o.low && high == o.high &&
+           label == o.label && text_size == o.text_size && text_color == o.text_color &&
+           clip == o.clip;
+  }
 };
 
 using Item = std::variant<Polyline, Marker, Arrow, Circle, FilledRect, Text, ColorBar>;
@@ -123,6 +157,10 @@ struct Axes {
   bool show = true;
   double tick_step = 1;             // metres between ticks (chosen by nice_tick_step)
   std::string x_label = "x (m)", y_label = "y (m)";
+  bool operator==(const Axes& o) const {
+    return show == o.show && tick_step == o.tick_step && x_label == o.x_label &&
+           y_label == o.y_label;
+  }
 };
 
 struct Panel {
@@ -130,6 +168,9 @@ struct Panel {
   Transform transform;
   std::string title;
   Axes axes;
+  bool operator==(const Panel& o) const {
+    return viewport == o.viewport && transform == o.transform && title == o.title && axes == o.axes;
+  }
 };
 
 struct DrawList {
@@ -137,6 +178,13 @@ struct DrawList {
   Color background{1, 1, 1, 1};
   std::vector<Panel> panels;
   std::vector<Item> items;
+
+  // Exactly the same drawing (the viewer redraws its canvas only when this is false).
+  bool operator==(const DrawList& o) const {
+    return width == o.width && height == o.height && background == o.background &&
+           panels == o.panels && items == o.items;
+  }
+  bool operator!=(const DrawList& o) const { return !(*this == o); }
 
   template <class T>
   T& add(T item) {

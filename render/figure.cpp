@@ -467,6 +467,9 @@ DrawList panel_figure(const Prediction& p, const FigureOptions& o) {
     what = "selected K = " + std::to_string(p.selection.kept.size()) + " of M = " +
            std::to_string(p.options.M) + " by " + selector_name(so.selector);
     if (so.selector == SelectorKind::nms) what += " (ω = " + format("%g", so.omega) + " m)";
+    if (so.selector == SelectorKind::kmedoids)
+      what += so.medoid_temperature == 0 ? std::string(" (uniform)")
+                                         : " (T = " + format("%g", so.medoid_temperature) + ")";
   }
   // A narrow page cannot hold the whole title centred over the panel clear of the y-axis label:
   // the scene and agent then move up to the metrics line, on the left.

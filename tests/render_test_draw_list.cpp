@@ -1,7 +1,8 @@
 // Draw-list geometry, checked exactly: transforms, strokes, dashes, colours, figure layouts.
 #include <catch2/catch.hpp>
-#include <limits>
 #include <cmath>
+#include <functional>
+#include <limits>
 #include <opencv2/imgproc.hpp>
 
 #include "render/draw_list.h"
@@ -215,4 +216,49 @@ TEST_CASE("the bundled font measures text and decodes UTF-8", "[render]") {
   REQUIRE(atlas.find('A') != nullptr);
   REQUIRE(atlas.find(0x3B7) != nullptr);  // η
   CHECK(atlas.find(0x4E00) == nullptr);
+}
+
+TEST_CASE("draw lists compare equal only when every item and field is the same", "[render]") {
+  // The viewer redraws its canvas only when this comparison says the list changed: a field it
+  // missed would leave a stale canvas on screen.
+  DrawList a;
+  a.width = 200;
+  a.height = 100;
+  const int panel = a.add_panel(Panel{{0, 0, 200, 100}, {}, "title", {}});
+  a.add(
+      Polyline{{{0, 0}, {10, 5}}, 2, Color{1, 0, 0, 1}, {}, Cap::round, Join::miter, false, panel});
+  a.add(Marker{{5, 5}, MarkerShape::circle, 6, Color{0, 1, 0, 1}, Color{}, 0, panel});
+  a.add(Arrow{{0, 0}, {5, 5}, 1, 8, 6, Color{}, panel});
+  a.add(Circle{{5, 5}, 3, Color{}, Color{}, 1, {2, 2}, panel});
+  a.add(FilledRect{{1, 1, 2, 2}, Color{}, Color{}, 0, panel});
+  a.add(Text{"label", {3, 3}, 12, Anchor::center, Color{}, panel});
+  a.add(ColorBar{{0, 0, 5, 50}, {Color{}, Color{1, 1, 1, 1}}, 0, 1, "Ŝ", 11, Color{}, -1});
+  const DrawList same = a;
+  CHECK(a == same);
+  CHECK_FALSE(a != same);
+  const std::vector<std::function<void(DrawList&)>> changes = {
+      [](DrawList& l) { l.width = 201; },
+      [](DrawList& l) { l.background.g = 0.5f; },
+      [](DrawList& l) { l.panels[0].title = "other"; },
+      [](DrawList& l) { l.panels[0].transform.origin_x = 1; },
+      [](DrawList& l) { l.panels[0].axes.tick_step = 2; },
+      [](DrawList& l) { std::get<Polyline>(l.items[0]).points[1].y = 6; },
+      [](DrawList& l) {
+        std::get<Polyline>(l.items[0]).dash = {1, 1};
+      },
+      [](DrawList& l) { std::get<Marker>(l.items[1]).size = 7; },
+      [](DrawList& l) { std::get<Arrow>(l.items[2]).head_width = 5; },
+      [](DrawList& l) { std::get<Circle>(l.items[3]).dash = {}; },
+      [](DrawList& l) { std::get<FilledRect>(l.items[4]).rect.w = 3; },
+      [](DrawList& l) { std::get<Text>(l.items[5]).text = "Label"; },
+      [](DrawList& l) { std::get<ColorBar>(l.items[6]).high = 2; },
+      [](DrawList& l) { l.items.pop_back(); },
+      [](DrawList& l) { std::swap(l.items[4], l.items[5]); },
+  };
+  for (size_t i = 0; i < changes.size(); ++i) {
+    DrawList b = a;
+    changes[i](b);
+    INFO("change " << i);
+    CHECK(a != b);
+  }
 }

@@ -268,3 +268,46 @@ TEST_CASE("eval --part held evaluates the val windows dice train --candidates va
   CHECK(held == std::vector<std::string>(all.begin() + 80, all.end()));
   CHECK(fit == std::vector<std::string>(all.begin(), all.begin() + 3));
 }
+
+TEST_CASE("k-medoids from the command line: a selector, swept uniform and weighted, recorded") {
+  const std::string dir = fresh_dir("kmedoids");
+  const std::string line = predict_line(kTiny, "--select kmedoids");
+  CHECK(line.find("kmedoids") != std::string::npos);
+  const json j = eval_json(kTiny, "--selections kmedoids,kmedoids:4,nms,random", dir + "/r.json");
+  REQUIRE(j["selections"].size() == 4);
+  CHECK(j["selections"][0]["select"] == "kmedoids");
+  CHECK(j["selections"][0]["medoid_temperature"].is_null());
+  CHECK(j["selections"][0]["label"] == "kmedoids (endpoint, uniform)");
+  CHECK(j["selections"][1]["medoid_temperature"] == 4.0);
+  CHECK(j["selections"][1]["label"] == "kmedoids (endpoint, T = 4)");
+  for (const json& s : j["selections"])
+    for (const json& row : s["at_k"])
+      CHECK(row["min_fde"].get<double>() >= j["oracle"]["min_fde"].get<double>() - 1e-12);
+  // Bad temperatures: one line naming the flag.
+  for (const char* bad :
+       {"--select kmedoids --medoid-temperature 0", "--select kmedoids --medoid-temperature -1",
+        "--select kmedoids --medoid-temperature 1e9"}) {
+    const CliResult r = run_dice("predict --model " + kTiny + " --scene " + kScene +
+                                 " --samples 8 --steps 5 --k 2 " + std::string(bad));
+    INFO(bad << ": " << r.output);
+    CHECK(r.status != 0);
+    CHECK(r.output.find("--medoid-temperature: T = ") != std::string::npos);
+  }
+  const CliResult sweep =
+      run_dice("eval --model " + kTiny + " --scene " + kScene +
+               " --samples 8 --steps 5 --selections kmedoids:0 --json " + dir + "/bad.json");
+  CHECK(sweep.status != 0);
+  CHECK(sweep.output.find("'kmedoids:0': T = 0 is not a medoid temperature") != std::string::npos);
+  // Recorded in a weights file (format 2), and the default of predict from then on.
+  const std::string out = dir + "/km.safetensors";
+  const CliResult set =
+      run_dice("model set-selection --model " + kTiny +
+               " --select kmedoids --medoid-temperature 8 --chosen-on 'a test' --out " + out);
+  INFO(set.output);
+  REQUIRE(set.status == 0);
+  const dice::DiceModel m = dice::DiceModel::load(out);
+  REQUIRE(m.selection_defaults());
+  CHECK(m.selection_defaults()->selector == dice::SelectorKind::kmedoids);
+  CHECK(m.selection_defaults()->medoid_temperature == 8);
+  CHECK(predict_line(out, "").find("kmedoids") != std::string::npos);
+}

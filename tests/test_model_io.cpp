@@ -133,4 +133,49 @@ TEST_CASE("recorded selection settings: saved, loaded back, optional, validated"
   j = nlohmann::json::parse(good);
   j["k"] = 20;
   refuse(j.dump(), "unknown field \"k\"");
+  j = nlohmann::json::parse(good);
+  j["format"] = 3;
+  refuse(j.dump(), "field \"format\" must be 2");
+  j = nlohmann::json::parse(good);
+  j["medoid_temperature"] = 0;
+  refuse(j.dump(), "medoid_temperature: T = 0 is not a medoid temperature in (0, 1000]");
+  j = nlohmann::json::parse(good);
+  j.erase("medoid_temperature");
+  refuse(j.dump(), "lacks field \"medoid_temperature\"");
+}
+
+TEST_CASE(
+    "selection settings: format 2 records k-medoids and its temperature, format 1 still "
+    "reads") {
+  SelectionSettings s;
+  s.selector = SelectorKind::kmedoids;
+  s.medoid_temperature = 8;
+  s.chosen_on = "eth val";
+  const nlohmann::json j = nlohmann::json::parse(s.to_json_text());
+  CHECK(j.at("format") == 2);
+  CHECK(j.at("selector") == "kmedoids");
+  CHECK(j.at("medoid_temperature") == 8.0);
+  CHECK(SelectionSettings::from_json_text(s.to_json_text(), "x") == s);
+  s.medoid_temperature = 0;  // uniform: null in the file
+  CHECK(nlohmann::json::parse(s.to_json_text()).at("medoid_temperature").is_null());
+  CHECK(SelectionSettings::from_json_text(s.to_json_text(), "x") == s);
+
+  // What dice wrote before format 2 (the bundled models' entries).
+  const std::string v1 = R"({"selector":"nms","omega":0.5,"cluster_radius":1.0,)"
+                         R"("distance":"endpoint","chosen_on":"eth val"})";
+  const SelectionSettings old = SelectionSettings::from_json_text(v1, "old.safetensors");
+  CHECK(old.selector == SelectorKind::nms);
+  CHECK(old.omega == 0.5);
+  CHECK(old.medoid_temperature == 0);
+  // Format 1 knew neither the selector nor the field.
+  CHECK_THROWS_WITH(SelectionSettings::from_json_text(
+                        R"({"selector":"kmedoids","omega":0.5,"cluster_radius":1.0,)"
+                        R"("distance":"endpoint","chosen_on":"x"})",
+                        "old.safetensors"),
+                    Catch::Contains("\"selector\" must be nms | random | clustering (got"));
+  CHECK_THROWS_WITH(SelectionSettings::from_json_text(
+                        R"({"selector":"nms","omega":0.5,"cluster_radius":1.0,)"
+                        R"("distance":"endpoint","medoid_temperature":null,"chosen_on":"x"})",
+                        "old.safetensors"),
+                    Catch::Contains("unknown field \"medoid_temperature\" (format 1"));
 }

@@ -202,7 +202,7 @@ TEST_CASE("selector and distance names parse and print") {
   REQUIRE(parse_distance("ade") == TrajDistance::ade);
   REQUIRE(parse_distance(distance_name(TrajDistance::endpoint)) == TrajDistance::endpoint);
   REQUIRE(error_of([] { parse_selector("kmeans"); }) ==
-          "unknown selector 'kmeans' (valid: nms, random, clustering)");
+          "unknown selector 'kmeans' (valid: nms, random, clustering, kmedoids)");
   REQUIRE(error_of([] { parse_distance("fde"); }).find("endpoint, ade") != std::string::npos);
 }
 
@@ -273,4 +273,136 @@ TEST_CASE("clustering's far-pair shortcut decides exactly as exact ADE distances
       if (by >= 0) REQUIRE(sel.decisions[c].distance == d_by);
     }
   }
+}
+
+namespace {
+
+double medoid_cost(const std::vector<double>& d, int M, const std::vector<int>& kept,
+                   const std::vector<double>& w) {
+  double sum = 0;
+  for (int j = 0; j < M; ++j) {
+    double best = std::numeric_limits<double>::infinity();
+    for (int k : kept) best = std::min(best, d[size_t(j) * M + k]);
+    sum += w[j] * best;
+  }
+  return sum;
+}
+
+}  // namespace
+
+TEST_CASE("k-medoids: one medoid per cluster, each candidate records its medoid") {
+  // Two clusters of three ends: around (0, 0) and around (10, 0); their centres are 1 and 4.
+  const std::vector<float> traj =
+      straight_lines({{-0.5f, 0}, {0, 0}, {0.5f, 0.1f}, {9.5f, 0}, {10, 0}, {10.5f, 0.1f}});
+  const Selection sel = select_kmedoids(traj.data(), 6, 2, 2, TrajDistance::endpoint);
+  REQUIRE(sel.kept.size() == 2);
+  CHECK(std::set<int>(sel.kept.begin(), sel.kept.end()) == std::set<int>{1, 4});
+  for (int j = 0; j < 6; ++j) {
+    const Decision& d = sel.decisions[j];
+    if (d.kept) {
+      CHECK(d.rank == d.kept_order);
+      CHECK(d.suppressed_by == -1);
+      continue;
+    }
+    CHECK(d.rank == -1);
+    CHECK(d.suppressed_by == (j < 3 ? 1 : 4));
+    CHECK(d.distance == Approx(traj_distance(&traj[j * 4], &traj[d.suppressed_by * 4], 2,
+                                             TrajDistance::endpoint)));
+  }
+}
+
+TEST_CASE("k-medoids ends at a local optimum no single swap improves, at or below greedy's cost") {
+  Rng rng(7);
+  for (int trial = 0; trial < 40; ++trial) {
+    const int M = 6 + trial % 9, K = 1 + trial % 4, T = 3;
+    std::vector<float> traj(size_t(M) * T * 2);
+    for (float& v : traj) v = static_cast<float>(4 * rng.uniform() - 2);
+    for (TrajDistance dist : {TrajDistance::endpoint, TrajDistance::ade}) {
+      std::vector<double> w(M, 1.0);
+      std::vector<float> wf(M);
+      const bool weighted = trial % 2 == 1;
+      for (int j = 0; j < M; ++j) wf[j] = static_cast<float>(w[j] = weighted ? rng.uniform() : 1.0);
+      const std::vector<double> d = pairwise_distances(traj.data(), M, T, dist);
+      const Selection sel =
+          select_kmedoids(traj.data(), M, T, K, dist, weighted ? wf.data() : nullptr);
+      REQUIRE(sel.kept.size() == size_t(K));
+      const double cost = medoid_cost(d, M, sel.kept, w);
+      // Greedy alone, by brute force.
+      std::vector<int> greedy;
+      for (int k = 0; k < K; ++k) {
+        int best = -1;
+        double best_cost = 0;
+        for (int c = 0; c < M; ++c) {
+          if (std::find(greedy.begin(), greedy.end(), c) != greedy.end()) continue;
+          std::vector<int> with = greedy;
+          with.push_back(c);
+          const double cc = medoid_cost(d, M, with, w);
+          if (best < 0 || cc < best_cost) best = c, best_cost = cc;
+        }
+        greedy.push_back(best);
+      }
+      CHECK(cost <= medoid_cost(d, M, greedy, w) + 1e-12);
+      // No exchange of one medoid for one other candidate lowers the cost.
+      for (int i = 0; i < K; ++i)
+        for (int c = 0; c < M; ++c) {
+          if (std::find(sel.kept.begin(), sel.kept.end(), c) != sel.kept.end()) continue;
+          std::vector<int> swapped = sel.kept;
+          swapped[i] = c;
+          INFO("trial " << trial << " swap medoid " << i << " for " << c);
+          CHECK(medoid_cost(d, M, swapped, w) >= cost - 1e-9 * std::max(1.0, cost));
+        }
+      // The pairwise entry point gives the same selection.
+      const Selection again = select_kmedoids_pairwise(d, M, K, weighted ? wf.data() : nullptr);
+      CHECK(again.kept == sel.kept);
+    }
+  }
+}
+
+TEST_CASE(
+    "k-medoids: ties go to the lower index, zero weights do not count, bad input is refused") {
+  // Four identical candidates: any one is a 1-medoid; the lowest index is taken.
+  const std::vector<float> same = straight_lines({{1, 1}, {1, 1}, {1, 1}, {1, 1}});
+  CHECK(select_kmedoids(same.data(), 4, 2, 1, TrajDistance::endpoint).kept == std::vector<int>{0});
+  CHECK(select_kmedoids(same.data(), 4, 2, 2, TrajDistance::endpoint).kept ==
+        std::vector<int>{0, 1});
+  // Weight only on the far cluster: its centre is the 1-medoid, not the dense cluster's.
+  const std::vector<float> traj = straight_lines({{0, 0}, {0.1f, 0}, {0.2f, 0}, {5, 0}, {5.2f, 0}});
+  CHECK(select_kmedoids(traj.data(), 5, 2, 1, TrajDistance::endpoint).kept == std::vector<int>{2});
+  const std::vector<float> far = {0, 0, 0, 1, 1};
+  CHECK(select_kmedoids(traj.data(), 5, 2, 1, TrajDistance::endpoint, far.data()).kept[0] >= 3);
+  const std::vector<float> zero(5, 0.f), negative = {1, 1, -1, 1, 1};
+  const std::vector<float> nan = {1, 1, std::nanf(""), 1, 1};
+  CHECK_THAT(
+      error_of([&] { select_kmedoids(traj.data(), 5, 2, 1, TrajDistance::endpoint, zero.data()); }),
+      Catch::Contains("every weight is 0"));
+  CHECK_THAT(error_of([&] {
+               select_kmedoids(traj.data(), 5, 2, 1, TrajDistance::endpoint, negative.data());
+             }),
+             Catch::Contains("weight of candidate 2"));
+  CHECK_THAT(
+      error_of([&] { select_kmedoids(traj.data(), 5, 2, 1, TrajDistance::endpoint, nan.data()); }),
+      Catch::Contains("weight of candidate 2"));
+  CHECK_THAT(error_of([&] { select_kmedoids(traj.data(), 5, 2, 6, TrajDistance::endpoint); }),
+             Catch::Contains("exceeds M = 5"));
+  CHECK_THAT(error_of([&] {
+               select_kmedoids_pairwise({0, 1, 1}, 2, 1);
+             }),
+             Catch::Contains("expected M²"));
+}
+
+TEST_CASE("k-medoids weights are softmax(score / T), and T is checked") {
+  const std::vector<float> scores = {1, 2, 3};
+  const std::vector<float> w = medoid_weights(scores.data(), 3, 2.0);
+  const double z = std::exp(0.5) + std::exp(1.0) + std::exp(1.5);
+  CHECK(w[0] == Approx(std::exp(0.5) / z));
+  CHECK(w[2] == Approx(std::exp(1.5) / z));
+  CHECK_THAT(error_of([&] { medoid_weights(scores.data(), 3, 0); }),
+             Catch::Contains("T = 0 is not a medoid temperature in (0, 1000]"));
+  CHECK_THAT(error_of([&] { medoid_weights(scores.data(), 3, 1e9); }),
+             Catch::Contains("not a medoid temperature"));
+  const std::vector<float> bad = {1, INFINITY, 0};
+  CHECK_THAT(error_of([&] { medoid_weights(bad.data(), 3, 1); }),
+             Catch::Contains("score of candidate 1 is not finite"));
+  CHECK(parse_selector("kmedoids") == SelectorKind::kmedoids);
+  CHECK(std::string(selector_name(SelectorKind::kmedoids)) == "kmedoids");
 }

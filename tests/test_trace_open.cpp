@@ -101,7 +101,7 @@ TEST_CASE("bad open traces are one line naming the field", "[trace][open]") {
   json j = minimal();
   j["options"] = {{"select", "nms"}};
   CHECK_THROWS_WITH(read(j), Contains("o.json: options.select") &&
-                                 Contains("clustering or random (which need none)"));
+                                 Contains("clustering, kmedoids or random (which need none)"));
   j = minimal();
   j["sampels"] = 1;
   CHECK_THROWS_WITH(read(j), Contains("o.json: sampels: not a field of the open trace form"));

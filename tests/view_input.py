@@ -14,168 +14,37 @@ import subprocess
 import sys
 import time
 
+import xdrive
+
 viewer, png_check, src, out = sys.argv[1:5]
 data_dir = sys.argv[5] if len(sys.argv) > 5 else ""
 if not shutil.which("xdotool"):
     print("SKIP: xdotool is not installed (Debian: apt-get install xdotool)")
     sys.exit(77)
 
-os.makedirs(out, exist_ok=True)
-probe_path = os.path.join(out, "probe.json")
 state_path = os.path.join(out, "exit_state.json")
-for f in (probe_path, state_path):
-    if os.path.exists(f):
-        os.remove(f)
+if os.path.exists(state_path):
+    os.remove(state_path)
 W, H = 1400, 900
-log = open(os.path.join(out, "viewer.log"), "w")
-env = dict(os.environ)
-# Under the sanitizer build the GL stack's exit-time allocations are not ours to report.
-env["ASAN_OPTIONS"] = env.get("ASAN_OPTIONS", "") + ":detect_leaks=0"
-proc = subprocess.Popen(
+viewer_run = xdrive.Viewer(
     [viewer, "--model", os.path.join(src, "assets/models/tiny.safetensors"),
      "--scene", os.path.join(src, "assets/scenes/pedestrians.json"),
-     "--window-size", f"{W}x{H}", "--ui-scale", "1", "--probe", probe_path,
-     "--save-state-on-exit", state_path],
-    stdout=log, stderr=subprocess.STDOUT, env=env)
-failures = []
-step_name = "start"
-
-
-def fail(message):
-    print(f"FAIL [{step_name}]: {message}")
-    subprocess.run(["import", "-window", "root", os.path.join(out, "failure.png")], env=env)
-    try:
-        print(open(os.path.join(out, "viewer.log")).read()[-3000:])
-    except OSError:
-        pass
-    if proc.poll() is None:
-        proc.kill()
-    sys.exit(1)
-
-
-def alive():
-    if proc.poll() is not None:
-        fail(f"dice-view exited with {proc.returncode}")
-
-
-def probe():
-    try:
-        with open(probe_path) as f:
-            return json.load(f)
-    except (OSError, ValueError):
-        return None
-
-
-def wait_for(condition, what, timeout=120):
-    """Polls the probe until condition(probe) holds; the viewer must stay alive meanwhile."""
-    start = time.time()
-    while time.time() - start < timeout:
-        alive()
-        p = probe()
-        if p is not None:
-            try:
-                if condition(p):
-                    return p
-            except (KeyError, TypeError, IndexError):
-                pass
-        time.sleep(0.1)
-    fail(f"timed out after {timeout} s waiting for {what}; last probe status: "
-         f"{(probe() or {}).get('status')}")
-
-
-def idle(p):
-    s = p["status"]
-    return s["prediction"] and not s["predicting"] and not s["evaluating"]
-
-
-def xdo(*args):
-    subprocess.run(["xdotool", *map(str, args)], check=True, env=env)
-
-
-def widget(name, p=None):
-    p = p or probe()
-    rect = p["widgets"].get(name)
-    if rect is None:
-        fail(f"no widget '{name}' on screen; visible: {sorted(p['widgets'])[:60]}")
-    return rect
-
-
-def click_at(x, y, button=1):
-    xdo("mousemove", int(x), int(y))
-    time.sleep(0.15)  # the viewer sees the hover before the press, as with a hand on a mouse
-    xdo("click", button)
-    time.sleep(0.2)
-
-
-def click(name, where=0.5, p=None):
-    x0, y0, x1, y1 = widget(name, p)
-    click_at(x0 + where * (x1 - x0), 0.5 * (y0 + y1))
-
-
-def key(name, hold_ms=None):
-    if hold_ms is None:
-        xdo("key", "--delay", "0", name)
-    else:
-        xdo("keydown", name)
-        time.sleep(hold_ms / 1000)
-        xdo("keyup", name)
-
-
-def frames_pass(n):
-    """Waits until the viewer has drawn n more frames."""
-    start = probe()["status"]["frame"]
-    wait_for(lambda p: p["status"]["frame"] >= start + n, f"{n} frames", timeout=30)
-
-
-def type_into(name, text, where=0.5):
-    """Clicks a text field, waits for its cursor (ImGui 1.86 drops characters typed before the
-    field is active, as a user who types before the cursor shows would see), selects all, types,
-    Enter. A few frames pass between the steps, as they do between a person's movements: a
-    click still held in ImGui's eyes drags the selection back to the pointer."""
-    x0, y0, x1, y1 = widget(name)
-    click_at(x0 + where * (x1 - x0), 0.5 * (y0 + y1))
-    wait_for(lambda p: p["status"]["text_input"], f"the cursor in {name}", timeout=20)
-    frames_pass(3)
-    # Ctrl held across frames, as a hand holds it (an instantaneous Ctrl+A from xdotool is
-    # not always seen as a chord by ImGui 1.86).
-    xdo("keydown", "ctrl")
-    frames_pass(2)
-    key("a")
-    frames_pass(2)
-    xdo("keyup", "ctrl")
-    frames_pass(2)
-    xdo("type", "--delay", "40", text)
-    key("Return")
-    # Enter comes after the text in the viewer's input order: once the field has let go, all
-    # of the text is in.
-    wait_for(lambda p: not p["status"]["text_input"], f"Enter to leave {name}", timeout=30)
-
-
-def screenshot(name):
-    path = os.path.join(out, name + ".png")
-    subprocess.run(["import", "-window", "root", path], check=True, env=env)
-    r = subprocess.run([png_check, path, str(W), str(H)], env=env)
-    if r.returncode != 0:
-        fail(f"screenshot {path} is blank or has the wrong size")
-
-
-def state(p=None):
-    return (p or probe())["state"]
+     "--save-state-on-exit", state_path], out, W, H, png_check)
+proc, env = viewer_run.proc, viewer_run.env
+(fail, alive, probe, wait_for, idle, xdo, widget, click_at, click, key, frames_pass, type_into,
+ screenshot, state) = (viewer_run.fail, viewer_run.alive, viewer_run.probe, viewer_run.wait_for,
+                       viewer_run.idle, viewer_run.xdo, viewer_run.widget, viewer_run.click_at,
+                       viewer_run.click, viewer_run.key, viewer_run.frames_pass,
+                       viewer_run.type_into, viewer_run.screenshot, viewer_run.state)
 
 
 # The window appears and the first prediction arrives.
-step_name = "open the viewer"
+viewer_run.step = "open the viewer"
 p = wait_for(idle, "the first prediction")
-wid = subprocess.run(["xdotool", "search", "--sync", "--pid", str(proc.pid)], capture_output=True,
-                     text=True, env=env).stdout.split()
-if wid:
-    xdo("windowfocus", "--sync", wid[-1])
-# Clicking the canvas gives the window keyboard focus (no window manager under Xvfb).
-x0, y0, x1, y1 = widget("canvas")
-click_at(x0 + 10, y1 - 10)
+viewer_run.focus()
 
 # 1. Open a fold (or, without the data, the bundled scene) by typing into the Open panel.
-step_name = "open a source by typing"
+viewer_run.step = "open a source by typing"
 if data_dir:
     click("open.dataset")
     p = wait_for(lambda p: "open.data dir" in p["widgets"], "the data dir field")
@@ -198,7 +67,7 @@ if windows < 4:
     fail(f"only {windows} windows opened")
 
 # 2. Pick an agent by clicking its row in the agent list.
-step_name = "pick an agent by clicking"
+viewer_run.step = "pick an agent by clicking"
 rows = sorted(int(n.split(".")[-1]) for n in p["widgets"] if n.startswith("agents.row."))
 target = rows[min(3, len(rows) - 1)]
 before = widget(f"agents.row.{target}", p)
@@ -212,7 +81,7 @@ if abs(after[1] - before[1]) > 1:
 # 3. Step with the keys: five short presses of → each move one step (at a low frame rate a
 # press and release fell between frames and vanished), and a 400 ms press of ↓ opens exactly
 # the next agent (it used to repeat at the frame rate).
-step_name = "step with keys"
+viewer_run.step = "step with keys"
 key("Home")
 p = wait_for(lambda p: p["state"]["timeline"]["position"] == 0, "Home to go to step 0")
 for _ in range(5):
@@ -233,7 +102,7 @@ key("x")
 p = wait_for(lambda p: p["state"]["timeline"]["x0"] is False, "X again to hide x̂0", timeout=20)
 
 # 4. Type M: the sampler runs once with the typed value, and K stays what it was.
-step_name = "type M"
+viewer_run.step = "type M"
 K = state()["knobs"]["K"]
 type_into("knob.M samples", "200")
 p = wait_for(lambda p: idle(p) and p["status"]["M"] == 200, "the prediction with M = 200")
@@ -253,7 +122,7 @@ p = wait_for(lambda p: idle(p) and p["status"]["M"] == 100, "the prediction with
 # 4b. The precision combo: a click opens it, a click on its "bf16" line switches the denoiser to
 # bf16 and predicts again; then back to fp32. Without AVX512-BF16 the combo is disabled: a click
 # changes nothing.
-step_name = "pick bf16 in the precision combo"
+viewer_run.step = "pick bf16 in the precision combo"
 p = probe()
 if p["status"]["precision"] != "fp32":
     fail(f"the prediction ran in {p['status']['precision']}, not the default fp32")
@@ -277,7 +146,7 @@ else:
         fail("a click on the disabled precision combo changed the precision")
 
 # 5. Open the scorer and click a row, on a cell other than the id.
-step_name = "click a scorer row"
+viewer_run.step = "click a scorer row"
 click("menu.Panels")
 p = wait_for(lambda p: "menu.Panels.Scorer" in p["widgets"], "the Panels menu")
 click("menu.Panels.Scorer")
@@ -298,7 +167,7 @@ screenshot("scorer")
 # 5b. Failed Opens change nothing that is shown: a missing model keeps the window and the pick;
 # a missing scene keeps them too, and the typed path stays in its field (and the radio where
 # it was), to be corrected rather than typed again.
-step_name = "failed opens"
+viewer_run.step = "failed opens"
 p = probe()
 index, picked = p["state"]["source"]["index"], p["state"]["highlight"]
 model_before = p["status"]["fields"]["model"]
@@ -341,7 +210,7 @@ def new_messages(p):
 
 
 # 6. The failure finder: evaluate the source, then open a listed agent.
-step_name = "failure finder"
+viewer_run.step = "failure finder"
 click("menu.Panels")
 p = wait_for(lambda p: "menu.Panels.Failure finder" in p["widgets"], "the Panels menu")
 click("menu.Panels.Failure finder")
@@ -395,7 +264,7 @@ complete = p["status"]["evaluated_agents"]
 
 # 6b. A whole-split evaluation shows its ETA and stops on Cancel; the last complete evaluation
 # stays listed (a cancelled run's partial rows replace nothing).
-step_name = "cancel an evaluation"
+viewer_run.step = "cancel an evaluation"
 type_into("failures.limit", "0", where=0.2)
 if probe()["status"]["eval_limit"] != 0:
     fail(f"typed limit 0, the field holds {probe()['status']['eval_limit']}")
@@ -414,7 +283,7 @@ if new_messages(p):
 # 6c. A trace of another sampler, without a model: open it by typing its path, step through
 # it, change K and ω (the recorded samples are selected anew); the sampler's knobs are disabled
 # and their tooltip says why.
-step_name = "open a trace without a model"
+viewer_run.step = "open a trace without a model"
 trace = os.path.join(src, "tests/data/open_trace_steps.json")
 click("open.trace file")
 wait_for(lambda p: "open.trace" in p["widgets"], "the trace field")
@@ -456,7 +325,7 @@ if state()["knobs"]["M"] != M_before:
 screenshot("trace")
 
 # 7. Idle: with nothing to do the viewer sleeps. CPU time from /proc/PID/stat over 5 s.
-step_name = "idle"
+viewer_run.step = "idle"
 xdo("mousemove", 5, H - 5)
 time.sleep(1.5)
 
@@ -479,7 +348,7 @@ if idle_share > 0.5:
     fail(f"idle, the viewer used {100 * idle_share:.0f} % of a core: the loop is not waiting")
 
 # 8. Quit with Ctrl+Q; the state written on exit records what was open.
-step_name = "quit"
+viewer_run.step = "quit"
 key("ctrl+q")
 try:
     proc.wait(timeout=30)

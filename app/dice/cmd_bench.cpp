@@ -351,6 +351,52 @@ int cmd_bench(const Tokens& tokens) {
     if (speedup > 0) table.back()["speedup_over_fp32"] = speedup;
   }
   out["rows"] = table;
+  if (!args.has("train-only")) {
+    // The selectors alone, on one prediction's samples at each M of the DDIM rows: reselect()
+    // (distances, the selection and the kept set's metrics, as the viewer's K and ω knobs run
+    // it), the median of 50 calls.
+    std::printf("\n%-34s %5s | %9s\n", "selector", "M", "median ms");
+    nlohmann::ordered_json selector_rows = nlohmann::ordered_json::array();
+    for (int64_t M : ddim_list) {
+      PredictOptions o;
+      o.M = static_cast<int>(M);
+      o.steps = static_cast<int>(steps_list.front());
+      o.record_trace = false;
+      o.select.K = std::min(20, o.M);
+      Prediction p = predict(model, sample, o);
+      struct Variant {
+        const char* name;
+        SelectorKind kind;
+        TrajDistance distance;
+        double temperature;
+      };
+      const Variant variants[] = {
+          {"nms (endpoint, 1 m)", SelectorKind::nms, TrajDistance::endpoint, 0},
+          {"clustering (ADE, 1 m)", SelectorKind::clustering, TrajDistance::endpoint, 0},
+          {"kmedoids (endpoint, uniform)", SelectorKind::kmedoids, TrajDistance::endpoint, 0},
+          {"kmedoids (endpoint, T 4)", SelectorKind::kmedoids, TrajDistance::endpoint, 4},
+          {"kmedoids (ADE, uniform)", SelectorKind::kmedoids, TrajDistance::ade, 0},
+          {"random", SelectorKind::random, TrajDistance::endpoint, 0}};
+      for (const Variant& v : variants) {
+        SelectOptions so = o.select;
+        so.selector = v.kind;
+        so.distance = v.distance;
+        so.medoid_temperature = v.temperature;
+        std::vector<double> ms;
+        for (int i = 0; i < 51; ++i) {
+          const auto start = std::chrono::steady_clock::now();
+          reselect(p, so);
+          const double t =
+              std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start)
+                  .count();
+          if (i > 0) ms.push_back(t);  // the first sizes the buffers
+        }
+        std::printf("%-34s %5lld | %9.3f\n", v.name, static_cast<long long>(M), median(ms));
+        selector_rows.push_back({{"selector", v.name}, {"M", M}, {"median_ms", median(ms)}});
+      }
+    }
+    out["selector_rows"] = selector_rows;
+  }
   if (bf16 && !args.has("train-only"))
     out["bf16_error"] = bench_eps_error(model, sample, 100, static_cast<int>(steps_list.front()),
                                         static_cast<int>(thread_list.back()));

@@ -21,7 +21,8 @@
 namespace dice::cli {
 namespace {
 
-// "nms:0.5,clustering:1,random" → one SelectOptions each; the rest (K, distance, seed) from base.
+// "nms:0.5,clustering:1,kmedoids,kmedoids:4,random" → one SelectOptions each; the rest (K,
+// distance, seed) from base. A bare kmedoids has uniform weights, kmedoids:T softmax(Ŝ/T).
 std::vector<SelectOptions> parse_selections(const std::string& text, const SelectOptions& base) {
   std::vector<SelectOptions> out;
   size_t at = 0;
@@ -31,15 +32,18 @@ std::vector<SelectOptions> parse_selections(const std::string& text, const Selec
     const size_t colon = item.find(':');
     SelectOptions so = base;
     const std::string name = item.substr(0, colon);
-    if (name != "nms" && name != "clustering" && name != "random")
-      fail("--selections: '" + item + "' is not nms[:ω], clustering[:r] or random");
+    if (name != "nms" && name != "clustering" && name != "random" && name != "kmedoids")
+      fail("--selections: '" + item + "' is not nms[:ω], clustering[:r], kmedoids[:T] or random");
     so.selector = parse_selector(name);
+    if (so.selector == SelectorKind::kmedoids) so.medoid_temperature = 0;
     if (colon != std::string::npos) {
       if (so.selector == SelectorKind::random)
         fail("--selections: '" + item + "': random takes no parameter");
       const double v = parse_finite_number(item.substr(colon + 1), "--selections: '" + item + "'");
       if (so.selector == SelectorKind::nms)
         so.omega = checked_omega(v, "--selections: '" + item + "'");
+      else if (so.selector == SelectorKind::kmedoids)
+        so.medoid_temperature = checked_medoid_temperature(v, "--selections: '" + item + "'");
       else
         so.cluster_radius = checked_cluster_radius(v, "--selections: '" + item + "'");
     }
@@ -55,15 +59,26 @@ std::string selection_label(const SelectOptions& s) {
     std::snprintf(buf, sizeof buf, "nms (ω = %.3g m)", s.omega);
   else if (s.selector == SelectorKind::clustering)
     std::snprintf(buf, sizeof buf, "clustering (r = %.3g m)", s.cluster_radius);
+  else if (s.selector == SelectorKind::kmedoids && s.medoid_temperature == 0)
+    std::snprintf(buf, sizeof buf, "kmedoids (%s, uniform)", distance_name(s.distance));
+  else if (s.selector == SelectorKind::kmedoids)
+    std::snprintf(buf, sizeof buf, "kmedoids (%s, T = %.3g)", distance_name(s.distance),
+                  s.medoid_temperature);
   else
     std::snprintf(buf, sizeof buf, "random");
   return buf;
 }
 
-// The --selections spelling of one selection: "nms:0.5", "clustering:1", "random".
+// The --selections spelling of one selection: "nms:0.5", "clustering:1", "kmedoids",
+// "kmedoids:4", "random".
 std::string selection_spec(const SelectOptions& s) {
   char buf[64];
   if (s.selector == SelectorKind::random) return "random";
+  if (s.selector == SelectorKind::kmedoids && s.medoid_temperature == 0) return "kmedoids";
+  if (s.selector == SelectorKind::kmedoids) {
+    std::snprintf(buf, sizeof buf, "kmedoids:%.6g", s.medoid_temperature);
+    return buf;
+  }
   std::snprintf(buf, sizeof buf, "%s:%.6g", selector_name(s.selector),
                 s.selector == SelectorKind::nms ? s.omega : s.cluster_radius);
   return buf;
@@ -91,12 +106,15 @@ SelectionSettings choose_selection(const EvalResult& r, const SelectOptions& bas
   };
   const size_t overall = *best_of(std::nullopt);
   const auto nms = best_of(SelectorKind::nms), clustering = best_of(SelectorKind::clustering);
+  const auto kmedoids = best_of(SelectorKind::kmedoids);
   SelectionSettings out;
   out.selector = r.selections[overall].select.selector;
   out.omega = nms ? r.selections[*nms].select.omega : base.omega;
   out.cluster_radius = clustering ? r.selections[*clustering].select.cluster_radius
                                   : base.cluster_radius;
   out.distance = base.distance;
+  out.medoid_temperature =
+      kmedoids ? r.selections[*kmedoids].select.medoid_temperature : base.medoid_temperature;
   const int K = r.selections[0].at_k[largest].K;
   const PredictOptions& o = eo.predict;
   const std::string scaled =
@@ -117,6 +135,10 @@ SelectionSettings choose_selection(const EvalResult& r, const SelectOptions& bas
                 clustering ? ", r of the clustering entries (%.4f m)" : ", r not swept",
                 clustering ? fde_of(*clustering) : 0.0);
   text += buf;
+  if (kmedoids)
+    text += ", T of the kmedoids entries (" + selection_spec(r.selections[*kmedoids].select) + ")";
+  else
+    text += ", T not swept";
   text += "; entries ";
   for (size_t s = 0; s < r.selections.size(); ++s)
     text += (s ? ", " : "") + selection_spec(r.selections[s].select);
@@ -150,6 +172,9 @@ nlohmann::ordered_json result_json(const nlohmann::ordered_json& run, const Eval
     sels.push_back({{"select", selector_name(se.select.selector)},
                     {"omega", se.select.omega},
                     {"cluster_radius", se.select.cluster_radius},
+                    {"medoid_temperature", number_or_null(se.select.medoid_temperature == 0
+                                                              ? std::nan("")
+                                                              : se.select.medoid_temperature)},
                     {"label", selection_label(se.select)},
                     {"at_k", at_k_json(se.at_k)}});
   j["selections"] = sels;
@@ -475,7 +500,8 @@ int cmd_eval(const Tokens& tokens) {
   for (const SelectOptions& so : all_selections)
     run_selections.push_back({{"select", selector_name(so.selector)},
                               {"omega", so.omega},
-                              {"cluster_radius", so.cluster_radius}});
+                              {"cluster_radius", so.cluster_radius},
+                              {"medoid_temperature", so.medoid_temperature}});
   run["selections"] = run_selections;
   run["model_selection"] = model.selection_defaults()
                                ? nlohmann::ordered_json::parse(

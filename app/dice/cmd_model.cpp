@@ -31,10 +31,14 @@ const std::vector<FlagSpec> kRewriteFlags = {
     {"help", false, "this text"}};
 const std::vector<FlagSpec> kSetSelectionFlags = {
     {"model", true, "weights file to read", PathRole::input},
-    {"select", true, "nms | random | clustering (default: as recorded, else nms)"},
+    {"select", true, "nms | random | clustering | kmedoids (default: as recorded, else nms)"},
     {"omega", true, "NMS threshold ω in metres (default: as recorded, else 1.0)"},
     {"radius", true, "clustering ADE radius r in metres (default: as recorded, else 1.0)"},
-    {"distance", true, "NMS distance endpoint | ade (default: as recorded, else endpoint)"},
+    {"distance", true,
+     "NMS and k-medoids distance endpoint | ade (default: as recorded, else endpoint)"},
+    {"medoid-temperature", true,
+     "k-medoids weights softmax(score / T), T in (0, 1000], or 'uniform' (default: as recorded, "
+     "else uniform)"},
     {"chosen-on", true,
      "where and how the values were chosen, e.g. 'zara1 val, lowest minFDE20 of nms:0.5,nms:1' "
      "(never the test split; `dice eval --write-selection` writes this itself)"},
@@ -95,7 +99,8 @@ int cmd_model(const Tokens& tokens) {
   if (verb == "set-selection") {
     const std::string out = args.required("out");
     if (args.has("clear")) {
-      for (const char* other : {"select", "omega", "radius", "distance", "chosen-on"})
+      for (const char* other :
+           {"select", "omega", "radius", "distance", "medoid-temperature", "chosen-on"})
         if (args.has(other))
           fail(std::string("--clear removes the recorded selection; drop --") + other);
       model.set_selection_defaults(std::nullopt);
@@ -109,6 +114,13 @@ int cmd_model(const Tokens& tokens) {
     s.omega = metres_flag(args, "omega", s.omega);
     s.cluster_radius = metres_flag(args, "radius", s.cluster_radius);
     if (args.has("distance")) s.distance = parse_distance(args.required("distance"));
+    if (args.has("medoid-temperature")) {
+      const std::string t = args.required("medoid-temperature");
+      s.medoid_temperature = t == "uniform"
+                                 ? 0.0
+                                 : checked_medoid_temperature(args.number("medoid-temperature", 0),
+                                                              "--medoid-temperature");
+    }
     s.chosen_on = args.required("chosen-on");
     model.set_selection_defaults(s);
     model.save(out);

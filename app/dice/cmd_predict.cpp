@@ -37,6 +37,11 @@ int cmd_predict(const Tokens& tokens) {
               static_cast<unsigned long long>(options.seed), s.K, selector_name(s.selector));
   if (s.selector == SelectorKind::nms) std::printf(" (ω = %.3g m)", s.omega);
   if (s.selector == SelectorKind::clustering) std::printf(" (r = %.3g m)", s.cluster_radius);
+  if (s.selector == SelectorKind::kmedoids && s.medoid_temperature == 0)
+    std::printf(" (%s distance, uniform weights)", distance_name(s.distance));
+  if (s.selector == SelectorKind::kmedoids && s.medoid_temperature != 0)
+    std::printf(" (%s distance, weights softmax(score / %.3g))", distance_name(s.distance),
+                s.medoid_temperature);
   std::printf("; denoiser GEMMs in %s\n", precision_name(p.options.precision));
   if (p.has_truth) {
     const AgentMetrics& m = p.metrics;

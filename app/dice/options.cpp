@@ -11,12 +11,17 @@ const std::vector<FlagSpec> kPredictFlags = {
     {"sampler", true, "ddim | ddpm (default ddim)"},
     {"eta-ddim", true, "DDIM stochasticity η in [0, 1] (default 0)"},
     {"k", true, "K, trajectories kept (default 20, or M when M < 20; eval: --ks)"},
-    {"select", true, "nms | random | clustering (default: the model's recorded selector, else nms)"},
+    {"select", true,
+     "nms | random | clustering | kmedoids (default: the model's recorded selector, else nms)"},
     {"omega", true, "NMS threshold ω in metres (default: the model's recorded ω, else 1.0)"},
     {"distance", true,
-     "NMS distance: endpoint | ade (default: the model's recorded one, else endpoint)"},
+     "NMS and k-medoids distance: endpoint | ade (default: the model's recorded one, else "
+     "endpoint)"},
     {"radius", true,
      "clustering ADE radius r in metres (default: the model's recorded r, else 1.0)"},
+    {"medoid-temperature", true,
+     "k-medoids weights softmax(score / T), T in (0, 1000] (default: the model's recorded T, "
+     "else uniform weights)"},
     {"seed", true, "noise seed (default 0)"},
     {"select-seed", true, "seed of the random selector (default: --seed)"},
     {"threads", true, "threads for the denoiser (default 1)"},
@@ -44,6 +49,10 @@ PredictOptions predict_options_from(const Args& args, const DiceModel& model) {
   o.select.distance =
       args.has("distance") ? parse_distance(args.required("distance")) : recorded.distance;
   o.select.cluster_radius = args.number("radius", recorded.cluster_radius);
+  o.select.medoid_temperature =
+      args.has("medoid-temperature")
+          ? checked_medoid_temperature(args.number("medoid-temperature", 0), "--medoid-temperature")
+          : recorded.medoid_temperature;
   o.select.seed = args.seed("select-seed", o.seed);
   o.precision = precision_from(args);
   validate_options(o, config);
@@ -63,10 +72,13 @@ namespace dice::cli {
 std::string recorded_selection_note(const DiceModel& model) {
   const auto& s = model.selection_defaults();
   if (!s) return "";
-  char buf[160];
-  std::snprintf(buf, sizeof buf, "%s (ω = %.3g m, %s distance; r = %.3g m)",
-                selector_name(s->selector), s->omega, distance_name(s->distance),
-                s->cluster_radius);
+  char buf[200];
+  char temperature[48] = "uniform";
+  if (s->medoid_temperature != 0)
+    std::snprintf(temperature, sizeof temperature, "T = %.3g", s->medoid_temperature);
+  std::snprintf(buf, sizeof buf, "%s (ω = %.3g m, %s distance; r = %.3g m; k-medoids weights %s)",
+                selector_name(s->selector), s->omega, distance_name(s->distance), s->cluster_radius,
+                temperature);
   return std::string("selection recorded in the model (flags override it): ") + buf +
          ", chosen on " + printable(s->chosen_on, 400);
 }

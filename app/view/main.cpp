@@ -302,11 +302,13 @@ int run(int argc, char** argv) {
       glfwGetWindowSize(window, &win_w, &win_h);
       const double device_scale = win_w > 0 ? static_cast<double>(fb_w) / win_w : 1.0;
       target.begin(fb_w, fb_h, {0.10f, 0.10f, 0.11f, 1});
-      view.draw_canvas(device_scale, fb_w, fb_h);
+      view.draw_canvas(target, device_scale, fb_w, fb_h);
+      target.begin_ui();
       ImGui_ImplOpenGL3_RenderDrawData(ImGui::GetDrawData());
       target.end_and_present();
       view.after_frame(target);
       glfwSwapBuffers(window);
+      view.presented();
     }
     view.save_on_exit();
     exit_code = view.exit_code();

@@ -203,6 +203,7 @@ SelectOptions View::select_options_for(const Knobs& k) {
   so.K = k.K;
   so.omega = k.omega;
   so.cluster_radius = k.radius;
+  so.medoid_temperature = k.medoid_temperature;
   so.distance = TrajDistance::endpoint;
   so.seed = k.seed;
   return so;
@@ -261,8 +262,14 @@ bool set_knob(Knobs& knobs, const std::string& knob, const std::string& value) {
     k.omega = number(value, "omega");
   else if (knob == "selector")
     k.selector = value;
+  else if (knob == "radius")
+    k.radius = number(value, "radius");
+  else if (knob == "medoid-temperature")  // 0 = uniform weights
+    k.medoid_temperature = number(value, "medoid-temperature");
   else
-    fail("no knob '" + knob + "' (M, steps, seed, sampler, precision, K, omega, selector)");
+    fail("no knob '" + knob +
+         "' (M, steps, seed, sampler, precision, K, omega, radius, selector, "
+         "medoid-temperature)");
   check_knobs(k, "knob");
   knobs = k;
   return knob == "M" || knob == "steps" || knob == "seed" || knob == "sampler" ||
@@ -326,6 +333,10 @@ void View::request_prediction() {
   job.sample = sample_;
   job.model_source = source_.model_path;
   job.id = ++last_job_;
+  // The input that asked for it was taken at the start of this frame; a later change restarts
+  // the clock, as the earlier job's prediction is never shown.
+  change_started_ = frame_start_ == Clock::time_point{} ? Clock::now() : frame_start_;
+  change_arrived_ = false;
   worker_.submit(std::move(job));
   if (state_.compare.on) request_compare();
 }
@@ -339,6 +350,7 @@ void View::poll_prediction() {
   }
   prediction_ = outcome->prediction;
   last_predict_ms_ = outcome->milliseconds;
+  change_arrived_ = true;
   const int M = prediction_->options.M;
   if (state_.highlight >= M) state_.highlight = -1;
   if (state_.follow >= M) state_.follow = -1;
@@ -348,7 +360,9 @@ void View::poll_prediction() {
   SelectOptions want = select_options();
   want.K = std::min(want.K, M);
   const SelectOptions& got = prediction_->options.select;
-  if (want.K != got.K || want.omega != got.omega || want.selector != got.selector)
+  if (want.K != got.K || want.omega != got.omega || want.selector != got.selector ||
+      want.cluster_radius != got.cluster_radius ||
+      want.medoid_temperature != got.medoid_temperature)
     apply_selection();
 }
 
@@ -367,6 +381,7 @@ void View::apply_selection() {
 }
 
 void View::frame(double seconds_since_last) {
+  frame_start_ = Clock::now();
   ++frames_;
   poll_prediction();
   poll_compare();
@@ -455,7 +470,12 @@ void View::key_event(const KeyEvent& e) {
 double View::idle_wait_seconds(bool hidden) const {
   const bool script_left = script_next_ < script_.size() || !pending_screenshot_.empty();
   if (script_left || quit_) return 0;
-  if (!hidden && (state_.playing || settle_frames_ > 0)) return 0;
+  if (!hidden && settle_frames_ > 0) return 0;
+  if (!hidden && state_.playing) {
+    // 60 frames a second is smooth; faster only burns the cores the sampler needs.
+    const double since = std::chrono::duration<double>(Clock::now() - frame_start_).count();
+    return std::max(0.0, 1.0 / kPlayingFps - since);
+  }
   // The workers wake the loop when they finish; the short wait keeps a progress bar moving.
   if (worker_.busy() || worker_b_.busy() || evaluating()) return hidden ? 0.5 : 0.1;
   // A text cursor blinks at ImGui's 0.4 s period.
@@ -487,9 +507,11 @@ void View::probe_rect(const std::string& name, double x0, double y0, double x1, 
 void View::write_probe() {
   if (options_.probe_path.empty()) return;
   nlohmann::json j;
-  nlohmann::json widgets = nlohmann::json::object();
-  for (const auto& [name, r] : probes_) widgets[name] = {r[0], r[1], r[2], r[3]};
+  // Called again once the frame is on screen, with no widgets of its own: keep the frame's.
+  if (!probes_.empty()) probe_widgets_.swap(probes_);
   probes_.clear();
+  nlohmann::json widgets = nlohmann::json::object();
+  for (const auto& [name, r] : probe_widgets_) widgets[name] = {r[0], r[1], r[2], r[3]};
   j["widgets"] = widgets;
   j["state"] = state_to_json(state_for_saving());
   j["status"] = {{"prediction", prediction_ != nullptr},
@@ -515,6 +537,11 @@ void View::write_probe() {
                  {"steps", prediction_ ? prediction_->sampling.steps.size() : 0},
                  {"model_free", prediction_ && prediction_->model_free},
                  {"messages", messages_}};
+  j["timing"] = {{"predict_ms", last_predict_ms_},
+                 {"select_ms", select_ms_},
+                 {"change_to_screen_ms", change_to_screen_ms_},
+                 {"frame_interval_ms", frame_interval_ms_},
+                 {"frame_work_ms", frame_work_ms_}};
   const std::string text = j.dump(1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n";
   if (text == probe_written_) return;
   try {
@@ -660,13 +687,53 @@ void View::messages_window() {
   ImGui::End();
 }
 
-void View::draw_canvas(double device_scale, int framebuffer_width, int framebuffer_height) {
-  if (!canvas_ready_) return;
+void View::draw_canvas(FrameTarget& target, double device_scale, int framebuffer_width,
+                       int framebuffer_height) {
+  if (!canvas_ready_) {
+    target.clear_canvas();
+    return;
+  }
+  if (target.canvas_valid() && canvas_drawn_scale_ == device_scale && canvas_.list == canvas_drawn_)
+    return;
   try {
+    target.begin_canvas();
     renderer_.draw(canvas_.list, device_scale, framebuffer_width, framebuffer_height);
+    target.end_canvas();
+    canvas_drawn_ = canvas_.list;
+    canvas_drawn_scale_ = device_scale;
   } catch (const std::exception& e) {
     canvas_ready_ = false;
+    target.clear_canvas();
     report(std::string("drawing the canvas: ") + e.what());
+  }
+}
+
+namespace {
+
+void keep_last(std::vector<double>& values, double value, size_t kept) {
+  if (values.size() >= kept)
+    values.erase(values.begin(), values.begin() + (values.size() - kept + 1));
+  values.push_back(value);
+}
+
+double milliseconds_between(View::Clock::time_point a, View::Clock::time_point b) {
+  return std::chrono::duration<double, std::milli>(b - a).count();
+}
+
+}  // namespace
+
+void View::presented() {
+  const Clock::time_point now = Clock::now();
+  if (last_presented_)
+    keep_last(frame_interval_ms_, milliseconds_between(*last_presented_, now), kTimingsKept);
+  keep_last(frame_work_ms_, milliseconds_between(frame_start_, now), kTimingsKept);
+  last_presented_ = now;
+  const bool arrived = change_arrived_ && change_started_;
+  if (arrived) {
+    keep_last(change_to_screen_ms_, milliseconds_between(*change_started_, now), kTimingsKept);
+    change_started_.reset();
+    change_arrived_ = false;
+    write_probe();  // the loop may now sleep: the figure must not wait for the next frame
   }
 }
 

@@ -148,6 +148,7 @@ std::string dice_render_command(const Source& source, const Prediction& p, const
 
 class View {
  public:
+  using Clock = std::chrono::steady_clock;
   View(render::GlContext& context, ViewOptions options);
   ~View();
   View(const View&) = delete;
@@ -155,10 +156,14 @@ class View {
 
   // Builds this frame's UI (between ImGui::NewFrame and ImGui::Render).
   void frame(double seconds_since_last);
-  // Draws the canvas into the bound framebuffer, before the UI goes on top of it.
-  void draw_canvas(double device_scale, int framebuffer_width, int framebuffer_height);
+  // Brings the target's canvas layer up to date (drawn again only when the canvas changed),
+  // before the UI goes on top of it.
+  void draw_canvas(FrameTarget& target, double device_scale, int framebuffer_width,
+                   int framebuffer_height);
   // After the frame is resolved: scripted screenshots read it here.
   void after_frame(const FrameTarget& target);
+  // After the frame is on screen (buffers swapped): the interaction timings end here.
+  void presented();
 
   bool wants_quit() const { return quit_; }
   // One queued key press (or OS repeat), handled once whatever the frame rate.
@@ -302,6 +307,19 @@ class View {
   double last_predict_ms_ = 0;
   double select_ms_ = 0;
 
+  // Interaction timings, reported by the probe (docs/performance.md, "The viewer"): from the
+  // frame that took a knob change to the first frame on screen that shows its prediction, and
+  // the intervals between frames on screen.
+  Clock::time_point frame_start_{};
+  std::optional<Clock::time_point> change_started_;  // a prediction asked for, not yet shown
+  bool change_arrived_ = false;                      // its prediction is drawn this frame
+  std::optional<Clock::time_point> last_presented_;
+  std::vector<double> change_to_screen_ms_;  // the last kTimingsKept, oldest first
+  std::vector<double> frame_interval_ms_;
+  std::vector<double> frame_work_ms_;  // frame start → on screen, without the idle wait
+  static constexpr size_t kTimingsKept = 240;
+  static constexpr double kPlayingFps = 60;
+
   // Side-by-side comparison: B's model (null = A's), worker and prediction.
   std::shared_ptr<const DiceModel> model_b_;
   PredictWorker worker_b_;
@@ -323,6 +341,8 @@ class View {
   std::string last_scene_export_;
 
   CanvasDrawing canvas_;
+  render::DrawList canvas_drawn_;  // what the target's canvas layer holds
+  double canvas_drawn_scale_ = 0;
   render::Rect canvas_area_;
   bool canvas_ready_ = false;
   int hover_ = -1;        // set by a script: no mouse needed
@@ -333,6 +353,7 @@ class View {
   std::vector<std::string> messages_;
   std::vector<std::pair<std::string, std::array<double, 4>>> probes_;
   std::string probe_written_;
+  std::vector<std::pair<std::string, std::array<double, 4>>> probe_widgets_;  // last frame's
   KnobDrafts drafts_, drafts_b_;
   Panels shown_panels_;
   bool keep_state_knobs_ = false;  // the first model load after --state keeps the state's knobs

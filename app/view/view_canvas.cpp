@@ -579,6 +579,10 @@ void View::canvas_tooltip(const Prediction& p, int j) {
       ImGui::Text("kept #%d by the fill rule", d.kept_order + 1);
     else if (d.kept)
       ImGui::Text("kept #%d", d.kept_order + 1);
+    else if (d.suppressed_by >= 0 && p.options.select.selector == SelectorKind::kmedoids)
+      ImGui::Text("its medoid is %d, at %.2f m", d.suppressed_by, d.distance);
+    else if (d.suppressed_by >= 0 && p.options.select.selector == SelectorKind::clustering)
+      ImGui::Text("covered by %d at %.2f m", d.suppressed_by, d.distance);
     else if (d.suppressed_by >= 0)
       ImGui::Text("suppressed by %d at %.2f m", d.suppressed_by, d.distance);
     else

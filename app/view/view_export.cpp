@@ -79,6 +79,10 @@ std::string dice_render_command(const Source& source, const Prediction& p, const
     std::snprintf(knobs, sizeof knobs, " --radius %g", o.select.cluster_radius);
     c += knobs;
   }
+  if (o.select.selector == SelectorKind::kmedoids && o.select.medoid_temperature != 0) {
+    std::snprintf(knobs, sizeof knobs, " --medoid-temperature %g", o.select.medoid_temperature);
+    c += knobs;
+  }
   c += " --layout " + layout + " --view " + s.camera.frame + " --colour-scale " + s.colour_scale;
   if (layout == "video") {
     if (s.x0) c += " --x0";

@@ -23,9 +23,11 @@ bool View::load_model(const std::string& path) {
       state_.knobs.selector = selector_name(chosen->selector);
       state_.knobs.omega = chosen->omega;
       state_.knobs.radius = chosen->cluster_radius;
+      state_.knobs.medoid_temperature = chosen->medoid_temperature;
       if (chosen->distance != TrajDistance::endpoint)
-        report("the model's recorded ω was chosen with the ADE distance; the viewer's NMS uses "
-               "endpoint distance, so ω may need adjusting");
+        report(
+            "the model's recorded selection was chosen with the ADE distance; the viewer's "
+            "NMS and k-medoids use endpoint distance, so ω may need adjusting");
     }
     keep_state_knobs_ = false;
     std::snprintf(model_field_, sizeof model_field_, "%s", path.c_str());
@@ -94,6 +96,7 @@ void set_selection_knobs(Knobs& k, const SelectOptions& selection) {
   k.selector = selector_name(selection.selector);
   k.omega = selection.omega;
   k.radius = selection.cluster_radius;
+  k.medoid_temperature = selection.medoid_temperature;
 }
 
 void View::open_trace(const std::string& path) {
@@ -297,11 +300,15 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
   if (probe) probe("knob.K");
   k.K = std::max(1, k.K);
   if (k.K > k.M) ImGui::TextColored(ImVec4(0.85f, 0.37f, 0.0f, 1), "K = %d > M = %d: all M kept", k.K, k.M);
-  int selector = k.selector == "random" ? 1 : k.selector == "clustering" ? 2 : 0;
-  if (ImGui::Combo("selector", &selector, "NMS\0random\0clustering\0")) {
-    k.selector = selector == 1 ? "random" : selector == 2 ? "clustering" : "nms";
+  static const char* const selectors[] = {"nms", "random", "clustering", "kmedoids"};
+  int selector = 0;
+  for (int i = 0; i < 4; ++i)
+    if (k.selector == selectors[i]) selector = i;
+  if (ImGui::Combo("selector", &selector, "NMS\0random\0clustering\0k-medoids\0")) {
+    k.selector = selectors[selector];
     reselect_only = true;
   }
+  if (probe) probe("knob.selector");
   float omega = static_cast<float>(k.omega);
   if (ImGui::SliderFloat("ω (m)", &omega, 0.0f, 5.0f, "%.2f")) {
     k.omega = omega;
@@ -313,6 +320,24 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
     if (ImGui::SliderFloat("cluster r (m)", &radius, 0.05f, 5.0f, "%.2f")) {
       k.radius = radius;
       reselect_only = true;
+    }
+  }
+  if (k.selector == "kmedoids") {
+    // Uniform weights, or the scorer's softmax(Ŝ/T): a log slider, as T spans 0.1 to 100.
+    bool weighted = k.medoid_temperature != 0;
+    if (ImGui::Checkbox("weight by score", &weighted)) {
+      k.medoid_temperature = weighted ? 4.0 : 0.0;
+      reselect_only = true;
+    }
+    if (probe) probe("knob.medoid weighted");
+    if (weighted) {
+      float temperature = static_cast<float>(k.medoid_temperature);
+      if (ImGui::SliderFloat("temperature T", &temperature, 0.1f, 100.0f, "%.2f",
+                             ImGuiSliderFlags_Logarithmic)) {
+        k.medoid_temperature = std::clamp(static_cast<double>(temperature), 0.1, 100.0);
+        reselect_only = true;
+      }
+      if (probe) probe("knob.medoid temperature");
     }
   }
 }

@@ -27,8 +27,14 @@ std::string decision_text(const Prediction& p, int j) {
     std::snprintf(text, sizeof text, "kept #%d (fill rule)", d.kept_order + 1);
   else if (d.kept)
     std::snprintf(text, sizeof text, "kept #%d", d.kept_order + 1);
+  else if (d.suppressed_by >= 0 && p.options.select.selector == SelectorKind::kmedoids)
+    std::snprintf(text, sizeof text, "medoid %d (%.2f m)", d.suppressed_by, d.distance);
+  else if (d.suppressed_by >= 0 && p.options.select.selector == SelectorKind::clustering)
+    std::snprintf(text, sizeof text, "covered by %d (%.2f m)", d.suppressed_by, d.distance);
   else if (d.suppressed_by >= 0)
     std::snprintf(text, sizeof text, "suppressed by %d (%.2f m)", d.suppressed_by, d.distance);
+  else if (p.options.select.selector == SelectorKind::clustering)
+    std::snprintf(text, sizeof text, "not covered by the kept");
   else
     std::snprintf(text, sizeof text, "not reached: K already kept");
   return text;
@@ -93,7 +99,10 @@ void View::scorer_panel() {
     attention_section();
 
   // Score against ψ.
-  const float plot_h = std::max(120.f, ImGui::GetContentRegionAvail().y * 0.38f);
+  // The table below keeps at least eight rows where the window has them.
+  const float avail_y = ImGui::GetContentRegionAvail().y;
+  const float table_min = 9 * ImGui::GetFrameHeightWithSpacing();
+  const float plot_h = std::clamp(avail_y * 0.38f, 80.f, std::max(80.f, avail_y - table_min));
   const ImVec2 origin = ImGui::GetCursorScreenPos();
   const float plot_w = ImGui::GetContentRegionAvail().x;
   ImGui::InvisibleButton("##scatter", ImVec2(plot_w, plot_h));

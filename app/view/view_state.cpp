@@ -60,9 +60,16 @@ const json& section(const json& root, const char* name) {
 }
 
 json knobs_to_json(const Knobs& k) {
-  return {{"M", k.M}, {"steps", k.steps},       {"sampler", k.sampler}, {"seed", k.seed},
-          {"K", k.K}, {"selector", k.selector}, {"omega", k.omega},
-          {"radius", k.radius}, {"precision", k.precision}};
+  return {{"M", k.M},
+          {"steps", k.steps},
+          {"sampler", k.sampler},
+          {"seed", k.seed},
+          {"K", k.K},
+          {"selector", k.selector},
+          {"omega", k.omega},
+          {"radius", k.radius},
+          {"medoid_temperature", k.medoid_temperature},
+          {"precision", k.precision}};
 }
 
 void knobs_from_json(const json& k, const char* name, Knobs& out) {
@@ -74,6 +81,7 @@ void knobs_from_json(const json& k, const char* name, Knobs& out) {
   read(k, name, "selector", out.selector);
   read(k, name, "omega", out.omega);
   read(k, name, "radius", out.radius);
+  read(k, name, "medoid_temperature", out.medoid_temperature);  // absent before k-medoids
   read(k, name, "precision", out.precision);
   parse_precision(out.precision, std::string("view state: ") + name + ".precision");
   check_knobs(out, std::string("view state: ") + name);
@@ -92,6 +100,9 @@ void check_knobs(const Knobs& k, const std::string& where) {
     fail(where + ".steps: " + std::to_string(k.steps) + " is not in [1, 1000000]");
   checked_omega(k.omega, where + ".omega");
   checked_cluster_radius(k.radius, where + ".radius");
+  if (k.medoid_temperature != 0)
+    checked_medoid_temperature(k.medoid_temperature, where + ".medoid_temperature");
+  parse_selector(k.selector);
 }
 
 json state_to_json(const ViewState& s) {

@@ -41,6 +41,7 @@ struct Knobs {
   std::string selector = "nms";
   double omega = 1.0;
   double radius = 1.0;  // clustering's ADE radius r
+  double medoid_temperature = 0;  // k-medoids weights softmax(Ŝ/T); 0 = uniform
 };
 
 // A second prediction B of the same agent beside A, locked to A's step and camera: another

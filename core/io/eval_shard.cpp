@@ -191,6 +191,15 @@ std::vector<SelectOptions> run_selections(const json& run, const std::string& so
       fail(where + ": omega and cluster_radius must be numbers");
     so.omega = checked_omega(omega.get<double>(), where + ".omega");
     so.cluster_radius = checked_cluster_radius(radius.get<double>(), where + ".cluster_radius");
+    // Shards written before k-medoids have no temperature: uniform weights.
+    if (list[i].contains("medoid_temperature")) {
+      const json& t = list[i].at("medoid_temperature");
+      if (!t.is_number())
+        fail(where + ".medoid_temperature must be a number (0 = uniform weights)");
+      so.medoid_temperature = t.get<double>();
+      if (so.medoid_temperature != 0)
+        checked_medoid_temperature(so.medoid_temperature, where + ".medoid_temperature");
+    }
     out.push_back(so);
   }
   return out;

@@ -366,9 +366,15 @@ Prediction open_trace(const Field& root, const std::string& source) {
   sel.selector = p.scores.empty() ? SelectorKind::clustering : SelectorKind::nms;
   if (has(root, "options")) {
     const Field o = root["options"];
-    only_fields(o, {"k", "select", "omega", "cluster_radius", "distance", "select_seed"});
+    only_fields(o, {"k", "select", "omega", "cluster_radius", "distance", "medoid_temperature",
+                    "select_seed"});
     if (has(o, "k")) sel.K = o["k"].small_int(1, opt.M);
-    if (has(o, "select")) sel.selector = parse_selector(o["select"].one_of({"nms", "random", "clustering"}));
+    if (has(o, "select"))
+      sel.selector =
+          parse_selector(o["select"].one_of({"nms", "random", "clustering", "kmedoids"}));
+    if (has(o, "medoid_temperature"))
+      sel.medoid_temperature =
+          o["medoid_temperature"].number_in(1e-300, kMaxMedoidTemperature, "in (0, 1000]");
     if (has(o, "omega")) sel.omega = o["omega"].number_in(0, kMaxSelectDistance, "in [0, 1000] (metres)");
     if (has(o, "cluster_radius"))
       sel.cluster_radius =
@@ -377,8 +383,13 @@ Prediction open_trace(const Field& root, const std::string& source) {
     if (has(o, "select_seed")) sel.seed = o["select_seed"].unsigned_integer();
   }
   if (sel.selector == SelectorKind::nms && p.scores.empty())
-    fail(source + ": options.select: NMS ranks by score and this trace has no scores; use "
-         "clustering or random (which need none), or record scores");
+    fail(source +
+         ": options.select: NMS ranks by score and this trace has no scores; use "
+         "clustering, kmedoids or random (which need none), or record scores");
+  if (sel.medoid_temperature != 0 && p.scores.empty())
+    fail(source +
+         ": options.medoid_temperature: weighted k-medoids weighs by score and this "
+         "trace has no scores; leave it out for uniform weights, or record scores");
   if (!p.sample.future.empty()) {
     p.has_truth = true;
     for (const Vec2& w : p.sample.future) {
@@ -432,8 +443,12 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
   opt.seed = o["seed"].unsigned_integer();
   SelectOptions& sel = opt.select;
   sel.K = o["k"].small_int(1, M);
-  sel.selector = parse_selector(o["select"].one_of({"nms", "random", "clustering"}));
+  sel.selector = parse_selector(o["select"].one_of({"nms", "random", "clustering", "kmedoids"}));
   sel.omega = o["omega"].number_in(0, kMaxSelectDistance, "in [0, 1000] (metres)");
+  // Written only for weighted k-medoids (traces older than the selector have none).
+  if (o.value.is_object() && o.value.contains("medoid_temperature"))
+    sel.medoid_temperature =
+        o["medoid_temperature"].number_in(1e-300, kMaxMedoidTemperature, "in (0, 1000]");
   sel.distance = parse_distance(o["distance"].one_of({"endpoint", "ade"}));
   sel.cluster_radius =
       o["cluster_radius"].number_in(1e-300, kMaxSelectDistance, "in (0, 1000] (metres)");

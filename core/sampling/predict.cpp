@@ -32,6 +32,7 @@ SelectOptions default_select_options(const DiceModel& model) {
   o.omega = s.omega;
   o.cluster_radius = s.cluster_radius;
   o.distance = s.distance;
+  o.medoid_temperature = s.medoid_temperature;
   return o;
 }
 
@@ -63,6 +64,8 @@ void validate_options(const PredictOptions& o, const ModelConfig& config) {
          " samples");
   checked_omega(o.select.omega, "--omega");
   checked_cluster_radius(o.select.cluster_radius, "--radius");
+  if (o.select.medoid_temperature != 0)
+    checked_medoid_temperature(o.select.medoid_temperature, "--medoid-temperature");
 }
 
 std::vector<float> model_units_to_local(const std::vector<float>& y, int M, int T, double scale) {
@@ -97,8 +100,14 @@ void reselect_with(Prediction& p, const SelectOptions& s, const ReselectCache* c
   if (s.K < 1 || s.K > M)
     fail("--k: K = " + std::to_string(s.K) + " must be between 1 and M = " + std::to_string(M));
   if (s.selector == SelectorKind::nms && static_cast<int>(p.scores.size()) != M)
-    fail("--select nms: NMS ranks by score and these samples have no scores; use clustering or "
-         "random (which need none)");
+    fail(
+        "--select nms: NMS ranks by score and these samples have no scores; use clustering, "
+        "kmedoids or random (which need none)");
+  if (s.selector == SelectorKind::kmedoids && s.medoid_temperature != 0 &&
+      static_cast<int>(p.scores.size()) != M)
+    fail(
+        "--medoid-temperature: weighted k-medoids weighs by score and these samples have no "
+        "scores; leave it out for uniform weights");
   const auto start = Clock::now();
   switch (s.selector) {
     case SelectorKind::nms:
@@ -111,6 +120,19 @@ void reselect_with(Prediction& p, const SelectOptions& s, const ReselectCache* c
       p.selection = cache ? select_clustering_pairwise(cache->pairwise_ade, M, s.K, s.cluster_radius)
                           : select_clustering(p.traj_local.data(), M, T, s.K, s.cluster_radius);
       break;
+    case SelectorKind::kmedoids: {
+      std::vector<float> weights;
+      if (s.medoid_temperature != 0)
+        weights = medoid_weights(p.scores.data(), M, s.medoid_temperature);
+      const float* w = weights.empty() ? nullptr : weights.data();
+      if (cache)
+        p.selection = select_kmedoids_pairwise(
+            s.distance == TrajDistance::ade ? cache->pairwise_ade : cache->pairwise_endpoint, M,
+            s.K, w);
+      else
+        p.selection = select_kmedoids(p.traj_local.data(), M, T, s.K, s.distance, w);
+      break;
+    }
   }
   p.timing.selection_ms = ms_since(start);
   p.options.select = s;
@@ -135,6 +157,7 @@ ReselectCache make_reselect_cache(const Prediction& p) {
   const int M = p.options.M, T = p.config.T_f;
   ReselectCache cache;
   cache.pairwise_ade = pairwise_ade(p.traj_local.data(), M, T);
+  cache.pairwise_endpoint = pairwise_distances(p.traj_local.data(), M, T, TrajDistance::endpoint);
   if (p.has_truth) {
     cache.has_candidates = true;
     cache.candidates =
@@ -313,6 +336,7 @@ std::string open_trace_json(const Prediction& p) {
                   {"cluster_radius", s.cluster_radius},
                   {"distance", distance_name(s.distance)},
                   {"select_seed", s.seed}};
+  if (s.medoid_temperature != 0) j["options"]["medoid_temperature"] = s.medoid_temperature;
   return j.dump(1) + "\n";
 }
 
@@ -338,6 +362,8 @@ std::string prediction_to_trace_json(const Prediction& p) {
                   {"distance", o.select.distance == TrajDistance::endpoint ? "endpoint" : "ade"},
                   {"cluster_radius", o.select.cluster_radius},
                   {"select_seed", o.select.seed}};
+  if (o.select.medoid_temperature != 0)
+    j["options"]["medoid_temperature"] = o.select.medoid_temperature;
   // Written only for bf16, so fp32 traces keep the bytes of traces made before the option.
   if (o.precision == Precision::bf16) j["options"]["precision"] = precision_name(o.precision);
   j["sample"] = sample_json(p.sample);

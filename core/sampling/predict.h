@@ -22,6 +22,8 @@ struct SelectOptions {
   double omega = 1.0;             // NMS threshold, metres (tune on validation)
   TrajDistance distance = TrajDistance::endpoint;
   double cluster_radius = 1.0;    // clustering baseline ADE radius, metres
+  // k-medoids weights p = softmax(Ŝ / T) from the scorer; 0 = uniform weights (no scores needed).
+  double medoid_temperature = 0;
   uint64_t seed = 0;              // for the random selector
 };
 
@@ -88,10 +90,12 @@ Prediction predict(const DiceModel& model, const AgentSample& sample, const Pred
 void reselect(Prediction& prediction, const SelectOptions& select);
 
 // What reselect would compute again for every K and selector on the same samples: every pair's
-// ADE (clustering) and, with a truth, the candidates' metrics. Made from the prediction as it is
-// (after any change of units), and valid until its samples, scores or truth change.
+// ADE (clustering, k-medoids) and endpoint distance (k-medoids) and, with a truth, the candidates'
+// metrics. Made from the prediction as it is (after any change of units), and valid until its
+// samples, scores or truth change.
 struct ReselectCache {
-  std::vector<double> pairwise_ade;  // M×M (metrics.h)
+  std::vector<double> pairwise_ade;       // M×M (metrics.h)
+  std::vector<double> pairwise_endpoint;  // M×M, final points (k-medoids' endpoint distance)
   bool has_candidates = false;
   AgentMetrics candidates;  // candidate_metrics of the samples against the truth
 };

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <limits>
 #include <nlohmann/json.hpp>
 #include <numeric>
 #include <set>
@@ -17,7 +18,8 @@ SelectorKind parse_selector(const std::string& name) {
   if (name == "nms") return SelectorKind::nms;
   if (name == "random") return SelectorKind::random;
   if (name == "clustering") return SelectorKind::clustering;
-  fail("unknown selector '" + name + "' (valid: nms, random, clustering)");
+  if (name == "kmedoids") return SelectorKind::kmedoids;
+  fail("unknown selector '" + name + "' (valid: nms, random, clustering, kmedoids)");
 }
 
 const char* selector_name(SelectorKind kind) {
@@ -25,6 +27,8 @@ const char* selector_name(SelectorKind kind) {
     case SelectorKind::nms: return "nms";
     case SelectorKind::random: return "random";
     case SelectorKind::clustering: return "clustering";
+    case SelectorKind::kmedoids:
+      return "kmedoids";
   }
   return "nms";
 }
@@ -55,14 +59,26 @@ double checked_cluster_radius(double radius, const std::string& where) {
   return radius;
 }
 
+double checked_medoid_temperature(double temperature, const std::string& where) {
+  if (!(temperature > 0 && temperature <= kMaxMedoidTemperature))
+    fail(where + ": T = " + shown_number(temperature) +
+         " is not a medoid temperature in (0, 1000]");
+  return temperature;
+}
+
 const char* distance_name(TrajDistance d) { return d == TrajDistance::ade ? "ade" : "endpoint"; }
 
 std::string SelectionSettings::to_json_text() const {
   nlohmann::ordered_json j;
+  j["format"] = kFormat;
   j["selector"] = selector_name(selector);
   j["omega"] = omega;
   j["cluster_radius"] = cluster_radius;
   j["distance"] = distance_name(distance);
+  if (medoid_temperature == 0)
+    j["medoid_temperature"] = nullptr;
+  else
+    j["medoid_temperature"] = medoid_temperature;
   j["chosen_on"] = chosen_on;
   return j.dump();
 }
@@ -72,12 +88,25 @@ SelectionSettings SelectionSettings::from_json_text(const std::string& text,
   const std::string what = source + ": selection settings (metadata \"dice_selection\")";
   const nlohmann::json j = parse_json_strict(text, what);
   if (!j.is_object()) fail(what + " must be a JSON object");
-  const std::set<std::string> known = {"selector", "omega", "cluster_radius", "distance",
-                                       "chosen_on"};
+  // Format 1 had no "format" field.
+  int format = 1;
+  if (j.contains("format")) {
+    const nlohmann::json& f = j.at("format");
+    if (!f.is_number_integer() || f.get<int64_t>() != kFormat)
+      fail(what + ": field \"format\" must be " + std::to_string(kFormat) + " (got " +
+           json_snippet(f) + "; a newer dice wrote it, or it is damaged)");
+    format = kFormat;
+  }
+  std::set<std::string> known = {"selector", "omega", "cluster_radius", "distance", "chosen_on"};
+  std::string expected = "selector, omega, cluster_radius, distance, chosen_on";
+  if (format == 2) {
+    known.insert({"format", "medoid_temperature"});
+    expected = "format, selector, omega, cluster_radius, distance, medoid_temperature, chosen_on";
+  }
   for (const auto& item : j.items())
     if (!known.count(item.key()))
-      fail(what + ": unknown field \"" + printable(item.key()) +
-           "\" (expected selector, omega, cluster_radius, distance, chosen_on)");
+      fail(what + ": unknown field \"" + printable(item.key()) + "\" (format " +
+           std::to_string(format) + " has " + expected + ")");
   auto field = [&](const char* key) -> const nlohmann::json& {
     if (!j.contains(key)) fail(what + " lacks field \"" + key + "\"");
     return j.at(key);
@@ -103,10 +132,21 @@ SelectionSettings SelectionSettings::from_json_text(const std::string& text,
     return v.get<double>();
   };
   SelectionSettings s;
-  s.selector = parse_selector(name("selector", {"nms", "random", "clustering"}));
+  s.selector =
+      parse_selector(format == 1 ? name("selector", {"nms", "random", "clustering"})
+                                 : name("selector", {"nms", "random", "clustering", "kmedoids"}));
   s.omega = checked_omega(metres("omega"), what + ": omega");
   s.cluster_radius = checked_cluster_radius(metres("cluster_radius"), what + ": cluster_radius");
   s.distance = parse_distance(name("distance", {"endpoint", "ade"}));
+  if (format == 2) {
+    const nlohmann::json& t = field("medoid_temperature");
+    if (!t.is_null()) {
+      if (!t.is_number())
+        bad("medoid_temperature", "null (uniform weights) or a number in (0, 1000]");
+      s.medoid_temperature =
+          checked_medoid_temperature(t.get<double>(), what + ": medoid_temperature");
+    }
+  }
   const nlohmann::json& chosen = field("chosen_on");
   if (!chosen.is_string() || chosen.get<std::string>().empty() ||
       chosen.get<std::string>().size() > kMaxChosenOnBytes)
@@ -268,6 +308,164 @@ Selection select_clustering_pairwise(const std::vector<double>& dist, int M, int
       if (dk <= radius && (d.suppressed_by < 0 || dk < d.distance)) {
         d.suppressed_by = k;
         d.distance = dk;
+      }
+    }
+  }
+  return sel;
+}
+
+std::vector<double> pairwise_distances(const float* traj, int M, int T, TrajDistance distance) {
+  const size_t stride = size_t(T) * 2;
+  std::vector<double> dist(size_t(M) * M, 0.0);
+  for (int a = 0; a < M; ++a)
+    for (int b = a + 1; b < M; ++b)
+      dist[size_t(a) * M + b] = dist[size_t(b) * M + a] =
+          traj_distance(traj + a * stride, traj + b * stride, T, distance);
+  return dist;
+}
+
+std::vector<float> medoid_weights(const float* scores, int M, double temperature) {
+  checked_medoid_temperature(temperature, "k-medoids weights");
+  if (!scores) fail("k-medoids weights: no scores given (weights need the scorer's Ŝ)");
+  double top = -std::numeric_limits<double>::infinity();
+  for (int j = 0; j < M; ++j) {
+    if (!std::isfinite(scores[j]))
+      fail("k-medoids weights: the score of candidate " + std::to_string(j) + " is not finite");
+    top = std::max(top, double(scores[j]));
+  }
+  std::vector<double> e(M);
+  double sum = 0;
+  for (int j = 0; j < M; ++j) sum += e[j] = std::exp((double(scores[j]) - top) / temperature);
+  std::vector<float> w(M);
+  for (int j = 0; j < M; ++j) w[j] = float(e[j] / sum);
+  return w;
+}
+
+Selection select_kmedoids(const float* traj, int M, int T, int K, TrajDistance distance,
+                          const float* weights) {
+  check_counts(M, K);
+  return select_kmedoids_pairwise(pairwise_distances(traj, M, T, distance), M, K, weights);
+}
+
+Selection select_kmedoids_pairwise(const std::vector<double>& dist, int M, int K,
+                                   const float* weights) {
+  check_counts(M, K);
+  if (dist.size() != size_t(M) * M)
+    fail("k-medoids: " + std::to_string(dist.size()) +
+         " pairwise distances for M = " + std::to_string(M) + " (expected M²)");
+  std::vector<double> w(M, 1.0);
+  if (weights) {
+    double total = 0;
+    for (int j = 0; j < M; ++j) {
+      if (!(std::isfinite(weights[j]) && weights[j] >= 0))
+        fail("k-medoids: the weight of candidate " + std::to_string(j) +
+             " is not a finite non-negative number");
+      total += w[j] = weights[j];
+    }
+    if (!(total > 0)) fail("k-medoids: every weight is 0");
+  }
+  auto d = [&](int a, int b) { return dist[size_t(a) * M + b]; };
+  constexpr double kInf = std::numeric_limits<double>::infinity();
+
+  // Greedy: each new medoid lowers Σ w_j · nearest_j the most (the first one: the 1-medoid).
+  std::vector<int> medoids;
+  std::vector<char> is_medoid(M, 0);
+  std::vector<double> nearest(M, kInf);
+  for (int k = 0; k < K; ++k) {
+    int best = -1;
+    double best_cost = kInf;
+    for (int c = 0; c < M; ++c) {
+      if (is_medoid[c]) continue;
+      double cost = 0;
+      for (int j = 0; j < M; ++j) cost += w[j] * std::min(nearest[j], d(j, c));
+      if (best < 0 || cost < best_cost) {
+        best = c;
+        best_cost = cost;
+      }
+    }
+    medoids.push_back(best);
+    is_medoid[best] = 1;
+    for (int j = 0; j < M; ++j) nearest[j] = std::min(nearest[j], d(j, best));
+  }
+
+  // Swaps. For each candidate, nearest and second-nearest medoid distance and the owner (the
+  // nearest medoid's place in `medoids`) make every (medoid, candidate) exchange's change one
+  // pass over the candidates: removing medoid m sends m's own candidates to min(d_c, second),
+  // everyone else to min(d_c, nearest).
+  std::vector<int> owner(M);
+  std::vector<double> second(M);
+  auto assign = [&] {
+    for (int j = 0; j < M; ++j) {
+      double n1 = kInf, n2 = kInf;
+      int o = -1;
+      for (int i = 0; i < K; ++i) {
+        const double dj = d(j, medoids[i]);
+        if (dj < n1) {
+          n2 = n1;
+          n1 = dj;
+          o = i;
+        } else if (dj < n2) {
+          n2 = dj;
+        }
+      }
+      nearest[j] = n1;
+      second[j] = n2;
+      owner[j] = std::max(o, 0);  // o < 0 only if every distance is infinite
+    }
+  };
+  auto objective = [&] {
+    double sum = 0;
+    for (int j = 0; j < M; ++j) sum += w[j] * nearest[j];
+    return sum;
+  };
+  std::vector<double> change(K);
+  // Each accepted swap lowers the objective by a margin, so the loop ends; the cap only guards
+  // against a pathological plateau of tiny steps.
+  for (int round = 0; round < 64 * M; ++round) {
+    assign();
+    const double tolerance = 1e-12 * std::max(1.0, objective());
+    double best_change = -tolerance;
+    int best_c = -1, best_i = -1;
+    for (int c = 0; c < M; ++c) {
+      if (is_medoid[c]) continue;
+      double shared = 0;
+      std::fill(change.begin(), change.end(), 0.0);
+      for (int j = 0; j < M; ++j) {
+        const double dc = d(j, c);
+        const double stay = std::min(dc, nearest[j]);
+        shared += w[j] * (stay - nearest[j]);
+        change[owner[j]] += w[j] * (std::min(dc, second[j]) - stay);
+      }
+      for (int i = 0; i < K; ++i) {
+        const double total = shared + change[i];
+        if (total < best_change) {
+          best_change = total;
+          best_c = c;
+          best_i = i;
+        }
+      }
+    }
+    if (best_c < 0) break;
+    is_medoid[medoids[best_i]] = 0;
+    medoids[best_i] = best_c;
+    is_medoid[best_c] = 1;
+  }
+
+  Selection sel;
+  sel.decisions.assign(M, Decision());
+  sel.kept.reserve(K);
+  for (int i = 0; i < K; ++i) {
+    sel.decisions[medoids[i]].rank = i;
+    mark_kept(sel, medoids[i], false);
+  }
+  for (int c = 0; c < M; ++c) {
+    Decision& dc = sel.decisions[c];
+    if (dc.kept) continue;
+    for (int k : sel.kept) {
+      const double dk = d(c, k);
+      if (dc.suppressed_by < 0 || dk < dc.distance) {
+        dc.suppressed_by = k;
+        dc.distance = dk;
       }
     }
   }

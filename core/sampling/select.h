@@ -1,5 +1,6 @@
-// Selecting K of M candidates: NMS over score order (paper §IV-E), random K, and greedy
-// coverage clustering (paper §V-E). Every selector returns a decision per candidate.
+// Selecting K of M candidates: NMS over score order (paper §IV-E), random K, greedy coverage
+// clustering (paper §V-E) and k-medoids (facility location: the K that leave every candidate
+// nearest to one of them). Every selector returns a decision per candidate.
 // Trajectories are M×T×2 positions (agent or world frame, metres), row-major.
 #pragma once
 
@@ -9,7 +10,7 @@
 
 namespace dice {
 
-enum class SelectorKind { nms, random, clustering };
+enum class SelectorKind { nms, random, clustering, kmedoids };
 SelectorKind parse_selector(const std::string& name);  // throws on anything else
 const char* selector_name(SelectorKind kind);
 
@@ -20,7 +21,7 @@ struct Decision {
   int rank = -1;            // 0 = highest score (NMS); order of consideration for the others
   bool kept = false;
   bool filled = false;      // kept only by the fill rule (fewer than K passed the threshold)
-  int suppressed_by = -1;   // the kept candidate that suppressed (or covers) this one
+  int suppressed_by = -1;  // the kept candidate that suppressed (covers, is the medoid of) this one
   double distance = -1;     // distance to that candidate, metres (−1 when none)
   int kept_order = -1;      // position in the kept list
 };
@@ -51,18 +52,25 @@ struct SelectionSettings {
   double cluster_radius = 1.0;  // clustering ADE radius, metres
   // ω means different things under the two distances, so the one it was chosen with goes along.
   TrajDistance distance = TrajDistance::endpoint;
+  // k-medoids weights softmax(Ŝ / T); 0 = uniform (the file's null).
+  double medoid_temperature = 0;
   // Where and how the values were chosen (split, windows, criterion), for `dice model info`:
   // empty only in the built-in default; at most kMaxChosenOnBytes, and always shown through
   // printable() (it comes from a file).
   std::string chosen_on;
   static constexpr size_t kMaxChosenOnBytes = 4096;
 
+  // Format 2 (docs/model.md): "format": 2 and "medoid_temperature" beside format 1's fields
+  // (selector, omega, cluster_radius, distance, chosen_on), whose files are still read.
+  static constexpr int kFormat = 2;
   std::string to_json_text() const;
-  // Strict: every field present and valid, nothing else; errors start with `source`.
+  // Strict: every field of its format present and valid, nothing else; errors start with
+  // `source`.
   static SelectionSettings from_json_text(const std::string& text, const std::string& source);
   bool operator==(const SelectionSettings& o) const {
     return selector == o.selector && omega == o.omega && cluster_radius == o.cluster_radius &&
-           distance == o.distance && chosen_on == o.chosen_on;
+           distance == o.distance && medoid_temperature == o.medoid_temperature &&
+           chosen_on == o.chosen_on;
   }
 };
 
@@ -90,5 +98,27 @@ Selection select_clustering(const float* traj, int M, int T, int K, double radiu
 // select at several K or r on the same candidates.
 Selection select_clustering_pairwise(const std::vector<double>& pairwise_ade, int M, int K,
                                      double radius);
+
+// k-medoids: the K candidates S that minimise Σ_j w_j · min_{k∈S} d(j, k), d the endpoint or ADE
+// distance, w uniform (weights null) or given (M non-negative numbers, not all 0). Greedy (add
+// the candidate that lowers the sum most, K times), then best-improvement swaps (the one
+// (medoid, candidate) exchange that lowers it most) until none lowers it by more than 1e-12 of
+// its value. Ties go to the lower candidate index, then the earlier medoid: the result is
+// deterministic. A swap puts the new medoid at the old one's place in the kept order.
+// Decisions: rank = kept_order for the kept, −1 for the others; every other candidate records
+// its medoid (the nearest kept, ties to the earlier kept) as suppressed_by, and the distance.
+Selection select_kmedoids(const float* traj, int M, int T, int K, TrajDistance distance,
+                          const float* weights = nullptr);
+// The same selection from every pair's distance (M×M).
+Selection select_kmedoids_pairwise(const std::vector<double>& pairwise, int M, int K,
+                                   const float* weights = nullptr);
+// The k-medoids weights from scores: p = softmax(Ŝ / temperature), temperature > 0 (checked).
+std::vector<float> medoid_weights(const float* scores, int M, double temperature);
+// The one range of the medoid temperature: (0, 1000]. Past it the weights are uniform to float
+// precision; below the smallest positive double nothing is defined.
+constexpr double kMaxMedoidTemperature = 1000;
+double checked_medoid_temperature(double temperature, const std::string& where);
+// Every pair's distance (M×M, symmetric, zero diagonal) of M trajectories of T points.
+std::vector<double> pairwise_distances(const float* traj, int M, int T, TrajDistance distance);
 
 }  // namespace dice

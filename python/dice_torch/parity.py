@@ -119,7 +119,7 @@ def check_trace(net, trace, scene_path=None, index=None, tol=None, log=print, sc
     scores_c = np.array(trace["scores"], np.float32)
     kept, decisions = P.run_selection(local_c, scores_c, opts["k"], opts["select"], opts["omega"],
                                       opts["distance"], opts["cluster_radius"],
-                                      opts["select_seed"])
+                                      opts["select_seed"], opts.get("medoid_temperature"))
     if kept != trace["selection"]["kept"]:
         raise ParityError(f"selection.kept {kept} vs {trace['selection']['kept']}")
     worst_dist = 0.0

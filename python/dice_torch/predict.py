@@ -55,14 +55,17 @@ def softmax_probs(scores):
 
 
 def run_selection(local, scores, K, selector="nms", omega=1.0, distance="endpoint",
-                  cluster_radius=1.0, select_seed=0):
+                  cluster_radius=1.0, select_seed=0, medoid_temperature=None):
     if selector == "nms":
         return select.select_nms(local, scores, K, omega, distance)
     if selector == "random":
         return select.select_random(len(scores), K, select_seed)
     if selector == "clustering":
         return select.select_clustering(local, K, cluster_radius)
-    raise ValueError(f"unknown selector '{selector}' (valid: nms, random, clustering)")
+    if selector == "kmedoids":
+        weights = None if not medoid_temperature else select.medoid_weights(scores, medoid_temperature)
+        return select.select_kmedoids(local, K, distance, weights)
+    raise ValueError(f"unknown selector '{selector}' (valid: nms, random, clustering, kmedoids)")
 
 
 def predict(net, sample, M=100, steps=10, sampler="ddim", eta_ddim=0.0, seed=0, K=20,

@@ -37,9 +37,10 @@ MAX_FRAME_ID = 1000000000000
 MAX_SELECT_DISTANCE = 1000.0
 STATES_FRAMES = ("world", "agent")
 STATES_KINDS = ("positions", "displacements", "velocities")
-SELECTORS = ("nms", "random", "clustering")
+SELECTORS = ("nms", "random", "clustering", "kmedoids")
 DISTANCES = ("endpoint", "ade")
-OPTION_KEYS = ("k", "select", "omega", "cluster_radius", "distance", "select_seed")
+OPTION_KEYS = ("k", "select", "omega", "cluster_radius", "distance", "medoid_temperature",
+               "select_seed")
 
 
 class RecorderError(ValueError):
@@ -436,6 +437,16 @@ def _sample_options(options, M, have_scores):
     if "distance" in options:
         out["distance"] = _choice(options["distance"], DISTANCES,
                                   "finish: options['distance']")
+    if "medoid_temperature" in options:
+        t = _real(options["medoid_temperature"], "finish: options['medoid_temperature']", 0.0,
+                  1000.0, "in (0, 1000]")
+        if t <= 0:
+            raise RecorderError(f"finish: options['medoid_temperature']: expected a number in "
+                                f"(0, 1000], got {t!r}")
+        out["medoid_temperature"] = t
+        if not have_scores:
+            raise RecorderError("finish: options['medoid_temperature'] weighs k-medoids by score "
+                                "and no scores were given; leave it out for uniform weights")
     if "select_seed" in options:
         out["select_seed"] = _integer(options["select_seed"], "finish: options['select_seed']",
                                       0, (1 << 64) - 1)

@@ -1,5 +1,5 @@
-"""Candidate selection (core/sampling/select.cpp): NMS, random, clustering. Distances in double on the
-float agent-frame positions, as the C++."""
+"""Candidate selection (core/sampling/select.cpp): NMS, random, clustering, k-medoids. Distances in
+double on the float agent-frame positions, as the C++."""
 
 import numpy as np
 
@@ -91,4 +91,100 @@ def select_clustering(traj, K, radius):
             dk = dist[c, k]
             if dk <= radius and (dec[c]["suppressed_by"] < 0 or dk < dec[c]["distance"]):
                 dec[c]["suppressed_by"], dec[c]["distance"] = k, float(dk)
+    return kept, dec
+
+
+MAX_MEDOID_TEMPERATURE = 1000.0
+
+
+def medoid_weights(scores, temperature):
+    """softmax(Ŝ / T) in double, rounded to float (core's medoid_weights)."""
+    if not (0 < temperature <= MAX_MEDOID_TEMPERATURE):
+        raise ValueError(f"T = {temperature} is not a medoid temperature in (0, 1000]")
+    s = np.asarray(scores, np.float32).astype(np.float64)
+    if not np.all(np.isfinite(s)):
+        raise ValueError("k-medoids weights: a score is not finite")
+    e = np.exp((s - s.max()) / temperature)
+    return (e / e.sum()).astype(np.float32)
+
+
+def pairwise_distances(traj, distance="endpoint"):
+    M = len(traj)
+    d = np.zeros((M, M))
+    for a in range(M):
+        for b in range(a + 1, M):
+            d[a, b] = d[b, a] = traj_distance(traj[a], traj[b], distance)
+    return d
+
+
+def select_kmedoids(traj, K, distance="endpoint", weights=None):
+    """The K candidates minimising sum_j w_j · min over the kept of d(j, k): greedy (add the one
+    that lowers the sum most, K times), then best-improvement swaps while one lowers it by more
+    than 1e-12 of its value; ties to the lower candidate, then the earlier medoid. Sums run in
+    the C++'s order, so the decisions are the same."""
+    M = len(traj)
+    d = pairwise_distances(traj, distance)
+    w = np.ones(M) if weights is None else np.asarray(weights, np.float32).astype(np.float64)
+    if weights is not None and (not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0):
+        raise ValueError("k-medoids: weights must be finite, non-negative and not all 0")
+    inf = float("inf")
+    medoids, is_medoid = [], [False] * M
+    nearest = [inf] * M
+    for _ in range(K):
+        best, best_cost = -1, inf
+        for c in range(M):
+            if is_medoid[c]:
+                continue
+            cost = 0.0
+            for j in range(M):
+                cost += w[j] * min(nearest[j], d[j, c])
+            if best < 0 or cost < best_cost:
+                best, best_cost = c, cost
+        medoids.append(best)
+        is_medoid[best] = True
+        nearest = [min(nearest[j], d[j, best]) for j in range(M)]
+    for _ in range(64 * M):
+        owner, second = [0] * M, [inf] * M
+        for j in range(M):
+            n1, n2, o = inf, inf, -1
+            for i, m in enumerate(medoids):
+                dj = d[j, m]
+                if dj < n1:
+                    n2, n1, o = n1, dj, i
+                elif dj < n2:
+                    n2 = dj
+            nearest[j], second[j], owner[j] = n1, n2, max(o, 0)
+        objective = 0.0
+        for j in range(M):
+            objective += w[j] * nearest[j]
+        best_change, best_c, best_i = -1e-12 * max(1.0, objective), -1, -1
+        for c in range(M):
+            if is_medoid[c]:
+                continue
+            shared, change = 0.0, [0.0] * K
+            for j in range(M):
+                dc = d[j, c]
+                stay = min(dc, nearest[j])
+                shared += w[j] * (stay - nearest[j])
+                change[owner[j]] += w[j] * (min(dc, second[j]) - stay)
+            for i in range(K):
+                total = shared + change[i]
+                if total < best_change:
+                    best_change, best_c, best_i = total, c, i
+        if best_c < 0:
+            break
+        is_medoid[medoids[best_i]] = False
+        medoids[best_i] = best_c
+        is_medoid[best_c] = True
+    kept, dec = [], _decisions(M)
+    for i, m in enumerate(medoids):
+        dec[m]["rank"] = i
+        _keep(kept, dec, m, False)
+    for c in range(M):
+        if dec[c]["kept"]:
+            continue
+        for k in kept:
+            dk = float(d[c, k])
+            if dec[c]["suppressed_by"] < 0 or dk < dec[c]["distance"]:
+                dec[c]["suppressed_by"], dec[c]["distance"] = k, dk
     return kept, dec

@@ -4,7 +4,8 @@ usage: test_parity.py DICE_BINARY SOURCE_DIR WORK_DIR
 Cases: the bundled tiny and ETH models on the bundled pedestrian scene; a residual-scorer model
 (random weights) on the same scene; a map model (random weights, use_map and scorer_offsets) on
 a `dice synth --kind road` scene with lanes; DDIM,
-DDPM and DDIM with eta_ddim > 0; NMS, clustering and random selection.
+DDPM and DDIM with eta_ddim > 0; NMS, clustering, random and k-medoids (uniform, weighted)
+selection.
 """
 import json
 import os
@@ -74,6 +75,11 @@ def main():
           "--distance", "ade"]),
         ("residual scorer, DDIM 10", residual_model, pedestrians, 4,
          ["--samples", "24", "--steps", "10", "--k", "8", "--omega", "1.0"]),
+        ("eth, k-medoids (endpoint, uniform)", os.path.join(models, "eth.safetensors"),
+         pedestrians, 7, ["--samples", "30", "--steps", "10", "--k", "6", "--select", "kmedoids"]),
+        ("tiny, k-medoids (ADE, weighted T = 2)", os.path.join(models, "tiny.safetensors"),
+         pedestrians, 1, ["--samples", "24", "--steps", "10", "--k", "5", "--select", "kmedoids",
+                          "--distance", "ade", "--medoid-temperature", "2"]),
         ("map + offsets, DDPM 100", map_model, road, 6,
          ["--samples", "8", "--sampler", "ddpm", "--steps", "100", "--k", "3", "--omega", "1.0"]),
     ]
