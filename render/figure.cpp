@@ -244,7 +244,9 @@ void draw_key(DrawList& list, const Prediction& p, double x, double top, double 
               bool with_nms, const Style& s, ColourScale colours) {
   const ScoreScale scale = score_scale(p, colours);
   const Rect box = draw_legend(
-      list, legend_entries(s, with_nms, scale.valid, !p.sample.lanes.empty()), {x, top}, s);
+      list,
+      legend_entries(s, with_nms, scale.valid, !p.sample.lanes.empty(), draws_omega_circles(p)),
+      {x, top}, s);
   if (!scale.valid) return;
   ColorBar bar;
   const double bar_top = box.y + box.h + 2.2 * s.label_size;

@@ -61,7 +61,7 @@ std::vector<Color> viridis_ramp(int n) {
 }
 
 std::vector<LegendEntry> legend_entries(const Style& s, bool with_nms, bool score_colours,
-                                        bool lanes) {
+                                        bool lanes, bool omega_circles) {
   using K = LegendEntry::Kind;
   std::vector<LegendEntry> e;
   if (lanes) e.push_back({K::line, s.lanes, "lanes"});
@@ -72,7 +72,7 @@ std::vector<LegendEntry> legend_entries(const Style& s, bool with_nms, bool scor
   if (with_nms) {
     e.push_back({K::line, score_colours ? viridis(0.85) : s.kept, "kept (by score)"});
     e.push_back({K::line, s.suppressed, "suppressed"});
-    e.push_back({K::ring, s.omega_circle, "NMS radius ω"});
+    if (omega_circles) e.push_back({K::ring, s.omega_circle, "NMS radius ω"});
   } else {
     e.push_back({K::line, score_colours ? viridis(0.6) : s.samples,
                  score_colours ? "samples (by score)" : "samples"});

@@ -58,8 +58,9 @@ struct LegendEntry {
   Color color;
   std::string label;
 };
+// omega_circles: the final selection draws NMS's ω circles (NMS with the endpoint distance).
 std::vector<LegendEntry> legend_entries(const Style& style, bool with_nms, bool score_colours,
-                                        bool lanes = false);
+                                        bool lanes = false, bool omega_circles = true);
 // Draws the entries in a box whose top-left corner is `at`; returns the box.
 Rect draw_legend(DrawList& list, const std::vector<LegendEntry>& entries, Point at,
                  const Style& style, int clip = -1);

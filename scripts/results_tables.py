@@ -7,7 +7,8 @@ usage: python3 scripts/results_tables.py [--fig3 FOLD | --cards | --eth-transfer
        place: the 80-epoch tables, the models before them and the comparison of the two, the
        ETH transfer table, the scorer ablation and Fig. 3 of docs/results.md, the fold tables of
        assets/models/README.md and docs/training.md; with names, only those:
-       TABLES80, ABLATION, BEFORE, BEFOREAFTER, ETHTRANSFER, FIG3, CARDTABLE, FOLDTABLE)
+       TABLES80, ABLATION, BEFORE, BEFOREAFTER, ETHTRANSFER, FIG3, SELECTION, CARDTABLE, FOLDTABLE;
+       --selection prints the k-medoids tables alone)
 """
 import contextlib
 import functools
@@ -180,7 +181,9 @@ def selection_of(model):
     s = json.loads(meta["dice_selection"]) if "dice_selection" in meta else None
     if not s:
         return "–"
-    return f"{s['selector']}, ω = {s['omega']:g}, r = {s['cluster_radius']:g}"
+    t = s.get("medoid_temperature")
+    medoid = "" if s["selector"] != "kmedoids" else (", uniform" if t is None else f", T = {t:g}")
+    return f"{s['selector']}{medoid}, ω = {s['omega']:g}, r = {s['cluster_radius']:g}"
 
 
 def cards(logs="assets/models/logs"):
@@ -324,6 +327,100 @@ def before_after(before="docs/data/before", now="docs/data/results", logs="asset
               f"{pair(*mean[2])}")
 
 
+def selection(out="docs/data/selection"):
+    """Issue 28: every selector on the same test samples, the bundled (val-chosen) selection
+    first, with paired 95 % intervals of the per-window minFDE20 differences
+    (scripts/selection.sh, scripts/selection_summary.py)."""
+    have = [f for f in FOLDS if os.path.exists(f"{out}/{f}.json")]
+    if not have:
+        print("(no docs/data/selection/*.json yet: scripts/selection.sh writes them)")
+        return
+
+    def find(rows, name):
+        return next((r for r in rows if r["selection"] == name), None)
+
+    def iv(x):
+        return f"{x['mean']:+.3f} ± {x['half_width_95']:.3f}"
+
+    print("Selectors on the same samples, test (minADE20 / minFDE20; K = 20, M = 100, DDIM 10)\n")
+    print("| fold (test agents) | val-chosen (bundled) | random | scoring + NMS | clustering | "
+          "k-medoids, uniform | k-medoids, weighted | oracle of 100 |")
+    print("|---|---|---|---|---|---|---|---|")
+    sums = {}
+    for f in have:
+        j = load(f"{out}/{f}.json")
+        rows = j["paired_k20"]
+        bundled = rows[0]
+        cells = {"bundled": bundled, "random": find(rows, "random"),
+                 "nms": next(r for r in rows if r["selection"].startswith("nms")),
+                 "clustering": next(r for r in rows if r["selection"].startswith("clustering")),
+                 "uniform": find(rows, "kmedoids"),
+                 "weighted": next((r for r in rows if r["selection"].startswith("kmedoids:")), None)}
+        for k, r in cells.items():
+            if r:
+                a = sums.setdefault(k, [0.0, 0.0, 0])
+                a[0] += r["min_ade"]
+                a[1] += r["min_fde"]
+                a[2] += 1
+        prec = ", bf16" if j.get("precision") == "bf16" else ""
+
+        def c(r, label=False):
+            if not r:
+                return "–"
+            name = f"{r['selection']}: " if label else ""
+            return name + pair(r["min_ade"], r["min_fde"])
+        w = cells["weighted"]
+        print(f"| {f} ({j['agents']}{prec}) | **{c(bundled, True)}** | {c(cells['random'])} | "
+              f"{c(cells['nms'], True)} | {c(cells['clustering'], True)} | {c(cells['uniform'])} | "
+              f"{c(w, True)} | {pair(j['oracle']['min_ade'], j['oracle']['min_fde'])} |")
+        o = sums.setdefault("oracle", [0.0, 0.0, 0])
+        o[0] += j["oracle"]["min_ade"]
+        o[1] += j["oracle"]["min_fde"]
+        o[2] += 1
+    if len(have) == len(FOLDS):
+        avg = {k: pair(v[0] / v[2], v[1] / v[2]) for k, v in sums.items()}
+        print(f"| average of 5 | **{avg['bundled']}** | {avg['random']} | {avg['nms']} | "
+              f"{avg['clustering']} | {avg['uniform']} | {avg.get('weighted', '–')} | {avg['oracle']} |")
+
+    print("\nPaired 95 % intervals of the per-window minFDE20 difference (mean ± 1.96 · sd / √n, "
+          "metres; negative = better)\n")
+    print("| fold | selection | vs random-K | vs random-K, % | vs scoring + NMS |")
+    print("|---|---|---|---|---|")
+    for f in have:
+        j = load(f"{out}/{f}.json")
+        for r in j["paired_k20"]:
+            if r["selection"] == "random":
+                continue
+            mark = " (bundled)" if r["bundled"] else ""
+            print(f"| {f} | {r['selection']}{mark} | {iv(r['vs_random_fde'])} | "
+                  f"{r['vs_random_fde_percent']:+.1f} % | {iv(r['vs_nms_fde'])} |")
+
+    seeded = [f for f in have if "noise_seeds" in load(f"{out}/{f}.json")]
+    if seeded:
+        print("\nThe same test windows under three noise seeds (minFDE20 at seeds 0, 1, 2; mean ± sd)\n")
+        print("| fold | selection | seed 0 · 1 · 2 | mean ± sd |")
+        print("|---|---|---|---|")
+        for f in seeded:
+            j = load(f"{out}/{f}.json")
+            for name, v in j["noise_seeds"].items():
+                vals = " · ".join(f"{x:.3f}" for x in v["min_fde20"])
+                print(f"| {f} | {name} | {vals} | {v['mean']:.3f} ± {v['sd']:.3f} |")
+
+    print("\nThe val sweeps the bundled selection was chosen from (held-out val windows, minFDE20)\n")
+    first = load(f"{out}/{have[0]}.json")
+    names = [e["selection"] for e in first.get("val", [])]
+    print("| fold (val agents) | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    for f in have:
+        j = load(f"{out}/{f}.json")
+        if "val" not in j:
+            continue
+        best = min(e["min_fde20"] for e in j["val"])
+        cells = [(f"**{e['min_fde20']:.3f}**" if e["min_fde20"] == best else f"{e['min_fde20']:.3f}")
+                 for e in j["val"]]
+        print(f"| {f} ({j['val_agents']}) | " + " | ".join(cells) + " |")
+
+
 def printed(fn):
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
@@ -341,6 +438,7 @@ def write_blocks(only=()):
               ("docs/results.md", "BEFORE", before), ("docs/results.md", "BEFOREAFTER", before_after),
               ("docs/results.md", "ETHTRANSFER", eth_transfer),
               ("docs/results.md", "FIG3", fig3_eth),
+              ("docs/results.md", "SELECTION", selection),
               ("assets/models/README.md", "CARDTABLE", cards), ("docs/training.md", "FOLDTABLE", cards))
     unknown = set(only) - {name for _, name, _ in blocks}
     if unknown:
@@ -367,6 +465,8 @@ if __name__ == "__main__":
         cards()
     elif len(sys.argv) > 1 and sys.argv[1] == "--eth-transfer":
         eth_transfer()
+    elif len(sys.argv) > 1 and sys.argv[1] == "--selection":
+        selection()
     elif len(sys.argv) > 1 and sys.argv[1] == "--ablation":
         ablation()
     elif len(sys.argv) > 2 and sys.argv[1] == "--fig3":

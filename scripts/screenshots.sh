@@ -59,22 +59,36 @@ if /usr/bin/python3 -c 'import torch, numpy' 2>/dev/null; then
   "$DICE" render --trace "$WORK/flow_trace.json" --layout steps --out screenshots/flow_steps.png
 fi
 
-# The viewer's scripted screenshots (the command in the README).
+# The viewer's scripted screenshots (the command in the README). The bundled models record
+# k-medoids now; these show the paper's NMS (ω = 0.5 m), as the figures above do.
 if command -v xvfb-run > /dev/null; then
   xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view --index 40 \
-    --window-size 1600x1000 --script "step 4; toggle ghost; follow 7; hover 7;
+    --window-size 1600x1000 --script "set selector nms; set omega 0.5; step 4; toggle ghost; follow 7; hover 7;
     screenshot screenshots/view_canvas.png; hover off; step selected; panel scorer; replay 14;
     highlight 3; screenshot screenshots/view_scorer.png; replay off; hide scorer;
     highlight off; evaluate limit 40 stride 25; screenshot screenshots/view_failures.png; quit"
   xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view \
     --model assets/models/eth.safetensors --index 40 --window-size 1600x1000 --script "
-    compare-model assets/models/tiny-eth.safetensors; compare on; step selected;
+    set selector nms; set omega 0.5; compare-model assets/models/tiny-eth.safetensors; compare on; step selected;
     screenshot screenshots/view_compare.png; compare off; toggle edit; edit-point 4 6.8 9.4;
     add-neighbour 2 7 4.5 9.5; step selected; screenshot screenshots/view_edit.png; quit"
   xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view --index 40 \
-    --window-size 1600x1000 --script "step selected; panel scorer; highlight 3;
-    screenshot screenshots/view_attention.png; highlight off; step 5; density endpoints;
+    --window-size 1600x1000 --script "set selector nms; set omega 0.5; step selected; panel scorer;
+    highlight 3; screenshot screenshots/view_attention.png; highlight off; step 5; density endpoints;
     colour-scale robust; screenshot screenshots/view_density.png; quit"
+  # The same samples under NMS (A) and uniform k-medoids (B), each side with its minFDE.
+  xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view --index 40 \
+    --window-size 1600x1000 --script "set selector nms; compare on; compare-set selector kmedoids;
+    step selected; screenshot screenshots/view_compare_selectors.png; quit"
+  # The failure finder, the scorer tab and the road scene at a large and a small window.
+  for size in 1600x1000 900x650; do
+    xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view --index 40 --window-size "$size" \
+      --script "step selected; panel scorer; highlight 3; screenshot screenshots/view_scorer_$size.png;
+      hide scorer; evaluate limit 40 stride 9; screenshot screenshots/view_failures_$size.png; quit"
+    xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view \
+      --model assets/models/tiny-road.safetensors --scene assets/scenes/road.json --index 1300 \
+      --window-size "$size" --script "step selected; screenshot screenshots/view_road_$size.png; quit"
+  done
   if [ -f "$WORK/flow_trace.json" ]; then
     # The recorded flow opened without a model, beside the paper-size ETH model on the same
     # recorded window.

@@ -66,13 +66,19 @@ TEST_CASE("evaluate: extra selections equal separate runs on the same samples") 
   cluster.cluster_radius = 0.4;
   SelectOptions random = all.predict.select;
   random.selector = SelectorKind::random;
-  all.extra_selections = {wide, cluster, random};
+  SelectOptions medoids = all.predict.select;
+  medoids.selector = SelectorKind::kmedoids;
+  SelectOptions weighted = medoids;
+  weighted.medoid_temperature = 2;
+  weighted.distance = TrajDistance::ade;
+  all.extra_selections = {wide, cluster, random, medoids, weighted};
   const EvalResult together = evaluate(f.model, f.scenes, f.windows, all);
-  REQUIRE(together.selections.size() == 4);
+  REQUIRE(together.selections.size() == 6);
   require_same(together.at_k, together.selections[0].at_k, 0);
   CHECK(together.agents > 5);
 
-  const std::vector<SelectOptions> each = {all.predict.select, wide, cluster, random};
+  const std::vector<SelectOptions> each = {
+      all.predict.select, wide, cluster, random, medoids, weighted};
   for (size_t s = 0; s < each.size(); ++s) {
     EvalOptions one = f.options();
     one.predict.select = each[s];
@@ -83,6 +89,7 @@ TEST_CASE("evaluate: extra selections equal separate runs on the same samples") 
   }
   // The selections are not all the same (else this test could not tell them apart).
   CHECK(together.selections[0].at_k[1].min_fde != together.selections[2].at_k[1].min_fde);
+  CHECK(together.selections[4].at_k[1].min_fde != together.selections[0].at_k[1].min_fde);
 }
 
 TEST_CASE("evaluate: input scaling reports errors in the recording's metres") {

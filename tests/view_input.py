@@ -145,6 +145,30 @@ else:
     if state()["knobs"]["precision"] != "fp32":
         fail("a click on the disabled precision combo changed the precision")
 
+# 4c. The selector combo: k-medoids from its list re-selects the same samples (K kept, no
+# message), "weight by score" gives it the scorer's weights at T = 4; then back to NMS.
+viewer_run.step = "pick k-medoids in the selector combo"
+K = state()["knobs"]["K"]
+for want in ("kmedoids", "nms"):
+    click("knob.selector")
+    wait_for(lambda p: f"knob.selector.{want}" in p["widgets"], "the open selector list",
+             timeout=20)
+    frames_pass(3)
+    click(f"knob.selector.{want}")
+    p = wait_for(lambda p: idle(p) and p["state"]["knobs"]["selector"] == want
+                 and p["status"]["selector"] == want, f"the selection by {want}")
+    if p["status"]["K"] != K or p["status"]["messages"]:
+        fail(f"selecting by {want} kept {p['status']['K']} (K = {K}), messages "
+             f"{p['status']['messages']}")
+    if want == "kmedoids":
+        click("knob.medoid weighted")
+        p = wait_for(lambda p: p["state"]["knobs"]["medoid_temperature"] == 4
+                     and p["status"]["medoid_temperature"] == 4, "weights by score at T = 4",
+                     timeout=20)
+        click("knob.medoid weighted")
+        p = wait_for(lambda p: p["status"]["medoid_temperature"] == 0, "uniform weights again",
+                     timeout=20)
+
 # 5. Open the scorer and click a row, on a cell other than the id.
 viewer_run.step = "click a scorer row"
 click("menu.Panels")

@@ -53,22 +53,6 @@ std::vector<SelectOptions> parse_selections(const std::string& text, const Selec
   return out;
 }
 
-std::string selection_label(const SelectOptions& s) {
-  char buf[64];
-  if (s.selector == SelectorKind::nms)
-    std::snprintf(buf, sizeof buf, "nms (ω = %.3g m)", s.omega);
-  else if (s.selector == SelectorKind::clustering)
-    std::snprintf(buf, sizeof buf, "clustering (r = %.3g m)", s.cluster_radius);
-  else if (s.selector == SelectorKind::kmedoids && s.medoid_temperature == 0)
-    std::snprintf(buf, sizeof buf, "kmedoids (%s, uniform)", distance_name(s.distance));
-  else if (s.selector == SelectorKind::kmedoids)
-    std::snprintf(buf, sizeof buf, "kmedoids (%s, T = %.3g)", distance_name(s.distance),
-                  s.medoid_temperature);
-  else
-    std::snprintf(buf, sizeof buf, "random");
-  return buf;
-}
-
 // The --selections spelling of one selection: "nms:0.5", "clustering:1", "kmedoids",
 // "kmedoids:4", "random".
 std::string selection_spec(const SelectOptions& s) {

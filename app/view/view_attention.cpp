@@ -159,11 +159,11 @@ void View::attention_section() {
   if (static_cast<int>(p.scores.size()) == M)
     std::stable_sort(by_score.begin(), by_score.end(),
                      [&](int x, int y) { return p.scores[x] > p.scores[y]; });
-  // Beside its caption, and at most a fifth of the window's height, so that in a short window the
+  // Beside its caption, and at most a seventh of the window's height, so that in a short window the
   // scatter and the candidate table below keep their room.
   const float side = std::max(
       40.f, std::min({ImGui::GetContentRegionAvail().x * 0.55f,
-                      220.f * static_cast<float>(ui_scale), ImGui::GetWindowHeight() * 0.2f}));
+                      220.f * static_cast<float>(ui_scale), ImGui::GetWindowHeight() * 0.14f}));
   const ImVec2 origin = ImGui::GetCursorScreenPos();
   ImGui::InvisibleButton("##attention map", ImVec2(side, side));
   probe("scorer.attention map");

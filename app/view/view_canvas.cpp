@@ -212,11 +212,21 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   if (position < S) panel.title += s.x0 ? "  x̂₀" : p.model_free ? "  state" : "  y_η";
   if (position == S + 1 && replay >= 0)
     panel.title += "  NMS replay " + std::to_string(replay) + "/" + std::to_string(M);
-  // A narrow canvas keeps the part that changes with the timeline (the menu bar has the rest).
+  // A narrow canvas keeps the part that changes with the timeline (the menu bar has the rest),
+  // and of a compare label as many of its leading parts as fit (side, selection, minFDE first).
   if (render::default_font().text_width(panel.title, st.title_size) > v.w) {
-    panel.title = (label.empty() ? "" : label.substr(0, label.find(" · ")) + " — ") +
-                  position_name(p, position);
-    if (position < S) panel.title += s.x0 ? "  x̂₀" : p.model_free ? "  state" : "  y_η";
+    std::string suffix = " — " + position_name(p, position);
+    if (position < S) suffix += s.x0 ? "  x̂₀" : p.model_free ? "  state" : "  y_η";
+    std::string kept = label;
+    for (;;) {
+      panel.title = kept + suffix;
+      const size_t cut = kept.rfind(" · ");
+      if (kept.empty() || cut == std::string::npos ||
+          render::default_font().text_width(panel.title, st.title_size) <= v.w)
+        break;
+      kept = kept.substr(0, cut);
+    }
+    if (label.empty()) panel.title = suffix.substr(std::string(" — ").size());
   }
   const int id = list.add_panel(panel);
   out.transform = panel.transform;
@@ -418,9 +428,10 @@ CanvasDrawing build_canvas(const Prediction& p, const ViewState& s, const render
   }
 
   if (s.layers.legend) {
-    std::vector<render::LegendEntry> entries =
-        render::legend_entries(st, position == S + 1, by_score,
-                               s.layers.lanes && !p.sample.lanes.empty());
+    std::vector<render::LegendEntry> entries = render::legend_entries(
+        st, position == S + 1, by_score, s.layers.lanes && !p.sample.lanes.empty(),
+        s.layers.omega && p.options.select.selector == SelectorKind::nms &&
+            p.options.select.distance == TrajDistance::endpoint);
     if (by_score)  // the legend's sample swatch in the canvas's ramp
       for (render::LegendEntry& e : entries)
         if (e.label.find("by score") != std::string::npos)
@@ -472,26 +483,28 @@ void append_draw_list(render::DrawList& into, const render::DrawList& from) {
 
 namespace {
 
-// "A · tiny-eth · DDIM 10 · M 100 · NMS ω 1": what may differ between the two sides.
+// "A · nms (ω = 1 m) · minFDE 0.52 m · tiny-eth · DDIM 10 · M 100 · K 20 · seed 0": what may
+// differ between the two sides, and what it gave (the same samples under two selections compare
+// by their minFDE), the selection and its result first so a narrow title keeps them.
 std::string compare_label(const char* side, const std::string& model_path, const Prediction& p) {
   const PredictOptions& o = p.options;
-  char knobs[160];
-  if (p.model_free) {  // another sampler's recorded samples: no dice sampler, steps or seed
-    std::snprintf(knobs, sizeof knobs, "M %d · K %d · %s", o.M, o.select.K,
-                  o.select.selector == SelectorKind::nms ? "NMS" : selector_name(o.select.selector));
-    return std::string(side) + " · " + (p.model_name.empty() ? "trace" : p.model_name) + " · " +
-           knobs;
+  char knobs[200];
+  std::string result;
+  if (p.has_truth) {
+    char text[48];
+    std::snprintf(text, sizeof text, " · minFDE %.2f m", p.metrics.min_fde);
+    result = text;
   }
+  const std::string selection = selection_label(o.select);
+  if (p.model_free)  // another sampler's recorded samples: no dice sampler, steps or seed
+    return std::string(side) + " · " + selection + result + " · " +
+           (p.model_name.empty() ? "trace" : p.model_name) + " · M " + std::to_string(o.M) +
+           " · K " + std::to_string(o.select.K);
   const char* sampler = o.sampler == SamplerKind::ddim ? "DDIM" : "DDPM";
-  const unsigned long long seed = o.seed;
-  if (o.select.selector == SelectorKind::nms)
-    std::snprintf(knobs, sizeof knobs, "%s %d · M %d · K %d · NMS ω %.2g · seed %llu", sampler,
-                  o.steps, o.M, o.select.K, o.select.omega, seed);
-  else
-    std::snprintf(knobs, sizeof knobs, "%s %d · M %d · K %d · %s · seed %llu", sampler, o.steps,
-                  o.M, o.select.K, selector_name(o.select.selector), seed);
+  std::snprintf(knobs, sizeof knobs, "%s %d · M %d · K %d · seed %llu", sampler, o.steps, o.M,
+                o.select.K, static_cast<unsigned long long>(o.seed));
   const std::string stem = std::filesystem::path(model_path).stem().string();
-  return std::string(side) + " · " + stem + " · " + knobs;
+  return std::string(side) + " · " + selection + result + " · " + stem + " · " + knobs;
 }
 
 }  // namespace

@@ -7,8 +7,9 @@
 #include <chrono>
 #include <cmath>
 #include <map>
-#include <tuple>
 #include <numeric>
+#include <string>
+#include <tuple>
 
 #include "app/view/view.h"
 
@@ -227,9 +228,21 @@ void View::failures_panel() {
   ImGui::TableSetupScrollFreeze(1, 1);
   static const char* const kHeaders[8] = {"window",     "agent",  "frame",       "minFDE_K",
                                           "oracle FDE", "regret", "oracle rank", "ρ"};
-  // The widest value each column holds (sort arrows need room beside the header too).
-  static const char* const kWidest[8] = {"000000", "000000", "0000000000", "00.00", "00.00",
-                                         "00.00",  "0000",   "-0.00"};
+  // The widest value each column holds (sort arrows need room beside the header too): window,
+  // agent and frame from this result's own numbers (frames may reach 10¹², ETH's have 5 digits).
+  size_t agent_chars = 1, frame_chars = 1;
+  for (const AgentEval& a : r.per_agent) {
+    agent_chars = std::max(agent_chars, std::to_string(a.agent).size());
+    frame_chars = std::max(frame_chars, std::to_string(a.frame).size());
+  }
+  const std::string widest[8] = {std::string(std::to_string(windows_.size()).size(), '0'),
+                                 std::string(agent_chars, '0'),
+                                 std::string(frame_chars, '0'),
+                                 "00.00",
+                                 "00.00",
+                                 "00.00",
+                                 "0000",
+                                 "-0.00"};
   const float arrow = ImGui::GetFontSize();
   for (int c = 0; c < 8; ++c) {
     ImGuiTableColumnFlags column_flags = ImGuiTableColumnFlags_WidthFixed;
@@ -237,7 +250,7 @@ void View::failures_panel() {
       column_flags |= ImGuiTableColumnFlags_PreferSortDescending | ImGuiTableColumnFlags_DefaultSort;
     if (c == 6) column_flags |= ImGuiTableColumnFlags_PreferSortDescending;
     const float width = std::max(ImGui::CalcTextSize(kHeaders[c]).x + arrow,
-                                 ImGui::CalcTextSize(kWidest[c]).x);
+                                 ImGui::CalcTextSize(widest[c].c_str()).x);
     ImGui::TableSetupColumn(kHeaders[c], column_flags, width);
   }
   ImGui::TableNextRow(ImGuiTableRowFlags_Headers);

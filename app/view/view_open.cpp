@@ -304,11 +304,20 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
   int selector = 0;
   for (int i = 0; i < 4; ++i)
     if (k.selector == selectors[i]) selector = i;
-  if (ImGui::Combo("selector", &selector, "NMS\0random\0clustering\0k-medoids\0")) {
-    k.selector = selectors[selector];
-    reselect_only = true;
+  // BeginCombo, so each line of the open list has a probe name (as the precision combo).
+  static const char* const selector_labels[] = {"NMS", "random", "clustering", "k-medoids"};
+  if (ImGui::BeginCombo("selector", selector_labels[selector])) {
+    for (int i = 0; i < 4; ++i) {
+      if (ImGui::Selectable(selector_labels[i], selector == i) && i != selector) {
+        k.selector = selectors[i];
+        reselect_only = true;
+      }
+      if (probe) probe(std::string("knob.selector.") + selectors[i]);
+    }
+    ImGui::EndCombo();
+  } else if (probe) {
+    probe("knob.selector");
   }
-  if (probe) probe("knob.selector");
   float omega = static_cast<float>(k.omega);
   if (ImGui::SliderFloat("ω (m)", &omega, 0.0f, 5.0f, "%.2f")) {
     k.omega = omega;

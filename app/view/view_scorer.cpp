@@ -52,6 +52,17 @@ void View::scorer_panel() {
   const bool truth = p.has_truth && static_cast<int>(p.metrics.psi_all.size()) == M;
   const bool scored = static_cast<int>(p.scores.size()) == M;
   const auto& decisions = p.selection.decisions;
+  // Each candidate's place in score order (0 = best; ties to the lower index, as NMS walks
+  // them): the selection's own `rank` is its order of consideration, which for clustering and
+  // k-medoids is the kept order.
+  std::vector<int> score_rank(M, -1);
+  if (scored) {
+    std::vector<int> order(M);
+    std::iota(order.begin(), order.end(), 0);
+    std::stable_sort(order.begin(), order.end(),
+                     [&](int a, int b) { return p.scores[a] > p.scores[b]; });
+    for (int r = 0; r < M; ++r) score_rank[order[r]] = r;
+  }
 
   // Summary.
   if (truth) {
@@ -63,7 +74,7 @@ void View::scorer_panel() {
         std::isnan(m.rank_corr) ? "undefined" : std::to_string(m.rank_corr).substr(0, 6).c_str());
     if (oracle >= 0 && oracle < M)
       ImGui::TextWrapped("oracle best-of-M: sample %d, ADE %.2f FDE %.2f m, score rank %d", oracle,
-                  m.ade_all[oracle], m.fde_all[oracle], decisions[oracle].rank);
+                         m.ade_all[oracle], m.fde_all[oracle], score_rank[oracle]);
     ImGui::TextWrapped("best kept (K = %zu): minADE %.2f  minFDE %.2f m", p.selection.kept.size(),
                 m.min_ade, m.min_fde);
     ImGui::TextWrapped("regret minFDE_K − minFDE_M: %.3f m", m.regret);
@@ -199,7 +210,7 @@ void View::scorer_panel() {
       case 1:
         return scored ? p.scores[j] : 0;
       case 2:
-        return d ? d->rank : 0;
+        return score_rank[j];
       case 3:
         return truth ? p.metrics.psi_all[j] : 0;
       case 4:
@@ -240,7 +251,7 @@ void View::scorer_panel() {
       ImGui::TableNextColumn();
       if (scored) ImGui::Text("%.4f", p.scores[j]);
       ImGui::TableNextColumn();
-      if (d) ImGui::Text("%d", d->rank);
+      if (scored) ImGui::Text("%d", score_rank[j]);
       ImGui::TableNextColumn();
       if (truth) ImGui::Text("%.3f", p.metrics.psi_all[j]);
       probe("scorer.psi." + std::to_string(j));

@@ -58,7 +58,11 @@ bool evaluate_agent(const DiceModel& model, const std::vector<Scene>& scenes, co
   a.seed = window_po.seed;
   a.select_seed = select_seed;
   a.at.assign(selections.size(), std::vector<AgentAtK>(Ks.size()));
-  const ReselectCache cache = make_reselect_cache(p);
+  const bool endpoint_medoids =
+      std::any_of(selections.begin(), selections.end(), [](const SelectOptions& so) {
+        return so.selector == SelectorKind::kmedoids && so.distance == TrajDistance::endpoint;
+      });
+  const ReselectCache cache = make_reselect_cache(p, endpoint_medoids);
   for (size_t s = 0; s < selections.size(); ++s) {
     for (size_t k = 0; k < Ks.size(); ++k) {
       SelectOptions so = selections[s];

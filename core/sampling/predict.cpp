@@ -3,6 +3,7 @@
 #include <charconv>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <nlohmann/json.hpp>
 
 namespace dice {
@@ -24,6 +25,22 @@ std::vector<float> positions_to_flat(const std::vector<Vec2>& points) {
 }
 
 }  // namespace
+
+std::string selection_label(const SelectOptions& s) {
+  char buf[64];
+  if (s.selector == SelectorKind::nms)
+    std::snprintf(buf, sizeof buf, "nms (ω = %.3g m)", s.omega);
+  else if (s.selector == SelectorKind::clustering)
+    std::snprintf(buf, sizeof buf, "clustering (r = %.3g m)", s.cluster_radius);
+  else if (s.selector == SelectorKind::kmedoids && s.medoid_temperature == 0)
+    std::snprintf(buf, sizeof buf, "kmedoids (%s, uniform)", distance_name(s.distance));
+  else if (s.selector == SelectorKind::kmedoids)
+    std::snprintf(buf, sizeof buf, "kmedoids (%s, T = %.3g)", distance_name(s.distance),
+                  s.medoid_temperature);
+  else
+    std::snprintf(buf, sizeof buf, "random");
+  return buf;
+}
 
 SelectOptions default_select_options(const DiceModel& model) {
   const SelectionSettings s = model.selection_defaults().value_or(SelectionSettings{});
@@ -125,10 +142,12 @@ void reselect_with(Prediction& p, const SelectOptions& s, const ReselectCache* c
       if (s.medoid_temperature != 0)
         weights = medoid_weights(p.scores.data(), M, s.medoid_temperature);
       const float* w = weights.empty() ? nullptr : weights.data();
-      if (cache)
-        p.selection = select_kmedoids_pairwise(
-            s.distance == TrajDistance::ade ? cache->pairwise_ade : cache->pairwise_endpoint, M,
-            s.K, w);
+      const std::vector<double>* pairwise = nullptr;
+      if (cache && s.distance == TrajDistance::ade) pairwise = &cache->pairwise_ade;
+      if (cache && s.distance == TrajDistance::endpoint && !cache->pairwise_endpoint.empty())
+        pairwise = &cache->pairwise_endpoint;
+      if (pairwise)
+        p.selection = select_kmedoids_pairwise(*pairwise, M, s.K, w);
       else
         p.selection = select_kmedoids(p.traj_local.data(), M, T, s.K, s.distance, w);
       break;
@@ -153,11 +172,12 @@ void reselect(Prediction& p, const SelectOptions& s, const ReselectCache& cache)
   reselect_with(p, s, &cache);
 }
 
-ReselectCache make_reselect_cache(const Prediction& p) {
+ReselectCache make_reselect_cache(const Prediction& p, bool with_endpoint_distances) {
   const int M = p.options.M, T = p.config.T_f;
   ReselectCache cache;
   cache.pairwise_ade = pairwise_ade(p.traj_local.data(), M, T);
-  cache.pairwise_endpoint = pairwise_distances(p.traj_local.data(), M, T, TrajDistance::endpoint);
+  if (with_endpoint_distances)
+    cache.pairwise_endpoint = pairwise_distances(p.traj_local.data(), M, T, TrajDistance::endpoint);
   if (p.has_truth) {
     cache.has_candidates = true;
     cache.candidates =

@@ -22,10 +22,15 @@ struct SelectOptions {
   double omega = 1.0;             // NMS threshold, metres (tune on validation)
   TrajDistance distance = TrajDistance::endpoint;
   double cluster_radius = 1.0;    // clustering baseline ADE radius, metres
+  uint64_t seed = 0;              // for the random selector
   // k-medoids weights p = softmax(Ŝ / T) from the scorer; 0 = uniform weights (no scores needed).
   double medoid_temperature = 0;
-  uint64_t seed = 0;              // for the random selector
 };
+
+// "nms (ω = 0.5 m)", "clustering (r = 1 m)", "kmedoids (endpoint, uniform)",
+// "kmedoids (ade, T = 4)", "random": one selection in words (eval JSON labels, figures, the
+// viewer's compare labels).
+std::string selection_label(const SelectOptions& select);
 
 // SelectOptions from a model's recorded selection (DiceModel::selection_defaults), or the
 // built-in SelectionSettings{} for a file without one; K and seed keep SelectOptions' defaults.
@@ -95,11 +100,14 @@ void reselect(Prediction& prediction, const SelectOptions& select);
 // samples, scores or truth change.
 struct ReselectCache {
   std::vector<double> pairwise_ade;       // M×M (metrics.h)
-  std::vector<double> pairwise_endpoint;  // M×M, final points (k-medoids' endpoint distance)
+  std::vector<double> pairwise_endpoint;  // M×M, final points; empty unless asked for
   bool has_candidates = false;
   AgentMetrics candidates;  // candidate_metrics of the samples against the truth
 };
-ReselectCache make_reselect_cache(const Prediction& prediction);
+// with_endpoint_distances: also every pair's endpoint distance (k-medoids with that distance;
+// another M² doubles, so only when a selection needs it).
+ReselectCache make_reselect_cache(const Prediction& prediction,
+                                  bool with_endpoint_distances = false);
 // reselect with the cache's values instead of computing them: the same selection and metrics.
 void reselect(Prediction& prediction, const SelectOptions& select, const ReselectCache& cache);
 

@@ -70,7 +70,7 @@ def run_selection(local, scores, K, selector="nms", omega=1.0, distance="endpoin
 
 def predict(net, sample, M=100, steps=10, sampler="ddim", eta_ddim=0.0, seed=0, K=20,
             selector="nms", omega=1.0, distance="endpoint", cluster_radius=1.0, select_seed=0,
-            on_step=None):
+            on_step=None, medoid_temperature=None):
     """on_step(step dict), when given, sees each sampler step as it is made (run_sampler)."""
     c = net.config
     frame = data.make_agent_frame(sample.history)
@@ -82,7 +82,7 @@ def predict(net, sample, M=100, steps=10, sampler="ddim", eta_ddim=0.0, seed=0, 
     local = model_units_to_local(y0, c.data_scale)
     scores = score(net, local, context, model_input["x"])
     kept, decisions = run_selection(local, scores, K, selector, omega, distance, cluster_radius,
-                                    select_seed)
+                                    select_seed, medoid_temperature)
     out = {"frame": frame, "context": context, "steps": trace, "y0": y0, "local": local,
            "world": local_to_world(local, frame), "scores": scores,
            "probs": softmax_probs(scores), "kept": kept, "decisions": decisions,
@@ -97,8 +97,9 @@ def predict(net, sample, M=100, steps=10, sampler="ddim", eta_ddim=0.0, seed=0, 
 def selection_defaults(net):
     """The selection `dice predict` uses without flags: the weights' recorded settings
     (net.selection_text, docs/model.md "Recorded selection"), else NMS, ω = 1 m, endpoint
-    distance, r = 1 m."""
-    out = {"selector": "nms", "omega": 1.0, "distance": "endpoint", "cluster_radius": 1.0}
+    distance, r = 1 m, uniform k-medoids weights (medoid_temperature None)."""
+    out = {"selector": "nms", "omega": 1.0, "distance": "endpoint", "cluster_radius": 1.0,
+           "medoid_temperature": None}
     text = getattr(net, "selection_text", None)
     if text:
         recorded = json.loads(text)
@@ -108,10 +109,11 @@ def selection_defaults(net):
 
 def predict_trace(net, sample, path=None, model_source="", form="dice", M=100, steps=10,
                   sampler="ddim", eta_ddim=0.0, seed=0, K=None, selector=None, omega=None,
-                  distance=None, cluster_radius=None, select_seed=None):
+                  distance=None, cluster_radius=None, select_seed=None, medoid_temperature=None):
     """One prediction recorded step by step as a trace, written to path when given; returns
     (recorder, predict's dict). Defaults as `dice predict`: K = min(20, M), select_seed =
-    seed, the selector, ω, distance and r the weights recorded (selection_defaults);
+    seed, the selector, ω, distance, r and the k-medoids temperature the weights recorded
+    (selection_defaults; medoid_temperature 0 asks for uniform weights);
     `steps` is S for DDIM (γ = H/S) and ignored for DDPM (H steps).
 
     form "dice" (default): dice's full form (recorder.DiceTraceRecorder), the fields and layout
@@ -127,6 +129,8 @@ def predict_trace(net, sample, path=None, model_source="", form="dice", M=100, s
     omega = defaults["omega"] if omega is None else omega
     distance = defaults["distance"] if distance is None else distance
     cluster_radius = defaults["cluster_radius"] if cluster_radius is None else cluster_radius
+    medoid_temperature = (defaults["medoid_temperature"] if medoid_temperature is None
+                          else medoid_temperature) or None
     if sampler == "ddim":
         if steps < 1 or c.H % steps:
             raise ValueError(f"--steps: S = {steps} must divide H = {c.H}")
@@ -138,7 +142,7 @@ def predict_trace(net, sample, path=None, model_source="", form="dice", M=100, s
             "samples": M, "steps": S, "gamma": gamma, "sampler": sampler,
             "eta_ddim": eta_ddim, "seed": seed, "k": K, "select": selector, "omega": omega,
             "distance": distance, "cluster_radius": cluster_radius,
-            "select_seed": select_seed})
+            "medoid_temperature": medoid_temperature, "select_seed": select_seed})
         on_step = rec.record_step
     elif form == "open":
         rec = recorder.TraceRecorder.from_sample(
@@ -150,13 +154,16 @@ def predict_trace(net, sample, path=None, model_source="", form="dice", M=100, s
     else:
         raise ValueError(f"predict_trace: form: expected 'dice' or 'open', got {form!r}")
     out = predict(net, sample, M, S, sampler, eta_ddim, seed, K, selector, omega, distance,
-                  cluster_radius, select_seed, on_step=on_step)
+                  cluster_radius, select_seed, on_step=on_step,
+                  medoid_temperature=medoid_temperature if selector == "kmedoids" else None)
     if form == "dice":
         rec.finish(out)
     else:
-        rec.finish(out["y0"], out["scores"], options={
-            "k": K, "select": selector, "omega": omega, "cluster_radius": cluster_radius,
-            "distance": distance, "select_seed": select_seed})
+        options = {"k": K, "select": selector, "omega": omega, "cluster_radius": cluster_radius,
+                   "distance": distance, "select_seed": select_seed}
+        if medoid_temperature:
+            options["medoid_temperature"] = medoid_temperature
+        rec.finish(out["y0"], out["scores"], options=options)
     if path is not None:
         rec.write(path)
     return rec, out

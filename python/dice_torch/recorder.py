@@ -727,9 +727,13 @@ class DiceTraceRecorder:
                        "sampler", "seed", "select", "select_seed", "steps", "gamma"]
         if "precision" in o:
             option_keys.append("precision")
+        # Written only for weighted k-medoids, as dice writes it.
+        if o.get("medoid_temperature"):
+            option_keys.append("medoid_temperature")
         options = {k: o[k] for k in sorted(option_keys)}
-        for k in ("cluster_radius", "eta_ddim", "omega"):
-            options[k] = float(options[k])
+        for k in ("cluster_radius", "eta_ddim", "omega", "medoid_temperature"):
+            if k in options:
+                options[k] = float(options[k])
         frame = r["frame"]
         doc = {
             "context": _f32(r["context"]),
