@@ -97,9 +97,19 @@ for M in (100, 200):
 set_m(100)
 measure("typed M 100 ↔ 200", lambda i: v.type_into("knob.M samples", "200" if i % 2 == 0 else "100"),
         lambda p, i: p["status"]["M"] == (200 if i % 2 == 0 else 100))
+# An odd number of toggles ends at M = 200: back to 100 for what follows.
+if v.probe()["status"]["M"] != 100:
+    set_m(100)
 measure("S + / S − (10 ↔ 20) at M = 100",
         lambda i: v.click("knob.DDIM steps S.+" if i % 2 == 0 else "knob.DDIM steps S.-"),
         lambda p, i: p["state"]["knobs"]["steps"] == (20 if i % 2 == 0 else 10))
+# The changes to S = 20 (even) and back to S = 10 (odd) apart: they sample twice the steps.
+both = results["S + / S − (10 ↔ 20) at M = 100"]
+for name, part in (("S + to 20 at M = 100", slice(0, None, 2)),
+                   ("S − to 10 at M = 100", slice(1, None, 2))):
+    results[name] = {k: v_[part] for k, v_ in both.items()}
+    print(f"{name}: median {statistics.median(results[name]['change_to_screen_ms']):.0f} ms on "
+          f"screen (predict {statistics.median(results[name]['predict_ms']):.0f} ms)")
 if v.probe()["state"]["knobs"]["steps"] != 10:
     v.click("knob.DDIM steps S.-")
     v.wait_for(lambda p: v.idle(p) and p["state"]["knobs"]["steps"] == 10, "S = 10")
@@ -131,7 +141,11 @@ if not args.no_eval:
     v.wait_for(lambda p: "menu.Panels.Failure finder" in p["widgets"], "the Panels menu")
     v.click("menu.Panels.Failure finder")
     v.wait_for(lambda p: "failures.evaluate" in p["widgets"], "the failure finder")
-    finished = v.probe()["status"]["evaluations_finished"]
+    p = v.probe()
+    if p["status"]["M"] != 100 or p["state"]["knobs"]["steps"] != 10:
+        v.fail(f"the failure finder would run at M = {p['status']['M']}, S = "
+               f"{p['state']['knobs']['steps']}, not the M = 100, S = 10 of `dice eval`")
+    finished = p["status"]["evaluations_finished"]
     v.click("failures.evaluate")
     t0 = time.time()
     p = v.wait_for(lambda p: p["status"]["evaluations_finished"] == finished + 1,

@@ -469,15 +469,24 @@ void View::key_event(const KeyEvent& e) {
 
 double View::idle_wait_seconds(bool hidden) const {
   const bool script_left = script_next_ < script_.size() || !pending_screenshot_.empty();
-  if (script_left || quit_) return 0;
+  if (quit_) return 0;
+  // A script waiting for a prediction or evaluation needs no frames meanwhile: drawn at full
+  // speed on a software rasteriser they took the cores from the work it waits for.
+  if (script_left && pending_screenshot_.empty() && settle_frames_ == 0 &&
+      (worker_.busy() || worker_b_.busy() || evaluating()))
+    return 0.05;
+  if (script_left) return 0;
   if (!hidden && settle_frames_ > 0) return 0;
   if (!hidden && state_.playing) {
     // 60 frames a second is smooth; faster only burns the cores the sampler needs.
     const double since = std::chrono::duration<double>(Clock::now() - frame_start_).count();
     return std::max(0.0, 1.0 / kPlayingFps - since);
   }
-  // The workers wake the loop when they finish; the short wait keeps a progress bar moving.
-  if (worker_.busy() || worker_b_.busy() || evaluating()) return hidden ? 0.5 : 0.1;
+  // The workers wake the loop when they finish; the short wait keeps the evaluation's progress
+  // bar moving. A prediction shows no progress, and frames drawn meanwhile take the cores it
+  // runs on.
+  if (evaluating()) return hidden ? 0.5 : 0.1;
+  if (worker_.busy() || worker_b_.busy()) return 1.0;
   // A text cursor blinks at ImGui's 0.4 s period.
   if (!hidden && ImGui::GetCurrentContext() && ImGui::GetIO().WantTextInput) return 0.4;
   return 5.0;

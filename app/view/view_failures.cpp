@@ -6,11 +6,13 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <map>
 #include <numeric>
 #include <string>
 #include <tuple>
 
+#include "app/view/imgui_flow.h"
 #include "app/view/view.h"
 
 namespace dice::view {
@@ -175,11 +177,21 @@ void View::failures_panel() {
     return;
   }
   const EvalResult& r = *eval_result_;
-  if (!r.at_k.empty())  // wrapped: at 900 px the line ended at "ρ 0."
-    ImGui::TextWrapped("%d agents · minADE_%d %.2f · minFDE_%d %.2f · regret %.2f m · ρ %.2f · "
-                       "%.1f s",
-                       r.agents, eval_K_, r.at_k[0].min_ade, eval_K_, r.at_k[0].min_fde,
-                       r.at_k[0].regret, r.mean_rank_corr, r.wall_seconds);
+  if (!r.at_k.empty()) {
+    // Each figure whole, wrapping only between them (ImGui's own wrap also breaks after a '.',
+    // which cut "ρ 0.33" into "ρ 0." and "33").
+    char parts[6][48];
+    std::snprintf(parts[0], sizeof parts[0], "%d agents", r.agents);
+    std::snprintf(parts[1], sizeof parts[1], "· minADE_%d %.2f", eval_K_, r.at_k[0].min_ade);
+    std::snprintf(parts[2], sizeof parts[2], "· minFDE_%d %.2f", eval_K_, r.at_k[0].min_fde);
+    std::snprintf(parts[3], sizeof parts[3], "· regret %.2f m", r.at_k[0].regret);
+    std::snprintf(parts[4], sizeof parts[4], "· ρ %.2f", r.mean_rank_corr);
+    std::snprintf(parts[5], sizeof parts[5], "· %.1f s", r.wall_seconds);
+    for (int i = 0; i < 6; ++i) {
+      if (i > 0) flow(ImGui::CalcTextSize(parts[i]).x);
+      ImGui::TextUnformatted(parts[i]);
+    }
+  }
   // Each window drew its own noise (dice::window_seed): a row sets the seed knob to that draw's,
   // so the opened window shows what was measured.
   ImGui::TextDisabled("evaluated with seed %llu; a row opens its window with its own seed",
