@@ -4,6 +4,10 @@
 
 #include <imgui.h>
 
+#include <cstdarg>
+#include <cstdio>
+#include <string>
+
 namespace dice::view {
 
 inline float button_width(const char* label) {
@@ -19,6 +23,32 @@ inline float checkbox_width(const char* label) {
 inline void flow(float width) {
   ImGui::SameLine();
   if (ImGui::GetContentRegionAvail().x < width) ImGui::NewLine();
+}
+
+// printf-style text wrapped only at spaces, so a number stays whole (ImGui's TextWrapped also
+// breaks after a '.', which turned "0.7090" into "0." and "7090").
+inline void text_wrapped_at_spaces(const char* format, ...) {
+  char text[512];
+  va_list args;
+  va_start(args, format);
+  std::vsnprintf(text, sizeof text, format, args);
+  va_end(args);
+  const float space = ImGui::CalcTextSize(" ").x;
+  bool first = true;
+  for (const char* at = text; *at;) {
+    const char* end = at;
+    while (*end && *end != ' ') ++end;
+    if (end > at) {
+      const float width = ImGui::CalcTextSize(at, end).x;
+      if (!first) {
+        ImGui::SameLine(0, space);
+        if (ImGui::GetContentRegionAvail().x < width) ImGui::NewLine();
+      }
+      ImGui::TextUnformatted(at, end);
+      first = false;
+    }
+    at = *end ? end + 1 : end;
+  }
 }
 
 }  // namespace dice::view

@@ -9,6 +9,7 @@
 #include <cmath>
 #include <numeric>
 
+#include "app/view/imgui_flow.h"
 #include "app/view/view.h"
 #include "render/style.h"
 
@@ -129,10 +130,10 @@ void View::attention_section() {
     double entropy = 0;
     for (float w : row)
       if (w > 0) entropy -= w * std::log(w);
-    ImGui::TextWrapped("sample %d attends most to (uniform = %.3f, entropy %.2f of %.2f nats); "
-                       "the canvas draws these %d:",
-                       from, 1.0 / M, entropy, std::log(static_cast<double>(M)),
-                       std::min(M, kAttentionKeysShown));
+    text_wrapped_at_spaces(
+        "sample %d attends most to (uniform = %.3f, entropy %.2f of %.2f nats); "
+        "the canvas draws these %d:",
+        from, 1.0 / M, entropy, std::log(static_cast<double>(M)), std::min(M, kAttentionKeysShown));
     const int shown = std::min(M, kAttentionKeysShown);
     const auto label_of = [&](int r) {
       char label[96];

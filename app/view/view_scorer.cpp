@@ -7,7 +7,9 @@
 #include <algorithm>
 #include <cmath>
 #include <numeric>
+#include <string>
 
+#include "app/view/imgui_flow.h"
 #include "app/view/view.h"
 #include "render/style.h"
 
@@ -68,16 +70,16 @@ void View::scorer_panel() {
   if (truth) {
     const AgentMetrics& m = p.metrics;
     const int oracle = m.oracle_index;
-    // Wrapped: in a narrow column the numbers at the ends of these lines were cut off.
-    ImGui::TextWrapped(
+    // Wrapped at spaces: in a narrow column the numbers at the ends of these lines were cut off.
+    text_wrapped_at_spaces(
         "rank correlation (Spearman Ŝ vs −ψ): %s",
         std::isnan(m.rank_corr) ? "undefined" : std::to_string(m.rank_corr).substr(0, 6).c_str());
     if (oracle >= 0 && oracle < M)
-      ImGui::TextWrapped("oracle best-of-M: sample %d, ADE %.2f FDE %.2f m, score rank %d", oracle,
-                         m.ade_all[oracle], m.fde_all[oracle], score_rank[oracle]);
-    ImGui::TextWrapped("best kept (K = %zu): minADE %.2f  minFDE %.2f m", p.selection.kept.size(),
-                m.min_ade, m.min_fde);
-    ImGui::TextWrapped("regret minFDE_K − minFDE_M: %.3f m", m.regret);
+      text_wrapped_at_spaces("oracle best-of-M: sample %d, ADE %.2f FDE %.2f m, score rank %d",
+                             oracle, m.ade_all[oracle], m.fde_all[oracle], score_rank[oracle]);
+    text_wrapped_at_spaces("best kept (K = %zu): minADE %.2f minFDE %.2f m",
+                           p.selection.kept.size(), m.min_ade, m.min_fde);
+    text_wrapped_at_spaces("regret minFDE_K − minFDE_M: %.3f m", m.regret);
     if (oracle >= 0 && ImGui::SmallButton("pick the oracle")) state_.highlight = oracle;
   } else {
     ImGui::TextDisabled("no ground truth for this window: no ψ, ADE, FDE or regret");
@@ -106,7 +108,12 @@ void View::scorer_panel() {
       ImGui::TextDisabled("step through the candidates in score order");
   }
 
-  if (ImGui::CollapsingHeader("Attention of the picked candidate", ImGuiTreeNodeFlags_DefaultOpen))
+  // Open at first in a tall window; in a short one (900 × 650) the candidate table needs the room.
+  const ImGuiTreeNodeFlags attention_open =
+      ImGui::GetMainViewport()->Size.y >= 800 * static_cast<float>(ui_scale)
+          ? ImGuiTreeNodeFlags_DefaultOpen
+          : ImGuiTreeNodeFlags_None;
+  if (ImGui::CollapsingHeader("Attention of the picked candidate", attention_open))
     attention_section();
 
   // Score against ψ.
@@ -184,21 +191,29 @@ void View::scorer_panel() {
   }
 
   // The table of all M candidates.
+  // Fixed widths from each header and its widest value, and a horizontal scroll: in a narrow
+  // column the last columns were squeezed until their numbers were cut.
   const ImGuiTableFlags flags = ImGuiTableFlags_Sortable | ImGuiTableFlags_RowBg |
-                                ImGuiTableFlags_ScrollY | ImGuiTableFlags_BordersInnerV |
-                                ImGuiTableFlags_Resizable | ImGuiTableFlags_SizingFixedFit;
+                                ImGuiTableFlags_ScrollY | ImGuiTableFlags_ScrollX |
+                                ImGuiTableFlags_BordersInnerV | ImGuiTableFlags_Resizable |
+                                ImGuiTableFlags_SizingFixedFit;
   if (!ImGui::BeginTable("##candidates", 9, flags, ImVec2(0, ImGui::GetContentRegionAvail().y)))
     return;
-  ImGui::TableSetupScrollFreeze(0, 1);
-  ImGui::TableSetupColumn("id");
-  ImGui::TableSetupColumn("Ŝ", ImGuiTableColumnFlags_PreferSortDescending);
-  ImGui::TableSetupColumn("rank", ImGuiTableColumnFlags_DefaultSort);
-  ImGui::TableSetupColumn("ψ");
-  ImGui::TableSetupColumn("ADE");
-  ImGui::TableSetupColumn("FDE");
-  ImGui::TableSetupColumn("kept");
-  ImGui::TableSetupColumn("by");
-  ImGui::TableSetupColumn("dist");
+  ImGui::TableSetupScrollFreeze(1, 1);
+  static const char* const kHeaders[9] = {"id",  "Ŝ",    "rank", "ψ",   "ADE",
+                                          "FDE", "kept", "by",   "dist"};
+  const std::string id_digits(std::to_string(std::max(1, M - 1)).size(), '0');
+  const std::string widest[9] = {id_digits, "-00.0000", id_digits, "000.000", "000.000",
+                                 "000.000", "fill",     id_digits, "000.00"};
+  const float arrow = ImGui::GetFontSize();
+  for (int c = 0; c < 9; ++c) {
+    ImGuiTableColumnFlags column_flags = ImGuiTableColumnFlags_WidthFixed;
+    if (c == 1) column_flags |= ImGuiTableColumnFlags_PreferSortDescending;
+    if (c == 2) column_flags |= ImGuiTableColumnFlags_DefaultSort;
+    ImGui::TableSetupColumn(kHeaders[c], column_flags,
+                            std::max(ImGui::CalcTextSize(kHeaders[c]).x + arrow,
+                                     ImGui::CalcTextSize(widest[c].c_str()).x));
+  }
   ImGui::TableHeadersRow();
   std::vector<int> rows(M);
   std::iota(rows.begin(), rows.end(), 0);
