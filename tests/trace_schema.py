@@ -22,17 +22,13 @@ except ImportError:
     sys.exit(77)
 
 dice, src, work = sys.argv[1:4]
+sys.path.insert(0, os.path.join(src, "python", "tests"))
+from checks import check, finish  # noqa: E402
+
 os.makedirs(work, exist_ok=True)
 schema = json.load(open(os.path.join(src, "docs/trace.schema.json")))
 Draft202012Validator.check_schema(schema)
 validator = Draft202012Validator(schema)
-failures = []
-
-
-def check(ok, what):
-    print(("ok   " if ok else "FAIL ") + what)
-    if not ok:
-        failures.append(what)
 
 
 def valid(doc):
@@ -79,7 +75,5 @@ for path in examples:
         check(not valid(d) and r.returncode == 1,
               f"{os.path.basename(path)} with {what}: refused by the schema and by dice render")
 
-if failures:
-    print(f"{len(failures)} check(s) failed")
-    sys.exit(1)
+finish()
 print("PASS: the schema accepts what dice writes and reads, and refuses what dice refuses")
