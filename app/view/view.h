@@ -378,6 +378,9 @@ class View {
   };
   Evaluation eval_;
   std::optional<EvalResult> eval_result_;
+  // The failure table's widest agent id and frame, in characters: set with eval_result_ (univ
+  // has 24 334 rows, too many to measure every frame).
+  size_t eval_agent_chars_ = 1, eval_frame_chars_ = 1;
   std::vector<int> eval_windows_;  // evaluated window → index in windows_
   int eval_K_ = 0;
   uint64_t eval_seed_ = 0;  // the seed knob the shown result was evaluated with

@@ -115,6 +115,11 @@ void View::poll_evaluation() {
     eval_note_ += "; the list still shows the last complete evaluation";
   } else if (eval_.result) {
     eval_result_ = std::move(eval_.result);
+    eval_agent_chars_ = eval_frame_chars_ = 1;
+    for (const AgentEval& a : eval_result_->per_agent) {
+      eval_agent_chars_ = std::max(eval_agent_chars_, std::to_string(a.agent).size());
+      eval_frame_chars_ = std::max(eval_frame_chars_, std::to_string(a.frame).size());
+    }
     eval_K_ = eval_.K;
     eval_seed_ = eval_.seed;
     eval_partial_ = cancelled;
@@ -242,14 +247,9 @@ void View::failures_panel() {
                                           "oracle FDE", "regret", "oracle rank", "ρ"};
   // The widest value each column holds (sort arrows need room beside the header too): window,
   // agent and frame from this result's own numbers (frames may reach 10¹², ETH's have 5 digits).
-  size_t agent_chars = 1, frame_chars = 1;
-  for (const AgentEval& a : r.per_agent) {
-    agent_chars = std::max(agent_chars, std::to_string(a.agent).size());
-    frame_chars = std::max(frame_chars, std::to_string(a.frame).size());
-  }
   const std::string widest[8] = {std::string(std::to_string(windows_.size()).size(), '0'),
-                                 std::string(agent_chars, '0'),
-                                 std::string(frame_chars, '0'),
+                                 std::string(eval_agent_chars_, '0'),
+                                 std::string(eval_frame_chars_, '0'),
                                  "00.00",
                                  "00.00",
                                  "00.00",

@@ -65,12 +65,18 @@ def select_random(M, K, seed):
     return kept, dec
 
 
-def select_clustering(traj, K, radius):
+def pairwise_distances(traj, distance="endpoint"):
     M = len(traj)
-    dist = np.zeros((M, M))
+    d = np.zeros((M, M))
     for a in range(M):
         for b in range(a + 1, M):
-            dist[a, b] = dist[b, a] = traj_distance(traj[a], traj[b], "ade")
+            d[a, b] = d[b, a] = traj_distance(traj[a], traj[b], distance)
+    return d
+
+
+def select_clustering(traj, K, radius):
+    M = len(traj)
+    dist = pairwise_distances(traj, "ade")
     kept, dec = [], _decisions(M)
     covered = np.zeros(M, bool)
     while len(kept) < K:
@@ -106,15 +112,6 @@ def medoid_weights(scores, temperature):
         raise ValueError("k-medoids weights: a score is not finite")
     e = np.exp((s - s.max()) / temperature)
     return (e / e.sum()).astype(np.float32)
-
-
-def pairwise_distances(traj, distance="endpoint"):
-    M = len(traj)
-    d = np.zeros((M, M))
-    for a in range(M):
-        for b in range(a + 1, M):
-            d[a, b] = d[b, a] = traj_distance(traj[a], traj[b], distance)
-    return d
 
 
 def select_kmedoids(traj, K, distance="endpoint", weights=None):
