@@ -15,3 +15,6 @@ foreach(_lib IN LISTS _dice_core_libs)
     message(FATAL_ERROR "core/ must not link graphics libraries (found ${_lib})")
   endif()
 endforeach()
+
+set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/base/version.cpp PROPERTIES
+                            COMPILE_DEFINITIONS DICE_VERSION="${PROJECT_VERSION}")

@@ -7,11 +7,12 @@
 
 #include "app/dice/commands.h"
 #include "core/base/common.h"
+#include "core/base/version.h"
 
 namespace {
 
 const char* kUsage =
-    "usage: dice COMMAND [flags]   (dice COMMAND --help lists the flags)\n"
+    "usage: dice COMMAND [flags]   (dice COMMAND --help lists the flags; dice --version)\n"
     "  data     split sizes of an ETH/UCY fold\n"
     "  predict  one prediction with its full trace (JSON)\n"
     "  bench    per-agent latency, time shares, GFLOP/s against the FMA peak\n"
@@ -28,6 +29,10 @@ int main(int argc, char** argv) {
   if (argc < 2 || !std::strcmp(argv[1], "--help") || !std::strcmp(argv[1], "-h")) {
     std::fputs(kUsage, argc < 2 ? stderr : stdout);
     return argc < 2 ? 2 : 0;
+  }
+  if (!std::strcmp(argv[1], "--version")) {
+    std::printf("dice %s\n", dice::version());
+    return 0;
   }
   const std::string command = argv[1];
   const std::vector<std::string> tokens(argv + 2, argv + argc);

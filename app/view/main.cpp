@@ -20,6 +20,7 @@
 #include "app/view/gl_context_glfw.h"
 #include "app/view/view.h"
 #include "core/base/common.h"
+#include "core/base/version.h"
 #include "core/data/scene.h"
 
 namespace dice::view {
@@ -31,6 +32,7 @@ const char* kUsage = R"(dice-view: the interactive inspector of dice predictions
   dice-view --trace FILE   (a trace of any sampler, docs/trace.md; no model needed)
             [--state FILE] [--save-state-on-exit FILE] [--script "CMD; CMD; …" | --script FILE]
             [--window-size WxH] [--ui-scale X] [--probe FILE]
+  dice-view --version
 
 With --state, the state's model, source, window and edits are reopened (unless --model, --scene
 or --data say otherwise). Without --model the bundled assets/models/eth.safetensors (paper size, ETH fold) is opened, or
@@ -78,6 +80,9 @@ Args parse_args(int argc, char** argv, const std::string& assets) {
     };
     if (flag == "--help" || flag == "-h") {
       std::puts(kUsage);
+      std::exit(0);
+    } else if (flag == "--version") {
+      std::printf("dice-view %s\n", dice::version());
       std::exit(0);
     } else if (flag == "--trace") {
       a.view.source.trace_path = value();
