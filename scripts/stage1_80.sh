@@ -31,7 +31,7 @@ for fold in "${folds[@]}"; do
   fi
   dir="$root/runs/${fold}80"
   mkdir -p "$dir"
-  # A run that a session's end cut off is kept as its checkpoint and log in assets/models/stage1/
+  # A run cut off before its end (the machine went away) is kept as its checkpoint and log in assets/models/stage1/
   # (F80.ckpt, F80.log.jsonl); a fresh machine resumes from there.
   if [ ! -f "$dir/stage1.safetensors.ckpt" ] && [ -f "$kept/${fold}80.ckpt" ]; then
     [ -f "$kept/${fold}80.log.jsonl" ] ||

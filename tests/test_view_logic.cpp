@@ -1,5 +1,5 @@
-// dice-view's window-free decisions (app/view/view_logic): each test is one of the bugs a
-// real-input session found (issue 11) or a rule the viewer relies on.
+// dice-view's window-free decisions (app/view/view_logic): each test is one of the bugs that
+// driving the viewer with real input found (issue 11) or a rule the viewer relies on.
 #include <catch2/catch.hpp>
 
 #include "app/view/view_logic.h"
