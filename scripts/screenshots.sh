@@ -59,8 +59,8 @@ if /usr/bin/python3 -c 'import torch, numpy' 2>/dev/null; then
   "$DICE" render --trace "$WORK/flow_trace.json" --layout steps --out screenshots/flow_steps.png
 fi
 
-# The viewer's scripted screenshots (the command in the README). The bundled models record
-# k-medoids now; these show the paper's NMS (ω = 0.5 m), as the figures above do.
+# The viewer's scripted screenshots (the commands in docs/viewer.md). The five fold models record
+# k-medoids; these show the paper's NMS (ω = 0.5 m), as the figures above do.
 if command -v xvfb-run > /dev/null; then
   xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view --index 40 \
     --window-size 1600x1000 --script "set selector nms; set omega 0.5; step 4; toggle ghost; follow 7; hover 7;

@@ -11,8 +11,9 @@ const char* kModelUsage =
     "usage: dice model init --config tiny|paper|FILE.json --seed N --out FILE\n"
     "       dice model info --model FILE\n"
     "       dice model rewrite --model FILE --out FILE   (same tensors, with a content hash)\n"
-    "       dice model set-selection --model FILE --select S [--omega W] [--radius R] "
-    "--chosen-on TEXT --out FILE\n"
+    "       dice model set-selection --model FILE [--select S] [--omega W] [--radius R]\n"
+    "                 [--distance D] [--medoid-temperature T|uniform] --chosen-on TEXT --out FILE\n"
+    "       dice model set-selection --model FILE --clear --out FILE\n"
     "  (dice model VERB --help lists the flags of VERB)";
 
 const std::vector<FlagSpec> kInitFlags = {

@@ -16,7 +16,7 @@ const char* kUsage =
     "  data     split sizes of an ETH/UCY fold\n"
     "  predict  one prediction with its full trace (JSON)\n"
     "  bench    per-agent latency, time shares, GFLOP/s against the FMA peak\n"
-    "  model    create (init) or describe (info) a weights file\n"
+    "  model    create (init), describe (info), rewrite or set the recorded selection of a weights file\n"
     "  train    stage 1 (denoiser) or stage 2 (scorer) training, resumable\n"
     "  eval     minADE/minFDE/MR at K = 1, 5, 10, 20 over a split\n"
     "  synth    write a synthetic scene (pedestrian groups or a road with lanes)\n"
