@@ -258,7 +258,7 @@ TEST_CASE("inconsistent traces are refused, naming the field") {
        [](json& t) { t["selection"]["decisions"][1]["rank"] = t["selection"]["decisions"][0]["rank"]; },
        "rank: rank"},
       {"omega_negative", [](json& t) { t["options"]["omega"] = -1; }, "options.omega: expected a number in [0, 1000]"},
-      {"dt_zero", [](json& t) { t["sample"]["dt"] = 0; }, "sample.dt: expected a number > 0"},
+      {"dt_zero", [](json& t) { t["sample"]["dt"] = 0; }, "sample.dt: expected a number in [1e-9, 1e9]"},
       {"eta_ddim_huge", [](json& t) { t["options"]["eta_ddim"] = 1e308; }, "options.eta_ddim"},
   };
   for (const Case& c : cases) {

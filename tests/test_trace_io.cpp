@@ -67,5 +67,14 @@ TEST_CASE("malformed traces name the file and the field", "[trace]") {
                     Contains("truth and metrics"));
   CHECK_THROWS_WITH(read(trace_without(text, [](json& j) { j["model"]["config"].erase("T_f"); })),
                     Contains("t.json: model.config"));
+  // Frame ids within ±10^12, as in scenes and open traces (docs/limits.md).
+  CHECK_THROWS_WITH(read(trace_without(text, [](json& j) { j["sample"]["frame"] = 1000000000001; })),
+                    Contains("t.json: sample.frame: expected an integer in [-1000000000000, "
+                             "1000000000000]"));
+  CHECK_THROWS_WITH(
+      read(trace_without(text, [](json& j) { j["sample"]["frame"] = -1000000000001; })),
+      Contains("t.json: sample.frame"));
+  CHECK(read(trace_without(text, [](json& j) { j["sample"]["frame"] = -1000000000000; }))
+            .sample.frame == -1000000000000);
   CHECK_THROWS_WITH(dice::read_trace("/nonexistent/trace.json"), Contains("/nonexistent/trace.json"));
 }

@@ -118,6 +118,10 @@ TEST_CASE("bad open traces are one line naming the field", "[trace][open]") {
   j["scores"] = {1, 2};
   CHECK_THROWS_WITH(read(j), Contains("scores: expected 3 entries"));
   j = minimal();
+  j["sample"]["frame"] = 1000000000001;
+  CHECK_THROWS_WITH(read(j), Contains("o.json: sample.frame: expected an integer in "
+                                      "[-1000000000000, 1000000000000]"));
+  j = minimal();
   j["samples"]["world"] = json::array();
   CHECK_THROWS_WITH(read(j), Contains("samples.world: expected 1 to 10000 samples"));
 }

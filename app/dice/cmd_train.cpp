@@ -28,7 +28,7 @@ int cmd_train(const Tokens& tokens) {
       {"batch", true, "agents per step (default 32)"},
       {"lr", true, "AdamW learning rate (default 5e-4)"},
       {"weight-decay", true, "decoupled weight decay (default 1e-4)"},
-      {"clip", true, "gradient-norm clip (default 1.0; 0 = off)"},
+      {"clip", true, "gradient-norm clip, > 0 (default 1.0)"},
       {"warmup", true, "warm-up steps (default 200)"},
       {"seed", true, "seed of init, order, noise and dropout (default 0)"},
       {"threads", true, "threads (default 1)"},

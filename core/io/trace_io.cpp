@@ -251,7 +251,7 @@ Prediction open_trace(const Field& root, const std::string& source) {
   if (has(s, "scene")) p.sample.scene_name = s["scene"].string();
   if (has(s, "agent")) p.sample.agent_id = s["agent"].integer();
   if (has(s, "frame")) p.sample.frame = s["frame"].integer(-kMaxFrameId, kMaxFrameId);
-  p.sample.dt = s["dt"].number_in(1e-9, 1e9, "> 0 (seconds)");
+  p.sample.dt = s["dt"].number_in(1e-9, 1e9, "in [1e-9, 1e9] (seconds)");
   const Field history = s["history"];
   const size_t T_p = history.array_size();
   if (T_p < 1 || T_p > 1000) history.bad("1 to 1000 observed positions [x, y]");
@@ -327,7 +327,7 @@ Prediction open_trace(const Field& root, const std::string& source) {
     if (has(states, "frame")) frame = states["frame"].one_of({"world", "agent"});
     if (has(states, "kind"))
       kind = states["kind"].one_of({"positions", "displacements", "velocities"});
-    if (has(states, "scale")) scale = states["scale"].number_in(1e-9, 1e9, "> 0 (units per metre)");
+    if (has(states, "scale")) scale = states["scale"].number_in(1e-9, 1e9, "in [1e-9, 1e9] (units per metre)");
   }
   if (has(root, "steps")) {
     const Field steps = root["steps"];
@@ -460,8 +460,8 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
   const Field s = root["sample"];
   p.sample.scene_name = s["scene"].string();
   p.sample.agent_id = s["agent"].integer();
-  p.sample.frame = s["frame"].integer();
-  p.sample.dt = s["dt"].number_in(1e-9, 1e9, "> 0 (seconds)");
+  p.sample.frame = s["frame"].integer(-kMaxFrameId, kMaxFrameId);  // as scenes and open traces
+  p.sample.dt = s["dt"].number_in(1e-9, 1e9, "in [1e-9, 1e9] (seconds)");
   p.sample.history = s["history"].points(p.config.T_p);
   const Field future = s["future"];
   if (future.array_size() != 0) p.sample.future = future.points(T);

@@ -81,7 +81,7 @@ struct ParamSpec {
 
 std::vector<ParamSpec> param_specs(const ModelConfig& config);
 
-// The most parameters a config may ask for (1 GiB of float32; the paper's size has 0.9 M):
+// The most parameters a config may ask for (1 GiB of float32; the paper's size has 1.90 M):
 // checked on the product of the sizes when a config is read, before anything is allocated.
 constexpr int64_t kMaxModelParameters = int64_t(1) << 28;
 
