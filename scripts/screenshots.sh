@@ -54,8 +54,10 @@ panel_trace="$WORK/trace_$PANEL_ROW.json"  # one of the rows
 
 # Another sampler's reverse process: the example's stand-in flow-matching loop recorded with
 # dice_torch's recorder (python/examples/record_flow.py, docs/recording.md), drawn from its trace.
+# dice_torch from this checkout (python/), installed or not.
 if /usr/bin/python3 -c 'import torch, numpy' 2>/dev/null; then
-  /usr/bin/python3 python/examples/record_flow.py "$WORK/flow_trace.json"
+  PYTHONPATH="$PWD/python${PYTHONPATH:+:$PYTHONPATH}" /usr/bin/python3 python/examples/record_flow.py \
+    "$WORK/flow_trace.json"
   "$DICE" render --trace "$WORK/flow_trace.json" --layout steps --out screenshots/flow_steps.png
 fi
 

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs the Debian 12 packages dice builds and tests with (xdotool and imagemagick: the
-# real-input GUI test types, clicks and takes screenshots under Xvfb). Safe to run again:
-# apt-get skips what is there.
+# real-input GUI test types, clicks and takes screenshots under Xvfb; python3-venv, -setuptools,
+# -wheel and -pytest: the PyTorch bridge's offline install and tests, docs/pytorch.md). Safe to
+# run again: apt-get skips what is there.
 set -euo pipefail
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
@@ -10,7 +11,8 @@ PACKAGES=(cmake ninja-build g++ pkg-config
   libopencv-dev libimgui-dev libglfw3-dev libosmesa6-dev libstb-dev
   xvfb xauth fonts-dejavu-core xdotool imagemagick
   clang-14 libclang-rt-14-dev libomp-14-dev
-  python3-torch python3-numpy python3-jsonschema)
+  python3-torch python3-numpy python3-jsonschema
+  python3-venv python3-setuptools python3-wheel python3-pytest)
 missing=()
 for p in "${PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -40,6 +40,11 @@ add_test(NAME dice_view_input
 # Not beside the smoke test: two viewers on two cores make each slower than its own timeouts.
 set_tests_properties(dice_view_input PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600 RUN_SERIAL ON)
 
+# One release everywhere: dice, dice-view and the Python package (docs/history.md, numbering).
+add_test(NAME version_agrees
+         COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/version_test.sh ${PROJECT_VERSION}
+                 $<TARGET_FILE:dice> $<TARGET_FILE:dice-view> ${PROJECT_SOURCE_DIR})
+
 # docs/trace.schema.json against the traces dice writes and the hand-written examples (skipped,
 # 77, without python3-jsonschema).
 add_test(NAME trace_schema
@@ -50,12 +55,14 @@ set_tests_properties(trace_schema PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
 # The readers' fuzz targets: replayed on their corpus in every build, fuzzed with -DDICE_FUZZ=ON.
 add_subdirectory(fuzz)
 
-# The PyTorch bridge (python/): parity with dice predict traces, weights round trips, torchrun
-# training. Each is skipped (77) where /usr/bin/python3 cannot import torch.
-foreach(check parity roundtrip readers torchrun data_eth hardening recorder)
+# The PyTorch bridge (python/, docs/pytorch.md "Tests"): pytest on one file of python/tests/ each
+# (parity with dice predict traces, weights round trips, torchrun training, the install, the
+# docs' example, ...), its temporary files under python_NAME/ here. Each is skipped (77) where
+# /usr/bin/python3 cannot import torch, numpy and pytest, or where every test in it was skipped.
+foreach(check parity roundtrip readers torchrun data_eth hardening recorder install docs_example)
   add_test(NAME python_${check}
            COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/python_test.sh
                    ${PROJECT_SOURCE_DIR}/python/tests/test_${check}.py $<TARGET_FILE:dice>
-                   ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/python_${check})
+                   ${CMAKE_CURRENT_BINARY_DIR}/python_${check})
   set_tests_properties(python_${check} PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
 endforeach()

@@ -482,7 +482,7 @@ class TraceRecorder:
                  model_name=None, model_source=None):
         self.history = _points(history, "TraceRecorder: history", least=1, most=MAX_T)
         T_p = self.history.shape[0]
-        self.dt = _real(dt, "TraceRecorder: dt", 1e-9, 1e9, "> 0 (seconds per step)")
+        self.dt = _real(dt, "TraceRecorder: dt", 1e-9, 1e9, "in [1e-9, 1e9] (seconds per step)")
         self.future = None
         if future is not None:
             future = _points(future, "TraceRecorder: future", least=0, most=MAX_T)

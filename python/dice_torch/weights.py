@@ -257,11 +257,12 @@ def load_torch_file(path, device="cpu"):
     blob = torch_load(path)
     if not isinstance(blob, dict) or blob.get("format") != TORCH_FORMAT:
         raise WeightsError(f'{path}: not a dice torch file (expected a dict with "format": '
-                           f'"{TORCH_FORMAT}"); write one with python/convert.py to-torch')
+                           f'"{TORCH_FORMAT}"); write one with `python3 -m dice_torch.convert '
+                           'to-torch`')
     for key in ("dice_config", "state_dict"):
         if key not in blob:
-            raise WeightsError(f'{path}: lacks "{key}"; write the file with python/convert.py '
-                               "to-torch")
+            raise WeightsError(f'{path}: lacks "{key}"; write the file with '
+                               "`python3 -m dice_torch.convert to-torch`")
     if not isinstance(blob["dice_config"], str):
         raise WeightsError(f'{path}: "dice_config" must be a string (the model config JSON)')
     config = ModelConfig.from_json_text(blob["dice_config"], path)

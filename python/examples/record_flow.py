@@ -1,8 +1,9 @@
 """Recording another sampler's loop as a dice trace (docs/recording.md).
 
-usage: /usr/bin/python3 python/examples/record_flow.py [OUT] [--scene FILE] [--index N]
+usage: python3 python/examples/record_flow.py [OUT] [--scene FILE] [--index N]
        (OUT defaults to out/flow_trace.json; the window is --index N of the scene, as
-       `dice predict --scene FILE --index N` numbers them)
+       `dice predict --scene FILE --index N` numbers them; dice_torch must be importable:
+       docs/pytorch.md, "Install")
 
 Then:  build/app/dice render --trace out/flow_trace.json --layout steps --out out/flow_steps.png
        build/app/dice render --trace out/flow_trace.json --layout panel --out out/flow_panel.png
@@ -13,16 +14,12 @@ statements on six lines, one of them inside the loop.
 """
 import argparse
 import os
-import sys
+
+from dice_torch import data
+from dice_torch.recorder import TraceRecorder  # record
+from standin_flow import StandInFlow  # beside this file (a script's folder is on sys.path)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.join(HERE, ".."))   # python/, for dice_torch
-sys.path.insert(0, HERE)
-
-from dice_torch import data  # noqa: E402
-from dice_torch.recorder import TraceRecorder  # noqa: E402  # record
-from standin_flow import StandInFlow  # noqa: E402
-
 ROOT = os.path.join(HERE, "..", "..")
 
 

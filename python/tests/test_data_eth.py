@@ -1,71 +1,66 @@
-"""CTest (needs ETH/UCY; skipped with 77 without it): the Python data side on the real data.
+"""The Python data side on the real ETH/UCY data (CTest: python_data_eth; skipped without it).
 
-usage: test_data_eth.py DICE_BINARY SOURCE_DIR WORK_DIR
 - window counts of the eth fold (train 30307, val 5422, test 364: docs/scene.md);
 - data_scale (RMS of the training displacements) equals the one `dice train` stored in
   assets/models/tiny-eth.safetensors, to the last bit;
+- the stage-1 validation loss of tiny-eth recomputed with dice_torch.train's pieces equals the
+  one `dice train` logged;
 - a `dice predict --data … --fold eth --split test` trace of the ETH model is reproduced
   (the split read in Python builds the same sample; C, ε̂, scores, selection, metrics).
 """
 import json
 import math
 import os
-import subprocess
-import sys
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.join(HERE, ".."))
-import torch  # noqa: E402
+import pytest
 
-from dice_torch import data  # noqa: E402
+torch = pytest.importorskip("torch")
+
+from checks import run  # noqa: E402
+
+from dice_torch import data, train  # noqa: E402
 from dice_torch.diffusion import Schedule, hash_key  # noqa: E402
 from dice_torch.parity import check_trace  # noqa: E402
 from dice_torch.weights import load_model  # noqa: E402
 
-sys.path.insert(0, os.path.join(HERE, "..", ".."))
+EXPECTED_WINDOWS = {"train": 30307, "val": 5422, "test": 364}
 
 
-def find_data(source):
-    for candidate in (os.environ.get("DICE_DATA", ""),
-                      os.path.join(source, "..", "shared", "data", "eth_ucy")):
-        if candidate and os.path.isdir(os.path.join(candidate, "all_data")):
-            return candidate
-    return None
+@pytest.fixture(scope="module")
+def splits(eth_data):
+    return {split: data.load_split(eth_data, "eth", split) for split in EXPECTED_WINDOWS}
 
 
-def main():
-    dice, source, work = sys.argv[1:4]
-    torch.set_num_threads(1)
-    root = find_data(source)
-    if root is None:
-        print("SKIP: no ETH/UCY data ($DICE_DATA or <source>/../shared/data/eth_ucy)")
-        sys.exit(77)
-    os.makedirs(work, exist_ok=True)
-    expected = {"train": 30307, "val": 5422, "test": 364}
-    splits = {}
-    for split, count in expected.items():
-        splits[split] = data.load_split(root, "eth", split)
-        n = len(data.enumerate_windows(splits[split]))
-        print(f"eth {split}: {n} windows (expected {count})")
-        if n != count:
-            sys.exit(f"FAILED: eth {split} has {n} windows, expected {count}")
+@pytest.fixture(scope="module")
+def tiny_eth(source_dir):
+    return load_model(os.path.join(source_dir, "assets", "models", "tiny-eth.safetensors"))
 
-    sys.path.insert(0, os.path.join(source, "python"))
-    import train  # noqa: E402  (its data_scale and window code)
 
-    class Args:
+def train_args(root):
+    class Args:  # what train.load_agents reads of the command line
         scene, data, fold = None, root, "eth"
-    tiny_eth = load_model(os.path.join(source, "assets", "models", "tiny-eth.safetensors"))
-    inputs = train.load_agents(Args, "train", tiny_eth.config, 0)
+    return Args
+
+
+@pytest.mark.parametrize("split", list(EXPECTED_WINDOWS))
+def test_eth_fold_has_the_window_counts_of_docs_scene_md(splits, split):
+    n = len(data.enumerate_windows(splits[split]))
+    print(f"eth {split}: {n} windows (expected {EXPECTED_WINDOWS[split]})")
+    assert n == EXPECTED_WINDOWS[split]
+
+
+def test_data_scale_equals_the_one_dice_train_stored_to_the_last_bit(eth_data, tiny_eth):
+    inputs = train.load_agents(train_args(eth_data), "train", tiny_eth.config, 0)
     scale = train.rms_displacement(inputs)
     print(f"data_scale {scale!r}, stored by dice train {tiny_eth.config.data_scale!r}")
-    if scale != tiny_eth.config.data_scale:
-        sys.exit("FAILED: data_scale differs from the C++ trainer's")
+    assert scale == tiny_eth.config.data_scale
 
-    # The stage-1 validation loss of tiny-eth (its encoder and denoiser are the final stage-1
-    # tensors) recomputed with train.py's pieces: the val windows spread to 500, y scaling,
-    # the C++ draws of η and ε, q_sample, the batched encoder + denoiser, batches of 32.
-    val = train.load_agents(Args, "val", tiny_eth.config, 500)
+
+def test_tiny_eth_validation_loss_equals_the_one_dice_train_logged(eth_data, tiny_eth):
+    # tiny-eth's encoder and denoiser are the final stage-1 tensors; recomputed with
+    # dice_torch.train's pieces: the val windows spread to 500, y scaling, the C++ draws of η
+    # and ε, q_sample, the batched encoder + denoiser, batches of 32.
+    val = train.load_agents(train_args(eth_data), "val", tiny_eth.config, 500)
     c = tiny_eth.config
     y0 = torch.from_numpy(train.y0_model_units(val, c))
     schedule = Schedule.of(c)
@@ -84,22 +79,17 @@ def main():
     val_loss = total / (len(val) * c.T_f * 2)
     logged = 0.12135513016923788  # assets/models/logs/tiny-eth.stage1.log.jsonl, last epoch
     print(f"tiny-eth stage-1 validation loss {val_loss!r}, dice train logged {logged!r}")
-    if not abs(val_loss - logged) <= 1e-6 * logged:
-        sys.exit("FAILED: the validation loss differs from the C++ trainer's")
+    assert abs(val_loss - logged) <= 1e-6 * logged
 
-    model = os.path.join(source, "assets", "models", "eth.safetensors")
+
+def test_eth_test_window_trace_of_dice_predict_is_reproduced(dice, eth_data, source_dir, splits,
+                                                             work):
+    model = os.path.join(source_dir, "assets", "models", "eth.safetensors")
     trace_path = os.path.join(work, "eth_test_40.json")
-    r = subprocess.run([dice, "predict", "--model", model, "--data", root, "--fold", "eth",
-                        "--split", "test", "--index", "40", "--samples", "20", "--steps", "10",
-                        "--k", "5", "--omega", "0.5", "--json", trace_path],
-                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    if r.returncode != 0:
-        sys.exit(f"FAILED: dice predict\n{r.stdout}")
+    code, out = run([dice, "predict", "--model", model, "--data", eth_data, "--fold", "eth",
+                     "--split", "test", "--index", "40", "--samples", "20", "--steps", "10",
+                     "--k", "5", "--omega", "0.5", "--json", trace_path])
+    assert code == 0, out
     with open(trace_path) as f:
         trace = json.load(f)
     check_trace(load_model(model), trace, index=40, scenes=splits["test"])
-    print("ETH data checks passed")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,6 @@
-"""CTest: recording other samplers as dice traces (dice_torch.recorder, docs/recording.md).
+"""Recording other samplers as dice traces (dice_torch.recorder, docs/recording.md; CTest:
+python_recorder).
 
-usage: test_recorder.py DICE_BINARY SOURCE_DIR WORK_DIR
 - states → world: every frame × kind at scales 1, 0.6 and 2.5 gives the world positions a
   hand computation gives, on histories whose last step is shorter than 1 mm (the heading rule's
   fallback) and that never move (θ = 0); the heading equals `dice predict`'s frame.theta on
@@ -19,6 +19,7 @@ usage: test_recorder.py DICE_BINARY SOURCE_DIR WORK_DIR
   selection identical, numbers within the free-run bounds), and both its forms open in dice;
 - every open-form trace written here is valid against docs/trace.schema.json where jsonschema
   can be imported (else a note says the schema part was skipped).
+The first two need no dice binary.
 """
 import json
 import math
@@ -28,19 +29,23 @@ import subprocess
 import sys
 import time
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.join(HERE, ".."))
-sys.path.insert(0, HERE)
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import pytest
 
-from checks import check, finish  # noqa: E402
+np = pytest.importorskip("numpy")
+torch = pytest.importorskip("torch")
+
+from checks import SOURCE_DIR  # noqa: E402
 
 from dice_torch import data, recorder  # noqa: E402
 from dice_torch.parity import ParityError, compare_traces  # noqa: E402
 from dice_torch.predict import predict_trace, sample_from_trace  # noqa: E402
 from dice_torch.recorder import RecorderError, TraceRecorder  # noqa: E402
 from dice_torch.weights import load_model  # noqa: E402
+
+SOURCE = SOURCE_DIR
+TINY = os.path.join(SOURCE, "assets", "models", "tiny.safetensors")
+ETH = os.path.join(SOURCE, "assets", "models", "eth.safetensors")
+PEDESTRIANS = os.path.join(SOURCE, "assets", "scenes", "pedestrians.json")
 
 try:
     from jsonschema import Draft202012Validator
@@ -74,13 +79,13 @@ class Schema:
         Draft202012Validator.check_schema(schema)
         self.validator = Draft202012Validator(schema)
 
-    def check(self, path):
+    def validate(self, checks, path):
         if self.validator is None:
             return
         with open(path) as f:
             errors = list(self.validator.iter_errors(json.load(f)))
         self.checked += 1
-        check(not errors, f"{os.path.basename(path)} is valid against docs/trace.schema.json"
+        checks.check(not errors, f"{os.path.basename(path)} is valid against docs/trace.schema.json"
               + (f": {errors[0].message[:200]}" if errors else ""))
 
 
@@ -119,7 +124,8 @@ def hand_states(world, history, dt, frame, kind, scale):
     return out * scale
 
 
-def check_conversions():
+def check_conversions(checks):
+    check = checks.check
     rng = np.random.default_rng(3)
     histories = {
         "moving": np.array([[0.0, 0.0], [0.4, 0.1], [0.9, 0.3], [1.3, 0.6]]),
@@ -173,9 +179,10 @@ def check_conversions():
           f"→ world (max error {err:.1e} m)")
 
 
-def check_against_cpp_frames(dice, work):
+def check_against_cpp_frames(checks, dice, work):
     """Crafted histories through `dice predict`: the C++ heading, and the C++ samples as agent
     positions and as agent displacements through the recorder's rules."""
+    check = checks.check
     tracks = {
         "short_last_step": [[f, 2.0 - 0.5 * f, 1.0 + 0.3 * f] for f in range(7)] +
                            [[7, 2.0 - 0.5 * 6 + 0.0006, 1.0 + 0.3 * 6 + 0.0002]],
@@ -214,7 +221,8 @@ def check_against_cpp_frames(dice, work):
 
 # ---------------------------------------------------------------- validation
 
-def check_validation():
+def check_validation(checks):
+    check = checks.check
     h = np.array([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]])
     good = np.zeros((4, 6, 2))
 
@@ -240,8 +248,8 @@ def check_validation():
         ("history [1001, 2]", lambda: rec(history=np.zeros((1001, 2))), "≤ 1000"),
         ("history with NaN", lambda: rec(history=[[0, 0], [math.nan, 0]]), "history: expected finite"),
         ("history of strings", lambda: rec(history=[["a", "b"]]), "history: expected numbers"),
-        ("dt 0", lambda: rec(dt=0), "dt: expected a number > 0"),
-        ("dt NaN", lambda: rec(dt=math.nan), "dt: expected a number > 0"),
+        ("dt 0", lambda: rec(dt=0), "dt: expected a number in [1e-9, 1e9]"),
+        ("dt NaN", lambda: rec(dt=math.nan), "dt: expected a number in [1e-9, 1e9]"),
         ("dt a string", lambda: rec(dt="0.4"), "dt: expected a number"),
         ("future [6, 3]", lambda: rec(future=np.zeros((6, 3))), "future: expected shape [n, 2]"),
         ("a neighbour history of 2 points", lambda: rec(neighbours=[(1, np.zeros((2, 2)), [1, 1])]),
@@ -333,7 +341,8 @@ def check_validation():
 
 # ---------------------------------------------------------------- round trips
 
-def check_round_trips(dice, work, schema):
+def check_round_trips(checks, dice, work, schema):
+    check = checks.check
     road = os.path.join(work, "road.json")
     code, _, err = run([dice, "synth", "--kind", "road", "--seed", "3", "--out", road])
     check(code == 0, f"dice synth --kind road ({err.strip()})")
@@ -405,7 +414,7 @@ def check_round_trips(dice, work, schema):
     code, out, err = run([dice, "render", "--trace", first, "--out",
                           os.path.join(work, "recorded.png")])
     check(code == 0, f"dice render --trace opens the recorder trace ({(out + err).strip()[-200:]})")
-    schema.check(first)
+    schema.validate(checks, first)
 
     # The hand-written open traces: read, written in dice's layout, read again (same values),
     # and dice opens the rewritten file.
@@ -425,7 +434,7 @@ def check_round_trips(dice, work, schema):
         again = os.path.join(work, "rewritten_again_" + name)
         recorder.write_trace(recorder.read_trace(out_path), again)
         check(read_bytes(out_path) == read_bytes(again), f"{name}: rewritten twice, the same bytes")
-        schema.check(out_path)
+        schema.validate(checks, out_path)
 
     # read_trace refuses what dice's strict parser refuses, in one line naming the file.
     bad = os.path.join(work, "bad.json")
@@ -451,7 +460,8 @@ def check_round_trips(dice, work, schema):
 
 # ---------------------------------------------------------------- the example
 
-def check_example(dice, work, schema):
+def check_example(checks, dice, work, schema):
+    check = checks.check
     script = os.path.join(SOURCE, "python", "examples", "record_flow.py")
     with open(script) as f:
         marked = [line for line in f if line.rstrip().endswith("# record")]
@@ -476,12 +486,13 @@ def check_example(dice, work, schema):
         ok = code == 0 and os.path.exists(png) and read_bytes(png)[:8] == b"\x89PNG\r\n\x1a\n"
         check(ok, f"dice render --trace out/flow_trace.json --layout {layout}: exit {code}, "
               f"a PNG ({(out + err).strip()[-160:]})")
-    schema.check(trace)
+    schema.validate(checks, trace)
 
 
 # ---------------------------------------------------------------- dice_torch against dice
 
-def check_predict_traces(dice, work, schema):
+def check_predict_traces(checks, dice, work, schema):
+    check = checks.check
     cases = [
         ("tiny, DDIM 10", TINY, 3, {"M": 20, "steps": 10, "K": 10, "omega": 2.5},
          ["--samples", "20", "--steps", "10", "--k", "10", "--omega", "2.5"]),
@@ -536,38 +547,42 @@ def check_predict_traces(dice, work, schema):
                                 os.path.join(work, "py.png")])
             check(code == 0, f"{what}: dice render --trace opens {os.path.basename(path)} "
                   f"({err.strip()[:200]})")
-        schema.check(open_path)
+        schema.validate(checks, open_path)
 
 
-def main():
-    global SOURCE, TINY, ETH, PEDESTRIANS
-    dice, SOURCE, work = sys.argv[1:4]
-    if os.path.isdir(work):
-        shutil.rmtree(work)
-    os.makedirs(work)
-    torch.set_num_threads(1)
-    TINY = os.path.join(SOURCE, "assets", "models", "tiny.safetensors")
-    ETH = os.path.join(SOURCE, "assets", "models", "eth.safetensors")
-    PEDESTRIANS = os.path.join(SOURCE, "assets", "scenes", "pedestrians.json")
-    schema = Schema(SOURCE)
-    parts = [("conversions", lambda: check_conversions()),
-             ("validation", lambda: check_validation())]
-    if os.access(dice, os.X_OK):
-        parts += [("C++ frames", lambda: check_against_cpp_frames(dice, work)),
-                  ("round trips", lambda: check_round_trips(dice, work, schema)),
-                  ("example", lambda: check_example(dice, work, schema)),
-                  ("dice_torch vs dice", lambda: check_predict_traces(dice, work, schema))]
-    else:
-        print(f"skip: no dice binary at {dice}; only the checks without it ran")
-    for name, part in parts:
-        start = time.time()
-        part()
-        print(f"-- {name}: {time.time() - start:.1f} s")
+@pytest.fixture(scope="module")
+def schema():
+    return Schema(SOURCE)
+
+
+def test_states_to_world_match_hand_computations_for_every_frame_kind_and_scale(checks):
+    check_conversions(checks)
+    checks.finish()
+
+
+def test_bad_recorder_inputs_are_refused_in_one_line_naming_the_argument(checks):
+    check_validation(checks)
+    checks.finish()
+
+
+def test_heading_and_states_match_the_frames_of_dice_predict(dice, work, checks):
+    check_against_cpp_frames(checks, dice, work)
+    checks.finish()
+
+
+def test_traces_read_and_written_again_are_byte_identical_and_open_in_dice(dice, work, schema,
+                                                                            checks):
+    check_round_trips(checks, dice, work, schema)
+    checks.finish()
+
+
+def test_record_flow_example_writes_a_trace_dice_renders(dice, work, schema, checks):
+    check_example(checks, dice, work, schema)
+    checks.finish()
+
+
+def test_predict_trace_matches_dice_predict_json_in_both_forms(dice, work, schema, checks):
+    check_predict_traces(checks, dice, work, schema)
     if schema.validator is not None:
-        print(f"{schema.checked} open traces checked against docs/trace.schema.json")
-    finish()
-    print("all recorder checks passed")
-
-
-if __name__ == "__main__":
-    main()
+        print(f"{schema.checked} open traces checked against docs/trace.schema.json so far")
+    checks.finish()

@@ -1,8 +1,9 @@
-#!/usr/bin/env python3
 """Train DICE with PyTorch's DistributedDataParallel; writes a weights file `dice` loads.
 
-    torchrun --nproc_per_node N python/train.py --data DIR --fold F --stage denoiser|scorer \
-        --out FILE [--config tiny|paper|JSON] [--init FILE] [--epochs E] [--resume] ...
+    torchrun --nproc_per_node N -m dice_torch.train --data DIR --fold F \
+        --stage denoiser|scorer --out FILE [--config tiny|paper|JSON] [--init FILE] \
+        [--epochs E] [--resume] ...
+    (one process: python3 -m dice_torch.train ..., or the console script dice-torch-train)
 
 The same data windows, preprocessing, loss and schedule as `dice train` (core/train/train.cpp,
 docs/training.md). A global batch of --batch agents is split over the processes; η and ε of
@@ -19,21 +20,19 @@ import sys
 import time
 
 import numpy as np
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+from torch.nn.parallel import DistributedDataParallel as DDP
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import torch  # noqa: E402
-import torch.distributed as dist  # noqa: E402
-import torch.nn.functional as F  # noqa: E402
-from torch.nn.parallel import DistributedDataParallel as DDP  # noqa: E402
-
-from dice_torch import data, files, metrics, safetensors_io  # noqa: E402
-from dice_torch.config import ModelConfig  # noqa: E402
-from dice_torch.diffusion import (GOLDEN, MASK64, Rng, Schedule, _splitmix64_np,  # noqa: E402
-                                  hash_key, normal_fill)
-from dice_torch.init import decays, init_like_dice  # noqa: E402
-from dice_torch.model import DiceNet  # noqa: E402
-from dice_torch.weights import (WeightsError, check_torch_tensors, load_model,  # noqa: E402
-                                param_shapes, save_model, torch_load_bytes)
+from . import data, files, metrics, safetensors_io
+from ._cli import program_name, usage_name
+from .config import ModelConfig
+from .diffusion import GOLDEN, MASK64, Rng, Schedule, _splitmix64_np, hash_key, normal_fill
+from .init import decays, init_like_dice
+from .model import DiceNet
+from .weights import (WeightsError, check_torch_tensors, load_model, param_shapes, save_model,
+                      torch_load_bytes)
 
 # v2: everything but the tensors is JSON text, so torch.load(weights_only=True) reads it (torch
 # 1.13's restricted unpickler has no floats). v1 pickled the options and AdamW's groups directly.
@@ -49,7 +48,8 @@ class TrainError(RuntimeError):
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog=usage_name("dice_torch.train"),
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("--data", default=os.environ.get("DICE_DATA", ""),
                    help="ETH/UCY directory (default: $DICE_DATA)")
     p.add_argument("--fold", help="eth | hotel | univ | zara1 | zara2")
@@ -90,7 +90,7 @@ def parse_args(argv):
     if not a.lr > 0:
         p.error("--lr: must be > 0")
     if a.stage == "scorer" and not a.init:
-        p.error("--init: stage 2 needs the stage-1 weights (train.py --stage denoiser)")
+        p.error("--init: stage 2 needs the stage-1 weights (a run with --stage denoiser)")
     return a
 
 
@@ -336,8 +336,9 @@ def load_checkpoint(path, net, opt, options, device):
     except WeightsError as e:
         for old in OLD_CHECKPOINT_FORMATS:
             if old.encode() in blob:
-                fail(f"is a {old} checkpoint, written by an older python/train.py that pickled "
-                     "more than torch.load(weights_only=True) reads; start without --resume")
+                fail(f"is a {old} checkpoint, written by an older version of this trainer "
+                     "that pickled more than torch.load(weights_only=True) reads; start "
+                     "without --resume")
         raise TrainError(str(e)) from None
     if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
         fail(f'not a dice_torch training checkpoint (expected "format": "{CHECKPOINT_FORMAT}")')
@@ -484,7 +485,7 @@ def build_model(args, world):
         if c.scorer_design != "paper":
             # The modules mirror the residual scorer for inference; this trainer's candidate
             # cache lacks the agents' histories its constant-velocity features read.
-            raise TrainError(f"{args.init}: scorer_design \"{c.scorer_design}\": python/train.py "
+            raise TrainError(f"{args.init}: scorer_design \"{c.scorer_design}\": dice_torch.train "
                              "trains the paper scorer only; train this one with `dice train "
                              "--stage scorer --scorer-design residual`")
         if args.tau > 0:
@@ -771,7 +772,7 @@ def main(argv=None):
         train(args)
     except (TrainError, WeightsError, data.DataError, safetensors_io.SafetensorsError,
             ValueError, OSError) as e:
-        print(f"train.py: {e}", file=sys.stderr)
+        print(f"{program_name('dice_torch.train')}: {e}", file=sys.stderr)
         sys.exit(1)
 
 

@@ -1,8 +1,8 @@
-#!/usr/bin/env python3
 """Convert between dice weights files and PyTorch files.
 
-    python/convert.py to-torch MODEL.safetensors MODEL.pt   # dice → torch
-    python/convert.py to-dice  MODEL.pt MODEL.safetensors   # torch → dice
+    python3 -m dice_torch.convert to-torch MODEL.safetensors MODEL.pt   # dice → torch
+    python3 -m dice_torch.convert to-dice  MODEL.pt MODEL.safetensors   # torch → dice
+    (or dice-torch-convert to-torch|to-dice SOURCE TARGET, the console script)
 
 MODEL.pt is `torch.save({"format": "dice-torch-v1", "dice_config": JSON text, "state_dict":
 {name: tensor}})`; load it with `dice_torch.weights.load_torch_file` or read the state dict into
@@ -14,20 +14,19 @@ Inputs are read as dice reads files (docs/pytorch.md, "Files"): regular files on
 the input (through links too) and is written atomically. Every refusal is one line on stderr
 and exit status 1.
 """
-import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
-from dice_torch import files, safetensors_io  # noqa: E402
-from dice_torch.config import ConfigError  # noqa: E402
-from dice_torch.weights import (WeightsError, load_model, load_torch_file, save_model,  # noqa: E402
-                                save_torch_file)
+from . import files, safetensors_io
+from .config import ConfigError
+from ._cli import program_name
+from .weights import WeightsError, load_model, load_torch_file, save_model, save_torch_file
 
 
-def main(argv):
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    prog = program_name("dice_torch.convert")
     if len(argv) != 3 or argv[0] not in ("to-torch", "to-dice"):
-        sys.exit(__doc__.strip().split("\n\n")[1])
+        sys.exit("usage:\n" + __doc__.strip().split("\n\n")[1])
     direction, source, target = argv
     try:
         files.refuse_same(target, [("input", source)])
@@ -37,9 +36,9 @@ def main(argv):
             save_model(load_torch_file(source), target)
     except (WeightsError, ConfigError, safetensors_io.SafetensorsError, files.FileError,
             OSError) as e:
-        sys.exit(f"convert.py: {one_line(e)}")
+        sys.exit(f"{prog}: {one_line(e)}")
     except Exception as e:  # noqa: BLE001 - whatever a crafted file provokes: one line, no trace
-        sys.exit(f"convert.py: {source}: cannot convert ({type(e).__name__}: {one_line(e)})")
+        sys.exit(f"{prog}: {source}: cannot convert ({type(e).__name__}: {one_line(e)})")
     print(f"wrote {target}")
 
 
@@ -52,4 +51,4 @@ def one_line(e):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main()
