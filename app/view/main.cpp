@@ -52,7 +52,8 @@ a neighbour to remove it, "add a neighbour" then drag from its first to its last
 Script commands (run one per frame once the window has settled; each waits for the prediction
 or evaluation it started): step N|scored|selected|+1|-1, toggle x0|ghost|play|loop|colour|edit|LAYER,
 layer NAME on|off, panel NAME, hide NAME (open, timeline, scorer, failures, export), view
-world|agent, fit, zoom F, set M|steps|seed|sampler|precision|K|omega|selector VALUE, compare on|off,
+world|agent, fit, zoom F, set M|steps|seed|sampler|precision|K|omega|radius|selector|medoid-temperature
+VALUE, compare on|off,
 compare-model FILE|same, compare-trace FILE|off, compare-set KNOB VALUE (B's knobs), colour-scale rank|probability|robust|range,
 density endpoints|samples|off, edit-point I X Y (world metres),
 add-neighbour X0 Y0 X1 Y1, remove-neighbour ID, reset-scene, follow J, highlight J,

@@ -43,7 +43,8 @@ def pytest_report_header(config):
 
 
 def dice_path():
-    return os.environ.get("DICE_BIN") or os.path.join(SOURCE_DIR, "build", "app", "dice")
+    bin = os.environ.get("DICE_BIN")
+    return os.path.abspath(bin) if bin else os.path.join(SOURCE_DIR, "build", "app", "dice")
 
 
 def _executable(path):
