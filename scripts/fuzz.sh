@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 seconds="${1:-20}"
 build="${2:-build-asan}"
-readers=(scene eth_ucy safetensors trace open_trace view_state checkpoint eval_shard)
+readers=(scene eth_ucy safetensors trace open_trace view_state checkpoint eval_shard prediction_set)
 if [ ! -x "$build/tests/fuzz/fuzz_scene" ]; then
   CC=clang-14 CXX=clang++-14 cmake -S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
     -DDICE_SANITIZE=ON -DDICE_FUZZ=ON

@@ -197,13 +197,24 @@ TEST_CASE("clustering: a candidate outside every kept radius records no coverer"
 }
 
 TEST_CASE("selector and distance names parse and print") {
-  for (SelectorKind k : {SelectorKind::nms, SelectorKind::random, SelectorKind::clustering})
+  for (SelectorKind k : {SelectorKind::nms, SelectorKind::random, SelectorKind::clustering,
+                         SelectorKind::kmedoids, SelectorKind::first})
     REQUIRE(parse_selector(selector_name(k)) == k);
   REQUIRE(parse_distance("ade") == TrajDistance::ade);
   REQUIRE(parse_distance(distance_name(TrajDistance::endpoint)) == TrajDistance::endpoint);
   REQUIRE(error_of([] { parse_selector("kmeans"); }) ==
-          "unknown selector 'kmeans' (valid: nms, random, clustering, kmedoids)");
+          "unknown selector 'kmeans' (valid: nms, random, clustering, kmedoids, first)");
   REQUIRE(error_of([] { parse_distance("fde"); }).find("endpoint, ade") != std::string::npos);
+}
+
+TEST_CASE("first keeps the first K samples in their order") {
+  const Selection s = select_first(6, 3);
+  REQUIRE(s.kept == std::vector<int>({0, 1, 2}));
+  for (int i = 0; i < 6; ++i) {
+    CHECK(s.decisions[i].rank == i);
+    CHECK(s.decisions[i].kept == (i < 3));
+  }
+  CHECK_THAT(error_of([] { select_first(4, 5); }), Catch::Contains("K"));
 }
 
 TEST_CASE("clustering's far-pair shortcut decides exactly as exact ADE distances do") {

@@ -1,21 +1,22 @@
-#include <cmath>
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdint>
-#include <limits>
-#include <optional>
-#include <tuple>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <limits>
 #include <nlohmann/json.hpp>
+#include <optional>
+#include <tuple>
 
 #include "app/dice/commands.h"
 #include "app/dice/options.h"
 #include "app/dice/progress.h"
-#include "core/sampling/evaluate.h"
 #include "core/io/eval_shard.h"
 #include "core/io/json_strict.h"
+#include "core/io/prediction_set.h"
+#include "core/sampling/evaluate.h"
 #include "core/train/train.h"
 
 namespace dice::cli {
@@ -32,13 +33,15 @@ std::vector<SelectOptions> parse_selections(const std::string& text, const Selec
     const size_t colon = item.find(':');
     SelectOptions so = base;
     const std::string name = item.substr(0, colon);
-    if (name != "nms" && name != "clustering" && name != "random" && name != "kmedoids")
-      fail("--selections: '" + item + "' is not nms[:ω], clustering[:r], kmedoids[:T] or random");
+    if (name != "nms" && name != "clustering" && name != "random" && name != "kmedoids" &&
+        name != "first")
+      fail("--selections: '" + item +
+           "' is not nms[:ω], clustering[:r], kmedoids[:T], random or first");
     so.selector = parse_selector(name);
     if (so.selector == SelectorKind::kmedoids) so.medoid_temperature = 0;
     if (colon != std::string::npos) {
-      if (so.selector == SelectorKind::random)
-        fail("--selections: '" + item + "': random takes no parameter");
+      if (so.selector == SelectorKind::random || so.selector == SelectorKind::first)
+        fail("--selections: '" + item + "': " + name + " takes no parameter");
       const double v = parse_finite_number(item.substr(colon + 1), "--selections: '" + item + "'");
       if (so.selector == SelectorKind::nms)
         so.omega = checked_omega(v, "--selections: '" + item + "'");
@@ -58,6 +61,7 @@ std::vector<SelectOptions> parse_selections(const std::string& text, const Selec
 std::string selection_spec(const SelectOptions& s) {
   char buf[64];
   if (s.selector == SelectorKind::random) return "random";
+  if (s.selector == SelectorKind::first) return "first";
   if (s.selector == SelectorKind::kmedoids && s.medoid_temperature == 0) return "kmedoids";
   if (s.selector == SelectorKind::kmedoids) {
     std::snprintf(buf, sizeof buf, "kmedoids:%.6g", s.medoid_temperature);
@@ -180,6 +184,8 @@ nlohmann::ordered_json result_json(const nlohmann::ordered_json& run, const Eval
   return j;
 }
 
+void print_tables(int M, const EvalResult& r);
+
 void print_result(const std::string& what, const PredictOptions& o, double input_scale,
                   const EvalResult& r) {
   std::printf("%s: %d agents, M = %d, %s %d steps (%s)", what.c_str(), r.agents, o.M,
@@ -188,6 +194,19 @@ void print_result(const std::string& what, const PredictOptions& o, double input
   if (input_scale != 1.0) std::printf(", input × %.3g (errors in recording metres)", input_scale);
   std::printf(", %.1f s (%.1f agents/s on %d threads)\n", r.wall_seconds, r.agents_per_second,
               r.threads);
+  print_tables(o.M, r);
+}
+
+void print_set_result(const std::string& what, const PredictionSet& set, const EvalResult& r) {
+  std::printf("%s: %d windows of %s, M = %d%s, %.1f s (%.1f windows/s on %d threads)\n",
+              what.c_str(), r.agents,
+              set.model_name().empty() ? "a prediction set" : printable(set.model_name()).c_str(),
+              set.samples(), set.has_scores() ? ", with scores" : ", no scores", r.wall_seconds,
+              r.agents_per_second, r.threads);
+  print_tables(set.samples(), r);
+}
+
+void print_tables(int M, const EvalResult& r) {
   for (const SelectionEval& se : r.selections) {
     std::printf("select %s\n", selection_label(se.select).c_str());
     std::printf("%5s %9s %9s %7s %9s %8s\n", "K", "minADE", "minFDE", "MR", "MR(max)", "regret");
@@ -195,8 +214,9 @@ void print_result(const std::string& what, const PredictOptions& o, double input
       std::printf("%5d %9.3f %9.3f %7.3f %9.3f %8.3f\n", e.K, e.min_ade, e.min_fde, e.miss_rate,
                   e.miss_rate_max, e.regret);
   }
-  std::printf("oracle best of %d: minADE %.3f minFDE %.3f; scorer rank correlation %.3f (%d agents)\n",
-              o.M, r.oracle_ade, r.oracle_fde, r.mean_rank_corr, r.rank_corr_agents);
+  std::printf(
+      "oracle best of %d: minADE %.3f minFDE %.3f; scorer rank correlation %.3f (%d agents)\n", M,
+      r.oracle_ade, r.oracle_fde, r.mean_rank_corr, r.rank_corr_agents);
   std::printf("reference without parameters (centrality, -mean ADE to the other samples): rank "
               "correlation %.3f, its top-1 ADE %.3f FDE %.3f\n",
               r.mean_centrality_rank_corr, r.medoid_ade, r.medoid_fde);
@@ -262,23 +282,150 @@ int cmd_eval_merge(const Tokens& tokens) {
   r.threads = 0;
   PredictOptions o;
   double input_scale = 1;
-  try {
-    o.M = static_cast<int>(json_integer(run.at("samples"), files.front() + ": run.samples", 1, kMaxSamples));
-    o.steps = static_cast<int>(json_integer(run.at("steps"), files.front() + ": run.steps", 1, 1000000));
-    o.sampler = parse_sampler(run.at("sampler").get<std::string>());
-    input_scale = run.at("input_scale").get<double>();
-    if (run.contains("precision"))
-      o.precision = parse_precision(run.at("precision").get<std::string>(),
-                                    files.front() + ": run.precision");
-  } catch (const nlohmann::json::exception& e) {
-    fail(files.front() + ": run: " + e.what());
+  if (run.contains("predictions_sha256")) {
+    if (!run.contains("samples")) fail(files.front() + ": run: no \"samples\"");
+    const int M = static_cast<int>(
+        json_integer(run.at("samples"), files.front() + ": run.samples", 1, kMaxSamples));
+    std::printf("merged %d shards of a prediction set: %d windows\n", count, r.agents);
+    print_tables(M, r);
+  } else {
+    try {
+      o.M = static_cast<int>(
+          json_integer(run.at("samples"), files.front() + ": run.samples", 1, kMaxSamples));
+      o.steps = static_cast<int>(
+          json_integer(run.at("steps"), files.front() + ": run.steps", 1, 1000000));
+      o.sampler = parse_sampler(run.at("sampler").get<std::string>());
+      input_scale = run.at("input_scale").get<double>();
+      if (run.contains("precision"))
+        o.precision = parse_precision(run.at("precision").get<std::string>(),
+                                      files.front() + ": run.precision");
+    } catch (const nlohmann::json::exception& e) {
+      fail(files.front() + ": run: " + e.what());
+    }
+    print_result("merged " + std::to_string(count) + " shards", o, input_scale, r);
   }
-  print_result("merged " + std::to_string(count) + " shards", o, input_scale, r);
   if (auto path = args.value("json")) {
     nlohmann::ordered_json out = result_json(run, r, args.has("per-agent"));
     out["merged_shards"] = count;
     out.erase("threads");
     write_file_atomic(*path, out.dump(2) + "\n");
+  }
+  return 0;
+}
+
+// `dice eval --predictions SET`: another model's samples, measured as a model run is.
+int eval_prediction_set(const Args& args) {
+  for (const char* flag :
+       {"model", "data", "fold", "split", "scene", "scenes", "no-lanes", "part", "write-selection",
+        "input-scale", "samples", "steps", "sampler", "eta-ddim", "seed", "precision", "k",
+        "write-predictions", "predictions-per-file"})
+    if (args.has(flag))
+      fail(std::string("--predictions: --") + flag +
+           " does not apply to a prediction set (its samples are given; docs/predictions.md)");
+  const std::vector<std::string> paths = prediction_set_paths(args.required("predictions"));
+  if (auto out = args.value("json"))
+    for (const std::string& p : paths) refuse_same_file("--json", *out, "prediction set", p);
+  const PredictionSet set = PredictionSet::open(paths);
+  EvalOptions eo;
+  eo.predict.M = set.samples();
+  SelectOptions& base = eo.predict.select;
+  base.selector = args.has("select") ? parse_selector(args.required("select"))
+                  : set.has_scores() ? SelectorKind::nms
+                                     : SelectorKind::clustering;
+  base.omega = checked_omega(args.number("omega", 1.0), "--omega");
+  base.distance =
+      args.has("distance") ? parse_distance(args.required("distance")) : TrajDistance::endpoint;
+  base.cluster_radius = checked_cluster_radius(args.number("radius", 1.0), "--radius");
+  base.medoid_temperature =
+      args.has("medoid-temperature")
+          ? checked_medoid_temperature(args.number("medoid-temperature", 0), "--medoid-temperature")
+          : 0;
+  base.seed = args.seed("select-seed", 0);
+  eo.threads = static_cast<int>(args.integer("threads", 0, 0, 1024));
+  const std::vector<int64_t> default_ks =
+      set.samples() >= 20 ? std::vector<int64_t>{1, 5, 10, 20} : std::vector<int64_t>{1};
+  std::vector<int64_t> ks = args.integer_list("ks", default_ks, 1, 100000);
+  eo.Ks.assign(ks.begin(), ks.end());
+  eo.limit = static_cast<int>(args.integer("limit", 0, 0, INT32_MAX));
+  eo.stride = static_cast<int>(args.integer("stride", 1, 1, INT32_MAX));
+  if (auto shard = args.value("shard"))
+    std::tie(eo.shard_index, eo.shard_count) = parse_shard(*shard);
+  if (auto list = args.value("selections")) {
+    for (const char* replaced : {"select", "omega", "radius"})
+      if (args.has(replaced))
+        fail(std::string("--selections replaces --") + replaced + "; give one or the other");
+    std::vector<SelectOptions> all = parse_selections(*list, base);
+    eo.predict.select = all.front();
+    eo.extra_selections.assign(all.begin() + 1, all.end());
+  }
+
+  nlohmann::ordered_json run;
+  nlohmann::ordered_json files = nlohmann::ordered_json::array();
+  for (const std::string& p : paths) files.push_back(path_to_json(p));
+  run["predictions"] = files;
+  run["predictions_sha256"] = set.content_hash();
+  run["model"] = set.model_name();
+  {
+    Sha256 chosen;
+    const std::vector<int> run_windows =
+        chosen_windows(static_cast<int>(set.windows()), eo.stride, eo.limit);
+    for (int i : run_windows) {
+      const std::string id = set.scene(i) + '\0' + std::to_string(set.agent(i)) + '\0' +
+                             std::to_string(set.frame(i)) + '\n';
+      chosen.update(id.data(), id.size());
+    }
+    run["windows"] = run_windows.size();
+    run["windows_sha256"] = chosen.hex_digest();
+  }
+  run["samples"] = set.samples();
+  run["select"] = selector_name(eo.predict.select.selector);
+  run["omega"] = eo.predict.select.omega;
+  run["cluster_radius"] = eo.predict.select.cluster_radius;
+  run["distance"] = distance_name(eo.predict.select.distance);
+  run["select_seed"] = eo.predict.select.seed;
+  run["ks"] = eo.Ks;
+  run["limit"] = eo.limit;
+  run["stride"] = eo.stride;
+  nlohmann::ordered_json run_selections = nlohmann::ordered_json::array();
+  std::vector<SelectOptions> all_selections = {eo.predict.select};
+  all_selections.insert(all_selections.end(), eo.extra_selections.begin(),
+                        eo.extra_selections.end());
+  for (const SelectOptions& so : all_selections)
+    run_selections.push_back({{"select", selector_name(so.selector)},
+                              {"omega", so.omega},
+                              {"cluster_radius", so.cluster_radius},
+                              {"medoid_temperature", so.medoid_temperature}});
+  run["selections"] = run_selections;
+
+  const std::string what = paths.size() == 1
+                               ? paths.front()
+                               : paths.front() + " … (" + std::to_string(paths.size()) + " files)";
+  const bool sharded = args.has("shard");
+  Progress bar(
+      "eval " + what +
+      (sharded ? " shard " + std::to_string(eo.shard_index) + "/" + std::to_string(eo.shard_count)
+               : std::string()));
+  const auto started = std::chrono::steady_clock::now();
+  const EvalResult r = evaluate_set(set, eo, [&](int done, int total) {
+    const double seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    char rate[48];
+    std::snprintf(rate, sizeof rate, "%.1f windows/s", seconds > 0 ? done / seconds : 0.0);
+    bar.update(done, total, rate);
+  });
+  bar.finish();
+  print_set_result(what + (sharded ? " (shard " + *args.value("shard") + ")" : std::string()), set,
+                   r);
+  if (auto path = args.value("json")) {
+    nlohmann::ordered_json j = result_json(run, r, args.has("per-agent") || sharded);
+    if (sharded) {
+      j["shard"] = {{"index", eo.shard_index},
+                    {"count", eo.shard_count},
+                    {"windows", shard_window_count(run["windows"].get<int>(), eo.shard_index,
+                                                   eo.shard_count)}};
+      j["run"] = run;
+    }
+    write_file_atomic(*path, j.dump(2) + "\n");
   }
   return 0;
 }
@@ -292,41 +439,51 @@ int cmd_eval(const Tokens& tokens) {
   for (FlagSpec& f : predict_flags)
     if (f.name == "threads") f.help = "agents evaluated at once, one thread each (default: every core)";
   const std::vector<FlagSpec> flags =
-      std::vector<FlagSpec>{{"model", true, "weights file", PathRole::input},
-                            {"data", true, "ETH/UCY directory (default: $DICE_DATA)"},
-                            {"fold", true, "eth | hotel | univ | zara1 | zara2"},
-                            {"split", true, "train | val | test (default test)"},
-                            {"scene", true, "evaluate the windows of a scene file instead",
-                             PathRole::input},
-                            {"scenes", true,
-                             "evaluate a split of a scene set instead: DIR/train, DIR/val, "
-                             "DIR/test of scene files (--split, default test)"},
-                            {"no-lanes", false,
-                             "remove every lane before predicting (the same windows without the "
-                             "map: what the map branch adds)"},
-                            {"ks", true, "comma-separated K values (default 1,5,10,20)"},
-                            {"limit", true, "only the first N agents (after --stride)"},
-                            {"stride", true, "every n-th agent (default 1)"},
-                            {"part", true,
-                             "with --split val: held | fit, only the windows dice train "
-                             "--candidates val holds out for the scorer (held) or trains it on (fit)"},
-                            {"shard", true,
-                             "i/n: every n-th of those agents from offset i, a partial result for "
-                             "`dice eval merge` (docs/eval.md)"},
-                            {"json", true, "write the results here", PathRole::output},
-                            {"per-agent", false, "include every agent's numbers in the JSON"},
-                            {"selections", true,
-                             "several selections on the same samples, e.g. nms:0.5,nms:1,clustering:0.5,random "
-                             "(replaces --select/--omega/--radius)"},
-                            {"write-selection", true,
-                             "with --selections on a train or val split: write a copy of the "
-                             "model recording the one with the lowest minFDE at the largest K "
-                             "(docs/eval.md)",
-                             PathRole::output},
-                            {"input-scale", true,
-                             "multiply scene coordinates by S before the model, report metres of the "
-                             "recording (MID's ETH convention: 0.6; default 1)"},
-                            {"help", false, "this text"}} +
+      std::vector<FlagSpec>{
+          {"model", true, "weights file", PathRole::input},
+          {"data", true, "ETH/UCY directory (default: $DICE_DATA)"},
+          {"fold", true, "eth | hotel | univ | zara1 | zara2"},
+          {"split", true, "train | val | test (default test)"},
+          {"scene", true, "evaluate the windows of a scene file instead", PathRole::input},
+          {"scenes", true,
+           "evaluate a split of a scene set instead: DIR/train, DIR/val, "
+           "DIR/test of scene files (--split, default test)"},
+          {"no-lanes", false,
+           "remove every lane before predicting (the same windows without the "
+           "map: what the map branch adds)"},
+          {"ks", true, "comma-separated K values (default 1,5,10,20)"},
+          {"limit", true, "only the first N agents (after --stride)"},
+          {"stride", true, "every n-th agent (default 1)"},
+          {"part", true,
+           "with --split val: held | fit, only the windows dice train "
+           "--candidates val holds out for the scorer (held) or trains it on (fit)"},
+          {"shard", true,
+           "i/n: every n-th of those agents from offset i, a partial result for "
+           "`dice eval merge` (docs/eval.md)"},
+          {"json", true, "write the results here", PathRole::output},
+          {"per-agent", false, "include every agent's numbers in the JSON"},
+          {"selections", true,
+           "several selections on the same samples, e.g. nms:0.5,nms:1,clustering:0.5,random "
+           "(replaces --select/--omega/--radius)"},
+          {"write-selection", true,
+           "with --selections on a train or val split: write a copy of the "
+           "model recording the one with the lowest minFDE at the largest K "
+           "(docs/eval.md)",
+           PathRole::output},
+          {"predictions", true,
+           "evaluate a prediction set instead of a model: FILE, A,B,… or a "
+           "directory of set files (docs/predictions.md)"},
+          {"write-predictions", true,
+           "also write every evaluated window's samples, scores, history, "
+           "truth and ids as a prediction set (docs/predictions.md)",
+           PathRole::output},
+          {"predictions-per-file", true,
+           "with --write-predictions: N windows per file, FILE.part-0000… "
+           "(default: one file)"},
+          {"input-scale", true,
+           "multiply scene coordinates by S before the model, report metres of the "
+           "recording (MID's ETH convention: 0.6; default 1)"},
+          {"help", false, "this text"}} +
       predict_flags;
   Args args("eval", tokens, flags);
   if (args.has("help")) {
@@ -335,6 +492,7 @@ int cmd_eval(const Tokens& tokens) {
                   .c_str());
     return 0;
   }
+  if (args.has("predictions")) return eval_prediction_set(args);
   const std::string model_path = args.required("model");
   DiceModel model = DiceModel::load(model_path);
   EvalOptions eo;
@@ -371,6 +529,13 @@ int cmd_eval(const Tokens& tokens) {
     if (args.has("shard"))
       fail("--write-selection: a shard sees part of the split; choose on an unsharded run");
   }
+  const std::optional<std::string> write_predictions = args.value("write-predictions");
+  if (args.has("predictions-per-file") && !write_predictions)
+    fail("--predictions-per-file: only with --write-predictions FILE");
+  if (write_predictions && eo.input_scale != 1.0)
+    fail("--write-predictions: a set holds world metres of the recording; drop --input-scale");
+  std::vector<SetWindow> kept_windows;
+  std::vector<char> kept_flags;
   const std::optional<std::string> part = args.value("part");
   if (part) {
     // The partition of `dice train --candidates val`: selection settings chosen on the held part
@@ -494,6 +659,19 @@ int cmd_eval(const Tokens& tokens) {
   if (const std::string note = recorded_selection_note(model); !note.empty())
     std::printf("%s\n", note.c_str());
 
+  if (write_predictions) {
+    kept_windows.resize(windows.size());
+    kept_flags.assign(windows.size(), 0);
+    eo.keep_prediction = [&](int index, const Prediction& p) {
+      SetWindow& w = kept_windows[static_cast<size_t>(index)];
+      w.M = p.options.M;
+      w.sample = p.sample;
+      w.sample.lanes.clear();
+      w.samples_world = p.traj_world;
+      w.scores = p.scores;
+      kept_flags[static_cast<size_t>(index)] = 1;
+    };
+  }
   const bool sharded = args.has("shard");
   Progress bar("eval " + what +
                (sharded ? " shard " + std::to_string(eo.shard_index) + "/" +
@@ -523,6 +701,20 @@ int cmd_eval(const Tokens& tokens) {
       j["run"] = run;
     }
     write_file_atomic(*path, j.dump(2) + "\n");
+  }
+  if (write_predictions) {
+    std::vector<SetWindow> measured;
+    for (size_t i = 0; i < kept_windows.size(); ++i)
+      if (kept_flags[i]) measured.push_back(std::move(kept_windows[i]));
+    SetWriteOptions wo;
+    wo.model = model.config().name;
+    wo.source = model_path;
+    wo.windows_per_file = args.integer("predictions-per-file", 0, 1, kMaxSetWindows);
+    const std::vector<std::string> files = write_prediction_set(measured, *write_predictions, wo);
+    std::printf(
+        "wrote %zu windows × M = %d as a prediction set: %s%s\n", measured.size(), o.M,
+        files.front().c_str(),
+        files.size() > 1 ? (" … (" + std::to_string(files.size()) + " files)").c_str() : "");
   }
   if (write_selection) {
     const SelectionSettings chosen =

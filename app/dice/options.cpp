@@ -12,7 +12,8 @@ const std::vector<FlagSpec> kPredictFlags = {
     {"eta-ddim", true, "DDIM stochasticity η in [0, 1] (default 0)"},
     {"k", true, "K, trajectories kept (default 20, or M when M < 20; eval: --ks)"},
     {"select", true,
-     "nms | random | clustering | kmedoids (default: the model's recorded selector, else nms)"},
+     "nms | random | clustering | kmedoids | first (default: the model's recorded selector, "
+     "else nms)"},
     {"omega", true, "NMS threshold ω in metres (default: the model's recorded ω, else 1.0)"},
     {"distance", true,
      "NMS and k-medoids distance: endpoint | ade (default: the model's recorded one, else "

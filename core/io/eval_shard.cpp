@@ -226,7 +226,12 @@ EvalShard parse_eval_shard(const std::string& text, const std::string& source) {
   shard.source = source;
   shard.run = j["run"];
   if (!shard.run.is_object()) fail(source + ": run: expected an object");
-  for (const char* digest : {"model_sha256", "data_sha256", "windows_sha256"})
+  // A model run is identified by its weights, data and windows; a prediction set's run by the
+  // set's content and its windows (docs/predictions.md, "Identity").
+  const bool of_set = shard.run.contains("predictions_sha256");
+  for (const char* digest :
+       of_set ? std::vector<const char*>{"predictions_sha256", "windows_sha256"}
+              : std::vector<const char*>{"model_sha256", "data_sha256", "windows_sha256"})
     if (!shard.run.contains(digest) || !is_hex_digest(shard.run[digest]))
       fail(source + ": run." + digest + ": missing or not a SHA-256 hex digest (shards written "
            "before dice identified runs by content; re-run that shard)");

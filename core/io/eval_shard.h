@@ -24,7 +24,9 @@ AgentEval agent_eval_from_json(const nlohmann::json& j, const std::string& where
 // Fields of a run that name files on the machine that ran it: shards from different hosts may
 // differ there. The run is identified by everything else, which includes the content hashes of
 // the model and the data and a digest of the window list (run_identity).
-constexpr const char* kRunPathFields[] = {"model", "scene", "scenes"};
+// "model" is also a prediction set's free-form model name (its files are identified by
+// predictions_sha256 instead).
+constexpr const char* kRunPathFields[] = {"model", "scene", "scenes", "predictions"};
 nlohmann::json run_identity(const nlohmann::json& run);
 
 // The chosen windows of a run, by position: windows `positions` in all, shard i of n holding

@@ -20,16 +20,7 @@ using nlohmann::json;
 // hostile file, and accepting it would let one bad integer allocate gigabytes.
 constexpr uint64_t kMaxHeaderBytes = 100'000'000;
 
-enum class DType { F32, F16, BF16 };
-
-struct TensorEntry {
-  std::string name;
-  DType dtype = DType::F32;
-  std::vector<int64_t> shape;
-  uint64_t begin = 0, end = 0;
-};
-
-size_t dtype_bytes(DType dtype) { return dtype == DType::F32 ? 4 : 2; }
+using TensorEntry = TensorLayout;
 
 // Explicit little-endian assembly so the reader is correct on any host byte order and never
 // performs an unaligned load.
@@ -86,17 +77,9 @@ float half_to_float(uint16_t h) {
 
 float bf16_to_float(uint16_t b) { return float_from_bits(uint32_t(b) << 16); }
 
-const char* dtype_name(DType dtype) {
-  return dtype == DType::F32 ? "F32" : dtype == DType::F16 ? "F16" : "BF16";
-}
-
 constexpr uint64_t kMaxSafetensorsBytes = uint64_t(4) << 30;
 
-struct TensorDescription {
-  std::string name;
-  std::string dtype;
-  std::vector<int64_t> shape;
-};
+}  // namespace
 
 // SHA-256 over the metadata (but the hash itself) in key order, the tensor table in name order
 // and the data buffer; each string NUL-terminated so no two layouts hash the same bytes.
@@ -122,6 +105,8 @@ std::string content_hash(const std::map<std::string, std::string>& metadata,
   hash.update(data.data(), data.size());
   return hash.hex_digest();
 }
+
+namespace {
 
 class HeaderReader {
  public:
@@ -157,8 +142,11 @@ class HeaderReader {
     if (text == "F32") return DType::F32;
     if (text == "F16") return DType::F16;
     if (text == "BF16") return DType::BF16;
-    tensor_error(name,
-                 "dtype \"" + printable(text) + "\" is not supported (expected F32, F16 or BF16)");
+    if (text == "I32") return DType::I32;
+    if (text == "I64") return DType::I64;
+    if (text == "U8") return DType::U8;
+    tensor_error(name, "dtype \"" + printable(text) +
+                           "\" is not supported (expected F32, F16, BF16, I32, I64 or U8)");
   }
 
   std::vector<int64_t> shape(const std::string& name, const json& value) const {
@@ -235,31 +223,32 @@ int64_t Tensor::numel() const {
   return n;
 }
 
-TensorFile parse_safetensors(const std::string& bytes, const std::string& source_name) {
+SafetensorsLayout parse_safetensors_layout(const unsigned char* raw, uint64_t size,
+                                           const std::string& source_name) {
   const auto fail_here = [&](const std::string& what) { fail(source_name + ": " + what); };
-  if (bytes.size() < 8)
-    fail_here("file is " + std::to_string(bytes.size()) +
+  if (size < 8)
+    fail_here("file is " + std::to_string(size) +
               " bytes, shorter than the 8-byte safetensors header length");
-  const auto* raw = reinterpret_cast<const unsigned char*>(bytes.data());
   const uint64_t header_bytes = load_u64_le(raw);
   if (header_bytes > kMaxHeaderBytes)
     fail_here("header length " + std::to_string(header_bytes) + " is absurdly large (limit " +
               std::to_string(kMaxHeaderBytes) + ")");
-  if (header_bytes > bytes.size() - 8)
+  if (header_bytes > size - 8)
     fail_here("header length " + std::to_string(header_bytes) + " is past the end of the file (" +
-              std::to_string(bytes.size() - 8) + " bytes follow the length)");
+              std::to_string(size - 8) + " bytes follow the length)");
 
   // A repeated key would silently drop a tensor (JSON keeps the last); the strict parser refuses
   // it, and nesting deep enough to overflow the stack, anywhere in the header.
-  const json header = parse_json_strict(bytes.substr(8, header_bytes), source_name + ": header");
+  const json header = parse_json_strict(
+      std::string(reinterpret_cast<const char*>(raw) + 8, header_bytes), source_name + ": header");
   if (!header.is_object()) fail_here("header must be a JSON object");
 
-  const uint64_t data_start = 8 + header_bytes;
-  const uint64_t buffer_bytes = bytes.size() - data_start;
-  const HeaderReader reader(source_name, buffer_bytes);
-
-  TensorFile file;
-  std::vector<TensorEntry> entries;
+  SafetensorsLayout layout;
+  layout.data_start = 8 + header_bytes;
+  layout.buffer_bytes = size - layout.data_start;
+  const HeaderReader reader(source_name, layout.buffer_bytes);
+  SafetensorsLayout& file = layout;
+  std::vector<TensorEntry>& entries = layout.tensors;
   for (auto item = header.begin(); item != header.end(); ++item) {
     if (item.key() == "__metadata__") {
       if (!item->is_object()) fail_here("\"__metadata__\" must be an object of strings");
@@ -290,19 +279,51 @@ TensorFile parse_safetensors(const std::string& bytes, const std::string& source
                                        "; tensors must cover the data buffer exactly");
     covered = e->end;
   }
-  if (covered != buffer_bytes)
-    fail_here("tensors cover " + std::to_string(covered) + " of " + std::to_string(buffer_bytes) +
+  if (covered != layout.buffer_bytes)
+    fail_here("tensors cover " + std::to_string(covered) + " of " +
+              std::to_string(layout.buffer_bytes) +
               " data bytes; tensors must cover the data buffer exactly (trailing bytes)");
+  std::sort(entries.begin(), entries.end(),
+            [](const TensorEntry& a, const TensorEntry& b) { return a.name < b.name; });
+  return layout;
+}
+
+std::string safetensors_content_hash(const SafetensorsLayout& layout, std::string_view data) {
+  std::vector<TensorDescription> table;
+  for (const TensorLayout& e : layout.tensors)
+    table.push_back({e.name, dtype_name(e.dtype), e.shape});
+  return content_hash(layout.metadata, table, data);
+}
+
+const TensorLayout* SafetensorsLayout::find(const std::string& name) const {
+  for (const TensorLayout& t : tensors)
+    if (t.name == name) return &t;
+  return nullptr;
+}
+
+TensorFile parse_safetensors(const std::string& bytes, const std::string& source_name) {
+  const auto fail_here = [&](const std::string& what) { fail(source_name + ": " + what); };
+  const auto* raw = reinterpret_cast<const unsigned char*>(bytes.data());
+  SafetensorsLayout layout = parse_safetensors_layout(raw, bytes.size(), source_name);
+  const HeaderReader reader(source_name, layout.buffer_bytes);
+  const uint64_t data_start = layout.data_start;
+  // Weights are floats; integer tensors belong to other files (prediction sets).
+  for (const TensorLayout& e : layout.tensors)
+    if (e.dtype != DType::F32 && e.dtype != DType::F16 && e.dtype != DType::BF16)
+      reader.tensor_error(e.name, std::string("dtype \"") + dtype_name(e.dtype) +
+                                      "\" is not supported in a weights file (expected F32, F16 "
+                                      "or BF16)");
+  TensorFile file;
+  file.metadata = std::move(layout.metadata);
+  const std::vector<TensorEntry>& entries = layout.tensors;
 
   // Files dice wrote carry a hash of their contents; a bit flip anywhere in the metadata, the
   // tensor table or the data is refused here instead of being loaded (or trained on).
   if (const auto stored = file.metadata.find(kContentHashKey); stored != file.metadata.end()) {
     std::vector<TensorDescription> table;
     for (const TensorEntry& e : entries) table.push_back({e.name, dtype_name(e.dtype), e.shape});
-    std::sort(table.begin(), table.end(),
-              [](const TensorDescription& a, const TensorDescription& b) { return a.name < b.name; });
-    const std::string actual = content_hash(file.metadata, table,
-                                            std::string_view(bytes).substr(data_start, buffer_bytes));
+    const std::string actual = content_hash(
+        file.metadata, table, std::string_view(bytes).substr(data_start, layout.buffer_bytes));
     if (stored->second != actual)
       fail_here("content hash mismatch (" + std::string(kContentHashKey) + " " +
                 printable(stored->second.substr(0, 16)) + "…, contents hash to " +
@@ -329,6 +350,8 @@ TensorFile parse_safetensors(const std::string& bytes, const std::string& source
           break;
         case DType::BF16:
           v = bf16_to_float(load_u16_le(src + 2 * i));
+          break;
+        default:
           break;
       }
       if (!std::isfinite(v))
@@ -411,6 +434,76 @@ std::string serialize_safetensors(const TensorFile& file) {
 
 void write_safetensors(const TensorFile& file, const std::string& path) {
   write_file_atomic(path, serialize_safetensors(file));
+}
+
+const char* dtype_name(DType dtype) {
+  switch (dtype) {
+    case DType::F32:
+      return "F32";
+    case DType::F16:
+      return "F16";
+    case DType::BF16:
+      return "BF16";
+    case DType::I32:
+      return "I32";
+    case DType::I64:
+      return "I64";
+    case DType::U8:
+      return "U8";
+  }
+  return "F32";
+}
+
+size_t dtype_bytes(DType dtype) {
+  switch (dtype) {
+    case DType::F32:
+    case DType::I32:
+      return 4;
+    case DType::F16:
+    case DType::BF16:
+      return 2;
+    case DType::I64:
+      return 8;
+    case DType::U8:
+      return 1;
+  }
+  return 4;
+}
+
+bool is_float_dtype(DType dtype) {
+  return dtype == DType::F32 || dtype == DType::F16 || dtype == DType::BF16;
+}
+
+float load_float(DType dtype, const unsigned char* p) {
+  switch (dtype) {
+    case DType::F32:
+      return float_from_bits(load_u32_le(p));
+    case DType::F16:
+      return half_to_float(load_u16_le(p));
+    case DType::BF16:
+      return bf16_to_float(load_u16_le(p));
+    default:
+      fail("load_float: not a float dtype");
+  }
+}
+
+int64_t load_integer(DType dtype, const unsigned char* p) {
+  switch (dtype) {
+    case DType::I32:
+      return static_cast<int32_t>(load_u32_le(p));
+    case DType::I64:
+      return static_cast<int64_t>(load_u64_le(p));
+    case DType::U8:
+      return p[0];
+    default:
+      fail("load_integer: not an integer dtype");
+  }
+}
+
+uint64_t TensorLayout::numel() const {
+  uint64_t n = 1;
+  for (int64_t d : shape) n *= static_cast<uint64_t>(d);
+  return n;
 }
 
 }  // namespace dice

@@ -196,6 +196,8 @@ void only_fields(const Field& f, std::initializer_list<const char*> known) {
 
 bool has(const Field& f, const char* key) { return f.value.is_object() && f.value.contains(key); }
 
+}  // namespace
+
 // [M][T][2] in the declared frame and kind → world positions, M×T×2 (docs/trace.md, "States").
 std::vector<float> states_to_world(const std::vector<float>& values, int M, int T,
                                    const std::string& frame, const std::string& kind,
@@ -233,6 +235,8 @@ std::vector<float> world_to_model_units(const std::vector<float>& world, int M, 
   }
   return out;
 }
+
+namespace {
 
 // A trace without a model config: what any sampler has (docs/trace.md, "The open form").
 Prediction open_trace(const Field& root, const std::string& source) {
@@ -371,7 +375,7 @@ Prediction open_trace(const Field& root, const std::string& source) {
     if (has(o, "k")) sel.K = o["k"].small_int(1, opt.M);
     if (has(o, "select"))
       sel.selector =
-          parse_selector(o["select"].one_of({"nms", "random", "clustering", "kmedoids"}));
+          parse_selector(o["select"].one_of({"nms", "random", "clustering", "kmedoids", "first"}));
     if (has(o, "medoid_temperature"))
       sel.medoid_temperature =
           o["medoid_temperature"].number_in(1e-300, kMaxMedoidTemperature, "in (0, 1000]");
@@ -443,7 +447,8 @@ Prediction prediction_from_trace_json(const std::string& text, const std::string
   opt.seed = o["seed"].unsigned_integer();
   SelectOptions& sel = opt.select;
   sel.K = o["k"].small_int(1, M);
-  sel.selector = parse_selector(o["select"].one_of({"nms", "random", "clustering", "kmedoids"}));
+  sel.selector =
+      parse_selector(o["select"].one_of({"nms", "random", "clustering", "kmedoids", "first"}));
   sel.omega = o["omega"].number_in(0, kMaxSelectDistance, "in [0, 1000] (metres)");
   // Written only for weighted k-medoids (traces older than the selector have none).
   if (o.value.is_object() && o.value.contains("medoid_temperature"))

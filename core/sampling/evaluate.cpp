@@ -4,11 +4,13 @@
 #include <chrono>
 #include <cmath>
 #include <exception>
+#include <limits>
 #include <mutex>
 #include <thread>
 
 #include "core/base/rng.h"
 #include "core/data/scene.h"
+#include "core/io/prediction_set.h"
 
 namespace dice {
 
@@ -33,7 +35,7 @@ std::vector<Scene> scaled_scenes(const std::vector<Scene>& scenes, double scale)
 bool evaluate_agent(const DiceModel& model, const std::vector<Scene>& scenes, const SampleRef& ref,
                     int window_index, const WindowSpec& spec, const PredictOptions& po,
                     const std::vector<SelectOptions>& selections, const std::vector<int>& Ks,
-                    double scale, AgentEval& a) {
+                    double scale, const KeepPrediction& keep, AgentEval& a) {
   const ModelConfig& config = model.config();
   const AgentSample sample = build_sample(scenes, ref, spec);
   if (static_cast<int>(sample.future.size()) != config.T_f) return false;
@@ -51,11 +53,22 @@ bool evaluate_agent(const DiceModel& model, const std::vector<Scene>& scenes, co
     for (std::vector<float>* v : {&p.traj_local, &p.traj_world, &p.truth_local, &p.truth_world})
       for (float& x : *v) x *= inv;
   }
-  a.index = window_index;
-  a.scene = sample.scene_name;
-  a.agent = sample.agent_id;
-  a.frame = sample.frame;
   a.seed = window_po.seed;
+  measure_window(p, window_index, select_seed, selections, Ks, scale, a);
+  if (keep) keep(window_index, p);
+  return true;
+}
+
+}  // namespace
+
+void measure_window(Prediction& p, int window_index, uint64_t select_seed,
+                    const std::vector<SelectOptions>& selections, const std::vector<int>& Ks,
+                    double scale, AgentEval& a) {
+  const ModelConfig& config = p.config;
+  a.index = window_index;
+  a.scene = p.sample.scene_name;
+  a.agent = p.sample.agent_id;
+  a.frame = p.sample.frame;
   a.select_seed = select_seed;
   a.at.assign(selections.size(), std::vector<AgentAtK>(Ks.size()));
   const bool endpoint_medoids =
@@ -84,9 +97,12 @@ bool evaluate_agent(const DiceModel& model, const std::vector<Scene>& scenes, co
           static_cast<int>(std::max_element(central.begin(), central.end()) - central.begin());
       a.medoid_ade = m.ade_all[medoid];
       a.medoid_fde = m.fde_all[medoid];
-      a.oracle_rank = 0;
-      const float oracle_score = p.scores[m.oracle_index];
-      for (float score : p.scores) a.oracle_rank += score > oracle_score ? 1 : 0;
+      // Without scores (a prediction set may have none) the oracle has no score rank.
+      a.oracle_rank = p.scores.empty() ? -1 : 0;
+      if (!p.scores.empty()) {
+        const float oracle_score = p.scores[m.oracle_index];
+        for (float score : p.scores) a.oracle_rank += score > oracle_score ? 1 : 0;
+      }
     }
   }
   {
@@ -110,7 +126,78 @@ bool evaluate_agent(const DiceModel& model, const std::vector<Scene>& scenes, co
     a.min_ade.push_back(e.min_ade);
     a.min_fde.push_back(e.min_fde);
   }
-  return true;
+}
+
+namespace {
+
+// The windows a run takes after stride, limit and sharding, in window order.
+std::vector<int> run_windows(int count, const EvalOptions& options) {
+  std::vector<int> chosen;
+  const std::vector<int> run = chosen_windows(count, options.stride, options.limit);
+  for (size_t position = 0; position < run.size(); ++position)
+    if (static_cast<int>(position) % options.shard_count == options.shard_index)
+      chosen.push_back(run[position]);
+  return chosen;
+}
+
+void check_run_options(const EvalOptions& options, int M) {
+  if (options.Ks.empty()) fail("eval: no K given");
+  for (int K : options.Ks)
+    if (K < 1 || K > M)
+      fail("--k: K = " + std::to_string(K) + " must be between 1 and M = " + std::to_string(M));
+  if (options.stride < 1) fail("--stride: must be at least 1");
+  if (options.threads < 0) fail("--threads: must be at least 1 (or 0 for every core)");
+  if (options.shard_count < 1 || options.shard_index < 0 ||
+      options.shard_index >= options.shard_count)
+    fail("--shard: expected i/n with 0 <= i < n, got " + std::to_string(options.shard_index) + "/" +
+         std::to_string(options.shard_count));
+}
+
+// Runs measure(n) for every position n of `count` on `threads` workers; the numbers do not
+// depend on the thread count (each position's result is its own).
+void run_parallel(size_t count, int threads, const std::function<bool(size_t)>& measure,
+                  std::vector<char>& measured, const ProgressFn& progress,
+                  const std::atomic<bool>* cancel) {
+  measured.assign(count, 0);
+  std::atomic<size_t> next{0};
+  std::atomic<int> done{0};
+  std::mutex progress_mutex;
+  std::exception_ptr first_error;
+  std::atomic<bool> failed{false};
+  const auto work = [&] {
+    for (;;) {
+      if (failed || (cancel && cancel->load())) return;
+      const size_t n = next.fetch_add(1);
+      if (n >= count) return;
+      try {
+        measured[n] = measure(n);
+      } catch (...) {
+        std::lock_guard<std::mutex> lock(progress_mutex);
+        if (!first_error) first_error = std::current_exception();
+        failed = true;
+        return;
+      }
+      const int finished = ++done;
+      if (progress) {
+        std::lock_guard<std::mutex> lock(progress_mutex);
+        progress(finished, static_cast<int>(count));
+      }
+    }
+  };
+  if (threads == 1) {
+    work();
+  } else {
+    std::vector<std::thread> pool;
+    for (int t = 0; t < threads; ++t) pool.emplace_back(work);
+    for (std::thread& t : pool) t.join();
+  }
+  if (first_error) std::rethrow_exception(first_error);
+}
+
+int worker_count(const EvalOptions& options, size_t windows) {
+  const int hardware = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  return std::max(
+      1, std::min(options.threads > 0 ? options.threads : hardware, static_cast<int>(windows)));
 }
 
 }  // namespace
@@ -211,17 +298,7 @@ EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
                     const ProgressFn& progress, const std::atomic<bool>* cancel) {
   const auto start = std::chrono::steady_clock::now();
   const ModelConfig& config = model.config();
-  if (options.Ks.empty()) fail("eval: no K given");
-  for (int K : options.Ks)
-    if (K < 1 || K > options.predict.M)
-      fail("--k: K = " + std::to_string(K) + " must be between 1 and M = " +
-           std::to_string(options.predict.M));
-  if (options.stride < 1) fail("--stride: must be at least 1");
-  if (options.threads < 0) fail("--threads: must be at least 1 (or 0 for every core)");
-  if (options.shard_count < 1 || options.shard_index < 0 ||
-      options.shard_index >= options.shard_count)
-    fail("--shard: expected i/n with 0 <= i < n, got " + std::to_string(options.shard_index) +
-         "/" + std::to_string(options.shard_count));
+  check_run_options(options, options.predict.M);
   if (!(options.input_scale > 0) || !std::isfinite(options.input_scale))
     fail("--input-scale: expected a factor > 0, got " + std::to_string(options.input_scale));
   PredictOptions po = options.predict;
@@ -234,12 +311,7 @@ EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
   spec.T_p = config.T_p;
   spec.T_f = config.T_f;
   spec.neighbour_radius = config.neighbour_radius;
-  std::vector<int> chosen;
-  const std::vector<int> run = chosen_windows(static_cast<int>(windows.size()), options.stride,
-                                              options.limit);
-  for (size_t position = 0; position < run.size(); ++position)
-    if (static_cast<int>(position) % options.shard_count == options.shard_index)
-      chosen.push_back(run[position]);
+  const std::vector<int> chosen = run_windows(static_cast<int>(windows.size()), options);
 
   const double scale = options.input_scale;
   const std::vector<Scene> scaled = scale != 1.0 ? scaled_scenes(scenes, scale) : std::vector<Scene>{};
@@ -251,45 +323,16 @@ EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
     selections.push_back(so);
   }
 
-  const int hardware = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  const int threads = std::max(
-      1, std::min(options.threads > 0 ? options.threads : hardware, static_cast<int>(chosen.size())));
+  const int threads = worker_count(options, chosen.size());
   std::vector<AgentEval> results(chosen.size());
-  std::vector<char> measured(chosen.size(), 0);
-  std::atomic<size_t> next{0};
-  std::atomic<int> done{0};
-  std::mutex progress_mutex;
-  std::exception_ptr first_error;
-  std::atomic<bool> failed{false};
-  const auto work = [&] {
-    for (;;) {
-      if (failed || (cancel && cancel->load())) return;
-      const size_t n = next.fetch_add(1);
-      if (n >= chosen.size()) return;
-      try {
-        measured[n] = evaluate_agent(model, model_scenes, windows[chosen[n]], chosen[n], spec, po,
-                                     selections, options.Ks, scale, results[n]);
-      } catch (...) {
-        std::lock_guard<std::mutex> lock(progress_mutex);
-        if (!first_error) first_error = std::current_exception();
-        failed = true;
-        return;
-      }
-      const int finished = ++done;
-      if (progress) {
-        std::lock_guard<std::mutex> lock(progress_mutex);
-        progress(finished, static_cast<int>(chosen.size()));
-      }
-    }
-  };
-  if (threads == 1) {
-    work();
-  } else {
-    std::vector<std::thread> pool;
-    for (int t = 0; t < threads; ++t) pool.emplace_back(work);
-    for (std::thread& t : pool) t.join();
-  }
-  if (first_error) std::rethrow_exception(first_error);
+  std::vector<char> measured;
+  run_parallel(
+      chosen.size(), threads,
+      [&](size_t n) {
+        return evaluate_agent(model, model_scenes, windows[chosen[n]], chosen[n], spec, po,
+                              selections, options.Ks, scale, options.keep_prediction, results[n]);
+      },
+      measured, progress, cancel);
 
   std::vector<AgentEval> agents;
   agents.reserve(chosen.size());
@@ -299,6 +342,57 @@ EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
   r.threads = threads;
   r.wall_seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  r.agents_per_second = r.wall_seconds > 0 ? r.agents / r.wall_seconds : 0;
+  return r;
+}
+
+EvalResult evaluate_set(const PredictionSet& set, const EvalOptions& options,
+                        const ProgressFn& progress, const std::atomic<bool>* cancel) {
+  const auto start = std::chrono::steady_clock::now();
+  const int M = set.samples();
+  check_run_options(options, M);
+  if (!set.has_future())
+    fail(set.paths().front() +
+         ": the set has no tensor \"future\" (the ground truth): there is nothing to measure "
+         "(docs/predictions.md)");
+  const int K = *std::max_element(options.Ks.begin(), options.Ks.end());
+  std::vector<SelectOptions> selections = {options.predict.select};
+  for (const SelectOptions& so : options.extra_selections) selections.push_back(so);
+  for (SelectOptions& so : selections) {
+    so.K = K;
+    if (so.selector == SelectorKind::nms && !set.has_scores())
+      fail(
+          "--select nms: NMS ranks by score and this set has no tensor \"scores\"; use "
+          "clustering, kmedoids, random or first (which need none)");
+    if (so.selector == SelectorKind::kmedoids && so.medoid_temperature != 0 && !set.has_scores())
+      fail(
+          "--medoid-temperature: weighted k-medoids weighs by score and this set has no "
+          "tensor \"scores\"; use uniform weights (kmedoids without :T)");
+  }
+  if (set.windows() > std::numeric_limits<int>::max()) fail("prediction set: too many windows");
+  const std::vector<int> chosen = run_windows(static_cast<int>(set.windows()), options);
+  const int threads = worker_count(options, chosen.size());
+  std::vector<AgentEval> results(chosen.size());
+  std::vector<char> measured;
+  const uint64_t seed = options.predict.select.seed;
+  run_parallel(
+      chosen.size(), threads,
+      [&](size_t n) {
+        const int index = chosen[n];
+        Prediction p = set.unselected_prediction(index, false);
+        const uint64_t select_seed =
+            window_seed(seed, p.sample.scene_name, p.sample.agent_id, p.sample.frame);
+        measure_window(p, index, select_seed, selections, options.Ks, 1.0, results[n]);
+        return true;
+      },
+      measured, progress, cancel);
+  std::vector<AgentEval> agents;
+  agents.reserve(chosen.size());
+  for (size_t n = 0; n < chosen.size(); ++n)
+    if (measured[n]) agents.push_back(std::move(results[n]));
+  EvalResult r = reduce_agent_evals(std::move(agents), selections, options.Ks);
+  r.threads = threads;
+  r.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   r.agents_per_second = r.wall_seconds > 0 ? r.agents / r.wall_seconds : 0;
   return r;
 }

@@ -31,7 +31,11 @@ struct EvalOptions {
   // Only every shard_count-th chosen window from offset shard_index (after stride and limit):
   // n shards evaluated anywhere and merged (merge_agent_evals) give the unsharded numbers.
   int shard_index = 0, shard_count = 1;
+  // Called from the worker threads with each measured window's index and prediction (in the
+  // recording's metres), one call per window, in no order: what --write-predictions keeps.
+  std::function<void(int window_index, const Prediction& prediction)> keep_prediction;
 };
+using KeepPrediction = std::function<void(int window_index, const Prediction& prediction)>;
 
 struct EvalAtK {
   int K = 0;
@@ -65,7 +69,8 @@ struct AgentEval {
   // minADE/minFDE over the fixed 20-member CV set. No model involved.
   double cv_ade = 0, cv_fde = 0;
   double cv_set_min_ade = 0, cv_set_min_fde = 0;
-  int oracle_rank = 0;               // score rank of the oracle (best-ψ) candidate, 0 = top
+  int oracle_rank = 0;  // score rank of the oracle (best-ψ) candidate, 0 = top;
+                        // −1 without scores
   // The seeds this window's prediction used (window_seed of the run's --seed / --select-seed):
   // `dice predict --seed S --select-seed R` on the same window draws the same samples.
   uint64_t seed = 0, select_seed = 0;
@@ -110,6 +115,22 @@ using ProgressFn = std::function<void(int done, int total)>;
 EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
                     const std::vector<SampleRef>& windows, const EvalOptions& options,
                     const ProgressFn& progress = {}, const std::atomic<bool>* cancel = nullptr);
+
+class PredictionSet;
+
+// A prediction set's windows measured as evaluate() measures a model's (docs/predictions.md):
+// options.predict.select and extra_selections at every K, with predict.select.seed hashed with
+// each window for random selection; the sampling fields of options.predict and input_scale are
+// not used. Refuses a set without ground truth, and NMS (or weighted k-medoids) without scores.
+EvalResult evaluate_set(const PredictionSet& set, const EvalOptions& options,
+                        const ProgressFn& progress = {}, const std::atomic<bool>* cancel = nullptr);
+
+// One window's numbers from its prediction (samples, scores, truth; metres): every selection at
+// every K, the oracle, rank correlations, centrality and the constant-velocity references.
+// `scale` is the input scale the model saw (the CV reference reads the model input).
+void measure_window(Prediction& prediction, int window_index, uint64_t select_seed,
+                    const std::vector<SelectOptions>& selections, const std::vector<int>& Ks,
+                    double scale, AgentEval& out);
 
 // The means of EvalResult from per-agent numbers, summed in window order (sorted by index
 // here): evaluate() ends with it, and merging shards' agents with it gives exactly the

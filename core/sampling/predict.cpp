@@ -37,6 +37,8 @@ std::string selection_label(const SelectOptions& s) {
   else if (s.selector == SelectorKind::kmedoids)
     std::snprintf(buf, sizeof buf, "kmedoids (%s, T = %.3g)", distance_name(s.distance),
                   s.medoid_temperature);
+  else if (s.selector == SelectorKind::first)
+    std::snprintf(buf, sizeof buf, "first (as given)");
   else
     std::snprintf(buf, sizeof buf, "random");
   return buf;
@@ -132,6 +134,9 @@ void reselect_with(Prediction& p, const SelectOptions& s, const ReselectCache* c
       break;
     case SelectorKind::random:
       p.selection = select_random(M, s.K, s.seed);
+      break;
+    case SelectorKind::first:
+      p.selection = select_first(M, s.K);
       break;
     case SelectorKind::clustering:
       p.selection = cache ? select_clustering_pairwise(cache->pairwise_ade, M, s.K, s.cluster_radius)

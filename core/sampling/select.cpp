@@ -19,7 +19,8 @@ SelectorKind parse_selector(const std::string& name) {
   if (name == "random") return SelectorKind::random;
   if (name == "clustering") return SelectorKind::clustering;
   if (name == "kmedoids") return SelectorKind::kmedoids;
-  fail("unknown selector '" + name + "' (valid: nms, random, clustering, kmedoids)");
+  if (name == "first") return SelectorKind::first;
+  fail("unknown selector '" + name + "' (valid: nms, random, clustering, kmedoids, first)");
 }
 
 const char* selector_name(SelectorKind kind) {
@@ -29,6 +30,8 @@ const char* selector_name(SelectorKind kind) {
     case SelectorKind::clustering: return "clustering";
     case SelectorKind::kmedoids:
       return "kmedoids";
+    case SelectorKind::first:
+      return "first";
   }
   return "nms";
 }
@@ -240,6 +243,18 @@ Selection select_random(int M, int K, uint64_t seed) {
   for (int i = 0; i < M; ++i) {
     sel.decisions[perm[i]].rank = i;
     if (i < K) mark_kept(sel, perm[i], false);
+  }
+  return sel;
+}
+
+Selection select_first(int M, int K) {
+  check_counts(M, K);
+  Selection sel;
+  sel.decisions.assign(M, Decision());
+  sel.kept.reserve(K);
+  for (int i = 0; i < M; ++i) {
+    sel.decisions[i].rank = i;
+    if (i < K) mark_kept(sel, i, false);
   }
   return sel;
 }

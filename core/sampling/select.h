@@ -10,7 +10,9 @@
 
 namespace dice {
 
-enum class SelectorKind { nms, random, clustering, kmedoids };
+// first: the first K samples as given (a prediction set's own order; a baseline for other
+// models' samples, docs/predictions.md).
+enum class SelectorKind { nms, random, clustering, kmedoids, first };
 SelectorKind parse_selector(const std::string& name);  // throws on anything else
 const char* selector_name(SelectorKind kind);
 
@@ -89,6 +91,7 @@ Selection select_nms(const float* traj, int M, int T, const float* scores, int K
 // K distinct candidates by a seeded Fisher–Yates shuffle (dice::Rng); the shuffle runs to the end
 // so every candidate gets a rank (the order drawn); the first K drawn are kept.
 Selection select_random(int M, int K, uint64_t seed);
+Selection select_first(int M, int K);  // samples 0 … K − 1, rank = index
 // Greedy coverage: add the candidate that most increases the number of candidates within ADE
 // radius r of the kept set, K times (ties to the lower index). "Within" is ≤ r, as for NMS, so a
 // candidate always covers itself. rank = kept_order for the kept, −1 for the others; a non-kept

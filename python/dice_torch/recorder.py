@@ -37,7 +37,7 @@ MAX_FRAME_ID = 1000000000000
 MAX_SELECT_DISTANCE = 1000.0
 STATES_FRAMES = ("world", "agent")
 STATES_KINDS = ("positions", "displacements", "velocities")
-SELECTORS = ("nms", "random", "clustering", "kmedoids")
+SELECTORS = ("nms", "random", "clustering", "kmedoids", "first")
 DISTANCES = ("endpoint", "ade")
 OPTION_KEYS = ("k", "select", "omega", "cluster_radius", "distance", "medoid_temperature",
                "select_seed")

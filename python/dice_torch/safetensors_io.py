@@ -44,14 +44,23 @@ def content_hash(metadata, table, data) -> str:
     h.update(data)
     return h.hexdigest()
 _DTYPES = {"F32": (np.dtype("<f4"), 4), "F16": (np.dtype("<f2"), 2), "BF16": (None, 2)}
+_FLOATS_TEXT = "F32, F16 or BF16"
 
 
 class SafetensorsError(ValueError):
     """A file the strict reader refuses; the message starts with the file name."""
 
 
-def parse(data: bytes, source: str):
-    """Returns (tensors: {name: float32 ndarray}, metadata: {str: str})."""
+def parse_layout(data, source: str, dtypes=None, dtypes_text=None):
+    """The checks of the file's layout, before any tensor value is read: the header length,
+    the header's JSON, the metadata strings, each tensor entry (dtype among `dtypes`, a dict
+    {name: (numpy dtype or None, bytes per value)}, default F32/F16/BF16; shape; offsets;
+    byte size) and that the tensors cover the data buffer exactly. Returns (metadata: {str:
+    str} with the content hash key still in it, entries: [(name, dtype, shape, begin, end)] in
+    header order, buffer: memoryview of the data buffer). The content hash is not checked."""
+    if dtypes is None:
+        dtypes, dtypes_text = _DTYPES, _FLOATS_TEXT
+
     def fail(what):
         raise SafetensorsError(f"{source}: {what}")
 
@@ -95,7 +104,7 @@ def parse(data: bytes, source: str):
                     fail(f'"__metadata__" value of "{key}" must be a string')
                 metadata[key] = text
             continue
-        entries.append(_entry(name, value, len(buffer), fail))
+        entries.append(_entry(name, value, len(buffer), fail, dtypes, dtypes_text))
     covered = 0
     for name, _, _, begin, end in sorted(entries, key=lambda e: (e[3], e[4])):
         if begin != covered:
@@ -106,6 +115,15 @@ def parse(data: bytes, source: str):
     if covered != len(buffer):
         fail(f"tensors cover {covered} of {len(buffer)} data bytes; tensors must cover the data "
              "buffer exactly (trailing bytes)")
+    return metadata, entries, buffer
+
+
+def parse(data: bytes, source: str):
+    """Returns (tensors: {name: float32 ndarray}, metadata: {str: str})."""
+    def fail(what):
+        raise SafetensorsError(f"{source}: {what}")
+
+    metadata, entries, buffer = parse_layout(data, source)
     stored = metadata.pop(CONTENT_HASH_KEY, None)
     if stored is not None:
         actual = content_hash(metadata, [(e[0], e[1], e[2]) for e in entries], bytes(buffer))
@@ -136,7 +154,7 @@ def parse(data: bytes, source: str):
 _noted = set()
 
 
-def _entry(name, value, buffer_bytes, fail):
+def _entry(name, value, buffer_bytes, fail, dtypes=_DTYPES, dtypes_text=_FLOATS_TEXT):
     def bad(what):
         fail(f"tensor '{name}': {what}")
 
@@ -148,8 +166,8 @@ def _entry(name, value, buffer_bytes, fail):
     dtype = value["dtype"]
     if not isinstance(dtype, str):
         bad('"dtype" must be a string')
-    if dtype not in _DTYPES:
-        bad(f'dtype "{dtype}" is not supported (expected F32, F16 or BF16)')
+    if dtype not in dtypes:
+        bad(f'dtype "{dtype}" is not supported (expected {dtypes_text})')
     shape = value["shape"]
     if not isinstance(shape, list):
         bad('"shape" must be an array of integers')
@@ -173,10 +191,10 @@ def _entry(name, value, buffer_bytes, fail):
     numel = 1
     for d in shape:
         numel *= d
-    expected = numel * _DTYPES[dtype][1]
+    expected = numel * dtypes[dtype][1]
     if end - begin != expected:
         bad(f"byte size {end - begin} does not match shape ({numel} values x "
-            f"{_DTYPES[dtype][1]} bytes = {expected})")
+            f"{dtypes[dtype][1]} bytes = {expected})")
     return name, dtype, shape, begin, end
 
 

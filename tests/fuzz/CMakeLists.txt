@@ -2,7 +2,7 @@
 # runs the seed corpus and the regression inputs once (a CTest each); with -DDICE_FUZZ=ON
 # (clang) the same sources also link against libFuzzer as fuzz_<reader>, which
 # scripts/fuzz.sh runs for a time budget.
-set(DICE_FUZZ_READERS scene eth_ucy safetensors trace open_trace view_state checkpoint eval_shard)
+set(DICE_FUZZ_READERS scene eth_ucy safetensors trace open_trace view_state checkpoint eval_shard prediction_set)
 # Large inputs that a parser linear in its input reads in well under a second and a quadratic
 # one (nlohmann's callback parser: 60 s at 1.5 MB) does not read in minutes: 4 MB of empty
 # objects in one array, generated here rather than committed. The replay gives each input
@@ -23,7 +23,8 @@ foreach(reader IN LISTS DICE_FUZZ_READERS)
   add_executable(fuzz_${reader}_replay ${sources} ${CMAKE_CURRENT_SOURCE_DIR}/replay_main.cpp)
   target_link_libraries(fuzz_${reader}_replay PRIVATE dice_core)
   set(large "")
-  if(NOT reader STREQUAL "eth_ucy" AND NOT reader STREQUAL "safetensors")
+  if(NOT reader STREQUAL "eth_ucy" AND NOT reader STREQUAL "safetensors" AND
+     NOT reader STREQUAL "prediction_set")
     set(large ${DICE_LARGE_INPUTS})  # the JSON readers
   endif()
   add_test(NAME fuzz_${reader}_replay

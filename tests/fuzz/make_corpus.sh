@@ -40,6 +40,10 @@ cp "$tmp/m.safetensors.ckpt" "$corpus/checkpoint/micro.ckpt"
 "$dice" eval --model "$corpus/safetensors/micro.safetensors" --scene "$corpus/scene/road.json" \
   --samples 3 --steps 2 --ks 1,2 --selections nms:0.5,random --limit 4 --threads 1 --shard 1/2 \
   --json "$corpus/eval_shard/shard.json" >/dev/null
+# A prediction set: the same windows' samples, scores, history, truth and neighbours.
+"$dice" eval --model "$corpus/safetensors/micro.safetensors" --scene "$corpus/scene/road.json" \
+  --samples 3 --steps 2 --ks 1,2 --selections first,random --limit 3 --threads 1 \
+  --write-predictions "$corpus/prediction_set/road.safetensors" >/dev/null
 printf '{"epoch":0,"step_in_epoch":3,"global_step":3,"data_rng":"123","dropout_rng":"456","elapsed":1.5,"last_val":0.25}' \
   > "$corpus/checkpoint/train_state.json"
 
