@@ -428,6 +428,41 @@ def printed(fn):
     return buf.getvalue()
 
 
+def flow(out="docs/data/flow"):
+    """Issue 27: the example non-DICE predictor (python/examples/flow_mlp.py) measured from its
+    prediction set by `dice eval --predictions`, beside DICE's bundled ETH model on the same
+    windows (docs/data/selection/eth.json; the windows' identity digest must match)."""
+    path, dice_path = f"{out}/eth_test.json", "docs/data/selection/eth.json"
+    if not os.path.exists(path):
+        print("(no docs/data/flow/eth_test.json yet: scripts/flow_example.sh writes it)")
+        return
+    setrun, dice = load(path), load(dice_path)
+    if setrun["windows_sha256"] != dice["windows_sha256"]:
+        sys.exit(f"results_tables: {path} and {dice_path} are not the same windows")
+
+    def k20(sel):
+        row = next(r for r in sel["at_k"] if r["K"] == 20)
+        return f"{row['min_ade']:.3f} / {row['min_fde']:.3f}", f"{row['miss_rate']:.3f}"
+
+    print(f"ETH test, the same {setrun['agents']} windows (minADE20 / minFDE20, MR20; M = 100)\n")
+    print("| predictor | selection | minADE20 / minFDE20 | MR20 |")
+    print("|---|---|---|---|")
+    for sel in setrun["selections"]:
+        e, mr = k20(sel)
+        print(f"| {setrun['model']} (flow matching, 10 Euler steps) | {sel['label']} | {e} | {mr} |")
+    o = setrun["oracle"]
+    print(f"| {setrun['model']} | oracle of 100 | {o['min_ade']:.3f} / {o['min_fde']:.3f} | |")
+    for sel in dice["selections"]:
+        if sel["select"] in ("nms", "random") or sel is dice["selections"][0]:
+            e, mr = k20(sel)
+            tag = " (bundled)" if sel is dice["selections"][0] else ""
+            print(f"| DICE, assets/models/eth.safetensors | {sel['label']}{tag} | {e} | {mr} |")
+    o = dice["oracle"]
+    print(f"| DICE | oracle of 100 | {o['min_ade']:.3f} / {o['min_fde']:.3f} | |")
+    cv = setrun["constant_velocity"]
+    print(f"| constant velocity, a fixed set of 20 | | {cv['set_min_ade']:.3f} / {cv['set_min_fde']:.3f} | |")
+
+
 def write_blocks(only=()):
     """Each block sits between <!-- NAME --> and <!-- /NAME --> lines; the file is replaced by a
     rename so an error leaves it as it was. With names, only those blocks (for example while a
@@ -439,6 +474,7 @@ def write_blocks(only=()):
               ("docs/results.md", "ETHTRANSFER", eth_transfer),
               ("docs/results.md", "FIG3", fig3_eth),
               ("docs/results.md", "SELECTION", selection),
+              ("docs/results.md", "FLOW", flow),
               ("assets/models/README.md", "CARDTABLE", cards), ("docs/training.md", "FOLDTABLE", cards))
     unknown = set(only) - {name for _, name, _ in blocks}
     if unknown:

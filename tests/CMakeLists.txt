@@ -60,7 +60,7 @@ add_subdirectory(fuzz)
 # docs' example, ...), its temporary files under python_NAME/ here. Each is skipped (77) where
 # /usr/bin/python3 cannot import torch, numpy and pytest, or where every test in it was skipped.
 foreach(check parity roundtrip readers torchrun data_eth hardening recorder install docs_example
-              predictions)
+              predictions flow_example)
   add_test(NAME python_${check}
            COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/python_test.sh
                    ${PROJECT_SOURCE_DIR}/python/tests/test_${check}.py $<TARGET_FILE:dice>
