@@ -3,7 +3,8 @@
 // content hash) and evaluated with three selections at K = 1, 5, 10, 20 on every core, as
 // `dice eval --predictions` runs it. Opening is what the viewer does before it lists the windows.
 // Built as the CMake target bench_predictions:
-//   build/bench/bench_predictions [WINDOWS] [FILE]   (defaults 24334, /tmp/dice_bench_set.safetensors)
+//   build/bench/bench_predictions [WINDOWS] [FILE] [keep]   (defaults 24334,
+//   /tmp/dice_bench_set.safetensors; `keep` leaves the file, e.g. to time dice-view opening it)
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -109,7 +110,7 @@ int main(int argc, char** argv) {
     for (const SelectionEval& se : r.selections)
       std::printf("  %-28s minADE20 %.3f minFDE20 %.3f\n", selection_label(se.select).c_str(),
                   se.at_k.back().min_ade, se.at_k.back().min_fde);
-    std::filesystem::remove(path);
+    if (!(argc > 3 && std::string(argv[3]) == "keep")) std::filesystem::remove(path);
     return 0;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "bench_predictions: %s\n", e.what());

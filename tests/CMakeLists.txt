@@ -32,11 +32,12 @@ add_test(NAME dice_view_smoke
                  $<TARGET_FILE:dice_png_check> ${PROJECT_SOURCE_DIR}
                  ${CMAKE_CURRENT_BINARY_DIR}/view_smoke $<TARGET_FILE:dice>)
 set_tests_properties(dice_view_smoke PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300)
-# dice-view under real X input (xdotool): open, click, keys, typing, scorer row, failure finder.
+# dice-view under real X input (xdotool): open, click, keys, typing, scorer row, failure finder,
+# a trace and a prediction set (which dice makes) without a model.
 add_test(NAME dice_view_input
          COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/view_input.sh $<TARGET_FILE:dice-view>
                  $<TARGET_FILE:dice_png_check> ${PROJECT_SOURCE_DIR}
-                 ${CMAKE_CURRENT_BINARY_DIR}/view_input)
+                 ${CMAKE_CURRENT_BINARY_DIR}/view_input $<TARGET_FILE:dice>)
 # Not beside the smoke test: two viewers on two cores make each slower than its own timeouts.
 set_tests_properties(dice_view_input PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600 RUN_SERIAL ON)
 

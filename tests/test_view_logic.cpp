@@ -1,9 +1,13 @@
 // dice-view's window-free decisions (app/view/view_logic): each test is one of the bugs that
 // driving the viewer with real input found (issue 11) or a rule the viewer relies on.
 #include <catch2/catch.hpp>
+#include <cmath>
+#include <string>
+#include <vector>
 
 #include "app/view/view_logic.h"
 #include "core/base/common.h"
+#include "core/sampling/evaluate.h"
 
 using namespace dice::view;
 
@@ -154,4 +158,95 @@ TEST_CASE("the failure finder's ETA") {
   CHECK(format_duration(42) == "42 s");
   CHECK(format_duration(185) == "3 min 05 s");
   CHECK(format_duration(3720) == "1 h 02 min");
+}
+
+TEST_CASE("a set's windows are found by scene, agent and frame, and the first of equal ones wins") {
+  const std::vector<WindowFields> windows = {
+      {0, "biwi_eth", 2, 870},   {1, "biwi_eth", 2, 880}, {2, "hotel", 2, 870},
+      {3, "biwi_eth", 51, 2930}, {4, "biwi_eth", 2, 870}, {5, "zara01", -3, -1000000000000}};
+  WindowLookup lookup;
+  lookup.build(static_cast<int>(windows.size()), [&](int i) { return windows[i]; });
+  CHECK(lookup.size() == 6);
+  CHECK(lookup.find("biwi_eth", 2, 870) == 0);  // window 4 repeats it: the first is kept
+  CHECK(lookup.find("biwi_eth", 2, 880) == 1);
+  CHECK(lookup.find("hotel", 2, 870) == 2);  // the same agent and frame in another scene
+  CHECK(lookup.find("biwi_eth", 51, 2930) == 3);
+  CHECK(lookup.find("zara01", -3, -1000000000000) == 5);
+  CHECK(lookup.find("biwi_eth", 2, 890) == -1);
+  CHECK(lookup.find("biwi_eth", 3, 870) == -1);
+  CHECK(lookup.find("univ", 2, 870) == -1);  // a scene the set does not have
+  CHECK(lookup.find("", 0, 0) == -1);
+  WindowLookup empty;
+  CHECK(empty.find("biwi_eth", 2, 870) == -1);
+  empty.build(0, [&](int i) { return windows[i]; });
+  CHECK(empty.size() == 0);
+}
+
+TEST_CASE("a prediction set given as A,B is made absolute part by part") {
+  CHECK(absolute_path_list("/data/a.safetensors,/data/b.safetensors") ==
+        "/data/a.safetensors,/data/b.safetensors");
+  const std::string one = absolute_path_list("out/set.safetensors");
+  CHECK(one.front() == '/');
+  CHECK(one.size() > std::string("/out/set.safetensors").size() - 1);
+  CHECK(one.substr(one.size() - 20) == "/out/set.safetensors");
+  const std::string two = absolute_path_list("out/a.safetensors,/x/./b.safetensors");
+  CHECK(two.find(',') != std::string::npos);
+  CHECK(two.front() == '/');
+  CHECK(two.substr(two.find(',')) == ",/x/b.safetensors");
+  CHECK(absolute_path_list("") == "");
+}
+
+TEST_CASE(
+    "a recorded side B follows A's timeline by index, and one without steps shows its selection") {
+  // Positions: steps 0 … S−1, then scored (S), then selected (S + 1); −1 is the last.
+  CHECK(position_by_index(10, 3, 5) == 3);
+  CHECK(position_by_index(10, 8, 5) == 4);   // B's last step where B has fewer
+  CHECK(position_by_index(10, 10, 5) == 5);  // scored
+  CHECK(position_by_index(10, 11, 5) == 6);  // selected
+  CHECK(position_by_index(10, -1, 5) == 6);
+  CHECK(position_by_index(10, 40, 5) == 6);  // past the end: selected
+  // A set without per-step states has only its final samples: selected while A is at a step.
+  CHECK(position_by_index(10, 0, 0) == 1);
+  CHECK(position_by_index(10, 7, 0) == 1);
+  CHECK(position_by_index(10, 10, 0) == 0);  // scored stays scored
+  CHECK(position_by_index(10, 11, 0) == 1);
+  CHECK(position_by_index(0, 0, 10) == 10);  // A without steps, at scored
+  CHECK(position_by_index(0, 1, 10) == 11);
+}
+
+TEST_CASE("the failure table sorts worst first by regret, oracle rank or minFDE") {
+  auto row = [](int index, double min_fde, double oracle_fde, int oracle_rank, double rho) {
+    dice::AgentEval a;
+    a.index = index;
+    a.agent = 100 + index;
+    a.frame = 10 * index;
+    a.min_fde = {min_fde};
+    a.oracle_fde = oracle_fde;
+    a.oracle_rank = oracle_rank;
+    a.rank_corr = rho;
+    return a;
+  };
+  // regrets: 0.5, 0.1, 1.0, 0.0; minFDE: 0.9, 2.0, 1.5, 0.3
+  const std::vector<dice::AgentEval> rows = {row(0, 0.9, 0.4, 3, 0.2), row(1, 2.0, 1.9, 40, NAN),
+                                             row(2, 1.5, 0.5, 7, -0.1), row(3, 0.3, 0.3, 0, 0.5)};
+  CHECK(failure_sort_column(0) == 5);
+  CHECK(failure_sort_column(1) == 6);
+  CHECK(failure_sort_column(2) == 3);
+  CHECK(std::string(failure_sort_name(2)) == "minFDE");
+  CHECK(failure_value(rows[2], 5) == Approx(1.0));
+  CHECK(failure_value(rows[1], 7) == -2);  // an undefined ρ sorts below every defined one
+  CHECK(failure_order(rows, failure_sort_column(0), false) == std::vector<int>{2, 0, 1, 3});
+  CHECK(failure_order(rows, failure_sort_column(1), false) == std::vector<int>{1, 2, 0, 3});
+  CHECK(failure_order(rows, failure_sort_column(2), false) == std::vector<int>{1, 2, 0, 3});
+  CHECK(failure_order(rows, 3, true) == std::vector<int>{3, 0, 2, 1});
+  CHECK(failure_order(rows, 7, false) == std::vector<int>{3, 0, 2, 1});
+  // Ties keep the rows' order (window order), whatever the direction.
+  const std::vector<dice::AgentEval> tied = {row(0, 1, 1, 0, 0), row(1, 1, 1, 0, 0),
+                                             row(2, 1, 1, 0, 0)};
+  CHECK(failure_order(tied, 5, false) == std::vector<int>{0, 1, 2});
+  CHECK(failure_order(tied, 5, true) == std::vector<int>{0, 1, 2});
+  // A row without a K (a cancelled window's empty numbers) reads 0, not garbage.
+  dice::AgentEval blank;
+  CHECK(failure_value(blank, 3) == 0);
+  CHECK(failure_value(blank, 5) == 0);
 }

@@ -60,3 +60,32 @@ TEST_CASE("view state refuses integers out of range or written as floats, naming
   CHECK_THROWS_WITH(parse(R"({"camera": {"frame": 3}})"), Catch::Contains("camera.frame: expected a string"));
   CHECK(parse(R"({"knobs": {"M": 3, "omega": 2}})").knobs.omega == 2.0);  // an integer is a number
 }
+
+TEST_CASE("view state keeps a prediction set on either side, and older states stay readable") {
+  ViewState s;
+  s.source.recorded = true;
+  s.source.predictions = "/data/a.safetensors,/data/b.safetensors";
+  s.source.index = 17;
+  s.compare.predictions = "/data/sets";
+  const ViewState back = dice::view::state_from_json(dice::view::state_to_json(s));
+  CHECK(back.source.recorded);
+  CHECK(back.source.predictions == "/data/a.safetensors,/data/b.safetensors");
+  CHECK(back.source.index == 17);
+  CHECK(back.source.trace.empty());
+  CHECK(back.compare.predictions == "/data/sets");
+  // A set needs no model; a state without the field (before sets) reads as before.
+  CHECK(parse(R"({"source": {"predictions": "set.safetensors", "index": 2}})").source.predictions ==
+        "set.safetensors");
+  const ViewState old = parse(R"({"source": {"model": "m.safetensors", "scene": "s.json"},
+                                  "compare": {"on": true, "trace": "t.json"}})");
+  CHECK(old.source.predictions.empty());
+  CHECK(old.compare.predictions.empty());
+  CHECK(old.compare.trace == "t.json");
+  CHECK_THROWS_WITH(parse(R"({"source": {"trace": "t.json", "predictions": "p.safetensors"}})"),
+                    Catch::Contains("a trace or a prediction set, not both"));
+  CHECK_THROWS_WITH(parse(R"({"source": {"predictions": 3}})"),
+                    Catch::Contains("source.predictions: expected a string"));
+  CHECK_THROWS_WITH(parse(R"({"compare": {"predictions": "a\\q"}})"),
+                    Catch::Contains("compare.predictions"));
+  CHECK_THROWS_WITH(parse(R"({"source": {"index": 1}})"), Catch::Contains("source.predictions"));
+}

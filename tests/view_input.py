@@ -4,7 +4,7 @@ running viewer under Xvfb, as a user would (no --script, which turns the mouse o
 --probe file says where its widgets are and what its view state is, so each step checks the
 effect the input should have had, and that the process is still alive.
 
-usage: view_input.py DICE_VIEW PNG_CHECK SOURCE_DIR OUT_DIR [DATA_DIR]
+usage: view_input.py DICE_VIEW PNG_CHECK SOURCE_DIR OUT_DIR DICE [DATA_DIR]
 Run under xvfb-run (tests/view_input.sh does); exits 77 when xdotool is missing.
 """
 import json
@@ -16,11 +16,25 @@ import time
 
 import xdrive
 
-viewer, png_check, src, out = sys.argv[1:5]
-data_dir = sys.argv[5] if len(sys.argv) > 5 else ""
+viewer, png_check, src, out, dice = sys.argv[1:6]
+data_dir = sys.argv[6] if len(sys.argv) > 6 else ""
 if not shutil.which("xdotool"):
     print("SKIP: xdotool is not installed (Debian: apt-get install xdotool)")
     sys.exit(77)
+
+# A prediction set (docs/predictions.md) for step 6d: the test model's samples of 30 windows of
+# the ETH test split, or of the bundled scene without the data, written by dice eval.
+os.makedirs(out, exist_ok=True)
+set_path = os.path.join(out, "windows.dpred.safetensors")
+set_source = (["--data", data_dir, "--fold", "eth", "--split", "test"] if data_dir
+              else ["--scene", os.path.join(src, "assets/scenes/pedestrians.json")])
+made = subprocess.run([dice, "eval", "--model", os.path.join(src, "assets/models/tiny.safetensors"),
+                       *set_source, "--limit", "30", "--write-predictions", set_path,
+                       "--json", os.path.join(out, "windows_model.json")],
+                      capture_output=True, text=True)
+if made.returncode != 0:
+    print(f"FAIL [make a prediction set]: dice eval exited with {made.returncode}: {made.stderr}")
+    sys.exit(1)
 
 state_path = os.path.join(out, "exit_state.json")
 if os.path.exists(state_path):
@@ -348,6 +362,78 @@ if state()["knobs"]["M"] != M_before:
     fail("the disabled M + changed M on a trace opened without a model")
 screenshot("trace")
 
+# 6d. A prediction set without a model: open it by typing its path; the agent list lists its
+# windows and a click opens one as a trace; the sampler's knobs are disabled as for a trace. The
+# failure finder evaluates the set (dice::evaluate_set), sorts it by minFDE, and a click on a
+# row opens that window from the set.
+viewer_run.step = "open a prediction set"
+click("open.prediction set")
+wait_for(lambda p: "open.set" in p["widgets"], "the set field")
+type_into("open.set", set_path)
+click("open.Open")
+p = wait_for(lambda p: p["status"]["source_kind"] == "set" and p["status"]["model_free"]
+             and (p["status"]["set"] or {}).get("windows") == 30 and p["status"]["window"] == 0,
+             "the set to open", timeout=30)
+if p["status"]["windows"] != 30 or p["status"]["M"] != 100 or new_messages(p):
+    fail(f"the set opened with {p['status']['windows']} windows, M = {p['status']['M']}, "
+         f"messages {new_messages(p)}")
+rows = sorted(int(n.split(".")[-1]) for n in p["widgets"] if n.startswith("agents.row."))
+if len(rows) < 4 or rows[0] != 0:
+    fail(f"the agent list shows the set's windows {rows}")
+click("agents.row.3")
+p = wait_for(lambda p: p["status"]["window"] == 3 and p["state"]["source"]["index"] == 3,
+             "a click on the set's window 3 to open it", timeout=20)
+first_identity = p["status"]["window_identity"]
+x0, y0, x1, y1 = widget("knob.sampler group", p)
+xdo("mousemove", int(0.5 * (x0 + x1)), int(y0 + 8))
+p = wait_for(lambda p: any(n.startswith("tooltip: ") and "prediction set opened without a model"
+                           in n for n in p["widgets"]),
+             "the disabled sampler knobs' tooltip for a set", timeout=20)
+M_before = p["state"]["knobs"]["M"]
+click("knob.M samples.+")
+frames_pass(5)
+if state()["knobs"]["M"] != M_before:
+    fail("the disabled M + changed M on a prediction set")
+
+viewer_run.step = "failure finder on a prediction set"
+p = wait_for(lambda p: "failures.evaluate" in p["widgets"] and "failures.set" in p["widgets"],
+             "the failure finder with the set's header")
+finished = p["status"]["evaluations_finished"]
+click("failures.evaluate")
+p = wait_for(lambda p: p["status"]["evaluations_finished"] == finished + 1
+             and not p["status"]["evaluating"], "the set's evaluation", timeout=300)
+f = p["status"]["failures"]
+if f["rows"] != 30 or f["source"] != "set" or new_messages(p):
+    fail(f"the set's evaluation lists {f['rows']} rows from {f['source']!r}, messages "
+         f"{new_messages(p)}")
+click("failures.sort.minFDE")
+p = wait_for(lambda p: p["status"]["failures"]["sort"] == "minFDE", "the minFDE order", timeout=20)
+shown = p["status"]["failures"]["shown"]
+values = [r["min_fde"] for r in shown]
+if len(shown) < 5 or values != sorted(values, reverse=True):
+    fail(f"sorted by minFDE, the first rows read {values}")
+frames_pass(3)
+p = probe()
+listed = sorted((n for n in p["widgets"] if n.startswith("failures.row.")),
+                key=lambda n: int(n.split(".")[2]))
+pick = next((n for n in listed if int(n.split(".")[-1]) != p["status"]["window"]), None)
+if pick is None:
+    fail(f"the set's failure table shows no row to open: {listed}")
+row = next(r for r in shown if r["window"] == int(pick.split(".")[-1]))
+click(pick)
+p = wait_for(lambda p: p["status"]["window"] == row["window"] and p["status"]["model_free"]
+             and p["status"]["source_kind"] == "set", f"the row's window {row['window']} to open",
+             timeout=20)
+got = p["status"]["window_identity"]
+if (got["scene"], got["agent"], got["frame"]) != (row["scene"], row["agent"], row["frame"]):
+    fail(f"the row of {row} opened the window {got}")
+if got == first_identity:
+    fail("the row opened the window that was already shown")
+if new_messages(p):
+    fail(f"the set's failure row gave a message: {new_messages(p)}")
+set_window = row["window"]
+screenshot("set")
+
 # 7. Idle: with nothing to do the viewer sleeps. CPU time from /proc/PID/stat over 5 s.
 viewer_run.step = "idle"
 xdo("mousemove", 5, H - 5)
@@ -381,8 +467,9 @@ except subprocess.TimeoutExpired:
 if proc.returncode != 0:
     fail(f"dice-view exited with {proc.returncode}")
 saved = json.load(open(state_path))
-if os.path.realpath(saved["source"].get("trace", "")) != os.path.realpath(trace) \
-        or saved["knobs"]["M"] != 12 or saved["knobs"]["K"] != trace_K:
+if os.path.realpath(saved["source"].get("predictions", "")) != os.path.realpath(set_path) \
+        or saved["source"].get("trace") or saved["source"]["index"] != set_window \
+        or saved["knobs"]["M"] != 100 or saved["knobs"]["K"] != trace_K:
     fail(f"the state saved on exit does not match the view: {saved['source']} {saved['knobs']}")
 print("PASS: real input (open, click an agent, keys, type M, scorer row, failure finder, "
-      "a trace without a model)")
+      "a trace without a model, a prediction set and its failure finder)")

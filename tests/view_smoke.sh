@@ -114,6 +114,79 @@ xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --state "$out/trace_state.json
   --window-size 1200x800 --script "export panel $out/trace_restored.png; quit"
 cmp "$out/trace_panel.png" "$out/trace_restored.png" ||
   { echo "FAIL: --state did not reopen the trace as it was"; exit 1; }
+# A prediction set (docs/predictions.md) without a model: dice eval writes the test model's
+# samples of the bundled scene's first 40 windows; the viewer lists them, the failure finder
+# evaluates the set sorted by minFDE and its worst row opens; the panel export of that window is
+# what `dice render --trace` draws from the trace written beside it; a failed open-predictions
+# keeps the set; --state reopens the same window (the same panel bytes).
+"$dice" eval --model "$src/assets/models/tiny.safetensors" --scene "$src/assets/scenes/pedestrians.json" \
+  --limit 40 --write-predictions "$out/set.safetensors" --json "$out/set_model.json" >/dev/null ||
+  { echo "FAIL: dice eval --write-predictions"; exit 1; }
+xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --predictions "$out/set.safetensors" \
+  --window-size 1200x800 --probe "$out/set_probe.json" --script "agent 4; panel failures;
+  evaluate sort minfde; failure-row 0; step selected; screenshot $out/set_failures.png;
+  export panel $out/set_panel.png; open-predictions $out/missing.safetensors;
+  save-state $out/set_state.json; quit"
+status=$?
+[ $status -eq 0 ] || { echo "FAIL: dice-view --predictions exited with $status"; exit 1; }
+"$check" "$out/set_failures.png" 1200 800 || exit 1
+python3 - "$out/set_probe.json" <<'EOF_PY' || exit 1
+import json, sys
+s = json.load(open(sys.argv[1]))["status"]
+f = s["failures"]
+worst = f["shown"][0] if f["shown"] else {}
+values = [r["min_fde"] for r in f["shown"]]
+problems = []
+if s["source_kind"] != "set" or s["set"]["windows"] != 40 or s["windows"] != 40:
+    problems.append(f"source {s['source_kind']}, set {s['set']}, windows {s['windows']}")
+if f["rows"] != 40 or f["source"] != "set" or f["sort"] != "minFDE" or values != sorted(values, reverse=True):
+    problems.append(f"failure table {f['rows']} rows from {f['source']} by {f['sort']}: {values}")
+if s["window"] != worst.get("window") or s["window_identity"]["frame"] != worst.get("frame"):
+    problems.append(f"failure-row 0 opened window {s['window']} {s['window_identity']}, not {worst}")
+if not any("missing.safetensors" in m for m in s["messages"]) or not s["model_free"]:
+    problems.append(f"the failed open-predictions: messages {s['messages']}")
+if problems:
+    print("FAIL: the prediction set in the viewer: " + "; ".join(problems))
+    sys.exit(1)
+EOF_PY
+grep -q '"predictions": ".*set.safetensors"' "$out/set_state.json" ||
+  { echo "FAIL: the saved state does not record the prediction set"; exit 1; }
+[ -s "$out/set_panel.trace.json" ] || { echo "FAIL: the set's panel export wrote no trace beside it"; exit 1; }
+"$dice" render --trace "$out/set_panel.trace.json" --layout panel --view world \
+  --out "$out/set_panel_cli.png" >/dev/null || exit 1
+cmp "$out/set_panel.png" "$out/set_panel_cli.png" ||
+  { echo "FAIL: a set window's panel export differs from dice render --trace"; exit 1; }
+xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --state "$out/set_state.json" \
+  --window-size 1200x800 --script "export panel $out/set_restored.png; quit"
+cmp "$out/set_panel.png" "$out/set_restored.png" ||
+  { echo "FAIL: --state did not reopen the set's window as it was"; exit 1; }
+# Compare: the model on the bundled scene as A and the set as B on the same window (B has no
+# per-step states, so it shows its selection while A is at a step); on a window the set does not
+# hold, B says so and is not drawn.
+for case in 3:same 300:none; do
+  index=${case%%:*} kind=${case##*:}
+  xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \
+    --scene "$src/assets/scenes/pedestrians.json" --window-size 1200x800 --probe "$out/cmp_probe_$kind.json" \
+    --script "agent $index; compare-predictions $out/set.safetensors; compare on; step 3;
+    screenshot $out/compare_set_$kind.png; quit"
+  status=$?
+  [ $status -eq 0 ] || { echo "FAIL: dice-view with compare-predictions exited with $status"; exit 1; }
+  python3 - "$out/cmp_probe_$kind.json" "$kind" <<'EOF_PY' || exit 1
+import json, sys
+s = json.load(open(sys.argv[1]))["status"]
+c = s["compare"]
+if sys.argv[2] == "same":
+    ok = (c["comparing"] and c["b_source"] == "set" and c["b_identity"] == s["window_identity"]
+          and c["b_model_free"] and c["b_position"] == 1 and c["b_window"] >= 0 and not c["b_note"])
+else:
+    ok = not c["comparing"] and c["b_window"] == -1 and "has no window" in c["b_note"]
+if not ok or s["messages"]:
+    print(f"FAIL: compare with a set on side B ({sys.argv[2]}): {c}, A {s['window_identity']}, "
+          f"messages {s['messages']}")
+    sys.exit(1)
+EOF_PY
+  "$check" "$out/compare_set_$kind.png" 1200 800 || exit 1
+done
 # A broken scene must open as a message in the window, not crash.
 printf '{"version": 1, "agents": [' > "$out/broken.json"
 xvfb-run -a -s "-screen 0 1600x1000x24" "$viewer" --model "$src/assets/models/tiny.safetensors" \

@@ -30,6 +30,8 @@ const char* kUsage = R"(dice-view: the interactive inspector of dice predictions
 
   dice-view [--model FILE] [--scene FILE | --data DIR --fold F [--split S]] [--index I]
   dice-view --trace FILE   (a trace of any sampler, docs/trace.md; no model needed)
+  dice-view --predictions SET [--index I]   (a prediction set, docs/predictions.md: FILE, A,B or
+            a directory; its windows as traces, no model needed; --model opens one for side B)
             [--state FILE] [--save-state-on-exit FILE] [--script "CMD; CMD; …" | --script FILE]
             [--window-size WxH] [--ui-scale X] [--probe FILE]
   dice-view --version
@@ -49,17 +51,27 @@ Mouse: drag to pan, wheel to zoom, hover a trajectory for its numbers, click to 
 a neighbour's ring to make it the target. Edit mode: drag a history point to move it, right-click
 a neighbour to remove it, "add a neighbour" then drag from its first to its last position.
 
+A prediction set lists its windows (scene, agent, frame) in the agent list; each opens as a trace
+of it would, selected with K, the selector, ω and r (M, steps, sampler, precision, seed and
+editing are disabled). The failure finder evaluates the set (dice eval --predictions) and lists
+its windows by regret, by the oracle's score rank or by minFDE; a row opens that window.
+Compare puts a set on side B (compare-predictions, "open B's set"): B shows the set's window of
+A's scene, agent and frame (or says the set has none), locked to A's timeline.
+
 Script commands (run one per frame once the window has settled; each waits for the prediction
 or evaluation it started): step N|scored|selected|+1|-1, toggle x0|ghost|play|loop|colour|edit|LAYER,
 layer NAME on|off, panel NAME, hide NAME (open, timeline, scorer, failures, export), view
 world|agent, fit, zoom F, set M|steps|seed|sampler|precision|K|omega|radius|selector|medoid-temperature
 VALUE, compare on|off,
-compare-model FILE|same, compare-trace FILE|off, compare-set KNOB VALUE (B's knobs), colour-scale rank|probability|robust|range,
+compare-model FILE|same, compare-trace FILE|off, compare-predictions SET|off, compare-set KNOB VALUE
+(B's knobs), colour-scale rank|probability|robust|range,
 density endpoints|samples|off, edit-point I X Y (world metres),
 add-neighbour X0 Y0 X1 Y1, remove-neighbour ID, reset-scene, follow J, highlight J,
-hover J, replay N|off, agent I, evaluate [limit N] [stride S], export png|svg|panel|trace|video|state|scene
-FILE, save-state FILE, load-state FILE, open-trace FILE, open-model FILE, open-scene FILE, open-data DIR FOLD
-[SPLIT], wait N, screenshot FILE.png, quit.
+hover J, replay N|off, agent I, evaluate [limit N] [stride S] [sort regret|oracle-rank|minfde],
+failure-row N (the failure table's row N as sorted: opens its window), export
+png|svg|panel|trace|video|state|scene FILE, save-state FILE, load-state FILE, open-trace FILE,
+open-predictions SET, open-model FILE, open-scene FILE, open-data DIR FOLD [SPLIT], wait N,
+screenshot FILE.png, quit.
 Layers: lanes, neighbours, history, truth, samples, kept, suppressed, omega, colourbar, legend,
 density, attention.)";
 
@@ -87,6 +99,10 @@ Args parse_args(int argc, char** argv, const std::string& assets) {
       std::exit(0);
     } else if (flag == "--trace") {
       a.view.source.trace_path = value();
+    } else if (flag == "--predictions") {
+      a.view.source.predictions_path = value();
+      if (a.view.source.predictions_path.empty())
+        fail("--predictions: needs a set file, A,B or a directory");
     } else if (flag == "--model") {
       a.view.source.model_path = value();
     } else if (flag == "--scene") {
@@ -127,6 +143,15 @@ Args parse_args(int argc, char** argv, const std::string& assets) {
   }
   if (!a.view.source.scene_path.empty() && !a.view.source.data_dir.empty())
     fail("--scene and --data: give one source");
+  if (!a.view.source.predictions_path.empty()) {
+    // A set needs no model either (--model may come along for side B, or for the next Open).
+    if (!a.view.source.trace_path.empty()) fail("--predictions and --trace: give one source");
+    if (!a.view.source.scene_path.empty() || !a.view.source.data_dir.empty())
+      fail("--predictions: a prediction set is its own source; drop --scene / --data");
+    a.view.source_given = true;
+    a.view.script = split_script(script);
+    return a;
+  }
   if (!a.view.source.trace_path.empty()) {
     // A trace needs no model: it is shown as recorded (--model may come along for side B).
     if (!a.view.source.scene_path.empty() || !a.view.source.data_dir.empty())

@@ -70,6 +70,24 @@ double number(const std::string& text, const std::string& what) {
   fail(what + ": '" + text + "' is not a number");
 }
 
+// The probe's account of a prediction's window and of a set.
+nlohmann::json identity(const Prediction* p) {
+  if (!p) return nullptr;
+  return {
+      {"scene", p->sample.scene_name}, {"agent", p->sample.agent_id}, {"frame", p->sample.frame}};
+}
+
+nlohmann::json set_json(const PredictionSet* set, const std::string& spec) {
+  if (!set) return nullptr;
+  return {{"path", spec},
+          {"windows", set->windows()},
+          {"samples", set->samples()},
+          {"steps", set->steps()},
+          {"scores", set->has_scores()},
+          {"future", set->has_future()},
+          {"model", set->model_name()}};
+}
+
 }  // namespace
 
 std::vector<std::string> split_script(const std::string& text) {
@@ -116,6 +134,11 @@ View::View(render::GlContext& context, ViewOptions options)
     source_.trace_path.clear();
     if (!source_.model_path.empty()) load_model(source_.model_path);  // for a model on side B
     open_trace(trace);
+  } else if (!source_.predictions_path.empty()) {
+    const std::string set = source_.predictions_path;
+    source_.predictions_path.clear();
+    if (!source_.model_path.empty()) load_model(source_.model_path);  // for a model on side B
+    open_predictions(set, source_.index);
   } else if (restored.recorded && !options_.source_given) {
     load_source_state(restored);
   } else {
@@ -123,7 +146,11 @@ View::View(render::GlContext& context, ViewOptions options)
     if (model_ && (!source_.scene_path.empty() || !source_.data_dir.empty())) load_source();
   }
   if (!state_.compare.model.empty()) load_compare_model(state_.compare.model);
-  if (!state_.compare.trace.empty()) load_compare_trace(state_.compare.trace);
+  if (!state_.compare.trace.empty())
+    load_compare_trace(state_.compare.trace);
+  else if (!state_.compare.predictions.empty())
+    load_compare_predictions(state_.compare.predictions);
+  if (state_.compare.on && compare_set_open()) request_compare();  // B: the set's window of A's
 }
 
 namespace {
@@ -140,6 +167,7 @@ SourceState View::source_state() const {
   s.recorded = true;
   // Absolute, so the state reopens the same files from any directory.
   s.trace = absolute_path(source_.trace_path);
+  s.predictions = absolute_path_list(source_.predictions_path);
   s.model = absolute_path(source_.model_path);
   s.scene = absolute_path(source_.scene_path);
   s.data_dir = absolute_path(source_.data_dir);
@@ -154,6 +182,7 @@ SourceState View::source_state() const {
 ViewState View::state_for_saving() const {
   ViewState s = state_;
   s.source = source_state();
+  s.compare.predictions = absolute_path_list(s.compare.predictions);
   return s;
 }
 
@@ -161,6 +190,15 @@ void View::load_source_state(const SourceState& src) {
   if (!src.recorded) return;
   if (!src.trace.empty()) {
     open_trace(src.trace);
+    return;
+  }
+  if (!src.predictions.empty()) {
+    // A model recorded beside a set is side B's (or the next Open's): it comes back too.
+    const bool keep_knobs = keep_state_knobs_;  // the state's knobs and step, not the model's
+    if (!src.model.empty() && (src.model != absolute_path(source_.model_path) || !model_))
+      load_model(src.model);
+    keep_state_knobs_ = keep_knobs;
+    open_predictions(src.predictions, src.index);
     return;
   }
   if (src.model != absolute_path(source_.model_path) || !model_) load_model(src.model);
@@ -282,7 +320,8 @@ void View::apply_loaded_state(const ViewState& with_source) {
   if (with_source.source.recorded) {
     const SourceState now = source_state();
     const SourceState& want = with_source.source;
-    const bool same = now.model == want.model && now.scene == want.scene &&
+    const bool same = now.trace == want.trace && now.predictions == want.predictions &&
+                      now.model == want.model && now.scene == want.scene &&
                       (want.scene.empty() ? now.data_dir == want.data_dir &&
                                                 now.fold == want.fold && now.split == want.split
                                           : true) &&
@@ -291,6 +330,7 @@ void View::apply_loaded_state(const ViewState& with_source) {
       state_ = loaded;  // the knobs of the state, for the prediction the new source starts
       load_source_state(want);
       load_compare_model(state_.compare.model);
+      load_compare_b_recorded();
       if (state_.compare.on) request_compare();
       return;
     }
@@ -302,11 +342,14 @@ void View::apply_loaded_state(const ViewState& with_source) {
            a.precision != b.precision;
   };
   if (state_.compare.model != before.compare.model) load_compare_model(state_.compare.model);
+  const bool b_recorded_changed = state_.compare.trace != before.compare.trace ||
+                                  state_.compare.predictions != before.compare.predictions;
+  if (b_recorded_changed) load_compare_b_recorded();
   if (sampler_knobs_differ(before.knobs, state_.knobs))
     request_prediction();  // B follows when comparing
   else {
     apply_selection();
-    if (state_.compare.on && (!before.compare.on || !prediction_b_ ||
+    if (state_.compare.on && (!before.compare.on || !prediction_b_ || b_recorded_changed ||
                               state_.compare.model != before.compare.model ||
                               sampler_knobs_differ(before.compare.knobs, state_.compare.knobs)))
       request_compare();
@@ -316,7 +359,7 @@ void View::apply_loaded_state(const ViewState& with_source) {
 }
 
 void View::request_prediction() {
-  if (trace_open()) {  // nothing is sampled again: the recorded samples are selected anew
+  if (recorded_source()) {  // nothing is sampled again: the recorded samples are selected anew
     apply_selection();
     return;
   }
@@ -534,7 +577,13 @@ void View::write_probe() {
       {"eval_partial", eval_partial_},
       {"evaluations_finished", evaluations_finished_},
       {"frame", frames_},
-      {"windows", windows_.size()},
+      {"windows", window_count()},
+      {"source_kind", source_kind_name()},
+      {"window", prediction_ ? source_.index : -1},
+      {"window_identity", identity(prediction_.get())},
+      {"set", set_json(set_.get(), source_.predictions_path)},
+      {"failures", failures_json()},
+      {"compare", compare_json()},
       {"M", prediction_ ? prediction_->options.M : 0},
       {"K", prediction_ ? static_cast<int>(prediction_->selection.kept.size()) : 0},
       {"precision", prediction_ ? precision_name(prediction_->options.precision) : ""},
@@ -548,6 +597,7 @@ void View::write_probe() {
         {"scene", scene_field_},
         {"data", data_field_},
         {"trace", trace_field_},
+        {"set", set_field_},
         {"kind", source_kind_}}},
       {"steps", prediction_ ? prediction_->sampling.steps.size() : 0},
       {"model_free", prediction_ && prediction_->model_free},
@@ -565,6 +615,50 @@ void View::write_probe() {
   } catch (const std::exception& e) {
     std::fprintf(stderr, "dice-view: --probe: %s\n", e.what());
   }
+}
+
+nlohmann::json View::failures_json() const {
+  nlohmann::json rows = nlohmann::json::array();
+  if (eval_result_) {
+    // The first rows as the table shows them (its sort), enough for a test to check the order.
+    const std::vector<AgentEval>& all = eval_result_->per_agent;
+    for (size_t r = 0; r < failure_shown_.size() && r < 20; ++r) {
+      const int i = failure_shown_[r];
+      if (i < 0 || i >= static_cast<int>(all.size())) continue;
+      const AgentEval& a = all[i];
+      rows.push_back({{"window", failure_window(a)},
+                      {"scene", a.scene},
+                      {"agent", a.agent},
+                      {"frame", a.frame},
+                      {"min_fde", failure_value(a, 3)},
+                      {"regret", failure_value(a, 5)},
+                      {"oracle_rank", a.oracle_rank}});
+    }
+  }
+  return {{"rows", eval_result_ ? eval_result_->per_agent.size() : 0},
+          {"source", !eval_result_  ? ""
+                     : eval_on_set_ ? "set"
+                                    : "model"},
+          {"sort", failures_header_sort_ ? "header" : failure_sort_name(failures_sort_)},
+          {"shown", rows}};
+}
+
+nlohmann::json View::compare_json() const {
+  const Compare& c = state_.compare;
+  const char* b = !c.trace.empty()         ? "trace"
+                  : !c.predictions.empty() ? "set"
+                  : !c.model.empty()       ? "model"
+                                           : "A's model";
+  return {{"on", c.on},
+          {"comparing", comparing()},
+          {"b_source", b},
+          {"b_window", compare_set_open() ? set_b_window_ : -1},
+          {"b_identity", identity(prediction_b_.get())},
+          {"b_note", compare_note_},
+          {"b_model_free", prediction_b_ && prediction_b_->model_free},
+          {"b_steps", prediction_b_ ? prediction_b_->sampling.steps.size() : 0},
+          {"b_position", comparing() ? compare_position() : -1},
+          {"b_set", set_json(set_b_.get(), c.predictions)}};
 }
 
 void View::background_tick() {
@@ -609,6 +703,8 @@ void View::menu_bar() {
     ImGui::Separator();
     if (trace_open())
       ImGui::Text("trace, no model · select %.2f ms", select_ms_);
+    else if (set_open())
+      ImGui::Text("prediction set, no model · select %.2f ms", select_ms_);
     else
       ImGui::Text("predict %.0f ms · select %.2f ms", last_predict_ms_, select_ms_);
   } else if (!model_) {
@@ -617,6 +713,9 @@ void View::menu_bar() {
   if (comparing()) {
     ImGui::Separator();
     ImGui::TextUnformatted(("B: " + render::metrics_caption(*prediction_b_)).c_str());
+  } else if (state_.compare.on && !compare_note_.empty()) {
+    ImGui::Separator();
+    ImGui::TextColored(ImVec4(0.85f, 0.37f, 0.0f, 1), "B: %s", compare_note_.c_str());
   }
   if (worker_.busy() || worker_b_.busy()) {
     ImGui::Separator();
@@ -901,6 +1000,9 @@ bool View::script_command(const std::string& line) {
   } else if (cmd == "compare-trace") {
     load_compare_trace(arg(1) == "off" ? "" : arg(1));
     if (state_.compare.on) request_compare();
+  } else if (cmd == "compare-predictions") {
+    load_compare_predictions(arg(1) == "off" ? "" : arg(1));
+    if (state_.compare.on) request_compare();
   } else if (cmd == "compare-set") {
     if (set_knob(state_.compare.knobs, arg(1), arg(2)))
       request_compare();
@@ -923,8 +1025,8 @@ bool View::script_command(const std::string& line) {
     }
   } else if (cmd == "agent") {
     const int i = static_cast<int>(number(arg(1), "agent"));
-    if (i < 0 || i >= static_cast<int>(windows_.size()))
-      fail("no sample " + arg(1) + " (" + std::to_string(windows_.size()) + " windows)");
+    if (i < 0 || i >= window_count())
+      fail("no sample " + arg(1) + " (" + std::to_string(window_count()) + " windows)");
     open_window(i);
   } else if (cmd == "evaluate") {
     for (size_t i = 1; i + 1 < w.size(); i += 2) {
@@ -932,9 +1034,18 @@ bool View::script_command(const std::string& line) {
         eval_limit_ = static_cast<int>(number(w[i + 1], "limit"));
       else if (w[i] == "stride")
         eval_stride_ = static_cast<int>(number(w[i + 1], "stride"));
-      else
-        fail("evaluate [limit N] [stride S]");
+      else if (w[i] == "sort") {
+        const std::string& by = w[i + 1];
+        failures_sort_ = by == "regret" ? 0 : by == "oracle-rank" ? 1 : by == "minfde" ? 2 : -1;
+        if (failures_sort_ < 0) {
+          failures_sort_ = 0;
+          fail("evaluate sort regret | oracle-rank | minfde");
+        }
+        failures_header_sort_ = false;
+      } else
+        fail("evaluate [limit N] [stride S] [sort regret|oracle-rank|minfde]");
     }
+    refresh_failure_order();
     state_.panels.failures = true;
     start_evaluation();
   } else if (cmd == "export") {
@@ -962,8 +1073,18 @@ bool View::script_command(const std::string& line) {
     apply_loaded_state(load_state(arg(1)));
   } else if (cmd == "open-trace") {
     open_trace(arg(1));
+  } else if (cmd == "open-predictions") {
+    open_predictions(arg(1));
+  } else if (cmd == "failure-row") {
+    // The table's row N as shown (0 = the worst by the current sort) opens, as its click does.
+    const int n = static_cast<int>(number(arg(1), "failure-row"));
+    if (!eval_result_ || n < 0 || n >= static_cast<int>(failure_shown_.size()))
+      fail("no failure row " + arg(1) + " (evaluate first; " +
+           std::to_string(failure_shown_.size()) + " rows)");
+    open_failure_row(eval_result_->per_agent[failure_shown_[n]]);
   } else if (cmd == "open-model") {
-    if (load_model(arg(1))) load_source();
+    // A trace or a set stays the source: the model is then side B's (or the next Open's).
+    if (load_model(arg(1)) && !recorded_source()) load_source();
   } else if (cmd == "open-scene") {
     Source wanted = source_;
     wanted.scene_path = arg(1);
@@ -996,9 +1117,10 @@ bool View::script_command(const std::string& line) {
     fail(
         "unknown command (quit, screenshot, step, toggle, layer, panel, hide, view, fit, zoom, "
         "set, edit-point, add-neighbour, remove-neighbour, reset-scene, compare, compare-model, "
-        "compare-trace, "
+        "compare-trace, compare-predictions, "
         "compare-set, follow, highlight, hover, replay, agent, colour-scale, density, "
-        "evaluate, export, save-state, load-state, open-model, open-scene, open-data, wait)");
+        "evaluate, failure-row, export, save-state, load-state, open-model, open-scene, open-data, "
+        "open-trace, open-predictions, wait)");
   }
   return true;
 }

@@ -21,6 +21,7 @@
 #include "app/view/view_logic.h"
 #include "app/view/view_state.h"
 #include "core/data/dataset.h"
+#include "core/io/prediction_set.h"
 #include "core/sampling/evaluate.h"
 #include "render/draw_list.h"
 #include "render/figure.h"
@@ -35,6 +36,10 @@ struct Source {
   // A trace file (docs/trace.md, either form) shown as recorded, with no model: when set, the
   // other fields describe nothing that is open.
   std::string trace_path;
+  // A prediction set (docs/predictions.md: FILE, A,B or a directory), browsed window by window
+  // with no model: when set, the scene and data fields describe nothing that is open (a model
+  // may be open, for side B).
+  std::string predictions_path;
   std::string model_path;
   std::string scene_path;
   std::string data_dir, fold = "eth", split = "test";
@@ -120,8 +125,9 @@ void append_draw_list(render::DrawList& into, const render::DrawList& from);
 
 // The timeline position of B that matches A's: the same named position ("scored",
 // "selected"), or the DDIM step of B whose noise level ᾱ is nearest A's step. Where either side
-// is a trace of another sampler (its steps' times are not ᾱ), the same step index (B's last
-// where B has fewer).
+// is a trace of another sampler or a set's window (its steps' times are not ᾱ), the same step
+// index (B's last where B has fewer; "selected" where B has only its final samples:
+// position_by_index).
 int matching_position(const Prediction& a, int position_a, const Prediction& b);
 
 // The knob widgets (IDs scoped by the caller); says which kind of re-run a change needs.
@@ -133,6 +139,9 @@ using ProbeFn = std::function<void(const std::string&)>;
 void knob_widgets(Knobs& knobs, KnobDrafts& drafts, int H, float ui_scale, bool& resample,
                   bool& reselect_only, const ProbeFn& probe = {},
                   const std::string& no_sampling = "");
+// M and S as a prediction set holds them; a set without scores moves NMS to clustering and
+// weighted k-medoids to uniform (both rank by score).
+void fit_knobs_to_set(Knobs& knobs, const PredictionSet& set);
 // K, the selector, ω and r as a prediction (a trace read from a file) was selected with.
 void set_selection_knobs(Knobs& knobs, const SelectOptions& selection);
 
@@ -204,6 +213,8 @@ class View {
   void probe(const std::string& name);
   void probe_rect(const std::string& name, double x0, double y0, double x1, double y1);
   void write_probe();
+  nlohmann::json failures_json() const;  // the probe's failure table: rows, sort, first rows
+  nlohmann::json compare_json() const;   // the probe's side B: its source, window, note
 
   // view_open.cpp
   void open_panel();
@@ -216,6 +227,17 @@ class View {
   // the file cannot be read.
   void open_trace(const std::string& path);
   bool trace_open() const { return !source_.trace_path.empty(); }
+  // Opens a prediction set (docs/predictions.md) with no model, at window `index`: the window
+  // list lists its windows, and each opens as a trace of it would (set.prediction with the
+  // selection knobs). What was open stays open if the set cannot be read.
+  void open_predictions(const std::string& spec, int index = 0);
+  bool set_open() const { return set_ && !source_.predictions_path.empty(); }
+  // A source of recorded samples (a trace or a set's window): nothing can be sampled again.
+  bool recorded_source() const { return trace_open() || set_open(); }
+  void open_set_window(int index);
+  int window_count() const;  // the source's windows (a set's, or the split's)
+  WindowFields window_fields(int index) const;
+  std::string source_kind_name() const;  // "set", "trace", "scene", "dataset" or "none"
   void open_window(int index);
   std::string window_label(int index) const;
   void refilter_agents();
@@ -256,6 +278,12 @@ class View {
   void compare_section();
   void load_compare_model(const std::string& path);  // "" = A's model
   void load_compare_trace(const std::string& path);  // "" = back to a model on side B
+  // B from a prediction set: the set's window of A's (scene, agent, frame); "" = back to a
+  // model on side B. A set that cannot be read leaves B as it was.
+  void load_compare_predictions(const std::string& spec);
+  bool compare_set_open() const { return set_b_ && !state_.compare.predictions.empty(); }
+  void load_compare_b_recorded();  // B's trace or set as state_.compare names them
+  void show_compare_set_window();  // B = B's set's window of A's identity, or the note why not
   // The window B predicts on: A's source window, or the window a trace on side A recorded.
   const AgentSample* compare_sample() const;
   void request_compare();
@@ -273,7 +301,11 @@ class View {
 
   // view_failures.cpp
   void failures_panel();
+  int failure_window(const AgentEval& row) const;  // the window a row opens (−1: none)
+  void open_failure_row(const AgentEval& row);     // as a click on it: its window, its seed
+  void refresh_failure_order();                    // the radio buttons' order into failure_shown_
   void start_evaluation();
+  void start_set_evaluation();  // evaluate_set of the open set, with the selection knobs
   void poll_evaluation();
   bool evaluating() const;
 
@@ -294,6 +326,10 @@ class View {
   Source source_;
 
   std::shared_ptr<const DiceModel> model_;
+  // The open prediction set (source_.predictions_path) and its windows by identity.
+  std::shared_ptr<const PredictionSet> set_;
+  WindowLookup set_lookup_;
+  uint64_t source_generation_ = 0;  // changes with every source opened (evaluations belong to one)
   std::vector<Scene> scenes_;
   std::vector<SampleRef> windows_;
   WindowSpec spec_;
@@ -330,6 +366,14 @@ class View {
   int mouse_hover_b_ = -1;
   char compare_field_[512] = {};
   char compare_trace_field_[512] = {};
+  char compare_set_field_[512] = {};
+  // B from a prediction set: the set, its identity table, the window B shows (−1: none) and,
+  // when A's window is not in the set, the line that says so.
+  std::shared_ptr<const PredictionSet> set_b_;
+  WindowLookup set_b_lookup_;
+  int set_b_window_ = -1;
+  std::string set_b_spec_;  // what set_b_ was opened from
+  std::string compare_note_;
 
   // Scene editing: the edited window's own scene (none: the sample is the source's).
   std::optional<Scene> edit_scene_;
@@ -375,13 +419,17 @@ class View {
     std::string error;
     int K = 0;
     uint64_t seed = 0;
+    bool on_set = false;      // evaluate_set of set_, not evaluate of a model
+    uint64_t generation = 0;  // source_generation_ when it started
   };
   Evaluation eval_;
   std::optional<EvalResult> eval_result_;
   // The failure table's widest agent id and frame, in characters: set with eval_result_ (univ
   // has 24 334 rows, too many to measure every frame).
   size_t eval_agent_chars_ = 1, eval_frame_chars_ = 1;
-  std::vector<int> eval_windows_;  // evaluated window → index in windows_
+  std::vector<int> eval_windows_;   // evaluated window → index in windows_ (a set's: its own)
+  bool eval_on_set_ = false;        // the shown result is a prediction set's
+  std::vector<int> failure_shown_;  // the table's rows in the order last drawn (for the probe)
   int eval_K_ = 0;
   uint64_t eval_seed_ = 0;  // the seed knob the shown result was evaluated with
   bool eval_partial_ = false;
@@ -393,7 +441,7 @@ class View {
   int row_window_ = -1;
   int eval_limit_ = 0;
   int eval_stride_ = 1;
-  int failures_sort_ = 0;  // 0 regret, 1 oracle rank
+  int failures_sort_ = 0;  // 0 regret, 1 oracle rank, 2 minFDE (failure_sort_column)
   std::string eval_note_;  // "cancelled: …"
   bool failures_header_sort_ = false;
   bool failures_table_fresh_ = false;  // a header click overrides the radio buttons
@@ -403,12 +451,13 @@ class View {
   char scene_field_[512] = {};
   char data_field_[512] = {};
   char trace_field_[512] = {};
+  char set_field_[512] = {};
   int agents_scrolled_to_ = -1;
   char agent_query_[128] = {};
   std::string agent_query_applied_;
   std::vector<int> agents_shown_;  // windows_ indices the search keeps, in order
   bool agents_filter_dirty_ = true;
-  int source_kind_ = 0;  // 0 scene file, 1 dataset, 2 trace file
+  int source_kind_ = 0;                 // 0 scene file, 1 dataset, 2 trace file, 3 prediction set
   std::string open_fold_, open_split_;  // what the Open button will open
   char export_field_[512] = "out/view";
   std::string last_export_;

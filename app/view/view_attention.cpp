@@ -41,7 +41,8 @@ std::vector<float> attention_row(const std::vector<float>& attention, int heads,
 }
 
 const std::vector<float>* View::attention() {
-  if (!prediction_ || !model_) return nullptr;
+  // Recorded samples (a trace, a set's window) have no context for the model's scorer.
+  if (!prediction_ || !model_ || prediction_->model_free) return nullptr;
   const Prediction& p = *prediction_;
   if (attention_for_ != prediction_.get()) {
     attention_for_ = prediction_.get();
@@ -81,9 +82,10 @@ AttentionOverlay View::attention_overlay() {
 }
 
 void View::attention_section() {
-  if (trace_open() || !model_) {
-    ImGui::TextDisabled("no attention: the scorer's attention needs the model (a trace opened "
-                        "without one records no attention)");
+  if (recorded_source() || !model_ || prediction_->model_free) {
+    ImGui::TextDisabled(
+        "no attention: the scorer's attention needs the model (a trace or a "
+        "prediction set opened without one records no attention)");
     return;
   }
   const Prediction& p = *prediction_;

@@ -708,16 +708,28 @@ void View::canvas_panel(const render::Rect& area) {
         }
       }
     } else if (neighbour >= 0) {
-      // Only a neighbour with a complete history window at this frame can be the target.
-      const SampleRef here = windows_[source_.index];
+      // Only a neighbour with a complete history window at this frame can be the target: in a
+      // set, one the set holds a window of (scene, that agent, this frame); in a trace, none.
       int window = -1;
-      for (int i = 0; i < static_cast<int>(windows_.size()) && window < 0; ++i) {
-        const SampleRef& r = windows_[i];
-        if (r.scene == here.scene && r.frame == here.frame &&
-            scenes_[r.scene].agents[r.agent].id == neighbour)
-          window = i;
+      if (set_open() && prediction_) {
+        window =
+            set_lookup_.find(prediction_->sample.scene_name, neighbour, prediction_->sample.frame);
+      } else if (!trace_open() && source_.index >= 0 &&
+                 source_.index < static_cast<int>(windows_.size())) {
+        const SampleRef here = windows_[source_.index];
+        for (int i = 0; i < static_cast<int>(windows_.size()) && window < 0; ++i) {
+          const SampleRef& r = windows_[i];
+          if (r.scene == here.scene && r.frame == here.frame &&
+              scenes_[r.scene].agents[r.agent].id == neighbour)
+            window = i;
+        }
       }
-      if (edit_scene_ || window < 0) {
+      if (trace_open()) {
+        ImGui::SetTooltip("agent %lld (a trace is one window)", static_cast<long long>(neighbour));
+      } else if (set_open() && window < 0) {
+        ImGui::SetTooltip("agent %lld — the set has no window of it at this frame",
+                          static_cast<long long>(neighbour));
+      } else if (edit_scene_ || window < 0) {
         ImGui::SetTooltip(edit_scene_ ? "agent %lld (an edited window: reset the scene to browse)"
                                       : "agent %lld — no complete %d-step history at this frame, "
                                         "so it cannot be the target",

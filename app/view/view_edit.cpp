@@ -174,15 +174,17 @@ int View::edit_mouse(const CanvasDrawing& d, const render::Point& mouse, bool ho
 }
 
 void View::edit_section() {
-  if (trace_open()) {
+  if (recorded_source()) {
     ImGui::BeginDisabled();
     bool off = false;
     ImGui::Checkbox("edit with the mouse (E)", &off);
     ImGui::EndDisabled();
     probe("edit.disabled");
     if (ImGui::IsItemHovered(ImGuiHoveredFlags_AllowWhenDisabled))
-      ImGui::SetTooltip("a trace opened without a model: an edited window would need the "
-                        "network to predict again");
+      ImGui::SetTooltip(trace_open() ? "a trace opened without a model: an edited window would "
+                                       "need the network to predict again"
+                                     : "a prediction set opened without a model: an edited "
+                                       "window would need the network to predict again");
     return;
   }
   if (ImGui::Checkbox("edit with the mouse (E)", &state_.edit) && !state_.edit)

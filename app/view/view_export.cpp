@@ -128,7 +128,7 @@ static std::string edited_scene_path(const std::string& panel_path) {
 }
 
 Source View::command_source(const std::string& panel_path) const {
-  if (trace_open()) {
+  if (recorded_source()) {
     // What is shown (the recorded samples, selected with the knobs now) is written beside the
     // figure: the command reads that file.
     Source s;
@@ -149,7 +149,7 @@ void View::export_panel_figure(const std::string& path) {
   if (!prediction_) fail("nothing to export yet");
   make_parent_dir(path);
   if (edit_scene_) export_scene(edited_scene_path(path));
-  if (trace_open()) write_trace(*prediction_, command_source(path).trace_path);
+  if (recorded_source()) write_trace(*prediction_, command_source(path).trace_path);
   const render::DrawList list =
       render::panel_figure(*prediction_, panel_options(*prediction_, state_, 1000, 750));
   const bool svg = path.size() > 4 && path.substr(path.size() - 4) == ".svg";
@@ -182,7 +182,7 @@ void View::export_video(const std::string& path) {
     for (int r = 0; r < (f + 1 == frames.size() ? hold : 1); ++r) video->write(image);
   }
   if (video) video->close();
-  if (trace_open()) write_trace(*prediction_, command_source(path).trace_path);
+  if (recorded_source()) write_trace(*prediction_, command_source(path).trace_path);
   last_export_ = "wrote " + path + " (" + std::to_string(frames.size()) + " frames) — the same as: " +
                  dice_render_command(command_source(path), *prediction_, state_, path, "video");
 }
@@ -248,9 +248,21 @@ void View::export_panel() {
   ImGui::TextUnformatted(command.c_str());
   ImGui::PopTextWrapPos();
   if (ImGui::SmallButton("copy command")) ImGui::SetClipboardText(command.c_str());
-  if (comparing()) {
+  // B's command: a model's on A's scene or split; B from a trace draws that trace (with its own
+  // selection). B from a set, or a model on A's recorded window, has no file to name.
+  const bool b_has_command =
+      !compare_set_open() && (!state_.compare.trace.empty() || !recorded_source());
+  if (comparing() && !b_has_command) {
+    ImGui::TextDisabled("B's panel: no command (%s)",
+                        compare_set_open() ? "B is a prediction set's window"
+                                           : "B is a model on a recorded window, not a scene file");
+  } else if (comparing()) {
     Source b = source_;
     if (!state_.compare.model.empty()) b.model_path = state_.compare.model;
+    if (!state_.compare.trace.empty()) {
+      b = Source{};
+      b.trace_path = state_.compare.trace;
+    }
     ViewState sb = state_;
     sb.position = compare_position();
     const std::string command_b = dice_render_command(b, *prediction_b_, sb, stem + "_panel_b.png");

@@ -1,6 +1,7 @@
-// Failure finder: dice::evaluate over every window of the open source (scene or split) on a
-// thread of its own, with a progress bar; then the agents sorted by regret or by the score
-// rank of their oracle sample. Clicking one opens it with the seed its draw used.
+// Failure finder: dice::evaluate over every window of the open source (scene or split), or
+// dice::evaluate_set over a prediction set's windows, on a thread of its own, with a progress
+// bar; then the agents sorted by regret, by the score rank of their oracle sample or by minFDE.
+// Clicking one opens it with the seed its draw (or its random selection) used.
 #include <imgui.h>
 
 #include <algorithm>
@@ -8,7 +9,6 @@
 #include <cmath>
 #include <cstdio>
 #include <map>
-#include <numeric>
 #include <string>
 #include <tuple>
 
@@ -19,8 +19,37 @@ namespace dice::view {
 
 bool View::evaluating() const { return eval_.running.load(); }
 
+int View::failure_window(const AgentEval& a) const {
+  if (eval_on_set_) return a.index < window_count() ? a.index : -1;
+  return a.index < static_cast<int>(eval_windows_.size()) ? eval_windows_[a.index] : -1;
+}
+
+void View::open_failure_row(const AgentEval& a) {
+  const int window = failure_window(a);
+  if (window < 0) return;
+  if (!split_seed_) split_seed_ = state_.knobs.seed;
+  // A model's row: the seed of its draw (its samples and random selection); a set's: the seed
+  // its random selection used (the samples are recorded).
+  state_.knobs.seed = eval_on_set_ ? a.select_seed : a.seed;
+  row_window_ = window;
+  open_window(window);
+}
+
+void View::refresh_failure_order() {
+  if (!eval_result_) {
+    failure_shown_.clear();
+    return;
+  }
+  failure_shown_ =
+      failure_order(eval_result_->per_agent, failure_sort_column(failures_sort_), false);
+}
+
 void View::start_evaluation() {
   if (evaluating()) return;
+  if (set_open()) {
+    start_set_evaluation();
+    return;
+  }
   if (!model_ || windows_.empty()) {
     report("the failure finder needs a model and an open scene or split");
     return;
@@ -48,6 +77,8 @@ void View::start_evaluation() {
   eval_.running = true;
   eval_.K = state_.knobs.K;
   eval_.seed = options.predict.seed;
+  eval_.on_set = false;
+  eval_.generation = source_generation_;
   eval_.error.clear();
   eval_.result.reset();
   eval_note_.clear();
@@ -98,6 +129,69 @@ void View::start_evaluation() {
   });
 }
 
+void View::start_set_evaluation() {
+  if (eval_.thread.joinable()) eval_.thread.join();
+  const int M = set_->samples();
+  EvalOptions options;
+  // Only the selection: the samples are recorded. K > M keeps all M, as on the canvas.
+  options.predict.select = select_options();
+  options.predict.select.K = std::min(state_.knobs.K, M);
+  options.predict.select.seed = split_seed_.value_or(state_.knobs.seed);
+  options.predict.M = M;
+  options.Ks = {options.predict.select.K};
+  options.limit = std::max(0, eval_limit_);
+  options.stride = std::max(1, eval_stride_);
+  options.threads = 0;
+  if (!set_->has_future()) {
+    report("the failure finder needs the ground truth: this prediction set has no \"future\"");
+    return;
+  }
+  if (!set_->has_scores() && (options.predict.select.selector == SelectorKind::nms ||
+                              (options.predict.select.selector == SelectorKind::kmedoids &&
+                               options.predict.select.medoid_temperature != 0))) {
+    report(
+        "this prediction set has no scores: NMS and weighted k-medoids need them; pick "
+        "clustering, random or uniform k-medoids");
+    return;
+  }
+  eval_.cancel = false;
+  eval_.started = std::chrono::steady_clock::now();
+  eval_.done = 0;
+  eval_.total = 0;
+  eval_.running = true;
+  eval_.K = options.predict.select.K;
+  eval_.seed = options.predict.select.seed;
+  eval_.on_set = true;
+  eval_.generation = source_generation_;
+  eval_.error.clear();
+  eval_.result.reset();
+  eval_note_.clear();
+  // The set is shared, read-only: opening another source while this runs keeps it mapped.
+  eval_.thread = std::thread([this, set = set_, options] {
+    std::optional<EvalResult> result;
+    std::string error;
+    try {
+      result = evaluate_set(
+          *set, options,
+          [this](int done, int total) {
+            eval_.done = done;
+            eval_.total = total;
+          },
+          &eval_.cancel);
+      if (eval_.cancel.load() && result)
+        error = "cancelled after " + std::to_string(result->agents) + " of " +
+                std::to_string(std::max(eval_.total.load(), result->agents)) + " windows";
+    } catch (const std::exception& e) {
+      error = e.what();
+    }
+    std::lock_guard<std::mutex> lock(eval_.mutex);
+    eval_.result = std::move(result);
+    eval_.error = error;
+    eval_.running = false;
+    if (options_.wake) options_.wake();
+  });
+}
+
 void View::poll_evaluation() {
   if (evaluating() || !eval_.thread.joinable()) return;
   eval_.thread.join();
@@ -110,7 +204,10 @@ void View::poll_evaluation() {
   }
   const bool cancelled = eval_.cancel.load();
   ++evaluations_finished_;
-  if (eval_.result && cancelled && eval_result_ && !eval_partial_) {
+  if (eval_.result && eval_.generation != source_generation_) {
+    // Another source was opened meanwhile: these rows would open the wrong windows.
+    eval_note_ = "the evaluation finished after another source was opened: evaluate again";
+  } else if (eval_.result && cancelled && eval_result_ && !eval_partial_) {
     // A complete result is worth more than part of a new one: it stays.
     eval_note_ += "; the list still shows the last complete evaluation";
   } else if (eval_.result) {
@@ -122,6 +219,7 @@ void View::poll_evaluation() {
     }
     eval_K_ = eval_.K;
     eval_seed_ = eval_.seed;
+    eval_on_set_ = eval_.on_set;
     eval_partial_ = cancelled;
     if (cancelled)
       eval_note_ = "partial: " + std::to_string(eval_result_->agents) + " of " +
@@ -130,15 +228,28 @@ void View::poll_evaluation() {
                    " windows (cancelled)";
     failures_table_fresh_ = true;
     failures_header_sort_ = false;
+    refresh_failure_order();
   }
   eval_.result.reset();
 }
 
 void View::failures_panel() {
   if (trace_open()) {
-    ImGui::TextWrapped("A trace is one window: the failure finder evaluates a split with a "
-                       "model. Open a model and a dataset split to use it.");
+    ImGui::TextWrapped(
+        "A trace is one window: the failure finder evaluates a split with a "
+        "model, or a prediction set. Open a model and a dataset split, or a set, "
+        "to use it.");
     return;
+  }
+  if (set_open()) {
+    // Whose samples these are: the set's model (free text), its size and what it carries.
+    const PredictionSet& set = *set_;
+    text_wrapped_at_spaces("prediction set: %s · %lld windows · M %d%s%s",
+                           set.model_name().empty() ? "(no model name)" : set.model_name().c_str(),
+                           static_cast<long long>(set.windows()), set.samples(),
+                           set.has_scores() ? "" : " · no scores",
+                           set.has_future() ? "" : " · no ground truth");
+    probe("failures.set");
   }
   ImGui::SetNextItemWidth(100 * static_cast<float>(ui_scale));
   ImGui::InputInt("limit (0 = all)", &eval_limit_);
@@ -151,11 +262,15 @@ void View::failures_panel() {
   // Read once: start_evaluation() flips evaluating(), and Begin/EndDisabled must pair up.
   const bool busy = evaluating();
   if (busy) ImGui::BeginDisabled();
-  if (ImGui::Button("Evaluate the split")) start_evaluation();
+  if (ImGui::Button(set_open() ? "Evaluate the set" : "Evaluate the split")) start_evaluation();
   probe("failures.evaluate");
   if (busy) ImGui::EndDisabled();
   ImGui::SameLine();
-  ImGui::TextDisabled("with the current knobs, K = %d", state_.knobs.K);
+  if (set_open())
+    ImGui::TextDisabled("with the selection knobs, K = %d",
+                        std::min(state_.knobs.K, set_->samples()));
+  else
+    ImGui::TextDisabled("with the current knobs, K = %d", state_.knobs.K);
   if (evaluating()) {
     const int total = std::max(1, eval_.total.load());
     const int done = eval_.done.load();
@@ -199,40 +314,31 @@ void View::failures_panel() {
   }
   // Each window drew its own noise (dice::window_seed): a row sets the seed knob to that draw's,
   // so the opened window shows what was measured.
-  ImGui::TextDisabled("evaluated with seed %llu; a row opens its window with its own seed",
-                      static_cast<unsigned long long>(eval_seed_));
-  if (ImGui::RadioButton("by regret", &failures_sort_, 0)) failures_header_sort_ = false;
-  ImGui::SameLine();
-  if (ImGui::RadioButton("by oracle rank", &failures_sort_, 1)) failures_header_sort_ = false;
-
-  const int n = static_cast<int>(r.per_agent.size());
-  std::vector<int> rows(n);
-  std::iota(rows.begin(), rows.end(), 0);
-  auto regret = [&](int i) {
-    const AgentEval& a = r.per_agent[i];
-    return a.min_fde.empty() ? 0.0 : a.min_fde[0] - a.oracle_fde;
-  };
-  auto value = [&](int column, int i) -> double {
-    const AgentEval& a = r.per_agent[i];
-    switch (column) {
-      case 0:
-        return a.index;  // evaluation order = browse order
-      case 1:
-        return static_cast<double>(a.agent);
-      case 2:
-        return static_cast<double>(a.frame);
-      case 3:
-        return a.min_fde.empty() ? 0 : a.min_fde[0];
-      case 4:
-        return a.oracle_fde;
-      case 5:
-        return regret(i);
-      case 6:
-        return a.oracle_rank;
-      default:
-        return std::isnan(a.rank_corr) ? -2 : a.rank_corr;
+  ImGui::PushStyleColor(ImGuiCol_Text, ImGui::GetStyleColorVec4(ImGuiCol_TextDisabled));
+  if (eval_on_set_)
+    text_wrapped_at_spaces(
+        "the set's samples, selected with seed %llu (random selection); a "
+        "row opens its window from the set",
+        static_cast<unsigned long long>(eval_seed_));
+  else
+    text_wrapped_at_spaces("evaluated with seed %llu; a row opens its window with its own seed",
+                           static_cast<unsigned long long>(eval_seed_));
+  ImGui::PopStyleColor();
+  // Worst first by each: regret, the oracle's score rank, minFDE_K.
+  bool resort = false;
+  for (int sort = 0; sort < 3; ++sort) {
+    const std::string label = std::string("by ") + failure_sort_name(sort);
+    if (sort > 0) flow(checkbox_width(label.c_str()));
+    // Without scores no oracle has a score rank: nothing to sort by.
+    const bool no_rank = sort == 1 && eval_on_set_ && set_ && !set_->has_scores();
+    if (no_rank) ImGui::BeginDisabled();
+    if (ImGui::RadioButton(label.c_str(), &failures_sort_, sort)) {
+      failures_header_sort_ = false;
+      resort = true;
     }
-  };
+    if (no_rank) ImGui::EndDisabled();
+    probe("failures.sort." + std::string(failure_sort_name(sort)));
+  }
   // Fixed widths from the headers and the widest value, set before the first row is drawn: a
   // table sized from its content showed one-character columns on its first frames. ScrollX
   // keeps every column readable in a narrow window.
@@ -243,11 +349,11 @@ void View::failures_panel() {
                          ImVec2(0, ImGui::GetContentRegionAvail().y)))
     return;
   ImGui::TableSetupScrollFreeze(1, 1);
-  static const char* const kHeaders[8] = {"window",     "agent",  "frame",       "minFDE_K",
-                                          "oracle FDE", "regret", "oracle rank", "ρ"};
+  static const char* const kHeaders[kFailureColumns] = {
+      "window", "agent", "frame", "minFDE_K", "oracle FDE", "regret", "oracle rank", "ρ"};
   // The widest value each column holds (sort arrows need room beside the header too): window,
   // agent and frame from this result's own numbers (frames may reach 10¹², ETH's have 5 digits).
-  const std::string widest[8] = {std::string(std::to_string(windows_.size()).size(), '0'),
+  const std::string widest[8] = {std::string(std::to_string(window_count()).size(), '0'),
                                  std::string(eval_agent_chars_, '0'),
                                  std::string(eval_frame_chars_, '0'),
                                  "00.00",
@@ -271,23 +377,22 @@ void View::failures_panel() {
     ImGui::TableHeader(kHeaders[c]);
     probe(std::string("failures.header.") + kHeaders[c]);
   }
-  // The radio buttons pick the failure ordering; a click on a header overrides it.
-  int column = failures_sort_ == 0 ? 5 : 6;
-  bool ascending = false;
+  // The radio buttons pick the failure ordering; a click on a header overrides it. The order is
+  // sorted again only when it changes (univ's 24 334 rows are not sorted every frame).
   if (ImGuiTableSortSpecs* specs = ImGui::TableGetSortSpecs(); specs && specs->SpecsCount > 0) {
     // A new table reports its default order as "dirty" once; only a real header click counts.
-    if (specs->SpecsDirty && !failures_table_fresh_) failures_header_sort_ = true;
+    if (specs->SpecsDirty && !failures_table_fresh_) {
+      failures_header_sort_ = true;
+      failure_shown_ = failure_order(r.per_agent, specs->Specs[0].ColumnIndex,
+                                     specs->Specs[0].SortDirection == ImGuiSortDirection_Ascending);
+    }
     failures_table_fresh_ = false;
     specs->SpecsDirty = false;
-    if (failures_header_sort_) {
-      column = specs->Specs[0].ColumnIndex;
-      ascending = specs->Specs[0].SortDirection == ImGuiSortDirection_Ascending;
-    }
   }
-  std::stable_sort(rows.begin(), rows.end(), [&](int a, int b) {
-    const double va = value(column, a), vb = value(column, b);
-    return ascending ? va < vb : va > vb;
-  });
+  if (resort || failure_shown_.size() != r.per_agent.size()) {
+    if (!failures_header_sort_) refresh_failure_order();
+  }
+  const std::vector<int>& rows = failure_shown_;
   // univ's test split has 24 334 windows: only the visible rows are laid out.
   ImGuiListClipper clipper;
   clipper.Begin(static_cast<int>(rows.size()));
@@ -298,15 +403,10 @@ void View::failures_panel() {
       ImGui::TableNextRow();
       ImGui::TableNextColumn();
       char label[32];
-      const int window =
-          a.index < static_cast<int>(eval_windows_.size()) ? eval_windows_[a.index] : -1;
+      const int window = failure_window(a);
       std::snprintf(label, sizeof label, "%d", window);
-      if (ImGui::Selectable(label, window == source_.index, ImGuiSelectableFlags_SpanAllColumns)) {
-        if (!split_seed_) split_seed_ = state_.knobs.seed;
-        state_.knobs.seed = a.seed;
-        row_window_ = window;
-        open_window(window);
-      }
+      if (ImGui::Selectable(label, window == source_.index, ImGuiSelectableFlags_SpanAllColumns))
+        open_failure_row(a);
       if (shown < 20 && ImGui::IsItemVisible())
         probe("failures.row." + std::to_string(shown) + ".window." + std::to_string(window));
       ImGui::TableNextColumn();
@@ -318,7 +418,7 @@ void View::failures_panel() {
       ImGui::TableNextColumn();
       ImGui::Text("%.2f", a.oracle_fde);
       ImGui::TableNextColumn();
-      ImGui::Text("%.2f", regret(i));
+      ImGui::Text("%.2f", failure_value(a, 5));
       ImGui::TableNextColumn();
       ImGui::Text("%d", a.oracle_rank);
       ImGui::TableNextColumn();

@@ -4,10 +4,13 @@
 #include <cctype>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <numeric>
 #include <sstream>
+#include <tuple>
 
 #include "core/base/common.h"
+#include "core/sampling/evaluate.h"
 
 namespace dice::view {
 
@@ -164,6 +167,106 @@ std::string format_duration(double seconds) {
   else
     std::snprintf(text, sizeof text, "%ld h %02ld min", s / 3600, (s % 3600) / 60);
   return text;
+}
+
+void WindowLookup::build(int count, const std::function<WindowFields(int)>& fields) {
+  scenes_.clear();
+  entries_.clear();
+  std::vector<WindowFields> all;
+  all.reserve(static_cast<size_t>(std::max(0, count)));
+  for (int i = 0; i < count; ++i) {
+    all.push_back(fields(i));
+    scenes_.push_back(all.back().scene);
+  }
+  std::sort(scenes_.begin(), scenes_.end());
+  scenes_.erase(std::unique(scenes_.begin(), scenes_.end()), scenes_.end());
+  entries_.reserve(all.size());
+  for (int i = 0; i < count; ++i) {
+    const WindowFields& w = all[static_cast<size_t>(i)];
+    const auto at = std::lower_bound(scenes_.begin(), scenes_.end(), w.scene);
+    entries_.push_back({static_cast<int32_t>(at - scenes_.begin()), i, w.agent, w.frame});
+  }
+  std::sort(entries_.begin(), entries_.end(), [](const Entry& a, const Entry& b) {
+    return std::tie(a.scene, a.agent, a.frame, a.index) <
+           std::tie(b.scene, b.agent, b.frame, b.index);
+  });
+}
+
+int WindowLookup::find(const std::string& scene, int64_t agent, int64_t frame) const {
+  const auto name = std::lower_bound(scenes_.begin(), scenes_.end(), scene);
+  if (name == scenes_.end() || *name != scene) return -1;
+  const Entry key{static_cast<int32_t>(name - scenes_.begin()), -1, agent, frame};
+  // The first entry of this identity: the smallest index, as the table is sorted by it last.
+  const auto at =
+      std::lower_bound(entries_.begin(), entries_.end(), key, [](const Entry& a, const Entry& b) {
+        return std::tie(a.scene, a.agent, a.frame) < std::tie(b.scene, b.agent, b.frame);
+      });
+  if (at == entries_.end() || at->scene != key.scene || at->agent != agent || at->frame != frame)
+    return -1;
+  return at->index;
+}
+
+std::string absolute_path_list(const std::string& spec) {
+  auto absolute = [](const std::string& path) {
+    if (path.empty()) return path;
+    std::error_code ec;
+    const std::filesystem::path p = std::filesystem::absolute(path, ec);
+    return ec ? path : p.lexically_normal().string();
+  };
+  std::string out;
+  size_t at = 0;
+  while (at <= spec.size()) {
+    const size_t comma = std::min(spec.find(',', at), spec.size());
+    if (at > 0) out += ',';
+    out += absolute(spec.substr(at, comma - at));
+    at = comma + 1;
+  }
+  return out;
+}
+
+int position_by_index(int steps_a, int position_a, int steps_b) {
+  const int pos = position_a < 0 ? steps_a + 1 : std::min(position_a, steps_a + 1);
+  if (pos >= steps_a) return steps_b + (pos - steps_a);  // "scored" or "selected"
+  if (steps_b == 0) return 1;                            // only final samples: "selected"
+  return std::min(pos, steps_b - 1);
+}
+
+double failure_value(const AgentEval& a, int column) {
+  const double min_fde = a.min_fde.empty() ? 0.0 : a.min_fde[0];
+  switch (column) {
+    case 0:
+      return a.index;  // evaluation order = browse order
+    case 1:
+      return static_cast<double>(a.agent);
+    case 2:
+      return static_cast<double>(a.frame);
+    case 3:
+      return min_fde;
+    case 4:
+      return a.oracle_fde;
+    case 5:
+      return a.min_fde.empty() ? 0.0 : min_fde - a.oracle_fde;
+    case 6:
+      return a.oracle_rank;
+    default:
+      return std::isnan(a.rank_corr) ? -2 : a.rank_corr;
+  }
+}
+
+int failure_sort_column(int sort) { return sort == 1 ? 6 : sort == 2 ? 3 : 5; }
+
+const char* failure_sort_name(int sort) {
+  return sort == 1 ? "oracle rank" : sort == 2 ? "minFDE" : "regret";
+}
+
+std::vector<int> failure_order(const std::vector<AgentEval>& rows, int column, bool ascending) {
+  std::vector<int> order(rows.size());
+  std::iota(order.begin(), order.end(), 0);
+  std::stable_sort(order.begin(), order.end(), [&](int a, int b) {
+    const double va = failure_value(rows[a], column), vb = failure_value(rows[b], column);
+    return ascending ? va < vb : va > vb;
+  });
+  return order;
 }
 
 }  // namespace dice::view

@@ -1,11 +1,14 @@
-// Open: the model file, a scene JSON or a dataset fold + split, the list of agent windows
-// (↑/↓ browse, click to open), the knobs of dice::predict and dice::reselect, the layers.
+// Open: the model file, a scene JSON or a dataset fold + split, a trace or a prediction set, the
+// list of agent windows (↑/↓ browse, click to open), the knobs of dice::predict and
+// dice::reselect, the layers.
 #include <imgui.h>
 
 #include <algorithm>
 #include <cstdio>
+#include <filesystem>
 #include <functional>
 
+#include "app/view/imgui_flow.h"
 #include "app/view/view.h"
 #include "core/base/precision.h"
 #include "core/io/trace_io.h"
@@ -70,7 +73,11 @@ void View::load_source(const Source& wanted) {
     source_ = wanted;
     source_.model_path = model_path;
     source_.trace_path.clear();
+    source_.predictions_path.clear();
     source_.agent = -1;
+    set_.reset();
+    set_lookup_ = WindowLookup{};
+    ++source_generation_;
     scenes_ = std::move(scenes);
     windows_ = std::move(windows);
     spec_ = spec;
@@ -109,8 +116,11 @@ void View::open_trace(const std::string& path) {
     return;
   }
   ++last_job_;  // a prediction still running for what was open must not replace the trace
+  ++source_generation_;
   source_ = Source{};
   source_.trace_path = path;
+  set_.reset();
+  set_lookup_ = WindowLookup{};
   prediction_ = std::move(p);
   scenes_.clear();
   windows_.clear();
@@ -145,11 +155,143 @@ void View::open_trace(const std::string& path) {
   if (state_.compare.on) request_compare();  // B (a model) predicts on the recorded window
 }
 
+// The selection knobs a set can use: NMS and weighted k-medoids rank by score, so a set without
+// scores starts from clustering (as dice::PredictionSet does) and uniform k-medoids.
+void fit_knobs_to_set(Knobs& k, const PredictionSet& set) {
+  k.M = set.samples();
+  k.steps = std::max(1, set.steps());
+  if (set.has_scores()) return;
+  if (k.selector == "nms") k.selector = "clustering";
+  if (k.selector == "kmedoids") k.medoid_temperature = 0;
+}
+
+namespace {
+
+std::string set_description(const std::string& spec, const PredictionSet& set) {
+  const std::vector<std::string>& paths = set.paths();
+  std::string name = paths.size() == 1 ? std::filesystem::path(paths[0]).filename().string()
+                     : spec.find(',') == std::string::npos
+                         ? std::filesystem::path(spec).filename().string()
+                         : std::to_string(paths.size()) + " files";
+  if (name.empty()) name = spec;
+  return "set " + name + (set.model_name().empty() ? "" : " (" + set.model_name() + ")");
+}
+
+}  // namespace
+
+void View::open_predictions(const std::string& spec, int index) {
+  std::shared_ptr<const PredictionSet> set;
+  Knobs knobs = state_.knobs;
+  std::shared_ptr<Prediction> p;
+  int at = 0;
+  try {
+    set = std::make_shared<const PredictionSet>(PredictionSet::open(prediction_set_paths(spec)));
+    // The first window is read before anything shown is replaced: a failed Open changes nothing.
+    fit_knobs_to_set(knobs, *set);
+    at = static_cast<int>(std::clamp<int64_t>(index, 0, set->windows() - 1));
+    SelectOptions so = select_options_for(knobs);
+    so.K = std::min(so.K, set->samples());
+    p = std::make_shared<Prediction>(set->prediction(at, so));
+  } catch (const std::exception& e) {
+    report(e.what());  // what is open stays open
+    std::snprintf(set_field_, sizeof set_field_, "%s", spec.c_str());
+    return;
+  }
+  ++last_job_;  // a prediction still running for what was open must not replace the window
+  ++source_generation_;
+  const std::string model_path = source_.model_path;  // a model stays open, for side B
+  source_ = Source{};
+  source_.model_path = model_path;
+  source_.predictions_path = spec;
+  source_.index = at;
+  set_ = std::move(set);
+  {
+    const PredictionSet& s = *set_;
+    set_lookup_.build(static_cast<int>(s.windows()), [&s](int i) {
+      return WindowFields{i, s.scene(i), s.agent(i), s.frame(i)};
+    });
+  }
+  prediction_ = std::move(p);
+  scenes_.clear();
+  windows_.clear();
+  have_sample_ = false;
+  edit_scene_.reset();
+  state_.edit = false;
+  eval_result_.reset();
+  eval_partial_ = false;
+  failure_shown_.clear();
+  split_seed_.reset();
+  agents_filter_dirty_ = true;
+  source_description_ = set_description(spec, *set_);
+  // M and S show what the set holds; K, the selector, ω and r stay the user's (a restored view
+  // state's, or what was set before).
+  state_.knobs = knobs;
+  if (keep_state_knobs_) {
+    keep_state_knobs_ = false;
+  } else {
+    replay_ = -1;
+    state_.highlight = state_.follow = -1;
+    state_.position = -1;
+    state_.camera.fit = true;
+  }
+  hover_ = mouse_hover_ = -1;
+  source_kind_ = 3;
+  std::snprintf(set_field_, sizeof set_field_, "%s", spec.c_str());
+  if (state_.compare.on) request_compare();  // B (a model or a set) on this window
+}
+
+void View::open_set_window(int index) {
+  if (!set_open() || index < 0 || index >= window_count()) return;
+  const auto start = std::chrono::steady_clock::now();
+  std::shared_ptr<Prediction> p;
+  try {
+    SelectOptions so = select_options();
+    so.K = std::min(so.K, set_->samples());
+    p = std::make_shared<Prediction>(set_->prediction(index, so));
+  } catch (const std::exception& e) {
+    report(e.what());
+    return;
+  }
+  select_ms_ =
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  ++last_job_;
+  prediction_ = std::move(p);
+  source_.index = index;
+  replay_ = -1;
+  state_.highlight = -1;
+  if (state_.follow >= prediction_->options.M) state_.follow = -1;
+  hover_ = mouse_hover_ = -1;
+  if (state_.camera.frame == "world" && frames_ > 0) state_.camera.fit = true;
+  if (state_.compare.on) request_compare();
+}
+
+int View::window_count() const {
+  return set_open() ? static_cast<int>(set_->windows()) : static_cast<int>(windows_.size());
+}
+
+WindowFields View::window_fields(int index) const {
+  if (set_open()) return {index, set_->scene(index), set_->agent(index), set_->frame(index)};
+  const SampleRef& r = windows_[index];
+  const Scene& scene = scenes_[r.scene];
+  return {index, scene.name, scene.agents[r.agent].id, r.frame};
+}
+
+std::string View::source_kind_name() const {
+  if (set_open()) return "set";
+  if (trace_open()) return "trace";
+  if (windows_.empty()) return "none";
+  return source_.scene_path.empty() ? "dataset" : "scene";
+}
+
 void View::open_window(int index) {
-  if (index < 0 || index >= static_cast<int>(windows_.size())) return;
+  if (index < 0 || index >= window_count()) return;
   if (split_seed_ && index != row_window_) {  // a row's own seed was for its window only
     state_.knobs.seed = *split_seed_;
     split_seed_.reset();
+  }
+  if (set_open()) {
+    open_set_window(index);
+    return;
   }
   try {
     sample_ = build_sample(scenes_, windows_[index], spec_);
@@ -170,13 +312,11 @@ void View::open_window(int index) {
 }
 
 std::string View::window_label(int index) const {
-  const SampleRef& r = windows_[index];
-  const Scene& scene = scenes_[r.scene];
+  const WindowFields w = window_fields(index);
   char text[160];
   // The numbers first: in a narrow panel the scene's name is what gets cut.
   std::snprintf(text, sizeof text, "%4d  agent %lld  frame %lld  %s", index,
-                static_cast<long long>(scene.agents[r.agent].id), static_cast<long long>(r.frame),
-                scene.name.c_str());
+                static_cast<long long>(w.agent), static_cast<long long>(w.frame), w.scene.c_str());
   return text;
 }
 
@@ -354,13 +494,16 @@ void knob_widgets(Knobs& k, KnobDrafts& drafts, int H, float ui_scale, bool& res
 void View::knobs_section() {
   bool resample = false, reselect_only = false;
   const uint64_t seed_before = state_.knobs.seed;
-  knob_widgets(state_.knobs, drafts_, model_ ? model_->config().H : 0,
-               static_cast<float>(ui_scale), resample, reselect_only,
-               [this](const std::string& name) { probe(name); },
-               trace_open() ? "a trace opened without a model: its samples are recorded, so M, "
-                              "steps, sampler, precision and seed cannot change (open a model "
-                              "and a scene to sample again)"
-                            : "");
+  knob_widgets(
+      state_.knobs, drafts_, model_ ? model_->config().H : 0, static_cast<float>(ui_scale),
+      resample, reselect_only, [this](const std::string& name) { probe(name); },
+      trace_open() ? "a trace opened without a model: its samples are recorded, so M, "
+                     "steps, sampler, precision and seed cannot change (open a model "
+                     "and a scene to sample again)"
+      : set_open() ? "a prediction set opened without a model: its samples are "
+                     "recorded, so M, steps, sampler, precision and seed cannot change "
+                     "(open a model and a scene to sample again)"
+                   : "");
   if (state_.knobs.seed != seed_before) split_seed_.reset();  // the user's own seed from here on
   if (resample)
     request_prediction();
@@ -421,11 +564,9 @@ void View::refilter_agents() {
   agent_query_applied_ = agent_query_;
   agents_filter_dirty_ = false;
   agents_shown_.clear();
-  for (int i = 0; i < static_cast<int>(windows_.size()); ++i)
-    if (agent_query_applied_.empty() ||
-        matches_query({i, scenes_[windows_[i].scene].name,
-                       scenes_[windows_[i].scene].agents[windows_[i].agent].id, windows_[i].frame},
-                      agent_query_applied_))
+  const int n = window_count();
+  for (int i = 0; i < n; ++i)
+    if (agent_query_applied_.empty() || matches_query(window_fields(i), agent_query_applied_))
       agents_shown_.push_back(i);
 }
 
@@ -443,10 +584,20 @@ void View::open_panel() {
     ImGui::SameLine();
     ImGui::RadioButton("trace file", &source_kind_, 2);
     probe("open.trace file");
+    flow(checkbox_width("prediction set"));
+    ImGui::RadioButton("prediction set", &source_kind_, 3);
+    probe("open.prediction set");
     static const char* kSplits[] = {"train", "val", "test"};
     if (source_kind_ == 2) {
       ImGui::InputText("trace", trace_field_, sizeof trace_field_);
       probe("open.trace");
+    } else if (source_kind_ == 3) {
+      ImGui::InputTextWithHint("set", "FILE, A,B or a directory", set_field_, sizeof set_field_);
+      probe("open.set");
+      if (ImGui::IsItemHovered())
+        ImGui::SetTooltip(
+            "a prediction set (docs/predictions.md): one .safetensors file, a "
+            "comma-separated list of them, or a directory of them");
     } else if (source_kind_ == 0) {
       ImGui::InputText("scene", scene_field_, sizeof scene_field_);
       probe("open.scene");
@@ -468,10 +619,14 @@ void View::open_panel() {
         ImGui::EndCombo();
       }
     }
-    const bool open_clicked = ImGui::Button(source_kind_ == 2 ? "Open trace" : "Open");
+    const bool open_clicked = ImGui::Button(source_kind_ == 2   ? "Open trace"
+                                            : source_kind_ == 3 ? "Open set"
+                                                                : "Open");
     probe("open.Open");
     if (open_clicked && source_kind_ == 2) {
       open_trace(trace_field_);
+    } else if (open_clicked && source_kind_ == 3) {
+      open_predictions(set_field_);
     } else if (open_clicked &&
                // A model that fails to load leaves everything as it was: window, pick, text.
                ((source_.model_path == model_field_ && model_) || load_model(model_field_))) {
@@ -487,9 +642,20 @@ void View::open_panel() {
       }
       wanted.index = 0;
       wanted.trace_path.clear();
+      wanted.predictions_path.clear();
       if (model_) load_source(wanted);
     }
-    if (trace_open() && prediction_) {
+    if (set_open()) {
+      const PredictionSet& set = *set_;
+      ImGui::PushStyleColor(ImGuiCol_Text, ImGui::GetStyleColorVec4(ImGuiCol_TextDisabled));
+      text_wrapped_at_spaces("set: %s · %lld windows · M %d · T_p %d · T_f %d · %d steps%s%s",
+                             set.model_name().empty() ? "no model name" : set.model_name().c_str(),
+                             static_cast<long long>(set.windows()), set.samples(),
+                             set.history_steps(), set.future_steps(), set.steps(),
+                             set.has_scores() ? "" : " · no scores",
+                             set.has_future() ? "" : " · no truth");
+      ImGui::PopStyleColor();
+    } else if (trace_open() && prediction_) {
       const Prediction& t = *prediction_;
       ImGui::TextDisabled("trace: %s · M %d · T_p %d · T_f %d · %zu steps%s",
                           t.model_free ? (t.model_name.empty() ? "open form" : t.model_name.c_str())
@@ -501,16 +667,18 @@ void View::open_panel() {
       ImGui::TextDisabled("T_p %d · T_f %d · H %d · d_c %d", c.T_p, c.T_f, c.H, c.d_context);
     }
   }
-  if (!windows_.empty() && ImGui::CollapsingHeader("Agents", ImGuiTreeNodeFlags_DefaultOpen)) {
-    ImGui::TextDisabled("%s: %zu windows (↑/↓ or click; click a neighbour on the canvas)",
-                        source_description_.c_str(), windows_.size());
+  if (window_count() > 0 && ImGui::CollapsingHeader("Agents", ImGuiTreeNodeFlags_DefaultOpen)) {
+    ImGui::PushStyleColor(ImGuiCol_Text, ImGui::GetStyleColorVec4(ImGuiCol_TextDisabled));
+    text_wrapped_at_spaces("%s: %d windows (↑/↓ or click; click a neighbour on the canvas)",
+                           source_description_.c_str(), window_count());
+    ImGui::PopStyleColor();
     ImGui::InputTextWithHint("##agent search", "search: agent 12, frame 340, scene name…",
                              agent_query_, sizeof agent_query_);
     probe("agents.search");
     if (agent_query_applied_ != agent_query_) agents_filter_dirty_ = true;
     refilter_agents();
-    if (agents_shown_.size() != windows_.size())
-      ImGui::TextDisabled("%zu of %zu windows match", agents_shown_.size(), windows_.size());
+    if (static_cast<int>(agents_shown_.size()) != window_count())
+      ImGui::TextDisabled("%zu of %d windows match", agents_shown_.size(), window_count());
     ImGui::BeginChild("##agents", ImVec2(0, 150 * static_cast<float>(ui_scale)), true);
     const float row = ImGui::GetTextLineHeightWithSpacing();
     const int n = static_cast<int>(agents_shown_.size());

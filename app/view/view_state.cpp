@@ -132,6 +132,7 @@ json state_to_json(const ViewState& s) {
   j["compare"] = {{"on", s.compare.on},
                   {"model", path_to_json(s.compare.model)},
                   {"trace", path_to_json(s.compare.trace)},
+                  {"predictions", path_to_json(s.compare.predictions)},
                   {"knobs", knobs_to_json(s.compare.knobs)}};
   const Panels& p = s.panels;
   j["panels"] = {{"open", p.open},
@@ -143,6 +144,7 @@ json state_to_json(const ViewState& s) {
     const SourceState& src = s.source;
     json o = {{"model", path_to_json(src.model)}, {"index", src.index}};
     if (!src.trace.empty()) o["trace"] = path_to_json(src.trace);
+    if (!src.predictions.empty()) o["predictions"] = path_to_json(src.predictions);
     if (!src.scene.empty()) {
       o["scene"] = path_to_json(src.scene);
     } else {
@@ -221,6 +223,8 @@ ViewState state_from_json(const json& root) {
   s.compare.model = path_from_json(s.compare.model, "view state: compare.model");
   read(cmp, "compare", "trace", s.compare.trace);
   s.compare.trace = path_from_json(s.compare.trace, "view state: compare.trace");
+  read(cmp, "compare", "predictions", s.compare.predictions);  // absent before prediction sets
+  s.compare.predictions = path_from_json(s.compare.predictions, "view state: compare.predictions");
   knobs_from_json(section(cmp, "knobs"), "compare.knobs", s.compare.knobs);
   const json& p = section(root, "panels");
   read(p, "panels", "open", s.panels.open);
@@ -234,10 +238,12 @@ ViewState state_from_json(const json& root) {
     SourceState& o = s.source;
     o.recorded = true;
     read(src, "source", "trace", o.trace);
+    read(src, "source", "predictions", o.predictions);  // absent before prediction sets
     read(src, "source", "model", o.model);
     read(src, "source", "scene", o.scene);
     read(src, "source", "data_dir", o.data_dir);
     o.trace = path_from_json(o.trace, "view state: source.trace");
+    o.predictions = path_from_json(o.predictions, "view state: source.predictions");
     o.model = path_from_json(o.model, "view state: source.model");
     o.scene = path_from_json(o.scene, "view state: source.scene");
     o.data_dir = path_from_json(o.data_dir, "view state: source.data_dir");
@@ -246,9 +252,14 @@ ViewState state_from_json(const json& root) {
     read(src, "source", "index", o.index);
     read(src, "source", "agent", o.agent);
     if (o.index < 0) fail("view state: source.index must be ≥ 0, not " + std::to_string(o.index));
-    if (o.model.empty() && o.trace.empty())
-      fail("view state: source.model: expected the weights file's path (or a source.trace)");
-    if (o.trace.empty() && o.scene.empty() && o.data_dir.empty() && !src.contains("fold"))
+    if (!o.trace.empty() && !o.predictions.empty())
+      fail("view state: source: a trace or a prediction set, not both");
+    if (o.model.empty() && o.trace.empty() && o.predictions.empty())
+      fail(
+          "view state: source.model: expected the weights file's path (or a source.trace or "
+          "source.predictions)");
+    if (o.trace.empty() && o.predictions.empty() && o.scene.empty() && o.data_dir.empty() &&
+        !src.contains("fold"))
       fail("view state: source: expected a scene, or a data_dir with fold and split");
     if (src.contains("edited_scene")) {
       if (!src.at("edited_scene").is_object())

@@ -50,6 +50,9 @@ struct Compare {
   bool on = false;
   std::string model;  // B's weights file; empty = A's model
   std::string trace;  // B from a trace file instead (no model on side B); wins over `model`
+  // B from a prediction set (FILE, A,B or a directory): its window of A's (scene, agent,
+  // frame); wins over `model` (a state has a trace or a set here, not both)
+  std::string predictions;
   Knobs knobs;        // B's knobs
 };
 
@@ -73,6 +76,8 @@ struct Panels {
 struct SourceState {
   bool recorded = false;  // false: the state predates this field; keep whatever is open
   std::string trace;      // a trace opened without a model (then model and scene may be empty)
+  std::string predictions;  // a prediction set browsed without a model (likewise; `index` is
+                            // its window)
   std::string model;
   std::string scene;
   std::string data_dir, fold = "eth", split = "test";
