@@ -98,6 +98,16 @@ if command -v xvfb-run > /dev/null; then
       --window-size 1600x1000 --script "compare-model assets/models/eth.safetensors; compare on;
       step 6; screenshot screenshots/view_trace.png; quit"
   fi
+  if [ -d "$DATA/all_data" ] && /usr/bin/python3 -c 'import torch, numpy' 2>/dev/null; then
+    # The example flow-matching predictor's prediction set of ETH test (docs/predictions.md),
+    # its failure finder by regret and its worst window.
+    PYTHONPATH="$PWD/python${PYTHONPATH:+:$PYTHONPATH}" /usr/bin/python3 python/examples/flow_mlp.py \
+      sample --data "$DATA" --fold eth --split test --with-steps \
+      --weights assets/models/flow_mlp_eth.safetensors --out "$WORK/flow_eth_test.safetensors"
+    xvfb-run -a -s "-screen 0 1700x1100x24" build/app/dice-view \
+      --predictions "$WORK/flow_eth_test.safetensors" --window-size 1600x1000 --script "
+      evaluate sort regret; failure-row 0; step selected; screenshot screenshots/view_predictions.png; quit"
+  fi
 else
   echo "screenshots: xvfb-run not found; the viewer's screenshots were left as they are"
 fi
