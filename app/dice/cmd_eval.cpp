@@ -313,6 +313,69 @@ int cmd_eval_merge(const Tokens& tokens) {
   return 0;
 }
 
+// --selections (replacing --select/--omega/--radius): the first is eo.predict.select, the rest
+// are scored on the same samples.
+void apply_selections(const Args& args, const SelectOptions& base, EvalOptions& eo) {
+  const auto list = args.value("selections");
+  if (!list) return;
+  for (const char* replaced : {"select", "omega", "radius"})
+    if (args.has(replaced))
+      fail(std::string("--selections replaces --") + replaced + "; give one or the other");
+  std::vector<SelectOptions> all = parse_selections(*list, base);
+  eo.predict.select = all.front();
+  eo.extra_selections.assign(all.begin() + 1, all.end());
+}
+
+// One window's line of windows_sha256: what identifies a window on any host.
+std::string window_id_line(const std::string& scene, int64_t agent, int64_t frame) {
+  return scene + '\0' + std::to_string(agent) + '\0' + std::to_string(frame) + '\n';
+}
+
+// The run's selections, as shards record them and merge reads them (run_selections).
+nlohmann::ordered_json selections_json(const EvalOptions& eo) {
+  nlohmann::ordered_json list = nlohmann::ordered_json::array();
+  std::vector<SelectOptions> all = {eo.predict.select};
+  all.insert(all.end(), eo.extra_selections.begin(), eo.extra_selections.end());
+  for (const SelectOptions& so : all)
+    list.push_back({{"select", selector_name(so.selector)},
+                    {"omega", so.omega},
+                    {"cluster_radius", so.cluster_radius},
+                    {"medoid_temperature", so.medoid_temperature}});
+  return list;
+}
+
+// Updates `bar` with the rate so far, in `unit`s per second.
+ProgressFn rate_progress(Progress& bar, const char* unit) {
+  const auto started = std::chrono::steady_clock::now();
+  return [&bar, started, unit](int done, int total) {
+    const double seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    char rate[48];
+    std::snprintf(rate, sizeof rate, "%.1f %s/s", seconds > 0 ? done / seconds : 0.0, unit);
+    bar.update(done, total, rate);
+  };
+}
+
+// The result JSON: the flat fields first (the layout scripts/results_tables.py reads), then for
+// a shard the run again as one object, what shards must share to be merged.
+void write_result_json(const std::string& path, const nlohmann::ordered_json& run,
+                       const EvalResult& r, const EvalOptions& eo, bool per_agent, bool sharded) {
+  nlohmann::ordered_json j = result_json(run, r, per_agent || sharded);
+  if (sharded) {
+    j["shard"] = {
+        {"index", eo.shard_index},
+        {"count", eo.shard_count},
+        {"windows", shard_window_count(run["windows"].get<int>(), eo.shard_index, eo.shard_count)}};
+    j["run"] = run;
+  }
+  write_file_atomic(path, j.dump(2) + "\n");
+}
+
+std::string shard_tag(const EvalOptions& eo, bool sharded) {
+  return sharded ? " shard " + std::to_string(eo.shard_index) + "/" + std::to_string(eo.shard_count)
+                 : std::string();
+}
+
 // `dice eval --predictions SET`: another model's samples, measured as a model run is.
 int eval_prediction_set(const Args& args) {
   for (const char* flag :
@@ -350,14 +413,7 @@ int eval_prediction_set(const Args& args) {
   eo.stride = static_cast<int>(args.integer("stride", 1, 1, INT32_MAX));
   if (auto shard = args.value("shard"))
     std::tie(eo.shard_index, eo.shard_count) = parse_shard(*shard);
-  if (auto list = args.value("selections")) {
-    for (const char* replaced : {"select", "omega", "radius"})
-      if (args.has(replaced))
-        fail(std::string("--selections replaces --") + replaced + "; give one or the other");
-    std::vector<SelectOptions> all = parse_selections(*list, base);
-    eo.predict.select = all.front();
-    eo.extra_selections.assign(all.begin() + 1, all.end());
-  }
+  apply_selections(args, base, eo);
 
   nlohmann::ordered_json run;
   nlohmann::ordered_json files = nlohmann::ordered_json::array();
@@ -370,8 +426,7 @@ int eval_prediction_set(const Args& args) {
     const std::vector<int> run_windows =
         chosen_windows(static_cast<int>(set.windows()), eo.stride, eo.limit);
     for (int i : run_windows) {
-      const std::string id = set.scene(i) + '\0' + std::to_string(set.agent(i)) + '\0' +
-                             std::to_string(set.frame(i)) + '\n';
+      const std::string id = window_id_line(set.scene(i), set.agent(i), set.frame(i));
       chosen.update(id.data(), id.size());
     }
     run["windows"] = run_windows.size();
@@ -386,47 +441,19 @@ int eval_prediction_set(const Args& args) {
   run["ks"] = eo.Ks;
   run["limit"] = eo.limit;
   run["stride"] = eo.stride;
-  nlohmann::ordered_json run_selections = nlohmann::ordered_json::array();
-  std::vector<SelectOptions> all_selections = {eo.predict.select};
-  all_selections.insert(all_selections.end(), eo.extra_selections.begin(),
-                        eo.extra_selections.end());
-  for (const SelectOptions& so : all_selections)
-    run_selections.push_back({{"select", selector_name(so.selector)},
-                              {"omega", so.omega},
-                              {"cluster_radius", so.cluster_radius},
-                              {"medoid_temperature", so.medoid_temperature}});
-  run["selections"] = run_selections;
+  run["selections"] = selections_json(eo);
 
   const std::string what = paths.size() == 1
                                ? paths.front()
                                : paths.front() + " … (" + std::to_string(paths.size()) + " files)";
   const bool sharded = args.has("shard");
-  Progress bar(
-      "eval " + what +
-      (sharded ? " shard " + std::to_string(eo.shard_index) + "/" + std::to_string(eo.shard_count)
-               : std::string()));
-  const auto started = std::chrono::steady_clock::now();
-  const EvalResult r = evaluate_set(set, eo, [&](int done, int total) {
-    const double seconds =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
-    char rate[48];
-    std::snprintf(rate, sizeof rate, "%.1f windows/s", seconds > 0 ? done / seconds : 0.0);
-    bar.update(done, total, rate);
-  });
+  Progress bar("eval " + what + shard_tag(eo, sharded));
+  const EvalResult r = evaluate_set(set, eo, rate_progress(bar, "windows"));
   bar.finish();
   print_set_result(what + (sharded ? " (shard " + *args.value("shard") + ")" : std::string()), set,
                    r);
-  if (auto path = args.value("json")) {
-    nlohmann::ordered_json j = result_json(run, r, args.has("per-agent") || sharded);
-    if (sharded) {
-      j["shard"] = {{"index", eo.shard_index},
-                    {"count", eo.shard_count},
-                    {"windows", shard_window_count(run["windows"].get<int>(), eo.shard_index,
-                                                   eo.shard_count)}};
-      j["run"] = run;
-    }
-    write_file_atomic(*path, j.dump(2) + "\n");
-  }
+  if (auto path = args.value("json"))
+    write_result_json(*path, run, r, eo, args.has("per-agent"), sharded);
   return 0;
 }
 
@@ -506,14 +533,7 @@ int cmd_eval(const Tokens& tokens) {
   eo.input_scale = args.number("input-scale", 1.0);
   if (!(eo.input_scale > 0) || !std::isfinite(eo.input_scale))
     fail("--input-scale: expected a factor > 0, got " + args.str("input-scale", ""));
-  if (auto list = args.value("selections")) {
-    for (const char* replaced : {"select", "omega", "radius"})
-      if (args.has(replaced))
-        fail(std::string("--selections replaces --") + replaced + "; give one or the other");
-    std::vector<SelectOptions> all = parse_selections(*list, eo.predict.select);
-    eo.predict.select = all.front();
-    eo.extra_selections.assign(all.begin() + 1, all.end());
-  }
+  apply_selections(args, eo.predict.select, eo);
   const std::optional<std::string> write_selection = args.value("write-selection");
   if (write_selection) {
     // Settings chosen here become every later run's default, so they must not see the windows
@@ -534,8 +554,7 @@ int cmd_eval(const Tokens& tokens) {
     fail("--predictions-per-file: only with --write-predictions FILE");
   if (write_predictions && eo.input_scale != 1.0)
     fail("--write-predictions: a set holds world metres of the recording; drop --input-scale");
-  std::vector<SetWindow> kept_windows;
-  std::vector<char> kept_flags;
+  std::vector<SetWindow> kept_windows;  // M = 0: a window the run did not measure
   const std::optional<std::string> part = args.value("part");
   if (part) {
     // The partition of `dice train --candidates val`: selection settings chosen on the held part
@@ -620,9 +639,8 @@ int cmd_eval(const Tokens& tokens) {
         chosen_windows(static_cast<int>(windows.size()), eo.stride, eo.limit);
     for (int i : run_windows) {
       const SampleRef& w = windows[i];
-      const std::string id = scenes[w.scene].name + '\0' +
-                             std::to_string(scenes[w.scene].agents[w.agent].id) + '\0' +
-                             std::to_string(w.frame) + '\n';
+      const std::string id =
+          window_id_line(scenes[w.scene].name, scenes[w.scene].agents[w.agent].id, w.frame);
       chosen.update(id.data(), id.size());
     }
     run["windows"] = run_windows.size();
@@ -643,15 +661,7 @@ int cmd_eval(const Tokens& tokens) {
   run["limit"] = eo.limit;
   run["stride"] = eo.stride;
   run["input_scale"] = eo.input_scale;
-  nlohmann::ordered_json run_selections = nlohmann::ordered_json::array();
-  std::vector<SelectOptions> all_selections = {o.select};
-  all_selections.insert(all_selections.end(), eo.extra_selections.begin(), eo.extra_selections.end());
-  for (const SelectOptions& so : all_selections)
-    run_selections.push_back({{"select", selector_name(so.selector)},
-                              {"omega", so.omega},
-                              {"cluster_radius", so.cluster_radius},
-                              {"medoid_temperature", so.medoid_temperature}});
-  run["selections"] = run_selections;
+  run["selections"] = selections_json(eo);
   run["model_selection"] = model.selection_defaults()
                                ? nlohmann::ordered_json::parse(
                                      model.selection_defaults()->to_json_text())
@@ -661,7 +671,6 @@ int cmd_eval(const Tokens& tokens) {
 
   if (write_predictions) {
     kept_windows.resize(windows.size());
-    kept_flags.assign(windows.size(), 0);
     eo.keep_prediction = [&](int index, const Prediction& p) {
       SetWindow& w = kept_windows[static_cast<size_t>(index)];
       w.M = p.options.M;
@@ -669,43 +678,20 @@ int cmd_eval(const Tokens& tokens) {
       w.sample.lanes.clear();
       w.samples_world = p.traj_world;
       w.scores = p.scores;
-      kept_flags[static_cast<size_t>(index)] = 1;
     };
   }
   const bool sharded = args.has("shard");
-  Progress bar("eval " + what +
-               (sharded ? " shard " + std::to_string(eo.shard_index) + "/" +
-                              std::to_string(eo.shard_count)
-                        : std::string()));
-  const auto started = std::chrono::steady_clock::now();
-  const EvalResult r = evaluate(model, scenes, windows, eo, [&](int done, int total) {
-    const double seconds =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
-    char rate[48];
-    std::snprintf(rate, sizeof rate, "%.1f agents/s", seconds > 0 ? done / seconds : 0.0);
-    bar.update(done, total, rate);
-  });
+  Progress bar("eval " + what + shard_tag(eo, sharded));
+  const EvalResult r = evaluate(model, scenes, windows, eo, rate_progress(bar, "agents"));
   bar.finish();
   print_result(what + (sharded ? " (shard " + *args.value("shard") + ")" : std::string()), o,
                eo.input_scale, r);
-
-  if (auto path = args.value("json")) {
-    // The flat fields first (the layout scripts/results_tables.py reads), then the run again as
-    // one object: what shards must share to be merged.
-    nlohmann::ordered_json j = result_json(run, r, args.has("per-agent") || sharded);
-    if (sharded) {
-      j["shard"] = {{"index", eo.shard_index},
-                    {"count", eo.shard_count},
-                    {"windows", shard_window_count(run["windows"].get<int>(), eo.shard_index,
-                                                   eo.shard_count)}};
-      j["run"] = run;
-    }
-    write_file_atomic(*path, j.dump(2) + "\n");
-  }
+  if (auto path = args.value("json"))
+    write_result_json(*path, run, r, eo, args.has("per-agent"), sharded);
   if (write_predictions) {
     std::vector<SetWindow> measured;
-    for (size_t i = 0; i < kept_windows.size(); ++i)
-      if (kept_flags[i]) measured.push_back(std::move(kept_windows[i]));
+    for (SetWindow& w : kept_windows)
+      if (w.M > 0) measured.push_back(std::move(w));
     SetWriteOptions wo;
     wo.model = model.config().name;
     wo.source = model_path;

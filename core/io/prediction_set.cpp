@@ -332,6 +332,15 @@ PredictionSet PredictionSet::open(const std::vector<std::string>& paths) {
   std::vector<std::shared_ptr<const File>> files;
   for (const std::string& path : paths)
     files.push_back(check_file(MappedFile::open(path, kMaxSetFileBytes)));
+  return assemble(std::move(files));
+}
+
+PredictionSet PredictionSet::from_bytes(std::string bytes, const std::string& name) {
+  return assemble({check_file(MappedFile::from_bytes(std::move(bytes), name))});
+}
+
+// Checked files as one set: they must agree (docs/predictions.md, "Several files as one set").
+PredictionSet PredictionSet::assemble(std::vector<std::shared_ptr<const File>> files) {
   PredictionSet set;
   const File& first = *files.front();
   for (const auto& f : files) {
@@ -375,27 +384,6 @@ PredictionSet PredictionSet::open(const std::vector<std::string>& paths) {
   set.source_ = first.source;
   set.hash_ = set_hash(files);
   set.files_ = std::move(files);
-  return set;
-}
-
-PredictionSet PredictionSet::from_bytes(std::string bytes, const std::string& name) {
-  PredictionSet set;
-  auto file = check_file(MappedFile::from_bytes(std::move(bytes), name));
-  set.first_ = {0};
-  set.windows_ = file->N;
-  set.paths_ = {name};
-  set.M_ = file->M;
-  set.T_p_ = file->T_p;
-  set.T_f_ = file->T_f;
-  set.steps_ = file->S;
-  set.dt_ = file->dt;
-  set.has_scores_ = file->scores != nullptr;
-  set.has_future_ = file->future != nullptr;
-  set.has_neighbours_ = file->neighbours != nullptr;
-  set.model_ = file->model;
-  set.source_ = file->source;
-  set.files_ = {file};
-  set.hash_ = set_hash(set.files_);
   return set;
 }
 
@@ -485,15 +473,9 @@ Prediction PredictionSet::unselected_prediction(int64_t i, bool with_steps) cons
   p.sampling.y0 = world_to_model_units(p.traj_world, f.M, f.T_f, p.frame);
   p.traj_local = model_units_to_local(p.sampling.y0, f.M, f.T_f, 1.0);
   if (f.scores) {
-    float top = -INFINITY;
-    for (int m = 0; m < f.M; ++m) {
+    for (int m = 0; m < f.M; ++m)
       p.scores.push_back(f.real(f.scores, static_cast<uint64_t>(w) * f.M + m));
-      top = std::max(top, p.scores.back());
-    }
-    double total = 0;
-    for (float v : p.scores) total += std::exp(double(v) - top);
-    for (float v : p.scores)
-      p.probs.push_back(static_cast<float>(std::exp(double(v) - top) / total));
+    p.probs = score_probabilities(p.scores);
   }
   if (with_steps && f.states) {
     for (int step = 0; step < f.S; ++step) {

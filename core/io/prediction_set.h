@@ -59,6 +59,7 @@ class PredictionSet {
   struct File;  // one mapped file and its checked layout
 
  private:
+  static PredictionSet assemble(std::vector<std::shared_ptr<const File>> files);
   const File& file_of(int64_t i, int64_t& local) const;
   std::vector<std::shared_ptr<const File>> files_;
   std::vector<int64_t> first_;  // window index of each file's first window

@@ -313,14 +313,9 @@ Prediction open_trace(const Field& root, const std::string& source) {
 
   if (has(root, "scores")) {
     p.scores = root["scores"].floats(static_cast<long>(M));
-    float top = -INFINITY;
-    for (float v : p.scores) {
+    for (float v : p.scores)
       if (!std::isfinite(v)) root["scores"].bad("finite scores");
-      top = std::max(top, v);
-    }
-    double total = 0;
-    for (float v : p.scores) total += std::exp(double(v) - top);
-    for (float v : p.scores) p.probs.push_back(static_cast<float>(std::exp(double(v) - top) / total));
+    p.probs = score_probabilities(p.scores);
   }
 
   std::string frame = "world", kind = "positions";

@@ -194,6 +194,21 @@ void run_parallel(size_t count, int threads, const std::function<bool(size_t)>& 
   if (first_error) std::rethrow_exception(first_error);
 }
 
+// The measured windows' means, with the run's threads and its wall time since `start`.
+EvalResult finish_run(std::vector<AgentEval> results, const std::vector<char>& measured,
+                      const std::vector<SelectOptions>& selections, const std::vector<int>& Ks,
+                      int threads, std::chrono::steady_clock::time_point start) {
+  std::vector<AgentEval> agents;
+  agents.reserve(results.size());
+  for (size_t n = 0; n < results.size(); ++n)
+    if (measured[n]) agents.push_back(std::move(results[n]));
+  EvalResult r = reduce_agent_evals(std::move(agents), selections, Ks);
+  r.threads = threads;
+  r.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  r.agents_per_second = r.wall_seconds > 0 ? r.agents / r.wall_seconds : 0;
+  return r;
+}
+
 int worker_count(const EvalOptions& options, size_t windows) {
   const int hardware = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   return std::max(
@@ -334,16 +349,7 @@ EvalResult evaluate(const DiceModel& model, const std::vector<Scene>& scenes,
       },
       measured, progress, cancel);
 
-  std::vector<AgentEval> agents;
-  agents.reserve(chosen.size());
-  for (size_t n = 0; n < chosen.size(); ++n)
-    if (measured[n]) agents.push_back(std::move(results[n]));
-  EvalResult r = reduce_agent_evals(std::move(agents), selections, options.Ks);
-  r.threads = threads;
-  r.wall_seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  r.agents_per_second = r.wall_seconds > 0 ? r.agents / r.wall_seconds : 0;
-  return r;
+  return finish_run(std::move(results), measured, selections, options.Ks, threads, start);
 }
 
 EvalResult evaluate_set(const PredictionSet& set, const EvalOptions& options,
@@ -386,15 +392,7 @@ EvalResult evaluate_set(const PredictionSet& set, const EvalOptions& options,
         return true;
       },
       measured, progress, cancel);
-  std::vector<AgentEval> agents;
-  agents.reserve(chosen.size());
-  for (size_t n = 0; n < chosen.size(); ++n)
-    if (measured[n]) agents.push_back(std::move(results[n]));
-  EvalResult r = reduce_agent_evals(std::move(agents), selections, options.Ks);
-  r.threads = threads;
-  r.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  r.agents_per_second = r.wall_seconds > 0 ? r.agents / r.wall_seconds : 0;
-  return r;
+  return finish_run(std::move(results), measured, selections, options.Ks, threads, start);
 }
 
 }  // namespace dice

@@ -26,6 +26,16 @@ std::vector<float> positions_to_flat(const std::vector<Vec2>& points) {
 
 }  // namespace
 
+std::vector<float> score_probabilities(const std::vector<float>& scores) {
+  double top = -INFINITY, sum = 0;
+  for (float s : scores) top = std::max(top, double(s));
+  for (float s : scores) sum += std::exp(double(s) - top);
+  std::vector<float> probs;
+  probs.reserve(scores.size());
+  for (float s : scores) probs.push_back(static_cast<float>(std::exp(double(s) - top) / sum));
+  return probs;
+}
+
 std::string selection_label(const SelectOptions& s) {
   char buf[64];
   if (s.selector == SelectorKind::nms)
@@ -243,13 +253,7 @@ Prediction predict(const DiceModel& model, const AgentSample& sample, const Pred
   start = Clock::now();
   p.scores.assign(M, 0.f);
   model.score(p.traj_local.data(), M, context, p.input.x.data(), p.scores.data());
-  p.probs.assign(M, 0.f);
-  {
-    double top = -INFINITY, sum = 0;
-    for (float s : p.scores) top = std::max(top, double(s));
-    for (int j = 0; j < M; ++j) sum += std::exp(double(p.scores[j]) - top);
-    for (int j = 0; j < M; ++j) p.probs[j] = static_cast<float>(std::exp(double(p.scores[j]) - top) / sum);
-  }
+  p.probs = score_probabilities(p.scores);
   p.timing.scorer_ms = ms_since(start);
 
   if (static_cast<int>(sample.future.size()) == T) {

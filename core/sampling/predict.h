@@ -63,6 +63,9 @@ struct PredictTiming {
   double encoder_ms = 0, denoiser_ms = 0, scorer_ms = 0, selection_ms = 0, total_ms = 0;
 };
 
+// softmax(Ŝ) in double, rounded to float: Prediction::probs wherever the scores come from.
+std::vector<float> score_probabilities(const std::vector<float>& scores);
+
 struct Prediction {
   // Read from a trace in the open form (docs/trace.md): samples of some model dice did not run.
   // `config` then holds only what the arrays imply (T_p, T_f; data_scale 1), `context` and the
