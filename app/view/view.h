@@ -306,6 +306,9 @@ class View {
   void refresh_failure_order();                    // the radio buttons' order into failure_shown_
   void start_evaluation();
   void start_set_evaluation();  // evaluate_set of the open set, with the selection knobs
+  void launch_evaluation(
+      int K, uint64_t seed, bool on_set, size_t known_total,
+      std::function<EvalResult(const ProgressFn&, const std::atomic<bool>*)> job);
   void poll_evaluation();
   bool evaluating() const;
 

@@ -70,19 +70,6 @@ void View::start_evaluation() {
   options.limit = std::max(0, eval_limit_);
   options.stride = std::max(1, eval_stride_);
   options.threads = 0;  // every core; the numbers do not depend on it (dice::evaluate)
-  eval_.cancel = false;
-  eval_.started = std::chrono::steady_clock::now();
-  eval_.done = 0;
-  eval_.total = 0;
-  eval_.running = true;
-  eval_.K = state_.knobs.K;
-  eval_.seed = options.predict.seed;
-  eval_.on_set = false;
-  eval_.generation = source_generation_;
-  eval_.error.clear();
-  eval_.result.reset();
-  eval_note_.clear();
-  // The thread gets its own copies: the user may open another source while it runs.
   // Only windows with a complete future can be scored against the truth; keep the way back to
   // the browse list so a click opens the same window.
   WindowSpec with_future = spec_;
@@ -100,24 +87,55 @@ void View::start_evaluation() {
     if (at != browse_index.end()) eval_windows_.push_back(at->second);
   }
   if (scored.empty() || eval_windows_.size() != scored.size()) {
-    eval_.running = false;
+    eval_.result.reset();
+    eval_.error.clear();
+    eval_note_.clear();
     report("the failure finder found no window with a complete future to evaluate");
     return;
   }
-  eval_.thread = std::thread([this, model = model_, scenes = scenes_, windows = scored, options] {
+  launch_evaluation(state_.knobs.K, options.predict.seed, false, scored.size(),
+                    [model = model_, scenes = scenes_, windows = scored, options](
+                        const ProgressFn& progress, const std::atomic<bool>* cancel) {
+                      return evaluate(*model, scenes, windows, options, progress, cancel);
+                    });
+}
+
+// The shared bookkeeping of both evaluations: their knobs, a fresh progress and result, and
+// `job` on the evaluation thread (it gets its own copies: the user may open another source while
+// it runs). A cancelled run reports how many of `known_total` windows it finished (0: the
+// progress's total).
+void View::launch_evaluation(
+    int K, uint64_t seed, bool on_set, size_t known_total,
+    std::function<EvalResult(const ProgressFn&, const std::atomic<bool>*)> job) {
+  eval_.cancel = false;
+  eval_.started = std::chrono::steady_clock::now();
+  eval_.done = 0;
+  eval_.total = 0;
+  eval_.running = true;
+  eval_.K = K;
+  eval_.seed = seed;
+  eval_.on_set = on_set;
+  eval_.generation = source_generation_;
+  eval_.error.clear();
+  eval_.result.reset();
+  eval_note_.clear();
+  eval_.thread = std::thread([this, known_total, job = std::move(job)] {
     std::optional<EvalResult> result;
     std::string error;
     try {
-      result = evaluate(
-          *model, scenes, windows, options,
+      result = job(
           [this](int done, int total) {
             eval_.done = done;
             eval_.total = total;
           },
           &eval_.cancel);
-      if (eval_.cancel.load() && result)
+      if (eval_.cancel.load() && result) {
+        const size_t total =
+            known_total ? known_total
+                        : static_cast<size_t>(std::max(eval_.total.load(), result->agents));
         error = "cancelled after " + std::to_string(result->agents) + " of " +
-                std::to_string(windows.size()) + " windows";
+                std::to_string(total) + " windows";
+      }
     } catch (const std::exception& e) {
       error = e.what();
     }
@@ -154,42 +172,12 @@ void View::start_set_evaluation() {
         "clustering, random or uniform k-medoids");
     return;
   }
-  eval_.cancel = false;
-  eval_.started = std::chrono::steady_clock::now();
-  eval_.done = 0;
-  eval_.total = 0;
-  eval_.running = true;
-  eval_.K = options.predict.select.K;
-  eval_.seed = options.predict.select.seed;
-  eval_.on_set = true;
-  eval_.generation = source_generation_;
-  eval_.error.clear();
-  eval_.result.reset();
-  eval_note_.clear();
   // The set is shared, read-only: opening another source while this runs keeps it mapped.
-  eval_.thread = std::thread([this, set = set_, options] {
-    std::optional<EvalResult> result;
-    std::string error;
-    try {
-      result = evaluate_set(
-          *set, options,
-          [this](int done, int total) {
-            eval_.done = done;
-            eval_.total = total;
-          },
-          &eval_.cancel);
-      if (eval_.cancel.load() && result)
-        error = "cancelled after " + std::to_string(result->agents) + " of " +
-                std::to_string(std::max(eval_.total.load(), result->agents)) + " windows";
-    } catch (const std::exception& e) {
-      error = e.what();
-    }
-    std::lock_guard<std::mutex> lock(eval_.mutex);
-    eval_.result = std::move(result);
-    eval_.error = error;
-    eval_.running = false;
-    if (options_.wake) options_.wake();
-  });
+  launch_evaluation(
+      options.predict.select.K, options.predict.select.seed, true, 0,
+      [set = set_, options](const ProgressFn& progress, const std::atomic<bool>* cancel) {
+        return evaluate_set(*set, options, progress, cancel);
+      });
 }
 
 void View::poll_evaluation() {
